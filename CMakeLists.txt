@@ -1,0 +1,50 @@
+cmake_minimum_required(VERSION 3.18)
+project(voxeld VERSION 0.1.0 LANGUAGES CXX)
+
+set(CMAKE_CXX_STANDARD 17)
+set(CMAKE_CXX_STANDARD_REQUIRED ON)
+set(CMAKE_CXX_EXTENSIONS OFF)
+set(CMAKE_EXPORT_COMPILE_COMMANDS ON)
+
+if(NOT CMAKE_BUILD_TYPE AND NOT CMAKE_CONFIGURATION_TYPES)
+  set(CMAKE_BUILD_TYPE Release CACHE STRING "Build type" FORCE)
+endif()
+
+option(VOXELD_SANITIZE "Build with AddressSanitizer and UndefinedBehaviorSanitizer" OFF)
+option(VOXELD_WERROR "Treat warnings as errors" ON)
+option(VOXELD_BUILD_TESTS "Build the tests" ON)
+option(VOXELD_BUILD_BENCH "Build the benchmarks" ON)
+
+find_program(CCACHE_PROGRAM ccache)
+if(CCACHE_PROGRAM)
+  set(CMAKE_CXX_COMPILER_LAUNCHER ${CCACHE_PROGRAM})
+endif()
+
+# Warnings for our own targets only; third-party headers come in as SYSTEM includes.
+add_library(voxeld_warnings INTERFACE)
+target_compile_options(voxeld_warnings INTERFACE -Wall -Wextra -Wpedantic -Wnon-virtual-dtor -Wcast-align)
+if(VOXELD_WERROR)
+  target_compile_options(voxeld_warnings INTERFACE -Werror)
+endif()
+
+if(VOXELD_SANITIZE)
+  add_compile_options(-fsanitize=address,undefined -fno-omit-frame-pointer -fno-sanitize-recover=undefined)
+  add_link_options(-fsanitize=address,undefined)
+endif()
+
+find_package(Threads REQUIRED)
+find_package(Eigen3 3.3 REQUIRED NO_MODULE)
+find_package(OpenCV REQUIRED COMPONENTS core imgproc imgcodecs)
+# PCL through pkg-config: its CMake package drags in all of VTK (and breaks on Debian's VTK/MPI targets), while
+# voxeld only needs pcl_io's PCD and PLY readers.
+find_package(PkgConfig REQUIRED)
+pkg_check_modules(PCL_IO REQUIRED IMPORTED_TARGET pcl_io)
+find_package(CLI11 REQUIRED)
+
+add_subdirectory(model)
+add_subdirectory(server)
+
+if(VOXELD_BUILD_TESTS)
+  enable_testing()
+  add_subdirectory(tests)
+endif()

@@ -1,0 +1,18 @@
+# The voxeld library: geometry, KITTI I/O, point clouds, rendering (and later the networks). No HTTP, no JSON.
+add_library(voxeld_model STATIC
+  common/error.cpp
+  common/text.cpp
+  geometry/box3d.cpp
+  io/point_cloud.cpp
+  io/point_cloud_pcl.cpp
+  kitti/calib.cpp
+  kitti/camera_geometry.cpp
+  kitti/dataset.cpp
+  kitti/label.cpp
+  render/render.cpp
+)
+target_include_directories(voxeld_model PUBLIC ${CMAKE_CURRENT_SOURCE_DIR})
+target_link_libraries(voxeld_model
+  PUBLIC Eigen3::Eigen Threads::Threads
+  PRIVATE voxeld_warnings ${OpenCV_LIBS} PkgConfig::PCL_IO)
+target_include_directories(voxeld_model SYSTEM PRIVATE ${OpenCV_INCLUDE_DIRS})

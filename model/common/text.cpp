@@ -1,0 +1,93 @@
+#include "common/text.h"
+
+#include <cerrno>
+#include <cmath>
+#include <cstdio>
+#include <cstdlib>
+#include <fstream>
+#include <sstream>
+#include <system_error>
+
+#include "common/error.h"
+
+namespace voxeld::text {
+
+std::string read_file(const std::string& path) {
+  std::ifstream in(path, std::ios::binary);
+  if (!in) {
+    if (errno == ENOENT) throw not_found(path + ": no such file");
+    throw io_error(path + ": cannot open: " + std::generic_category().message(errno));
+  }
+  std::ostringstream buffer;
+  buffer << in.rdbuf();
+  if (in.bad()) throw io_error(path + ": read failed");
+  return buffer.str();
+}
+
+void write_file_atomic(const std::string& path, std::string_view content) {
+  const std::string tmp = path + ".tmp";
+  {
+    std::ofstream out(tmp, std::ios::binary | std::ios::trunc);
+    if (!out) throw io_error(tmp + ": cannot open for writing: " + std::generic_category().message(errno));
+    out.write(content.data(), static_cast<std::streamsize>(content.size()));
+    out.flush();
+    if (!out) throw io_error(tmp + ": write failed");
+  }
+  if (std::rename(tmp.c_str(), path.c_str()) != 0) {
+    std::remove(tmp.c_str());
+    throw io_error(path + ": rename failed: " + std::generic_category().message(errno));
+  }
+}
+
+std::vector<std::string_view> split_lines(std::string_view content) {
+  std::vector<std::string_view> lines;
+  size_t start = 0;
+  while (start < content.size()) {
+    size_t end = content.find('\n', start);
+    if (end == std::string_view::npos) end = content.size();
+    std::string_view line = content.substr(start, end - start);
+    if (!line.empty() && line.back() == '\r') line.remove_suffix(1);
+    lines.push_back(line);
+    start = end + 1;
+  }
+  return lines;
+}
+
+std::vector<std::string_view> split_whitespace(std::string_view line) {
+  std::vector<std::string_view> tokens;
+  size_t i = 0;
+  while (i < line.size()) {
+    while (i < line.size() && (line[i] == ' ' || line[i] == '\t')) ++i;
+    size_t start = i;
+    while (i < line.size() && line[i] != ' ' && line[i] != '\t') ++i;
+    if (i > start) tokens.push_back(line.substr(start, i - start));
+  }
+  return tokens;
+}
+
+double parse_double(std::string_view token, const std::string& file, int line, const std::string& field) {
+  const std::string s(token);
+  char* end = nullptr;
+  errno = 0;
+  const double value = std::strtod(s.c_str(), &end);
+  if (s.empty() || end != s.c_str() + s.size()) {
+    throw parse_error(file, line, field, "'" + s + "' is not a number");
+  }
+  if (!std::isfinite(value) || errno == ERANGE) {
+    throw parse_error(file, line, field, "'" + s + "' is not a finite number");
+  }
+  return value;
+}
+
+int parse_int(std::string_view token, const std::string& file, int line, const std::string& field) {
+  const std::string s(token);
+  char* end = nullptr;
+  errno = 0;
+  const long value = std::strtol(s.c_str(), &end, 10);
+  if (s.empty() || end != s.c_str() + s.size() || errno == ERANGE || value < -2147483647L || value > 2147483647L) {
+    throw parse_error(file, line, field, "'" + s + "' is not an integer");
+  }
+  return static_cast<int>(value);
+}
+
+}  // namespace voxeld::text

@@ -1,0 +1,99 @@
+#include "io/point_cloud.h"
+
+#include <sys/stat.h>
+
+#include <cerrno>
+#include <cmath>
+#include <cstdio>
+#include <cstring>
+#include <memory>
+#include <system_error>
+
+#include "common/error.h"
+#include "common/text.h"
+
+namespace voxeld {
+
+namespace {
+
+constexpr size_t kBytesPerPoint = 4 * sizeof(float);
+
+std::string extension_of(const std::string& path) {
+  const size_t dot = path.find_last_of('.');
+  const size_t slash = path.find_last_of('/');
+  if (dot == std::string::npos || (slash != std::string::npos && dot < slash)) return "";
+  std::string ext = path.substr(dot + 1);
+  for (char& c : ext) c = static_cast<char>(std::tolower(static_cast<unsigned char>(c)));
+  return ext;
+}
+
+void check_size(size_t size_bytes, const std::string& name) {
+  if (size_bytes % kBytesPerPoint != 0) {
+    throw parse_error(
+        name, 0, "",
+        "size " + std::to_string(size_bytes) + " bytes is not a multiple of 16 (float32 x, y, z, reflectance a point)");
+  }
+}
+
+}  // namespace
+
+void check_finite(const PointCloud& cloud, const std::string& name) {
+  // One pass over the raw floats; only on a hit do we work out which point and field it was.
+  const float* values = cloud.data();
+  const size_t count = static_cast<size_t>(cloud.size());
+  bool all_finite = true;
+  for (size_t i = 0; i < count; ++i) all_finite &= std::isfinite(values[i]);
+  if (all_finite) return;
+  static const char* kFields[4] = {"x", "y", "z", "reflectance"};
+  for (size_t i = 0; i < count; ++i) {
+    if (!std::isfinite(values[i])) {
+      const size_t point = i / 4;
+      throw parse_error(name, 0, kFields[i % 4],
+                        std::string(std::isnan(values[i]) ? "NaN" : "Inf") + " at point " + std::to_string(point) +
+                            " (byte offset " + std::to_string(point * kBytesPerPoint) + ")");
+    }
+  }
+}
+
+PointCloud read_kitti_bin(const std::string& path) {
+  struct stat info {};
+  if (stat(path.c_str(), &info) != 0) {
+    if (errno == ENOENT) throw not_found(path + ": no such file");
+    throw io_error(path + ": " + std::generic_category().message(errno));
+  }
+  if (!S_ISREG(info.st_mode)) throw invalid_input(path + ": not a regular file");
+  const size_t size_bytes = static_cast<size_t>(info.st_size);
+  check_size(size_bytes, path);
+
+  std::unique_ptr<FILE, int (*)(FILE*)> file(std::fopen(path.c_str(), "rb"), &std::fclose);
+  if (!file) throw io_error(path + ": cannot open: " + std::generic_category().message(errno));
+  PointCloud cloud(static_cast<Eigen::Index>(size_bytes / kBytesPerPoint), 4);
+  if (size_bytes > 0 && std::fread(cloud.data(), 1, size_bytes, file.get()) != size_bytes) {
+    throw io_error(path + ": short read");
+  }
+  check_finite(cloud, path);
+  return cloud;
+}
+
+PointCloud parse_kitti_bin(const void* data, size_t size_bytes, const std::string& name) {
+  check_size(size_bytes, name);
+  PointCloud cloud(static_cast<Eigen::Index>(size_bytes / kBytesPerPoint), 4);
+  if (size_bytes > 0) std::memcpy(cloud.data(), data, size_bytes);
+  check_finite(cloud, name);
+  return cloud;
+}
+
+void write_kitti_bin(const std::string& path, const PointCloud& cloud) {
+  const char* bytes = reinterpret_cast<const char*>(cloud.data());
+  text::write_file_atomic(path, std::string_view(bytes, static_cast<size_t>(cloud.size()) * sizeof(float)));
+}
+
+PointCloud read_point_cloud(const std::string& path) {
+  const std::string ext = extension_of(path);
+  if (ext == "bin") return read_kitti_bin(path);
+  if (ext == "pcd") return read_pcd(path);
+  if (ext == "ply") return read_ply(path);
+  throw invalid_input(path + ": unknown point cloud format '." + ext + "' (expected .bin, .pcd or .ply)");
+}
+
+}  // namespace voxeld

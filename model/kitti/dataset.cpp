@@ -1,0 +1,127 @@
+#include "kitti/dataset.h"
+
+#include <algorithm>
+#include <cctype>
+#include <cstdint>
+#include <filesystem>
+#include <fstream>
+
+#include "common/error.h"
+#include "common/text.h"
+
+namespace fs = std::filesystem;
+
+namespace voxeld {
+
+ImageSize read_png_size(const std::string& path) {
+  std::ifstream in(path, std::ios::binary);
+  if (!in) throw not_found(path + ": no such file");
+  unsigned char header[24] = {};
+  in.read(reinterpret_cast<char*>(header), sizeof(header));
+  static const unsigned char kSignature[8] = {0x89, 'P', 'N', 'G', '\r', '\n', 0x1a, '\n'};
+  if (in.gcount() < 24 || !std::equal(kSignature, kSignature + 8, header)) {
+    throw parse_error(path, 0, "", "not a PNG file (bad signature)");
+  }
+  if (!std::equal(header + 12, header + 16, reinterpret_cast<const unsigned char*>("IHDR"))) {
+    throw parse_error(path, 0, "IHDR", "the first chunk is not IHDR");
+  }
+  auto be32 = [&](int offset) {
+    return (uint32_t(header[offset]) << 24) | (uint32_t(header[offset + 1]) << 16) |
+           (uint32_t(header[offset + 2]) << 8) | uint32_t(header[offset + 3]);
+  };
+  const uint32_t width = be32(16), height = be32(20);
+  if (width == 0 || height == 0 || width > 1u << 16 || height > 1u << 16) {
+    throw parse_error(path, 0, "IHDR",
+                      "implausible image size " + std::to_string(width) + "x" + std::to_string(height));
+  }
+  return {static_cast<int>(width), static_cast<int>(height)};
+}
+
+std::vector<std::string> read_image_set(const std::string& path) {
+  const std::string content = text::read_file(path);
+  std::vector<std::string> ids;
+  const auto lines = text::split_lines(content);
+  for (size_t i = 0; i < lines.size(); ++i) {
+    const auto tokens = text::split_whitespace(lines[i]);
+    if (tokens.empty()) continue;
+    const int line_no = static_cast<int>(i) + 1;
+    if (tokens.size() != 1) throw parse_error(path, line_no, "id", "expected one frame id a line");
+    const std::string id(tokens[0]);
+    if (!std::all_of(id.begin(), id.end(), [](unsigned char c) { return std::isdigit(c); })) {
+      throw parse_error(path, line_no, "id", "'" + id + "' is not a frame id (digits only)");
+    }
+    ids.push_back(id);
+  }
+  return ids;
+}
+
+namespace {
+
+std::vector<std::string> scan_ids(const fs::path& velodyne_dir) {
+  std::vector<std::string> ids;
+  std::error_code ec;
+  if (!fs::is_directory(velodyne_dir, ec)) return ids;
+  for (const auto& entry : fs::directory_iterator(velodyne_dir, ec)) {
+    if (entry.path().extension() == ".bin") ids.push_back(entry.path().stem().string());
+  }
+  std::sort(ids.begin(), ids.end());
+  return ids;
+}
+
+std::string existing(const fs::path& p) {
+  std::error_code ec;
+  return fs::is_regular_file(p, ec) ? p.string() : std::string();
+}
+
+}  // namespace
+
+KittiIndex KittiIndex::open(const std::string& root) {
+  std::error_code ec;
+  if (!fs::is_directory(root, ec)) throw not_found(root + ": no such KITTI root directory");
+  KittiIndex index;
+  index.root_ = root;
+  index.training_ids_ = scan_ids(fs::path(root) / "training" / "velodyne");
+  index.testing_ids_ = scan_ids(fs::path(root) / "testing" / "velodyne");
+  if (index.training_ids_.empty() && index.testing_ids_.empty()) {
+    throw not_found(root + ": not a KITTI root (no training/velodyne/*.bin or testing/velodyne/*.bin)");
+  }
+  return index;
+}
+
+std::vector<std::string> KittiIndex::frame_ids(const std::string& split) const {
+  if (split == "training") return training_ids_;
+  if (split == "testing") return testing_ids_;
+  throw invalid_input("unknown split '" + split + "' (expected training or testing)");
+}
+
+KittiFramePaths KittiIndex::paths(const std::string& id, const std::string& split) const {
+  const auto ids = frame_ids(split);
+  if (!std::binary_search(ids.begin(), ids.end(), id)) {
+    throw not_found(root_ + ": frame " + id + " not in " + split + "/velodyne");
+  }
+  const fs::path base = fs::path(root_) / split;
+  KittiFramePaths p;
+  p.id = id;
+  p.velodyne = (base / "velodyne" / (id + ".bin")).string();
+  p.calib = existing(base / "calib" / (id + ".txt"));
+  p.label = existing(base / "label_2" / (id + ".txt"));
+  p.image = existing(base / "image_2" / (id + ".png"));
+  return p;
+}
+
+KittiFrame KittiIndex::load(const std::string& id, const std::string& split) const {
+  const KittiFramePaths p = paths(id, split);
+  KittiFrame frame;
+  frame.id = id;
+  frame.points = read_kitti_bin(p.velodyne);
+  if (!p.calib.empty()) frame.calib = read_calibration(p.calib);
+  if (!p.label.empty()) frame.labels = read_labels(p.label);
+  if (!p.image.empty()) frame.image_size = read_png_size(p.image);
+  return frame;
+}
+
+std::vector<std::string> KittiIndex::image_set(const std::string& name) const {
+  return read_image_set((fs::path(root_) / "ImageSets" / (name + ".txt")).string());
+}
+
+}  // namespace voxeld

@@ -1,0 +1,106 @@
+#include "kitti/label.h"
+
+#include <algorithm>
+#include <cstdio>
+
+#include "common/error.h"
+#include "common/text.h"
+
+namespace voxeld {
+
+double iou_2d(const Box2D& a, const Box2D& b) {
+  const double iw = std::min(a.x2, b.x2) - std::max(a.x1, b.x1);
+  const double ih = std::min(a.y2, b.y2) - std::max(a.y1, b.y1);
+  if (iw <= 0 || ih <= 0) return 0.0;
+  const double inter = iw * ih;
+  const double uni = a.area() + b.area() - inter;
+  return uni > 0 ? inter / uni : 0.0;
+}
+
+const std::vector<std::string>& kitti_class_names() {
+  static const std::vector<std::string> kNames = {"Car",     "Van",  "Truck", "Pedestrian", "Person_sitting",
+                                                  "Cyclist", "Tram", "Misc",  "DontCare"};
+  return kNames;
+}
+
+std::vector<KittiObject> parse_labels(std::string_view content, const std::string& name) {
+  static const char* kFields[16] = {"type", "truncated", "occluded", "alpha", "x1", "y1", "x2", "y2",
+                                    "h",    "w",         "l",        "x",     "y",  "z",  "ry", "score"};
+  const auto& classes = kitti_class_names();
+  std::vector<KittiObject> objects;
+  const auto lines = text::split_lines(content);
+  for (size_t i = 0; i < lines.size(); ++i) {
+    const int line_no = static_cast<int>(i) + 1;
+    const auto t = text::split_whitespace(lines[i]);
+    if (t.empty()) continue;
+    if (t.size() != 15 && t.size() != 16) {
+      throw parse_error(name, line_no, "",
+                        "expected 15 fields (label) or 16 (result with score), got " + std::to_string(t.size()));
+    }
+    KittiObject o;
+    o.type = std::string(t[0]);
+    if (std::find(classes.begin(), classes.end(), o.type) == classes.end()) {
+      std::string allowed;
+      for (const auto& c : classes) allowed += (allowed.empty() ? "" : ", ") + c;
+      throw parse_error(name, line_no, "type", "unknown class '" + o.type + "' (expected one of " + allowed + ")");
+    }
+    auto num = [&](int k) { return text::parse_double(t[static_cast<size_t>(k)], name, line_no, kFields[k]); };
+    o.truncated = num(1);
+    o.occluded = text::parse_int(t[2], name, line_no, kFields[2]);
+    o.alpha = num(3);
+    o.bbox = {num(4), num(5), num(6), num(7)};
+    o.box.h = num(8);
+    o.box.w = num(9);
+    o.box.l = num(10);
+    o.box.x = num(11);
+    o.box.y = num(12);
+    o.box.z = num(13);
+    o.box.ry = num(14);
+    if (t.size() == 16) o.score = num(15);
+    objects.push_back(std::move(o));
+  }
+  return objects;
+}
+
+std::vector<KittiObject> read_labels(const std::string& path) {
+  return parse_labels(text::read_file(path), path);
+}
+
+namespace {
+
+std::string format_objects(const std::vector<KittiObject>& objects, bool results) {
+  std::string out;
+  char line[512];
+  for (const KittiObject& o : objects) {
+    const CameraBox& b = o.box;
+    if (results) {
+      std::snprintf(line, sizeof(line), "%s %.2f %d %.4f %.4f %.4f %.4f %.4f %.4f %.4f %.4f %.4f %.4f %.4f %.4f %.4f\n",
+                    o.type.c_str(), o.truncated, o.occluded, o.alpha, o.bbox.x1, o.bbox.y1, o.bbox.x2, o.bbox.y2, b.h,
+                    b.w, b.l, b.x, b.y, b.z, b.ry, o.score.value_or(1.0));
+    } else {
+      std::snprintf(line, sizeof(line), "%s %.2f %d %.2f %.2f %.2f %.2f %.2f %.2f %.2f %.2f %.2f %.2f %.2f %.2f\n",
+                    o.type.c_str(), o.truncated, o.occluded, o.alpha, o.bbox.x1, o.bbox.y1, o.bbox.x2, o.bbox.y2, b.h,
+                    b.w, b.l, b.x, b.y, b.z, b.ry);
+    }
+    out += line;
+  }
+  return out;
+}
+
+}  // namespace
+
+std::string format_labels(const std::vector<KittiObject>& objects) {
+  return format_objects(objects, false);
+}
+std::string format_results(const std::vector<KittiObject>& objects) {
+  return format_objects(objects, true);
+}
+
+void write_labels(const std::string& path, const std::vector<KittiObject>& objects) {
+  text::write_file_atomic(path, format_labels(objects));
+}
+void write_results(const std::string& path, const std::vector<KittiObject>& objects) {
+  text::write_file_atomic(path, format_results(objects));
+}
+
+}  // namespace voxeld

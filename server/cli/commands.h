@@ -1,0 +1,26 @@
+// The offline subcommands of the voxeld binary. main.cpp parses argv into these typed structs (CLI11);
+// each run_* function calls the model library and returns the process exit code.
+#pragma once
+
+#include <string>
+#include <vector>
+
+namespace voxeld::cli {
+
+struct RenderArgs {
+  // Either a KITTI tree and frame ids ...
+  std::string data_root;
+  std::string split = "training";
+  std::vector<std::string> frames;  // "all" renders every frame of the split
+  // ... or one loose cloud with optional calibration, image and labels.
+  std::string cloud_file;
+  std::string calib_file, image_file, labels_file;
+
+  std::string out_dir;
+  std::string color = "height";  // height | reflectance
+  double metres_per_pixel = 0.1;
+};
+
+int run_render(const RenderArgs& args);
+
+}  // namespace voxeld::cli

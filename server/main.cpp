@@ -1,0 +1,43 @@
+// voxeld: one binary, one subcommand per job, so offline and served paths run the same library code.
+#include <CLI/CLI.hpp>
+#include <cstdio>
+#include <exception>
+
+#include "cli/commands.h"
+#include "common/error.h"
+
+int main(int argc, char** argv) {
+  CLI::App app{"voxeld: LiDAR 3D object detection (VoxelNet + Voxel RoI pooling) -- train, evaluate, serve"};
+  app.require_subcommand(1);
+
+  voxeld::cli::RenderArgs render;
+  CLI::App* render_cmd = app.add_subcommand("render", "Draw a frame: bird's-eye view and camera image with boxes");
+  render_cmd->add_option("file", render.cloud_file, "A loose point cloud (.bin, .pcd, .ply)");
+  render_cmd->add_option("--data", render.data_root, "KITTI root (with training/ and/or testing/)");
+  render_cmd->add_option("--split", render.split, "training or testing")->capture_default_str();
+  render_cmd->add_option("--frame", render.frames, "Frame id(s) under --data, or 'all'");
+  render_cmd->add_option("--calib", render.calib_file, "KITTI calib file for a loose cloud");
+  render_cmd->add_option("--image", render.image_file, "Camera image for a loose cloud (needs --calib)");
+  render_cmd->add_option("--labels", render.labels_file, "KITTI label/result file for a loose cloud (needs --calib)");
+  render_cmd->add_option("--out", render.out_dir, "Output directory")->required();
+  render_cmd->add_option("--color", render.color, "Colour points by height or reflectance")->capture_default_str();
+  render_cmd->add_option("--resolution", render.metres_per_pixel, "Bird's-eye view metres a pixel")
+      ->capture_default_str();
+
+  try {
+    app.parse(argc, argv);
+  } catch (const CLI::ParseError& e) {
+    return app.exit(e);
+  }
+
+  try {
+    if (render_cmd->parsed()) return voxeld::cli::run_render(render);
+  } catch (const voxeld::Error& e) {
+    std::fprintf(stderr, "voxeld: error: %s\n", e.what());
+    return e.kind() == voxeld::Error::Kind::InvalidInput ? 2 : 1;
+  } catch (const std::exception& e) {
+    std::fprintf(stderr, "voxeld: internal error: %s\n", e.what());
+    return 1;
+  }
+  return 1;
+}

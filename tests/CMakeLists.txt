@@ -1,0 +1,38 @@
+find_package(GTest REQUIRED)
+include(GoogleTest)
+
+# Tests find the real KITTI frames at ../shared beside the checkout and skip with a message where it is absent.
+get_filename_component(VOXELD_SHARED_DIR "${PROJECT_SOURCE_DIR}/../shared" ABSOLUTE)
+
+add_executable(voxeld_unit_tests
+  unit/text_test.cpp
+  unit/point_cloud_test.cpp
+  unit/calib_test.cpp
+  unit/label_test.cpp
+  unit/box3d_test.cpp
+  unit/dataset_test.cpp
+  unit/real_kitti_test.cpp
+  unit/render_test.cpp
+)
+target_include_directories(voxeld_unit_tests PRIVATE ${CMAKE_CURRENT_SOURCE_DIR})
+target_compile_definitions(voxeld_unit_tests PRIVATE VOXELD_SHARED_DIR="${VOXELD_SHARED_DIR}")
+target_link_libraries(voxeld_unit_tests PRIVATE voxeld_model voxeld_warnings GTest::gtest_main)
+gtest_discover_tests(voxeld_unit_tests PROPERTIES LABELS unit DISCOVERY_TIMEOUT 60)
+
+# Black-box tests of the voxeld binary itself.
+add_executable(voxeld_cli_tests integration/cli_test.cpp)
+target_include_directories(voxeld_cli_tests PRIVATE ${CMAKE_CURRENT_SOURCE_DIR})
+target_compile_definitions(voxeld_cli_tests PRIVATE VOXELD_SHARED_DIR="${VOXELD_SHARED_DIR}"
+                                                    VOXELD_BINARY="$<TARGET_FILE:voxeld>")
+target_link_libraries(voxeld_cli_tests PRIVATE voxeld_model voxeld_warnings GTest::gtest_main)
+add_dependencies(voxeld_cli_tests voxeld)
+gtest_discover_tests(voxeld_cli_tests PROPERTIES LABELS integration DISCOVERY_TIMEOUT 60)
+
+if(VOXELD_BUILD_BENCH)
+  find_package(benchmark REQUIRED)
+  add_executable(voxeld_bench bench/io_bench.cpp)
+  target_include_directories(voxeld_bench PRIVATE ${CMAKE_CURRENT_SOURCE_DIR})
+  target_compile_definitions(voxeld_bench PRIVATE VOXELD_SHARED_DIR="${VOXELD_SHARED_DIR}")
+  target_link_libraries(voxeld_bench PRIVATE voxeld_model voxeld_warnings benchmark::benchmark)
+  add_custom_target(bench COMMAND voxeld_bench DEPENDS voxeld_bench USES_TERMINAL)
+endif()

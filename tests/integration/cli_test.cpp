@@ -1,0 +1,104 @@
+// Black-box tests of the voxeld binary: what a user typing the README's commands sees.
+#include <gtest/gtest.h>
+#include <sys/wait.h>
+
+#include <array>
+#include <cstdio>
+#include <filesystem>
+
+#include "kitti/dataset.h"
+#include "support/test_support.h"
+
+namespace voxeld {
+namespace {
+
+struct RunResult {
+  int exit_code;
+  std::string output;  // stdout and stderr together
+};
+
+RunResult run_voxeld(const std::string& args) {
+  const std::string command = std::string(VOXELD_BINARY) + " " + args + " 2>&1";
+  FILE* pipe = popen(command.c_str(), "r");
+  if (pipe == nullptr) return {-1, "popen failed"};
+  std::string output;
+  std::array<char, 4096> buffer{};
+  size_t n;
+  while ((n = fread(buffer.data(), 1, buffer.size(), pipe)) > 0) output.append(buffer.data(), n);
+  const int status = pclose(pipe);
+  return {WIFEXITED(status) ? WEXITSTATUS(status) : -1, output};
+}
+
+TEST(Cli, RenderRealFrameFromATree) {
+  VOXELD_REQUIRE_KITTI();
+  testing::TempDir out;
+  const RunResult r =
+      run_voxeld("render --data " + testing::kitti_dir() + " --frame 000000 --frame 000008 --out " + out.path());
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  EXPECT_NE(r.output.find("[2/2] 000008"), std::string::npos) << r.output;
+  const ImageSize bev = read_png_size(out.file("000000_bev.png"));
+  EXPECT_EQ(bev.width, 800);   // y in [-40, 40] at 0.1 m a pixel
+  EXPECT_EQ(bev.height, 704);  // x in [0, 70.4]
+  // The camera view keeps the real image's size.
+  const ImageSize camera = read_png_size(out.file("000008_camera.png"));
+  const ImageSize image = read_png_size(testing::kitti_dir() + "/training/image_2/000008.png");
+  EXPECT_EQ(camera.width, image.width);
+  EXPECT_EQ(camera.height, image.height);
+}
+
+TEST(Cli, RenderLooseFiles) {
+  VOXELD_REQUIRE_KITTI();
+  testing::TempDir out;
+  const std::string t = testing::kitti_dir() + "/training/";
+  const RunResult r =
+      run_voxeld("render " + t + "velodyne/000003.bin --calib " + t + "calib/000003.txt --labels " + t +
+                 "label_2/000003.txt --image " + t + "image_2/000003.png --color reflectance --out " + out.path());
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  EXPECT_TRUE(std::filesystem::exists(out.file("000003_bev.png")));
+  EXPECT_TRUE(std::filesystem::exists(out.file("000003_camera.png")));
+}
+
+TEST(Cli, BadInputsGetClearMessages) {
+  testing::TempDir out;
+  testing::write_text(out.file("odd.bin"), std::string(18, 'x'));
+  RunResult r = run_voxeld("render " + out.file("odd.bin") + " --out " + out.path());
+  EXPECT_EQ(r.exit_code, 2);
+  EXPECT_NE(r.output.find("odd.bin: size 18 bytes is not a multiple of 16"), std::string::npos) << r.output;
+
+  r = run_voxeld("render " + out.file("none.bin") + " --out " + out.path());
+  EXPECT_EQ(r.exit_code, 1);
+  EXPECT_NE(r.output.find("none.bin: no such file"), std::string::npos) << r.output;
+
+  testing::write_text(out.file("ok.bin"), std::string(32, '\0'));
+  testing::write_text(out.file("labels.txt"), "Car 0 0 0 1 2 3\n");
+  r = run_voxeld("render " + out.file("ok.bin") + " --labels " + out.file("labels.txt") + " --out " + out.path());
+  EXPECT_EQ(r.exit_code, 2);
+  EXPECT_NE(r.output.find("--labels needs --calib"), std::string::npos) << r.output;
+
+  r = run_voxeld("render --data /nonexistent/kitti --frame 000000 --out " + out.path());
+  EXPECT_NE(r.exit_code, 0);
+  EXPECT_NE(r.output.find("/nonexistent/kitti: no such KITTI root"), std::string::npos) << r.output;
+
+  r = run_voxeld("render " + out.file("ok.bin") + " --color purple --out " + out.path());
+  EXPECT_EQ(r.exit_code, 2);
+  EXPECT_NE(r.output.find("--color must be height or reflectance"), std::string::npos) << r.output;
+
+  r = run_voxeld("frobnicate");
+  EXPECT_NE(r.exit_code, 0);
+}
+
+TEST(Cli, BadLabelFileNamesFileAndLine) {
+  VOXELD_REQUIRE_KITTI();
+  testing::TempDir out;
+  const std::string t = testing::kitti_dir() + "/training/";
+  testing::write_text(out.file("labels.txt"),
+                      "Car 0.00 0 -1.58 587.01 173.33 614.12 200.12 1.65 1.67 3.64 -0.65 1.71 46.70 -1.59\n"
+                      "Car 0.00 0 -1.58 587.01 173.33 614.12 200.12 1.65 1.67 3.64 -0.65 1.71\n");
+  const RunResult r = run_voxeld("render " + t + "velodyne/000003.bin --calib " + t + "calib/000003.txt --labels " +
+                                 out.file("labels.txt") + " --out " + out.path());
+  EXPECT_EQ(r.exit_code, 2);
+  EXPECT_NE(r.output.find("labels.txt:2: expected 15 fields"), std::string::npos) << r.output;
+}
+
+}  // namespace
+}  // namespace voxeld

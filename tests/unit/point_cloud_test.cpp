@@ -1,0 +1,117 @@
+#include "io/point_cloud.h"
+
+#include <gtest/gtest.h>
+
+#include <cmath>
+#include <limits>
+
+#include "common/error.h"
+#include "support/test_support.h"
+
+namespace voxeld {
+namespace {
+
+PointCloud sample_cloud() {
+  PointCloud cloud(3, 4);
+  cloud << 1.0f, 2.0f, 3.0f, 0.5f,  //
+      -4.0f, 5.5f, -1.25f, 0.0f,    //
+      70.0f, -39.0f, 0.75f, 0.99f;
+  return cloud;
+}
+
+TEST(PointCloud, BinRoundTripThroughFileAndBuffer) {
+  testing::TempDir dir;
+  const PointCloud cloud = sample_cloud();
+  write_kitti_bin(dir.file("a.bin"), cloud);
+  EXPECT_EQ(std::filesystem::file_size(dir.file("a.bin")), 48u);
+  const PointCloud back = read_kitti_bin(dir.file("a.bin"));
+  EXPECT_EQ(back, cloud);
+  const PointCloud from_memory = parse_kitti_bin(cloud.data(), 48, "upload");
+  EXPECT_EQ(from_memory, cloud);
+  EXPECT_EQ(read_point_cloud(dir.file("a.bin")), cloud);
+}
+
+TEST(PointCloud, EmptyBinIsAnEmptyCloud) {
+  EXPECT_EQ(parse_kitti_bin(nullptr, 0, "upload").rows(), 0);
+}
+
+TEST(PointCloud, SizeNotMultipleOf16IsAnError) {
+  testing::TempDir dir;
+  testing::write_text(dir.file("bad.bin"), std::string(20, '\0'));
+  EXPECT_VOXELD_ERROR(read_kitti_bin(dir.file("bad.bin")), "bad.bin", "size 20 bytes is not a multiple of 16");
+  const char bytes[17] = {};
+  EXPECT_VOXELD_ERROR(parse_kitti_bin(bytes, 17, "upload"), "upload", "not a multiple of 16");
+}
+
+TEST(PointCloud, NaNAndInfAreErrorsNamingPointAndField) {
+  PointCloud cloud = sample_cloud();
+  cloud(1, 2) = std::numeric_limits<float>::quiet_NaN();
+  EXPECT_VOXELD_ERROR(parse_kitti_bin(cloud.data(), 48, "upload"), "upload", "field z", "NaN at point 1",
+                      "byte offset 16");
+  cloud = sample_cloud();
+  cloud(2, 3) = std::numeric_limits<float>::infinity();
+  testing::TempDir dir;
+  write_kitti_bin(dir.file("inf.bin"), cloud);
+  EXPECT_VOXELD_ERROR(read_kitti_bin(dir.file("inf.bin")), "inf.bin", "field reflectance", "Inf at point 2");
+}
+
+TEST(PointCloud, MissingFileIsNotFound) {
+  try {
+    read_kitti_bin("/nonexistent/000000.bin");
+    FAIL();
+  } catch (const Error& e) {
+    EXPECT_EQ(e.kind(), Error::Kind::NotFound);
+    EXPECT_NE(std::string(e.what()).find("/nonexistent/000000.bin"), std::string::npos);
+  }
+}
+
+TEST(PointCloud, PcdWithAndWithoutIntensity) {
+  testing::TempDir dir;
+  testing::write_text(dir.file("xyzi.pcd"),
+                      "# .PCD v0.7\nVERSION 0.7\nFIELDS x y z intensity\nSIZE 4 4 4 4\nTYPE F F F F\nCOUNT 1 1 1 1\n"
+                      "WIDTH 2\nHEIGHT 1\nVIEWPOINT 0 0 0 1 0 0 0\nPOINTS 2\nDATA ascii\n1 2 3 0.5\n-1 -2 -3 0.25\n");
+  const PointCloud a = read_pcd(dir.file("xyzi.pcd"));
+  ASSERT_EQ(a.rows(), 2);
+  EXPECT_FLOAT_EQ(a(1, 0), -1.0f);
+  EXPECT_FLOAT_EQ(a(1, 3), 0.25f);
+  testing::write_text(dir.file("xyz.pcd"),
+                      "VERSION 0.7\nFIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nCOUNT 1 1 1\n"
+                      "WIDTH 1\nHEIGHT 1\nVIEWPOINT 0 0 0 1 0 0 0\nPOINTS 1\nDATA ascii\n4 5 6\n");
+  const PointCloud b = read_point_cloud(dir.file("xyz.pcd"));
+  ASSERT_EQ(b.rows(), 1);
+  EXPECT_FLOAT_EQ(b(0, 2), 6.0f);
+  EXPECT_FLOAT_EQ(b(0, 3), 0.0f);
+}
+
+TEST(PointCloud, PlyWithIntensity) {
+  testing::TempDir dir;
+  testing::write_text(dir.file("a.ply"),
+                      "ply\nformat ascii 1.0\nelement vertex 2\nproperty float x\nproperty float y\nproperty float z\n"
+                      "property float intensity\nend_header\n1 2 3 0.5\n7 8 9 0.125\n");
+  const PointCloud a = read_ply(dir.file("a.ply"));
+  ASSERT_EQ(a.rows(), 2);
+  EXPECT_FLOAT_EQ(a(1, 1), 8.0f);
+  EXPECT_FLOAT_EQ(a(1, 3), 0.125f);
+}
+
+TEST(PointCloud, BrokenPcdAndUnknownExtensionAreErrors) {
+  testing::TempDir dir;
+  testing::write_text(dir.file("broken.pcd"), "this is not a pcd file\n");
+  EXPECT_VOXELD_ERROR(read_pcd(dir.file("broken.pcd")), "broken.pcd:1", "not a PCD header keyword");
+  testing::write_text(dir.file("short.pcd"),
+                      "VERSION 0.7\nFIELDS x y z\nSIZE 4 4\nTYPE F F F\nWIDTH 1\nPOINTS 1\nDATA ascii\n");
+  EXPECT_VOXELD_ERROR(read_pcd(dir.file("short.pcd")), "short.pcd", "field SIZE", "2 entries for 3 fields");
+  testing::write_text(dir.file("nodata.pcd"), "VERSION 0.7\nFIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nWIDTH 1\n");
+  EXPECT_VOXELD_ERROR(read_pcd(dir.file("nodata.pcd")), "nodata.pcd", "field POINTS", "missing from the PCD header");
+  testing::write_text(dir.file("broken.ply"), "this is not a ply file\n");
+  EXPECT_VOXELD_ERROR(read_ply(dir.file("broken.ply")), "broken.ply", "not a readable PLY file");
+  testing::write_text(dir.file("noxyz.pcd"),
+                      "VERSION 0.7\nFIELDS a b\nSIZE 4 4\nTYPE F F\nCOUNT 1 1\n"
+                      "WIDTH 1\nHEIGHT 1\nVIEWPOINT 0 0 0 1 0 0 0\nPOINTS 1\nDATA ascii\n4 5\n");
+  EXPECT_VOXELD_ERROR(read_pcd(dir.file("noxyz.pcd")), "noxyz.pcd", "field x");
+  EXPECT_VOXELD_ERROR(read_point_cloud(dir.file("cloud.xyz")), "unknown point cloud format '.xyz'");
+  EXPECT_VOXELD_ERROR(read_ply(dir.file("missing.ply")), "missing.ply", "no such file");
+}
+
+}  // namespace
+}  // namespace voxeld

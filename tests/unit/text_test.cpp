@@ -1,0 +1,50 @@
+#include "common/text.h"
+
+#include <gtest/gtest.h>
+
+#include "common/error.h"
+#include "support/test_support.h"
+
+namespace voxeld {
+namespace {
+
+TEST(Text, SplitsLinesAndTokens) {
+  const auto lines = text::split_lines("a b\r\n\n c\td  \n");
+  ASSERT_EQ(lines.size(), 3u);
+  EXPECT_EQ(lines[0], "a b");
+  EXPECT_EQ(lines[1], "");
+  const auto tokens = text::split_whitespace(lines[2]);
+  ASSERT_EQ(tokens.size(), 2u);
+  EXPECT_EQ(tokens[0], "c");
+  EXPECT_EQ(tokens[1], "d");
+}
+
+TEST(Text, ParsesNumbersStrictly) {
+  EXPECT_DOUBLE_EQ(text::parse_double("1.5e-3", "f", 1, "x"), 1.5e-3);
+  EXPECT_EQ(text::parse_int("-1", "f", 1, "x"), -1);
+  EXPECT_VOXELD_ERROR(text::parse_double("1.5abc", "f.txt", 7, "h"), "f.txt:7", "field h", "'1.5abc' is not a number");
+  EXPECT_VOXELD_ERROR(text::parse_double("nan", "f.txt", 2, "x"), "f.txt:2", "not a finite number");
+  EXPECT_VOXELD_ERROR(text::parse_double("inf", "f.txt", 2, "x"), "not a finite number");
+  EXPECT_VOXELD_ERROR(text::parse_int("0.5", "f.txt", 3, "occluded"), "field occluded", "not an integer");
+}
+
+TEST(Text, MissingFileIsNotFound) {
+  try {
+    text::read_file("/nonexistent/voxeld/file.txt");
+    FAIL() << "no throw";
+  } catch (const Error& e) {
+    EXPECT_EQ(e.kind(), Error::Kind::NotFound);
+    EXPECT_NE(std::string(e.what()).find("/nonexistent/voxeld/file.txt"), std::string::npos);
+  }
+}
+
+TEST(Text, AtomicWriteReplacesWholeFile) {
+  testing::TempDir dir;
+  text::write_file_atomic(dir.file("a.txt"), "first version, long");
+  text::write_file_atomic(dir.file("a.txt"), "second");
+  EXPECT_EQ(text::read_file(dir.file("a.txt")), "second");
+  EXPECT_FALSE(std::filesystem::exists(dir.file("a.txt.tmp")));
+}
+
+}  // namespace
+}  // namespace voxeld
