@@ -4,6 +4,7 @@
 
 #include <cerrno>
 #include <cmath>
+#include <cstdint>
 #include <cstdio>
 #include <cstring>
 #include <memory>
@@ -41,9 +42,11 @@ void check_finite(const PointCloud& cloud, const std::string& name) {
   // One pass over the raw floats; only on a hit do we work out which point and field it was.
   const float* values = cloud.data();
   const size_t count = static_cast<size_t>(cloud.size());
-  bool all_finite = true;
-  for (size_t i = 0; i < count; ++i) all_finite &= std::isfinite(values[i]);
-  if (all_finite) return;
+  // A float is NaN or Inf exactly when its exponent bits are all ones; on the bits this loop vectorises.
+  const uint32_t* bits = reinterpret_cast<const uint32_t*>(values);
+  uint32_t any_non_finite = 0;
+  for (size_t i = 0; i < count; ++i) any_non_finite |= ((bits[i] & 0x7f800000u) == 0x7f800000u);
+  if (!any_non_finite) return;
   static const char* kFields[4] = {"x", "y", "z", "reflectance"};
   for (size_t i = 0; i < count; ++i) {
     if (!std::isfinite(values[i])) {

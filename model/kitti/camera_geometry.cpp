@@ -87,19 +87,24 @@ double observation_alpha(const CameraBox& box) {
 }
 
 std::vector<int> field_of_view_indices(const PointCloud& cloud, const Calibration& calib, ImageSize image) {
-  // One 3 x 4 matrix LiDAR -> image and one row LiDAR -> rectified depth, so each point costs ~15 flops.
-  const Eigen::Matrix<double, 3, 4> to_image = calib.P[2] * calib.lidar_to_rect;
-  const Eigen::RowVector4d to_depth = calib.lidar_to_rect.row(2);
+  // One 3 x 4 matrix LiDAR -> image and one row LiDAR -> rectified depth, as plain scalars so the loop is a few
+  // multiply-adds a point. u in [0, W] is tested as 0 <= u*w <= W*w (w > 0 in front of the camera): no division.
+  const Eigen::Matrix<double, 3, 4> m = calib.P[2] * calib.lidar_to_rect;
+  const Eigen::RowVector4d d = calib.lidar_to_rect.row(2);
   const double width = image.width, height = image.height;
+  const float* p = cloud.data();
+  const Eigen::Index n = cloud.rows();
   std::vector<int> kept;
-  kept.reserve(static_cast<size_t>(cloud.rows() / 4));
-  for (Eigen::Index i = 0; i < cloud.rows(); ++i) {
-    const Eigen::Vector4d p(cloud(i, 0), cloud(i, 1), cloud(i, 2), 1.0);
-    const double depth = to_depth.dot(p);
+  kept.reserve(static_cast<size_t>(n / 4));
+  for (Eigen::Index i = 0; i < n; ++i, p += 4) {
+    const double x = p[0], y = p[1], z = p[2];
+    const double depth = d(0) * x + d(1) * y + d(2) * z + d(3);
     if (!(depth > 0.001 && depth < 100.0)) continue;
-    const Eigen::Vector3d uvw = to_image * p;
-    const double u = uvw.x() / uvw.z(), v = uvw.y() / uvw.z();
-    if (u >= 0 && u <= width && v >= 0 && v <= height) kept.push_back(static_cast<int>(i));
+    const double w = m(2, 0) * x + m(2, 1) * y + m(2, 2) * z + m(2, 3);
+    if (!(w > 0)) continue;
+    const double uw = m(0, 0) * x + m(0, 1) * y + m(0, 2) * z + m(0, 3);
+    const double vw = m(1, 0) * x + m(1, 1) * y + m(1, 2) * z + m(1, 3);
+    if (uw >= 0 && uw <= width * w && vw >= 0 && vw <= height * w) kept.push_back(static_cast<int>(i));
   }
   return kept;
 }

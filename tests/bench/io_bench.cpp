@@ -2,8 +2,10 @@
 // the camera field-of-view crop. Prints ms a frame and M points/s; the ratio read/memcpy is the read overhead.
 #include <benchmark/benchmark.h>
 
+#include <cstdio>
 #include <cstring>
 #include <filesystem>
+#include <map>
 #include <vector>
 
 #include "kitti/camera_geometry.h"
@@ -21,17 +23,18 @@ bool have_frame(benchmark::State& state) {
 }
 
 void report(benchmark::State& state, int64_t points) {
-  state.counters["Mpoints/s"] = benchmark::Counter(
-      static_cast<double>(points) * static_cast<double>(state.iterations()) / 1e6, benchmark::Counter::kIsRate);
+  state.counters["points/s"] = benchmark::Counter(static_cast<double>(points) * static_cast<double>(state.iterations()),
+                                                  benchmark::Counter::kIsRate);
   state.counters["points"] = static_cast<double>(points);
 }
 
 void BM_MemcpyFrame(benchmark::State& state) {
   if (!have_frame(state)) return;
   const voxeld::PointCloud cloud = voxeld::read_kitti_bin(kFrame);
-  std::vector<float> dst(static_cast<size_t>(cloud.size()));
   for (auto _ : state) {
-    std::memcpy(dst.data(), cloud.data(), dst.size() * sizeof(float));
+    // Into a fresh buffer each time, as any reader that returns a new cloud must.
+    voxeld::PointCloud dst(cloud.rows(), 4);
+    std::memcpy(dst.data(), cloud.data(), static_cast<size_t>(cloud.size()) * sizeof(float));
     benchmark::DoNotOptimize(dst.data());
     benchmark::ClobberMemory();
   }
@@ -77,4 +80,35 @@ BENCHMARK(BM_FieldOfViewCrop)->Unit(benchmark::kMillisecond);
 
 }  // namespace
 
-BENCHMARK_MAIN();
+namespace {
+
+// Prints the usual table, then each benchmark's time as a ratio to the memory-copy baseline.
+class RatioReporter : public benchmark::ConsoleReporter {
+ public:
+  void ReportRuns(const std::vector<Run>& runs) override {
+    ConsoleReporter::ReportRuns(runs);
+    for (const Run& run : runs) times_ms_[run.benchmark_name()] = run.GetAdjustedRealTime();
+  }
+  void Finalize() override {
+    ConsoleReporter::Finalize();
+    const auto baseline = times_ms_.find("BM_MemcpyFrame");
+    if (baseline == times_ms_.end() || baseline->second <= 0) return;
+    std::printf("\nratio to a memory copy of the same frame (%.3f ms):\n", baseline->second);
+    for (const auto& [name, ms] : times_ms_)
+      std::printf("  %-28s %6.3f ms  %5.2fx\n", name.c_str(), ms, ms / baseline->second);
+    std::printf("aim: read near memory-copy speed; field-of-view crop under 1 ms a frame on one core\n");
+  }
+
+ private:
+  std::map<std::string, double> times_ms_;
+};
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  benchmark::Initialize(&argc, argv);
+  RatioReporter reporter;
+  benchmark::RunSpecifiedBenchmarks(&reporter);
+  benchmark::Shutdown();
+  return 0;
+}

@@ -1,0 +1,25 @@
+#!/usr/bin/env bash
+# Every test of voxeld: formatting, the Release build's unit and integration tests (ctest), and the unit tests
+# again under AddressSanitizer + UndefinedBehaviorSanitizer. Installs and builds what is missing.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+bash scripts/build.sh
+
+echo "== clang-format check"
+files=$(git ls-files '*.cpp' '*.h' 2>/dev/null || find model server client tests -name '*.cpp' -o -name '*.h')
+clang-format --dry-run -Werror $files
+echo "clang-format: $(echo "$files" | wc -w) files clean"
+
+echo "== Release: unit and integration tests"
+ctest --test-dir build/release --output-on-failure -j "$(nproc)"
+
+echo "== AddressSanitizer + UBSan: unit tests"
+if [ ! -f build/asan/build.ninja ]; then
+  cmake -S . -B build/asan -G Ninja -DCMAKE_BUILD_TYPE=RelWithDebInfo -DVOXELD_SANITIZE=ON -DVOXELD_BUILD_BENCH=OFF
+fi
+cmake --build build/asan -j "$(nproc)" --target voxeld_unit_tests
+# Leaks inside third-party libraries' static initialisers are not ours to fix; everything else must be clean.
+export ASAN_OPTIONS=detect_leaks=1:abort_on_error=1:strict_string_checks=1
+export UBSAN_OPTIONS=print_stacktrace=1:halt_on_error=1
+ctest --test-dir build/asan --output-on-failure -j "$(nproc)" -L unit
