@@ -33,6 +33,8 @@ if(VOXELD_SANITIZE)
 endif()
 
 find_package(Threads REQUIRED)
+find_package(OpenMP REQUIRED)
+find_package(nlohmann_json 3.2 REQUIRED)
 find_package(Eigen3 3.3 REQUIRED NO_MODULE)
 find_package(OpenCV REQUIRED COMPONENTS core imgproc imgcodecs)
 # PCL through pkg-config: its CMake package drags in all of VTK (and breaks on Debian's VTK/MPI targets), while

@@ -2,7 +2,9 @@
 add_library(voxeld_model STATIC
   common/error.cpp
   common/text.cpp
+  eval/kitti_eval.cpp
   geometry/box3d.cpp
+  geometry/iou.cpp
   io/point_cloud.cpp
   io/point_cloud_pcl.cpp
   kitti/calib.cpp
@@ -13,6 +15,6 @@ add_library(voxeld_model STATIC
 )
 target_include_directories(voxeld_model PUBLIC ${CMAKE_CURRENT_SOURCE_DIR})
 target_link_libraries(voxeld_model
-  PUBLIC Eigen3::Eigen Threads::Threads
+  PUBLIC Eigen3::Eigen Threads::Threads OpenMP::OpenMP_CXX
   PRIVATE voxeld_warnings ${OpenCV_LIBS} PkgConfig::PCL_IO)
 target_include_directories(voxeld_model SYSTEM PRIVATE ${OpenCV_INCLUDE_DIRS})

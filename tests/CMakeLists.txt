@@ -13,10 +13,12 @@ add_executable(voxeld_unit_tests
   unit/dataset_test.cpp
   unit/real_kitti_test.cpp
   unit/render_test.cpp
+  unit/iou_test.cpp
+  unit/kitti_eval_test.cpp
 )
 target_include_directories(voxeld_unit_tests PRIVATE ${CMAKE_CURRENT_SOURCE_DIR})
 target_compile_definitions(voxeld_unit_tests PRIVATE VOXELD_SHARED_DIR="${VOXELD_SHARED_DIR}")
-target_link_libraries(voxeld_unit_tests PRIVATE voxeld_model voxeld_warnings GTest::gtest_main)
+target_link_libraries(voxeld_unit_tests PRIVATE voxeld_model voxeld_warnings GTest::gtest_main nlohmann_json::nlohmann_json)
 gtest_discover_tests(voxeld_unit_tests PROPERTIES LABELS unit DISCOVERY_TIMEOUT 60)
 
 # Black-box tests of the voxeld binary itself.

@@ -23,7 +23,7 @@ const std::vector<std::string>& kitti_class_names() {
   return kNames;
 }
 
-std::vector<KittiObject> parse_labels(std::string_view content, const std::string& name) {
+std::vector<KittiObject> parse_labels(std::string_view content, const std::string& name, LabelFile kind) {
   static const char* kFields[16] = {"type", "truncated", "occluded", "alpha", "x1", "y1", "x2", "y2",
                                     "h",    "w",         "l",        "x",     "y",  "z",  "ry", "score"};
   const auto& classes = kitti_class_names();
@@ -36,6 +36,9 @@ std::vector<KittiObject> parse_labels(std::string_view content, const std::strin
     if (t.size() != 15 && t.size() != 16) {
       throw parse_error(name, line_no, "",
                         "expected 15 fields (label) or 16 (result with score), got " + std::to_string(t.size()));
+    }
+    if (kind == LabelFile::Results && t.size() != 16) {
+      throw parse_error(name, line_no, "score", "a result line needs 16 fields (the 16th is the score), got 15");
     }
     KittiObject o;
     o.type = std::string(t[0]);
@@ -62,8 +65,8 @@ std::vector<KittiObject> parse_labels(std::string_view content, const std::strin
   return objects;
 }
 
-std::vector<KittiObject> read_labels(const std::string& path) {
-  return parse_labels(text::read_file(path), path);
+std::vector<KittiObject> read_labels(const std::string& path, LabelFile kind) {
+  return parse_labels(text::read_file(path), path, kind);
 }
 
 namespace {

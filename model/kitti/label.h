@@ -41,9 +41,13 @@ struct KittiObject {
 // The KITTI object classes; any other type in a file is an error.
 const std::vector<std::string>& kitti_class_names();
 
-// 15 fields (labels) or 16 (results, with score). Throws naming the file, the line and the field.
-std::vector<KittiObject> read_labels(const std::string& path);
-std::vector<KittiObject> parse_labels(std::string_view content, const std::string& name);
+// What a file must hold: labels have 15 fields (16 tolerated), results always 16 (the score).
+enum class LabelFile { Labels, Results };
+
+// Throws naming the file, the line and the field.
+std::vector<KittiObject> read_labels(const std::string& path, LabelFile kind = LabelFile::Labels);
+std::vector<KittiObject> parse_labels(std::string_view content, const std::string& name,
+                                      LabelFile kind = LabelFile::Labels);
 
 // Labels as KITTI ships them (two decimals); results with four decimals and the score.
 std::string format_labels(const std::vector<KittiObject>& objects);

@@ -1,0 +1,476 @@
+#include "eval/kitti_eval.h"
+
+#include <strings.h>
+#include <algorithm>
+#include <cmath>
+#include <filesystem>
+#include <functional>
+#include <numeric>
+#include <set>
+
+#include <Eigen/Core>
+
+#include "common/error.h"
+#include "geometry/iou.h"
+
+namespace fs = std::filesystem;
+
+namespace voxeld::eval {
+
+const char* difficulty_name(Difficulty d) {
+  switch (d) {
+    case Difficulty::Easy: return "easy";
+    case Difficulty::Moderate: return "moderate";
+    case Difficulty::Hard: return "hard";
+  }
+  return "?";
+}
+
+const char* metric_name(Metric m) {
+  switch (m) {
+    case Metric::Bbox: return "bbox";
+    case Metric::Bev: return "bev";
+    case Metric::ThreeD: return "3d";
+    case Metric::Aos: return "aos";
+  }
+  return "?";
+}
+
+namespace {
+
+// The devkit's difficulty filters (index: easy, moderate, hard).
+constexpr double kMinHeight[3] = {40, 25, 25};  // px; a ground truth with height <= this is ignored
+constexpr int kMaxOcclusion[3] = {0, 1, 2};
+constexpr double kMaxTruncation[3] = {0.15, 0.30, 0.50};
+constexpr double kNoDetection = -10000000;
+
+double threshold_for(const std::string& name, bool lenient, int metric) {
+  const bool car = name == "Car";
+  if (lenient && metric > 0) return car ? 0.5 : 0.25;
+  return car ? 0.7 : 0.5;
+}
+
+OverlapSet make_set(const std::string& set_name, const std::vector<std::string>& classes, bool lenient) {
+  OverlapSet set{set_name, {}};
+  for (const std::string& c : classes) {
+    if (c != "Car" && c != "Pedestrian" && c != "Cyclist") {
+      throw invalid_input("cannot evaluate class '" + c + "' (KITTI evaluates Car, Pedestrian, Cyclist)");
+    }
+    set.classes.push_back(
+        {c, {threshold_for(c, lenient, 0), threshold_for(c, lenient, 1), threshold_for(c, lenient, 2)}});
+  }
+  return set;
+}
+
+bool same_class(const std::string& a, const std::string& b) {
+  return strcasecmp(a.c_str(), b.c_str()) == 0;
+}
+
+// The devkit's neighbouring classes: matched detections on them are neither TP nor FP.
+bool is_neighbour(const std::string& eval_class, const std::string& gt_type) {
+  return (same_class(eval_class, "Car") && same_class(gt_type, "Van")) ||
+         (same_class(eval_class, "Pedestrian") && same_class(gt_type, "Person_sitting"));
+}
+
+// 2D overlap; criterion -1 = IoU, 0 = intersection over the first box's area (the devkit's DontCare test).
+double image_overlap(const Box2D& a, const Box2D& b, int criterion) {
+  const double iw = std::min(a.x2, b.x2) - std::max(a.x1, b.x1);
+  const double ih = std::min(a.y2, b.y2) - std::max(a.y1, b.y1);
+  if (iw <= 0 || ih <= 0) return 0.0;
+  const double inter = iw * ih;
+  const double area_a = (a.x2 - a.x1) * (a.y2 - a.y1), area_b = (b.x2 - b.x1) * (b.y2 - b.y1);
+  return criterion == -1 ? inter / (area_a + area_b - inter) : inter / area_a;
+}
+
+// Ground-plane footprint of a camera-frame box: (x, z), (l, w), rotated as the devkit's toPolygon.
+double ground_intersection(const CameraBox& a, const CameraBox& b) {
+  if (!(a.l > 0 && a.w > 0 && b.l > 0 && b.w > 0)) return 0.0;
+  return rotated_intersection_area({a.x, a.z, a.l, a.w, -a.ry}, {b.x, b.z, b.l, b.w, -b.ry});
+}
+
+double ground_overlap(const CameraBox& d, const CameraBox& g) {
+  const double inter = ground_intersection(d, g);
+  if (inter <= 0) return 0.0;
+  return inter / (d.l * d.w + g.l * g.w - inter);
+}
+
+double box3d_overlap(const CameraBox& d, const CameraBox& g) {
+  const double inter_area = ground_intersection(d, g);
+  if (inter_area <= 0) return 0.0;
+  // Camera y points down: a box spans [y - h, y].
+  const double ymax = std::min(d.y, g.y), ymin = std::max(d.y - d.h, g.y - g.h);
+  const double inter = inter_area * std::max(0.0, ymax - ymin);
+  return inter / (d.h * d.l * d.w + g.h * g.l * g.w - inter);
+}
+
+// Everything about one frame that does not depend on the class or difficulty being evaluated.
+struct FrameCache {
+  const EvalFrame* frame;
+  std::array<Eigen::MatrixXd, 3> overlap;  // [metric] (det, gt)
+  std::vector<int> dontcare;               // indices of DontCare ground truth
+  Eigen::MatrixXd dontcare_overlap;        // (det, dontcare): intersection / detection area, 2D
+};
+
+FrameCache build_cache(const EvalFrame& f) {
+  FrameCache c;
+  c.frame = &f;
+  const auto nd = static_cast<Eigen::Index>(f.det.size()), ng = static_cast<Eigen::Index>(f.gt.size());
+  for (auto& m : c.overlap) m = Eigen::MatrixXd::Zero(nd, ng);
+  for (Eigen::Index g = 0; g < ng; ++g) {
+    const KittiObject& gt = f.gt[static_cast<size_t>(g)];
+    if (gt.is_dontcare()) {
+      c.dontcare.push_back(static_cast<int>(g));
+      continue;
+    }
+    for (Eigen::Index d = 0; d < nd; ++d) {
+      const KittiObject& det = f.det[static_cast<size_t>(d)];
+      c.overlap[0](d, g) = image_overlap(det.bbox, gt.bbox, -1);
+      c.overlap[1](d, g) = ground_overlap(det.box, gt.box);
+      c.overlap[2](d, g) = box3d_overlap(det.box, gt.box);
+    }
+  }
+  c.dontcare_overlap = Eigen::MatrixXd::Zero(nd, static_cast<Eigen::Index>(c.dontcare.size()));
+  for (Eigen::Index d = 0; d < nd; ++d)
+    for (size_t k = 0; k < c.dontcare.size(); ++k)
+      c.dontcare_overlap(d, static_cast<Eigen::Index>(k)) =
+          image_overlap(f.det[static_cast<size_t>(d)].bbox, f.gt[static_cast<size_t>(c.dontcare[k])].bbox, 0);
+  return c;
+}
+
+// The devkit's cleanData: 0 = counts, 1 = ignored (neighbour class or outside the difficulty), -1 = other class.
+struct ClassView {
+  std::vector<int> ignored_gt, ignored_det;
+  int n_gt = 0;
+};
+
+ClassView clean_data(const EvalFrame& f, const std::string& cls, int difficulty) {
+  ClassView v;
+  for (const KittiObject& g : f.gt) {
+    int valid_class = -1;
+    if (same_class(g.type, cls))
+      valid_class = 1;
+    else if (is_neighbour(cls, g.type))
+      valid_class = 0;
+    const double height = g.bbox.y2 - g.bbox.y1;
+    const bool ignore = g.occluded > kMaxOcclusion[difficulty] || g.truncated > kMaxTruncation[difficulty] ||
+                        height <= kMinHeight[difficulty];
+    if (valid_class == 1 && !ignore) {
+      v.ignored_gt.push_back(0);
+      ++v.n_gt;
+    } else if (valid_class == 0 || (ignore && valid_class == 1)) {
+      v.ignored_gt.push_back(1);
+    } else {
+      v.ignored_gt.push_back(-1);
+    }
+  }
+  for (const KittiObject& d : f.det) {
+    const bool valid_class = same_class(d.type, cls);
+    if (std::abs(d.bbox.y1 - d.bbox.y2) < kMinHeight[difficulty])
+      v.ignored_det.push_back(1);
+    else if (valid_class)
+      v.ignored_det.push_back(0);
+    else
+      v.ignored_det.push_back(-1);
+  }
+  return v;
+}
+
+struct Stats {
+  int tp = 0, fp = 0, fn = 0;
+  double similarity = 0;  // -1: neither TP nor FP in this frame
+  std::vector<double> tp_scores;
+};
+
+// The devkit's computeStatistics, over precomputed overlaps.
+Stats compute_statistics(const FrameCache& c, const ClassView& v, int metric, double min_overlap, bool compute_fp,
+                         bool compute_aos, double thresh) {
+  const EvalFrame& f = *c.frame;
+  const Eigen::MatrixXd& overlap = c.overlap[static_cast<size_t>(metric)];
+  const size_t nd = f.det.size();
+  Stats s;
+  std::vector<double> delta;
+  std::vector<char> assigned(nd, 0), below_threshold(nd, 0);
+  if (compute_fp)
+    for (size_t j = 0; j < nd; ++j) below_threshold[j] = *f.det[j].score < thresh;
+
+  for (size_t i = 0; i < f.gt.size(); ++i) {
+    if (v.ignored_gt[i] == -1) continue;
+    int det_idx = -1;
+    double valid_detection = kNoDetection, max_iou = 0;
+    bool assigned_ignored_det = false;
+    for (size_t j = 0; j < nd; ++j) {
+      if (v.ignored_det[j] == -1 || assigned[j] || below_threshold[j]) continue;
+      const double o = overlap(static_cast<Eigen::Index>(j), static_cast<Eigen::Index>(i));
+      const double score = *f.det[j].score;
+      if (!compute_fp && o > min_overlap && score > valid_detection) {
+        det_idx = static_cast<int>(j);
+        valid_detection = score;
+      } else if (compute_fp && o > min_overlap && (o > max_iou || assigned_ignored_det) && v.ignored_det[j] == 0) {
+        max_iou = o;
+        det_idx = static_cast<int>(j);
+        valid_detection = 1;
+        assigned_ignored_det = false;
+      } else if (compute_fp && o > min_overlap && valid_detection == kNoDetection && v.ignored_det[j] == 1) {
+        det_idx = static_cast<int>(j);
+        valid_detection = 1;
+        assigned_ignored_det = true;
+      }
+    }
+    if (valid_detection == kNoDetection && v.ignored_gt[i] == 0) {
+      ++s.fn;
+    } else if (valid_detection != kNoDetection &&
+               (v.ignored_gt[i] == 1 || v.ignored_det[static_cast<size_t>(det_idx)] == 1)) {
+      assigned[static_cast<size_t>(det_idx)] = 1;
+    } else if (valid_detection != kNoDetection) {
+      ++s.tp;
+      s.tp_scores.push_back(*f.det[static_cast<size_t>(det_idx)].score);
+      if (compute_aos) delta.push_back(f.gt[i].alpha - f.det[static_cast<size_t>(det_idx)].alpha);
+      assigned[static_cast<size_t>(det_idx)] = 1;
+    }
+  }
+
+  if (compute_fp) {
+    for (size_t j = 0; j < nd; ++j) {
+      if (!(assigned[j] || v.ignored_det[j] == -1 || v.ignored_det[j] == 1 || below_threshold[j])) ++s.fp;
+    }
+    // Detections on DontCare regions are not false positives. As in the devkit, the test goes through the
+    // metric's own overlap function, and DontCare regions have only a 2D box: only the 2D metric suppresses.
+    int nstuff = 0;
+    if (metric == 0) {
+      for (size_t k = 0; k < c.dontcare.size(); ++k) {
+        for (size_t j = 0; j < nd; ++j) {
+          if (assigned[j] || v.ignored_det[j] == -1 || v.ignored_det[j] == 1 || below_threshold[j]) continue;
+          if (c.dontcare_overlap(static_cast<Eigen::Index>(j), static_cast<Eigen::Index>(k)) > min_overlap) {
+            assigned[j] = 1;
+            ++nstuff;
+          }
+        }
+      }
+    }
+    s.fp -= nstuff;
+    if (compute_aos) {
+      if (s.tp > 0 || s.fp > 0) {
+        for (double d : delta) s.similarity += (1.0 + std::cos(d)) / 2.0;
+      } else {
+        s.similarity = -1;
+      }
+    }
+  }
+  return s;
+}
+
+// The devkit's getThresholds: scores at which recall is closest to 0, 1/40, 2/40, ...
+std::vector<double> get_thresholds(std::vector<double> v, int n_gt) {
+  std::sort(v.begin(), v.end(), std::greater<double>());
+  std::vector<double> t;
+  double current_recall = 0;
+  for (size_t i = 0; i < v.size(); ++i) {
+    const double l_recall = static_cast<double>(i + 1) / n_gt;
+    const double r_recall = i + 1 < v.size() ? static_cast<double>(i + 2) / n_gt : l_recall;
+    if ((r_recall - current_recall) < (current_recall - l_recall) && i + 1 < v.size()) continue;
+    t.push_back(v[i]);
+    current_recall += 1.0 / (kRecallPoints - 1.0);
+  }
+  return t;
+}
+
+struct ClassCurves {
+  Curve precision;
+  Curve aos;
+  int n_gt = 0;
+};
+
+ClassCurves eval_class(const std::vector<FrameCache>& caches, const std::vector<ClassView>& views, int metric,
+                       double min_overlap, bool compute_aos) {
+  const auto n_frames = static_cast<long>(caches.size());
+  ClassCurves out;
+  std::vector<std::vector<double>> scores(caches.size());
+#pragma omp parallel for schedule(dynamic, 16)
+  for (long i = 0; i < n_frames; ++i) {
+    scores[static_cast<size_t>(i)] = compute_statistics(caches[static_cast<size_t>(i)], views[static_cast<size_t>(i)],
+                                                        metric, min_overlap, false, false, 0)
+                                         .tp_scores;
+  }
+  std::vector<double> v;
+  for (const auto& view : views) out.n_gt += view.n_gt;
+  for (const auto& s : scores) v.insert(v.end(), s.begin(), s.end());
+  const std::vector<double> thresholds = get_thresholds(v, out.n_gt);
+  const size_t nt = thresholds.size();
+
+  // Per frame and threshold, summed in frame order afterwards so the result does not depend on the thread count.
+  std::vector<Stats> per(caches.size() * nt);
+#pragma omp parallel for schedule(dynamic, 16)
+  for (long i = 0; i < n_frames; ++i) {
+    for (size_t t = 0; t < nt; ++t) {
+      Stats s = compute_statistics(caches[static_cast<size_t>(i)], views[static_cast<size_t>(i)], metric, min_overlap,
+                                   true, compute_aos, thresholds[t]);
+      s.tp_scores.clear();
+      per[static_cast<size_t>(i) * nt + t] = std::move(s);
+    }
+  }
+  std::vector<double> tp(nt, 0), fp(nt, 0), fn(nt, 0), similarity(nt, 0);
+  for (size_t i = 0; i < caches.size(); ++i) {
+    for (size_t t = 0; t < nt; ++t) {
+      const Stats& s = per[i * nt + t];
+      tp[t] += s.tp;
+      fp[t] += s.fp;
+      fn[t] += s.fn;
+      if (s.similarity != -1) similarity[t] += s.similarity;
+    }
+  }
+  auto& precision = out.precision.precision;
+  auto& aos = out.aos.precision;
+  for (size_t t = 0; t < nt; ++t) {
+    precision[t] = tp[t] / (tp[t] + fp[t]);
+    if (compute_aos) aos[t] = similarity[t] / (tp[t] + fp[t]);
+  }
+  for (size_t t = 0; t < nt; ++t) {
+    precision[t] = *std::max_element(precision.begin() + static_cast<long>(t), precision.end());
+    if (compute_aos) aos[t] = *std::max_element(aos.begin() + static_cast<long>(t), aos.end());
+  }
+  for (Curve* c : {&out.precision, &out.aos}) {
+    double sum40 = 0, sum11 = 0;
+    for (int k = 1; k < kRecallPoints; ++k) sum40 += c->precision[static_cast<size_t>(k)];
+    for (int k = 0; k < kRecallPoints; k += 4) sum11 += c->precision[static_cast<size_t>(k)];
+    c->ap40 = sum40 / 40.0 * 100.0;
+    c->ap11 = sum11 / 11.0 * 100.0;
+  }
+  return out;
+}
+
+}  // namespace
+
+OverlapSet OverlapSet::strict(const std::vector<std::string>& classes) {
+  return make_set("strict", classes, false);
+}
+OverlapSet OverlapSet::lenient(const std::vector<std::string>& classes) {
+  return make_set("lenient", classes, true);
+}
+
+EvalResult evaluate(const std::vector<EvalFrame>& frames, const OverlapSet& overlaps) {
+  for (const EvalFrame& f : frames) {
+    for (const KittiObject& d : f.det) {
+      if (!d.score) throw invalid_input("frame " + f.id + ": detection of " + d.type + " has no score");
+    }
+  }
+  std::vector<FrameCache> caches(frames.size());
+#pragma omp parallel for schedule(dynamic, 16)
+  for (long i = 0; i < static_cast<long>(frames.size()); ++i) {
+    caches[static_cast<size_t>(i)] = build_cache(frames[static_cast<size_t>(i)]);
+  }
+
+  // The devkit: AOS only if every detection has an orientation (alpha != -10).
+  bool compute_aos = true;
+  for (const EvalFrame& f : frames)
+    for (const KittiObject& d : f.det) compute_aos &= d.alpha != -10;
+
+  EvalResult result;
+  result.overlap_set = overlaps.name;
+  result.num_frames = static_cast<int>(frames.size());
+  for (const ClassThresholds& cls : overlaps.classes) {
+    ClassResult cr;
+    cr.thresholds = cls;
+    // The devkit evaluates a metric of a class only where some detection of that class provides it.
+    for (const EvalFrame& f : frames) {
+      for (const KittiObject& d : f.det) {
+        if (!same_class(d.type, cls.name)) continue;
+        cr.evaluated[0] = cr.evaluated[0] || d.bbox.x1 >= 0;
+        cr.evaluated[1] = cr.evaluated[1] || d.box.x != -1000;
+        cr.evaluated[2] = cr.evaluated[2] || d.box.y != -1000;
+      }
+    }
+    cr.evaluated[3] = cr.evaluated[0] && compute_aos;
+    for (int difficulty = 0; difficulty < 3; ++difficulty) {
+      std::vector<ClassView> views(frames.size());
+      for (size_t i = 0; i < frames.size(); ++i) views[i] = clean_data(frames[i], cls.name, difficulty);
+      for (int metric = 0; metric < 3; ++metric) {
+        if (!cr.evaluated[static_cast<size_t>(metric)]) continue;
+        const bool aos = metric == 0 && cr.evaluated[3];
+        const ClassCurves curves = eval_class(caches, views, metric, cls.overlap[static_cast<size_t>(metric)], aos);
+        cr.curves[static_cast<size_t>(metric)][static_cast<size_t>(difficulty)] = curves.precision;
+        if (aos) cr.curves[3][static_cast<size_t>(difficulty)] = curves.aos;
+        cr.num_gt[static_cast<size_t>(difficulty)] = curves.n_gt;
+      }
+      if (!cr.evaluated[0] && !cr.evaluated[1] && !cr.evaluated[2]) {
+        int n = 0;
+        for (const ClassView& v : views) n += v.n_gt;
+        cr.num_gt[static_cast<size_t>(difficulty)] = n;
+      }
+    }
+    result.classes.push_back(std::move(cr));
+  }
+  return result;
+}
+
+PerFrameIou per_frame_car_iou(const std::vector<EvalFrame>& frames) {
+  PerFrameIou out;
+  constexpr int kModerate = 1;
+  double sum = 0;
+  for (const EvalFrame& f : frames) {
+    const ClassView view = clean_data(f, "Car", kModerate);
+    FrameIou fi{f.id, {}, 0};
+    for (size_t g = 0; g < f.gt.size(); ++g) {
+      if (view.ignored_gt[g] != 0) continue;
+      double best = 0;
+      for (const KittiObject& d : f.det) {
+        if (same_class(d.type, "Car")) best = std::max(best, box3d_overlap(d.box, f.gt[g].box));
+      }
+      fi.best_iou.push_back(best);
+    }
+    if (fi.best_iou.empty()) continue;
+    fi.mean = std::accumulate(fi.best_iou.begin(), fi.best_iou.end(), 0.0) / static_cast<double>(fi.best_iou.size());
+    out.num_cars += static_cast<int>(fi.best_iou.size());
+    if (std::all_of(fi.best_iou.begin(), fi.best_iou.end(), [](double x) { return x <= 0; })) {
+      out.frames_without_overlap.push_back(f.id);
+    }
+    sum += fi.mean;
+    out.frames.push_back(std::move(fi));
+  }
+  out.mean_over_frames = out.frames.empty() ? 0.0 : sum / static_cast<double>(out.frames.size());
+  return out;
+}
+
+namespace {
+
+std::set<std::string> ids_in(const std::string& dir, const char* what) {
+  std::error_code ec;
+  if (!fs::is_directory(dir, ec)) throw not_found(dir + ": no such " + std::string(what) + " directory");
+  std::set<std::string> ids;
+  for (const auto& entry : fs::directory_iterator(dir, ec)) {
+    if (entry.path().extension() == ".txt") ids.insert(entry.path().stem().string());
+  }
+  return ids;
+}
+
+}  // namespace
+
+LoadedEval load_eval_frames(const std::string& gt_dir, const std::string& det_dir,
+                            const std::vector<std::string>& frame_ids) {
+  const std::set<std::string> gt_ids = ids_in(gt_dir, "ground-truth");
+  const std::set<std::string> det_ids = ids_in(det_dir, "result");
+  for (const std::string& id : det_ids) {
+    if (!gt_ids.count(id)) {
+      throw invalid_input((fs::path(det_dir) / (id + ".txt")).string() + ": result file for frame " + id +
+                          ", which has no ground truth in " + gt_dir);
+    }
+  }
+  std::vector<std::string> ids(frame_ids.begin(), frame_ids.end());
+  if (ids.empty()) ids.assign(gt_ids.begin(), gt_ids.end());
+  LoadedEval out;
+  out.frames.resize(ids.size());
+  for (size_t i = 0; i < ids.size(); ++i) {
+    const std::string& id = ids[i];
+    if (!gt_ids.count(id))
+      throw not_found((fs::path(gt_dir) / (id + ".txt")).string() + ": no ground truth for frame " + id);
+    out.frames[i].id = id;
+    out.frames[i].gt = read_labels((fs::path(gt_dir) / (id + ".txt")).string(), LabelFile::Labels);
+    if (det_ids.count(id)) {
+      out.frames[i].det = read_labels((fs::path(det_dir) / (id + ".txt")).string(), LabelFile::Results);
+    } else {
+      out.missing_results.push_back(id);
+    }
+  }
+  return out;
+}
+
+}  // namespace voxeld::eval

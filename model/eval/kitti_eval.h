@@ -1,0 +1,97 @@
+// KITTI object evaluation, scoring exactly as the official devkit (evaluate_object.cpp, 41 recall points):
+// 2D box, BEV, 3D and orientation (AOS) curves for easy / moderate / hard, AP40 (mean of points 1..40) and
+// AP11 (mean of points 0, 4, ..., 40). Boxes are compared in the camera frame from the label fields, as the
+// devkit does. Overlap matrices are computed once a frame and the threshold sweep runs in parallel over frames.
+#pragma once
+
+#include <array>
+#include <optional>
+#include <string>
+#include <vector>
+
+#include "kitti/label.h"
+
+namespace voxeld::eval {
+
+constexpr int kRecallPoints = 41;
+
+enum class Difficulty { Easy = 0, Moderate = 1, Hard = 2 };
+// Bbox = 2D image box, Bev = ground plane ("detection_ground"), ThreeD = 3D box, Aos = orientation similarity
+// over the 2D box matching.
+enum class Metric { Bbox = 0, Bev = 1, ThreeD = 2, Aos = 3 };
+
+const char* difficulty_name(Difficulty d);  // easy, moderate, hard
+const char* metric_name(Metric m);          // bbox, bev, 3d, aos
+
+// The IoU a match needs, per metric (bbox, bev, 3d), for one class.
+struct ClassThresholds {
+  std::string name;               // KITTI class: Car, Pedestrian, Cyclist
+  std::array<double, 3> overlap;  // bbox, bev, 3d
+};
+
+// "strict" is KITTI's official set (Car 0.7, Pedestrian 0.5, Cyclist 0.5 for all three metrics); "lenient"
+// keeps the 2D thresholds and lowers BEV/3D to Car 0.5, Pedestrian 0.25, Cyclist 0.25 (OpenPCDet's second row).
+struct OverlapSet {
+  std::string name;
+  std::vector<ClassThresholds> classes;
+  static OverlapSet strict(const std::vector<std::string>& classes = {"Car", "Pedestrian", "Cyclist"});
+  static OverlapSet lenient(const std::vector<std::string>& classes = {"Car", "Pedestrian", "Cyclist"});
+};
+
+struct EvalFrame {
+  std::string id;
+  std::vector<KittiObject> gt;   // label_2 objects, DontCare included
+  std::vector<KittiObject> det;  // result objects, each with a score
+};
+
+struct Curve {
+  std::array<double, kRecallPoints> precision{};  // fraction, at recall 0, 0.025, ..., 1
+  double ap11 = 0;                                // percent
+  double ap40 = 0;                                // percent
+};
+
+struct ClassResult {
+  ClassThresholds thresholds;
+  // A class is evaluated only where at least one detection of it exists (the devkit's rule); AOS only when no
+  // detection has alpha = -10.
+  std::array<bool, 4> evaluated{};               // by Metric
+  std::array<std::array<Curve, 3>, 4> curves{};  // [metric][difficulty]
+  std::array<int, 3> num_gt{};                   // ground-truth boxes that count, by difficulty
+};
+
+struct EvalResult {
+  std::string overlap_set;
+  std::vector<ClassResult> classes;
+  int num_frames = 0;
+};
+
+EvalResult evaluate(const std::vector<EvalFrame>& frames, const OverlapSet& overlaps);
+
+// The seed's per-frame IoU view: for each frame, the best 3D IoU any Car detection reaches with each moderate
+// ground-truth car, and their mean.
+struct FrameIou {
+  std::string id;
+  std::vector<double> best_iou;  // one per moderate ground-truth car
+  double mean = 0;
+};
+
+struct PerFrameIou {
+  std::vector<FrameIou> frames;  // frames with at least one moderate car
+  double mean_over_frames = 0;
+  std::vector<std::string> frames_without_overlap;  // every car's best IoU is 0
+  int num_cars = 0;
+};
+
+PerFrameIou per_frame_car_iou(const std::vector<EvalFrame>& frames);
+
+// Loads ground truth and results by frame id. `frame_ids` empty = every ground-truth frame. Throws for a result
+// file whose frame has no ground truth, and for result lines without a score; a ground-truth frame without a
+// result file counts as no detections and is listed in `missing_results`.
+struct LoadedEval {
+  std::vector<EvalFrame> frames;
+  std::vector<std::string> missing_results;
+};
+LoadedEval load_eval_frames(const std::string& gt_dir, const std::string& det_dir,
+                            const std::vector<std::string>& frame_ids = {});
+
+}  // namespace voxeld::eval

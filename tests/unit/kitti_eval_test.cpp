@@ -1,0 +1,159 @@
+// The evaluation against what the official KITTI devkit scored for ../shared/kitti_eval_vectors: every set,
+// class, metric and difficulty; AP11 and AP40 within 0.01 and each curve point within 1e-4.
+#include "eval/kitti_eval.h"
+
+#include <gtest/gtest.h>
+
+#include <fstream>
+#include <nlohmann/json.hpp>
+
+#include "common/error.h"
+#include "common/text.h"
+#include "support/test_support.h"
+
+namespace voxeld::eval {
+namespace {
+
+bool has_vectors() {
+  return std::filesystem::exists(testing::eval_vectors_dir() + "/expected.json");
+}
+
+#define VOXELD_REQUIRE_EVAL_VECTORS()                                                                    \
+  do {                                                                                                   \
+    if (!has_vectors())                                                                                  \
+      GTEST_SKIP() << "KITTI eval vectors not found at " << testing::eval_vectors_dir() << "; skipping"; \
+  } while (0)
+
+std::string curve_key(const std::string& cls, Metric m) {
+  std::string lower = cls;
+  for (char& c : lower) c = static_cast<char>(std::tolower(static_cast<unsigned char>(c)));
+  switch (m) {
+    case Metric::Bbox: return lower + "_detection";
+    case Metric::Bev: return lower + "_detection_ground";
+    case Metric::ThreeD: return lower + "_detection_3d";
+    case Metric::Aos: return lower + "_orientation";
+  }
+  return "";
+}
+
+class DevkitConformance : public ::testing::TestWithParam<std::string> {};
+
+TEST_P(DevkitConformance, MatchesOfficialDevkit) {
+  VOXELD_REQUIRE_EVAL_VECTORS();
+  const std::string set = GetParam();
+  const nlohmann::json expected =
+      nlohmann::json::parse(text::read_file(testing::eval_vectors_dir() + "/expected.json"))["sets"][set];
+  const LoadedEval loaded =
+      load_eval_frames(testing::eval_vectors_dir() + "/gt/label_2", testing::eval_vectors_dir() + "/" + set);
+  ASSERT_EQ(loaded.frames.size(), 60u);
+  const EvalResult result = evaluate(loaded.frames, OverlapSet::strict());
+  int curves_checked = 0;
+  for (const ClassResult& cr : result.classes) {
+    for (Metric m : {Metric::Bbox, Metric::Bev, Metric::ThreeD, Metric::Aos}) {
+      const std::string key = curve_key(cr.thresholds.name, m);
+      const bool evaluated = cr.evaluated[static_cast<size_t>(m)];
+      ASSERT_EQ(evaluated, expected.contains(key)) << set << " " << key;
+      if (!evaluated) continue;
+      const auto& e = expected[key];
+      for (int d = 0; d < 3; ++d) {
+        const Curve& c = cr.curves[static_cast<size_t>(m)][static_cast<size_t>(d)];
+        const std::string where = set + " " + key + " " + difficulty_name(static_cast<Difficulty>(d));
+        EXPECT_NEAR(c.ap40, e["AP40_easy_moderate_hard"][static_cast<size_t>(d)].get<double>(), 0.01) << where;
+        EXPECT_NEAR(c.ap11, e["AP11_easy_moderate_hard"][static_cast<size_t>(d)].get<double>(), 0.01) << where;
+        for (int k = 0; k < kRecallPoints; ++k) {
+          EXPECT_NEAR(c.precision[static_cast<size_t>(k)],
+                      e["precision_41pt"][static_cast<size_t>(k)][static_cast<size_t>(d)].get<double>(), 1e-4)
+              << where << " point " << k;
+        }
+        ++curves_checked;
+      }
+    }
+  }
+  if (set != "empty") {
+    EXPECT_GT(curves_checked, 0);
+  }
+}
+
+INSTANTIATE_TEST_SUITE_P(EvalVectors, DevkitConformance,
+                         ::testing::Values("exact", "perturb_small", "perturb", "perturb_large", "flip",
+                                           "shuffled_scores", "duplicates", "dontcare_hits", "vans_as_cars", "empty"),
+                         [](const auto& info) { return info.param; });
+
+TEST(KittiEval, PerfectDetectionsGiveTheRecallThresholdCeiling) {
+  VOXELD_REQUIRE_EVAL_VECTORS();
+  const LoadedEval loaded =
+      load_eval_frames(testing::eval_vectors_dir() + "/gt/label_2", testing::eval_vectors_dir() + "/exact");
+  const EvalResult r = evaluate(loaded.frames, OverlapSet::strict());
+  // n <= 40 boxes: AP40 = (n - 1) / 40, AP11 = ceil(n / 4) / 11 (the vectors' README).
+  const ClassResult& ped = r.classes[1];
+  ASSERT_EQ(ped.thresholds.name, "Pedestrian");
+  EXPECT_EQ(ped.num_gt[0], 2);
+  EXPECT_NEAR(ped.curves[0][0].ap40, 2.5, 1e-9);
+  EXPECT_NEAR(ped.curves[0][0].ap11, 100.0 / 11.0, 1e-9);
+  const PerFrameIou iou = per_frame_car_iou(loaded.frames);
+  EXPECT_NEAR(iou.mean_over_frames, 1.0, 1e-9);
+  EXPECT_TRUE(iou.frames_without_overlap.empty());
+}
+
+TEST(KittiEval, LenientSetLowersOnlyBevAnd3d) {
+  const OverlapSet s = OverlapSet::strict(), l = OverlapSet::lenient();
+  EXPECT_EQ(s.classes[0].overlap, (std::array<double, 3>{0.7, 0.7, 0.7}));
+  EXPECT_EQ(l.classes[0].overlap, (std::array<double, 3>{0.7, 0.5, 0.5}));
+  EXPECT_EQ(l.classes[2].overlap, (std::array<double, 3>{0.5, 0.25, 0.25}));
+  EXPECT_VOXELD_ERROR(OverlapSet::strict({"Van"}), "cannot evaluate class 'Van'");
+}
+
+class EvalInputs : public ::testing::Test {
+ protected:
+  void SetUp() override {
+    std::filesystem::create_directories(dir_.file("gt"));
+    std::filesystem::create_directories(dir_.file("det"));
+    testing::write_text(dir_.file("gt/000001.txt"),
+                        "Car 0.00 0 -1.58 587.01 173.33 614.12 200.12 1.65 1.67 3.64 -0.65 1.71 46.70 -1.59\n");
+    testing::write_text(dir_.file("gt/000002.txt"),
+                        "Car 0.00 0 1.55 614.24 181.78 727.31 284.77 1.57 1.73 4.15 1.00 1.75 13.22 1.62\n");
+  }
+  testing::TempDir dir_;
+};
+
+TEST_F(EvalInputs, ResultLineWithoutScore) {
+  testing::write_text(dir_.file("det/000001.txt"),
+                      "Car -1 -1 -1.58 587.01 173.33 614.12 200.12 1.65 1.67 3.64 -0.65 1.71 46.70 -1.59\n");
+  EXPECT_VOXELD_ERROR(load_eval_frames(dir_.file("gt"), dir_.file("det")), "det/000001.txt:1", "field score",
+                      "needs 16 fields");
+}
+
+TEST_F(EvalInputs, UnknownClassAndNaN) {
+  testing::write_text(dir_.file("det/000001.txt"), "Truck2 -1 -1 0 1 2 3 4 1 1 1 1 1 1 0 0.5\n");
+  EXPECT_VOXELD_ERROR(load_eval_frames(dir_.file("gt"), dir_.file("det")), "000001.txt:1", "unknown class 'Truck2'");
+  testing::write_text(dir_.file("det/000001.txt"), "Car -1 -1 0 1 2 3 4 1 1 1 1 nan 1 0 0.5\n");
+  EXPECT_VOXELD_ERROR(load_eval_frames(dir_.file("gt"), dir_.file("det")), "000001.txt:1", "field y",
+                      "not a finite number");
+}
+
+TEST_F(EvalInputs, ResultForAFrameWithoutGroundTruth) {
+  testing::write_text(dir_.file("det/000009.txt"), "");
+  EXPECT_VOXELD_ERROR(load_eval_frames(dir_.file("gt"), dir_.file("det")), "000009.txt",
+                      "result file for frame 000009, which has no ground truth");
+}
+
+TEST_F(EvalInputs, GroundTruthFrameWithoutResultsCountsAsNoDetections) {
+  testing::write_text(dir_.file("det/000001.txt"),
+                      "Car -1 -1 -1.58 587.01 173.33 614.12 200.12 1.65 1.67 3.64 -0.65 1.71 46.70 -1.59 0.9\n");
+  const LoadedEval loaded = load_eval_frames(dir_.file("gt"), dir_.file("det"));
+  ASSERT_EQ(loaded.missing_results, std::vector<std::string>{"000002"});
+  const EvalResult r = evaluate(loaded.frames, OverlapSet::strict({"Car"}));
+  // Two moderate cars (heights 26.8 and 103 px), one found. The devkit samples one threshold per true positive,
+  // so a single TP fills only the first curve point: AP40 = 0, AP11 = 1/11.
+  EXPECT_EQ(r.classes[0].num_gt[1], 2);
+  const Curve& c = r.classes[0].curves[static_cast<size_t>(Metric::ThreeD)][1];
+  EXPECT_NEAR(c.precision[0], 1.0, 1e-12);
+  EXPECT_NEAR(c.precision[1], 0.0, 1e-12);
+  EXPECT_NEAR(c.ap11, 100.0 / 11.0, 1e-9);
+  EXPECT_NEAR(c.ap40, 0.0, 1e-12);
+  EXPECT_VOXELD_ERROR(load_eval_frames(dir_.file("gt"), dir_.file("det"), {"000003"}),
+                      "no ground truth for frame 000003");
+}
+
+}  // namespace
+}  // namespace voxeld::eval
