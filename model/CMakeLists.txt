@@ -2,6 +2,7 @@
 add_library(voxeld_model STATIC
   common/error.cpp
   common/text.cpp
+  eval/eval_report.cpp
   eval/kitti_eval.cpp
   geometry/box3d.cpp
   geometry/iou.cpp
@@ -11,6 +12,7 @@ add_library(voxeld_model STATIC
   kitti/camera_geometry.cpp
   kitti/dataset.cpp
   kitti/label.cpp
+  render/plots.cpp
   render/render.cpp
 )
 target_include_directories(voxeld_model PUBLIC ${CMAKE_CURRENT_SOURCE_DIR})

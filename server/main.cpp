@@ -24,6 +24,15 @@ int main(int argc, char** argv) {
   render_cmd->add_option("--resolution", render.metres_per_pixel, "Bird's-eye view metres a pixel")
       ->capture_default_str();
 
+  voxeld::cli::EvalArgs eval;
+  CLI::App* eval_cmd = app.add_subcommand("eval", "Score KITTI result files against labels as the official devkit");
+  eval_cmd->add_option("--gt", eval.gt_dir, "Ground-truth label_2 directory")->required();
+  eval_cmd->add_option("--det", eval.det_dir, "Result directory (one NNNNNN.txt a frame, 16 fields)")->required();
+  eval_cmd->add_option("--frames", eval.frames, "ImageSets file of frame ids (default: every ground-truth frame)");
+  eval_cmd->add_option("--classes", eval.classes, "Classes to evaluate")->delimiter(',')->capture_default_str();
+  eval_cmd->add_option("--json", eval.json_out, "Write the full report (AP11, AP40, curves) as JSON");
+  eval_cmd->add_option("--plots", eval.plots_dir, "Write precision-recall and per-frame IoU PNGs here");
+
   try {
     app.parse(argc, argv);
   } catch (const CLI::ParseError& e) {
@@ -32,6 +41,7 @@ int main(int argc, char** argv) {
 
   try {
     if (render_cmd->parsed()) return voxeld::cli::run_render(render);
+    if (eval_cmd->parsed()) return voxeld::cli::run_eval(eval);
   } catch (const voxeld::Error& e) {
     std::fprintf(stderr, "voxeld: error: %s\n", e.what());
     return e.kind() == voxeld::Error::Kind::InvalidInput ? 2 : 1;

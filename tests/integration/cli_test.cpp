@@ -6,6 +6,7 @@
 #include <cstdio>
 #include <filesystem>
 
+#include "common/text.h"
 #include "kitti/dataset.h"
 #include "support/test_support.h"
 
@@ -98,6 +99,54 @@ TEST(Cli, BadLabelFileNamesFileAndLine) {
                                  out.file("labels.txt") + " --out " + out.path());
   EXPECT_EQ(r.exit_code, 2);
   EXPECT_NE(r.output.find("labels.txt:2: expected 15 fields"), std::string::npos) << r.output;
+}
+
+}  // namespace
+}  // namespace voxeld
+
+namespace voxeld {
+namespace {
+
+TEST(CliEval, ScoresVectorsWritesJsonAndPlots) {
+  const std::string vectors = testing::shared_dir() + "/kitti_eval_vectors";
+  if (!std::filesystem::exists(vectors + "/expected.json")) GTEST_SKIP() << "no eval vectors at " << vectors;
+  testing::TempDir out;
+  const RunResult r = run_voxeld("eval --gt " + vectors + "/gt/label_2 --det " + vectors + "/perturb --json " +
+                                 out.file("eval.json") + " --plots " + out.file("plots"));
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  EXPECT_NE(r.output.find("IoU set 'strict' (official)"), std::string::npos) << r.output;
+  EXPECT_NE(r.output.find("IoU set 'lenient'"), std::string::npos);
+  EXPECT_NE(r.output.find("AP40"), std::string::npos);
+  EXPECT_NE(r.output.find("AP11"), std::string::npos);
+  const std::string json = text::read_file(out.file("eval.json"));
+  // The devkit's car 3D moderate AP40 for this set is 33.2958 (expected.json).
+  const size_t car = json.find("\"strict\"");
+  ASSERT_NE(car, std::string::npos);
+  EXPECT_NE(json.find("\"AP40\": 33.29", car), std::string::npos);
+  EXPECT_TRUE(std::filesystem::exists(out.file("plots/strict_Car_3d.png")));
+  EXPECT_TRUE(std::filesystem::exists(out.file("plots/per_frame_iou.png")));
+}
+
+TEST(CliEval, MissingResultsAreCountedAndSaid) {
+  VOXELD_REQUIRE_KITTI();
+  testing::TempDir out;
+  std::filesystem::create_directories(out.file("det"));
+  testing::write_text(out.file("det/000000.txt"),
+                      "Pedestrian -1 -1 -0.20 712.40 143.00 810.73 307.92 1.89 0.48 1.20 1.84 1.47 8.41 0.01 0.9\n");
+  const RunResult r = run_voxeld("eval --gt " + testing::kitti_dir() + "/training/label_2 --det " + out.file("det"));
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  EXPECT_NE(r.output.find("59 ground-truth frames have no result file"), std::string::npos) << r.output;
+  EXPECT_NE(r.output.find("Car         bbox    0.70 | not evaluated"), std::string::npos) << r.output;
+}
+
+TEST(CliEval, BadResultLineNamesFileAndLine) {
+  VOXELD_REQUIRE_KITTI();
+  testing::TempDir out;
+  std::filesystem::create_directories(out.file("det"));
+  testing::write_text(out.file("det/000001.txt"), "Car -1 -1 0 1 2 3 4 1 1 1 1 1 1 0 0.5\nCar -1 -1 0 1 2 3 4 1 1 1\n");
+  const RunResult r = run_voxeld("eval --gt " + testing::kitti_dir() + "/training/label_2 --det " + out.file("det"));
+  EXPECT_EQ(r.exit_code, 2);
+  EXPECT_NE(r.output.find("det/000001.txt:2: expected 15 fields"), std::string::npos) << r.output;
 }
 
 }  // namespace

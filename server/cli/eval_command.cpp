@@ -1,0 +1,44 @@
+#include <chrono>
+#include <cstdio>
+
+#include "cli/commands.h"
+#include "common/text.h"
+#include "eval/eval_report.h"
+#include "format/eval_json.h"
+#include "kitti/dataset.h"
+
+namespace voxeld::cli {
+
+int run_eval(const EvalArgs& args) {
+  const auto start = std::chrono::steady_clock::now();
+  const std::vector<std::string> ids = args.frames.empty() ? std::vector<std::string>{} : read_image_set(args.frames);
+  const eval::LoadedEval loaded = eval::load_eval_frames(args.gt_dir, args.det_dir, ids);
+  if (!loaded.missing_results.empty()) {
+    std::printf("note: %zu ground-truth frames have no result file and count as frames without detections:",
+                loaded.missing_results.size());
+    for (size_t i = 0; i < loaded.missing_results.size() && i < 20; ++i) {
+      std::printf(" %s", loaded.missing_results[i].c_str());
+    }
+    std::printf("%s\n", loaded.missing_results.size() > 20 ? " ..." : "");
+  }
+  const std::vector<eval::EvalResult> results = {
+      eval::evaluate(loaded.frames, eval::OverlapSet::strict(args.classes)),
+      eval::evaluate(loaded.frames, eval::OverlapSet::lenient(args.classes))};
+  const eval::PerFrameIou iou = eval::per_frame_car_iou(loaded.frames);
+  for (const auto& r : results) std::printf("%s\n", eval::format_table(r).c_str());
+  std::printf("%s", eval::format_per_frame_iou(iou).c_str());
+
+  if (!args.json_out.empty()) {
+    text::write_file_atomic(args.json_out, format::eval_json(results, iou, loaded.missing_results).dump(2) + "\n");
+    std::printf("JSON: %s\n", args.json_out.c_str());
+  }
+  if (!args.plots_dir.empty()) {
+    const auto written = eval::write_plots(args.plots_dir, results, iou);
+    std::printf("plots: %zu PNGs in %s\n", written.size(), args.plots_dir.c_str());
+  }
+  const double seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
+  std::printf("evaluated %zu frames in %.2f s\n", loaded.frames.size(), seconds);
+  return 0;
+}
+
+}  // namespace voxeld::cli

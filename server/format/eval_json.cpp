@@ -1,0 +1,52 @@
+#include "format/eval_json.h"
+
+namespace voxeld::format {
+
+using nlohmann::json;
+
+json eval_json(const std::vector<eval::EvalResult>& results, const eval::PerFrameIou& iou,
+               const std::vector<std::string>& frames_without_results) {
+  using eval::Metric;
+  json out;
+  out["frames"] = results.empty() ? 0 : results.front().num_frames;
+  out["frames_without_results"] = frames_without_results;
+  out["recall_points"] = eval::kRecallPoints;
+  out["ap_definition"] = {{"AP40", "mean precision at recall points 1..40 of 41, percent"},
+                          {"AP11", "mean precision at recall points 0, 4, ..., 40 of 41, percent"}};
+  for (const eval::EvalResult& r : results) {
+    json set = json::object();
+    for (const eval::ClassResult& c : r.classes) {
+      json cls;
+      cls["iou_thresholds"] = {
+          {"bbox", c.thresholds.overlap[0]}, {"bev", c.thresholds.overlap[1]}, {"3d", c.thresholds.overlap[2]}};
+      cls["num_gt"] = {{"easy", c.num_gt[0]}, {"moderate", c.num_gt[1]}, {"hard", c.num_gt[2]}};
+      cls["not_evaluated"] = json::array();
+      for (Metric m : {Metric::Bbox, Metric::Bev, Metric::ThreeD, Metric::Aos}) {
+        const size_t mi = static_cast<size_t>(m);
+        if (!c.evaluated[mi]) {
+          cls["not_evaluated"].push_back(eval::metric_name(m));
+          continue;
+        }
+        json metric;
+        for (int d = 0; d < 3; ++d) {
+          const eval::Curve& curve = c.curves[mi][static_cast<size_t>(d)];
+          metric[eval::difficulty_name(static_cast<eval::Difficulty>(d))] = {
+              {"AP11", curve.ap11}, {"AP40", curve.ap40}, {"precision", curve.precision}};
+        }
+        cls[eval::metric_name(m)] = metric;
+      }
+      set[c.thresholds.name] = cls;
+    }
+    out[r.overlap_set] = set;
+  }
+  json frames = json::array();
+  for (const eval::FrameIou& f : iou.frames)
+    frames.push_back({{"id", f.id}, {"mean", f.mean}, {"best_iou", f.best_iou}});
+  out["per_frame_iou"] = {{"mean", iou.mean_over_frames},
+                          {"num_cars", iou.num_cars},
+                          {"frames_without_overlap", iou.frames_without_overlap},
+                          {"frames", frames}};
+  return out;
+}
+
+}  // namespace voxeld::format

@@ -1,0 +1,20 @@
+// JSON of an evaluation, shared by `voxeld eval --json` and the server's eval jobs:
+//   {"frames", "frames_without_results", "recall_points": 41, "ap_definition",
+//    "strict" | "lenient": {CLASS: {"iou_thresholds": {"bbox", "bev", "3d"}, "num_gt": {DIFFICULTY: n},
+//                                   "not_evaluated": [METRIC...],
+//                                   METRIC: {DIFFICULTY: {"AP11", "AP40", "precision": [41]}}}},
+//    "per_frame_iou": {"mean", "num_cars", "frames_without_overlap", "frames": [{"id", "mean", "best_iou"}]}}
+// METRIC is bbox, bev, 3d or aos; DIFFICULTY easy, moderate or hard; AP values in percent.
+#pragma once
+
+#include <nlohmann/json.hpp>
+#include <vector>
+
+#include "eval/kitti_eval.h"
+
+namespace voxeld::format {
+
+nlohmann::json eval_json(const std::vector<eval::EvalResult>& results, const eval::PerFrameIou& iou,
+                         const std::vector<std::string>& frames_without_results);
+
+}  // namespace voxeld::format
