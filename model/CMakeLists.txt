@@ -14,6 +14,12 @@ add_library(voxeld_model STATIC
   kitti/label.cpp
   render/plots.cpp
   render/render.cpp
+  sim/lidar.cpp
+  sim/raycast.cpp
+  sim/realism.cpp
+  sim/scene.cpp
+  sim/synth_image.cpp
+  sim/synth_kitti.cpp
 )
 target_include_directories(voxeld_model PUBLIC ${CMAKE_CURRENT_SOURCE_DIR})
 target_link_libraries(voxeld_model

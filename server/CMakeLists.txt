@@ -9,6 +9,7 @@ add_executable(voxeld
   main.cpp
   cli/eval_command.cpp
   cli/render_command.cpp
+  cli/simulate_command.cpp
 )
 target_include_directories(voxeld PRIVATE ${CMAKE_CURRENT_SOURCE_DIR})
 target_link_libraries(voxeld PRIVATE voxeld_model voxeld_format voxeld_warnings CLI11::CLI11)

@@ -33,6 +33,18 @@ int main(int argc, char** argv) {
   eval_cmd->add_option("--json", eval.json_out, "Write the full report (AP11, AP40, curves) as JSON");
   eval_cmd->add_option("--plots", eval.plots_dir, "Write precision-recall and per-frame IoU PNGs here");
 
+  voxeld::cli::SimulateArgs simulate;
+  CLI::App* simulate_cmd =
+      app.add_subcommand("simulate", "Write a SynthKITTI dataset (KITTI format) from the LiDAR simulator");
+  simulate_cmd->add_option("--out", simulate.out_dir, "Output KITTI root (training/, ImageSets/)");
+  simulate_cmd->add_option("--frames", simulate.frames, "Number of frames")->capture_default_str();
+  simulate_cmd->add_option("--seed", simulate.seed, "Random seed: the same seed gives identical files")
+      ->capture_default_str();
+  simulate_cmd->add_flag("--no-images", simulate.no_images, "Skip image_2 (camera pictures)");
+  simulate_cmd->add_option("--val-fraction", simulate.val_fraction, "Share of frames in ImageSets/val.txt")
+      ->capture_default_str();
+  simulate_cmd->add_option("--compare-to", simulate.compare_to, "Real KITTI root: print real vs synthetic figures");
+
   try {
     app.parse(argc, argv);
   } catch (const CLI::ParseError& e) {
@@ -42,6 +54,7 @@ int main(int argc, char** argv) {
   try {
     if (render_cmd->parsed()) return voxeld::cli::run_render(render);
     if (eval_cmd->parsed()) return voxeld::cli::run_eval(eval);
+    if (simulate_cmd->parsed()) return voxeld::cli::run_simulate(simulate);
   } catch (const voxeld::Error& e) {
     std::fprintf(stderr, "voxeld: error: %s\n", e.what());
     return e.kind() == voxeld::Error::Kind::InvalidInput ? 2 : 1;

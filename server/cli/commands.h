@@ -34,4 +34,15 @@ struct EvalArgs {
 
 int run_eval(const EvalArgs& args);
 
+struct SimulateArgs {
+  std::string out_dir;  // write a KITTI training tree here
+  int frames = 100;
+  long long seed = 0;
+  bool no_images = false;
+  double val_fraction = 0.2;
+  std::string compare_to;  // a real KITTI root: print real vs synthetic figures
+};
+
+int run_simulate(const SimulateArgs& args);
+
 }  // namespace voxeld::cli

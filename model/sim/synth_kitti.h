@@ -1,0 +1,51 @@
+// SynthKITTI: whole KITTI training trees from the simulator. Every frame is a new street scene scanned by the
+// HDL-64E model, labelled as KITTI labels its frames (only objects in the left camera's view, 2D boxes from the
+// projection clipped to the image, truncation, occlusion from the fraction hidden, DontCare for far or tiny
+// objects), under a real KITTI calibration (the 2011_09_26 recording day). Frames are independent and seeded
+// by (seed, frame index), so output is byte-identical whatever the thread count.
+#pragma once
+
+#include <cstdint>
+#include <functional>
+#include <string>
+#include <vector>
+
+#include "kitti/calib.h"
+#include "kitti/camera_geometry.h"
+#include "kitti/label.h"
+#include "sim/lidar.h"
+
+namespace voxeld::sim {
+
+// The calibration of KITTI's 2011_09_26 recording day and its left colour camera's image size.
+const Calibration& kitti_calibration();
+ImageSize kitti_image_size();
+
+struct SynthFrame {
+  PointCloud points;                     // (N, 4)
+  std::vector<int> point_object;         // (N,) scene object of each point, -1 background
+  std::vector<KittiObject> labels;       // as label_2 holds them
+  std::vector<int> label_object;         // scene object of each label (DontCare included)
+  std::vector<int> points_in_label;      // LiDAR points on each labelled object
+  std::vector<unsigned char> image_png;  // image_2, when asked for
+};
+
+SynthFrame generate_frame(uint64_t seed, int index, bool with_image, const LidarModel& lidar = {});
+
+struct SynthOptions {
+  std::string out_dir;
+  int frames = 100;
+  uint64_t seed = 0;
+  bool images = true;
+  double val_fraction = 0.2;  // every 1/val_fraction-th frame goes to ImageSets/val.txt
+  void validate() const;
+};
+
+// Writes OUT/training/{velodyne,label_2,calib,image_2}/NNNNNN.* and OUT/ImageSets/{train,val,trainval}.txt.
+// `progress(done, total)` is called as frames finish (from one thread at a time).
+void write_dataset(const SynthOptions& options, const std::function<void(int, int)>& progress = {});
+
+// Draws the camera image of a scene (painter's algorithm over the primitives, ground by ray per pixel row).
+std::vector<unsigned char> render_scene_image(const Scene& scene, const Calibration& calib, ImageSize size);
+
+}  // namespace voxeld::sim
