@@ -15,6 +15,7 @@ add_executable(voxeld_unit_tests
   unit/render_test.cpp
   unit/iou_test.cpp
   unit/kitti_eval_test.cpp
+  unit/sim_test.cpp
 )
 target_include_directories(voxeld_unit_tests PRIVATE ${CMAKE_CURRENT_SOURCE_DIR})
 target_compile_definitions(voxeld_unit_tests PRIVATE VOXELD_SHARED_DIR="${VOXELD_SHARED_DIR}")
@@ -40,6 +41,8 @@ if(VOXELD_BUILD_BENCH)
   target_include_directories(voxeld_eval_bench PRIVATE ${CMAKE_CURRENT_SOURCE_DIR})
   target_compile_definitions(voxeld_eval_bench PRIVATE VOXELD_SHARED_DIR="${VOXELD_SHARED_DIR}")
   target_link_libraries(voxeld_eval_bench PRIVATE voxeld_model voxeld_warnings benchmark::benchmark)
-  add_custom_target(bench COMMAND voxeld_bench COMMAND voxeld_eval_bench DEPENDS voxeld_bench voxeld_eval_bench
-                    USES_TERMINAL)
+  add_executable(voxeld_sim_bench bench/sim_bench.cpp)
+  target_link_libraries(voxeld_sim_bench PRIVATE voxeld_model voxeld_warnings benchmark::benchmark)
+  add_custom_target(bench COMMAND voxeld_bench COMMAND voxeld_eval_bench COMMAND voxeld_sim_bench
+                    DEPENDS voxeld_bench voxeld_eval_bench voxeld_sim_bench USES_TERMINAL)
 endif()

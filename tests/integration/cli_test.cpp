@@ -151,3 +151,40 @@ TEST(CliEval, BadResultLineNamesFileAndLine) {
 
 }  // namespace
 }  // namespace voxeld
+
+namespace voxeld {
+namespace {
+
+TEST(CliSimulate, WritesATreeThatRendersAndCompares) {
+  testing::TempDir out;
+  RunResult r = run_voxeld("simulate --out " + out.file("synth") + " --frames 3 --seed 5");
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  EXPECT_NE(r.output.find("simulate: 3/3 frames"), std::string::npos) << r.output;  // the progress line
+  EXPECT_NE(r.output.find("wrote 3 frames"), std::string::npos) << r.output;
+  r = run_voxeld("render --data " + out.file("synth") + " --frame all --out " + out.file("render"));
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  EXPECT_TRUE(std::filesystem::exists(out.file("render/000002_camera.png")));
+
+  if (testing::has_kitti()) {
+    r = run_voxeld("simulate --compare-to " + testing::kitti_dir() + " --frames 4 --seed 5");
+    ASSERT_EQ(r.exit_code, 0) << r.output;
+    for (const char* row : {"points a frame", "points a ring, rings 0-7", "range 0-10 m", "reflectance 0.2-0.3",
+                            "points on a car, 10-20 m", "largest gap"}) {
+      EXPECT_NE(r.output.find(row), std::string::npos) << row << "\n" << r.output;
+    }
+  }
+}
+
+TEST(CliSimulate, BadArgumentsAreClearErrors) {
+  RunResult r = run_voxeld("simulate --out /tmp/voxeld-never --frames -2");
+  EXPECT_EQ(r.exit_code, 2);
+  EXPECT_NE(r.output.find("--frames must be positive, got -2"), std::string::npos) << r.output;
+  testing::TempDir out;
+  testing::write_text(out.file("file"), "x");
+  r = run_voxeld("simulate --out " + out.file("file") + "/sub --frames 1");
+  EXPECT_NE(r.exit_code, 0);
+  EXPECT_NE(r.output.find("cannot create directory"), std::string::npos) << r.output;
+}
+
+}  // namespace
+}  // namespace voxeld
