@@ -42,6 +42,8 @@ find_package(OpenCV REQUIRED COMPONENTS core imgproc imgcodecs)
 find_package(PkgConfig REQUIRED)
 pkg_check_modules(PCL_IO REQUIRED IMPORTED_TARGET pcl_io)
 find_package(CLI11 REQUIRED)
+# LibTorch (Debian's libtorch-dev is the CPU build; a CUDA LibTorch works the same through Torch_DIR).
+find_package(Torch REQUIRED)
 
 add_subdirectory(model)
 add_subdirectory(server)

@@ -2,6 +2,11 @@
 add_library(voxeld_model STATIC
   common/error.cpp
   common/text.cpp
+  detector/config.cpp
+  detector/results.cpp
+  detector/sample.cpp
+  detector/targets.cpp
+  detector/voxelizer.cpp
   eval/eval_report.cpp
   eval/kitti_eval.cpp
   geometry/box3d.cpp
@@ -26,3 +31,12 @@ target_link_libraries(voxeld_model
   PUBLIC Eigen3::Eigen Threads::Threads OpenMP::OpenMP_CXX
   PRIVATE voxeld_warnings ${OpenCV_LIBS} PkgConfig::PCL_IO)
 target_include_directories(voxeld_model SYSTEM PRIVATE ${OpenCV_INCLUDE_DIRS})
+
+# The networks: the only translation units that include LibTorch (its headers cost ~25 s a file to compile).
+add_library(voxeld_net STATIC
+  net/detector.cpp
+  net/trainer.cpp
+)
+target_include_directories(voxeld_net PUBLIC ${CMAKE_CURRENT_SOURCE_DIR})
+target_include_directories(voxeld_net SYSTEM PRIVATE ${TORCH_INCLUDE_DIRS})
+target_link_libraries(voxeld_net PUBLIC voxeld_model PRIVATE voxeld_warnings ${TORCH_LIBRARIES})

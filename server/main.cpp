@@ -45,6 +45,39 @@ int main(int argc, char** argv) {
       ->capture_default_str();
   simulate_cmd->add_option("--compare-to", simulate.compare_to, "Real KITTI root: print real vs synthetic figures");
 
+  voxeld::cli::TrainArgs train;
+  CLI::App* train_cmd = app.add_subcommand("train", "Train the detector on KITTI trees (SynthKITTI or real)");
+  train_cmd->add_option("--config", train.config, "kitti_voxelnet, cpu_default or a config file")
+      ->capture_default_str();
+  train_cmd->add_option("--data", train.data, "Training KITTI root, ROOT or ROOT:SPLIT (repeatable)")->required();
+  train_cmd->add_option("--val", train.val, "Validation KITTI root, ROOT or ROOT:SPLIT (repeatable)");
+  train_cmd->add_option("--out", train.out_dir, "Output directory (checkpoints, losses.csv, losses.png)")->required();
+  train_cmd->add_option("--epochs", train.epochs, "Override the config's epochs");
+  train_cmd->add_option("--batch-size", train.batch_size, "Override the config's batch size");
+  train_cmd->add_option("--max-frames", train.max_frames, "Use at most this many frames of each root");
+  train_cmd->add_option("--val-every", train.val_every, "Validate every K epochs")->capture_default_str();
+  train_cmd->add_flag("--resume", train.resume, "Continue from OUT/latest.ckpt");
+  train_cmd->add_option("--checkpoint-minutes", train.checkpoint_minutes, "Also checkpoint this often")
+      ->capture_default_str();
+  train_cmd->add_option("--seed", train.seed, "Random seed")->capture_default_str();
+  train_cmd->add_option("--threads", train.threads, "Compute threads")->capture_default_str();
+  train_cmd->add_option("--set", train.set, "Override a config key: key=value (repeatable)");
+
+  voxeld::cli::DetectArgs detect;
+  CLI::App* detect_cmd = app.add_subcommand("detect", "Detect objects in one cloud or in frames of a KITTI tree");
+  detect_cmd->add_option("--model", detect.model, "Checkpoint")->required();
+  detect_cmd->add_option("file", detect.cloud_file, "One point cloud (.bin, .pcd, .ply)");
+  detect_cmd->add_option("--calib", detect.calib_file, "KITTI calib: crop to the camera, add camera boxes");
+  detect_cmd->add_flag("--json", detect.json, "Print detections as JSON");
+  detect_cmd->add_option("--render", detect.render_dir, "Write bird's-eye-view pictures of the detections here");
+  detect_cmd->add_option("--data", detect.data_root, "KITTI root");
+  detect_cmd->add_option("--split", detect.split, "training or testing")->capture_default_str();
+  detect_cmd->add_option("--frames", detect.frames, "ImageSets file of frame ids, or all");
+  detect_cmd->add_option("--out", detect.out_dir, "Directory for KITTI result files");
+  detect_cmd->add_option("--score-threshold", detect.score_threshold, "Drop detections scoring below this");
+  detect_cmd->add_option("--threads", detect.threads, "Compute threads")->capture_default_str();
+  detect_cmd->add_flag("--first-stage-only", detect.first_stage_only, "Score the RPN's own boxes");
+
   try {
     app.parse(argc, argv);
   } catch (const CLI::ParseError& e) {
@@ -55,6 +88,12 @@ int main(int argc, char** argv) {
     if (render_cmd->parsed()) return voxeld::cli::run_render(render);
     if (eval_cmd->parsed()) return voxeld::cli::run_eval(eval);
     if (simulate_cmd->parsed()) return voxeld::cli::run_simulate(simulate);
+    if (train_cmd->parsed()) {
+      std::string command_line;
+      for (int i = 0; i < argc; ++i) command_line += (i ? " " : "") + std::string(argv[i]);
+      return voxeld::cli::run_train(train, command_line);
+    }
+    if (detect_cmd->parsed()) return voxeld::cli::run_detect(detect);
   } catch (const voxeld::Error& e) {
     std::fprintf(stderr, "voxeld: error: %s\n", e.what());
     return e.kind() == voxeld::Error::Kind::InvalidInput ? 2 : 1;

@@ -16,11 +16,20 @@ add_executable(voxeld_unit_tests
   unit/iou_test.cpp
   unit/kitti_eval_test.cpp
   unit/sim_test.cpp
+  unit/detector_test.cpp
 )
 target_include_directories(voxeld_unit_tests PRIVATE ${CMAKE_CURRENT_SOURCE_DIR})
 target_compile_definitions(voxeld_unit_tests PRIVATE VOXELD_SHARED_DIR="${VOXELD_SHARED_DIR}")
 target_link_libraries(voxeld_unit_tests PRIVATE voxeld_model voxeld_warnings GTest::gtest_main nlohmann_json::nlohmann_json)
 gtest_discover_tests(voxeld_unit_tests PROPERTIES LABELS unit DISCOVERY_TIMEOUT 60)
+
+# The networks (LibTorch): kept out of the sanitizer build, whose unit tests stay torch-free.
+add_executable(voxeld_net_tests unit/network_test.cpp)
+target_include_directories(voxeld_net_tests PRIVATE ${CMAKE_CURRENT_SOURCE_DIR})
+target_include_directories(voxeld_net_tests SYSTEM PRIVATE ${TORCH_INCLUDE_DIRS})
+target_compile_definitions(voxeld_net_tests PRIVATE VOXELD_SHARED_DIR="${VOXELD_SHARED_DIR}")
+target_link_libraries(voxeld_net_tests PRIVATE voxeld_net voxeld_warnings GTest::gtest_main ${TORCH_LIBRARIES})
+gtest_discover_tests(voxeld_net_tests PROPERTIES LABELS net DISCOVERY_TIMEOUT 120)
 
 # Black-box tests of the voxeld binary itself.
 add_executable(voxeld_cli_tests integration/cli_test.cpp)
@@ -43,6 +52,10 @@ if(VOXELD_BUILD_BENCH)
   target_link_libraries(voxeld_eval_bench PRIVATE voxeld_model voxeld_warnings benchmark::benchmark)
   add_executable(voxeld_sim_bench bench/sim_bench.cpp)
   target_link_libraries(voxeld_sim_bench PRIVATE voxeld_model voxeld_warnings benchmark::benchmark)
+  add_executable(voxeld_detector_bench bench/detector_bench.cpp)
+  target_compile_definitions(voxeld_detector_bench PRIVATE VOXELD_SHARED_DIR="${VOXELD_SHARED_DIR}")
+  target_link_libraries(voxeld_detector_bench PRIVATE voxeld_net voxeld_warnings benchmark::benchmark)
   add_custom_target(bench COMMAND voxeld_bench COMMAND voxeld_eval_bench COMMAND voxeld_sim_bench
-                    DEPENDS voxeld_bench voxeld_eval_bench voxeld_sim_bench USES_TERMINAL)
+                    COMMAND voxeld_detector_bench
+                    DEPENDS voxeld_bench voxeld_eval_bench voxeld_sim_bench voxeld_detector_bench USES_TERMINAL)
 endif()

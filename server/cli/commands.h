@@ -45,4 +45,37 @@ struct SimulateArgs {
 
 int run_simulate(const SimulateArgs& args);
 
+struct TrainArgs {
+  std::string config = "cpu_default";  // a built-in name or a config file
+  std::vector<std::string> data;       // KITTI roots, each ROOT or ROOT:SPLIT (default split train)
+  std::vector<std::string> val;        // validation roots, ROOT or ROOT:SPLIT (default split val)
+  std::string out_dir;
+  int epochs = 0;      // 0: the config's
+  int batch_size = 0;  // 0: the config's
+  int max_frames = 0;  // cap on frames a root (0 = all)
+  int val_every = 1;
+  bool resume = false;
+  double checkpoint_minutes = 10;
+  long long seed = 0;
+  int threads = 2;
+  std::vector<std::string> set;  // config overrides, key=value
+};
+int run_train(const TrainArgs& args, const std::string& command_line);
+
+struct DetectArgs {
+  std::string model;       // checkpoint
+  std::string cloud_file;  // one cloud ...
+  std::string calib_file;
+  bool json = false;
+  std::string render_dir;
+  std::string data_root;  // ... or frames of a KITTI tree
+  std::string split = "training";
+  std::string frames;           // ImageSets file or 'all'
+  std::string out_dir;          // KITTI result files
+  double score_threshold = -1;  // < 0: the model's
+  int threads = 2;
+  bool first_stage_only = false;
+};
+int run_detect(const DetectArgs& args);
+
 }  // namespace voxeld::cli

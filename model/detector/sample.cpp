@@ -1,0 +1,163 @@
+#include "detector/sample.h"
+
+#include <algorithm>
+#include <cmath>
+
+#include "geometry/iou.h"
+
+namespace voxeld {
+
+std::vector<GroundTruth> ground_truth_of(const std::vector<KittiObject>& labels, const Calibration& calib,
+                                         const DetectorConfig& config) {
+  auto index_of = [&](const std::string& type) {
+    for (size_t k = 0; k < config.classes.size(); ++k)
+      if (config.classes[k].name == type) return static_cast<int>(k);
+    return -2;
+  };
+  std::vector<GroundTruth> gt;
+  for (const KittiObject& o : labels) {
+    if (o.is_dontcare()) continue;
+    if (!(o.box.h > 0 && o.box.w > 0 && o.box.l > 0)) continue;
+    int k = index_of(o.type);
+    if (k == -2) {
+      const bool neighbour =
+          (o.type == "Van" && index_of("Car") >= 0) || (o.type == "Person_sitting" && index_of("Pedestrian") >= 0);
+      if (!neighbour) continue;
+      k = -1;
+    }
+    gt.push_back({camera_to_lidar_box(o.box, calib), k});
+  }
+  return gt;
+}
+
+PointCloud crop_points(const PointCloud& points, const std::optional<Calibration>& calib,
+                       const std::optional<ImageSize>& image, const DetectorConfig& config) {
+  if (!config.crop_to_camera || !calib) return points;
+  return crop_to_field_of_view(points, *calib, image.value_or(ImageSize{1242, 375}));
+}
+
+Sample make_sample(const KittiFrame& frame, const DetectorConfig& config) {
+  Sample s;
+  s.id = frame.id;
+  s.points = crop_points(frame.points, frame.calib, frame.image_size, config);
+  if (frame.calib) s.gt = ground_truth_of(frame.labels, *frame.calib, config);
+  return s;
+}
+
+GtDatabase build_gt_database(const std::vector<Sample>& samples, int min_points) {
+  GtDatabase db;
+  for (const Sample& s : samples) {
+    for (const GroundTruth& g : s.gt) {
+      if (g.class_index < 0) continue;
+      std::vector<int> inside;
+      for (Eigen::Index i = 0; i < s.points.rows(); ++i) {
+        if (point_in_box(g.box, s.points(i, 0), s.points(i, 1), s.points(i, 2))) inside.push_back(static_cast<int>(i));
+      }
+      if (static_cast<int>(inside.size()) < min_points) continue;
+      PointCloud pts(static_cast<Eigen::Index>(inside.size()), 4);
+      for (size_t k = 0; k < inside.size(); ++k) pts.row(static_cast<Eigen::Index>(k)) = s.points.row(inside[k]);
+      db.entries.push_back({g.box, g.class_index, std::move(pts)});
+    }
+  }
+  return db;
+}
+
+namespace {
+
+bool collides(const Box3D& box, const std::vector<GroundTruth>& others, size_t skip) {
+  for (size_t j = 0; j < others.size(); ++j) {
+    if (j != skip && rotated_intersection_area(bev_rect(box), bev_rect(others[j].box)) > 0) return true;
+  }
+  return false;
+}
+
+PointCloud remove_inside(const PointCloud& points, const std::vector<Box3D>& boxes) {
+  const std::vector<bool> inside = points_in_any_box(boxes, points);
+  const auto keep = static_cast<Eigen::Index>(std::count(inside.begin(), inside.end(), false));
+  PointCloud out(keep, 4);
+  Eigen::Index k = 0;
+  for (Eigen::Index i = 0; i < points.rows(); ++i)
+    if (!inside[static_cast<size_t>(i)]) out.row(k++) = points.row(i);
+  return out;
+}
+
+}  // namespace
+
+void augment(Sample& s, const DetectorConfig& c, const GtDatabase* db, sim::Rng& rng) {
+  // Ground-truth sampling: paste objects from other frames where they were, if they collide with nothing.
+  if (db != nullptr && !db->entries.empty() && c.aug_gt_sampling > 0) {
+    std::vector<const GtDatabase::Entry*> pasted;
+    for (int attempt = 0; attempt < c.aug_gt_sampling * 3 && static_cast<int>(pasted.size()) < c.aug_gt_sampling;
+         ++attempt) {
+      const auto& e = db->entries[static_cast<size_t>(rng.next() % db->entries.size())];
+      if (collides(e.box, s.gt, s.gt.size())) continue;
+      s.gt.push_back({e.box, e.class_index});
+      pasted.push_back(&e);
+    }
+    if (!pasted.empty()) {
+      std::vector<Box3D> boxes;
+      Eigen::Index extra = 0;
+      for (const auto* e : pasted) boxes.push_back(e->box), extra += e->points.rows();
+      PointCloud kept = remove_inside(s.points, boxes);
+      PointCloud merged(kept.rows() + extra, 4);
+      merged.topRows(kept.rows()) = kept;
+      Eigen::Index at = kept.rows();
+      for (const auto* e : pasted) {
+        merged.middleRows(at, e->points.rows()) = e->points;
+        at += e->points.rows();
+      }
+      s.points = std::move(merged);
+    }
+  }
+
+  // Per-object rotation about the box centre and translation, with the box's points.
+  if (c.aug_object_rotation > 0 || c.aug_object_translation > 0) {
+    for (size_t g = 0; g < s.gt.size(); ++g) {
+      Box3D moved = s.gt[g].box;
+      const double angle = rng.uniform(-c.aug_object_rotation, c.aug_object_rotation);
+      const double tx = rng.normal(0, c.aug_object_translation), ty = rng.normal(0, c.aug_object_translation);
+      moved.heading = wrap_angle(moved.heading + angle);
+      moved.x += tx;
+      moved.y += ty;
+      if (collides(moved, s.gt, g)) continue;
+      const Box3D old = s.gt[g].box;
+      const double ca = std::cos(angle), sa = std::sin(angle);
+      // Points where the box lands are removed first, so the moved object does not sit inside clutter.
+      std::vector<bool> in_old(static_cast<size_t>(s.points.rows()));
+      for (Eigen::Index i = 0; i < s.points.rows(); ++i)
+        in_old[static_cast<size_t>(i)] = point_in_box(old, s.points(i, 0), s.points(i, 1), s.points(i, 2));
+      for (Eigen::Index i = 0; i < s.points.rows(); ++i) {
+        if (!in_old[static_cast<size_t>(i)]) continue;
+        const double dx = s.points(i, 0) - old.x, dy = s.points(i, 1) - old.y;
+        s.points(i, 0) = static_cast<float>(old.x + ca * dx - sa * dy + tx);
+        s.points(i, 1) = static_cast<float>(old.y + sa * dx + ca * dy + ty);
+      }
+      s.gt[g].box = moved;
+    }
+  }
+
+  // Global flip (mirror y), rotation about z and scaling.
+  const bool flip = c.aug_flip && rng.chance(0.5);
+  const double rotation = rng.uniform(-c.aug_global_rotation, c.aug_global_rotation);
+  const double scale = rng.uniform(c.aug_global_scale[0], c.aug_global_scale[1]);
+  const double cr = std::cos(rotation), sr = std::sin(rotation);
+  for (Eigen::Index i = 0; i < s.points.rows(); ++i) {
+    double x = s.points(i, 0), y = s.points(i, 1);
+    if (flip) y = -y;
+    s.points(i, 0) = static_cast<float>(scale * (cr * x - sr * y));
+    s.points(i, 1) = static_cast<float>(scale * (sr * x + cr * y));
+    s.points(i, 2) = static_cast<float>(scale * s.points(i, 2));
+  }
+  for (GroundTruth& g : s.gt) {
+    Box3D& b = g.box;
+    if (flip) b.y = -b.y, b.heading = -b.heading;
+    const double x = b.x, y = b.y;
+    b.x = scale * (cr * x - sr * y);
+    b.y = scale * (sr * x + cr * y);
+    b.z *= scale;
+    b.dx *= scale, b.dy *= scale, b.dz *= scale;
+    b.heading = wrap_angle(b.heading + rotation);
+  }
+}
+
+}  // namespace voxeld

@@ -1,0 +1,521 @@
+// The network's stages, the loss, checkpoints and inference. One of the two translation units with LibTorch.
+#include "net/detector.h"
+
+#include <malloc.h>
+#include <omp.h>
+
+#include <chrono>
+#include <cmath>
+#include <cstdio>
+#include <filesystem>
+
+#include "common/error.h"
+#include "net/stages.h"
+
+namespace voxeld {
+
+namespace net {
+
+namespace {
+
+// PyTorch's default: running statistics settle within a few dozen steps, which short CPU runs need (OpenPCDet's
+// 0.01 takes ~500 steps, and an eval-mode network is wrong until then).
+constexpr double kBatchNormMomentum = 0.1;
+
+double ms_since(std::chrono::steady_clock::time_point t) {
+  return std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t).count();
+}
+
+// Masked max over a voxel's points: padding is zero after masking and features are >= 0 after ReLU.
+torch::Tensor masked_max(const torch::Tensor& x, const torch::Tensor& mask) {
+  return std::get<0>((x * mask).max(1));  // (V, C)
+}
+
+}  // namespace
+
+VoxelBatch make_voxel_batch(const std::vector<Voxels>& voxels, const DetectorConfig& c) {
+  VoxelBatch b;
+  b.batch_size = static_cast<int>(voxels.size());
+  int64_t total = 0;
+  for (const Voxels& v : voxels) total += v.num_voxels;
+  const int64_t t = c.max_points_per_voxel;
+  b.features = torch::zeros({total, t, 7});
+  b.mask = torch::zeros({total, t, 1});
+  b.coords = torch::zeros({total, 4}, torch::kInt64);
+  auto f = b.features.accessor<float, 3>();
+  auto m = b.mask.accessor<float, 3>();
+  auto co = b.coords.accessor<int64_t, 2>();
+  int64_t row = 0;
+  for (size_t k = 0; k < voxels.size(); ++k) {
+    const Voxels& v = voxels[k];
+    std::memcpy(b.features.data_ptr<float>() + row * t * 7, v.features.data(), v.features.size() * sizeof(float));
+    for (int i = 0; i < v.num_voxels; ++i, ++row) {
+      for (int p = 0; p < v.num_points[static_cast<size_t>(i)]; ++p) m[row][p][0] = 1.0f;
+      co[row][0] = static_cast<int64_t>(k);
+      for (int a = 0; a < 3; ++a) co[row][a + 1] = v.coords[static_cast<size_t>(i) * 3 + static_cast<size_t>(a)];
+    }
+  }
+  (void)f;
+  if (c.vfe == VfeKind::HandcraftedBev) {
+    // Height maps (the highest point of each voxel, relative within its slice), the reflectance of each column's
+    // highest point, and the column's point density: the classic hand-crafted BEV encoding.
+    const auto g = c.grid();
+    b.bev = torch::zeros({b.batch_size, g[2] + 2, g[1], g[0]});
+    auto bev = b.bev.accessor<float, 4>();
+    std::vector<float> column_top;
+    for (size_t k = 0; k < voxels.size(); ++k) {
+      const Voxels& v = voxels[k];
+      column_top.assign(static_cast<size_t>(g[0]) * g[1], -1e9f);
+      for (int i = 0; i < v.num_voxels; ++i) {
+        const int z = v.coords[static_cast<size_t>(i) * 3], y = v.coords[static_cast<size_t>(i) * 3 + 1],
+                  x = v.coords[static_cast<size_t>(i) * 3 + 2];
+        const float* pts = &v.features[static_cast<size_t>(i) * static_cast<size_t>(t) * 7];
+        for (int p = 0; p < v.num_points[static_cast<size_t>(i)]; ++p) {
+          const float pz = pts[p * 7 + 2];
+          const float slice = static_cast<float>((pz - (c.point_range[2] + z * c.voxel_size[2])) / c.voxel_size[2]);
+          bev[static_cast<long>(k)][z][y][x] =
+              std::max(bev[static_cast<long>(k)][z][y][x], std::clamp(slice, 0.0f, 1.0f));
+          float& top = column_top[static_cast<size_t>(y) * g[0] + static_cast<size_t>(x)];
+          if (pz > top) top = pz, bev[static_cast<long>(k)][g[2]][y][x] = pts[p * 7 + 3];
+          bev[static_cast<long>(k)][g[2] + 1][y][x] += 1.0f;
+        }
+      }
+    }
+    auto density = b.bev.select(1, g[2] + 1);
+    density.copy_(torch::clamp(torch::log1p(density) / std::log(64.0), 0, 1));
+  }
+  return b;
+}
+
+VfeLayerImpl::VfeLayerImpl(int in, int out) {
+  linear = register_module("linear", torch::nn::Linear(torch::nn::LinearOptions(in, out / 2).bias(false)));
+  norm = register_module(
+      "norm", torch::nn::BatchNorm1d(torch::nn::BatchNorm1dOptions(out / 2).eps(1e-3).momentum(kBatchNormMomentum)));
+}
+
+torch::Tensor VfeLayerImpl::forward(const torch::Tensor& x, const torch::Tensor& mask) {
+  const auto v = x.size(0), t = x.size(1);
+  auto h = linear(x.reshape({v * t, x.size(2)}));
+  h = torch::relu(norm(h)).reshape({v, t, -1}) * mask;  // (V, T, C/2)
+  auto pooled = masked_max(h, mask).unsqueeze(1).expand({v, t, h.size(2)});
+  return torch::cat({h, pooled}, 2) * mask;  // (V, T, C)
+}
+
+VoxelFeatureEncoderImpl::VoxelFeatureEncoderImpl(const DetectorConfig& c) {
+  int in = 7;
+  const size_t count = c.vfe == VfeKind::Single ? 1 : c.vfe_channels.size();
+  for (size_t i = 0; i < count; ++i) {
+    layers->push_back(VfeLayer(in, c.vfe_channels[i]));
+    in = c.vfe_channels[i];
+  }
+  register_module("layers", layers);
+  final_linear =
+      register_module("final_linear", torch::nn::Linear(torch::nn::LinearOptions(in, c.vfe_out).bias(false)));
+  final_norm = register_module(
+      "final_norm",
+      torch::nn::BatchNorm1d(torch::nn::BatchNorm1dOptions(c.vfe_out).eps(1e-3).momentum(kBatchNormMomentum)));
+  out_channels = c.vfe_out;
+}
+
+VfeOutput VoxelFeatureEncoderImpl::forward(const VoxelBatch& batch) {
+  torch::Tensor x = batch.features;
+  for (const auto& layer : *layers) x = layer->as<VfeLayer>()->forward(x, batch.mask);
+  const auto v = x.size(0), t = x.size(1);
+  auto h = torch::relu(final_norm(final_linear(x.reshape({v * t, x.size(2)})))).reshape({v, t, -1});
+  return {masked_max(h, batch.mask)};
+}
+
+FoldedConv3dImpl::FoldedConv3dImpl(int in, int out, int stride, int pad) : stride_z(stride), pad_z(pad) {
+  weight = register_parameter("weight", torch::empty({out, in, 3, 3, 3}));
+  torch::nn::init::kaiming_uniform_(weight, std::sqrt(5.0));  // torch::nn::Conv3d's default initialisation
+}
+
+torch::Tensor FoldedConv3dImpl::forward(const torch::Tensor& x) {
+  const int64_t b = x.size(0), c = x.size(1), h = x.size(3), w = x.size(4);
+  const auto padded = pad_z > 0 ? torch::constant_pad_nd(x, {0, 0, 0, 0, pad_z, pad_z}) : x;  // (B, C, D + 2p, H, W)
+  const int64_t depth_out = (padded.size(2) - 3) / stride_z + 1;
+  std::vector<torch::Tensor> windows;
+  for (int64_t z = 0; z < depth_out; ++z)
+    windows.push_back(padded.narrow(2, z * stride_z, 3).reshape({b, c * 3, h, w}));
+  const auto folded = torch::stack(windows, 1).reshape({b * depth_out, c * 3, h, w});  // channel = cin * 3 + kz
+  const auto kernel = weight.reshape({weight.size(0), c * 3, 3, 3});
+  const auto y = torch::conv2d(folded, kernel, {}, 1, 1);  // (B * D', Cout, H, W)
+  return y.reshape({b, depth_out, weight.size(0), h, w}).permute({0, 2, 1, 3, 4});
+}
+
+MiddleConv3dImpl::MiddleConv3dImpl(const DetectorConfig& c, int in) : grid(c.grid()), in_channels(in) {
+  if (c.middle == MiddleKind::None) {
+    out_channels = in;
+    out_depth = grid[2];
+    return;
+  }
+  const auto& m = c.middle_channels;
+  auto block = [&](int cin, int cout, std::array<int64_t, 3> stride, std::array<int64_t, 3> pad) {
+    convs->push_back(FoldedConv3d(cin, cout, static_cast<int>(stride[0]), static_cast<int>(pad[0])));
+    convs->push_back(
+        torch::nn::BatchNorm3d(torch::nn::BatchNorm3dOptions(cout).eps(1e-3).momentum(kBatchNormMomentum)));
+    convs->push_back(torch::nn::ReLU());
+  };
+  block(in, m[0], {2, 1, 1}, {1, 1, 1});
+  block(m[0], m[1], {1, 1, 1}, {0, 1, 1});
+  block(m[1], m[2], {2, 1, 1}, {1, 1, 1});
+  register_module("convs", convs);
+  out_channels = m[2];
+  const int d1 = (grid[2] + 2 - 3) / 2 + 1, d2 = d1 - 2;
+  out_depth = (d2 + 2 - 3) / 2 + 1;
+}
+
+Backbone3dOutput MiddleConv3dImpl::forward(const VfeOutput& vfe, const VoxelBatch& batch) {
+  // Scatter (V, C) into the dense (B, C, nz, ny, nx) volume.
+  const int64_t nz = grid[2], ny = grid[1], nx = grid[0];
+  auto dense = torch::zeros({batch.batch_size, nz * ny * nx, in_channels}, vfe.voxel_features.options());
+  const auto& co = batch.coords;
+  auto flat = (co.select(1, 1) * ny + co.select(1, 2)) * nx + co.select(1, 3);
+  dense.index_put_({co.select(1, 0), flat}, vfe.voxel_features);
+  auto volume = dense.permute({0, 2, 1}).reshape({batch.batch_size, in_channels, nz, ny, nx});
+  if (convs->size() == 0) return {volume};
+  return {convs->forward(volume)};
+}
+
+Backbone2dImpl::Backbone2dImpl(const DetectorConfig& c, int in) {
+  for (size_t b = 0; b < c.rpn_layers.size(); ++b) {
+    torch::nn::Sequential block;
+    const int f = c.rpn_filters[b];
+    for (int l = 0; l < c.rpn_layers[b]; ++l) {
+      block->push_back(torch::nn::Conv2d(torch::nn::Conv2dOptions(l == 0 ? in : f, f, 3)
+                                             .stride(l == 0 ? c.rpn_strides[b] : 1)
+                                             .padding(1)
+                                             .bias(false)));
+      block->push_back(torch::nn::BatchNorm2d(torch::nn::BatchNorm2dOptions(f).eps(1e-3).momentum(kBatchNormMomentum)));
+      block->push_back(torch::nn::ReLU());
+    }
+    blocks->push_back(block);
+    const int up = c.rpn_upsample_strides[b];
+    torch::nn::Sequential deblock;
+    deblock->push_back(torch::nn::ConvTranspose2d(
+        torch::nn::ConvTranspose2dOptions(f, c.rpn_upsample_filters[b], up).stride(up).bias(false)));
+    deblock->push_back(torch::nn::BatchNorm2d(
+        torch::nn::BatchNorm2dOptions(c.rpn_upsample_filters[b]).eps(1e-3).momentum(kBatchNormMomentum)));
+    deblock->push_back(torch::nn::ReLU());
+    deblocks->push_back(deblock);
+    out_channels += c.rpn_upsample_filters[b];
+    in = f;
+  }
+  register_module("blocks", blocks);
+  register_module("deblocks", deblocks);
+}
+
+Backbone2dOutput Backbone2dImpl::forward(const BevMap& bev) {
+  std::vector<torch::Tensor> ups;
+  torch::Tensor x = bev.map;
+  for (size_t b = 0; b < blocks->size(); ++b) {
+    x = blocks[b]->as<torch::nn::Sequential>()->forward(x);
+    ups.push_back(deblocks[b]->as<torch::nn::Sequential>()->forward(x));
+  }
+  return {torch::cat(ups, 1)};
+}
+
+DenseHeadImpl::DenseHeadImpl(const DetectorConfig& c, int in, int a) : per_location(a) {
+  cls = register_module("cls", torch::nn::Conv2d(torch::nn::Conv2dOptions(in, a, 1)));
+  reg = register_module("reg", torch::nn::Conv2d(torch::nn::Conv2dOptions(in, a * 7, 1)));
+  if (c.direction_classifier) dir = register_module("dir", torch::nn::Conv2d(torch::nn::Conv2dOptions(in, a * 2, 1)));
+  // A prior of 1% foreground, so the first steps are not swamped by the negatives (RetinaNet's initialisation).
+  torch::NoGradGuard no_grad;
+  cls->bias.fill_(-std::log((1 - 0.01) / 0.01));
+  torch::nn::init::normal_(reg->weight, 0, 0.001);
+  reg->bias.zero_();
+}
+
+HeadOutput DenseHeadImpl::forward(const Backbone2dOutput& f) {
+  const auto b = f.features.size(0);
+  HeadOutput out;
+  out.cls = cls(f.features).permute({0, 2, 3, 1}).reshape({b, -1});              // (B, H'W'A)
+  out.reg = reg(f.features).permute({0, 2, 3, 1}).reshape({b, -1, 7});           // (B, H'W'A, 7)
+  if (dir) out.dir = dir(f.features).permute({0, 2, 3, 1}).reshape({b, -1, 2});  // (B, H'W'A, 2)
+  return out;
+}
+
+VoxelNetImpl::VoxelNetImpl(const DetectorConfig& c, int a) : config(c) {
+  int bev_channels;
+  if (c.vfe == VfeKind::HandcraftedBev) {
+    bev_channels = c.grid()[2] + 2;
+  } else {
+    vfe = register_module("vfe", VoxelFeatureEncoder(c));
+    backbone_3d = register_module("backbone_3d", MiddleConv3d(c, vfe->out_channels));
+    bev_channels = backbone_3d->out_channels * backbone_3d->out_depth;
+  }
+  backbone_2d = register_module("backbone_2d", Backbone2d(c, bev_channels));
+  dense_head = register_module("dense_head", DenseHead(c, backbone_2d->out_channels, a));
+}
+
+HeadOutput VoxelNetImpl::forward(const VoxelBatch& batch, std::array<double, 4>* ms) {
+  auto t = std::chrono::steady_clock::now();
+  BevMap bev;
+  if (config.vfe == VfeKind::HandcraftedBev) {
+    bev.map = batch.bev;
+    if (ms) (*ms)[0] = 0, (*ms)[1] = ms_since(t);
+  } else {
+    const VfeOutput features = vfe(batch);
+    if (ms) (*ms)[0] = ms_since(t);
+    t = std::chrono::steady_clock::now();
+    const Backbone3dOutput volume = backbone_3d(features, batch);
+    // map_to_bev: fold the height axis into channels.
+    const auto& v = volume.volume;
+    bev.map = v.reshape({v.size(0), v.size(1) * v.size(2), v.size(3), v.size(4)});
+    if (ms) (*ms)[1] = ms_since(t);
+  }
+  t = std::chrono::steady_clock::now();
+  const Backbone2dOutput features = backbone_2d(bev);
+  if (ms) (*ms)[2] = ms_since(t);
+  t = std::chrono::steady_clock::now();
+  HeadOutput out = dense_head(features);
+  if (ms) (*ms)[3] = ms_since(t);
+  return out;
+}
+
+TargetBatch make_target_batch(const std::vector<AnchorTargets>& targets) {
+  const auto b = static_cast<int64_t>(targets.size());
+  const auto n = static_cast<int64_t>(targets.front().labels.size());
+  TargetBatch t;
+  t.labels = torch::empty({b, n}, torch::kInt64);
+  t.direction = torch::empty({b, n}, torch::kInt64);
+  t.regression = torch::empty({b, n, 7});
+  for (int64_t k = 0; k < b; ++k) {
+    const AnchorTargets& a = targets[static_cast<size_t>(k)];
+    int64_t* labels = t.labels.data_ptr<int64_t>() + k * n;
+    int64_t* dir = t.direction.data_ptr<int64_t>() + k * n;
+    for (int64_t i = 0; i < n; ++i)
+      labels[i] = a.labels[static_cast<size_t>(i)], dir[i] = a.direction[static_cast<size_t>(i)];
+    std::memcpy(t.regression.data_ptr<float>() + k * n * 7, a.regression.data(), a.regression.size() * sizeof(float));
+  }
+  return t;
+}
+
+Losses compute_losses(const DetectorConfig& c, const HeadOutput& out, const TargetBatch& t) {
+  Losses l;
+  const auto pos = t.labels.eq(1), neg = t.labels.eq(0);
+  const auto num_pos = pos.sum().item<int64_t>();
+  const auto num_neg = neg.sum().item<int64_t>();
+  l.positives = static_cast<int>(num_pos);
+  const auto logits_pos = out.cls.masked_select(pos), logits_neg = out.cls.masked_select(neg);
+  torch::Tensor pos_cls, neg_cls;
+  if (c.loss == LossKind::Paper) {
+    // Means over positives and over negatives, weighted 1.5 and 1.0 (the seed's loss).
+    pos_cls = num_pos > 0 ? torch::binary_cross_entropy_with_logits(logits_pos, torch::ones_like(logits_pos))
+                          : out.cls.sum() * 0;
+    neg_cls = num_neg > 0 ? torch::binary_cross_entropy_with_logits(logits_neg, torch::zeros_like(logits_neg))
+                          : out.cls.sum() * 0;
+  } else {
+    // Sigmoid focal loss, summed and normalised by the number of positives (RetinaNet, SECOND).
+    auto focal = [&](const torch::Tensor& logits, double target) {
+      const auto p = torch::sigmoid(logits);
+      const auto pt = target > 0 ? p : 1 - p;
+      const double alpha = target > 0 ? c.focal_alpha : 1 - c.focal_alpha;
+      const auto ce = torch::binary_cross_entropy_with_logits(logits, torch::full_like(logits, target), {}, {},
+                                                              torch::Reduction::None);
+      return (alpha * torch::pow(1 - pt, c.focal_gamma) * ce).sum() / std::max<int64_t>(1, num_pos);
+    };
+    pos_cls = focal(logits_pos, 1.0);
+    neg_cls = focal(logits_neg, 0.0);
+  }
+  torch::Tensor reg = out.reg.sum() * 0, dir = out.reg.sum() * 0;
+  if (num_pos > 0) {
+    auto pred = out.reg.index({pos});         // (P, 7)
+    auto target = t.regression.index({pos});  // (P, 7)
+    if (c.direction_classifier) {
+      // sin(a - b) = sin a cos b - cos a sin b: the angle residual without its pi ambiguity (SECOND).
+      const auto a = pred.select(1, 6), b = target.select(1, 6);
+      pred = torch::cat({pred.narrow(1, 0, 6), (torch::sin(a) * torch::cos(b)).unsqueeze(1)}, 1);
+      target = torch::cat({target.narrow(1, 0, 6), (torch::cos(a) * torch::sin(b)).unsqueeze(1)}, 1);
+    }
+    // SmoothL1 with beta 1/9 (sigma 3), summed over the 7 residuals, averaged over positives.
+    reg = torch::smooth_l1_loss(pred, target, torch::Reduction::None, 1.0 / 9.0).sum(1).mean();
+    if (c.direction_classifier && out.dir.defined()) {
+      dir = torch::cross_entropy_loss(out.dir.index({pos}), t.direction.index({pos}));
+    }
+  }
+  l.total = c.weight_positive * pos_cls + c.weight_negative * neg_cls + c.weight_regression * reg +
+            (c.direction_classifier ? c.weight_direction * dir : dir * 0);
+  l.positive_cls = pos_cls.item<double>();
+  l.negative_cls = neg_cls.item<double>();
+  l.regression = reg.item<double>();
+  l.direction = dir.item<double>();
+  return l;
+}
+
+}  // namespace net
+
+void set_compute_threads(int threads) {
+  // Keep freed tensor memory in the heap: by default glibc returns every block over 128 KB to the OS and faults
+  // it in again on the next forward pass, which cost 4x the network's own time (342 vs 78 ms a frame).
+  mallopt(M_MMAP_THRESHOLD, 32 * 1024 * 1024);
+  mallopt(M_TRIM_THRESHOLD, 512 * 1024 * 1024);
+  torch::set_num_threads(std::max(1, threads));
+  omp_set_num_threads(std::max(1, threads));
+}
+
+Detector::Detector(const DetectorConfig& config, uint64_t seed) {
+  config.validate();
+  torch::manual_seed(seed);
+  impl_ = std::make_unique<Impl>(config);
+}
+
+Detector::~Detector() = default;
+
+const DetectorConfig& Detector::config() const {
+  return impl_->config;
+}
+const AnchorSet& Detector::anchors() const {
+  return impl_->anchors;
+}
+
+int64_t Detector::parameter_count() const {
+  int64_t n = 0;
+  for (const auto& p : impl_->network->parameters()) n += p.numel();
+  return n;
+}
+
+namespace {
+
+torch::Tensor string_tensor(const std::string& s) {
+  auto t = torch::empty({static_cast<int64_t>(s.size())}, torch::kUInt8);
+  std::memcpy(t.data_ptr<uint8_t>(), s.data(), s.size());
+  return t;
+}
+
+std::string tensor_string(const torch::Tensor& t) {
+  return std::string(reinterpret_cast<const char*>(t.data_ptr<uint8_t>()), static_cast<size_t>(t.numel()));
+}
+
+}  // namespace
+
+void Detector::save(const std::string& path, const CheckpointMeta& meta) const {
+  torch::serialize::OutputArchive archive;
+  archive.write("voxeld_format_version", torch::tensor({static_cast<int64_t>(kCheckpointFormatVersion)}));
+  archive.write("voxeld_config", string_tensor(format_config(impl_->config)));
+  archive.write("voxeld_notes", string_tensor(meta.notes));
+  archive.write("voxeld_progress", torch::tensor({static_cast<int64_t>(meta.epoch), static_cast<int64_t>(meta.step)}));
+  for (const auto& p : impl_->network->named_parameters()) archive.write("param." + p.key(), p.value());
+  for (const auto& b : impl_->network->named_buffers()) archive.write("buffer." + b.key(), b.value());
+  const std::string tmp = path + ".tmp";
+  try {
+    archive.save_to(tmp);
+  } catch (const c10::Error& e) {
+    throw io_error(tmp + ": cannot write checkpoint: " + e.what_without_backtrace());
+  }
+  std::error_code ec;
+  std::filesystem::rename(tmp, path, ec);
+  if (ec) throw io_error(path + ": cannot rename checkpoint into place: " + ec.message());
+}
+
+std::unique_ptr<Detector> Detector::load(const std::string& path, CheckpointMeta* meta) {
+  std::error_code ec;
+  if (!std::filesystem::is_regular_file(path, ec)) throw not_found(path + ": no such checkpoint");
+  torch::serialize::InputArchive archive;
+  try {
+    archive.load_from(path);
+  } catch (const c10::Error& e) {
+    throw invalid_input(path + ": damaged or not a voxeld checkpoint (" +
+                        std::string(e.what_without_backtrace()).substr(0, 200) + ")");
+  }
+  torch::Tensor version, config_text, notes, progress;
+  try {
+    archive.read("voxeld_format_version", version);
+    archive.read("voxeld_config", config_text);
+  } catch (const c10::Error&) {
+    throw invalid_input(path + ": not a voxeld checkpoint (no format version or config)");
+  }
+  if (version.item<int64_t>() != kCheckpointFormatVersion) {
+    throw invalid_input(path + ": checkpoint format version " + std::to_string(version.item<int64_t>()) +
+                        ", this voxeld reads version " + std::to_string(kCheckpointFormatVersion));
+  }
+  const DetectorConfig config = parse_config(tensor_string(config_text), path + " (embedded config)");
+  auto detector = std::make_unique<Detector>(config);
+  torch::NoGradGuard no_grad;
+  for (auto& p : detector->impl_->network->named_parameters()) {
+    torch::Tensor stored;
+    try {
+      archive.read("param." + p.key(), stored);
+    } catch (const c10::Error&) {
+      throw invalid_input(path + ": weight " + p.key() + " missing: the checkpoint does not match its config");
+    }
+    if (stored.sizes() != p.value().sizes()) {
+      throw invalid_input(path + ": weight " + p.key() + " has shape " + c10::str(stored.sizes()) +
+                          ", the config needs " + c10::str(p.value().sizes()));
+    }
+    p.value().copy_(stored);
+  }
+  for (auto& b : detector->impl_->network->named_buffers()) {
+    torch::Tensor stored;
+    try {
+      archive.read("buffer." + b.key(), stored);
+    } catch (const c10::Error&) {
+      throw invalid_input(path + ": buffer " + b.key() + " missing: the checkpoint does not match its config");
+    }
+    b.value().copy_(stored);
+  }
+  if (meta != nullptr) {
+    try {
+      archive.read("voxeld_notes", notes);
+      archive.read("voxeld_progress", progress);
+      meta->notes = tensor_string(notes);
+      meta->epoch = static_cast<int>(progress[0].item<int64_t>());
+      meta->step = static_cast<long>(progress[1].item<int64_t>());
+    } catch (const c10::Error&) {
+      throw invalid_input(path + ": checkpoint without its notes or progress");
+    }
+  }
+  return detector;
+}
+
+std::vector<Detection> net::decode_detections(const DetectorConfig& c, const AnchorSet& anchors, const HeadOutput& out,
+                                              int64_t batch_index) {
+  const auto scores = torch::sigmoid(out.cls[batch_index]).contiguous();  // (N,)
+  const auto n = scores.size(0);
+  const float* s = scores.data_ptr<float>();
+  std::vector<int64_t> candidates;
+  for (int64_t i = 0; i < n; ++i)
+    if (s[i] >= c.score_threshold) candidates.push_back(i);
+  // The nms_pre best.
+  if (static_cast<int>(candidates.size()) > c.nms_pre) {
+    std::partial_sort(candidates.begin(), candidates.begin() + c.nms_pre, candidates.end(),
+                      [&](int64_t a, int64_t b) { return s[a] > s[b]; });
+    candidates.resize(static_cast<size_t>(c.nms_pre));
+  }
+  const auto reg = out.reg[batch_index].contiguous();
+  const float* r = reg.data_ptr<float>();
+  torch::Tensor dir;
+  if (out.dir.defined()) dir = out.dir[batch_index].argmax(1).contiguous();
+  std::vector<ScoredBox> boxes;
+  for (int64_t i : candidates) {
+    std::array<float, 7> delta;
+    std::copy(r + i * 7, r + i * 7 + 7, delta.begin());
+    Box3D box = decode_box(delta, anchors.boxes[static_cast<size_t>(i)]);
+    if (dir.defined()) box.heading = resolve_heading(box.heading, static_cast<int>(dir[i].item<int64_t>()));
+    boxes.push_back({box, s[i], anchors.class_of[static_cast<size_t>(i)]});
+  }
+  std::vector<Detection> detections;
+  for (const ScoredBox& b : rotated_nms(std::move(boxes), c.nms_iou, c.nms_post)) {
+    detections.push_back({b.box, b.class_index, c.classes[static_cast<size_t>(b.class_index)].name, b.score});
+  }
+  return detections;
+}
+
+std::vector<Detection> Detector::detect(const PointCloud& points, StageTimes* times) {
+  torch::NoGradGuard no_grad;
+  impl_->network->eval();
+  auto t = std::chrono::steady_clock::now();
+  const Voxels voxels = impl_->voxelizer.voxelize(points, false, 0);
+  const net::VoxelBatch batch = net::make_voxel_batch({voxels}, impl_->config);
+  const double voxelize_ms = net::ms_since(t);
+  std::array<double, 4> stage{};
+  const net::HeadOutput out = impl_->network->forward(batch, &stage);
+  t = std::chrono::steady_clock::now();
+  std::vector<Detection> detections = decode_detections(impl_->config, impl_->anchors, out, 0);
+  if (times != nullptr) {
+    *times = {voxelize_ms, stage[0], stage[1], stage[2], stage[3], net::ms_since(t)};
+  }
+  return detections;
+}
+
+}  // namespace voxeld

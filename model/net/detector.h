@@ -1,0 +1,70 @@
+// The VoxelNet detector, torch-free at its interface: LibTorch stays inside model/net/*.cpp. The stages are named
+// as OpenPCDet names them and pass typed structs (net/stages.h):
+//   voxelize -> vfe -> backbone_3d (middle layers) -> map_to_bev -> backbone_2d (RPN blocks) -> dense_head
+//   -> post-processing (decode, score threshold, rotated NMS).
+#pragma once
+
+#include <memory>
+#include <string>
+#include <vector>
+
+#include "detector/config.h"
+#include "detector/targets.h"
+#include "io/point_cloud.h"
+
+namespace voxeld {
+
+struct Detection {
+  Box3D box;  // LiDAR frame
+  int class_index = 0;
+  std::string label;  // KITTI class name
+  float score = 0;
+};
+
+// Milliseconds spent in each stage of one detect() call.
+struct StageTimes {
+  double voxelize = 0, vfe = 0, backbone_3d = 0, backbone_2d = 0, dense_head = 0, postprocess = 0;
+  double total() const { return voxelize + vfe + backbone_3d + backbone_2d + dense_head + postprocess; }
+};
+
+// What a checkpoint says about itself besides its weights.
+struct CheckpointMeta {
+  int epoch = 0;      // epochs completed
+  long step = 0;      // optimiser steps taken
+  std::string notes;  // free text: data, metrics, command (a model card's source)
+};
+
+constexpr int kCheckpointFormatVersion = 1;
+
+// Sets LibTorch's intra-op threads (and OpenMP's) once for the process, so callers budget the 2 cores together,
+// and keeps the allocator from returning tensor memory to the OS between passes.
+void set_compute_threads(int threads);
+
+class Detector {
+ public:
+  explicit Detector(const DetectorConfig& config, uint64_t seed = 0);
+  ~Detector();
+  Detector(const Detector&) = delete;
+  Detector& operator=(const Detector&) = delete;
+
+  // Throws InvalidInput naming the file for a damaged file, a file that is no voxeld checkpoint, another format
+  // version, or weights that do not fit the checkpoint's own config.
+  static std::unique_ptr<Detector> load(const std::string& path, CheckpointMeta* meta = nullptr);
+  // Written to PATH.tmp and renamed: a kill mid-write never leaves a damaged checkpoint.
+  void save(const std::string& path, const CheckpointMeta& meta) const;
+
+  const DetectorConfig& config() const;
+  const AnchorSet& anchors() const;
+  int64_t parameter_count() const;
+
+  // Points already cropped as the config wants (see crop_points in detector/sample.h).
+  std::vector<Detection> detect(const PointCloud& points, StageTimes* times = nullptr);
+
+  struct Impl;
+  Impl& impl() { return *impl_; }
+
+ private:
+  std::unique_ptr<Impl> impl_;
+};
+
+}  // namespace voxeld

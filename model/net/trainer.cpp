@@ -1,0 +1,437 @@
+// The training loop. One of the two translation units with LibTorch.
+#include "net/trainer.h"
+
+#include <chrono>
+#include <condition_variable>
+#include <cstdio>
+#include <deque>
+#include <filesystem>
+#include <mutex>
+#include <numeric>
+#include <thread>
+
+#include "common/error.h"
+#include "common/text.h"
+#include "detector/results.h"
+#include "detector/sample.h"
+#include "net/stages.h"
+#include "render/plots.h"
+#include "render/render.h"
+
+namespace fs = std::filesystem;
+
+namespace voxeld {
+
+namespace {
+
+using Clock = std::chrono::steady_clock;
+
+struct LoadedFrames {
+  std::vector<Sample> samples;
+  std::vector<KittiFrame> frames;  // kept for validation (labels, calib, image size); points dropped
+};
+
+LoadedFrames load_frames(const std::vector<TrainData>& data, const DetectorConfig& config, bool keep_frames) {
+  LoadedFrames out;
+  for (const TrainData& d : data) {
+    const KittiIndex index = KittiIndex::open(d.root);
+    std::vector<std::string> ids;
+    const fs::path split = fs::path(d.root) / "ImageSets" / (d.split + ".txt");
+    ids = fs::exists(split) ? index.image_set(d.split) : index.frame_ids();
+    if (d.max_frames > 0 && static_cast<int>(ids.size()) > d.max_frames) ids.resize(static_cast<size_t>(d.max_frames));
+    const size_t first = out.samples.size();
+    out.samples.resize(first + ids.size());
+    if (keep_frames) out.frames.resize(first + ids.size());
+    std::exception_ptr failure;
+#pragma omp parallel for schedule(dynamic, 8)
+    for (long i = 0; i < static_cast<long>(ids.size()); ++i) {
+      try {
+        KittiFrame frame = index.load(ids[static_cast<size_t>(i)]);
+        if (!frame.calib) throw not_found(d.root + ": frame " + frame.id + " has no calibration");
+        out.samples[first + static_cast<size_t>(i)] = make_sample(frame, config);
+        out.samples[first + static_cast<size_t>(i)].id = d.root + ":" + frame.id;
+        if (keep_frames) {
+          frame.points = PointCloud();
+          out.frames[first + static_cast<size_t>(i)] = std::move(frame);
+        }
+      } catch (...) {
+#pragma omp critical
+        if (!failure) failure = std::current_exception();
+      }
+    }
+    if (failure) std::rethrow_exception(failure);
+  }
+  return out;
+}
+
+// A batch ready for the network: voxels and targets of each sample (torch-free, built off the main thread).
+struct PreparedBatch {
+  std::vector<Voxels> voxels;
+  std::vector<AnchorTargets> targets;
+  long step = 0;
+  bool end = false;
+};
+
+class BatchQueue {
+ public:
+  explicit BatchQueue(size_t capacity) : capacity_(capacity) {}
+  void push(PreparedBatch b) {
+    std::unique_lock<std::mutex> lock(mutex_);
+    not_full_.wait(lock, [&] { return queue_.size() < capacity_ || closed_; });
+    if (closed_) return;
+    queue_.push_back(std::move(b));
+    not_empty_.notify_one();
+  }
+  PreparedBatch pop() {
+    std::unique_lock<std::mutex> lock(mutex_);
+    not_empty_.wait(lock, [&] { return !queue_.empty(); });
+    PreparedBatch b = std::move(queue_.front());
+    queue_.pop_front();
+    not_full_.notify_one();
+    return b;
+  }
+  void close() {
+    std::lock_guard<std::mutex> lock(mutex_);
+    closed_ = true;
+    not_full_.notify_all();
+  }
+
+ private:
+  size_t capacity_;
+  std::deque<PreparedBatch> queue_;
+  std::mutex mutex_;
+  std::condition_variable not_full_, not_empty_;
+  bool closed_ = false;
+};
+
+double learning_rate(const DetectorConfig& c, long step, long total_steps, int epoch) {
+  if (c.optimizer == OptimizerKind::Sgd) return epoch > c.lr_decay_epoch ? c.lr * 0.1 : c.lr;
+  // One-cycle: cosine from lr/10 up to lr over the first 40% of the steps, then down to lr/1e4 (OpenPCDet's).
+  const double pct = static_cast<double>(step) / std::max<long>(1, total_steps);
+  const double lo = c.lr / 10, end = c.lr / 1e4;
+  if (pct < 0.4) return lo + (c.lr - lo) * (1 - std::cos(M_PI * pct / 0.4)) / 2;
+  return end + (c.lr - end) * (1 + std::cos(M_PI * (pct - 0.4) / 0.6)) / 2;
+}
+
+void set_lr(torch::optim::Optimizer& optimizer, double lr) {
+  for (auto& group : optimizer.param_groups()) group.options().set_lr(lr);
+}
+
+struct LossSums {
+  double total = 0, pos = 0, neg = 0, reg = 0, dir = 0;
+  int count = 0;
+  void add(const net::Losses& l) {
+    total += l.total.item<double>(), pos += l.positive_cls, neg += l.negative_cls, reg += l.regression,
+        dir += l.direction;
+    ++count;
+  }
+  double mean(double v) const { return count ? v / count : 0; }
+};
+
+void write_loss_plot(const std::string& path, const std::vector<EpochRecord>& epochs,
+                     const std::vector<std::array<double, 2>>& train_points) {
+  PlotSeries train{"train loss (total)", {}, {}}, val{"val loss (total)", {}, {}};
+  double hi = 1e-3, lo = 1e9;
+  for (const auto& p : train_points) {
+    train.x.push_back(p[0]);
+    train.y.push_back(p[1]);
+    hi = std::max(hi, p[1]), lo = std::min(lo, p[1]);
+  }
+  for (const EpochRecord& e : epochs) {
+    if (!e.validated) continue;
+    val.x.push_back(e.epoch);
+    val.y.push_back(e.val_loss);
+    hi = std::max(hi, e.val_loss), lo = std::min(lo, e.val_loss);
+  }
+  if (lo > hi) lo = hi / 10;  // nothing logged yet
+  const double x_max = std::max(1.0, train.x.empty() ? 1.0 : train.x.back());
+  PlotAxes axes{"training and validation loss", "epoch", "loss", 0, x_max, std::max(1e-3, lo * 0.8), hi * 1.2, true};
+  write_png(path, render_line_plot_png(axes, {train, val}));
+}
+
+}  // namespace
+
+Validation validate_detector(Detector& detector, const std::vector<TrainData>& data) {
+  const DetectorConfig& config = detector.config();
+  std::vector<eval::EvalFrame> frames;
+  double seconds = 0;
+  for (const TrainData& d : data) {
+    const KittiIndex index = KittiIndex::open(d.root);
+    const fs::path split = fs::path(d.root) / "ImageSets" / (d.split + ".txt");
+    std::vector<std::string> ids = fs::exists(split) ? index.image_set(d.split) : index.frame_ids();
+    if (d.max_frames > 0 && static_cast<int>(ids.size()) > d.max_frames) ids.resize(static_cast<size_t>(d.max_frames));
+    for (const std::string& id : ids) {
+      const KittiFrame frame = index.load(id);
+      if (!frame.calib) throw not_found(d.root + ": frame " + id + " has no calibration");
+      const PointCloud points = crop_points(frame.points, frame.calib, frame.image_size, config);
+      const auto start = Clock::now();
+      const std::vector<Detection> dets = detector.detect(points);
+      seconds += std::chrono::duration<double>(Clock::now() - start).count();
+      frames.push_back({d.root + ":" + id, frame.labels,
+                        detections_to_kitti(dets, *frame.calib, frame.image_size.value_or(ImageSize{1242, 375}))});
+    }
+  }
+  std::vector<std::string> names;
+  for (const AnchorClass& c : config.classes) {
+    if (c.name != "Van") names.push_back(c.name);
+  }
+  Validation v;
+  v.result = eval::evaluate(frames, eval::OverlapSet::strict(names));
+  v.iou = eval::per_frame_car_iou(frames);
+  v.seconds_per_frame = frames.empty() ? 0 : seconds / static_cast<double>(frames.size());
+  return v;
+}
+
+TrainResult train_detector(const TrainOptions& o) {
+  const auto run_start = Clock::now();
+  const DetectorConfig& c = o.config;
+  c.validate();
+  if (o.train.empty()) throw invalid_input("train: no training data");
+  std::error_code ec;
+  fs::create_directories(o.out_dir, ec);
+  if (ec || !fs::is_directory(o.out_dir)) throw io_error(o.out_dir + ": cannot create output directory");
+  set_compute_threads(o.threads);
+
+  const std::string latest = (fs::path(o.out_dir) / "latest.ckpt").string();
+  const std::string latest_optim = (fs::path(o.out_dir) / "latest.optim").string();
+  std::unique_ptr<Detector> detector;
+  CheckpointMeta meta;
+  if (o.resume && fs::exists(latest)) {
+    detector = Detector::load(latest, &meta);
+    if (format_config(detector->config()) != format_config(c)) {
+      throw invalid_input(latest + ": was trained with another config ('" + detector->config().name +
+                          "'); resume with the same --config or start a new --out");
+    }
+    std::fprintf(stderr, "resuming from %s: %d epochs, %ld steps done\n", latest.c_str(), meta.epoch, meta.step);
+  } else {
+    detector = std::make_unique<Detector>(c, o.seed);
+  }
+  auto& impl = detector->impl();
+  auto& network = impl.network;
+
+  std::fprintf(stderr, "loading training frames...\n");
+  const LoadedFrames data = load_frames(o.train, c, false);
+  if (data.samples.empty()) throw invalid_input("train: the training splits hold no frames");
+  const GtDatabase database =
+      c.aug_gt_sampling > 0 ? build_gt_database(data.samples, c.aug_gt_min_points) : GtDatabase{};
+  const long steps_per_epoch = static_cast<long>((data.samples.size() + static_cast<size_t>(c.batch_size) - 1) /
+                                                 static_cast<size_t>(c.batch_size));
+  const long total_steps = steps_per_epoch * c.epochs;
+  std::fprintf(stderr, "%zu training frames, %zu database objects, %ld steps an epoch, %d epochs, %lld parameters\n",
+               data.samples.size(), database.entries.size(), steps_per_epoch, c.epochs,
+               static_cast<long long>(detector->parameter_count()));
+
+  std::unique_ptr<torch::optim::Optimizer> optimizer;
+  if (c.optimizer == OptimizerKind::Sgd) {
+    optimizer = std::make_unique<torch::optim::SGD>(
+        network->parameters(), torch::optim::SGDOptions(c.lr).momentum(c.momentum).weight_decay(c.weight_decay));
+  } else {
+    optimizer = std::make_unique<torch::optim::AdamW>(
+        network->parameters(), torch::optim::AdamWOptions(c.lr).betas({0.95, 0.99}).weight_decay(c.weight_decay));
+  }
+  if (o.resume && fs::exists(latest_optim) && meta.step > 0) {
+    try {
+      torch::serialize::InputArchive archive;
+      archive.load_from(latest_optim);
+      optimizer->load(archive);
+    } catch (const c10::Error& e) {
+      throw invalid_input(latest_optim + ": damaged optimiser state (" +
+                          std::string(e.what_without_backtrace()).substr(0, 160) + ")");
+    }
+  }
+  auto save_all = [&](int epochs_done, long step) {
+    CheckpointMeta m{epochs_done, step, o.notes};
+    detector->save(latest, m);
+    torch::serialize::OutputArchive archive;
+    optimizer->save(archive);
+    archive.save_to(latest_optim + ".tmp");
+    fs::rename(latest_optim + ".tmp", latest_optim);
+  };
+
+  // Producer: augmentation, voxelization and targets for every batch from the resume point on.
+  const long start_step = meta.step;
+  BatchQueue queue(3);
+  std::atomic<bool> stop_producer{false};
+  std::exception_ptr producer_failure;
+  std::thread producer([&] {
+    try {
+      for (int epoch = static_cast<int>(start_step / steps_per_epoch); epoch < c.epochs && !stop_producer; ++epoch) {
+        std::vector<size_t> order(data.samples.size());
+        std::iota(order.begin(), order.end(), 0);
+        sim::Rng shuffle = sim::Rng::stream(o.seed, 1000003ULL + static_cast<uint64_t>(epoch));
+        for (size_t i = order.size() - 1; i > 0; --i) std::swap(order[i], order[shuffle.next() % (i + 1)]);
+        for (long b = 0; b < steps_per_epoch && !stop_producer; ++b) {
+          const long step = epoch * steps_per_epoch + b;
+          if (step < start_step) continue;
+          PreparedBatch batch;
+          batch.step = step;
+          for (long k = b * c.batch_size; k < std::min<long>((b + 1) * c.batch_size, static_cast<long>(order.size()));
+               ++k) {
+            Sample s = data.samples[order[static_cast<size_t>(k)]];
+            sim::Rng rng = sim::Rng::stream(o.seed, static_cast<uint64_t>(step) * 131 + static_cast<uint64_t>(k));
+            augment(s, c, database.entries.empty() ? nullptr : &database, rng);
+            batch.voxels.push_back(impl.voxelizer.voxelize(s.points, true, rng.next()));
+            batch.targets.push_back(assign_targets(c, impl.anchors, s.gt));
+          }
+          queue.push(std::move(batch));
+        }
+      }
+    } catch (...) {
+      producer_failure = std::current_exception();
+    }
+    PreparedBatch end;
+    end.end = true;
+    queue.push(std::move(end));
+  });
+
+  TrainResult result;
+  result.checkpoint = latest;
+  const std::string csv_path = (fs::path(o.out_dir) / "losses.csv").string();
+  std::string csv = o.resume && fs::exists(csv_path)
+                        ? text::read_file(csv_path)
+                        : "epoch,step,split,total,positive_cls,negative_cls,regression,direction,lr\n";
+  std::vector<std::array<double, 2>> train_points;
+  LossSums epoch_sums, interval;
+  auto last_checkpoint = Clock::now();
+  const auto loop_start = Clock::now();
+  long steps_done_here = 0;
+  int current_epoch = static_cast<int>(start_step / steps_per_epoch) + 1;
+  auto epoch_start = Clock::now();
+  char line[512];
+
+  auto finish_epoch = [&](int epoch, long step) {
+    EpochRecord rec;
+    rec.epoch = epoch;
+    rec.train_loss = epoch_sums.mean(epoch_sums.total);
+    rec.seconds = std::chrono::duration<double>(Clock::now() - epoch_start).count();
+    save_all(epoch, step);
+    detector->save((fs::path(o.out_dir) / ("epoch_" + std::to_string(epoch) + ".ckpt")).string(),
+                   {epoch, step, o.notes});
+    if (!o.val.empty() && (epoch % o.val_every == 0 || epoch == c.epochs)) {
+      // Validation losses (no augmentation) and the KITTI AP.
+      const LoadedFrames val = load_frames(o.val, c, false);
+      LossSums sums;
+      {
+        torch::NoGradGuard no_grad;
+        network->eval();
+        for (const Sample& s : val.samples) {
+          const Voxels v = impl.voxelizer.voxelize(s.points, false, 0);
+          const auto out = network->forward(net::make_voxel_batch({v}, c));
+          sums.add(net::compute_losses(c, out, net::make_target_batch({assign_targets(c, impl.anchors, s.gt)})));
+        }
+        network->train();
+      }
+      rec.validated = true;
+      rec.val_loss = sums.mean(sums.total);
+      rec.val_positive_cls = sums.mean(sums.pos), rec.val_negative_cls = sums.mean(sums.neg);
+      rec.val_regression = sums.mean(sums.reg), rec.val_direction = sums.mean(sums.dir);
+      std::snprintf(line, sizeof(line), "%d,%ld,val,%.6f,%.6f,%.6f,%.6f,%.6f,\n", epoch, step, rec.val_loss,
+                    rec.val_positive_cls, rec.val_negative_cls, rec.val_regression, rec.val_direction);
+      csv += line;
+      const Validation v = validate_detector(*detector, o.val);
+      network->train();
+      for (const auto& cls : v.result.classes) {
+        if (cls.thresholds.name != "Car") continue;
+        rec.car_3d_ap40_moderate = cls.curves[static_cast<size_t>(eval::Metric::ThreeD)][1].ap40;
+        rec.car_3d_ap11_moderate = cls.curves[static_cast<size_t>(eval::Metric::ThreeD)][1].ap11;
+        rec.car_bev_ap40_moderate = cls.curves[static_cast<size_t>(eval::Metric::Bev)][1].ap40;
+      }
+      rec.mean_frame_iou = v.iou.mean_over_frames;
+      std::fprintf(stderr,
+                   "\nepoch %d validation: loss %.4f; Car moderate AP40 3d %.2f bev %.2f, AP11 3d %.2f; mean frame IoU "
+                   "%.3f; %.0f ms a frame\n",
+                   epoch, rec.val_loss, rec.car_3d_ap40_moderate, rec.car_bev_ap40_moderate, rec.car_3d_ap11_moderate,
+                   rec.mean_frame_iou, v.seconds_per_frame * 1000);
+    }
+    result.epochs.push_back(rec);
+    text::write_file_atomic(csv_path, csv);
+    write_loss_plot((fs::path(o.out_dir) / "losses.png").string(), result.epochs, train_points);
+    epoch_sums = LossSums{};
+    epoch_start = Clock::now();
+  };
+
+  // Whatever leaves this loop, the producer is stopped and joined first.
+  struct JoinProducer {
+    std::atomic<bool>& stop;
+    BatchQueue& queue;
+    std::thread& thread;
+    ~JoinProducer() {
+      stop = true;
+      queue.close();
+      if (thread.joinable()) thread.join();
+    }
+  } join_producer{stop_producer, queue, producer};
+
+  network->train();
+  while (true) {
+    PreparedBatch batch = queue.pop();
+    if (batch.end) break;
+    const int epoch = static_cast<int>(batch.step / steps_per_epoch) + 1;
+    if (epoch != current_epoch) {
+      finish_epoch(current_epoch, batch.step);
+      current_epoch = epoch;
+    }
+    const double lr = learning_rate(c, batch.step, total_steps, epoch);
+    set_lr(*optimizer, lr);
+    const net::VoxelBatch voxels = net::make_voxel_batch(batch.voxels, c);
+    const net::TargetBatch targets = net::make_target_batch(batch.targets);
+    optimizer->zero_grad();
+    const net::HeadOutput out = network->forward(voxels);
+    const net::Losses losses = net::compute_losses(c, out, targets);
+    losses.total.backward();
+    torch::nn::utils::clip_grad_norm_(network->parameters(), c.grad_clip);
+    optimizer->step();
+    epoch_sums.add(losses);
+    interval.add(losses);
+    ++steps_done_here;
+    const long step = batch.step + 1;
+
+    if (step % 10 == 0 || step == total_steps) {
+      const double elapsed = std::chrono::duration<double>(Clock::now() - loop_start).count();
+      TrainProgress p;
+      p.epoch = epoch, p.epochs = c.epochs, p.step = step, p.steps = total_steps;
+      p.loss = interval.mean(interval.total), p.positive_cls = interval.mean(interval.pos);
+      p.negative_cls = interval.mean(interval.neg), p.regression = interval.mean(interval.reg);
+      p.direction = interval.mean(interval.dir), p.lr = lr;
+      p.samples_per_second = steps_done_here * c.batch_size / std::max(elapsed, 1e-9);
+      p.eta_seconds = (total_steps - step) * elapsed / std::max<long>(1, steps_done_here);
+      std::snprintf(line, sizeof(line), "%d,%ld,train,%.6f,%.6f,%.6f,%.6f,%.6f,%.6g\n", epoch, step, p.loss,
+                    p.positive_cls, p.negative_cls, p.regression, p.direction, lr);
+      csv += line;
+      train_points.push_back({static_cast<double>(step) / steps_per_epoch, p.loss});
+      std::fprintf(stderr,
+                   "\repoch %d/%d step %ld/%ld loss %.4f (pos %.4f neg %.4f reg %.4f dir %.4f) lr %.2e %.1f samples/s "
+                   "ETA %ldm%02lds   ",
+                   epoch, c.epochs, step, total_steps, p.loss, p.positive_cls, p.negative_cls, p.regression,
+                   p.direction, lr, p.samples_per_second, static_cast<long>(p.eta_seconds) / 60,
+                   static_cast<long>(p.eta_seconds) % 60);
+      std::fflush(stderr);
+      if (o.on_progress) o.on_progress(p);
+      interval = LossSums{};
+    }
+    if (std::chrono::duration<double>(Clock::now() - last_checkpoint).count() > o.checkpoint_minutes * 60) {
+      save_all(epoch - 1, step);
+      text::write_file_atomic(csv_path, csv);
+      last_checkpoint = Clock::now();
+    }
+    if (o.cancel != nullptr && o.cancel->load()) {
+      save_all(epoch - 1, step);
+      text::write_file_atomic(csv_path, csv);
+      result.cancelled = true;
+      break;
+    }
+    if (step == total_steps) {
+      finish_epoch(epoch, step);
+      break;
+    }
+  }
+  stop_producer = true;
+  queue.close();
+  if (producer.joinable()) producer.join();
+  if (producer_failure) std::rethrow_exception(producer_failure);
+  std::fprintf(stderr, "\n");
+  result.seconds = std::chrono::duration<double>(Clock::now() - run_start).count();
+  return result;
+}
+
+}  // namespace voxeld

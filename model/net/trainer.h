@@ -1,0 +1,73 @@
+// Training of the detector: samples from one or more KITTI trees (SynthKITTI or real), augmentation and target
+// assignment in a background thread, SGD with the seed's step schedule or AdamW with one-cycle, gradient clipping,
+// atomic checkpoints each epoch and on a time interval, resume after a kill, validation with the KITTI AP, and the
+// per-component losses to CSV and a PNG plot.
+#pragma once
+
+#include <atomic>
+#include <functional>
+#include <string>
+#include <vector>
+
+#include "detector/config.h"
+#include "eval/kitti_eval.h"
+
+namespace voxeld {
+
+struct TrainData {
+  std::string root;             // KITTI root
+  std::string split = "train";  // ImageSets/<split>.txt; every frame when the file is absent
+  int max_frames = 0;           // 0 = all
+};
+
+struct TrainProgress {
+  int epoch = 0, epochs = 0;  // epoch is 1-based while running
+  long step = 0, steps = 0;   // optimiser steps over the whole run
+  double loss = 0, positive_cls = 0, negative_cls = 0, regression = 0, direction = 0, lr = 0;
+  double samples_per_second = 0, eta_seconds = 0;
+};
+
+struct EpochRecord {
+  int epoch = 0;
+  double train_loss = 0, val_loss = 0;
+  double val_positive_cls = 0, val_negative_cls = 0, val_regression = 0, val_direction = 0;
+  bool validated = false;
+  double car_3d_ap40_moderate = 0, car_bev_ap40_moderate = 0, car_3d_ap11_moderate = 0;
+  double mean_frame_iou = 0;
+  double seconds = 0;
+};
+
+struct TrainOptions {
+  DetectorConfig config;
+  std::vector<TrainData> train;
+  std::vector<TrainData> val;  // empty: no validation
+  std::string out_dir;
+  int val_every = 1;               // validate every K epochs (and after the last)
+  bool resume = false;             // continue from out_dir/latest.ckpt
+  double checkpoint_minutes = 10;  // also checkpoint on this interval within an epoch
+  uint64_t seed = 0;
+  int threads = 2;                                        // LibTorch intra-op threads; one more thread prepares batches
+  std::string notes;                                      // written into every checkpoint (the command line, the data)
+  std::function<void(const TrainProgress&)> on_progress;  // called every few steps
+  const std::atomic<bool>* cancel = nullptr;              // set to stop after the current step (checkpointed)
+};
+
+struct TrainResult {
+  std::string checkpoint;  // out_dir/latest.ckpt
+  std::vector<EpochRecord> epochs;
+  bool cancelled = false;
+  double seconds = 0;
+};
+
+TrainResult train_detector(const TrainOptions& options);
+
+// The detector's KITTI evaluation on frames of a tree (no augmentation): strict-set results and the per-frame IoU.
+class Detector;
+struct Validation {
+  eval::EvalResult result;
+  eval::PerFrameIou iou;
+  double seconds_per_frame = 0;
+};
+Validation validate_detector(Detector& detector, const std::vector<TrainData>& data);
+
+}  // namespace voxeld

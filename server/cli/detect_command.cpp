@@ -1,0 +1,123 @@
+#include <cstdio>
+#include <filesystem>
+
+#include "cli/commands.h"
+#include "common/error.h"
+#include "detector/results.h"
+#include "detector/sample.h"
+#include "format/detections_json.h"
+#include "kitti/dataset.h"
+#include "net/detector.h"
+#include "render/render.h"
+
+namespace fs = std::filesystem;
+
+namespace voxeld::cli {
+
+namespace {
+
+void print_times(const StageTimes& t) {
+  std::fprintf(stderr,
+               "stages (ms): voxelize %.1f, vfe %.1f, backbone_3d %.1f, backbone_2d %.1f, dense_head %.1f, "
+               "postprocess %.1f, total %.1f\n",
+               t.voxelize, t.vfe, t.backbone_3d, t.backbone_2d, t.dense_head, t.postprocess, t.total());
+}
+
+std::vector<DrawBox> draw_boxes(const std::vector<Detection>& dets) {
+  std::vector<DrawBox> boxes;
+  for (const Detection& d : dets) boxes.push_back({d.box, d.label, d.score, BoxStyle::Prediction});
+  return boxes;
+}
+
+}  // namespace
+
+int run_detect(const DetectArgs& args) {
+  if (args.model.empty()) throw invalid_input("detect needs --model CHECKPOINT");
+  if (args.first_stage_only) {
+    // Every checkpoint today is first stage only; the switch exists so scripts stay valid with two-stage models.
+  }
+  if (args.cloud_file.empty() == args.data_root.empty()) {
+    throw invalid_input("give either one point cloud FILE or --data ROOT --frames LIST --out DIR");
+  }
+  set_compute_threads(args.threads);
+  auto detector = Detector::load(args.model);
+  DetectorConfig config = detector->config();
+  if (args.score_threshold >= 0) {
+    // Scores below the model's threshold are dropped before NMS, so only raising it is honoured here.
+    if (args.score_threshold < config.score_threshold) {
+      std::fprintf(stderr, "note: --score-threshold %.3f is below the model's %.3f; using the model's\n",
+                   args.score_threshold, config.score_threshold);
+    }
+  }
+  auto keep = [&](std::vector<Detection> dets) {
+    if (args.score_threshold > config.score_threshold) {
+      dets.erase(
+          std::remove_if(dets.begin(), dets.end(), [&](const Detection& d) { return d.score < args.score_threshold; }),
+          dets.end());
+    }
+    return dets;
+  };
+
+  if (!args.cloud_file.empty()) {
+    const PointCloud cloud = read_point_cloud(args.cloud_file);
+    std::optional<Calibration> calib;
+    if (!args.calib_file.empty()) calib = read_calibration(args.calib_file);
+    const PointCloud points = crop_points(cloud, calib, std::nullopt, config);
+    StageTimes times;
+    const auto dets = keep(detector->detect(points, &times));
+    if (args.json) {
+      std::printf("%s\n",
+                  format::detections_json(dets, static_cast<long>(cloud.rows()), times, calib ? &*calib : nullptr)
+                      .dump(2)
+                      .c_str());
+    } else {
+      for (const Detection& d : dets) {
+        std::printf("%s %.3f  [%.2f, %.2f, %.2f, %.2f, %.2f, %.2f, %.3f]\n", d.label.c_str(), d.score, d.box.x, d.box.y,
+                    d.box.z, d.box.dx, d.box.dy, d.box.dz, d.box.heading);
+      }
+    }
+    print_times(times);
+    if (!args.render_dir.empty()) {
+      fs::create_directories(args.render_dir);
+      const std::string out =
+          (fs::path(args.render_dir) / (fs::path(args.cloud_file).stem().string() + "_bev.png")).string();
+      write_png(out, render_bev_png(cloud, draw_boxes(dets), BevOptions{}));
+      std::fprintf(stderr, "picture: %s\n", out.c_str());
+    }
+    return 0;
+  }
+
+  if (args.out_dir.empty()) throw invalid_input("--data needs --out RESULT_DIR");
+  const KittiIndex index = KittiIndex::open(args.data_root);
+  std::vector<std::string> ids =
+      args.frames.empty() || args.frames == "all" ? index.frame_ids(args.split) : read_image_set(args.frames);
+  std::error_code ec;
+  fs::create_directories(args.out_dir, ec);
+  if (ec) throw io_error(args.out_dir + ": cannot create directory");
+  StageTimes sum;
+  for (size_t i = 0; i < ids.size(); ++i) {
+    const KittiFrame frame = index.load(ids[i], args.split);
+    if (!frame.calib) throw not_found(args.data_root + ": frame " + ids[i] + " has no calibration");
+    const PointCloud points = crop_points(frame.points, frame.calib, frame.image_size, config);
+    StageTimes t;
+    const auto dets = keep(detector->detect(points, &t));
+    sum.voxelize += t.voxelize, sum.vfe += t.vfe, sum.backbone_3d += t.backbone_3d, sum.backbone_2d += t.backbone_2d;
+    sum.dense_head += t.dense_head, sum.postprocess += t.postprocess;
+    write_results((fs::path(args.out_dir) / (ids[i] + ".txt")).string(),
+                  detections_to_kitti(dets, *frame.calib, frame.image_size.value_or(ImageSize{1242, 375})));
+    if (!args.render_dir.empty()) {
+      fs::create_directories(args.render_dir);
+      write_png((fs::path(args.render_dir) / (ids[i] + "_bev.png")).string(),
+                render_bev_png(frame.points, draw_boxes(dets), BevOptions{}));
+    }
+    std::fprintf(stderr, "\rdetect: %zu/%zu frames, %.0f ms a frame   ", i + 1, ids.size(), sum.total() / (i + 1));
+  }
+  std::fprintf(stderr, "\n");
+  const double n = std::max<size_t>(1, ids.size());
+  print_times({sum.voxelize / n, sum.vfe / n, sum.backbone_3d / n, sum.backbone_2d / n, sum.dense_head / n,
+               sum.postprocess / n});
+  std::printf("wrote %zu result files to %s\n", ids.size(), args.out_dir.c_str());
+  return 0;
+}
+
+}  // namespace voxeld::cli

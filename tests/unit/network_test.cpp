@@ -1,0 +1,176 @@
+// The LibTorch parts: the loss on hand-computed values, the folded Conv3D against LibTorch's own, checkpoints,
+// and learning itself (overfitting one real frame; an end-to-end run on SynthKITTI).
+#include <gtest/gtest.h>
+
+#include <cmath>
+#include <filesystem>
+
+#include "common/error.h"
+#include "common/text.h"
+#include "detector/sample.h"
+#include "geometry/iou.h"
+#include "kitti/dataset.h"
+#include "net/stages.h"
+#include "net/trainer.h"
+#include "sim/synth_kitti.h"
+#include "support/test_support.h"
+
+namespace voxeld {
+namespace {
+
+double bce(double logit, double target) {
+  const double p = 1 / (1 + std::exp(-logit));
+  return -(target * std::log(p) + (1 - target) * std::log(1 - p));
+}
+
+double smooth_l1(double d) {
+  const double beta = 1.0 / 9.0;
+  return std::abs(d) < beta ? 0.5 * d * d / beta : std::abs(d) - 0.5 * beta;
+}
+
+TEST(Loss, PaperLossOnHandComputedValues) {
+  DetectorConfig c = load_config("kitti_voxelnet");  // loss = paper, weights 1.5 / 1.0 / 1.0
+  net::HeadOutput out;
+  out.cls = torch::tensor({{2.0f, -1.0f, 0.5f, 3.0f}});  // (1, 4)
+  out.reg = torch::zeros({1, 4, 7});
+  out.reg[0][0][0] = 0.5f;   // positive 0: residual 0.5 against target 0.1
+  out.reg[0][2][6] = 0.05f;  // positive 2: 0.05 against 0
+  net::TargetBatch t;
+  t.labels = torch::tensor({{1, 0, 1, -1}}, torch::kInt64);
+  t.regression = torch::zeros({1, 4, 7});
+  t.regression[0][0][0] = 0.1f;
+  t.direction = torch::full({1, 4}, -1, torch::kInt64);
+  const net::Losses l = net::compute_losses(c, out, t);
+  const double pos = (bce(2.0, 1) + bce(0.5, 1)) / 2, neg = bce(-1.0, 0);
+  const double reg = (smooth_l1(0.4) + smooth_l1(0.05)) / 2;
+  EXPECT_NEAR(l.positive_cls, pos, 1e-6);
+  EXPECT_NEAR(l.negative_cls, neg, 1e-6);
+  EXPECT_NEAR(l.regression, reg, 1e-6);
+  EXPECT_NEAR(l.total.item<double>(), 1.5 * pos + 1.0 * neg + reg, 1e-5);
+  EXPECT_EQ(l.positives, 2);
+}
+
+TEST(Loss, FocalLossAndDirection) {
+  DetectorConfig c = load_config("cpu_default");  // focal, direction classifier
+  net::HeadOutput out;
+  out.cls = torch::tensor({{1.0f, -2.0f}});
+  out.reg = torch::zeros({1, 2, 7});
+  out.dir = torch::tensor({{{2.0f, 0.0f}, {0.0f, 0.0f}}});
+  net::TargetBatch t;
+  t.labels = torch::tensor({{1, 0}}, torch::kInt64);
+  t.regression = torch::zeros({1, 2, 7});
+  t.direction = torch::tensor({{1, -1}}, torch::kInt64);
+  const net::Losses l = net::compute_losses(c, out, t);
+  const double p1 = 1 / (1 + std::exp(-1.0)), p2 = 1 / (1 + std::exp(2.0));
+  EXPECT_NEAR(l.positive_cls, 0.25 * std::pow(1 - p1, 2) * bce(1.0, 1), 1e-6);
+  EXPECT_NEAR(l.negative_cls, 0.75 * std::pow(p2, 2) * bce(-2.0, 0), 1e-6);
+  EXPECT_NEAR(l.direction, -std::log(1 / (1 + std::exp(2.0))), 1e-6);  // softmax([2, 0])[1]
+}
+
+TEST(FoldedConv3d, EqualsLibTorchConv3d) {
+  torch::manual_seed(1);
+  for (int stride : {1, 2}) {
+    for (int pad : {0, 1}) {
+      net::FoldedConv3d folded(5, 4, stride, pad);
+      const auto x = torch::randn({2, 5, 6, 7, 9});
+      const auto expected = torch::conv3d(x, folded->weight, {}, {stride, 1, 1}, {pad, 1, 1});
+      const auto got = folded(x);
+      ASSERT_EQ(got.sizes(), expected.sizes());
+      EXPECT_LT((got - expected).abs().max().item<double>(), 1e-5) << "stride " << stride << " pad " << pad;
+    }
+  }
+}
+
+TEST(Checkpoint, RoundTripAndClearErrors) {
+  testing::TempDir dir;
+  const DetectorConfig c = load_config("cpu_default");
+  Detector a(c, 7);
+  a.save(dir.file("a.ckpt"), {3, 120, "unit test"});
+  CheckpointMeta meta;
+  const auto b = Detector::load(dir.file("a.ckpt"), &meta);
+  EXPECT_EQ(meta.epoch, 3);
+  EXPECT_EQ(meta.step, 120);
+  EXPECT_EQ(meta.notes, "unit test");
+  EXPECT_EQ(format_config(b->config()), format_config(c));
+  // Same weights: the same detections on the same cloud.
+  sim::SynthFrame frame = sim::generate_frame(1, 0, false);
+  const PointCloud points = crop_points(frame.points, sim::kitti_calibration(), sim::kitti_image_size(), c);
+  const auto da = a.detect(points), db = b->detect(points);
+  ASSERT_EQ(da.size(), db.size());
+  for (size_t i = 0; i < da.size(); ++i) EXPECT_FLOAT_EQ(da[i].score, db[i].score);
+
+  // A damaged file, a file that is not a checkpoint, a missing file.
+  std::string bytes = text::read_file(dir.file("a.ckpt"));
+  text::write_file_atomic(dir.file("cut.ckpt"), bytes.substr(0, bytes.size() / 2));
+  EXPECT_VOXELD_ERROR(Detector::load(dir.file("cut.ckpt")), "cut.ckpt", "damaged or not a voxeld checkpoint");
+  text::write_file_atomic(dir.file("text.ckpt"), "hello");
+  EXPECT_VOXELD_ERROR(Detector::load(dir.file("text.ckpt")), "text.ckpt", "damaged or not a voxeld checkpoint");
+  EXPECT_VOXELD_ERROR(Detector::load(dir.file("none.ckpt")), "none.ckpt", "no such checkpoint");
+}
+
+TEST(Checkpoint, ResumingUnderAnotherConfigIsAnError) {
+  testing::TempDir dir;
+  sim::SynthOptions synth;
+  synth.out_dir = dir.file("synth");
+  synth.frames = 3;
+  synth.images = false;
+  sim::write_dataset(synth);
+  TrainOptions o;
+  o.config = load_config("cpu_default");
+  o.config.epochs = 1;
+  o.train = {{dir.file("synth"), "train", 2}};
+  o.out_dir = dir.file("run");
+  train_detector(o);
+  EXPECT_TRUE(std::filesystem::exists(dir.file("run/latest.ckpt")));
+  EXPECT_TRUE(std::filesystem::exists(dir.file("run/epoch_1.ckpt")));
+  EXPECT_TRUE(std::filesystem::exists(dir.file("run/losses.csv")));
+  o.resume = true;
+  o.config.lr = 0.001;
+  EXPECT_VOXELD_ERROR(train_detector(o), "latest.ckpt", "was trained with another config");
+}
+
+// Overfitting one real frame: a few hundred steps without augmentation recover its cars.
+TEST(Learning, OverfitsOneRealFrame) {
+  VOXELD_REQUIRE_KITTI();
+  set_compute_threads(2);
+  DetectorConfig c = load_config("cpu_default");
+  c.aug_gt_sampling = 0, c.aug_object_rotation = 0, c.aug_object_translation = 0, c.aug_global_rotation = 0;
+  c.aug_flip = false, c.aug_global_scale = {1, 1};
+  c.lr = 0.003;
+  c.epochs = 250;
+  c.batch_size = 1;
+  testing::TempDir dir;
+  // One frame: a KITTI root holding only 000008 (six cars), linked from the shared copy.
+  for (const char* sub : {"velodyne", "label_2", "calib", "image_2"}) {
+    std::filesystem::create_directories(dir.file(std::string("kitti/training/") + sub));
+  }
+  const std::string src = testing::kitti_dir() + "/training/";
+  for (const auto& [sub, ext] : std::vector<std::pair<std::string, std::string>>{
+           {"velodyne", ".bin"}, {"label_2", ".txt"}, {"calib", ".txt"}, {"image_2", ".png"}}) {
+    std::filesystem::create_symlink(src + sub + "/000008" + ext, dir.file("kitti/training/" + sub + "/000008" + ext));
+  }
+  TrainOptions o;
+  o.config = c;
+  o.train = {{dir.file("kitti"), "all", 0}};
+  o.out_dir = dir.file("run");
+  o.checkpoint_minutes = 1000;
+  train_detector(o);
+  auto detector = Detector::load(dir.file("run/latest.ckpt"));
+  const KittiFrame frame = KittiIndex::open(dir.file("kitti")).load("000008");
+  const auto dets = detector->detect(crop_points(frame.points, frame.calib, frame.image_size, c));
+  int cars = 0, recovered = 0;
+  for (const GroundTruth& g : ground_truth_of(frame.labels, *frame.calib, c)) {
+    if (g.class_index != 0 || count_points_in_box(g.box, frame.points) < 50) continue;
+    if (g.box.x > c.point_range[3] || std::abs(g.box.y) > c.point_range[4]) continue;
+    ++cars;
+    double best = 0;
+    for (const Detection& d : dets) best = std::max(best, iou_3d(d.box, g.box));
+    recovered += best > 0.7;
+    RecordProperty("car_" + std::to_string(cars) + "_iou", std::to_string(best));
+  }
+  ASSERT_GE(cars, 4);
+  EXPECT_EQ(recovered, cars);
+}
+
+}  // namespace
+}  // namespace voxeld
