@@ -41,6 +41,8 @@ find_package(OpenCV REQUIRED COMPONENTS core imgproc imgcodecs)
 # voxeld only needs pcl_io's PCD and PLY readers.
 find_package(PkgConfig REQUIRED)
 pkg_check_modules(PCL_IO REQUIRED IMPORTED_TARGET pcl_io)
+# cpp-httplib: Debian ships it compiled (libcpp-httplib.so), so its header is declarations only.
+pkg_check_modules(HTTPLIB REQUIRED IMPORTED_TARGET GLOBAL cpp-httplib)
 find_package(CLI11 REQUIRED)
 # LibTorch (Debian's libtorch-dev is the CPU build; a CUDA LibTorch works the same through Torch_DIR).
 find_package(Torch REQUIRED)

@@ -9,7 +9,7 @@ PACKAGES=(
   # networks: LibTorch C++ API (CPU build in Debian)
   libtorch-dev
   # HTTP server/client and JSON at the server edge
-  libcpp-httplib-dev nlohmann-json3-dev libssl-dev
+  libcpp-httplib-dev nlohmann-json3-dev libssl-dev libbrotli-dev zlib1g-dev
   # command-line parsing (subcommands of the one voxeld binary)
   libcli11-dev
   # geometry, point cloud file formats, images

@@ -6,8 +6,24 @@ add_library(voxeld_format STATIC
 target_include_directories(voxeld_format PUBLIC ${CMAKE_CURRENT_SOURCE_DIR})
 target_link_libraries(voxeld_format PUBLIC voxeld_model nlohmann_json::nlohmann_json PRIVATE voxeld_warnings)
 
+# The HTTP service. The contract is embedded so /openapi.yaml serves exactly the file in openapi/.
+file(READ ${PROJECT_SOURCE_DIR}/openapi/openapi.yaml VOXELD_OPENAPI_YAML)
+configure_file(http/openapi_embed.cpp.in ${CMAKE_CURRENT_BINARY_DIR}/openapi_embed.cpp @ONLY)
+set_property(DIRECTORY APPEND PROPERTY CMAKE_CONFIGURE_DEPENDS ${PROJECT_SOURCE_DIR}/openapi/openapi.yaml)
+add_library(voxeld_http STATIC
+  http/api_error.cpp
+  http/server.cpp
+  service/metrics.cpp
+  service/model_service.cpp
+  ${CMAKE_CURRENT_BINARY_DIR}/openapi_embed.cpp
+)
+target_include_directories(voxeld_http PUBLIC ${CMAKE_CURRENT_SOURCE_DIR})
+target_compile_definitions(voxeld_http PRIVATE VOXELD_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
+target_link_libraries(voxeld_http PUBLIC voxeld_format voxeld_net PkgConfig::HTTPLIB PRIVATE voxeld_warnings)
+
 add_executable(voxeld
   main.cpp
+  cli/serve_command.cpp
   cli/detect_command.cpp
   cli/eval_command.cpp
   cli/render_command.cpp
@@ -15,4 +31,4 @@ add_executable(voxeld
   cli/train_command.cpp
 )
 target_include_directories(voxeld PRIVATE ${CMAKE_CURRENT_SOURCE_DIR})
-target_link_libraries(voxeld PRIVATE voxeld_model voxeld_net voxeld_format voxeld_warnings CLI11::CLI11)
+target_link_libraries(voxeld PRIVATE voxeld_model voxeld_net voxeld_format voxeld_http voxeld_warnings CLI11::CLI11)

@@ -78,6 +78,26 @@ int main(int argc, char** argv) {
   detect_cmd->add_option("--threads", detect.threads, "Compute threads")->capture_default_str();
   detect_cmd->add_flag("--first-stage-only", detect.first_stage_only, "Score the RPN's own boxes");
 
+  voxeld::http::ServeOptions serve;
+  double max_body_mb = 64;
+  CLI::App* serve_cmd = app.add_subcommand("serve", "Serve the detector over HTTP (REST, JSON)");
+  serve_cmd->add_option("--host", serve.host, "Address to bind")->capture_default_str();
+  serve_cmd->add_option("--port", serve.port, "Port (0: any free port)")->capture_default_str();
+  serve_cmd->add_option("--model", serve.model, "Checkpoint to serve (default: model/zoo/cpu_default.ckpt)");
+  serve_cmd->add_option("--model-dir", serve.model_dir, "Directory of checkpoints for /v1/models");
+  serve_cmd->add_option("--data-root", serve.data_roots,
+                        "Directory that {\"path\": ...} requests may read (repeatable)");
+  serve_cmd->add_option("--api-key", serve.api_key, "Bearer key for state-changing routes (or $VOXELD_API_KEY)")
+      ->envname("VOXELD_API_KEY");
+  serve_cmd->add_flag("--auth-all", serve.auth_all, "Require the key on every route but /health and /ready");
+  serve_cmd->add_option("--max-body-mb", max_body_mb, "Largest request body (413 above)")->capture_default_str();
+  serve_cmd->add_option("--max-points", serve.max_points, "Largest cloud in points (413 above)")->capture_default_str();
+  serve_cmd->add_option("--http-threads", serve.http_threads, "HTTP worker threads")->capture_default_str();
+  serve_cmd->add_option("--threads", serve.compute_threads, "LibTorch/OpenMP threads for detection")
+      ->capture_default_str();
+  serve_cmd->add_option("--queue", serve.queue_capacity, "Detection requests that may wait (503 above)")
+      ->capture_default_str();
+
   try {
     app.parse(argc, argv);
   } catch (const CLI::ParseError& e) {
@@ -94,6 +114,10 @@ int main(int argc, char** argv) {
       return voxeld::cli::run_train(train, command_line);
     }
     if (detect_cmd->parsed()) return voxeld::cli::run_detect(detect);
+    if (serve_cmd->parsed()) {
+      serve.max_body_bytes = static_cast<size_t>(max_body_mb * 1024 * 1024);
+      return voxeld::cli::run_serve(serve);
+    }
   } catch (const voxeld::Error& e) {
     std::fprintf(stderr, "voxeld: error: %s\n", e.what());
     return e.kind() == voxeld::Error::Kind::InvalidInput ? 2 : 1;

@@ -27,7 +27,8 @@ gtest_discover_tests(voxeld_unit_tests PROPERTIES LABELS unit DISCOVERY_TIMEOUT 
 add_executable(voxeld_net_tests unit/network_test.cpp)
 target_include_directories(voxeld_net_tests PRIVATE ${CMAKE_CURRENT_SOURCE_DIR})
 target_include_directories(voxeld_net_tests SYSTEM PRIVATE ${TORCH_INCLUDE_DIRS})
-target_compile_definitions(voxeld_net_tests PRIVATE VOXELD_SHARED_DIR="${VOXELD_SHARED_DIR}")
+target_compile_definitions(voxeld_net_tests PRIVATE VOXELD_SHARED_DIR="${VOXELD_SHARED_DIR}"
+                                                    VOXELD_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
 target_link_libraries(voxeld_net_tests PRIVATE voxeld_net voxeld_warnings GTest::gtest_main ${TORCH_LIBRARIES})
 gtest_discover_tests(voxeld_net_tests PROPERTIES LABELS net DISCOVERY_TIMEOUT 120)
 
@@ -35,10 +36,21 @@ gtest_discover_tests(voxeld_net_tests PROPERTIES LABELS net DISCOVERY_TIMEOUT 12
 add_executable(voxeld_cli_tests integration/cli_test.cpp)
 target_include_directories(voxeld_cli_tests PRIVATE ${CMAKE_CURRENT_SOURCE_DIR})
 target_compile_definitions(voxeld_cli_tests PRIVATE VOXELD_SHARED_DIR="${VOXELD_SHARED_DIR}"
+                                                    VOXELD_SOURCE_DIR="${PROJECT_SOURCE_DIR}"
                                                     VOXELD_BINARY="$<TARGET_FILE:voxeld>")
 target_link_libraries(voxeld_cli_tests PRIVATE voxeld_model voxeld_warnings GTest::gtest_main)
 add_dependencies(voxeld_cli_tests voxeld)
 gtest_discover_tests(voxeld_cli_tests PROPERTIES LABELS integration DISCOVERY_TIMEOUT 60)
+
+add_executable(voxeld_server_tests integration/server_test.cpp)
+target_include_directories(voxeld_server_tests PRIVATE ${CMAKE_CURRENT_SOURCE_DIR})
+target_compile_definitions(voxeld_server_tests PRIVATE VOXELD_SHARED_DIR="${VOXELD_SHARED_DIR}"
+                                                       VOXELD_SOURCE_DIR="${PROJECT_SOURCE_DIR}"
+                                                       VOXELD_BINARY="$<TARGET_FILE:voxeld>")
+target_link_libraries(voxeld_server_tests PRIVATE voxeld_model voxeld_warnings GTest::gtest_main
+                      nlohmann_json::nlohmann_json PkgConfig::HTTPLIB)
+add_dependencies(voxeld_server_tests voxeld)
+gtest_discover_tests(voxeld_server_tests PROPERTIES LABELS integration DISCOVERY_TIMEOUT 60)
 
 if(VOXELD_BUILD_BENCH)
   find_package(benchmark REQUIRED)

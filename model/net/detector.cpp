@@ -501,11 +501,90 @@ std::vector<Detection> net::decode_detections(const DetectorConfig& c, const Anc
   return detections;
 }
 
+double network_gflops(const DetectorConfig& c, int voxels) {
+  const auto g = c.grid();
+  double flops = 0;
+  if (c.vfe != VfeKind::HandcraftedBev) {
+    const double rows = static_cast<double>(voxels) * c.max_points_per_voxel;
+    int in = 7;
+    const size_t layers = c.vfe == VfeKind::Single ? 1 : c.vfe_channels.size();
+    for (size_t i = 0; i < layers; ++i) flops += 2 * rows * in * (c.vfe_channels[i] / 2), in = c.vfe_channels[i];
+    flops += 2 * rows * in * c.vfe_out;
+  }
+  int channels, depth = g[2];
+  const double plane = static_cast<double>(g[0]) * g[1];
+  if (c.vfe == VfeKind::HandcraftedBev) {
+    channels = g[2] + 2, depth = 1;
+  } else if (c.middle == MiddleKind::Conv3d) {
+    int cin = c.vfe_out;
+    const int strides[3] = {2, 1, 2}, pads[3] = {1, 0, 1};
+    for (int k = 0; k < 3; ++k) {
+      depth = (depth + 2 * pads[k] - 3) / strides[k] + 1;
+      flops += 2.0 * depth * plane * cin * c.middle_channels[static_cast<size_t>(k)] * 27;
+      cin = c.middle_channels[static_cast<size_t>(k)];
+    }
+    channels = cin;
+  } else {
+    channels = c.vfe_out;
+  }
+  int in = channels * depth, stride = 1, concat = 0;
+  for (size_t b = 0; b < c.rpn_layers.size(); ++b) {
+    stride *= c.rpn_strides[b];
+    const double cells = plane / (static_cast<double>(stride) * stride);
+    const int f = c.rpn_filters[b];
+    flops += 2.0 * cells * in * f * 9 + 2.0 * cells * f * f * 9 * (c.rpn_layers[b] - 1);
+    const int up = c.rpn_upsample_strides[b];
+    flops += 2.0 * cells * f * c.rpn_upsample_filters[b] * up * up;
+    concat += c.rpn_upsample_filters[b];
+    in = f;
+  }
+  const double head_cells = plane / (static_cast<double>(c.feature_stride()) * c.feature_stride());
+  const int anchors = static_cast<int>(c.classes.size() * c.anchor_rotations.size());
+  flops += 2.0 * head_cells * concat * anchors * (1 + 7 + (c.direction_classifier ? 2 : 0));
+  return flops / 1e9;
+}
+
+double measure_conv_gflops() {
+  torch::NoGradGuard no_grad;
+  auto conv = torch::nn::Conv2d(torch::nn::Conv2dOptions(64, 64, 3).padding(1).bias(false));
+  const auto x = torch::randn({2, 64, 128, 128});
+  conv->forward(x);
+  const auto start = std::chrono::steady_clock::now();
+  const int runs = 10;
+  for (int i = 0; i < runs; ++i) conv->forward(x);
+  const double seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count() / runs;
+  return 2.0 * 2 * 128 * 128 * 64 * 64 * 9 / seconds / 1e9;
+}
+
+int Detector::last_voxel_count() const {
+  return impl_->last_voxels;
+}
+
+double Detector::benchmark_train_step(const std::vector<PointCloud>& points,
+                                      const std::vector<std::vector<GroundTruth>>& gt) {
+  auto& net = impl_->network;
+  net->train();
+  std::vector<Voxels> voxels;
+  std::vector<AnchorTargets> targets;
+  for (size_t i = 0; i < points.size(); ++i) {
+    voxels.push_back(impl_->voxelizer.voxelize(points[i], true, i));
+    targets.push_back(assign_targets(impl_->config, impl_->anchors, gt[i]));
+  }
+  torch::optim::SGD sgd(net->parameters(), torch::optim::SGDOptions(1e-4));
+  sgd.zero_grad();
+  const auto out = net->forward(net::make_voxel_batch(voxels, impl_->config));
+  const net::Losses l = net::compute_losses(impl_->config, out, net::make_target_batch(targets));
+  l.total.backward();
+  sgd.step();
+  return l.total.item<double>();
+}
+
 std::vector<Detection> Detector::detect(const PointCloud& points, StageTimes* times) {
   torch::NoGradGuard no_grad;
   impl_->network->eval();
   auto t = std::chrono::steady_clock::now();
   const Voxels voxels = impl_->voxelizer.voxelize(points, false, 0);
+  impl_->last_voxels = voxels.num_voxels;
   const net::VoxelBatch batch = net::make_voxel_batch({voxels}, impl_->config);
   const double voxelize_ms = net::ms_since(t);
   std::array<double, 4> stage{};

@@ -40,6 +40,14 @@ constexpr int kCheckpointFormatVersion = 1;
 // and keeps the allocator from returning tensor memory to the OS between passes.
 void set_compute_threads(int threads);
 
+// Multiply-adds x 2 of one forward pass with `voxels` non-empty voxels, counted layer by layer from the config
+// (VFE linears, the three Conv3D, the RPN convolutions and deconvolutions, the 1x1 heads).
+double network_gflops(const DetectorConfig& config, int voxels);
+
+// GFLOP/s of a dense 3x3 Conv2d (64 -> 64 channels, 2 x 128 x 128) on this machine: the peak the network is
+// measured against.
+double measure_conv_gflops();
+
 class Detector {
  public:
   explicit Detector(const DetectorConfig& config, uint64_t seed = 0);
@@ -59,6 +67,10 @@ class Detector {
 
   // Points already cropped as the config wants (see crop_points in detector/sample.h).
   std::vector<Detection> detect(const PointCloud& points, StageTimes* times = nullptr);
+  // Non-empty voxels of the last detect() call.
+  int last_voxel_count() const;
+  // One optimiser step of plain SGD on a batch of the given samples' targets (for benchmarks); returns the loss.
+  double benchmark_train_step(const std::vector<PointCloud>& points, const std::vector<std::vector<GroundTruth>>& gt);
 
   struct Impl;
   Impl& impl() { return *impl_; }

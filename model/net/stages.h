@@ -139,6 +139,7 @@ struct Detector::Impl {
   AnchorSet anchors;
   Voxelizer voxelizer;
   net::VoxelNet network{nullptr};
+  int last_voxels = 0;
   explicit Impl(const DetectorConfig& c) : config(c), anchors(make_anchors(c)), voxelizer(c) {
     network = net::VoxelNet(c, anchors.per_location);
   }

@@ -5,6 +5,8 @@
 #include <string>
 #include <vector>
 
+#include "http/server.h"
+
 namespace voxeld::cli {
 
 struct RenderArgs {
@@ -77,5 +79,7 @@ struct DetectArgs {
   bool first_stage_only = false;
 };
 int run_detect(const DetectArgs& args);
+
+int run_serve(const http::ServeOptions& options);
 
 }  // namespace voxeld::cli

@@ -21,6 +21,43 @@ voxeld::PointCloud frame_points(const voxeld::DetectorConfig& config) {
   return voxeld::crop_points(frame.points, frame.calib, frame.image_size, config);
 }
 
+// The machine's dense-convolution speed: a 3x3, 64 -> 64 Conv2d on 2 x 128 x 128, LibTorch on 2 threads.
+double conv_peak_gflops() {
+  static const double peak = [] {
+    voxeld::set_compute_threads(2);
+    return voxeld::measure_conv_gflops();
+  }();
+  return peak;
+}
+
+void BM_ConvPeak(benchmark::State& state) {
+  for (auto _ : state) state.counters["GFLOP/s"] = voxeld::measure_conv_gflops();
+}
+BENCHMARK(BM_ConvPeak)->Unit(benchmark::kMillisecond)->Iterations(1);
+
+void BM_TrainStep(benchmark::State& state) {
+  if (!std::filesystem::exists(kKitti)) {
+    state.SkipWithError("no ../shared/kitti");
+    return;
+  }
+  voxeld::set_compute_threads(2);
+  const auto config = voxeld::load_config("cpu_default");
+  voxeld::Detector detector(config);
+  const auto index = voxeld::KittiIndex::open(kKitti);
+  std::vector<voxeld::PointCloud> points;
+  std::vector<std::vector<voxeld::GroundTruth>> gt;
+  for (const char* id : {"000008", "000045"}) {
+    const auto frame = index.load(id);
+    points.push_back(voxeld::crop_points(frame.points, frame.calib, frame.image_size, config));
+    gt.push_back(voxeld::ground_truth_of(frame.labels, *frame.calib, config));
+  }
+  detector.benchmark_train_step(points, gt);  // warm-up
+  for (auto _ : state) benchmark::DoNotOptimize(detector.benchmark_train_step(points, gt));
+  state.counters["samples/s"] =
+      benchmark::Counter(2.0 * static_cast<double>(state.iterations()), benchmark::Counter::kIsRate);
+}
+BENCHMARK(BM_TrainStep)->Unit(benchmark::kMillisecond)->UseRealTime()->MinTime(3);
+
 void BM_Detect(benchmark::State& state, const std::string& config_name) {
   if (!std::filesystem::exists(kKitti)) {
     state.SkipWithError("no ../shared/kitti");
@@ -47,6 +84,11 @@ void BM_Detect(benchmark::State& state, const std::string& config_name) {
   state.counters["post_ms"] = sum.postprocess / n;
   state.counters["points"] = static_cast<double>(points.rows());
   state.counters["params"] = static_cast<double>(detector.parameter_count());
+  const double gflop = voxeld::network_gflops(config, detector.last_voxel_count());
+  state.counters["GFLOP"] = gflop;
+  const double seconds = (sum.vfe + sum.backbone_3d + sum.backbone_2d + sum.dense_head) / n / 1000;
+  state.counters["GFLOP/s"] = gflop / seconds;
+  state.counters["of_conv_peak"] = gflop / seconds / conv_peak_gflops();
 }
 BENCHMARK_CAPTURE(BM_Detect, cpu_default, std::string("cpu_default"))
     ->Unit(benchmark::kMillisecond)

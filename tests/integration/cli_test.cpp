@@ -188,3 +188,59 @@ TEST(CliSimulate, BadArgumentsAreClearErrors) {
 
 }  // namespace
 }  // namespace voxeld
+
+namespace voxeld {
+namespace {
+
+const std::string kZooModel = std::string(VOXELD_SOURCE_DIR) + "/model/zoo/cpu_default.ckpt";
+
+TEST(CliDetect, OneCloudAsJsonWithStageTimes) {
+  VOXELD_REQUIRE_KITTI();
+  const std::string t = testing::kitti_dir() + "/training/";
+  const RunResult r = run_voxeld("detect --model " + kZooModel + " " + t + "velodyne/000008.bin --calib " + t +
+                                 "calib/000008.txt --json");
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  for (const char* field :
+       {"\"detections\"", "\"box\"", "\"camera_box\"", "\"timings_ms\"", "\"backbone_2d\"", "stages (ms): voxelize"}) {
+    EXPECT_NE(r.output.find(field), std::string::npos) << field << "\n" << r.output;
+  }
+}
+
+TEST(CliDetect, FramesOfATreeToResultFilesThatEvaluate) {
+  testing::TempDir out;
+  RunResult r = run_voxeld("simulate --out " + out.file("synth") + " --frames 5 --seed 31 --no-images");
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  r = run_voxeld("detect --model " + kZooModel + " --data " + out.file("synth") + " --frames " +
+                 out.file("synth/ImageSets/trainval.txt") + " --out " + out.file("results"));
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  EXPECT_TRUE(std::filesystem::exists(out.file("results/000004.txt")));
+  r = run_voxeld("eval --gt " + out.file("synth/training/label_2") + " --det " + out.file("results") +
+                 " --classes Car");
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  EXPECT_NE(r.output.find("Car         3d"), std::string::npos) << r.output;
+}
+
+TEST(CliDetect, DamagedCheckpointIsAClearError) {
+  testing::TempDir out;
+  testing::write_text(out.file("bad.ckpt"), "not a checkpoint");
+  testing::write_text(out.file("cloud.bin"), std::string(32, '\0'));
+  const RunResult r = run_voxeld("detect --model " + out.file("bad.ckpt") + " " + out.file("cloud.bin"));
+  EXPECT_EQ(r.exit_code, 2);
+  EXPECT_NE(r.output.find("bad.ckpt: damaged or not a voxeld checkpoint"), std::string::npos) << r.output;
+}
+
+TEST(CliTrain, BadArgumentsAreClearErrors) {
+  testing::TempDir out;
+  RunResult r = run_voxeld("train --config nonsense --data /nonexistent --out " + out.file("run"));
+  EXPECT_NE(r.exit_code, 0);
+  EXPECT_NE(r.output.find("config 'nonsense': neither a built-in"), std::string::npos) << r.output;
+  r = run_voxeld("train --config cpu_default --set lr=7 --data /nonexistent --out " + out.file("run"));
+  EXPECT_EQ(r.exit_code, 2);
+  EXPECT_NE(r.output.find("lr must be in (0, 1)"), std::string::npos) << r.output;
+  r = run_voxeld("train --config cpu_default --data /nonexistent/kitti --out " + out.file("run"));
+  EXPECT_NE(r.exit_code, 0);
+  EXPECT_NE(r.output.find("/nonexistent/kitti: no such KITTI root"), std::string::npos) << r.output;
+}
+
+}  // namespace
+}  // namespace voxeld

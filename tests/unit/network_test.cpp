@@ -4,6 +4,7 @@
 
 #include <cmath>
 #include <filesystem>
+#include <map>
 
 #include "common/error.h"
 #include "common/text.h"
@@ -17,6 +18,11 @@
 
 namespace voxeld {
 namespace {
+
+// The end-to-end run: frames, epochs, and the moderate car BEV AP40 it must beat on held-out frames.
+constexpr int kEndToEndFrames = 100;
+constexpr int kEndToEndEpochs = 3;
+constexpr double kEndToEndMinBevAp40 = 5.0;
 
 double bce(double logit, double target) {
   const double p = 1 / (1 + std::exp(-logit));
@@ -170,6 +176,74 @@ TEST(Learning, OverfitsOneRealFrame) {
   }
   ASSERT_GE(cars, 4);
   EXPECT_EQ(recovered, cars);
+}
+
+// End to end in a few minutes: SynthKITTI written to disk, the CPU default trained on it, then scored on frames
+// it never saw. A network that learned nothing scores 0.
+TEST(Learning, TrainsOnSynthKittiToARealAp) {
+  set_compute_threads(2);
+  testing::TempDir dir;
+  sim::SynthOptions synth;
+  synth.out_dir = dir.file("synth");
+  synth.frames = kEndToEndFrames;
+  synth.seed = 404;
+  synth.images = false;
+  sim::write_dataset(synth);
+  TrainOptions o;
+  o.config = load_config("cpu_default");
+  o.config.epochs = kEndToEndEpochs;
+  o.train = {{dir.file("synth"), "train", 0}};
+  o.out_dir = dir.file("run");
+  o.checkpoint_minutes = 1000;
+  const TrainResult r = train_detector(o);
+  ASSERT_EQ(r.epochs.size(), static_cast<size_t>(kEndToEndEpochs));
+  EXPECT_LT(r.epochs.back().train_loss, r.epochs.front().train_loss);
+  auto detector = Detector::load(r.checkpoint);
+  const Validation v = validate_detector(*detector, {{dir.file("synth"), "val", 0}});
+  const auto& car = v.result.classes.at(0);
+  const double bev = car.curves[static_cast<size_t>(eval::Metric::Bev)][1].ap40;
+  RecordProperty("car_bev_ap40_moderate", std::to_string(bev));
+  RecordProperty("car_3d_ap40_moderate", std::to_string(car.curves[static_cast<size_t>(eval::Metric::ThreeD)][1].ap40));
+  EXPECT_GT(bev, kEndToEndMinBevAp40);
+}
+
+}  // namespace
+}  // namespace voxeld
+
+namespace voxeld {
+namespace {
+
+std::string zoo_dir() {
+  return std::string(VOXELD_SOURCE_DIR) + "/model/zoo";
+}
+
+// The committed CPU default still scores what its card says on the card's fixed SynthKITTI set.
+TEST(Zoo, CpuDefaultMatchesItsCard) {
+  const std::string card = zoo_dir() + "/cpu_default.metrics";
+  ASSERT_TRUE(std::filesystem::exists(card)) << card;
+  std::map<std::string, double> expected;
+  for (auto line : text::split_lines(text::read_file(card))) {
+    const auto t = text::split_whitespace(line);
+    if (t.size() == 3 && t[1] == "=")
+      expected[std::string(t[0])] = text::parse_double(t[2], card, 0, std::string(t[0]));
+  }
+  set_compute_threads(2);
+  auto detector = Detector::load(zoo_dir() + "/cpu_default.ckpt");
+  testing::TempDir dir;
+  sim::SynthOptions synth;
+  synth.out_dir = dir.file("synth");
+  synth.frames = static_cast<int>(expected.at("synth_eval_frames"));
+  synth.seed = static_cast<uint64_t>(expected.at("synth_eval_seed"));
+  synth.images = false;
+  sim::write_dataset(synth);
+  const Validation v = validate_detector(*detector, {{dir.file("synth"), "trainval", 0}});
+  const auto& car = v.result.classes.at(0);
+  ASSERT_EQ(car.thresholds.name, "Car");
+  const double ap3d = car.curves[static_cast<size_t>(eval::Metric::ThreeD)][1].ap40;
+  const double apbev = car.curves[static_cast<size_t>(eval::Metric::Bev)][1].ap40;
+  RecordProperty("car_3d_ap40_moderate", std::to_string(ap3d));
+  EXPECT_NEAR(ap3d, expected.at("car_3d_ap40_moderate"), 1.0);
+  EXPECT_NEAR(apbev, expected.at("car_bev_ap40_moderate"), 1.0);
 }
 
 }  // namespace

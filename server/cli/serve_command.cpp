@@ -1,0 +1,42 @@
+#include <pthread.h>
+#include <signal.h>
+
+#include <cstdio>
+#include <thread>
+
+#include "cli/commands.h"
+#include "http/server.h"
+
+namespace voxeld::cli {
+
+int run_serve(const http::ServeOptions& options) {
+  // SIGTERM and SIGINT are taken by one thread, which stops the server: in-flight requests finish first.
+  sigset_t signals;
+  sigemptyset(&signals);
+  sigaddset(&signals, SIGTERM);
+  sigaddset(&signals, SIGINT);
+  pthread_sigmask(SIG_BLOCK, &signals, nullptr);
+  http::Server server(options);
+  std::thread waiter([&] {
+    int sig = 0;
+    sigwait(&signals, &sig);
+    std::printf("voxeld: signal %d, draining and stopping\n", sig);
+    std::fflush(stdout);
+    server.stop();
+  });
+  try {
+    server.run();
+  } catch (...) {
+    pthread_kill(waiter.native_handle(), SIGTERM);
+    waiter.join();
+    throw;
+  }
+  if (waiter.joinable()) {
+    pthread_kill(waiter.native_handle(), SIGTERM);  // run() returned on its own: release the waiter
+    waiter.join();
+  }
+  std::printf("voxeld: stopped\n");
+  return 0;
+}
+
+}  // namespace voxeld::cli

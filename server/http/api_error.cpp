@@ -1,0 +1,41 @@
+#include "http/api_error.h"
+
+namespace voxeld::http {
+
+int status_of(ErrorType type) {
+  switch (type) {
+    case ErrorType::InvalidRequest: return 400;
+    case ErrorType::Authentication: return 401;
+    case ErrorType::Forbidden: return 403;
+    case ErrorType::NotFound: return 404;
+    case ErrorType::Conflict: return 409;
+    case ErrorType::PayloadTooLarge: return 413;
+    case ErrorType::UnsupportedMediaType: return 415;
+    case ErrorType::Unprocessable: return 422;
+    case ErrorType::Unavailable: return 503;
+    case ErrorType::Internal: return 500;
+  }
+  return 500;
+}
+
+const char* type_name(ErrorType type) {
+  switch (type) {
+    case ErrorType::InvalidRequest: return "invalid_request";
+    case ErrorType::Authentication: return "authentication";
+    case ErrorType::Forbidden: return "forbidden";
+    case ErrorType::NotFound: return "not_found";
+    case ErrorType::Conflict: return "conflict";
+    case ErrorType::PayloadTooLarge: return "payload_too_large";
+    case ErrorType::UnsupportedMediaType: return "unsupported_media_type";
+    case ErrorType::Unprocessable: return "unprocessable";
+    case ErrorType::Unavailable: return "unavailable";
+    case ErrorType::Internal: return "internal";
+  }
+  return "internal";
+}
+
+nlohmann::json error_body(ErrorType type, const std::string& message) {
+  return {{"error", {{"code", status_of(type)}, {"type", type_name(type)}, {"message", message}}}};
+}
+
+}  // namespace voxeld::http

@@ -1,0 +1,37 @@
+// The server's one error type and the one place it becomes an HTTP status and a JSON body:
+//   {"error": {"code": 404, "type": "not_found", "message": "..."}}
+#pragma once
+
+#include <nlohmann/json.hpp>
+#include <stdexcept>
+#include <string>
+
+namespace voxeld::http {
+
+enum class ErrorType {
+  InvalidRequest,        // 400: a body or parameter that cannot be parsed
+  Authentication,        // 401: missing or wrong API key
+  Forbidden,             // 403: a path outside the data roots
+  NotFound,              // 404
+  Conflict,              // 409: a state that forbids the request (a job already finished, ...)
+  PayloadTooLarge,       // 413: body or point count over the limits
+  UnsupportedMediaType,  // 415
+  Unprocessable,         // 422: well-formed but invalid (a point cloud with NaN, a bad config value)
+  Unavailable,           // 503: no model yet, or the detection queue is full
+  Internal,              // 500
+};
+
+class ApiError : public std::runtime_error {
+ public:
+  ApiError(ErrorType type, const std::string& message) : std::runtime_error(message), type_(type) {}
+  ErrorType type() const { return type_; }
+
+ private:
+  ErrorType type_;
+};
+
+int status_of(ErrorType type);
+const char* type_name(ErrorType type);
+nlohmann::json error_body(ErrorType type, const std::string& message);
+
+}  // namespace voxeld::http

@@ -1,0 +1,43 @@
+// The voxeld HTTP service: the route table, the readiness gate, authentication, limits, and the wrapper that turns
+// everything a handler throws into the JSON error body with the right status.
+#pragma once
+
+#include <memory>
+#include <string>
+#include <vector>
+
+namespace voxeld::http {
+
+struct ServeOptions {
+  std::string host = "127.0.0.1";
+  int port = 8080;
+  std::string model;                    // checkpoint to serve; empty: model/zoo/cpu_default.ckpt
+  std::string model_dir;                // checkpoints listed by /v1/models and loadable by name
+  std::vector<std::string> data_roots;  // where {"path": ...} may point
+  std::string api_key;                  // Bearer key for state-changing routes; empty: none needed
+  bool auth_all = false;                // the key for every route but /health and /ready
+  size_t max_body_bytes = 64u << 20;
+  long max_points = 1'000'000;
+  int http_threads = 4;
+  int compute_threads = 2;
+  int queue_capacity = 16;
+};
+
+class Server {
+ public:
+  explicit Server(const ServeOptions& options);
+  ~Server();
+  // Binds, loads the model in the background (the server answers 503 until it is ready), serves until stop().
+  void run();
+  void stop();
+  int port() const;
+
+  struct Impl;
+
+ private:
+  std::unique_ptr<Impl> impl_;
+};
+
+std::string default_model_path();
+
+}  // namespace voxeld::http

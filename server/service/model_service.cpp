@@ -1,0 +1,128 @@
+#include "service/model_service.h"
+
+#include <cstdio>
+#include <fstream>
+
+#include "common/error.h"
+#include "detector/sample.h"
+#include "http/api_error.h"
+
+namespace voxeld::service {
+
+std::string file_checksum(const std::string& path) {
+  std::ifstream in(path, std::ios::binary);
+  uint64_t h = 1469598103934665603ULL;
+  char buffer[1 << 16];
+  while (in.read(buffer, sizeof(buffer)) || in.gcount() > 0) {
+    for (std::streamsize i = 0; i < in.gcount(); ++i)
+      h = (h ^ static_cast<unsigned char>(buffer[i])) * 1099511628211ULL;
+  }
+  char hex[17];
+  std::snprintf(hex, sizeof(hex), "%016llx", static_cast<unsigned long long>(h));
+  return hex;
+}
+
+ModelService::ModelService(Metrics& metrics, int capacity) : metrics_(metrics), capacity_(capacity) {
+  thread_ = std::thread([this] { worker(); });
+}
+
+ModelService::~ModelService() {
+  {
+    std::lock_guard<std::mutex> lock(mutex_);
+    stopping_ = true;
+  }
+  wake_.notify_all();
+  thread_.join();
+}
+
+void ModelService::load(const std::string& path) {
+  CheckpointMeta meta;
+  std::shared_ptr<Detector> detector = Detector::load(path, &meta);
+  // Warm-up: oneDNN builds its kernels on the first pass; readiness waits for it.
+  PointCloud warm(1000, 4);
+  for (int i = 0; i < warm.rows(); ++i) warm.row(i) << 5.0f + i * 0.04f, (i % 40) * 0.2f - 4.0f, -1.0f, 0.3f;
+  detector->detect(warm);
+  ModelInfo info;
+  info.path = path;
+  info.checksum = file_checksum(path);
+  info.config_name = detector->config().name;
+  info.config_text = format_config(detector->config());
+  for (const auto& c : detector->config().classes) info.classes.push_back(c.name);
+  info.point_range = detector->config().point_range;
+  info.notes = meta.notes;
+  info.epoch = meta.epoch;
+  {
+    std::lock_guard<std::mutex> lock(mutex_);
+    detector_ = std::move(detector);
+    info_ = info;
+  }
+  metrics_.set_model(info.config_name, info.checksum);
+}
+
+bool ModelService::ready() const {
+  std::lock_guard<std::mutex> lock(mutex_);
+  return detector_ != nullptr;
+}
+
+std::optional<ModelInfo> ModelService::info() const {
+  std::lock_guard<std::mutex> lock(mutex_);
+  return info_;
+}
+
+int ModelService::queue_depth() const {
+  std::lock_guard<std::mutex> lock(mutex_);
+  return static_cast<int>(queue_.size());
+}
+
+std::future<DetectOutcome> ModelService::submit(DetectJob job) {
+  std::promise<DetectOutcome> promise;
+  auto future = promise.get_future();
+  {
+    std::lock_guard<std::mutex> lock(mutex_);
+    if (!detector_) throw http::ApiError(http::ErrorType::Unavailable, "no model loaded yet");
+    if (static_cast<int>(queue_.size()) >= capacity_) {
+      throw http::ApiError(http::ErrorType::Unavailable,
+                           "detection queue full (" + std::to_string(capacity_) + " waiting); retry later");
+    }
+    queue_.emplace_back(std::move(job), std::move(promise));
+    metrics_.set_queue_depth(static_cast<int>(queue_.size()));
+  }
+  wake_.notify_one();
+  return future;
+}
+
+void ModelService::worker() {
+  while (true) {
+    std::pair<DetectJob, std::promise<DetectOutcome>> item;
+    std::shared_ptr<Detector> detector;
+    std::string checksum;
+    {
+      std::unique_lock<std::mutex> lock(mutex_);
+      wake_.wait(lock, [&] { return stopping_ || !queue_.empty(); });
+      if (queue_.empty()) return;  // stopping and drained
+      item = std::move(queue_.front());
+      queue_.pop_front();
+      metrics_.set_queue_depth(static_cast<int>(queue_.size()));
+      detector = detector_;
+      checksum = info_ ? info_->checksum : "";
+    }
+    try {
+      const DetectJob& job = item.first;
+      const PointCloud points = crop_points(job.points, job.calib, std::nullopt, detector->config());
+      DetectOutcome outcome;
+      outcome.detections = detector->detect(points, &outcome.times);
+      if (job.score_threshold > 0) {
+        auto& d = outcome.detections;
+        d.erase(std::remove_if(d.begin(), d.end(), [&](const Detection& x) { return x.score < job.score_threshold; }),
+                d.end());
+      }
+      outcome.model_checksum = checksum;
+      metrics_.observe_detection(outcome.times);
+      item.second.set_value(std::move(outcome));
+    } catch (...) {
+      item.second.set_exception(std::current_exception());
+    }
+  }
+}
+
+}  // namespace voxeld::service

@@ -1,0 +1,73 @@
+// The served model: loaded, warmed up, swapped atomically (the old model serves until the new one is ready), and
+// owned by one worker thread fed through a bounded queue, so HTTP threads parse, enqueue, wait and format.
+#pragma once
+
+#include <condition_variable>
+#include <deque>
+#include <functional>
+#include <future>
+#include <memory>
+#include <mutex>
+#include <optional>
+#include <string>
+#include <thread>
+
+#include "kitti/calib.h"
+#include "net/detector.h"
+#include "service/metrics.h"
+
+namespace voxeld::service {
+
+struct ModelInfo {
+  std::string path;
+  std::string checksum;  // FNV-1a 64 of the checkpoint file, hex
+  std::string config_name;
+  std::string config_text;
+  std::vector<std::string> classes;
+  std::array<double, 6> point_range{};
+  std::string notes;
+  int epoch = 0;
+};
+
+struct DetectJob {
+  PointCloud points;                 // as uploaded
+  std::optional<Calibration> calib;  // crops to the camera and adds camera-frame fields
+  double score_threshold = -1;       // < 0: the model's
+};
+
+struct DetectOutcome {
+  std::vector<Detection> detections;
+  StageTimes times;
+  std::string model_checksum;
+};
+
+class ModelService {
+ public:
+  ModelService(Metrics& metrics, int queue_capacity);
+  ~ModelService();
+
+  // Loads and warms up a checkpoint, then swaps it in. Throws voxeld::Error; the old model keeps serving.
+  void load(const std::string& path);
+  bool ready() const;
+  std::optional<ModelInfo> info() const;
+
+  // Queues a detection; throws ApiError(Unavailable) when no model is loaded or the queue is full.
+  std::future<DetectOutcome> submit(DetectJob job);
+  int queue_depth() const;
+
+ private:
+  void worker();
+  Metrics& metrics_;
+  const int capacity_;
+  mutable std::mutex mutex_;
+  std::condition_variable wake_;
+  std::deque<std::pair<DetectJob, std::promise<DetectOutcome>>> queue_;
+  std::shared_ptr<Detector> detector_;
+  std::optional<ModelInfo> info_;
+  bool stopping_ = false;
+  std::thread thread_;
+};
+
+std::string file_checksum(const std::string& path);
+
+}  // namespace voxeld::service

@@ -1,0 +1,261 @@
+// The real voxeld server on loopback, driven over HTTP: readiness, detection in every body form, every error
+// status this milestone's routes can give, auth, metrics, and the contract document.
+#include <gtest/gtest.h>
+#include <httplib.h>
+#include <signal.h>
+#include <sys/wait.h>
+#include <unistd.h>
+
+#include <chrono>
+#include <cstdio>
+#include <filesystem>
+#include <nlohmann/json.hpp>
+#include <thread>
+
+#include "common/text.h"
+#include "support/test_support.h"
+
+using nlohmann::json;
+
+namespace voxeld {
+namespace {
+
+const std::string kModel = std::string(VOXELD_SOURCE_DIR) + "/model/zoo/cpu_default.ckpt";
+const std::string kKey = "test-key-123";
+
+// Starts `voxeld serve --port 0 ...`, reads the port it prints, waits for /ready; SIGTERM on destruction.
+class ServerProcess {
+ public:
+  explicit ServerProcess(const std::vector<std::string>& extra) {
+    int out[2];
+    if (pipe(out) != 0) throw std::runtime_error("pipe");
+    pid_ = fork();
+    if (pid_ < 0) throw std::runtime_error("fork failed");
+    if (pid_ == 0) {
+      dup2(out[1], STDOUT_FILENO);
+      close(out[0]);
+      std::vector<std::string> args = {VOXELD_BINARY, "serve", "--port",        "0", "--model",      kModel,
+                                       "--api-key",   kKey,    "--max-body-mb", "8", "--max-points", "400000",
+                                       "--queue",     "4"};
+      args.insert(args.end(), extra.begin(), extra.end());
+      std::vector<char*> argv;
+      for (auto& a : args) argv.push_back(a.data());
+      argv.push_back(nullptr);
+      execv(argv[0], argv.data());
+      _exit(127);
+    }
+    close(out[1]);
+    FILE* f = fdopen(out[0], "r");
+    char line[512];
+    while (fgets(line, sizeof(line), f) != nullptr) {
+      int port = 0;
+      if (std::sscanf(line, "voxeld: listening on http://127.0.0.1:%d", &port) == 1) {
+        port_ = port;
+        break;
+      }
+    }
+    // Keep draining the server's stdout so it never blocks on a full pipe.
+    drain_ = std::thread([f] {
+      char buffer[512];
+      while (fgets(buffer, sizeof(buffer), f) != nullptr) {
+      }
+      fclose(f);
+    });
+    if (port_ == 0) throw std::runtime_error("the server printed no port");
+    httplib::Client c("127.0.0.1", port_);
+    for (int i = 0; i < 300; ++i) {
+      auto r = c.Get("/ready");
+      if (r && r->status == 200) return;
+      std::this_thread::sleep_for(std::chrono::milliseconds(100));
+    }
+    throw std::runtime_error("the server never became ready");
+  }
+  ~ServerProcess() {
+    if (pid_ > 0) {  // never kill(-1, ...): that signals every process we may signal
+      kill(pid_, SIGTERM);
+      int status = 0;
+      waitpid(pid_, &status, 0);
+    }
+    drain_.join();
+  }
+  int port() const { return port_; }
+  int stop_and_wait() {
+    if (pid_ <= 0) return -1;
+    kill(pid_, SIGTERM);
+    int status = 0;
+    waitpid(pid_, &status, 0);
+    pid_ = -1;
+    return status;
+  }
+
+ private:
+  pid_t pid_ = -1;
+  int port_ = 0;
+  std::thread drain_;
+};
+
+void expect_error(const httplib::Result& r, int status, const std::string& fragment) {
+  ASSERT_TRUE(r) << "no response";
+  EXPECT_EQ(r->status, status) << r->body;
+  const json body = json::parse(r->body, nullptr, false);
+  ASSERT_TRUE(body.is_object() && body.contains("error")) << r->body;
+  EXPECT_EQ(body["error"]["code"], status);
+  EXPECT_NE(body["error"]["message"].get<std::string>().find(fragment), std::string::npos) << r->body;
+}
+
+class Server : public ::testing::Test {
+ protected:
+  static void SetUpTestSuite() {
+    if (!std::filesystem::exists(kModel)) return;
+    root_ = new testing::TempDir();
+    std::filesystem::create_directories(root_->file("data"));
+    std::vector<std::string> extra = {"--data-root", root_->file("data"), "--model-dir",
+                                      std::string(VOXELD_SOURCE_DIR) + "/model/zoo"};
+    if (testing::has_kitti()) extra.insert(extra.end(), {"--data-root", testing::kitti_dir()});
+    server_ = new ServerProcess(extra);
+  }
+  static void TearDownTestSuite() {
+    delete server_;
+    delete root_;
+    server_ = nullptr;
+    root_ = nullptr;
+  }
+  void SetUp() override {
+    if (server_ == nullptr) GTEST_SKIP() << "no model at " << kModel;
+  }
+  httplib::Client client() const { return httplib::Client("127.0.0.1", server_->port()); }
+  static ServerProcess* server_;
+  static testing::TempDir* root_;
+};
+
+ServerProcess* Server::server_ = nullptr;
+testing::TempDir* Server::root_ = nullptr;
+
+TEST_F(Server, HealthReadyModelAndContract) {
+  auto c = client();
+  auto r = c.Get("/health");
+  ASSERT_TRUE(r);
+  EXPECT_EQ(json::parse(r->body)["status"], "ok");
+  r = c.Get("/v1/models/current");
+  ASSERT_TRUE(r);
+  ASSERT_EQ(r->status, 200);
+  const json m = json::parse(r->body);
+  EXPECT_EQ(m["config_name"], "cpu_default");
+  EXPECT_EQ(m["classes"][0], "Car");
+  r = c.Get("/v1/models");
+  ASSERT_EQ(r->status, 200);
+  EXPECT_GE(json::parse(r->body)["models"].size(), 1u);
+  r = c.Get("/openapi.yaml");
+  ASSERT_EQ(r->status, 200);
+  EXPECT_EQ(r->body, text::read_file(std::string(VOXELD_SOURCE_DIR) + "/openapi/openapi.yaml"));
+}
+
+TEST_F(Server, DetectsARealFrameInEveryBodyForm) {
+  VOXELD_REQUIRE_KITTI();
+  auto c = client();
+  const std::string t = testing::kitti_dir() + "/training/";
+  const std::string bin = text::read_file(t + "velodyne/000008.bin");
+  auto r = c.Post("/v1/detect?calib_path=" + t + "calib/000008.txt", bin, "application/octet-stream");
+  ASSERT_TRUE(r);
+  ASSERT_EQ(r->status, 200) << r->body;
+  const json a = json::parse(r->body);
+  EXPECT_EQ(a["num_points"], static_cast<long>(bin.size() / 16));
+  ASSERT_TRUE(a["detections"].is_array());
+  for (const json& d : a["detections"]) {
+    EXPECT_EQ(d["box"].size(), 7u);
+    EXPECT_TRUE(d.contains("camera_box"));
+  }
+  EXPECT_GT(a["timings_ms"]["total"].get<double>(), 0);
+
+  r = c.Post("/v1/detect", json{{"path", t + "velodyne/000008.bin"}, {"calib_path", t + "calib/000008.txt"}}.dump(),
+             "application/json");
+  ASSERT_EQ(r->status, 200) << r->body;
+  EXPECT_EQ(json::parse(r->body)["detections"], a["detections"]);  // the same model on the same cloud
+
+  httplib::MultipartFormDataItems parts = {
+      {"cloud", bin, "000008.bin", "application/octet-stream"},
+      {"calib", text::read_file(t + "calib/000008.txt"), "000008.txt", "text/plain"}};
+  r = c.Post("/v1/detect", parts);
+  ASSERT_EQ(r->status, 200) << r->body;
+  EXPECT_EQ(json::parse(r->body)["detections"], a["detections"]);
+
+  r = c.Post("/v1/detect?format=kitti&calib_path=" + t + "calib/000008.txt", bin, "application/octet-stream");
+  ASSERT_EQ(r->status, 200) << r->body;
+  EXPECT_EQ(r->get_header_value("Content-Type"), "text/plain");
+}
+
+TEST_F(Server, BadUploadsAreJsonErrors) {
+  auto c = client();
+  expect_error(c.Post("/v1/detect", "", "application/octet-stream"), 400, "empty body");
+  expect_error(c.Post("/v1/detect", std::string(17, 'x'), "application/octet-stream"), 400, "not a multiple of 16");
+  std::string nan_cloud(32, '\0');
+  const float nan = std::numeric_limits<float>::quiet_NaN();
+  std::memcpy(nan_cloud.data() + 4, &nan, 4);
+  expect_error(c.Post("/v1/detect", nan_cloud, "application/octet-stream"), 400, "NaN at point 0");
+  expect_error(c.Post("/v1/detect", "<xml/>", "text/xml"), 415, "Content-Type");
+  expect_error(c.Post("/v1/detect", "{not json", "application/json"), 400, "not valid JSON");
+  expect_error(c.Post("/v1/detect", json{{"file", "x"}}.dump(), "application/json"), 400, "missing field 'path'");
+  // 500,000 points: under the body limit, over the point cap.
+  expect_error(c.Post("/v1/detect", std::string(500000 * 16, '\0'), "application/octet-stream"), 413, "over the limit");
+  // Over the 8 MB body limit.
+  auto big = c.Post("/v1/detect", std::string(9 << 20, '\0'), "application/octet-stream");
+  ASSERT_TRUE(big);
+  EXPECT_EQ(big->status, 413);
+  expect_error(c.Get("/v1/nothing"), 404, "no route GET /v1/nothing");
+}
+
+TEST_F(Server, PathsOutsideTheDataRootsAreRefused) {
+  auto c = client();
+  expect_error(c.Post("/v1/detect", json{{"path", "/etc/passwd"}}.dump(), "application/json"), 403, "outside");
+  expect_error(c.Post("/v1/detect", json{{"path", root_->file("data/../../etc/passwd")}}.dump(), "application/json"),
+               403, "outside");
+  std::filesystem::create_symlink("/etc/hostname", root_->file("data/link.bin"));
+  expect_error(c.Post("/v1/detect", json{{"path", root_->file("data/link.bin")}}.dump(), "application/json"), 403,
+               "outside");
+  expect_error(c.Post("/v1/detect", json{{"path", root_->file("data/missing.bin")}}.dump(), "application/json"), 404,
+               "no such file");
+}
+
+TEST_F(Server, LoadingAModelNeedsTheKeyAndKeepsTheOldOneOnFailure) {
+  auto c = client();
+  expect_error(c.Post("/v1/models/load", json{{"name", "cpu_default.ckpt"}}.dump(), "application/json"), 401,
+               "Authorization");
+  httplib::Headers wrong = {{"Authorization", "Bearer nope"}};
+  expect_error(c.Post("/v1/models/load", wrong, json{{"name", "cpu_default.ckpt"}}.dump(), "application/json"), 401,
+               "wrong API key");
+  httplib::Headers key = {{"Authorization", "Bearer " + kKey}};
+  testing::write_text(root_->file("data/broken.ckpt"), "garbage");
+  expect_error(
+      c.Post("/v1/models/load", key, json{{"path", root_->file("data/broken.ckpt")}}.dump(), "application/json"), 422,
+      "damaged or not a voxeld checkpoint");
+  expect_error(c.Post("/v1/models/load", key, json{{"name", "absent.ckpt"}}.dump(), "application/json"), 404,
+               "absent.ckpt");
+  auto r = c.Get("/ready");
+  EXPECT_EQ(r->status, 200);  // the old model still serves
+  r = c.Post("/v1/models/load", key, json{{"name", "cpu_default.ckpt"}}.dump(), "application/json");
+  ASSERT_EQ(r->status, 200) << r->body;
+  EXPECT_EQ(json::parse(r->body)["config_name"], "cpu_default");
+}
+
+TEST_F(Server, MetricsCountRequestsAndStages) {
+  auto c = client();
+  c.Get("/health");
+  c.Post("/v1/detect", std::string(64, '\0'), "application/octet-stream");
+  auto r = c.Get("/metrics");
+  ASSERT_EQ(r->status, 200);
+  EXPECT_NE(r->body.find("voxeld_http_requests_total{route=\"/health\",status=\"200\"}"), std::string::npos) << r->body;
+  EXPECT_NE(r->body.find("voxeld_detect_stage_seconds_bucket{stage=\"backbone_2d\""), std::string::npos);
+  EXPECT_NE(r->body.find("voxeld_model_info{config=\"cpu_default\""), std::string::npos);
+  EXPECT_NE(r->body.find("voxeld_detect_queue_depth"), std::string::npos);
+}
+
+TEST(ServerLifecycle, SigtermStopsCleanly) {
+  if (!std::filesystem::exists(kModel)) GTEST_SKIP() << "no model at " << kModel;
+  ServerProcess server({});
+  const int status = server.stop_and_wait();
+  EXPECT_TRUE(WIFEXITED(status));
+  EXPECT_EQ(WEXITSTATUS(status), 0);
+}
+
+}  // namespace
+}  // namespace voxeld
