@@ -10,5 +10,8 @@ RUN bash scripts/install-deps.sh && rm -rf /var/lib/apt/lists/*
 COPY . .
 RUN rm -rf build && bash scripts/build.sh && ln -s /opt/voxeld/build/release/server/voxeld /usr/local/bin/voxeld
 
+# Serves model/zoo/cpu_default.ckpt; mount KITTI data and pass --data-root to allow {"path": ...} requests.
+EXPOSE 8080
+HEALTHCHECK CMD curl -fs http://127.0.0.1:8080/health || exit 1
 ENTRYPOINT ["voxeld"]
-CMD ["--help"]
+CMD ["serve", "--host", "0.0.0.0", "--port", "8080"]

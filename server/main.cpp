@@ -76,7 +76,6 @@ int main(int argc, char** argv) {
   detect_cmd->add_option("--out", detect.out_dir, "Directory for KITTI result files");
   detect_cmd->add_option("--score-threshold", detect.score_threshold, "Drop detections scoring below this");
   detect_cmd->add_option("--threads", detect.threads, "Compute threads")->capture_default_str();
-  detect_cmd->add_flag("--first-stage-only", detect.first_stage_only, "Score the RPN's own boxes");
 
   voxeld::http::ServeOptions serve;
   double max_body_mb = 64;

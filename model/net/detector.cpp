@@ -432,28 +432,22 @@ std::unique_ptr<Detector> Detector::load(const std::string& path, CheckpointMeta
   const DetectorConfig config = parse_config(tensor_string(config_text), path + " (embedded config)");
   auto detector = std::make_unique<Detector>(config);
   torch::NoGradGuard no_grad;
-  for (auto& p : detector->impl_->network->named_parameters()) {
+  // Weights and buffers alike: present, of the shape the embedded config builds.
+  auto restore = [&](const std::string& kind, const std::string& key, torch::Tensor& target) {
     torch::Tensor stored;
     try {
-      archive.read("param." + p.key(), stored);
+      archive.read(kind + "." + key, stored);
     } catch (const c10::Error&) {
-      throw invalid_input(path + ": weight " + p.key() + " missing: the checkpoint does not match its config");
+      throw invalid_input(path + ": " + kind + " " + key + " missing: the checkpoint does not match its config");
     }
-    if (stored.sizes() != p.value().sizes()) {
-      throw invalid_input(path + ": weight " + p.key() + " has shape " + c10::str(stored.sizes()) +
-                          ", the config needs " + c10::str(p.value().sizes()));
+    if (stored.sizes() != target.sizes()) {
+      throw invalid_input(path + ": " + kind + " " + key + " has shape " + c10::str(stored.sizes()) +
+                          ", the config needs " + c10::str(target.sizes()));
     }
-    p.value().copy_(stored);
-  }
-  for (auto& b : detector->impl_->network->named_buffers()) {
-    torch::Tensor stored;
-    try {
-      archive.read("buffer." + b.key(), stored);
-    } catch (const c10::Error&) {
-      throw invalid_input(path + ": buffer " + b.key() + " missing: the checkpoint does not match its config");
-    }
-    b.value().copy_(stored);
-  }
+    target.copy_(stored);
+  };
+  for (auto& p : detector->impl_->network->named_parameters()) restore("param", p.key(), p.value());
+  for (auto& b : detector->impl_->network->named_buffers()) restore("buffer", b.key(), b.value());
   if (meta != nullptr) {
     try {
       archive.read("voxeld_notes", notes);

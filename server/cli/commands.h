@@ -76,7 +76,6 @@ struct DetectArgs {
   std::string out_dir;          // KITTI result files
   double score_threshold = -1;  // < 0: the model's
   int threads = 2;
-  bool first_stage_only = false;
 };
 int run_detect(const DetectArgs& args);
 

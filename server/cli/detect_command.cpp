@@ -33,9 +33,6 @@ std::vector<DrawBox> draw_boxes(const std::vector<Detection>& dets) {
 
 int run_detect(const DetectArgs& args) {
   if (args.model.empty()) throw invalid_input("detect needs --model CHECKPOINT");
-  if (args.first_stage_only) {
-    // Every checkpoint today is first stage only; the switch exists so scripts stay valid with two-stage models.
-  }
   if (args.cloud_file.empty() == args.data_root.empty()) {
     throw invalid_input("give either one point cloud FILE or --data ROOT --frames LIST --out DIR");
   }

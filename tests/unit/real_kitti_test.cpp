@@ -170,6 +170,9 @@ TEST_F(RealKitti, ProjectedBoxesMatchLabelBoxesAndAlpha) {
     if (r.truncated < 0.1 && r.occluded <= 1) ious.push_back(iou_2d(*projected, o.bbox));
   }
   ASSERT_FALSE(ious.empty());
+  std::printf("projected vs label 2D boxes: median IoU %.3f over %zu objects; alpha error median %.4f, max %.4f rad\n",
+              median(ious), ious.size(), median(alpha_errors),
+              *std::max_element(alpha_errors.begin(), alpha_errors.end()));
   EXPECT_GE(median(ious), 0.95);
   EXPECT_LT(worst_reference_gap, 0.01);  // the reference prints two decimals
   EXPECT_LT(*std::max_element(alpha_errors.begin(), alpha_errors.end()), 0.035);
