@@ -177,6 +177,7 @@ Validation validate_detector(Detector& detector, const std::vector<TrainData>& d
   }
   Validation v;
   v.result = eval::evaluate(frames, eval::OverlapSet::strict(names));
+  v.lenient = eval::evaluate(frames, eval::OverlapSet::lenient(names));
   v.iou = eval::per_frame_car_iou(frames);
   v.seconds_per_frame = frames.empty() ? 0 : seconds / static_cast<double>(frames.size());
   return v;

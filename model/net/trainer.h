@@ -61,10 +61,11 @@ struct TrainResult {
 
 TrainResult train_detector(const TrainOptions& options);
 
-// The detector's KITTI evaluation on frames of a tree (no augmentation): strict-set results and the per-frame IoU.
+// The detector's KITTI evaluation on frames of a tree (no augmentation): both IoU sets and the per-frame IoU.
 class Detector;
 struct Validation {
-  eval::EvalResult result;
+  eval::EvalResult result;   // the strict (official) IoU set
+  eval::EvalResult lenient;  // BEV / 3D at 0.5 for cars
   eval::PerFrameIou iou;
   double seconds_per_frame = 0;
 };

@@ -21,16 +21,10 @@ voxeld::PointCloud frame_points(const voxeld::DetectorConfig& config) {
   return voxeld::crop_points(frame.points, frame.calib, frame.image_size, config);
 }
 
-// The machine's dense-convolution speed: a 3x3, 64 -> 64 Conv2d on 2 x 128 x 128, LibTorch on 2 threads.
-double conv_peak_gflops() {
-  static const double peak = [] {
-    voxeld::set_compute_threads(2);
-    return voxeld::measure_conv_gflops();
-  }();
-  return peak;
-}
-
+// The machine's dense-convolution speed: a 3x3, 64 -> 64 Conv2d on 2 x 128 x 128, LibTorch on 2 threads; compare
+// each network's GFLOP/s with it.
 void BM_ConvPeak(benchmark::State& state) {
+  voxeld::set_compute_threads(2);
   for (auto _ : state) state.counters["GFLOP/s"] = voxeld::measure_conv_gflops();
 }
 BENCHMARK(BM_ConvPeak)->Unit(benchmark::kMillisecond)->Iterations(1);
@@ -88,7 +82,6 @@ void BM_Detect(benchmark::State& state, const std::string& config_name) {
   state.counters["GFLOP"] = gflop;
   const double seconds = (sum.vfe + sum.backbone_3d + sum.backbone_2d + sum.dense_head) / n / 1000;
   state.counters["GFLOP/s"] = gflop / seconds;
-  state.counters["of_conv_peak"] = gflop / seconds / conv_peak_gflops();
 }
 BENCHMARK_CAPTURE(BM_Detect, cpu_default, std::string("cpu_default"))
     ->Unit(benchmark::kMillisecond)

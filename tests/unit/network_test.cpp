@@ -19,10 +19,11 @@
 namespace voxeld {
 namespace {
 
-// The end-to-end run: frames, epochs, and the moderate car BEV AP40 it must beat on held-out frames.
+// The end-to-end run: frames, epochs, and the moderate car BEV AP40 (lenient set, IoU 0.5) it must beat on the
+// 20 held-out frames. Measured: 66.9 after these 4 epochs (9.7 at IoU 0.7); an untrained network scores 0.
 constexpr int kEndToEndFrames = 100;
-constexpr int kEndToEndEpochs = 3;
-constexpr double kEndToEndMinBevAp40 = 5.0;
+constexpr int kEndToEndEpochs = 4;
+constexpr double kEndToEndMinBevAp40 = 30.0;
 
 double bce(double logit, double target) {
   const double p = 1 / (1 + std::exp(-logit));
@@ -201,9 +202,14 @@ TEST(Learning, TrainsOnSynthKittiToARealAp) {
   auto detector = Detector::load(r.checkpoint);
   const Validation v = validate_detector(*detector, {{dir.file("synth"), "val", 0}});
   const auto& car = v.result.classes.at(0);
-  const double bev = car.curves[static_cast<size_t>(eval::Metric::Bev)][1].ap40;
-  RecordProperty("car_bev_ap40_moderate", std::to_string(bev));
+  const auto& lenient = v.lenient.classes.at(0);
+  const double bev = lenient.curves[static_cast<size_t>(eval::Metric::Bev)][1].ap40;
+  RecordProperty("lenient_car_bev_ap40_moderate", std::to_string(bev));
+  RecordProperty("car_bev_ap40_moderate", std::to_string(car.curves[static_cast<size_t>(eval::Metric::Bev)][1].ap40));
   RecordProperty("car_3d_ap40_moderate", std::to_string(car.curves[static_cast<size_t>(eval::Metric::ThreeD)][1].ap40));
+  std::printf("end to end: Car moderate BEV AP40 %.2f at IoU 0.5, %.2f at 0.7; 3D AP40 %.2f at 0.7\n", bev,
+              car.curves[static_cast<size_t>(eval::Metric::Bev)][1].ap40,
+              car.curves[static_cast<size_t>(eval::Metric::ThreeD)][1].ap40);
   EXPECT_GT(bev, kEndToEndMinBevAp40);
 }
 
