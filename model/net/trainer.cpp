@@ -128,25 +128,41 @@ struct LossSums {
   double mean(double v) const { return count ? v / count : 0; }
 };
 
+// Like the seed's Fig. 5: each loss component on the training batches, and the validation total by epoch.
+struct LossPoint {
+  double epoch, total, positive, negative, regression, direction;
+};
+
 void write_loss_plot(const std::string& path, const std::vector<EpochRecord>& epochs,
-                     const std::vector<std::array<double, 2>>& train_points) {
-  PlotSeries train{"train loss (total)", {}, {}}, val{"val loss (total)", {}, {}};
+                     const std::vector<LossPoint>& train_points) {
+  PlotSeries total{"train total", {}, {}}, pos{"train positive cls", {}, {}}, neg{"train negative cls", {}, {}},
+      reg{"train regression", {}, {}}, dir{"train direction", {}, {}}, val{"val total", {}, {}};
   double hi = 1e-3, lo = 1e9;
-  for (const auto& p : train_points) {
-    train.x.push_back(p[0]);
-    train.y.push_back(p[1]);
-    hi = std::max(hi, p[1]), lo = std::min(lo, p[1]);
+  auto add = [&](PlotSeries& s, double x, double y) {
+    if (!(y > 0)) return;
+    s.x.push_back(x), s.y.push_back(y);
+    hi = std::max(hi, y), lo = std::min(lo, y);
+  };
+  for (const LossPoint& p : train_points) {
+    add(total, p.epoch, p.total), add(pos, p.epoch, p.positive), add(neg, p.epoch, p.negative);
+    add(reg, p.epoch, p.regression), add(dir, p.epoch, p.direction);
   }
-  for (const EpochRecord& e : epochs) {
-    if (!e.validated) continue;
-    val.x.push_back(e.epoch);
-    val.y.push_back(e.val_loss);
-    hi = std::max(hi, e.val_loss), lo = std::min(lo, e.val_loss);
-  }
+  for (const EpochRecord& e : epochs)
+    if (e.validated) add(val, e.epoch, e.val_loss);
   if (lo > hi) lo = hi / 10;  // nothing logged yet
-  const double x_max = std::max(1.0, train.x.empty() ? 1.0 : train.x.back());
-  PlotAxes axes{"training and validation loss", "epoch", "loss", 0, x_max, std::max(1e-3, lo * 0.8), hi * 1.2, true};
-  write_png(path, render_line_plot_png(axes, {train, val}));
+  const double x_max = std::max(1.0, train_points.empty() ? 1.0 : train_points.back().epoch);
+  PlotAxes axes{"losses (per component) and validation loss",
+                "epoch",
+                "loss",
+                0,
+                x_max,
+                std::max(1e-3, lo * 0.8),
+                hi * 1.2,
+                true};
+  std::vector<PlotSeries> series = {total, pos, neg, reg};
+  if (!dir.x.empty()) series.push_back(dir);
+  series.push_back(val);
+  write_png(path, render_line_plot_png(axes, series));
 }
 
 }  // namespace
@@ -291,7 +307,7 @@ TrainResult train_detector(const TrainOptions& o) {
   std::string csv = o.resume && fs::exists(csv_path)
                         ? text::read_file(csv_path)
                         : "epoch,step,split,total,positive_cls,negative_cls,regression,direction,lr\n";
-  std::vector<std::array<double, 2>> train_points;
+  std::vector<LossPoint> train_points;
   LossSums epoch_sums, interval;
   auto last_checkpoint = Clock::now();
   const auto loop_start = Clock::now();
@@ -399,7 +415,8 @@ TrainResult train_detector(const TrainOptions& o) {
       std::snprintf(line, sizeof(line), "%d,%ld,train,%.6f,%.6f,%.6f,%.6f,%.6f,%.6g\n", epoch, step, p.loss,
                     p.positive_cls, p.negative_cls, p.regression, p.direction, lr);
       csv += line;
-      train_points.push_back({static_cast<double>(step) / steps_per_epoch, p.loss});
+      train_points.push_back({static_cast<double>(step) / steps_per_epoch, p.loss, p.positive_cls, p.negative_cls,
+                              p.regression, p.direction});
       std::fprintf(stderr,
                    "\repoch %d/%d step %ld/%ld loss %.4f (pos %.4f neg %.4f reg %.4f dir %.4f) lr %.2e %.1f samples/s "
                    "ETA %ldm%02lds   ",

@@ -136,6 +136,32 @@ TEST(Checkpoint, ResumingUnderAnotherConfigIsAnError) {
   EXPECT_VOXELD_ERROR(train_detector(o), "latest.ckpt", "was trained with another config");
 }
 
+// The seed's ablation rows are configurations: hand-crafted BEV maps, one VFE layer, stacked VFE without and with
+// the Conv3D middle layers. Each builds, trains a step and detects.
+TEST(Ablation, EveryVariantBuildsTrainsAndDetects) {
+  set_compute_threads(2);
+  sim::SynthFrame frame = sim::generate_frame(2, 0, false);
+  const auto labels = parse_labels(format_labels(frame.labels), "synthetic");
+  struct Variant {
+    VfeKind vfe;
+    MiddleKind middle;
+  };
+  for (const Variant& v :
+       {Variant{VfeKind::HandcraftedBev, MiddleKind::None}, Variant{VfeKind::Single, MiddleKind::None},
+        Variant{VfeKind::Stacked, MiddleKind::None}, Variant{VfeKind::Stacked, MiddleKind::Conv3d}}) {
+    DetectorConfig c = load_config("cpu_default");
+    c.vfe = v.vfe;
+    c.middle = v.middle;
+    Detector detector(c);
+    const PointCloud points = crop_points(frame.points, sim::kitti_calibration(), sim::kitti_image_size(), c);
+    const double loss = detector.benchmark_train_step({points}, {ground_truth_of(labels, sim::kitti_calibration(), c)});
+    EXPECT_TRUE(std::isfinite(loss)) << static_cast<int>(v.vfe) << " " << static_cast<int>(v.middle);
+    EXPECT_GT(loss, 0);
+    EXPECT_NO_THROW(detector.detect(points));
+    EXPECT_GT(network_gflops(c, detector.last_voxel_count()), 0);
+  }
+}
+
 // Overfitting one real frame: a few hundred steps without augmentation recover its cars.
 TEST(Learning, OverfitsOneRealFrame) {
   VOXELD_REQUIRE_KITTI();
