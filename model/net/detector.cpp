@@ -42,7 +42,6 @@ VoxelBatch make_voxel_batch(const std::vector<Voxels>& voxels, const DetectorCon
   b.features = torch::zeros({total, t, 7});
   b.mask = torch::zeros({total, t, 1});
   b.coords = torch::zeros({total, 4}, torch::kInt64);
-  auto f = b.features.accessor<float, 3>();
   auto m = b.mask.accessor<float, 3>();
   auto co = b.coords.accessor<int64_t, 2>();
   int64_t row = 0;
@@ -55,7 +54,6 @@ VoxelBatch make_voxel_batch(const std::vector<Voxels>& voxels, const DetectorCon
       for (int a = 0; a < 3; ++a) co[row][a + 1] = v.coords[static_cast<size_t>(i) * 3 + static_cast<size_t>(a)];
     }
   }
-  (void)f;
   if (c.vfe == VfeKind::HandcraftedBev) {
     // Height maps (the highest point of each voxel, relative within its slice), the reflectance of each column's
     // highest point, and the column's point density: the classic hand-crafted BEV encoding.

@@ -30,8 +30,7 @@ int run_train(const TrainArgs& args, const std::string& command_line) {
   DetectorConfig config = load_config(args.config);
   if (!args.set.empty()) {
     // Overrides: the config's own text with the given keys replaced, parsed again so they are validated.
-    std::string text;
-    for (const std::string& line : {format_config(config)}) text = line;
+    std::string text = format_config(config);
     for (const std::string& kv : args.set) {
       const size_t eq = kv.find('=');
       if (eq == std::string::npos) throw invalid_input("--set needs key=value, got '" + kv + "'");
