@@ -33,7 +33,7 @@ std::vector<GroundTruth> ground_truth_of(const std::vector<KittiObject>& labels,
 PointCloud crop_points(const PointCloud& points, const std::optional<Calibration>& calib,
                        const std::optional<ImageSize>& image, const DetectorConfig& config) {
   if (!config.crop_to_camera || !calib) return points;
-  return crop_to_field_of_view(points, *calib, image.value_or(ImageSize{1242, 375}));
+  return crop_to_field_of_view(points, *calib, image.value_or(kKittiImageSize));
 }
 
 Sample make_sample(const KittiFrame& frame, const DetectorConfig& config) {

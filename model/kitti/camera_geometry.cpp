@@ -38,11 +38,22 @@ Corners3D camera_box_corners(const CameraBox& box) {
   return corners;
 }
 
-std::optional<Box2D> project_to_image_box(const Corners3D& corners, const Calibration& calib, ImageSize image) {
+std::vector<ClippedEdge> clip_edges_to_near_plane(const Corners3D& corners) {
   constexpr double kNearPlane = 0.1;  // metres; points closer than this project to infinity
-  // The 12 edges of a box whose corners 0-3 and 4-7 are two faces in the same cyclic order.
   static const int kEdges[12][2] = {{0, 1}, {1, 2}, {2, 3}, {3, 0}, {4, 5}, {5, 6},
                                     {6, 7}, {7, 4}, {0, 4}, {1, 5}, {2, 6}, {3, 7}};
+  std::vector<ClippedEdge> out;
+  for (int e = 0; e < 12; ++e) {
+    Eigen::Vector3d a = corners.row(kEdges[e][0]).transpose(), b = corners.row(kEdges[e][1]).transpose();
+    if (a.z() < kNearPlane && b.z() < kNearPlane) continue;
+    if (a.z() < kNearPlane) std::swap(a, b);
+    if (b.z() < kNearPlane) b = a + (b - a) * ((a.z() - kNearPlane) / (a.z() - b.z()));
+    out.push_back({a, b, e});
+  }
+  return out;
+}
+
+std::optional<Box2D> project_to_image_box(const Corners3D& corners, const Calibration& calib, ImageSize image) {
   double u_min = INFINITY, v_min = INFINITY, u_max = -INFINITY, v_max = -INFINITY;
   auto add = [&](const Eigen::Vector3d& p) {
     const Eigen::Vector2d uv = calib.camera_to_image(p);
@@ -51,13 +62,9 @@ std::optional<Box2D> project_to_image_box(const Corners3D& corners, const Calibr
     v_min = std::min(v_min, uv.y());
     v_max = std::max(v_max, uv.y());
   };
-  for (const auto& edge : kEdges) {
-    Eigen::Vector3d a = corners.row(edge[0]).transpose(), b = corners.row(edge[1]).transpose();
-    if (a.z() < kNearPlane && b.z() < kNearPlane) continue;
-    if (a.z() < kNearPlane) std::swap(a, b);
-    if (b.z() < kNearPlane) b = a + (b - a) * ((a.z() - kNearPlane) / (a.z() - b.z()));
-    add(a);
-    add(b);
+  for (const ClippedEdge& e : clip_edges_to_near_plane(corners)) {
+    add(e.a);
+    add(e.b);
   }
   if (!std::isfinite(u_min)) return std::nullopt;
   Box2D box{std::clamp(u_min, 0.0, image.width - 1.0), std::clamp(v_min, 0.0, image.height - 1.0),

@@ -16,6 +16,10 @@ struct ImageSize {
   int height = 0;
 };
 
+// The left colour camera's image size in KITTI's recordings (and SynthKITTI's): used only for a frame that ships
+// no image, whose real size cannot be read from its PNG header.
+constexpr ImageSize kKittiImageSize{1242, 375};
+
 // Camera label -> LiDAR box: the bottom centre lifted by h/2 and mapped through rect_to_lidar;
 // (dx, dy, dz) = (l, w, h); heading = -ry - pi/2 (camera yaw about +y down, LiDAR yaw about +z up).
 Box3D camera_to_lidar_box(const CameraBox& box, const Calibration& calib);
@@ -23,6 +27,15 @@ CameraBox lidar_to_camera_box(const Box3D& box, const Calibration& calib);
 
 // (8, 3) corners in the rectified camera frame, the devkit's order (bottom face y = 0 first, then the top).
 Corners3D camera_box_corners(const CameraBox& box);
+
+// The 12 edges of a box's corners (camera frame), each clipped to the part in front of the near plane
+// (z >= 0.1 m); edges wholly behind it are dropped. `edge` indexes the devkit's corner order: 0-3 the bottom face,
+// 4-7 the top, 8-11 the verticals; edges 0, 4, 8 and 9 bound the front face.
+struct ClippedEdge {
+  Eigen::Vector3d a, b;
+  int edge;
+};
+std::vector<ClippedEdge> clip_edges_to_near_plane(const Corners3D& corners_rect);
 
 // The image-plane box of 3D corners in the rectified camera frame: the box's edges are clipped to the
 // near plane (z >= 0.1 m) before projection, the result clipped to [0, W-1] x [0, H-1]. Empty when nothing of the

@@ -26,6 +26,14 @@ namespace {
 
 using Clock = std::chrono::steady_clock;
 
+// The frame ids of a TrainData: its ImageSets split where the file exists, else every frame; capped.
+std::vector<std::string> split_ids(const TrainData& d, const KittiIndex& index) {
+  const fs::path split = fs::path(d.root) / "ImageSets" / (d.split + ".txt");
+  std::vector<std::string> ids = fs::exists(split) ? index.image_set(d.split) : index.frame_ids();
+  if (d.max_frames > 0 && static_cast<int>(ids.size()) > d.max_frames) ids.resize(static_cast<size_t>(d.max_frames));
+  return ids;
+}
+
 struct LoadedFrames {
   std::vector<Sample> samples;
   std::vector<KittiFrame> frames;  // kept for validation (labels, calib, image size); points dropped
@@ -35,10 +43,7 @@ LoadedFrames load_frames(const std::vector<TrainData>& data, const DetectorConfi
   LoadedFrames out;
   for (const TrainData& d : data) {
     const KittiIndex index = KittiIndex::open(d.root);
-    std::vector<std::string> ids;
-    const fs::path split = fs::path(d.root) / "ImageSets" / (d.split + ".txt");
-    ids = fs::exists(split) ? index.image_set(d.split) : index.frame_ids();
-    if (d.max_frames > 0 && static_cast<int>(ids.size()) > d.max_frames) ids.resize(static_cast<size_t>(d.max_frames));
+    const std::vector<std::string> ids = split_ids(d, index);
     const size_t first = out.samples.size();
     out.samples.resize(first + ids.size());
     if (keep_frames) out.frames.resize(first + ids.size());
@@ -173,10 +178,7 @@ Validation validate_detector(Detector& detector, const std::vector<TrainData>& d
   double seconds = 0;
   for (const TrainData& d : data) {
     const KittiIndex index = KittiIndex::open(d.root);
-    const fs::path split = fs::path(d.root) / "ImageSets" / (d.split + ".txt");
-    std::vector<std::string> ids = fs::exists(split) ? index.image_set(d.split) : index.frame_ids();
-    if (d.max_frames > 0 && static_cast<int>(ids.size()) > d.max_frames) ids.resize(static_cast<size_t>(d.max_frames));
-    for (const std::string& id : ids) {
+    for (const std::string& id : split_ids(d, index)) {
       const KittiFrame frame = index.load(id);
       if (!frame.calib) throw not_found(d.root + ": frame " + id + " has no calibration");
       const PointCloud points = crop_points(frame.points, frame.calib, frame.image_size, config);
@@ -184,7 +186,7 @@ Validation validate_detector(Detector& detector, const std::vector<TrainData>& d
       const std::vector<Detection> dets = detector.detect(points);
       seconds += std::chrono::duration<double>(Clock::now() - start).count();
       frames.push_back({d.root + ":" + id, frame.labels,
-                        detections_to_kitti(dets, *frame.calib, frame.image_size.value_or(ImageSize{1242, 375}))});
+                        detections_to_kitti(dets, *frame.calib, frame.image_size.value_or(kKittiImageSize))});
     }
   }
   std::vector<std::string> names;

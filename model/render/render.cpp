@@ -1,5 +1,7 @@
 #include "render/render.h"
 
+#include "kitti/camera_geometry.h"
+
 #include <algorithm>
 #include <cmath>
 #include <cstdio>
@@ -134,23 +136,16 @@ std::vector<unsigned char> render_camera_png(const std::string& image_path, cons
     }
   }
 
-  constexpr double kNearPlane = 0.1;
-  static const int kEdges[12][2] = {{0, 1}, {1, 2}, {2, 3}, {3, 0}, {4, 5}, {5, 6},
-                                    {6, 7}, {7, 4}, {0, 4}, {1, 5}, {2, 6}, {3, 7}};
   for (const DrawBox& b : boxes) {
     const Corners3D corners = box_corners(b.box);
-    Eigen::Matrix<double, 8, 3> rect;
+    Corners3D rect;
     for (int k = 0; k < 8; ++k) rect.row(k) = calib.lidar_to_camera(corners.row(k).transpose()).transpose();
     const cv::Scalar colour = style_colour(b.style);
     std::optional<cv::Point2d> caption_at;
-    for (int e = 0; e < 12; ++e) {
-      Eigen::Vector3d p = rect.row(kEdges[e][0]).transpose(), q = rect.row(kEdges[e][1]).transpose();
-      if (p.z() < kNearPlane && q.z() < kNearPlane) continue;
-      if (p.z() < kNearPlane) std::swap(p, q);
-      if (q.z() < kNearPlane) q = p + (q - p) * ((p.z() - kNearPlane) / (p.z() - q.z()));
-      const Eigen::Vector2d a = calib.camera_to_image(p), c = calib.camera_to_image(q);
+    for (const ClippedEdge& e : clip_edges_to_near_plane(rect)) {
+      const Eigen::Vector2d a = calib.camera_to_image(e.a), c = calib.camera_to_image(e.b);
       // The front face (corners 0, 1, 4, 5) thicker, so the heading reads in the image too.
-      const bool front = (e == 0 || e == 4 || e == 8 || e == 9);
+      const bool front = (e.edge == 0 || e.edge == 4 || e.edge == 8 || e.edge == 9);
       cv::line(image, cv::Point2d(a.x(), a.y()), cv::Point2d(c.x(), c.y()), colour, front ? 3 : 1, cv::LINE_AA);
       if (!caption_at || a.y() < caption_at->y) caption_at = cv::Point2d(a.x(), a.y());
     }

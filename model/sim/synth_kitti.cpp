@@ -39,7 +39,7 @@ const Calibration& kitti_calibration() {
 }
 
 ImageSize kitti_image_size() {
-  return {1242, 375};
+  return kKittiImageSize;
 }
 
 namespace {

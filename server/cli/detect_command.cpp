@@ -101,7 +101,7 @@ int run_detect(const DetectArgs& args) {
     sum.voxelize += t.voxelize, sum.vfe += t.vfe, sum.backbone_3d += t.backbone_3d, sum.backbone_2d += t.backbone_2d;
     sum.dense_head += t.dense_head, sum.postprocess += t.postprocess;
     write_results((fs::path(args.out_dir) / (ids[i] + ".txt")).string(),
-                  detections_to_kitti(dets, *frame.calib, frame.image_size.value_or(ImageSize{1242, 375})));
+                  detections_to_kitti(dets, *frame.calib, frame.image_size.value_or(kKittiImageSize)));
     if (!args.render_dir.empty()) {
       fs::create_directories(args.render_dir);
       write_png((fs::path(args.render_dir) / (ids[i] + "_bev.png")).string(),

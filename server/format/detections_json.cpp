@@ -15,9 +15,9 @@ json detections_json(const std::vector<Detection>& detections, long num_points, 
       const CameraBox cam = lidar_to_camera_box(d.box, *calib);
       j["camera_box"] = {cam.h, cam.w, cam.l, cam.x, cam.y, cam.z, cam.ry};
       j["alpha"] = observation_alpha(cam);
-      const auto box2d =
-          cam.z > 0.1 ? project_to_image_box(camera_box_corners(cam), *calib, image.value_or(ImageSize{1242, 375}))
-                      : std::nullopt;
+      const auto box2d = cam.z > 0.1
+                             ? project_to_image_box(camera_box_corners(cam), *calib, image.value_or(kKittiImageSize))
+                             : std::nullopt;
       j["bbox"] = box2d ? json{box2d->x1, box2d->y1, box2d->x2, box2d->y2} : json(nullptr);
     }
     list.push_back(j);

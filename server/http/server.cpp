@@ -202,7 +202,7 @@ struct Server::Impl {
     if (req.get_param_value("format") == "kitti") {
       if (!calib)
         throw ApiError(ErrorType::InvalidRequest, "format=kitti needs a calibration (calib_path or a 'calib' part)");
-      res.set_content(format_results(detections_to_kitti(out.detections, *calib, ImageSize{1242, 375})), "text/plain");
+      res.set_content(format_results(detections_to_kitti(out.detections, *calib, kKittiImageSize)), "text/plain");
       return;
     }
     json body = format::detections_json(out.detections, num_points, out.times, calib ? &*calib : nullptr);
