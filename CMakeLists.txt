@@ -44,11 +44,14 @@ pkg_check_modules(PCL_IO REQUIRED IMPORTED_TARGET pcl_io)
 # cpp-httplib: Debian ships it compiled (libcpp-httplib.so), so its header is declarations only.
 pkg_check_modules(HTTPLIB REQUIRED IMPORTED_TARGET GLOBAL cpp-httplib)
 find_package(CLI11 REQUIRED)
+find_package(SQLite3 REQUIRED)
+find_package(yaml-cpp REQUIRED)
 # LibTorch (Debian's libtorch-dev is the CPU build; a CUDA LibTorch works the same through Torch_DIR).
 find_package(Torch REQUIRED)
 
 add_subdirectory(model)
 add_subdirectory(server)
+add_subdirectory(client)
 
 if(VOXELD_BUILD_TESTS)
   enable_testing()

@@ -14,8 +14,8 @@ PACKAGES=(
   libcli11-dev
   # geometry, point cloud file formats, images
   libeigen3-dev libpcl-dev libopencv-dev
-  # job records
-  libsqlite3-dev sqlite3
+  # job records; the contract as JSON for the docs page
+  libsqlite3-dev sqlite3 libyaml-cpp-dev
   # tests and benchmarks
   libgtest-dev libgmock-dev libbenchmark-dev
   # integration tests: curl for smoke checks

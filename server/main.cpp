@@ -2,6 +2,7 @@
 #include <CLI/CLI.hpp>
 #include <cstdio>
 #include <exception>
+#include <filesystem>
 
 #include "cli/commands.h"
 #include "common/error.h"
@@ -62,6 +63,7 @@ int main(int argc, char** argv) {
   train_cmd->add_option("--seed", train.seed, "Random seed")->capture_default_str();
   train_cmd->add_option("--threads", train.threads, "Compute threads")->capture_default_str();
   train_cmd->add_option("--set", train.set, "Override a config key: key=value (repeatable)");
+  train_cmd->add_option("--progress-file", train.progress_file, "Keep JSON progress in this file (server jobs)");
 
   voxeld::cli::DetectArgs detect;
   CLI::App* detect_cmd = app.add_subcommand("detect", "Detect objects in one cloud or in frames of a KITTI tree");
@@ -75,7 +77,9 @@ int main(int argc, char** argv) {
   detect_cmd->add_option("--frames", detect.frames, "ImageSets file of frame ids, or all");
   detect_cmd->add_option("--out", detect.out_dir, "Directory for KITTI result files");
   detect_cmd->add_option("--score-threshold", detect.score_threshold, "Drop detections scoring below this");
+  detect_cmd->add_option("--nms-iou", detect.nms_iou, "Rotated BEV IoU of the final NMS (default: the model's)");
   detect_cmd->add_option("--threads", detect.threads, "Compute threads")->capture_default_str();
+  detect_cmd->add_option("--progress-file", detect.progress_file, "Keep JSON progress in this file (server jobs)");
 
   voxeld::http::ServeOptions serve;
   double max_body_mb = 64;
@@ -96,6 +100,11 @@ int main(int argc, char** argv) {
       ->capture_default_str();
   serve_cmd->add_option("--queue", serve.queue_capacity, "Detection requests that may wait (503 above)")
       ->capture_default_str();
+  serve_cmd->add_option("--state-dir", serve.state_dir, "Job records (SQLite) and job directories")
+      ->default_str(voxeld::http::default_state_dir());
+  serve_cmd->add_option("--max-jobs", serve.max_jobs, "Jobs running at once (more wait queued)")->capture_default_str();
+  serve_cmd->add_option("--job-threads", serve.job_threads, "Compute threads of each job (lower CPU priority)")
+      ->capture_default_str();
 
   try {
     app.parse(argc, argv);
@@ -115,6 +124,9 @@ int main(int argc, char** argv) {
     if (detect_cmd->parsed()) return voxeld::cli::run_detect(detect);
     if (serve_cmd->parsed()) {
       serve.max_body_bytes = static_cast<size_t>(max_body_mb * 1024 * 1024);
+      std::error_code ec;
+      serve.binary = std::filesystem::read_symlink("/proc/self/exe", ec).string();
+      if (ec) serve.binary = argv[0];
       return voxeld::cli::run_serve(serve);
     }
   } catch (const voxeld::Error& e) {

@@ -470,4 +470,25 @@ std::string format_config(const DetectorConfig& c) {
   return out;
 }
 
+DetectorConfig with_overrides(const DetectorConfig& config, const std::vector<std::string>& key_values,
+                              const std::string& source) {
+  if (key_values.empty()) return config;
+  std::string text = format_config(config);
+  for (const std::string& kv : key_values) {
+    const size_t eq = kv.find('=');
+    if (eq == std::string::npos || eq == 0)
+      throw invalid_input(source + ": override needs key=value, got '" + kv + "'");
+    const std::string key = kv.substr(0, eq);
+    const size_t at = text.find("\n" + key + " = ");
+    if (at == std::string::npos && text.rfind(key + " = ", 0) != 0)
+      throw invalid_input(source + ": unknown config key '" + key + "'");
+    const size_t start = at == std::string::npos ? 0 : at + 1;
+    const size_t end = text.find('\n', start);
+    text.replace(start, end - start, key + " = " + kv.substr(eq + 1));
+  }
+  DetectorConfig out = parse_config(text, source);
+  out.validate();
+  return out;
+}
+
 }  // namespace voxeld

@@ -82,6 +82,10 @@ struct DetectorConfig {
 DetectorConfig load_config(const std::string& name_or_path);
 DetectorConfig parse_config(const std::string& text, const std::string& source);
 std::string format_config(const DetectorConfig& config);
+// The config with "key=value" overrides applied through its own text, so every value is parsed and validated as
+// in a file; an unknown key or a bad value throws naming the source.
+DetectorConfig with_overrides(const DetectorConfig& config, const std::vector<std::string>& key_values,
+                              const std::string& source);
 std::vector<std::string> builtin_config_names();
 
 }  // namespace voxeld

@@ -571,7 +571,7 @@ double Detector::benchmark_train_step(const std::vector<PointCloud>& points,
   return l.total.item<double>();
 }
 
-std::vector<Detection> Detector::detect(const PointCloud& points, StageTimes* times) {
+std::vector<Detection> Detector::detect(const PointCloud& points, StageTimes* times, const DetectOptions& options) {
   torch::NoGradGuard no_grad;
   impl_->network->eval();
   auto t = std::chrono::steady_clock::now();
@@ -582,7 +582,15 @@ std::vector<Detection> Detector::detect(const PointCloud& points, StageTimes* ti
   std::array<double, 4> stage{};
   const net::HeadOutput out = impl_->network->forward(batch, &stage);
   t = std::chrono::steady_clock::now();
-  std::vector<Detection> detections = decode_detections(impl_->config, impl_->anchors, out, 0);
+  std::vector<Detection> detections;
+  if (options.score_threshold < 0 && options.nms_iou < 0) {
+    detections = decode_detections(impl_->config, impl_->anchors, out, 0);
+  } else {
+    DetectorConfig c = impl_->config;
+    if (options.score_threshold >= 0) c.score_threshold = options.score_threshold;
+    if (options.nms_iou >= 0) c.nms_iou = options.nms_iou;
+    detections = decode_detections(c, impl_->anchors, out, 0);
+  }
   if (times != nullptr) {
     *times = {voxelize_ms, stage[0], stage[1], stage[2], stage[3], net::ms_since(t)};
   }

@@ -27,6 +27,12 @@ struct StageTimes {
   double total() const { return voxelize + vfe + backbone_3d + backbone_2d + dense_head + postprocess; }
 };
 
+// Per-call post-processing settings; a negative value keeps the model's own.
+struct DetectOptions {
+  double score_threshold = -1;  // candidates scoring below this are dropped before NMS
+  double nms_iou = -1;          // rotated BEV IoU above which the lower-scoring box is suppressed
+};
+
 // What a checkpoint says about itself besides its weights.
 struct CheckpointMeta {
   int epoch = 0;      // epochs completed
@@ -66,7 +72,8 @@ class Detector {
   int64_t parameter_count() const;
 
   // Points already cropped as the config wants (see crop_points in detector/sample.h).
-  std::vector<Detection> detect(const PointCloud& points, StageTimes* times = nullptr);
+  std::vector<Detection> detect(const PointCloud& points, StageTimes* times = nullptr,
+                                const DetectOptions& options = {});
   // Non-empty voxels of the last detect() call.
   int last_voxel_count() const;
   // One optimiser step of plain SGD on a batch of the given samples' targets (for benchmarks); returns the loss.

@@ -364,6 +364,7 @@ TrainResult train_detector(const TrainOptions& o) {
     }
     result.epochs.push_back(rec);
     text::write_file_atomic(csv_path, csv);
+    if (o.on_epoch) o.on_epoch(rec);
     write_loss_plot((fs::path(o.out_dir) / "losses.png").string(), result.epochs, train_points);
     epoch_sums = LossSums{};
     epoch_start = Clock::now();

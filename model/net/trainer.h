@@ -49,6 +49,7 @@ struct TrainOptions {
   int threads = 2;                                        // LibTorch intra-op threads; one more thread prepares batches
   std::string notes;                                      // written into every checkpoint (the command line, the data)
   std::function<void(const TrainProgress&)> on_progress;  // called every few steps
+  std::function<void(const EpochRecord&)> on_epoch;       // called after each epoch's checkpoint and validation
   const std::atomic<bool>* cancel = nullptr;              // set to stop after the current step (checkpointed)
 };
 

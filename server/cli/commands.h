@@ -61,6 +61,7 @@ struct TrainArgs {
   long long seed = 0;
   int threads = 2;
   std::vector<std::string> set;  // config overrides, key=value
+  std::string progress_file;     // JSON progress for the server's job manager
 };
 int run_train(const TrainArgs& args, const std::string& command_line);
 
@@ -75,7 +76,9 @@ struct DetectArgs {
   std::string frames;           // ImageSets file or 'all'
   std::string out_dir;          // KITTI result files
   double score_threshold = -1;  // < 0: the model's
+  double nms_iou = -1;          // < 0: the model's
   int threads = 2;
+  std::string progress_file;  // JSON progress for the server's job manager
 };
 int run_detect(const DetectArgs& args);
 

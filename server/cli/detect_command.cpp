@@ -1,7 +1,9 @@
+#include <chrono>
 #include <cstdio>
 #include <filesystem>
 
 #include "cli/commands.h"
+#include "cli/job_progress.h"
 #include "common/error.h"
 #include "detector/results.h"
 #include "detector/sample.h"
@@ -38,30 +40,17 @@ int run_detect(const DetectArgs& args) {
   }
   set_compute_threads(args.threads);
   auto detector = Detector::load(args.model);
-  DetectorConfig config = detector->config();
-  if (args.score_threshold >= 0) {
-    // Scores below the model's threshold are dropped before NMS, so only raising it is honoured here.
-    if (args.score_threshold < config.score_threshold) {
-      std::fprintf(stderr, "note: --score-threshold %.3f is below the model's %.3f; using the model's\n",
-                   args.score_threshold, config.score_threshold);
-    }
-  }
-  auto keep = [&](std::vector<Detection> dets) {
-    if (args.score_threshold > config.score_threshold) {
-      dets.erase(
-          std::remove_if(dets.begin(), dets.end(), [&](const Detection& d) { return d.score < args.score_threshold; }),
-          dets.end());
-    }
-    return dets;
-  };
-
+  const DetectorConfig& config = detector->config();
+  DetectOptions options;
+  options.score_threshold = args.score_threshold;
+  options.nms_iou = args.nms_iou;
   if (!args.cloud_file.empty()) {
     const PointCloud cloud = read_point_cloud(args.cloud_file);
     std::optional<Calibration> calib;
     if (!args.calib_file.empty()) calib = read_calibration(args.calib_file);
     const PointCloud points = crop_points(cloud, calib, std::nullopt, config);
     StageTimes times;
-    const auto dets = keep(detector->detect(points, &times));
+    const auto dets = detector->detect(points, &times, options);
     if (args.json) {
       std::printf("%s\n",
                   format::detections_json(dets, static_cast<long>(cloud.rows()), times, calib ? &*calib : nullptr)
@@ -92,12 +81,18 @@ int run_detect(const DetectArgs& args) {
   fs::create_directories(args.out_dir, ec);
   if (ec) throw io_error(args.out_dir + ": cannot create directory");
   StageTimes sum;
+  install_stop_handler();
+  const auto start = std::chrono::steady_clock::now();
   for (size_t i = 0; i < ids.size(); ++i) {
+    if (stop_requested()) {
+      std::fprintf(stderr, "\ndetect: stopped on request after %zu of %zu frames\n", i, ids.size());
+      return kExitCancelled;
+    }
     const KittiFrame frame = index.load(ids[i], args.split);
     if (!frame.calib) throw not_found(args.data_root + ": frame " + ids[i] + " has no calibration");
     const PointCloud points = crop_points(frame.points, frame.calib, frame.image_size, config);
     StageTimes t;
-    const auto dets = keep(detector->detect(points, &t));
+    const auto dets = detector->detect(points, &t, options);
     sum.voxelize += t.voxelize, sum.vfe += t.vfe, sum.backbone_3d += t.backbone_3d, sum.backbone_2d += t.backbone_2d;
     sum.dense_head += t.dense_head, sum.postprocess += t.postprocess;
     write_results((fs::path(args.out_dir) / (ids[i] + ".txt")).string(),
@@ -108,6 +103,12 @@ int run_detect(const DetectArgs& args) {
                 render_bev_png(frame.points, draw_boxes(dets), BevOptions{}));
     }
     std::fprintf(stderr, "\rdetect: %zu/%zu frames, %.0f ms a frame   ", i + 1, ids.size(), sum.total() / (i + 1));
+    const double elapsed = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
+    write_progress(args.progress_file, {{"step_name", "detect"},
+                                        {"frames_done", i + 1},
+                                        {"frames", ids.size()},
+                                        {"fraction", static_cast<double>(i + 1) / ids.size()},
+                                        {"eta_seconds", elapsed / (i + 1) * (ids.size() - i - 1)}});
   }
   std::fprintf(stderr, "\n");
   const double n = std::max<size_t>(1, ids.size());

@@ -1,7 +1,10 @@
 #include <cstdio>
+#include <filesystem>
 
 #include "cli/commands.h"
+#include "cli/job_progress.h"
 #include "common/error.h"
+#include "common/text.h"
 #include "net/trainer.h"
 
 namespace voxeld::cli {
@@ -22,28 +25,25 @@ TrainData parse_root(const std::string& spec, const std::string& default_split, 
   return d;
 }
 
+nlohmann::json epoch_json(const EpochRecord& e) {
+  nlohmann::json j = {{"epoch", e.epoch}, {"train_loss", e.train_loss}, {"seconds", e.seconds}};
+  if (e.validated) {
+    j["val_loss"] = e.val_loss;
+    j["car_moderate"] = {{"3d_ap40", e.car_3d_ap40_moderate},
+                         {"bev_ap40", e.car_bev_ap40_moderate},
+                         {"3d_ap11", e.car_3d_ap11_moderate}};
+    j["mean_frame_iou"] = e.mean_frame_iou;
+  }
+  return j;
+}
+
 }  // namespace
 
 int run_train(const TrainArgs& args, const std::string& command_line) {
   if (args.data.empty()) throw invalid_input("train needs --data ROOT[:SPLIT]");
   if (args.out_dir.empty()) throw invalid_input("train needs --out DIR");
   DetectorConfig config = load_config(args.config);
-  if (!args.set.empty()) {
-    // Overrides: the config's own text with the given keys replaced, parsed again so they are validated.
-    std::string text = format_config(config);
-    for (const std::string& kv : args.set) {
-      const size_t eq = kv.find('=');
-      if (eq == std::string::npos) throw invalid_input("--set needs key=value, got '" + kv + "'");
-      const std::string key = kv.substr(0, eq);
-      const size_t at = text.find("\n" + key + " = ");
-      if (at == std::string::npos && text.rfind(key + " = ", 0) != 0)
-        throw invalid_input("--set: unknown key '" + key + "'");
-      const size_t start = at == std::string::npos ? 0 : at + 1;
-      const size_t end = text.find('\n', start);
-      text.replace(start, end - start, key + " = " + kv.substr(eq + 1));
-    }
-    config = parse_config(text, "--config " + args.config + " with --set");
-  }
+  config = with_overrides(config, args.set, "--config " + args.config + " with --set");
   if (args.epochs > 0) config.epochs = args.epochs;
   if (args.batch_size > 0) config.batch_size = args.batch_size;
   config.validate();
@@ -59,6 +59,44 @@ int run_train(const TrainArgs& args, const std::string& command_line) {
   o.seed = static_cast<uint64_t>(args.seed);
   o.threads = args.threads;
   o.notes = "command: " + command_line;
+
+  // Epoch records survive a resume in OUT/epochs.json; the progress file carries them with the live step.
+  namespace fs = std::filesystem;
+  const std::string epochs_path = (fs::path(args.out_dir) / "epochs.json").string();
+  nlohmann::json epochs = nlohmann::json::array();
+  if (args.resume && fs::exists(epochs_path)) {
+    try {
+      epochs = nlohmann::json::parse(text::read_file(epochs_path));
+    } catch (const nlohmann::json::exception&) {
+      std::fprintf(stderr, "warning: %s is not valid JSON; starting a new epoch list\n", epochs_path.c_str());
+    }
+  }
+  nlohmann::json progress = {{"step_name", "train"}, {"epochs_done", epochs}};
+  o.on_progress = [&](const TrainProgress& p) {
+    progress.update({{"epoch", p.epoch},
+                     {"epochs", p.epochs},
+                     {"step", p.step},
+                     {"steps", p.steps},
+                     {"fraction", p.steps > 0 ? static_cast<double>(p.step) / p.steps : 0.0},
+                     {"loss",
+                      {{"total", p.loss},
+                       {"positive_cls", p.positive_cls},
+                       {"negative_cls", p.negative_cls},
+                       {"regression", p.regression},
+                       {"direction", p.direction}}},
+                     {"lr", p.lr},
+                     {"samples_per_second", p.samples_per_second},
+                     {"eta_seconds", p.eta_seconds}});
+    write_progress(args.progress_file, progress);
+  };
+  o.on_epoch = [&](const EpochRecord& e) {
+    epochs.push_back(epoch_json(e));
+    text::write_file_atomic(epochs_path, epochs.dump(2) + "\n");
+    progress["epochs_done"] = epochs;
+    write_progress(args.progress_file, progress);
+  };
+  install_stop_handler();
+  o.cancel = &stop_requested();
   const TrainResult r = train_detector(o);
   std::printf("%s after %zu epochs in %.1f s: %s\n", r.cancelled ? "cancelled" : "trained", r.epochs.size(), r.seconds,
               r.checkpoint.c_str());
@@ -71,7 +109,7 @@ int run_train(const TrainArgs& args, const std::string& command_line) {
     }
     std::printf(" (%.0f s)\n", e.seconds);
   }
-  return 0;
+  return r.cancelled ? kExitCancelled : 0;
 }
 
 }  // namespace voxeld::cli

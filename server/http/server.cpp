@@ -1,23 +1,24 @@
 #include "http/server.h"
 
+#include <unistd.h>
+
+#include <algorithm>
 #include <chrono>
 #include <cstdio>
 #include <filesystem>
 #include <nlohmann/json.hpp>
+#include <sstream>
 #include <thread>
 
 #include "common/error.h"
 #include "common/text.h"
 #include "detector/results.h"
 #include "format/detections_json.h"
-#include "http/api_error.h"
+#include "http/openapi_json.h"
+#include "http/server_impl.h"
 #include "io/point_cloud.h"
 #include "kitti/calib.h"
-#include "service/metrics.h"
-#include "service/model_service.h"
-
-// After Eigen: httplib pulls in <resolv.h>, whose `_res` macro breaks Eigen's headers.
-#include <httplib.h>
+#include "render/render.h"
 
 namespace fs = std::filesystem;
 using nlohmann::json;
@@ -25,10 +26,19 @@ using nlohmann::json;
 namespace voxeld::http {
 
 extern const char* kOpenApiYaml;  // openapi/openapi.yaml, embedded at build time
+extern const char* kDocsHtml;     // server/http/docs.html, embedded at build time
 
 std::string default_model_path() {
   if (const char* env = std::getenv("VOXELD_MODEL")) return env;
   return std::string(VOXELD_SOURCE_DIR) + "/model/zoo/cpu_default.ckpt";
+}
+
+std::string default_state_dir() {
+  if (const char* env = std::getenv("XDG_STATE_HOME"); env != nullptr && *env != '\0')
+    return (fs::path(env) / "voxeld").string();
+  if (const char* home = std::getenv("HOME"); home != nullptr && *home != '\0')
+    return (fs::path(home) / ".local" / "state" / "voxeld").string();
+  return "voxeld-state";
 }
 
 namespace {
@@ -44,21 +54,8 @@ ErrorType error_type_of(const Error& e) {
   return ErrorType::Internal;
 }
 
-void send_json(httplib::Response& res, int status, const json& body) {
-  res.status = status;
-  res.set_content(body.dump(2), "application/json");
-}
-
 void send_error(httplib::Response& res, ErrorType type, const std::string& message) {
   send_json(res, status_of(type), error_body(type, message));
-}
-
-json parse_json_body(const httplib::Request& req) {
-  try {
-    return json::parse(req.body);
-  } catch (const json::exception& e) {
-    throw ApiError(ErrorType::InvalidRequest, std::string("body is not valid JSON: ") + e.what());
-  }
 }
 
 std::string string_field(const json& body, const char* key, bool required) {
@@ -71,227 +68,316 @@ std::string string_field(const json& body, const char* key, bool required) {
   return body[key].get<std::string>();
 }
 
+double number_param(const httplib::Request& req, const json* body, const char* key, double lo, double hi) {
+  double v = -1;
+  if (body != nullptr && body->contains(key)) {
+    if (!(*body)[key].is_number()) throw ApiError(ErrorType::InvalidRequest, std::string(key) + " must be a number");
+    v = (*body)[key].get<double>();
+  } else if (req.has_param(key)) {
+    try {
+      size_t used = 0;
+      const std::string text = req.get_param_value(key);
+      v = std::stod(text, &used);
+      if (used != text.size()) throw std::invalid_argument(key);
+    } catch (const std::exception&) {
+      throw ApiError(ErrorType::InvalidRequest, std::string(key) + " must be a number");
+    }
+  } else {
+    return -1;
+  }
+  if (!(v >= lo && v <= hi)) {
+    throw ApiError(ErrorType::Unprocessable, std::string(key) + " = " + std::to_string(v) + " is outside [" +
+                                                 std::to_string(lo) + ", " + std::to_string(hi) + "]");
+  }
+  return v;
+}
+
 }  // namespace
 
-struct Server::Impl {
-  ServeOptions options;
-  httplib::Server http;
-  service::Metrics metrics;
-  service::ModelService models;
-  std::vector<fs::path> roots;  // canonical data roots
-  std::thread loader;
-  int bound_port = 0;
+void send_json(httplib::Response& res, int status, const json& body) {
+  res.status = status;
+  res.set_content(body.dump(2), "application/json");
+}
 
-  explicit Impl(const ServeOptions& o) : options(o), models(metrics, o.queue_capacity) {
-    for (const std::string& r : o.data_roots) {
-      std::error_code ec;
-      const fs::path canonical = fs::canonical(r, ec);
-      if (ec) throw not_found("--data-root " + r + ": no such directory");
-      roots.push_back(canonical);
-    }
+json parse_json_body(const httplib::Request& req) {
+  const std::string type = req.get_header_value("Content-Type");
+  if (!req.body.empty() && type.rfind("application/json", 0) != 0) {
+    throw ApiError(ErrorType::UnsupportedMediaType, "Content-Type '" + type + "': send application/json");
   }
-
-  // A file named by a client must resolve (symlinks included) to a regular file under a data root.
-  std::string checked_path(const std::string& path, const char* field) const {
-    if (path.empty()) throw ApiError(ErrorType::InvalidRequest, std::string("field '") + field + "' is empty");
-    std::error_code ec;
-    const fs::path canonical = fs::weakly_canonical(fs::path(path), ec);
-    bool inside = false;
-    for (const fs::path& root : roots) {
-      const auto rel = canonical.lexically_relative(root);
-      if (!rel.empty() && *rel.begin() != "..") inside = true;
-    }
-    if (ec || !inside) {
-      throw ApiError(ErrorType::Forbidden, std::string(field) + " '" + path + "' is outside the server's data roots");
-    }
-    if (!fs::is_regular_file(canonical, ec))
-      throw ApiError(ErrorType::NotFound, std::string(field) + " '" + path + "': no such file");
-    return canonical.string();
+  try {
+    return json::parse(req.body);
+  } catch (const json::exception& e) {
+    throw ApiError(ErrorType::InvalidRequest, std::string("body is not valid JSON: ") + e.what());
   }
+}
 
-  void require_key(const httplib::Request& req) const {
-    if (options.api_key.empty()) return;
-    const std::string header = req.get_header_value("Authorization");
-    if (header.rfind("Bearer ", 0) != 0)
-      throw ApiError(ErrorType::Authentication, "missing 'Authorization: Bearer <key>'");
-    if (header.substr(7) != options.api_key) throw ApiError(ErrorType::Authentication, "wrong API key");
-  }
+Server::Impl::Impl(const ServeOptions& o) : options(o), models(metrics, o.queue_capacity), roots(o.data_roots) {
+  jobs::JobManagerOptions j;
+  j.state_dir = o.state_dir.empty() ? default_state_dir() : o.state_dir;
+  j.binary = o.binary;
+  j.max_running = o.max_jobs;
+  j.job_threads = o.job_threads;
+  jobs = std::make_unique<jobs::JobManager>(j);
+}
 
-  using Handler = std::function<void(const httplib::Request&, httplib::Response&)>;
+void Server::Impl::require_key(const httplib::Request& req) const {
+  if (options.api_key.empty()) return;
+  const std::string header = req.get_header_value("Authorization");
+  if (header.rfind("Bearer ", 0) != 0)
+    throw ApiError(ErrorType::Authentication, "missing 'Authorization: Bearer <key>'");
+  if (header.substr(7) != options.api_key) throw ApiError(ErrorType::Authentication, "wrong API key");
+}
 
-  // Every route goes through here: auth and readiness gates, and every exception becomes a JSON error.
-  Handler wrap(const std::string& route, bool needs_model, bool changes_state, Handler handler) {
-    return [this, route, needs_model, changes_state, handler](const httplib::Request& req, httplib::Response& res) {
-      const auto start = std::chrono::steady_clock::now();
-      try {
-        if (changes_state || options.auth_all) require_key(req);
-        if (needs_model && !models.ready())
-          throw ApiError(ErrorType::Unavailable, "loading: the model is not ready yet");
-        handler(req, res);
-      } catch (const ApiError& e) {
-        send_error(res, e.type(), e.what());
-      } catch (const Error& e) {
-        send_error(res, error_type_of(e), e.what());
-      } catch (const std::exception& e) {
-        send_error(res, ErrorType::Internal, std::string("internal error: ") + e.what());
-      } catch (...) {
-        send_error(res, ErrorType::Internal, "internal error");
-      }
-      metrics.count_request(route, res.status,
-                            std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count());
-    };
-  }
-
-  json model_json(const service::ModelInfo& m) const {
-    return {{"path", m.path},
-            {"checksum", m.checksum},
-            {"config_name", m.config_name},
-            {"config", m.config_text},
-            {"classes", m.classes},
-            {"point_range", m.point_range},
-            {"epochs_trained", m.epoch},
-            {"notes", m.notes}};
-  }
-
-  void detect(const httplib::Request& req, httplib::Response& res) {
-    service::DetectJob job;
-    const std::string type = req.get_header_value("Content-Type");
-    if (req.has_param("score_threshold")) {
-      try {
-        job.score_threshold = std::stod(req.get_param_value("score_threshold"));
-      } catch (const std::exception&) {
-        throw ApiError(ErrorType::InvalidRequest, "score_threshold must be a number");
-      }
-    }
-    if (type.rfind("application/octet-stream", 0) == 0) {
-      if (req.body.empty()) throw ApiError(ErrorType::InvalidRequest, "empty body: expected a KITTI .bin point cloud");
-      job.points = parse_kitti_bin(req.body.data(), req.body.size(), "upload");
-      if (req.has_param("calib_path"))
-        job.calib = read_calibration(checked_path(req.get_param_value("calib_path"), "calib_path"));
-    } else if (type.rfind("multipart/form-data", 0) == 0) {
-      if (!req.has_file("cloud"))
-        throw ApiError(ErrorType::InvalidRequest, "multipart upload needs a 'cloud' part (.bin)");
-      const auto cloud = req.get_file_value("cloud");
-      if (cloud.content.empty()) throw ApiError(ErrorType::InvalidRequest, "the 'cloud' part is empty");
-      job.points = parse_kitti_bin(cloud.content.data(), cloud.content.size(), "upload '" + cloud.filename + "'");
-      if (req.has_file("calib")) job.calib = parse_calibration(req.get_file_value("calib").content, "upload 'calib'");
-    } else if (type.rfind("application/json", 0) == 0) {
-      const json body = parse_json_body(req);
-      if (!body.is_object()) throw ApiError(ErrorType::InvalidRequest, "body must be a JSON object");
-      job.points = read_point_cloud(checked_path(string_field(body, "path", true), "path"));
-      const std::string calib = string_field(body, "calib_path", false);
-      if (!calib.empty()) job.calib = read_calibration(checked_path(calib, "calib_path"));
-      if (body.contains("score_threshold")) {
-        if (!body["score_threshold"].is_number())
-          throw ApiError(ErrorType::InvalidRequest, "score_threshold must be a number");
-        job.score_threshold = body["score_threshold"].get<double>();
-      }
-    } else {
-      throw ApiError(
-          ErrorType::UnsupportedMediaType,
-          "Content-Type '" + type + "': send application/octet-stream, multipart/form-data or application/json");
-    }
-    if (job.points.rows() > options.max_points) {
-      throw ApiError(ErrorType::PayloadTooLarge, "the cloud has " + std::to_string(job.points.rows()) +
-                                                     " points, over the limit of " +
-                                                     std::to_string(options.max_points));
-    }
-    const long num_points = static_cast<long>(job.points.rows());
-    const std::optional<Calibration> calib = job.calib;
-    service::DetectOutcome out = models.submit(std::move(job)).get();
-    if (req.get_param_value("format") == "kitti") {
-      if (!calib)
-        throw ApiError(ErrorType::InvalidRequest, "format=kitti needs a calibration (calib_path or a 'calib' part)");
-      res.set_content(format_results(detections_to_kitti(out.detections, *calib, kKittiImageSize)), "text/plain");
-      return;
-    }
-    json body = format::detections_json(out.detections, num_points, out.times, calib ? &*calib : nullptr);
-    body["model"] = out.model_checksum;
-    send_json(res, 200, body);
-  }
-
-  void routes() {
-    // The route table: method, path, handler. Public routes need no key even with --auth-all.
-    http.Get("/health", wrap("/health", false, false, [](const httplib::Request&, httplib::Response& res) {
-               send_json(res, 200, {{"status", "ok"}});  // public: liveness
-             }));
-    http.Get("/ready", wrap("/ready", false, false, [this](const httplib::Request&, httplib::Response& res) {
-               if (!models.ready())
-                 throw ApiError(ErrorType::Unavailable, "loading: the model is not ready yet");  // public
-               send_json(res, 200, {{"status", "ready"}, {"model", models.info()->checksum}});
-             }));
-    http.Get("/metrics", wrap("/metrics", false, false, [this](const httplib::Request&, httplib::Response& res) {
-               res.set_content(metrics.prometheus_text(), "text/plain; version=0.0.4");
-             }));
-    http.Get("/openapi.yaml", wrap("/openapi.yaml", false, false, [](const httplib::Request&, httplib::Response& res) {
-               res.set_content(kOpenApiYaml, "application/yaml");
-             }));
-    http.Get("/v1/models/current",
-             wrap("/v1/models/current", true, false, [this](const httplib::Request&, httplib::Response& res) {
-               send_json(res, 200, model_json(*models.info()));
-             }));
-    http.Get("/v1/models", wrap("/v1/models", false, false, [this](const httplib::Request&, httplib::Response& res) {
-               json list = json::array();
-               if (!options.model_dir.empty()) {
-                 std::error_code ec;
-                 for (const auto& e : fs::directory_iterator(options.model_dir, ec)) {
-                   if (e.path().extension() == ".ckpt")
-                     list.push_back({{"name", e.path().filename().string()}, {"path", e.path().string()}});
-                 }
-               }
-               const auto current = models.info();
-               send_json(res, 200, {{"models", list}, {"current", current ? json(current->path) : json(nullptr)}});
-             }));
-    http.Post("/v1/models/load",
-              wrap("/v1/models/load", false, true, [this](const httplib::Request& req, httplib::Response& res) {
-                const json body = parse_json_body(req);
-                std::string name = body.is_object() ? string_field(body, "name", false) : "";
-                std::string path = body.is_object() ? string_field(body, "path", false) : "";
-                if (name.empty() == path.empty())
-                  throw ApiError(ErrorType::InvalidRequest, "give exactly one of 'name' or 'path'");
-                if (!name.empty()) {
-                  if (options.model_dir.empty() || name.find('/') != std::string::npos) {
-                    throw ApiError(ErrorType::NotFound, "model '" + name + "' is not in the model directory");
-                  }
-                  path = (fs::path(options.model_dir) / name).string();
-                } else {
-                  path = checked_path(path, "path");
-                }
-                if (!fs::is_regular_file(path))
-                  throw ApiError(ErrorType::NotFound, "model '" + path + "': no such checkpoint");
-                try {
-                  models.load(path);  // the old model serves until this one is loaded and warm
-                } catch (const Error& e) {
-                  throw ApiError(ErrorType::Unprocessable, e.what());
-                }
-                send_json(res, 200, model_json(*models.info()));
-              }));
-    http.Post("/v1/detect", wrap("/v1/detect", true, false,
-                                 [this](const httplib::Request& req, httplib::Response& res) { detect(req, res); }));
-
-    // httplib's own answers (unknown route, body over the limit) get the same JSON error body.
-    http.set_error_handler([](const httplib::Request& req, httplib::Response& res) {
-      if (!res.body.empty()) return;
-      if (res.status == 404)
-        send_error(res, ErrorType::NotFound, "no route " + req.method + " " + req.path);
-      else if (res.status == 413)
-        send_error(res, ErrorType::PayloadTooLarge, "body over the server's limit");
-      else if (res.status == 405)
-        send_json(res, 405, error_body(ErrorType::InvalidRequest, "method not allowed"));
-      else
-        send_json(res, res.status, error_body(ErrorType::InvalidRequest, "request failed"));
-    });
-    // The last fail-safe; wrap() already catches everything a handler throws.
-    http.set_exception_handler([](const httplib::Request&, httplib::Response& res, std::exception_ptr) {
+Server::Impl::Handler Server::Impl::wrap(const std::string& route, bool needs_model, bool changes_state,
+                                         Handler handler) {
+  return [this, route, needs_model, changes_state, handler](const httplib::Request& req, httplib::Response& res) {
+    const auto start = std::chrono::steady_clock::now();
+    try {
+      if (changes_state || options.auth_all) require_key(req);
+      if (needs_model && !models.ready()) throw ApiError(ErrorType::Unavailable, "loading: the model is not ready yet");
+      handler(req, res);
+    } catch (const ApiError& e) {
+      send_error(res, e.type(), e.what());
+    } catch (const Error& e) {
+      send_error(res, error_type_of(e), e.what());
+    } catch (const std::exception& e) {
+      send_error(res, ErrorType::Internal, std::string("internal error: ") + e.what());
+    } catch (...) {
       send_error(res, ErrorType::Internal, "internal error");
-    });
-    http.set_payload_max_length(options.max_body_bytes);
-    http.set_read_timeout(30, 0);
-    http.set_write_timeout(30, 0);
-    const int threads = options.http_threads;
-    http.new_task_queue = [threads] { return new httplib::ThreadPool(static_cast<size_t>(threads)); };
+    }
+    metrics.count_request(route, res.status,
+                          std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count());
+  };
+}
+
+json Server::Impl::model_json(const service::ModelInfo& m) const {
+  return {
+      {"path", m.path},       {"checksum", m.checksum},       {"config_name", m.config_name}, {"config", m.config_text},
+      {"classes", m.classes}, {"point_range", m.point_range}, {"epochs_trained", m.epoch},    {"notes", m.notes}};
+}
+
+void Server::Impl::detect(const httplib::Request& req, httplib::Response& res) {
+  service::DetectJob job;
+  const std::string type = req.get_header_value("Content-Type");
+  json body;
+  const bool is_json = type.rfind("application/json", 0) == 0;
+  if (is_json) {
+    body = parse_json_body(req);
+    if (!body.is_object()) throw ApiError(ErrorType::InvalidRequest, "body must be a JSON object");
   }
-};
+  std::string image_path;  // a camera picture needs the frame's image
+  std::optional<std::string> image_bytes;
+  if (type.rfind("application/octet-stream", 0) == 0) {
+    if (req.body.empty()) throw ApiError(ErrorType::InvalidRequest, "empty body: expected a KITTI .bin point cloud");
+    job.points = parse_kitti_bin(req.body.data(), req.body.size(), "upload");
+    if (req.has_param("calib_path"))
+      job.calib = read_calibration(roots.file(req.get_param_value("calib_path"), "calib_path"));
+    if (req.has_param("image_path")) image_path = roots.file(req.get_param_value("image_path"), "image_path");
+  } else if (type.rfind("multipart/form-data", 0) == 0) {
+    if (!req.has_file("cloud"))
+      throw ApiError(ErrorType::InvalidRequest, "multipart upload needs a 'cloud' part (.bin)");
+    const auto cloud = req.get_file_value("cloud");
+    if (cloud.content.empty()) throw ApiError(ErrorType::InvalidRequest, "the 'cloud' part is empty");
+    job.points = parse_kitti_bin(cloud.content.data(), cloud.content.size(), "upload '" + cloud.filename + "'");
+    if (req.has_file("calib")) job.calib = parse_calibration(req.get_file_value("calib").content, "upload 'calib'");
+    if (req.has_file("image")) image_bytes = req.get_file_value("image").content;
+  } else if (is_json) {
+    job.points = read_point_cloud(roots.file(string_field(body, "path", true), "path"));
+    const std::string calib = string_field(body, "calib_path", false);
+    if (!calib.empty()) job.calib = read_calibration(roots.file(calib, "calib_path"));
+    const std::string image = string_field(body, "image_path", false);
+    if (!image.empty()) image_path = roots.file(image, "image_path");
+  } else {
+    throw ApiError(
+        ErrorType::UnsupportedMediaType,
+        "Content-Type '" + type + "': send application/octet-stream, multipart/form-data or application/json");
+  }
+  if (job.points.rows() > options.max_points) {
+    throw ApiError(ErrorType::PayloadTooLarge, "the cloud has " + std::to_string(job.points.rows()) +
+                                                   " points, over the limit of " + std::to_string(options.max_points));
+  }
+  job.options.score_threshold = number_param(req, is_json ? &body : nullptr, "score_threshold", 0, 1);
+  job.options.nms_iou = number_param(req, is_json ? &body : nullptr, "nms_iou", 0, 1);
+  const auto info = models.info();
+  std::vector<std::string> classes;
+  if (is_json && body.contains("classes")) {
+    if (!body["classes"].is_array()) throw ApiError(ErrorType::InvalidRequest, "classes must be a list of names");
+    for (const json& c : body["classes"]) {
+      if (!c.is_string()) throw ApiError(ErrorType::InvalidRequest, "classes must be a list of names");
+      classes.push_back(c.get<std::string>());
+    }
+  } else if (req.has_param("classes")) {
+    std::stringstream list(req.get_param_value("classes"));
+    for (std::string c; std::getline(list, c, ',');) classes.push_back(c);
+  }
+  for (const std::string& c : classes) {
+    if (info && std::find(info->classes.begin(), info->classes.end(), c) == info->classes.end())
+      throw ApiError(ErrorType::Unprocessable, "class '" + c + "' is not one the model detects");
+  }
+  job.classes = classes;
+  std::string format =
+      is_json && body.contains("format") ? string_field(body, "format", false) : req.get_param_value("format");
+  if (format.empty()) format = "json";
+  std::string view = is_json && body.contains("view") ? string_field(body, "view", false) : req.get_param_value("view");
+  if (view.empty()) view = "bev";
+  if (format != "json" && format != "kitti" && format != "png")
+    throw ApiError(ErrorType::InvalidRequest, "format must be json, kitti or png");
+  if (view != "bev" && view != "camera") throw ApiError(ErrorType::InvalidRequest, "view must be bev or camera");
+  if (format == "kitti" && !job.calib)
+    throw ApiError(ErrorType::InvalidRequest, "format=kitti needs a calibration (calib_path or a 'calib' part)");
+  if (format == "png" && view == "camera" && (!job.calib || (image_path.empty() && !image_bytes)))
+    throw ApiError(ErrorType::InvalidRequest, "view=camera needs a calibration and the camera image");
+
+  const long num_points = static_cast<long>(job.points.rows());
+  const std::optional<Calibration> calib = job.calib;
+  PointCloud cloud;
+  if (format == "png") cloud = job.points;
+  service::DetectOutcome out = models.submit(std::move(job)).get();
+  res.set_header("X-Voxeld-Model", out.model_checksum);
+  if (format == "kitti") {
+    res.set_content(format_results(detections_to_kitti(out.detections, *calib, kKittiImageSize)), "text/plain");
+    return;
+  }
+  if (format == "png") {
+    std::vector<DrawBox> boxes;
+    for (const Detection& d : out.detections) boxes.push_back({d.box, d.label, d.score, BoxStyle::Prediction});
+    std::vector<unsigned char> png;
+    if (view == "bev") {
+      png = render_bev_png(cloud, boxes, BevOptions{});
+    } else {
+      if (image_bytes) {
+        // The renderer reads images from files: an uploaded one goes through a private temporary file.
+        char name[] = "/tmp/voxeld-image-XXXXXX";
+        const int fd = mkstemp(name);
+        if (fd < 0) throw io_error("cannot create a temporary file for the image");
+        const bool written =
+            write(fd, image_bytes->data(), image_bytes->size()) == static_cast<ssize_t>(image_bytes->size());
+        close(fd);
+        try {
+          if (!written) throw io_error("cannot write the uploaded image");
+          png = render_camera_png(name, &cloud, boxes, *calib);
+        } catch (...) {
+          unlink(name);
+          throw;
+        }
+        unlink(name);
+      } else {
+        png = render_camera_png(image_path, &cloud, boxes, *calib);
+      }
+    }
+    res.set_content(std::string(png.begin(), png.end()), "image/png");
+    return;
+  }
+  json result = format::detections_json(out.detections, num_points, out.times, calib ? &*calib : nullptr);
+  result["model"] = out.model_checksum;
+  send_json(res, 200, result);
+}
+
+void Server::Impl::routes() {
+  // The route table: method, path, handler. Public routes need no key even with --auth-all.
+  http.Get("/health", wrap("/health", false, false, [](const httplib::Request&, httplib::Response& res) {
+             send_json(res, 200, {{"status", "ok"}});  // public: liveness
+           }));
+  http.Get("/ready", wrap("/ready", false, false, [this](const httplib::Request&, httplib::Response& res) {
+             if (!models.ready()) throw ApiError(ErrorType::Unavailable, "loading: the model is not ready yet");
+             send_json(res, 200, {{"status", "ready"}, {"model", models.info()->checksum}});
+           }));
+  http.Get("/metrics", wrap("/metrics", false, false, [this](const httplib::Request&, httplib::Response& res) {
+             std::string text = metrics.prometheus_text();
+             text += "# HELP voxeld_jobs Jobs by state.\n# TYPE voxeld_jobs gauge\n";
+             for (const auto& [state, n] : jobs->count_by_state())
+               text += "voxeld_jobs{state=\"" + state + "\"} " + std::to_string(n) + "\n";
+             res.set_content(text, "text/plain; version=0.0.4");
+           }));
+  http.Get("/openapi.yaml", wrap("/openapi.yaml", false, false, [](const httplib::Request&, httplib::Response& res) {
+             res.set_content(kOpenApiYaml, "application/yaml");
+           }));
+  http.Get("/openapi.json", wrap("/openapi.json", false, false, [](const httplib::Request&, httplib::Response& res) {
+             send_json(res, 200, openapi_json(kOpenApiYaml));
+           }));
+  http.Get("/docs", wrap("/docs", false, false, [](const httplib::Request&, httplib::Response& res) {
+             res.set_content(kDocsHtml, "text/html; charset=utf-8");
+           }));
+  http.Get("/v1/models/current",
+           wrap("/v1/models/current", true, false, [this](const httplib::Request&, httplib::Response& res) {
+             send_json(res, 200, model_json(*models.info()));
+           }));
+  http.Get("/v1/models", wrap("/v1/models", false, false, [this](const httplib::Request&, httplib::Response& res) {
+             json list = json::array();
+             if (!options.model_dir.empty()) {
+               std::error_code ec;
+               std::vector<fs::path> files;
+               for (const auto& e : fs::directory_iterator(options.model_dir, ec)) {
+                 if (e.path().extension() == ".ckpt") files.push_back(e.path());
+               }
+               std::sort(files.begin(), files.end());
+               for (const fs::path& p : files) {
+                 list.push_back({{"name", p.filename().string()},
+                                 {"path", p.string()},
+                                 {"bytes", static_cast<long>(fs::file_size(p, ec))}});
+               }
+             }
+             const auto current = models.info();
+             send_json(res, 200, {{"models", list}, {"current", current ? json(current->path) : json(nullptr)}});
+           }));
+  http.Post("/v1/models/load",
+            wrap("/v1/models/load", false, true, [this](const httplib::Request& req, httplib::Response& res) {
+              const json body = parse_json_body(req);
+              if (!body.is_object()) throw ApiError(ErrorType::InvalidRequest, "body must be a JSON object");
+              const int given = body.contains("name") + body.contains("path") + body.contains("job");
+              if (given != 1) throw ApiError(ErrorType::InvalidRequest, "give exactly one of 'name', 'path' or 'job'");
+              std::string path;
+              if (body.contains("job")) {
+                if (!body["job"].is_number_integer())
+                  throw ApiError(ErrorType::InvalidRequest, "field 'job' must be a job id");
+                path = job_checkpoint(body["job"].get<long>());
+              } else if (body.contains("name")) {
+                const std::string name = string_field(body, "name", true);
+                if (options.model_dir.empty() || name.empty() || name.find('/') != std::string::npos ||
+                    !fs::is_regular_file(fs::path(options.model_dir) / name)) {
+                  throw ApiError(ErrorType::NotFound, "model '" + name + "' is not in the model directory");
+                }
+                path = (fs::path(options.model_dir) / name).string();
+              } else {
+                path = roots.file(string_field(body, "path", true), "path");
+              }
+              try {
+                models.load(path);  // the old model serves until this one is loaded and warm
+              } catch (const Error& e) {
+                throw ApiError(ErrorType::Unprocessable, e.what());
+              }
+              send_json(res, 200, model_json(*models.info()));
+            }));
+  http.Post("/v1/detect", wrap("/v1/detect", true, false,
+                               [this](const httplib::Request& req, httplib::Response& res) { detect(req, res); }));
+  job_routes();
+
+  // httplib's own answers (unknown route, body over the limit) get the same JSON error body.
+  http.set_error_handler([](const httplib::Request& req, httplib::Response& res) {
+    if (!res.body.empty()) return;
+    if (res.status == 404)
+      send_error(res, ErrorType::NotFound, "no route " + req.method + " " + req.path);
+    else if (res.status == 413)
+      send_error(res, ErrorType::PayloadTooLarge, "body over the server's limit");
+    else if (res.status == 405)
+      send_json(res, 405, error_body(ErrorType::InvalidRequest, "method not allowed"));
+    else if (res.status == 400)
+      send_json(res, 400,
+                error_body(ErrorType::InvalidRequest,
+                           "malformed HTTP request (a POST without a body needs 'Content-Length: 0'; curl: -d '')"));
+    else
+      send_json(res, res.status, error_body(ErrorType::InvalidRequest, "request failed"));
+  });
+  // The last fail-safe; wrap() already catches everything a handler throws.
+  http.set_exception_handler([](const httplib::Request&, httplib::Response& res, std::exception_ptr) {
+    send_error(res, ErrorType::Internal, "internal error");
+  });
+  http.set_payload_max_length(options.max_body_bytes);
+  http.set_read_timeout(30, 0);
+  http.set_write_timeout(30, 0);
+  const int threads = options.http_threads;
+  http.new_task_queue = [threads] { return new httplib::ThreadPool(static_cast<size_t>(threads)); };
+}
 
 Server::Server(const ServeOptions& options) : impl_(std::make_unique<Impl>(options)) {
   impl_->routes();
@@ -299,6 +385,7 @@ Server::Server(const ServeOptions& options) : impl_(std::make_unique<Impl>(optio
 
 Server::~Server() {
   if (impl_->loader.joinable()) impl_->loader.join();
+  impl_->jobs->shutdown();  // running jobs stop at a checkpoint and show as interrupted
 }
 
 int Server::port() const {

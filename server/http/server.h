@@ -21,6 +21,10 @@ struct ServeOptions {
   int http_threads = 4;
   int compute_threads = 2;
   int queue_capacity = 16;
+  std::string state_dir;  // jobs.sqlite and job directories; empty: default_state_dir()
+  std::string binary;     // the voxeld executable that runs job steps (this one)
+  int max_jobs = 1;       // jobs running at once
+  int job_threads = 1;    // compute threads of a job (at lower CPU priority), beside the detection threads
 };
 
 class Server {
@@ -39,5 +43,6 @@ class Server {
 };
 
 std::string default_model_path();
+std::string default_state_dir();  // $XDG_STATE_HOME/voxeld or ~/.local/state/voxeld
 
 }  // namespace voxeld::http

@@ -1,5 +1,6 @@
 #include "service/model_service.h"
 
+#include <algorithm>
 #include <cstdio>
 #include <fstream>
 
@@ -110,10 +111,13 @@ void ModelService::worker() {
       const DetectJob& job = item.first;
       const PointCloud points = crop_points(job.points, job.calib, std::nullopt, detector->config());
       DetectOutcome outcome;
-      outcome.detections = detector->detect(points, &outcome.times);
-      if (job.score_threshold > 0) {
+      outcome.detections = detector->detect(points, &outcome.times, job.options);
+      if (!job.classes.empty()) {
         auto& d = outcome.detections;
-        d.erase(std::remove_if(d.begin(), d.end(), [&](const Detection& x) { return x.score < job.score_threshold; }),
+        d.erase(std::remove_if(d.begin(), d.end(),
+                               [&](const Detection& x) {
+                                 return std::find(job.classes.begin(), job.classes.end(), x.label) == job.classes.end();
+                               }),
                 d.end());
       }
       outcome.model_checksum = checksum;

@@ -32,7 +32,8 @@ struct ModelInfo {
 struct DetectJob {
   PointCloud points;                 // as uploaded
   std::optional<Calibration> calib;  // crops to the camera and adds camera-frame fields
-  double score_threshold = -1;       // < 0: the model's
+  DetectOptions options;             // score threshold and NMS IoU; negative: the model's
+  std::vector<std::string> classes;  // keep only these labels; empty: all
 };
 
 struct DetectOutcome {

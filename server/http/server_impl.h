@@ -1,0 +1,52 @@
+// The server's state and route helpers, shared by server.cpp (health, models, detection, contract, docs) and
+// job_routes.cpp (training and evaluation jobs). Internal to server/http.
+#pragma once
+
+#include <functional>
+#include <memory>
+#include <nlohmann/json.hpp>
+#include <string>
+#include <thread>
+
+#include "http/api_error.h"
+#include "http/data_roots.h"
+#include "http/server.h"
+#include "jobs/job_manager.h"
+#include "service/metrics.h"
+#include "service/model_service.h"
+
+// After Eigen (pulled in above): httplib includes <resolv.h>, whose `_res` macro breaks Eigen's headers.
+#include <httplib.h>
+
+namespace voxeld::http {
+
+void send_json(httplib::Response& res, int status, const nlohmann::json& body);
+nlohmann::json parse_json_body(const httplib::Request& req);  // throws ApiError 400 / 415
+
+struct Server::Impl {
+  ServeOptions options;
+  httplib::Server http;
+  service::Metrics metrics;
+  service::ModelService models;
+  DataRoots roots;
+  std::unique_ptr<jobs::JobManager> jobs;
+  std::thread loader;
+  int bound_port = 0;
+
+  explicit Impl(const ServeOptions& o);
+
+  using Handler = std::function<void(const httplib::Request&, httplib::Response&)>;
+  // Every route goes through here: auth and readiness gates, and every exception becomes a JSON error.
+  Handler wrap(const std::string& route, bool needs_model, bool changes_state, Handler handler);
+  void require_key(const httplib::Request& req) const;
+
+  void routes();
+  void job_routes();
+  void detect(const httplib::Request& req, httplib::Response& res);
+  nlohmann::json model_json(const service::ModelInfo& m) const;
+  jobs::SpecContext spec_context() const;
+  long job_id(const httplib::Request& req) const;  // from the route's (\d+), 404 when unknown
+  std::string job_checkpoint(long id) const;       // a succeeded train job's checkpoint (404 / 409 otherwise)
+};
+
+}  // namespace voxeld::http

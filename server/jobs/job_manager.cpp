@@ -1,0 +1,420 @@
+#include "jobs/job_manager.h"
+
+#include <fcntl.h>
+#include <signal.h>
+#include <sys/prctl.h>
+#include <sys/resource.h>
+#include <sys/wait.h>
+#include <unistd.h>
+
+#include <chrono>
+#include <cstring>
+#include <filesystem>
+#include <fstream>
+#include <sstream>
+
+#include "common/error.h"
+#include "common/text.h"
+#include "http/api_error.h"
+
+namespace fs = std::filesystem;
+using nlohmann::json;
+
+namespace voxeld::jobs {
+
+namespace {
+
+using http::ApiError;
+using http::ErrorType;
+
+json read_json_file(const fs::path& path) {
+  std::error_code ec;
+  if (!fs::is_regular_file(path, ec)) return nullptr;
+  try {
+    return json::parse(text::read_file(path.string()));
+  } catch (const std::exception&) {
+    return nullptr;  // being replaced right now, or cut short by a kill: shown as absent
+  }
+}
+
+// losses.csv (epoch,step,split,total,positive_cls,negative_cls,regression,direction,lr) as a list of points.
+json loss_history(const fs::path& csv) {
+  json out = json::array();
+  std::ifstream in(csv);
+  std::string line;
+  std::getline(in, line);  // header
+  while (std::getline(in, line)) {
+    std::vector<std::string> f;
+    std::stringstream ss(line);
+    std::string cell;
+    while (std::getline(ss, cell, ',')) f.push_back(cell);
+    if (f.size() < 8) continue;
+    try {
+      json p = {{"epoch", std::stoi(f[0])},      {"step", std::stol(f[1])},         {"split", f[2]},
+                {"total", std::stod(f[3])},      {"positive_cls", std::stod(f[4])}, {"negative_cls", std::stod(f[5])},
+                {"regression", std::stod(f[6])}, {"direction", std::stod(f[7])}};
+      if (f.size() > 8 && !f[8].empty()) p["lr"] = std::stod(f[8]);
+      out.push_back(p);
+    } catch (const std::exception&) {
+      continue;  // a line being written
+    }
+  }
+  return out;
+}
+
+std::string describe_exit(int status) {
+  if (WIFEXITED(status)) return "exited with code " + std::to_string(WEXITSTATUS(status));
+  if (WIFSIGNALED(status)) {
+    const int sig = WTERMSIG(status);
+    return std::string("was killed by signal ") + std::to_string(sig) + " (" + strsignal(sig) + ")" +
+           (sig == SIGKILL ? ", perhaps out of memory" : "");
+  }
+  return "ended with status " + std::to_string(status);
+}
+
+}  // namespace
+
+double unix_now() {
+  return std::chrono::duration<double>(std::chrono::system_clock::now().time_since_epoch()).count();
+}
+
+JobManager::JobManager(const JobManagerOptions& options)
+    : options_(options), store_([&] {
+        std::error_code ec;
+        fs::create_directories(fs::path(options.state_dir) / "jobs", ec);
+        if (ec) throw io_error(options.state_dir + ": cannot create the state directory: " + ec.message());
+        return (fs::path(options.state_dir) / "jobs.sqlite").string();
+      }()) {
+  // Whatever was running when the last server stopped (or was killed) can only be resumed now.
+  for (JobRecord r : store_.list(JobState::Running)) {
+    r.state = JobState::Interrupted;
+    r.error = "the server stopped while the job ran (pid " + std::to_string(r.pid) + "); resume it to continue";
+    r.pid = 0;
+    store_.update(r);
+  }
+  thread_ = std::thread([this] { loop(); });
+}
+
+JobManager::~JobManager() {
+  shutdown();
+}
+
+std::string JobManager::job_dir(long id) const {
+  return (fs::path(options_.state_dir) / "jobs" / std::to_string(id)).string();
+}
+
+JobRecord JobManager::submit(const json& request) {
+  const long id = store_.insert(request.at("kind").get<std::string>(), request.dump(), unix_now());
+  std::error_code ec;
+  fs::create_directories(job_dir(id), ec);
+  if (ec) throw io_error(job_dir(id) + ": cannot create the job directory: " + ec.message());
+  wake_.notify_all();
+  return *store_.get(id);
+}
+
+std::optional<JobRecord> JobManager::get(long id) const {
+  return store_.get(id);
+}
+
+std::vector<JobRecord> JobManager::list(std::optional<JobState> state) const {
+  return store_.list(state);
+}
+
+JobRecord JobManager::cancel(long id) {
+  std::lock_guard<std::mutex> lock(mutex_);
+  std::optional<JobRecord> r = store_.get(id);
+  if (!r) throw ApiError(ErrorType::NotFound, "no job " + std::to_string(id));
+  if (is_terminal(r->state))
+    throw ApiError(ErrorType::Conflict, "job " + std::to_string(id) + " is already " + state_name(r->state));
+  auto it = running_.find(id);
+  if (it == running_.end()) {
+    // Queued or interrupted: nothing runs, so it ends now.
+    r->state = JobState::Cancelled;
+    r->finished_at = unix_now();
+    r->error = "cancelled before it ran";
+    store_.update(*r);
+    return *r;
+  }
+  it->second.cancel_requested = true;
+  if (it->second.term_sent_at == 0) {
+    kill(-it->second.pid, SIGTERM);  // the step checkpoints and exits; loop() records it as cancelled
+    it->second.term_sent_at = unix_now();
+  }
+  return *r;
+}
+
+JobRecord JobManager::resume(long id) {
+  std::lock_guard<std::mutex> lock(mutex_);
+  std::optional<JobRecord> r = store_.get(id);
+  if (!r) throw ApiError(ErrorType::NotFound, "no job " + std::to_string(id));
+  if (r->state == JobState::Queued || r->state == JobState::Running || r->state == JobState::Succeeded) {
+    throw ApiError(ErrorType::Conflict, "job " + std::to_string(id) + " is " + state_name(r->state) +
+                                            "; only interrupted, failed or cancelled jobs resume");
+  }
+  // A step of the previous server may still be writing its last checkpoint.
+  if (r->pid > 0 && kill(static_cast<pid_t>(r->pid), 0) == 0) {
+    std::ifstream cmdline("/proc/" + std::to_string(r->pid) + "/cmdline");
+    std::string args((std::istreambuf_iterator<char>(cmdline)), std::istreambuf_iterator<char>());
+    if (args.find(job_dir(id)) != std::string::npos)
+      throw ApiError(ErrorType::Conflict, "job " + std::to_string(id) + "'s previous process " +
+                                              std::to_string(r->pid) + " is still stopping; try again shortly");
+  }
+  r->state = JobState::Queued;
+  r->resume = r->kind == "train" && fs::exists(train_checkpoint(job_dir(id)));
+  r->error.clear();
+  r->finished_at = 0;
+  store_.update(*r);
+  wake_.notify_all();
+  return *r;
+}
+
+void JobManager::finish(long id, JobState state, const std::string& error) {
+  std::optional<JobRecord> r = store_.get(id);
+  if (!r) return;
+  r->state = state;
+  r->error = error;
+  r->finished_at = unix_now();
+  store_.update(*r);
+}
+
+std::string JobManager::log_tail(long id) const {
+  std::ifstream in(fs::path(job_dir(id)) / "job.log", std::ios::binary);
+  std::string all((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
+  // Progress lines end in \r; the last complete line is the one that says what went wrong.
+  for (char& c : all) {
+    if (c == '\r') c = '\n';
+  }
+  std::vector<std::string> lines;
+  std::stringstream ss(all);
+  std::string line;
+  while (std::getline(ss, line)) {
+    if (line.find_first_not_of(" \t") != std::string::npos) lines.push_back(line);
+  }
+  std::string out;
+  for (size_t i = lines.size() > 3 ? lines.size() - 3 : 0; i < lines.size(); ++i)
+    out += (out.empty() ? "" : " | ") + lines[i];
+  return out;
+}
+
+bool JobManager::launch_step(long id, Running& run) {
+  const JobCommand& step = run.steps[run.step];
+  const std::string dir = job_dir(id);
+  std::error_code ec;
+  fs::remove(fs::path(dir) / "progress.json", ec);  // each step writes its own
+  const std::string log_path = (fs::path(dir) / "job.log").string();
+  const int log_fd = open(log_path.c_str(), O_WRONLY | O_CREAT | O_APPEND | O_CLOEXEC, 0644);
+  if (log_fd < 0) {
+    finish(id, JobState::Failed, "cannot open " + log_path + ": " + std::strerror(errno));
+    return false;
+  }
+  std::string header =
+      "== step " + std::to_string(run.step + 1) + "/" + std::to_string(run.steps.size()) + " " + step.name + ": voxeld";
+  for (const std::string& a : step.args) header += " " + a;
+  header += "\n";
+  if (write(log_fd, header.data(), header.size()) < 0) { /* the log is best effort */
+  }
+
+  // Everything the child needs is built before fork: between fork and exec only async-signal-safe calls.
+  std::vector<std::string> args = {options_.binary};
+  args.insert(args.end(), step.args.begin(), step.args.end());
+  std::vector<char*> argv;
+  for (std::string& a : args) argv.push_back(a.data());
+  argv.push_back(nullptr);
+  const pid_t parent = getpid();
+  const int niceness = options_.niceness;
+  const pid_t pid = fork();
+  if (pid == 0) {
+    setpgid(0, 0);                     // its own group, so cancel reaches every thread and helper
+    prctl(PR_SET_PDEATHSIG, SIGTERM);  // the server dies (even kill -9): the step checkpoints and stops
+    if (getppid() != parent) _exit(126);
+    sigset_t none;
+    sigemptyset(&none);
+    sigprocmask(SIG_SETMASK, &none, nullptr);  // serve blocks SIGTERM for its signal thread; the child must not
+    signal(SIGPIPE, SIG_DFL);
+    setpriority(PRIO_PROCESS, 0, niceness);
+    const int null_fd = open("/dev/null", O_RDONLY);
+    dup2(null_fd, 0);
+    dup2(log_fd, 1);
+    dup2(log_fd, 2);
+    close_range(3, ~0U, 0);  // the listening socket and the database stay with the server
+    if (chdir(dir.c_str()) != 0) _exit(126);
+    execv(argv[0], argv.data());
+    _exit(127);
+  }
+  close(log_fd);
+  if (pid < 0) {
+    finish(id, JobState::Failed, std::string("cannot start a process: ") + std::strerror(errno));
+    return false;
+  }
+  run.pid = pid;
+  std::optional<JobRecord> r = store_.get(id);
+  if (r) {
+    r->pid = pid;
+    store_.update(*r);
+  }
+  return true;
+}
+
+void JobManager::start_job(JobRecord r) {
+  const std::string dir = job_dir(r.id);
+  std::error_code ec;
+  fs::create_directories(dir, ec);
+  json request = json::parse(r.request);
+  bool resume = r.resume;
+  // resume_from: the new job continues another job's run, so it starts from a copy of that run's files.
+  if (request.contains("resume_from") && !fs::exists(train_checkpoint(dir))) {
+    const fs::path from = fs::path(request["resume_from"]["checkpoint"].get<std::string>()).parent_path();
+    fs::create_directories(fs::path(dir) / "train", ec);
+    for (const char* name : {"latest.ckpt", "losses.csv", "epochs.json"}) {
+      if (fs::exists(from / name))
+        fs::copy_file(from / name, fs::path(dir) / "train" / name, fs::copy_options::overwrite_existing, ec);
+    }
+  }
+  if (request.contains("resume_from")) resume = fs::exists(train_checkpoint(dir));
+  Running run;
+  run.steps = job_commands(request, dir, resume, options_.job_threads);
+  r.state = JobState::Running;
+  r.started_at = unix_now();
+  r.finished_at = 0;
+  r.runs += 1;
+  r.error.clear();
+  store_.update(r);
+  if (launch_step(r.id, run)) running_[r.id] = run;
+}
+
+void JobManager::reap(long id, Running& run, int status) {
+  const bool ok = WIFEXITED(status) && WEXITSTATUS(status) == 0;
+  const JobCommand& step = run.steps[run.step];
+  if (run.cancel_requested) {
+    finish(id, JobState::Cancelled, "cancelled during step '" + step.name + "'");
+  } else if (stopping_) {
+    finish(id, JobState::Interrupted, "the server stopped during step '" + step.name + "'; resume it to continue");
+  } else if (ok && run.step + 1 < run.steps.size()) {
+    ++run.step;
+    if (launch_step(id, run)) return;  // still running: the next step
+  } else if (ok) {
+    finish(id, JobState::Succeeded, "");
+  } else if (WIFEXITED(status) && WEXITSTATUS(status) == 3) {
+    finish(id, JobState::Interrupted, "step '" + step.name + "' was stopped from outside the server (SIGTERM)");
+  } else {
+    finish(id, JobState::Failed, "step '" + step.name + "' " + describe_exit(status) + ": " + log_tail(id));
+  }
+  std::optional<JobRecord> r = store_.get(id);
+  if (r && r->pid != 0) {
+    r->pid = 0;
+    store_.update(*r);
+  }
+  run.pid = 0;
+}
+
+void JobManager::loop() {
+  std::unique_lock<std::mutex> lock(mutex_);
+  while (true) {
+    for (auto it = running_.begin(); it != running_.end();) {
+      int status = 0;
+      const pid_t done = waitpid(it->second.pid, &status, WNOHANG);
+      if (done == it->second.pid) {
+        reap(it->first, it->second, status);
+        if (it->second.pid == 0) {
+          it = running_.erase(it);
+          continue;
+        }
+      } else if (it->second.term_sent_at > 0 && unix_now() - it->second.term_sent_at > options_.stop_grace_s) {
+        kill(-it->second.pid, SIGKILL);
+      }
+      ++it;
+    }
+    if (stopping_) {
+      if (running_.empty()) return;
+    } else {
+      std::vector<JobRecord> queued = store_.list(JobState::Queued);
+      for (auto q = queued.rbegin(); q != queued.rend() && static_cast<int>(running_.size()) < options_.max_running;
+           ++q) {
+        start_job(*q);  // oldest first
+      }
+    }
+    wake_.wait_for(lock, std::chrono::milliseconds(200));
+  }
+}
+
+void JobManager::shutdown() {
+  {
+    std::lock_guard<std::mutex> lock(mutex_);
+    if (stopping_ && !thread_.joinable()) return;
+    stopping_ = true;
+    for (auto& [id, run] : running_) {
+      if (run.pid > 0 && run.term_sent_at == 0) {
+        kill(-run.pid, SIGTERM);
+        run.term_sent_at = unix_now();
+      }
+    }
+  }
+  wake_.notify_all();
+  if (thread_.joinable()) thread_.join();
+}
+
+std::map<std::string, long> JobManager::count_by_state() const {
+  std::map<std::string, long> counts;
+  for (int s = 0; s <= static_cast<int>(JobState::Interrupted); ++s) counts[state_name(static_cast<JobState>(s))] = 0;
+  for (const JobRecord& r : store_.list()) ++counts[state_name(r.state)];
+  return counts;
+}
+
+json JobManager::view(const JobRecord& r, bool detailed) const {
+  const fs::path dir = job_dir(r.id);
+  json j = {{"id", r.id},
+            {"kind", r.kind},
+            {"state", state_name(r.state)},
+            {"created_at", r.created_at},
+            {"started_at", r.started_at > 0 ? json(r.started_at) : json(nullptr)},
+            {"finished_at", r.finished_at > 0 ? json(r.finished_at) : json(nullptr)},
+            {"error", r.error.empty() ? json(nullptr) : json(r.error)},
+            {"runs", r.runs},
+            {"request", json::parse(r.request)}};
+  json progress = read_json_file(dir / "progress.json");
+  if (progress.is_null()) progress = json::object();
+  {
+    std::lock_guard<std::mutex> lock(mutex_);
+    auto it = running_.find(r.id);
+    if (it != running_.end()) {
+      progress["step_index"] = it->second.step + 1;
+      progress["steps"] = it->second.steps.size();
+      progress["step_name"] = it->second.steps[it->second.step].name;
+    }
+  }
+  if (r.state == JobState::Succeeded) progress["fraction"] = 1.0;
+  j["progress"] = progress;
+  if (r.kind == "eval") {
+    // The headline figures (moderate, strict IoU set) beside the full report, which `detailed` adds.
+    const json report = read_json_file(dir / "report.json");
+    if (report.is_object() && report.contains("strict")) {
+      json summary = json::object();
+      for (const auto& [cls, table] : report["strict"].items()) {
+        for (const char* metric : {"3d", "bev", "bbox", "aos"}) {
+          if (table.contains(metric) && table[metric].contains("moderate")) {
+            summary[cls][metric] = {{"AP11", table[metric]["moderate"]["AP11"]},
+                                    {"AP40", table[metric]["moderate"]["AP40"]}};
+          }
+        }
+      }
+      j["summary"] = {{"difficulty", "moderate"}, {"iou_set", "strict"}, {"classes", summary}};
+      if (report.contains("per_frame_iou")) j["summary"]["mean_frame_iou"] = report["per_frame_iou"]["mean"];
+    }
+  }
+  if (r.kind == "train") {
+    const std::string ckpt = train_checkpoint(dir.string());
+    j["checkpoint"] = fs::exists(ckpt) ? json(ckpt) : json(nullptr);
+  }
+  if (detailed) {
+    if (r.kind == "train") {
+      j["loss_history"] = loss_history(dir / "train" / "losses.csv");
+      json epochs = read_json_file(dir / "train" / "epochs.json");
+      j["epochs"] = epochs.is_array() ? epochs : json::array();
+    } else {
+      j["report"] = read_json_file(dir / "report.json");
+    }
+  }
+  return j;
+}
+
+}  // namespace voxeld::jobs

@@ -1,0 +1,81 @@
+// Runs jobs as child processes of the server (one voxeld command a step: simulate, train, detect, eval), so a crash
+// or an out-of-memory kill in training cannot take the server down. Records live in SQLite (JobStore); artifacts,
+// logs and the progress file in STATE_DIR/jobs/ID/. At most max_running jobs run at once, each with job_threads
+// compute threads at a lower CPU priority, so detection stays responsive. A server restart marks jobs that were
+// running as interrupted; resume() continues a train job from its last checkpoint.
+#pragma once
+
+#include <sys/types.h>
+
+#include <condition_variable>
+#include <map>
+#include <mutex>
+#include <nlohmann/json.hpp>
+#include <optional>
+#include <string>
+#include <thread>
+#include <vector>
+
+#include "jobs/job_spec.h"
+#include "jobs/job_store.h"
+
+namespace voxeld::jobs {
+
+struct JobManagerOptions {
+  std::string state_dir;     // jobs.sqlite and jobs/ID/
+  std::string binary;        // the voxeld executable that runs the steps
+  int max_running = 1;       // jobs running at once; more wait queued
+  int job_threads = 1;       // compute threads of each job
+  int niceness = 10;         // CPU priority of job processes relative to the server
+  double stop_grace_s = 30;  // after SIGTERM, SIGKILL a step that has not stopped
+};
+
+class JobManager {
+ public:
+  explicit JobManager(const JobManagerOptions& options);
+  ~JobManager();  // shutdown()
+  JobManager(const JobManager&) = delete;
+  JobManager& operator=(const JobManager&) = delete;
+
+  JobRecord submit(const nlohmann::json& normalised_request);
+  std::optional<JobRecord> get(long id) const;
+  std::vector<JobRecord> list(std::optional<JobState> state = std::nullopt) const;
+  // Throws ApiError: 404 unknown id, 409 when the state forbids it.
+  JobRecord cancel(long id);
+  JobRecord resume(long id);
+
+  std::string job_dir(long id) const;
+  // The job as the API shows it; detailed adds the loss history, epochs and the eval report.
+  nlohmann::json view(const JobRecord& record, bool detailed) const;
+  std::map<std::string, long> count_by_state() const;
+
+  // Stops every running step (SIGTERM, then SIGKILL after the grace) and leaves those jobs interrupted.
+  void shutdown();
+
+ private:
+  struct Running {
+    pid_t pid = 0;
+    std::vector<JobCommand> steps;
+    size_t step = 0;
+    bool cancel_requested = false;
+    double term_sent_at = 0;  // 0: no SIGTERM yet
+  };
+  void loop();
+  void start_job(JobRecord record);
+  bool launch_step(long id, Running& run);  // false: fork failed, the job is marked failed
+  void reap(long id, Running& run, int status);
+  void finish(long id, JobState state, const std::string& error);
+  std::string log_tail(long id) const;
+
+  JobManagerOptions options_;
+  JobStore store_;
+  mutable std::mutex mutex_;
+  std::condition_variable wake_;
+  std::map<long, Running> running_;
+  bool stopping_ = false;
+  std::thread thread_;
+};
+
+double unix_now();
+
+}  // namespace voxeld::jobs

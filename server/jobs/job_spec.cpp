@@ -1,0 +1,295 @@
+#include "jobs/job_spec.h"
+
+#include <cmath>
+#include <regex>
+#include <set>
+
+#include "common/error.h"
+#include "detector/config.h"
+#include "http/api_error.h"
+#include "kitti/dataset.h"
+
+namespace fs = std::filesystem;
+using nlohmann::json;
+
+namespace voxeld::jobs {
+
+namespace {
+
+using http::ApiError;
+using http::ErrorType;
+
+[[noreturn]] void bad(const std::string& message) {
+  throw ApiError(ErrorType::InvalidRequest, message);
+}
+[[noreturn]] void invalid(const std::string& message) {
+  throw ApiError(ErrorType::Unprocessable, message);
+}
+
+void allow_only(const json& object, const std::string& where, const std::set<std::string>& keys) {
+  for (const auto& [key, value] : object.items()) {
+    if (!keys.count(key)) bad(where + ": unknown field '" + key + "'");
+  }
+}
+
+long integer(const json& object, const std::string& key, const std::string& where, long fallback, long lo, long hi) {
+  if (!object.contains(key)) return fallback;
+  const json& v = object[key];
+  if (!v.is_number_integer()) bad(where + "." + key + " must be an integer");
+  const long n = v.get<long>();
+  if (n < lo || n > hi)
+    invalid(where + "." + key + " = " + std::to_string(n) + " is outside [" + std::to_string(lo) + ", " +
+            std::to_string(hi) + "]");
+  return n;
+}
+
+std::string text(const json& object, const std::string& key, const std::string& where, const std::string& fallback) {
+  if (!object.contains(key)) return fallback;
+  if (!object[key].is_string()) bad(where + "." + key + " must be a string");
+  return object[key].get<std::string>();
+}
+
+std::string split_name(const json& object, const std::string& where, const std::string& fallback) {
+  const std::string split = text(object, "split", where, fallback);
+  if (!std::regex_match(split, std::regex("[A-Za-z0-9_.-]+")) || split == "." || split == "..")
+    bad(where + ".split '" + split + "' must be an ImageSets name such as train or val");
+  return split;
+}
+
+// One dataset entry: a KITTI tree under a data root, or a SynthKITTI set the job generates first.
+json normalise_data(const json& d, const std::string& where, const SpecContext& context, const std::string& split) {
+  if (!d.is_object()) bad(where + " must be an object: {\"root\": DIR} or {\"synthkitti\": {...}}");
+  if (d.contains("synthkitti") == d.contains("root")) bad(where + " needs exactly one of 'root' or 'synthkitti'");
+  if (d.contains("synthkitti")) {
+    allow_only(d, where, {"synthkitti", "split"});
+    const json& s = d["synthkitti"];
+    if (!s.is_object()) bad(where + ".synthkitti must be an object {\"frames\", \"seed\"}");
+    const std::string sw = where + ".synthkitti";
+    allow_only(s, sw, {"frames", "seed", "val_fraction"});
+    double val_fraction = 0.2;
+    if (s.contains("val_fraction")) {
+      if (!s["val_fraction"].is_number()) bad(sw + ".val_fraction must be a number");
+      val_fraction = s["val_fraction"].get<double>();
+      if (!(val_fraction > 0 && val_fraction < 1)) invalid(sw + ".val_fraction must be in (0, 1)");
+    }
+    return {{"synthkitti",
+             {{"frames", integer(s, "frames", sw, 100, 2, 20000)},
+              {"seed", integer(s, "seed", sw, 0, 0, 1L << 40)},
+              {"val_fraction", val_fraction}}},
+            {"split", split_name(d, where, split)}};
+  }
+  allow_only(d, where, {"root", "split"});
+  const std::string root = text(d, "root", where, "");
+  const std::string canonical = context.data_roots->directory(root, where + ".root");
+  try {
+    KittiIndex::open(canonical);
+  } catch (const Error& e) {
+    invalid(where + ".root: " + e.what());
+  }
+  return {{"root", canonical}, {"split", split_name(d, where, split)}};
+}
+
+std::string model_checkpoint(const json& m, const SpecContext& context) {
+  if (!m.is_object()) bad("model must be an object: {\"name\"}, {\"path\"} or {\"job\"}");
+  allow_only(m, "model", {"name", "path", "job"});
+  if (m.size() != 1) bad("model needs exactly one of 'name', 'path' or 'job'");
+  if (m.contains("job")) {
+    if (!m["job"].is_number_integer()) bad("model.job must be a job id");
+    return context.job_checkpoint(m["job"].get<long>());
+  }
+  if (m.contains("path")) return context.data_roots->file(text(m, "path", "model", ""), "model.path");
+  const std::string name = text(m, "name", "model", "");
+  if (context.model_dir.empty() || name.empty() || name.find('/') != std::string::npos ||
+      !fs::is_regular_file(fs::path(context.model_dir) / name)) {
+    throw ApiError(ErrorType::NotFound, "model '" + name + "' is not in the model directory");
+  }
+  return (fs::path(context.model_dir) / name).string();
+}
+
+json normalise_train(const json& body, const SpecContext& context) {
+  allow_only(body, "train job",
+             {"kind", "config", "set", "data", "val", "epochs", "batch_size", "seed", "max_frames", "val_every",
+              "checkpoint_minutes", "resume_from"});
+  json out = {{"kind", "train"}};
+  std::string config_name = text(body, "config", "train job", "cpu_default");
+  const auto builtins = builtin_config_names();
+  if (std::find(builtins.begin(), builtins.end(), config_name) == builtins.end())
+    config_name = context.data_roots->file(config_name, "config");
+  std::vector<std::string> overrides;
+  json set = json::object();
+  if (body.contains("set")) {
+    if (!body["set"].is_object()) bad("set must be an object {KEY: VALUE}");
+    for (const auto& [key, value] : body["set"].items()) {
+      std::string v;
+      if (value.is_string())
+        v = value.get<std::string>();
+      else if (value.is_number() || value.is_boolean())
+        v = value.dump();
+      else
+        bad("set." + key + " must be a string, number or boolean");
+      overrides.push_back(key + "=" + v);
+      set[key] = v;
+    }
+  }
+  try {
+    DetectorConfig config = with_overrides(load_config(config_name), overrides, "config " + config_name);
+    if (body.contains("epochs")) config.epochs = static_cast<int>(integer(body, "epochs", "train job", 1, 1, 1000));
+    if (body.contains("batch_size"))
+      config.batch_size = static_cast<int>(integer(body, "batch_size", "train job", 1, 1, 64));
+    config.validate();
+  } catch (const Error& e) {
+    invalid(e.what());
+  }
+  out["config"] = config_name;
+  out["set"] = set;
+  if (!body.contains("data") || !body["data"].is_array() || body["data"].empty())
+    bad("train job needs 'data': a non-empty list of datasets");
+  out["data"] = json::array();
+  for (size_t i = 0; i < body["data"].size(); ++i)
+    out["data"].push_back(normalise_data(body["data"][i], "data[" + std::to_string(i) + "]", context, "train"));
+  out["val"] = json::array();
+  if (body.contains("val")) {
+    if (!body["val"].is_array()) bad("val must be a list of datasets");
+    for (size_t i = 0; i < body["val"].size(); ++i)
+      out["val"].push_back(normalise_data(body["val"][i], "val[" + std::to_string(i) + "]", context, "val"));
+  }
+  for (const char* key : {"epochs", "batch_size"}) {
+    if (body.contains(key)) out[key] = integer(body, key, "train job", 0, 1, 1000);
+  }
+  out["seed"] = integer(body, "seed", "train job", 0, 0, 1L << 40);
+  out["max_frames"] = integer(body, "max_frames", "train job", 0, 0, 1000000);
+  out["val_every"] = integer(body, "val_every", "train job", 1, 1, 1000);
+  double minutes = 2;
+  if (body.contains("checkpoint_minutes")) {
+    if (!body["checkpoint_minutes"].is_number()) bad("checkpoint_minutes must be a number");
+    minutes = body["checkpoint_minutes"].get<double>();
+    if (!(minutes > 0 && minutes <= 1440)) invalid("checkpoint_minutes must be in (0, 1440]");
+  }
+  out["checkpoint_minutes"] = minutes;
+  if (body.contains("resume_from")) {
+    const json& r = body["resume_from"];
+    if (!r.is_object() || !r.contains("job") || !r["job"].is_number_integer() || r.size() != 1)
+      bad("resume_from must be {\"job\": ID}");
+    out["resume_from"] = {{"job", r["job"]}, {"checkpoint", context.job_checkpoint(r["job"].get<long>())}};
+  }
+  return out;
+}
+
+json normalise_eval(const json& body, const SpecContext& context) {
+  allow_only(body, "eval job", {"kind", "model", "data", "classes"});
+  json out = {{"kind", "eval"}};
+  if (body.contains("model")) {
+    out["model"] = model_checkpoint(body["model"], context);
+  } else {
+    if (context.current_model.empty())
+      throw ApiError(ErrorType::Unavailable, "no model is served yet; name one with 'model'");
+    out["model"] = context.current_model;
+  }
+  if (!body.contains("data")) bad("eval job needs 'data': a dataset");
+  out["data"] = normalise_data(body["data"], "data", context, "val");
+  out["classes"] = json::array({"Car", "Pedestrian", "Cyclist"});
+  if (body.contains("classes")) {
+    const json& c = body["classes"];
+    if (!c.is_array() || c.empty()) bad("classes must be a non-empty list");
+    for (const json& name : c) {
+      if (!name.is_string() || !std::regex_match(name.get<std::string>(), std::regex("[A-Za-z_]+")))
+        bad("classes must be KITTI class names");
+    }
+    out["classes"] = c;
+  }
+  return out;
+}
+
+std::string synth_dir(const std::string& job_dir, const json& s) {
+  char name[128];
+  std::snprintf(name, sizeof(name), "synthkitti_f%ld_s%ld_v%.3f", s["frames"].get<long>(), s["seed"].get<long>(),
+                s["val_fraction"].get<double>());
+  return (fs::path(job_dir) / name).string();
+}
+
+// The KITTI root of a dataset entry, adding its simulate step when it is SynthKITTI (once per distinct set).
+std::string dataset_root(const json& d, const std::string& job_dir, std::vector<JobCommand>& steps,
+                         std::set<std::string>& simulated) {
+  if (d.contains("root")) return d["root"].get<std::string>();
+  const json& s = d["synthkitti"];
+  const std::string dir = synth_dir(job_dir, s);
+  // A set written completely by an earlier run (ImageSets are written last) is not simulated again.
+  const bool complete = fs::exists(fs::path(dir) / "ImageSets" / "trainval.txt");
+  if (!complete && simulated.insert(dir).second) {
+    char fraction[32];
+    std::snprintf(fraction, sizeof(fraction), "%.3f", s["val_fraction"].get<double>());
+    steps.push_back({"simulate",
+                     {"simulate", "--out", dir, "--frames", std::to_string(s["frames"].get<long>()), "--seed",
+                      std::to_string(s["seed"].get<long>()), "--no-images", "--val-fraction", fraction}});
+  }
+  return dir;
+}
+
+}  // namespace
+
+json normalise_job_request(const json& body, const SpecContext& context) {
+  if (!body.is_object()) bad("body must be a JSON object with 'kind'");
+  const std::string kind = body.contains("kind") && body["kind"].is_string() ? body["kind"].get<std::string>() : "";
+  if (kind == "train") return normalise_train(body, context);
+  if (kind == "eval") return normalise_eval(body, context);
+  bad("'kind' must be \"train\" or \"eval\"");
+}
+
+std::string train_checkpoint(const std::string& job_dir) {
+  return (fs::path(job_dir) / "train" / "latest.ckpt").string();
+}
+
+std::vector<JobCommand> job_commands(const json& request, const std::string& job_dir, bool resume, int threads) {
+  std::vector<JobCommand> steps;
+  std::set<std::string> simulated;
+  const std::string progress = (fs::path(job_dir) / "progress.json").string();
+  const std::string kind = request.at("kind").get<std::string>();
+  if (kind == "train") {
+    JobCommand train{"train", {"train", "--config", request["config"].get<std::string>()}};
+    for (const auto& [key, value] : request["set"].items())
+      train.args.insert(train.args.end(), {"--set", key + "=" + value.get<std::string>()});
+    for (const json& d : request["data"]) {
+      const std::string root = dataset_root(d, job_dir, steps, simulated);
+      train.args.insert(train.args.end(), {"--data", root + ":" + d["split"].get<std::string>()});
+    }
+    for (const json& d : request["val"]) {
+      const std::string root = dataset_root(d, job_dir, steps, simulated);
+      train.args.insert(train.args.end(), {"--val", root + ":" + d["split"].get<std::string>()});
+    }
+    train.args.insert(train.args.end(), {"--out", (fs::path(job_dir) / "train").string()});
+    for (const auto& [key, flag] :
+         {std::pair<const char*, const char*>{"epochs", "--epochs"}, {"batch_size", "--batch-size"}}) {
+      if (request.contains(key)) train.args.insert(train.args.end(), {flag, std::to_string(request[key].get<long>())});
+    }
+    char minutes[32];
+    std::snprintf(minutes, sizeof(minutes), "%g", request["checkpoint_minutes"].get<double>());
+    train.args.insert(train.args.end(), {"--seed", std::to_string(request["seed"].get<long>()), "--max-frames",
+                                         std::to_string(request["max_frames"].get<long>()), "--val-every",
+                                         std::to_string(request["val_every"].get<long>()), "--checkpoint-minutes",
+                                         minutes, "--threads", std::to_string(threads), "--progress-file", progress});
+    if (resume) train.args.push_back("--resume");
+    steps.push_back(train);
+    return steps;
+  }
+  const json& d = request["data"];
+  const std::string root = dataset_root(d, job_dir, steps, simulated);
+  const std::string image_set = (fs::path(root) / "ImageSets" / (d["split"].get<std::string>() + ".txt")).string();
+  // A SynthKITTI set is written by an earlier step, so its ImageSets file need not exist yet.
+  const bool has_image_set = d.contains("synthkitti") || fs::exists(image_set);
+  const std::string results = (fs::path(job_dir) / "results").string();
+  steps.push_back({"detect",
+                   {"detect", "--model", request["model"].get<std::string>(), "--data", root, "--frames",
+                    has_image_set ? image_set : "all", "--out", results, "--threads", std::to_string(threads),
+                    "--progress-file", progress}});
+  std::string classes;
+  for (const json& c : request["classes"]) classes += (classes.empty() ? "" : ",") + c.get<std::string>();
+  JobCommand eval{
+      "eval",
+      {"eval", "--gt", (fs::path(root) / "training" / "label_2").string(), "--det", results, "--classes", classes,
+       "--json", (fs::path(job_dir) / "report.json").string(), "--plots", (fs::path(job_dir) / "plots").string()}};
+  if (has_image_set) eval.args.insert(eval.args.end(), {"--frames", image_set});
+  steps.push_back(eval);
+  return steps;
+}
+
+}  // namespace voxeld::jobs

@@ -1,0 +1,45 @@
+// What a job request means: POST /v1/jobs bodies parsed and checked into a normalised JSON request (stored in
+// SQLite, so a resumed job runs exactly what was accepted), and the voxeld commands that run it as child processes.
+//
+// train: {"kind": "train", "config": NAME_OR_PATH, "set": {KEY: VALUE}, "data": [DATA...], "val": [DATA...],
+//         "epochs", "batch_size", "seed", "max_frames", "val_every", "checkpoint_minutes", "resume_from": {"job": ID}}
+// eval:  {"kind": "eval", "model": {"name" | "path" | "job"} (default: the served model), "data": DATA,
+//         "classes": [...]}
+// DATA:  {"root": DIR (inside a data root), "split": IMAGESET, "max_frames": N} or {"synthkitti": {"frames", "seed"}}
+#pragma once
+
+#include <filesystem>
+#include <functional>
+#include <nlohmann/json.hpp>
+#include <optional>
+#include <string>
+#include <vector>
+
+#include "http/data_roots.h"
+
+namespace voxeld::jobs {
+
+struct SpecContext {
+  const http::DataRoots* data_roots = nullptr;
+  std::string model_dir;      // {"model": {"name"}} resolves here
+  std::string current_model;  // the served checkpoint (eval default)
+  // A finished train job's checkpoint, for resume_from and {"model": {"job"}}; throws ApiError when there is none.
+  std::function<std::string(long job_id)> job_checkpoint;
+};
+
+// Throws ApiError (400 malformed, 403 outside the data roots, 404 unknown model or job, 422 invalid values).
+nlohmann::json normalise_job_request(const nlohmann::json& body, const SpecContext& context);
+
+struct JobCommand {
+  std::string name;               // simulate | train | detect | eval
+  std::vector<std::string> args;  // after the voxeld binary
+};
+
+// The steps of a normalised request, run in order in job_dir; resume continues a train job from its checkpoint.
+std::vector<JobCommand> job_commands(const nlohmann::json& request, const std::string& job_dir, bool resume,
+                                     int threads);
+
+// Where a train job leaves its checkpoint.
+std::string train_checkpoint(const std::string& job_dir);
+
+}  // namespace voxeld::jobs
