@@ -1,12 +1,19 @@
 openapi: 3.0.3
 info:
   title: voxeld
-  version: 0.1.0
+  version: 0.2.0
   description: >
     LiDAR 3D object detection (VoxelNet) over HTTP. Boxes are [x, y, z, dx, dy, dz, heading] in the LiDAR frame
     (x forward, y left, z up, metres; heading about +z). Every failure is a JSON Error with the status below.
+    Routes that change state (model load, jobs) need 'Authorization: Bearer KEY' when the server has a key; with
+    --auth-all every route but /health and /ready does.
 servers:
   - url: http://127.0.0.1:8080
+tags:
+  - {name: service, description: "Liveness, readiness, metrics and this contract"}
+  - {name: models, description: "The served model and the checkpoints it can swap to"}
+  - {name: detection, description: "3D boxes for one point cloud"}
+  - {name: jobs, description: "Training and evaluation jobs run in child processes"}
 components:
   securitySchemes:
     bearer:
@@ -72,14 +79,19 @@ components:
           items: {$ref: '#/components/schemas/Detection'}
         num_points: {type: integer}
         timings_ms: {$ref: '#/components/schemas/Timings'}
-        model: {type: string, description: checksum of the checkpoint that answered}
+        model: {type: string, description: "checksum of the checkpoint that answered"}
     DetectPathRequest:
       type: object
       required: [path]
       properties:
-        path: {type: string, description: a .bin, .pcd or .ply file under one of the server's data roots}
-        calib_path: {type: string, description: a KITTI calib file under a data root}
-        score_threshold: {type: number}
+        path: {type: string, description: "a .bin, .pcd or .ply file under one of the server's data roots"}
+        calib_path: {type: string, description: "a KITTI calib file under a data root"}
+        image_path: {type: string, description: "the frame's camera image under a data root (format png, view camera)"}
+        score_threshold: {type: number, minimum: 0, maximum: 1}
+        nms_iou: {type: number, minimum: 0, maximum: 1}
+        classes: {type: array, items: {type: string}}
+        format: {type: string, enum: [json, kitti, png]}
+        view: {type: string, enum: [bev, camera]}
     ModelInfo:
       type: object
       required: [path, checksum, config_name, config, classes, point_range, epochs_trained, notes]
@@ -87,7 +99,7 @@ components:
         path: {type: string}
         checksum: {type: string}
         config_name: {type: string}
-        config: {type: string, description: the checkpoint's full config (key = value lines)}
+        config: {type: string, description: "the checkpoint's full config (key = value lines)"}
         classes: {type: array, items: {type: string}}
         point_range: {type: array, items: {type: number}, minItems: 6, maxItems: 6}
         epochs_trained: {type: integer}
@@ -100,16 +112,200 @@ components:
           type: array
           items:
             type: object
-            required: [name, path]
+            required: [name, path, bytes]
             properties:
               name: {type: string}
               path: {type: string}
+              bytes: {type: integer}
         current: {type: string, nullable: true}
     LoadRequest:
       type: object
+      description: exactly one of name, path or job
       properties:
-        name: {type: string, description: a checkpoint in the model directory}
-        path: {type: string, description: a checkpoint under a data root}
+        name: {type: string, description: "a checkpoint in the model directory"}
+        path: {type: string, description: "a checkpoint under a data root"}
+        job: {type: integer, description: "a succeeded train job, whose checkpoint is loaded"}
+    Dataset:
+      type: object
+      description: >
+        A KITTI tree under a data root ({"root", "split"}) or a SynthKITTI set the job simulates first
+        ({"synthkitti": {"frames", "seed"}}). split names an ImageSets file (default train, or val for validation
+        and eval); without that file every frame is used.
+      properties:
+        root: {type: string}
+        split: {type: string, example: train}
+        synthkitti:
+          type: object
+          properties:
+            frames: {type: integer, minimum: 2, maximum: 20000}
+            seed: {type: integer, minimum: 0}
+            val_fraction: {type: number, minimum: 0, maximum: 1, description: "share of frames in ImageSets/val.txt, in (0, 1)"}
+    TrainJobRequest:
+      type: object
+      required: [kind, data]
+      properties:
+        kind: {type: string, enum: [train]}
+        config: {type: string, description: "kitti_voxelnet, cpu_default or a config file under a data root", default: cpu_default}
+        set: {type: object, additionalProperties: true, description: "config overrides KEY -> VALUE"}
+        data: {type: array, minItems: 1, items: {$ref: '#/components/schemas/Dataset'}}
+        val: {type: array, items: {$ref: '#/components/schemas/Dataset'}}
+        epochs: {type: integer, minimum: 1}
+        batch_size: {type: integer, minimum: 1}
+        seed: {type: integer, minimum: 0}
+        max_frames: {type: integer, minimum: 0, description: "frames a dataset at most (0 = all)"}
+        val_every: {type: integer, minimum: 1}
+        checkpoint_minutes: {type: number, description: "checkpoint at least this often (default 2)"}
+        resume_from:
+          type: object
+          required: [job]
+          description: continue another train job's run (its checkpoint, losses and epochs are copied first)
+          properties:
+            job: {type: integer}
+    EvalJobRequest:
+      type: object
+      required: [kind, data]
+      properties:
+        kind: {type: string, enum: [eval]}
+        model:
+          type: object
+          description: "exactly one of name, path, job; default: the served model"
+          properties:
+            name: {type: string}
+            path: {type: string}
+            job: {type: integer}
+        data: {$ref: '#/components/schemas/Dataset'}
+        classes: {type: array, items: {type: string}, default: [Car, Pedestrian, Cyclist]}
+    JobProgress:
+      type: object
+      description: >
+        What the running step reports. train: epoch, epochs, step, steps, loss (total and per component), lr,
+        samples_per_second, eta_seconds, epochs_done; detect: frames_done, frames, eta_seconds.
+      properties:
+        step_name: {type: string, enum: [simulate, train, detect, eval]}
+        step_index: {type: integer}
+        steps: {type: integer}
+        fraction: {type: number, minimum: 0, maximum: 1}
+        eta_seconds: {type: number}
+        epoch: {type: integer}
+        epochs: {type: integer}
+        step: {type: integer}
+        loss:
+          type: object
+          properties:
+            total: {type: number}
+            positive_cls: {type: number}
+            negative_cls: {type: number}
+            regression: {type: number}
+            direction: {type: number}
+        frames_done: {type: integer}
+        frames: {type: integer}
+        epochs_done: {type: array, items: {$ref: '#/components/schemas/EpochRecord'}}
+    EpochRecord:
+      type: object
+      required: [epoch, train_loss, seconds]
+      properties:
+        epoch: {type: integer}
+        train_loss: {type: number}
+        seconds: {type: number}
+        val_loss: {type: number}
+        mean_frame_iou: {type: number}
+        car_moderate:
+          type: object
+          properties:
+            3d_ap40: {type: number}
+            bev_ap40: {type: number}
+            3d_ap11: {type: number}
+    LossPoint:
+      type: object
+      required: [epoch, step, split, total, positive_cls, negative_cls, regression, direction]
+      properties:
+        epoch: {type: integer}
+        step: {type: integer}
+        split: {type: string, enum: [train, val]}
+        total: {type: number}
+        positive_cls: {type: number}
+        negative_cls: {type: number}
+        regression: {type: number}
+        direction: {type: number}
+        lr: {type: number}
+    ApPair:
+      type: object
+      required: [AP11, AP40]
+      properties:
+        AP11: {type: number, description: "11-point interpolated AP in percent"}
+        AP40: {type: number, description: "40-point AP in percent (the official metric since 2019)"}
+    EvalReport:
+      type: object
+      description: >
+        As `voxeld eval --json`: for the strict (official) and lenient IoU sets, each class's IoU thresholds,
+        ground-truth counts and, per metric (bbox, bev, 3d, aos) and difficulty (easy, moderate, hard), AP11, AP40
+        and the 41-point precision curve; plus the per-frame IoU of cars. In a Job (eval jobs, GET /v1/jobs/{id}
+        only) it is null until the eval step has written it.
+      nullable: true
+      required: [frames, strict, lenient, per_frame_iou]
+      properties:
+        frames: {type: integer}
+        frames_without_results: {type: array, items: {type: string}}
+        recall_points: {type: integer}
+        ap_definition: {type: object, additionalProperties: {type: string}, description: what AP11 and AP40 mean}
+        strict: {type: object, additionalProperties: true}
+        lenient: {type: object, additionalProperties: true}
+        per_frame_iou: {type: object, additionalProperties: true}
+    Job:
+      type: object
+      required: [id, kind, state, created_at, started_at, finished_at, error, runs, request, progress]
+      properties:
+        id: {type: integer}
+        kind: {type: string, enum: [train, eval]}
+        state: {type: string, enum: [queued, running, succeeded, failed, cancelled, interrupted]}
+        created_at: {type: number, description: "Unix seconds"}
+        started_at: {type: number, nullable: true}
+        finished_at: {type: number, nullable: true}
+        error: {type: string, nullable: true, description: "why it failed, was cancelled or was interrupted"}
+        runs: {type: integer, description: "times started (a resume adds one)"}
+        request: {type: object, additionalProperties: true, description: "the request as the server normalised it"}
+        progress: {$ref: '#/components/schemas/JobProgress'}
+        checkpoint: {type: string, nullable: true, description: "train jobs - the latest checkpoint"}
+        summary:
+          type: object
+          description: eval jobs - moderate-difficulty AP11 and AP40 per class and metric (strict IoU set)
+          properties:
+            difficulty: {type: string}
+            iou_set: {type: string}
+            mean_frame_iou: {type: number}
+            classes:
+              type: object
+              additionalProperties:
+                type: object
+                additionalProperties: {$ref: '#/components/schemas/ApPair'}
+        loss_history: {type: array, items: {$ref: '#/components/schemas/LossPoint'}, description: "GET /v1/jobs/{id} only"}
+        epochs: {type: array, items: {$ref: '#/components/schemas/EpochRecord'}, description: "GET /v1/jobs/{id} only"}
+        report: {$ref: '#/components/schemas/EvalReport'}
+    JobList:
+      type: object
+      required: [jobs]
+      properties:
+        jobs: {type: array, items: {$ref: '#/components/schemas/Job'}}
+    ArtifactList:
+      type: object
+      required: [job, artifacts]
+      properties:
+        job: {type: integer}
+        artifacts:
+          type: array
+          items:
+            type: object
+            required: [name, bytes, url]
+            properties:
+              name: {type: string, example: train/latest.ckpt}
+              bytes: {type: integer}
+              url: {type: string}
+  parameters:
+    JobId:
+      name: id
+      in: path
+      required: true
+      schema: {type: integer}
   responses:
     Error:
       description: An error
@@ -119,6 +315,7 @@ components:
 paths:
   /health:
     get:
+      tags: [service]
       summary: Liveness
       responses:
         '200':
@@ -132,6 +329,7 @@ paths:
                   status: {type: string, enum: [ok]}
   /ready:
     get:
+      tags: [service]
       summary: Readiness (503 until a model is loaded and warmed up)
       responses:
         '200':
@@ -147,6 +345,7 @@ paths:
         '503': {$ref: '#/components/responses/Error'}
   /metrics:
     get:
+      tags: [service]
       summary: Prometheus text metrics
       responses:
         '200':
@@ -154,8 +353,10 @@ paths:
           content:
             text/plain:
               schema: {type: string}
+        '401': {$ref: '#/components/responses/Error'}
   /openapi.yaml:
     get:
+      tags: [service]
       summary: This document
       responses:
         '200':
@@ -163,8 +364,32 @@ paths:
           content:
             application/yaml:
               schema: {type: string}
+        '401': {$ref: '#/components/responses/Error'}
+  /openapi.json:
+    get:
+      tags: [service]
+      summary: This document as JSON
+      responses:
+        '200':
+          description: OpenAPI 3
+          content:
+            application/json:
+              schema: {type: object}
+        '401': {$ref: '#/components/responses/Error'}
+  /docs:
+    get:
+      tags: [service]
+      summary: This document as a web page
+      responses:
+        '200':
+          description: HTML
+          content:
+            text/html:
+              schema: {type: string}
+        '401': {$ref: '#/components/responses/Error'}
   /v1/models:
     get:
+      tags: [models]
       summary: Checkpoints in the model directory and the one served
       responses:
         '200':
@@ -172,8 +397,10 @@ paths:
           content:
             application/json:
               schema: {$ref: '#/components/schemas/ModelList'}
+        '401': {$ref: '#/components/responses/Error'}
   /v1/models/current:
     get:
+      tags: [models]
       summary: The served model
       responses:
         '200':
@@ -182,8 +409,10 @@ paths:
             application/json:
               schema: {$ref: '#/components/schemas/ModelInfo'}
         '503': {$ref: '#/components/responses/Error'}
+        '401': {$ref: '#/components/responses/Error'}
   /v1/models/load:
     post:
+      tags: [models]
       summary: Load a checkpoint and swap it in atomically (the old model serves until then)
       security: [{bearer: []}]
       requestBody:
@@ -201,18 +430,27 @@ paths:
         '401': {$ref: '#/components/responses/Error'}
         '403': {$ref: '#/components/responses/Error'}
         '404': {$ref: '#/components/responses/Error'}
+        '409': {$ref: '#/components/responses/Error'}
+        '415': {$ref: '#/components/responses/Error'}
         '422': {$ref: '#/components/responses/Error'}
   /v1/detect:
     post:
+      tags: [detection]
       summary: Detect objects in one point cloud
       description: >
         The body is a KITTI .bin (float32 x, y, z, reflectance; application/octet-stream), a multipart upload with a
-        'cloud' part (and an optional 'calib' part), or JSON naming a file under a data root. With a calibration the
-        cloud is cropped to the camera's view and camera-frame fields are added.
+        'cloud' part (and optional 'calib' and 'image' parts), or JSON naming a file under a data root. With a
+        calibration the cloud is cropped to the camera's view and camera-frame fields are added. format=kitti
+        answers KITTI result lines, format=png a picture (bird's-eye view, or the camera image with view=camera).
+        The parameters may also be JSON fields of a path request.
       parameters:
-        - {name: score_threshold, in: query, schema: {type: number}}
-        - {name: calib_path, in: query, schema: {type: string}, description: with an octet-stream body}
-        - {name: format, in: query, schema: {type: string, enum: [json, kitti]}, description: kitti returns result lines}
+        - {name: score_threshold, in: query, schema: {type: number, minimum: 0, maximum: 1}}
+        - {name: nms_iou, in: query, schema: {type: number, minimum: 0, maximum: 1}}
+        - {name: classes, in: query, schema: {type: string}, description: "comma-separated labels to keep"}
+        - {name: calib_path, in: query, schema: {type: string}, description: "with an octet-stream body"}
+        - {name: image_path, in: query, schema: {type: string}, description: "with an octet-stream body"}
+        - {name: format, in: query, schema: {type: string, enum: [json, kitti, png]}}
+        - {name: view, in: query, schema: {type: string, enum: [bev, camera]}}
       requestBody:
         required: true
         content:
@@ -225,6 +463,7 @@ paths:
               properties:
                 cloud: {type: string, format: binary}
                 calib: {type: string, format: binary}
+                image: {type: string, format: binary}
           application/json:
             schema: {$ref: '#/components/schemas/DetectPathRequest'}
       responses:
@@ -234,11 +473,172 @@ paths:
             application/json:
               schema: {$ref: '#/components/schemas/DetectResponse'}
             text/plain:
-              schema: {type: string, description: KITTI result lines (format=kitti)}
+              schema: {type: string, description: "KITTI result lines (format=kitti)"}
+            image/png:
+              schema: {type: string, format: binary, description: "the picture (format=png)"}
         '400': {$ref: '#/components/responses/Error'}
+        '401': {$ref: '#/components/responses/Error'}
         '403': {$ref: '#/components/responses/Error'}
         '404': {$ref: '#/components/responses/Error'}
         '413': {$ref: '#/components/responses/Error'}
         '415': {$ref: '#/components/responses/Error'}
         '422': {$ref: '#/components/responses/Error'}
         '503': {$ref: '#/components/responses/Error'}
+  /v1/jobs:
+    post:
+      tags: [jobs]
+      summary: Start a train or eval job
+      description: >
+        The job is recorded (SQLite in the state directory) and queued; at most --max-jobs run at once, each as child
+        processes (simulate, train / detect, eval) at a lower CPU priority with --job-threads threads.
+      security: [{bearer: []}]
+      requestBody:
+        required: true
+        content:
+          application/json:
+            schema:
+              oneOf:
+                - {$ref: '#/components/schemas/TrainJobRequest'}
+                - {$ref: '#/components/schemas/EvalJobRequest'}
+      responses:
+        '201':
+          description: Accepted; Location names the job
+          content:
+            application/json:
+              schema: {$ref: '#/components/schemas/Job'}
+        '400': {$ref: '#/components/responses/Error'}
+        '401': {$ref: '#/components/responses/Error'}
+        '403': {$ref: '#/components/responses/Error'}
+        '404': {$ref: '#/components/responses/Error'}
+        '409': {$ref: '#/components/responses/Error'}
+        '415': {$ref: '#/components/responses/Error'}
+        '422': {$ref: '#/components/responses/Error'}
+        '503': {$ref: '#/components/responses/Error'}
+    get:
+      tags: [jobs]
+      summary: All jobs, newest first
+      parameters:
+        - name: state
+          in: query
+          schema: {type: string, enum: [queued, running, succeeded, failed, cancelled, interrupted]}
+      responses:
+        '200':
+          description: The jobs
+          content:
+            application/json:
+              schema: {$ref: '#/components/schemas/JobList'}
+        '400': {$ref: '#/components/responses/Error'}
+        '401': {$ref: '#/components/responses/Error'}
+  /v1/jobs/{id}:
+    parameters: [{$ref: '#/components/parameters/JobId'}]
+    get:
+      tags: [jobs]
+      summary: One job with its loss history and epochs (train) or its full AP report (eval)
+      responses:
+        '200':
+          description: The job
+          content:
+            application/json:
+              schema: {$ref: '#/components/schemas/Job'}
+        '401': {$ref: '#/components/responses/Error'}
+        '404': {$ref: '#/components/responses/Error'}
+    delete:
+      tags: [jobs]
+      summary: Cancel a job
+      description: A queued job is cancelled at once (200); a running one checkpoints and stops (202).
+      security: [{bearer: []}]
+      responses:
+        '200':
+          description: Cancelled
+          content:
+            application/json:
+              schema: {$ref: '#/components/schemas/Job'}
+        '202':
+          description: Stopping
+          content:
+            application/json:
+              schema: {$ref: '#/components/schemas/Job'}
+        '401': {$ref: '#/components/responses/Error'}
+        '404': {$ref: '#/components/responses/Error'}
+        '409': {$ref: '#/components/responses/Error'}
+  /v1/jobs/{id}/resume:
+    parameters: [{$ref: '#/components/parameters/JobId'}]
+    post:
+      tags: [jobs]
+      summary: Queue an interrupted, failed or cancelled job again (a train job continues from its checkpoint)
+      security: [{bearer: []}]
+      responses:
+        '200':
+          description: Queued again
+          content:
+            application/json:
+              schema: {$ref: '#/components/schemas/Job'}
+        '401': {$ref: '#/components/responses/Error'}
+        '404': {$ref: '#/components/responses/Error'}
+        '409': {$ref: '#/components/responses/Error'}
+  /v1/jobs/{id}/events:
+    parameters: [{$ref: '#/components/parameters/JobId'}]
+    get:
+      tags: [jobs]
+      summary: Server-sent events of the job's progress
+      description: >
+        An event 'job' (data is the Job as JSON) whenever the job changes, comment lines as keep-alives, and a last
+        event 'end' when the job stops (succeeded, failed, cancelled or interrupted).
+      responses:
+        '200':
+          description: The event stream
+          content:
+            text/event-stream:
+              schema: {type: string}
+        '401': {$ref: '#/components/responses/Error'}
+        '404': {$ref: '#/components/responses/Error'}
+  /v1/jobs/{id}/log:
+    parameters: [{$ref: '#/components/parameters/JobId'}]
+    get:
+      tags: [jobs]
+      summary: The job's log (the last 256 KiB)
+      responses:
+        '200':
+          description: The commands run and what they printed
+          content:
+            text/plain:
+              schema: {type: string}
+        '401': {$ref: '#/components/responses/Error'}
+        '404': {$ref: '#/components/responses/Error'}
+  /v1/jobs/{id}/artifacts:
+    parameters: [{$ref: '#/components/parameters/JobId'}]
+    get:
+      tags: [jobs]
+      summary: The job's files (checkpoints, losses, plots, result files, the report)
+      responses:
+        '200':
+          description: The files
+          content:
+            application/json:
+              schema: {$ref: '#/components/schemas/ArtifactList'}
+        '401': {$ref: '#/components/responses/Error'}
+        '404': {$ref: '#/components/responses/Error'}
+  /v1/jobs/{id}/artifacts/{name}:
+    parameters:
+      - {$ref: '#/components/parameters/JobId'}
+      - {name: name, in: path, required: true, schema: {type: string}, description: "a name from the artifact list"}
+    get:
+      tags: [jobs]
+      summary: One artifact
+      responses:
+        '200':
+          description: The file
+          content:
+            application/octet-stream:
+              schema: {type: string, format: binary}
+            image/png:
+              schema: {type: string, format: binary}
+            application/json:
+              schema: {type: object}
+            text/plain:
+              schema: {type: string}
+            text/csv:
+              schema: {type: string}
+        '401': {$ref: '#/components/responses/Error'}
+        '403': {$ref: '#/components/responses/Error'}
+        '404': {$ref: '#/components/responses/Error'}

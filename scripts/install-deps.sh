@@ -2,6 +2,10 @@
 # The one place voxeld's system packages are named. Idempotent: installs only what is missing.
 # Used by README.md, .ci/run and docker/Dockerfile. Debian bookworm.
 set -euo pipefail
+# --with-test-tools adds what only the tests need: Debian's chromium (the docs page in a real browser), Node.js
+# if absent, and the npm packages of tests/contract (OpenAPI validator, JSON schema checks, playwright-core).
+WITH_TEST_TOOLS=0
+if [ "${1:-}" = "--with-test-tools" ]; then WITH_TEST_TOOLS=1; fi
 
 PACKAGES=(
   # toolchain
@@ -18,9 +22,13 @@ PACKAGES=(
   libsqlite3-dev sqlite3 libyaml-cpp-dev
   # tests and benchmarks
   libgtest-dev libgmock-dev libbenchmark-dev
-  # integration tests: curl for smoke checks
+  # integration tests: curl for smoke checks (and the README's examples)
   curl ca-certificates
 )
+if [ "$WITH_TEST_TOOLS" = 1 ]; then
+  PACKAGES+=(chromium)
+  if ! command -v node > /dev/null; then PACKAGES+=(nodejs npm); fi
+fi
 
 missing=()
 for p in "${PACKAGES[@]}"; do
@@ -31,13 +39,22 @@ done
 
 if [ ${#missing[@]} -eq 0 ]; then
   echo "install-deps: all ${#PACKAGES[@]} packages present"
-  exit 0
+else
+  echo "install-deps: installing ${missing[*]}"
+  SUDO=""
+  if [ "$(id -u)" -ne 0 ]; then SUDO="sudo"; fi
+  export DEBIAN_FRONTEND=noninteractive
+  $SUDO apt-get update -qq
+  $SUDO apt-get install -y -qq --no-install-recommends "${missing[@]}"
+  echo "install-deps: done"
 fi
 
-echo "install-deps: installing ${missing[*]}"
-SUDO=""
-if [ "$(id -u)" -ne 0 ]; then SUDO="sudo"; fi
-export DEBIAN_FRONTEND=noninteractive
-$SUDO apt-get update -qq
-$SUDO apt-get install -y -qq --no-install-recommends "${missing[@]}"
-echo "install-deps: done"
+if [ "$WITH_TEST_TOOLS" = 1 ]; then
+  contract="$(dirname "$0")/../tests/contract"
+  # npm ci installs exactly package-lock.json; skipped when node_modules already matches it.
+  if [ ! -f "$contract/node_modules/.package-lock.json" ] ||
+     [ "$contract/package-lock.json" -nt "$contract/node_modules/.package-lock.json" ]; then
+    (cd "$contract" && npm ci --no-audit --no-fund)
+  fi
+  echo "install-deps: test tools present (chromium, node $(node --version), tests/contract/node_modules)"
+fi

@@ -4,7 +4,7 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
-bash scripts/build.sh
+VOXELD_TEST_TOOLS=1 bash scripts/build.sh
 
 echo "== clang-format check"
 files=$(git ls-files '*.cpp' '*.h' 2>/dev/null || find model server client tests -name '*.cpp' -o -name '*.h')

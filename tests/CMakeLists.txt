@@ -71,3 +71,15 @@ if(VOXELD_BUILD_BENCH)
                     COMMAND voxeld_detector_bench
                     DEPENDS voxeld_bench voxeld_eval_bench voxeld_sim_bench voxeld_detector_bench USES_TERMINAL)
 endif()
+
+# The contract (openapi/openapi.yaml valid; real responses of every route match it) and the docs page in a real
+# browser: Node.js tools from tests/contract/package.json, installed by scripts/install-deps.sh --with-test-tools.
+# Without them these tests are reported as skipped, with the reason.
+set(VOXELD_CONTRACT_DIR ${PROJECT_SOURCE_DIR}/tests/contract)
+foreach(check validate responses docs_page)
+  add_test(NAME contract.${check}
+           COMMAND bash ${VOXELD_CONTRACT_DIR}/run.sh ${check}.mjs
+           WORKING_DIRECTORY ${VOXELD_CONTRACT_DIR})
+  set_tests_properties(contract.${check} PROPERTIES LABELS contract SKIP_RETURN_CODE 77 TIMEOUT 600
+                       ENVIRONMENT "VOXELD_BINARY=$<TARGET_FILE:voxeld>")
+endforeach()

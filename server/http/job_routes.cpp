@@ -66,13 +66,15 @@ std::string Server::Impl::job_checkpoint(long id) const {
 }
 
 void Server::Impl::job_routes() {
-  http.Post("/v1/jobs", wrap("/v1/jobs", false, true, [this](const httplib::Request& req, httplib::Response& res) {
+  http.Post("/v1/jobs",
+            wrap("/v1/jobs", false, Access::Write, [this](const httplib::Request& req, httplib::Response& res) {
               const json request = jobs::normalise_job_request(parse_json_body(req), spec_context());
               const jobs::JobRecord r = jobs->submit(request);
               res.set_header("Location", "/v1/jobs/" + std::to_string(r.id));
               send_json(res, 201, jobs->view(r, false));
             }));
-  http.Get("/v1/jobs", wrap("/v1/jobs", false, false, [this](const httplib::Request& req, httplib::Response& res) {
+  http.Get("/v1/jobs",
+           wrap("/v1/jobs", false, Access::Read, [this](const httplib::Request& req, httplib::Response& res) {
              std::optional<jobs::JobState> state;
              if (req.has_param("state")) {
                state = jobs::parse_state(req.get_param_value("state"));
@@ -85,21 +87,21 @@ void Server::Impl::job_routes() {
              send_json(res, 200, {{"jobs", list}});
            }));
   http.Get(R"(/v1/jobs/(\d+))",
-           wrap("/v1/jobs/{id}", false, false, [this](const httplib::Request& req, httplib::Response& res) {
+           wrap("/v1/jobs/{id}", false, Access::Read, [this](const httplib::Request& req, httplib::Response& res) {
              send_json(res, 200, jobs->view(*jobs->get(job_id(req)), true));
            }));
   http.Delete(R"(/v1/jobs/(\d+))",
-              wrap("/v1/jobs/{id}", false, true, [this](const httplib::Request& req, httplib::Response& res) {
+              wrap("/v1/jobs/{id}", false, Access::Write, [this](const httplib::Request& req, httplib::Response& res) {
                 const jobs::JobRecord r = jobs->cancel(job_id(req));
                 // 202: a running job is stopping (it checkpoints first); 200: it is cancelled already.
                 send_json(res, r.state == jobs::JobState::Cancelled ? 200 : 202, jobs->view(r, false));
               }));
-  http.Post(R"(/v1/jobs/(\d+)/resume)",
-            wrap("/v1/jobs/{id}/resume", false, true, [this](const httplib::Request& req, httplib::Response& res) {
-              send_json(res, 200, jobs->view(jobs->resume(job_id(req)), false));
-            }));
+  http.Post(R"(/v1/jobs/(\d+)/resume)", wrap("/v1/jobs/{id}/resume", false, Access::Write,
+                                             [this](const httplib::Request& req, httplib::Response& res) {
+                                               send_json(res, 200, jobs->view(jobs->resume(job_id(req)), false));
+                                             }));
   http.Get(R"(/v1/jobs/(\d+)/log)",
-           wrap("/v1/jobs/{id}/log", false, false, [this](const httplib::Request& req, httplib::Response& res) {
+           wrap("/v1/jobs/{id}/log", false, Access::Read, [this](const httplib::Request& req, httplib::Response& res) {
              const fs::path log = fs::path(jobs->job_dir(job_id(req))) / "job.log";
              std::string text = read_binary(log);
              const size_t limit = 256 * 1024;  // the tail: a long training log is mostly progress lines
@@ -108,7 +110,7 @@ void Server::Impl::job_routes() {
            }));
   http.Get(
       R"(/v1/jobs/(\d+)/artifacts)",
-      wrap("/v1/jobs/{id}/artifacts", false, false, [this](const httplib::Request& req, httplib::Response& res) {
+      wrap("/v1/jobs/{id}/artifacts", false, Access::Read, [this](const httplib::Request& req, httplib::Response& res) {
         const long id = job_id(req);
         const fs::path dir = jobs->job_dir(id);
         json list = json::array();
@@ -131,54 +133,55 @@ void Server::Impl::job_routes() {
         }
         send_json(res, 200, {{"job", id}, {"artifacts", list}});
       }));
-  http.Get(
-      R"(/v1/jobs/(\d+)/artifacts/(.+))",
-      wrap("/v1/jobs/{id}/artifacts/{name}", false, false, [this](const httplib::Request& req, httplib::Response& res) {
-        const fs::path dir = fs::weakly_canonical(jobs->job_dir(job_id(req)));
-        const std::string name = req.matches[2];
-        std::error_code ec;
-        const fs::path file = fs::weakly_canonical(dir / name, ec);
-        const fs::path rel = file.lexically_relative(dir);
-        if (ec || rel.empty() || *rel.begin() == "..")
-          throw ApiError(ErrorType::Forbidden, "artifact '" + name + "' is outside the job's directory");
-        if (!fs::is_regular_file(file, ec)) throw ApiError(ErrorType::NotFound, "job has no artifact '" + name + "'");
-        res.set_content(read_binary(file), content_type_of(file));
-      }));
+  http.Get(R"(/v1/jobs/(\d+)/artifacts/(.+))",
+           wrap("/v1/jobs/{id}/artifacts/{name}", false, Access::Read,
+                [this](const httplib::Request& req, httplib::Response& res) {
+                  const fs::path dir = fs::weakly_canonical(jobs->job_dir(job_id(req)));
+                  const std::string name = req.matches[2];
+                  std::error_code ec;
+                  const fs::path file = fs::weakly_canonical(dir / name, ec);
+                  const fs::path rel = file.lexically_relative(dir);
+                  if (ec || rel.empty() || *rel.begin() == "..")
+                    throw ApiError(ErrorType::Forbidden, "artifact '" + name + "' is outside the job's directory");
+                  if (!fs::is_regular_file(file, ec))
+                    throw ApiError(ErrorType::NotFound, "job has no artifact '" + name + "'");
+                  res.set_content(read_binary(file), content_type_of(file));
+                }));
   // Server-sent events: the job as JSON whenever it changes (event "job"), then event "end" once it stops.
-  http.Get(R"(/v1/jobs/(\d+)/events)",
-           wrap("/v1/jobs/{id}/events", false, false, [this](const httplib::Request& req, httplib::Response& res) {
-             const long id = job_id(req);
-             auto last = std::make_shared<std::string>();
-             auto idle = std::make_shared<int>(0);
-             res.set_header("Cache-Control", "no-cache");
-             res.set_chunked_content_provider(
-                 "text/event-stream", [this, id, last, idle](size_t, httplib::DataSink& sink) {
-                   const auto r = jobs->get(id);
-                   if (!r) {
-                     sink.done();
-                     return true;
-                   }
-                   const std::string data = jobs->view(*r, false).dump();
-                   if (data != *last) {
-                     const std::string event = "event: job\ndata: " + data + "\n\n";
-                     if (!sink.write(event.data(), event.size())) return false;
-                     *last = data;
-                     *idle = 0;
-                   } else if (++*idle % 30 == 0) {
-                     const std::string ping = ": keep-alive\n\n";  // every ~15 s: proxies keep the stream open
-                     if (!sink.write(ping.data(), ping.size())) return false;
-                   }
-                   const bool over = jobs::is_terminal(r->state) || r->state == jobs::JobState::Interrupted;
-                   if (over) {
-                     const std::string end = "event: end\ndata: " + data + "\n\n";
-                     sink.write(end.data(), end.size());
-                     sink.done();
-                     return true;
-                   }
-                   std::this_thread::sleep_for(std::chrono::milliseconds(500));
-                   return sink.is_writable();
-                 });
-           }));
+  http.Get(
+      R"(/v1/jobs/(\d+)/events)",
+      wrap("/v1/jobs/{id}/events", false, Access::Read, [this](const httplib::Request& req, httplib::Response& res) {
+        const long id = job_id(req);
+        auto last = std::make_shared<std::string>();
+        auto idle = std::make_shared<int>(0);
+        res.set_header("Cache-Control", "no-cache");
+        res.set_chunked_content_provider("text/event-stream", [this, id, last, idle](size_t, httplib::DataSink& sink) {
+          const auto r = jobs->get(id);
+          if (!r) {
+            sink.done();
+            return true;
+          }
+          const std::string data = jobs->view(*r, false).dump();
+          if (data != *last) {
+            const std::string event = "event: job\ndata: " + data + "\n\n";
+            if (!sink.write(event.data(), event.size())) return false;
+            *last = data;
+            *idle = 0;
+          } else if (++*idle % 30 == 0) {
+            const std::string ping = ": keep-alive\n\n";  // every ~15 s: proxies keep the stream open
+            if (!sink.write(ping.data(), ping.size())) return false;
+          }
+          const bool over = jobs::is_terminal(r->state) || r->state == jobs::JobState::Interrupted;
+          if (over) {
+            const std::string end = "event: end\ndata: " + data + "\n\n";
+            sink.write(end.data(), end.size());
+            sink.done();
+            return true;
+          }
+          std::this_thread::sleep_for(std::chrono::milliseconds(500));
+          return sink.is_writable();
+        });
+      }));
 }
 
 }  // namespace voxeld::http

@@ -128,12 +128,11 @@ void Server::Impl::require_key(const httplib::Request& req) const {
   if (header.substr(7) != options.api_key) throw ApiError(ErrorType::Authentication, "wrong API key");
 }
 
-Server::Impl::Handler Server::Impl::wrap(const std::string& route, bool needs_model, bool changes_state,
-                                         Handler handler) {
-  return [this, route, needs_model, changes_state, handler](const httplib::Request& req, httplib::Response& res) {
+Server::Impl::Handler Server::Impl::wrap(const std::string& route, bool needs_model, Access access, Handler handler) {
+  return [this, route, needs_model, access, handler](const httplib::Request& req, httplib::Response& res) {
     const auto start = std::chrono::steady_clock::now();
     try {
-      if (changes_state || options.auth_all) require_key(req);
+      if (access == Access::Write || (access == Access::Read && options.auth_all)) require_key(req);
       if (needs_model && !models.ready()) throw ApiError(ErrorType::Unavailable, "loading: the model is not ready yet");
       handler(req, res);
     } catch (const ApiError& e) {
@@ -275,34 +274,37 @@ void Server::Impl::detect(const httplib::Request& req, httplib::Response& res) {
 
 void Server::Impl::routes() {
   // The route table: method, path, handler. Public routes need no key even with --auth-all.
-  http.Get("/health", wrap("/health", false, false, [](const httplib::Request&, httplib::Response& res) {
+  http.Get("/health", wrap("/health", false, Access::Public, [](const httplib::Request&, httplib::Response& res) {
              send_json(res, 200, {{"status", "ok"}});  // public: liveness
            }));
-  http.Get("/ready", wrap("/ready", false, false, [this](const httplib::Request&, httplib::Response& res) {
+  http.Get("/ready", wrap("/ready", false, Access::Public, [this](const httplib::Request&, httplib::Response& res) {
              if (!models.ready()) throw ApiError(ErrorType::Unavailable, "loading: the model is not ready yet");
              send_json(res, 200, {{"status", "ready"}, {"model", models.info()->checksum}});
            }));
-  http.Get("/metrics", wrap("/metrics", false, false, [this](const httplib::Request&, httplib::Response& res) {
+  http.Get("/metrics", wrap("/metrics", false, Access::Read, [this](const httplib::Request&, httplib::Response& res) {
              std::string text = metrics.prometheus_text();
              text += "# HELP voxeld_jobs Jobs by state.\n# TYPE voxeld_jobs gauge\n";
              for (const auto& [state, n] : jobs->count_by_state())
                text += "voxeld_jobs{state=\"" + state + "\"} " + std::to_string(n) + "\n";
              res.set_content(text, "text/plain; version=0.0.4");
            }));
-  http.Get("/openapi.yaml", wrap("/openapi.yaml", false, false, [](const httplib::Request&, httplib::Response& res) {
+  http.Get("/openapi.yaml",
+           wrap("/openapi.yaml", false, Access::Read, [](const httplib::Request&, httplib::Response& res) {
              res.set_content(kOpenApiYaml, "application/yaml");
            }));
-  http.Get("/openapi.json", wrap("/openapi.json", false, false, [](const httplib::Request&, httplib::Response& res) {
+  http.Get("/openapi.json",
+           wrap("/openapi.json", false, Access::Read, [](const httplib::Request&, httplib::Response& res) {
              send_json(res, 200, openapi_json(kOpenApiYaml));
            }));
-  http.Get("/docs", wrap("/docs", false, false, [](const httplib::Request&, httplib::Response& res) {
+  http.Get("/docs", wrap("/docs", false, Access::Read, [](const httplib::Request&, httplib::Response& res) {
              res.set_content(kDocsHtml, "text/html; charset=utf-8");
            }));
   http.Get("/v1/models/current",
-           wrap("/v1/models/current", true, false, [this](const httplib::Request&, httplib::Response& res) {
+           wrap("/v1/models/current", true, Access::Read, [this](const httplib::Request&, httplib::Response& res) {
              send_json(res, 200, model_json(*models.info()));
            }));
-  http.Get("/v1/models", wrap("/v1/models", false, false, [this](const httplib::Request&, httplib::Response& res) {
+  http.Get("/v1/models",
+           wrap("/v1/models", false, Access::Read, [this](const httplib::Request&, httplib::Response& res) {
              json list = json::array();
              if (!options.model_dir.empty()) {
                std::error_code ec;
@@ -321,7 +323,7 @@ void Server::Impl::routes() {
              send_json(res, 200, {{"models", list}, {"current", current ? json(current->path) : json(nullptr)}});
            }));
   http.Post("/v1/models/load",
-            wrap("/v1/models/load", false, true, [this](const httplib::Request& req, httplib::Response& res) {
+            wrap("/v1/models/load", false, Access::Write, [this](const httplib::Request& req, httplib::Response& res) {
               const json body = parse_json_body(req);
               if (!body.is_object()) throw ApiError(ErrorType::InvalidRequest, "body must be a JSON object");
               const int given = body.contains("name") + body.contains("path") + body.contains("job");
@@ -348,7 +350,7 @@ void Server::Impl::routes() {
               }
               send_json(res, 200, model_json(*models.info()));
             }));
-  http.Post("/v1/detect", wrap("/v1/detect", true, false,
+  http.Post("/v1/detect", wrap("/v1/detect", true, Access::Read,
                                [this](const httplib::Request& req, httplib::Response& res) { detect(req, res); }));
   job_routes();
 

@@ -36,8 +36,11 @@ struct Server::Impl {
   explicit Impl(const ServeOptions& o);
 
   using Handler = std::function<void(const httplib::Request&, httplib::Response&)>;
+  // Who may call a route: anyone (liveness, readiness), readers (the key only with --auth-all), writers (the key
+  // whenever the server has one).
+  enum class Access { Public, Read, Write };
   // Every route goes through here: auth and readiness gates, and every exception becomes a JSON error.
-  Handler wrap(const std::string& route, bool needs_model, bool changes_state, Handler handler);
+  Handler wrap(const std::string& route, bool needs_model, Access access, Handler handler);
   void require_key(const httplib::Request& req) const;
 
   void routes();

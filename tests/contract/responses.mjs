@@ -1,0 +1,216 @@
+// Every route of the running server, successes and errors, checked against openapi/openapi.yaml: the status is
+// documented for the operation, the content type is one the response lists, and JSON bodies validate against the
+// schema. Fails unless every operation answered at least once with success and every documented status was seen.
+import SwaggerParser from "@apidevtools/swagger-parser";
+import Ajv from "ajv";
+import { execFileSync } from "node:child_process";
+import fs from "node:fs";
+import os from "node:os";
+import path from "node:path";
+import { fileURLToPath } from "node:url";
+import { startServer } from "./server.mjs";
+
+const here = path.dirname(fileURLToPath(import.meta.url));
+const source = path.join(here, "..", "..");
+const binary = process.env.VOXELD_BINARY || path.join(source, "build", "release", "server", "voxeld");
+if (!fs.existsSync(binary)) { console.error(`no voxeld binary at ${binary} (set VOXELD_BINARY)`); process.exit(1); }
+
+const api = await SwaggerParser.dereference(path.join(source, "openapi", "openapi.yaml"));
+const ajv = new Ajv({ strict: false, allErrors: true });
+const failures = [];
+const seen = new Map();  // "METHOD template" -> Set of statuses
+
+function template(p) {
+  const clean = p.split("?")[0];
+  for (const t of Object.keys(api.paths)) {
+    const re = new RegExp("^" + t.replace(/\{[^}]+\}/g, t.endsWith("{name}") ? "(.+)" : "([^/]+)") + "$");
+    if (re.test(clean)) return t;
+  }
+  return null;
+}
+
+async function call(base, method, p, { body, type, key } = {}) {
+  const headers = {};
+  if (type) headers["Content-Type"] = type;
+  if (key) headers["Authorization"] = "Bearer " + key;
+  const res = await fetch(base + p, { method, headers, body });
+  const contentType = (res.headers.get("content-type") || "").split(";")[0].trim();
+  const raw = Buffer.from(await res.arrayBuffer());
+  const t = template(p);
+  const label = `${method} ${p} -> ${res.status}`;
+  const op = t && api.paths[t][method.toLowerCase()];
+  if (!op) { failures.push(`${label}: no operation in the contract`); return { status: res.status, raw }; }
+  const id = `${method} ${t}`;
+  if (!seen.has(id)) seen.set(id, new Set());
+  seen.get(id).add(String(res.status));
+  const documented = op.responses[String(res.status)];
+  if (!documented) { failures.push(`${label}: status not documented`); return { status: res.status, raw }; }
+  let json = null;
+  if (documented.content) {
+    const media = documented.content[contentType];
+    if (!media) failures.push(`${label}: content type '${contentType}' not documented`);
+    if (contentType === "application/json") {
+      try { json = JSON.parse(raw.toString()); } catch (e) { failures.push(`${label}: body is not JSON`); }
+      if (json !== null && media && media.schema) {
+        const validate = ajv.compile(media.schema);
+        if (!validate(json)) failures.push(`${label}: ${ajv.errorsText(validate.errors)}`);
+      }
+    }
+  }
+  return { status: res.status, json, raw, contentType };
+}
+
+function expect(result, status, what) {
+  if (result.status !== status) failures.push(`${what}: expected ${status}, got ${result.status}: ${result.raw.toString().slice(0, 200)}`);
+  return result;
+}
+
+const tmp = fs.mkdtempSync(path.join(os.tmpdir(), "voxeld-contract-"));
+const data = path.join(tmp, "data");
+execFileSync(binary, ["simulate", "--out", data, "--frames", "6", "--seed", "5"], { stdio: "ignore" });
+const models = path.join(tmp, "models");
+fs.mkdirSync(models);
+fs.copyFileSync(path.join(source, "model", "zoo", "cpu_default.ckpt"), path.join(models, "cpu_default.ckpt"));
+const outside = path.join(tmp, "outside.bin");
+fs.copyFileSync(path.join(data, "training", "velodyne", "000000.bin"), outside);
+const K = "contract-key";
+const cloud = fs.readFileSync(path.join(data, "training", "velodyne", "000000.bin"));
+const calib = fs.readFileSync(path.join(data, "training", "calib", "000000.txt"));
+const image = fs.readFileSync(path.join(data, "training", "image_2", "000000.png"));
+const json = "application/json";
+
+const server = await startServer(binary, ["--state-dir", path.join(tmp, "state"), "--data-root", data,
+                                          "--model-dir", models, "--api-key", K, "--max-body-mb", "4"]);
+const bare = await startServer(binary, ["--state-dir", path.join(tmp, "state2"), "--data-root", data, "--api-key", K,
+                                        "--auth-all", "--model", path.join(tmp, "no-such.ckpt")],
+                               { waitReady: false });
+try {
+  const u = server.url;
+  // service
+  for (const p of ["/health", "/ready", "/metrics", "/openapi.yaml", "/openapi.json", "/docs"])
+    expect(await call(u, "GET", p), 200, p);
+  // models
+  expect(await call(u, "GET", "/v1/models"), 200, "models");
+  expect(await call(u, "GET", "/v1/models/current"), 200, "current");
+  const load = (body, key = K, type = json) => call(u, "POST", "/v1/models/load", { body, type, key });
+  expect(await load(JSON.stringify({ name: "cpu_default.ckpt" })), 200, "load by name");
+  expect(await load(JSON.stringify({ name: "a", path: "b" })), 400, "load with two fields");
+  expect(await load(JSON.stringify({ name: "cpu_default.ckpt" }), "wrong"), 401, "load with a wrong key");
+  expect(await load(JSON.stringify({ path: outside })), 403, "load outside the roots");
+  expect(await load(JSON.stringify({ name: "nope.ckpt" })), 404, "load an unknown name");
+  expect(await load("name=x", K, "text/plain"), 415, "load with text/plain");
+  expect(await load(JSON.stringify({ path: path.join(data, "training", "calib", "000000.txt") })), 422,
+         "load a file that is no checkpoint");
+  // detection
+  const det = (q, body, type) => call(u, "POST", "/v1/detect" + q, { body, type });
+  const ok = expect(await det("", cloud, "application/octet-stream"), 200, "detect octet-stream");
+  if (ok.json && !Array.isArray(ok.json.detections)) failures.push("detect: no detections list");
+  const form = new FormData();
+  form.append("cloud", new Blob([cloud]), "000000.bin");
+  form.append("calib", new Blob([calib]), "000000.txt");
+  form.append("image", new Blob([image]), "000000.png");
+  expect(await det("?format=kitti", form), 200, "detect multipart kitti");
+  const png = expect(await det("?format=png&view=camera", form), 200, "detect camera picture");
+  if (png.raw.subarray(1, 4).toString() !== "PNG") failures.push("detect png: not a PNG");
+  expect(await det("", JSON.stringify({ path: path.join(data, "training", "velodyne", "000001.bin"),
+                                        calib_path: path.join(data, "training", "calib", "000001.txt"),
+                                        format: "json", score_threshold: 0.4 }), json), 200, "detect by path");
+  expect(await det("", Buffer.alloc(0), "application/octet-stream"), 400, "detect an empty body");
+  expect(await det("", JSON.stringify({ path: outside }), json), 403, "detect outside the roots");
+  expect(await det("", JSON.stringify({ path: path.join(data, "missing.bin") }), json), 404, "detect a missing file");
+  expect(await det("", Buffer.alloc(5 << 20), "application/octet-stream"), 413, "detect an oversized body");
+  expect(await det("", "x", "text/plain"), 415, "detect text/plain");
+  expect(await det("?score_threshold=2", cloud, "application/octet-stream"), 422, "detect a score threshold of 2");
+  // jobs
+  const post = (body, key = K, type = json) => call(u, "POST", "/v1/jobs", { body, type, key });
+  const train = expect(await post(JSON.stringify({ kind: "train", data: [{ synthkitti: { frames: 8, seed: 1 } }],
+                                                   epochs: 1 })), 201, "train job");
+  const evalJob = expect(await post(JSON.stringify({ kind: "eval", data: { root: data, split: "val" } })), 201,
+                         "eval job (queued behind the train job)");
+  expect(await call(u, "DELETE", `/v1/jobs/${evalJob.json.id}`, { key: K }), 200, "cancel a queued job");
+  expect(await call(u, "DELETE", `/v1/jobs/${evalJob.json.id}`, { key: K }), 409, "cancel a cancelled job");
+  expect(await post(JSON.stringify({ data: [] })), 400, "job without kind");
+  expect(await post(JSON.stringify({ kind: "train", data: [{ root: data }] }), "bad"), 401, "job with a wrong key");
+  expect(await post(JSON.stringify({ kind: "train", data: [{ root: tmp }] })), 403, "job outside the roots");
+  expect(await post(JSON.stringify({ kind: "eval", model: { name: "nope.ckpt" }, data: { root: data } })), 404,
+         "eval of an unknown model");
+  expect(await post(JSON.stringify({ kind: "train", data: [{ root: data }], resume_from: { job: evalJob.json.id } })),
+         409, "resume_from a job that is no finished train job");
+  expect(await post("kind=train", K, "text/plain"), 415, "job with text/plain");
+  expect(await post(JSON.stringify({ kind: "train", data: [{ root: data }], epochs: 0 })), 422, "zero epochs");
+  expect(await call(u, "GET", "/v1/jobs"), 200, "job list");
+  expect(await call(u, "GET", "/v1/jobs?state=bogus"), 400, "job list with a bad state");
+  expect(await call(u, "GET", "/v1/jobs/999999"), 404, "unknown job");
+  const events = expect(await call(u, "GET", `/v1/jobs/${train.json.id}/events`), 200, "events");
+  if (!events.raw.toString().includes("event: end")) failures.push("events: the stream did not end with 'end'");
+  const done = expect(await call(u, "GET", `/v1/jobs/${train.json.id}`), 200, "finished train job");
+  if (done.json && done.json.state !== "succeeded") failures.push(`train job ended ${done.json.state}: ${done.json.error}`);
+  expect(await call(u, "POST", `/v1/jobs/${train.json.id}/resume`, { key: K, body: "" }), 409, "resume a succeeded job");
+  expect(await call(u, "POST", `/v1/jobs/${evalJob.json.id}/resume`, { key: K, body: "" }), 200, "resume a cancelled job");
+  expect(await call(u, "POST", "/v1/jobs/999999/resume", { key: K, body: "" }), 404, "resume an unknown job");
+  expect(await call(u, "GET", `/v1/jobs/${evalJob.json.id}/events`), 200, "eval events");
+  const evalDone = expect(await call(u, "GET", `/v1/jobs/${evalJob.json.id}`), 200, "finished eval job");
+  if (evalDone.json && !(evalDone.json.report && evalDone.json.report.strict)) failures.push("eval job: no report");
+  expect(await call(u, "GET", `/v1/jobs/${train.json.id}/log`), 200, "log");
+  expect(await call(u, "GET", `/v1/jobs/999999/log`), 404, "log of an unknown job");
+  expect(await call(u, "GET", `/v1/jobs/${train.json.id}/artifacts`), 200, "artifacts");
+  expect(await call(u, "GET", `/v1/jobs/999999/artifacts`), 404, "artifacts of an unknown job");
+  expect(await call(u, "GET", `/v1/jobs/999999/events`), 404, "events of an unknown job");
+  expect(await call(u, "GET", `/v1/jobs/${train.json.id}/artifacts/train/losses.csv`), 200, "artifact");
+  expect(await call(u, "GET", `/v1/jobs/${train.json.id}/artifacts/nope.txt`), 404, "missing artifact");
+  // URLs cannot climb out of a job (they are normalised), but a symlink inside the job directory could.
+  fs.symlinkSync(path.join(tmp, "state", "jobs.sqlite"), path.join(tmp, "state", "jobs", String(train.json.id), "escape"));
+  expect(await call(u, "GET", `/v1/jobs/${train.json.id}/artifacts/escape`), 403, "artifact outside the job");
+  expect(await load(JSON.stringify({ job: evalJob.json.id })), 409, "load an eval job's checkpoint");
+  expect(await load(JSON.stringify({ job: train.json.id })), 200, "load a train job's checkpoint");
+  const long = expect(await post(JSON.stringify({ kind: "train", data: [{ synthkitti: { frames: 8, seed: 1 } }],
+                                                  epochs: 50 })), 201, "long train job");
+  for (let i = 0; i < 600; ++i) {
+    const j = (await call(u, "GET", `/v1/jobs/${long.json.id}`)).json;
+    if (j && j.state === "running" && j.progress.step_name === "train") break;
+    await new Promise(r => setTimeout(r, 100));
+  }
+  expect(await call(u, "DELETE", `/v1/jobs/${long.json.id}`, { key: K }), 202, "cancel a running job");
+  expect(await call(u, "DELETE", `/v1/jobs/999999`, { key: K }), 404, "cancel an unknown job");
+  expect(await call(u, "DELETE", `/v1/jobs/${long.json.id}`, { key: "bad" }), 401, "cancel with a wrong key");
+  expect(await call(u, "POST", `/v1/jobs/${long.json.id}/resume`, { key: "bad", body: "" }), 401, "resume, wrong key");
+
+  // A server whose model never loads, with --auth-all: 503 and 401 answers.
+  const b = bare.url;
+  expect(await call(b, "GET", "/health"), 200, "health without a model");
+  expect(await call(b, "GET", "/ready"), 503, "ready without a model");
+  expect(await call(b, "GET", "/v1/models/current", { key: K }), 503, "current without a model");
+  expect(await call(b, "POST", "/v1/detect", { key: K, body: cloud, type: "application/octet-stream" }), 503,
+         "detect without a model");
+  expect(await call(b, "POST", "/v1/jobs", { key: K, type: json,
+                                            body: JSON.stringify({ kind: "eval", data: { root: data } }) }), 503,
+         "eval of the served model without one");
+  for (const p of ["/metrics", "/openapi.yaml", "/openapi.json", "/docs", "/v1/models", "/v1/models/current",
+                   "/v1/jobs", "/v1/jobs/1", "/v1/jobs/1/log", "/v1/jobs/1/artifacts", "/v1/jobs/1/events",
+                   "/v1/jobs/1/artifacts/job.log"])
+    expect(await call(b, "GET", p), 401, `${p} without a key (--auth-all)`);
+  expect(await call(b, "POST", "/v1/detect", { body: cloud, type: "application/octet-stream" }), 401,
+         "detect without a key (--auth-all)");
+} finally {
+  await server.stop();
+  await bare.stop();
+}
+
+// Coverage: every operation answered, and every documented status was produced.
+for (const [t, item] of Object.entries(api.paths)) {
+  for (const method of ["get", "post", "delete"]) {
+    if (!item[method]) continue;
+    const id = `${method.toUpperCase()} ${t}`;
+    const statuses = seen.get(id) || new Set();
+    for (const status of Object.keys(item[method].responses))
+      if (!statuses.has(status)) failures.push(`${id}: documented status ${status} never produced`);
+  }
+}
+let checked = 0;
+for (const s of seen.values()) checked += s.size;
+fs.rmSync(tmp, { recursive: true, force: true });
+if (failures.length) {
+  console.error(`contract: ${failures.length} failures:\n  ` + failures.join("\n  "));
+  process.exit(1);
+}
+console.log(`contract: ${seen.size} operations, ${checked} (operation, status) pairs, all as openapi.yaml says`);

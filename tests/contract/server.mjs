@@ -1,0 +1,29 @@
+// Starts the real voxeld server on a free loopback port and stops it again.
+import { spawn } from "node:child_process";
+
+export async function startServer(binary, args, { waitReady = true } = {}) {
+  const child = spawn(binary, ["serve", "--port", "0", ...args], { stdio: ["ignore", "pipe", "pipe"] });
+  let output = "";
+  const port = await new Promise((resolve, reject) => {
+    const timer = setTimeout(() => reject(new Error("server did not start: " + output)), 60000);
+    const onData = chunk => {
+      output += chunk;
+      const m = output.match(/listening on http:\/\/127\.0\.0\.1:(\d+)/);
+      if (m) { clearTimeout(timer); resolve(Number(m[1])); }
+    };
+    child.stdout.on("data", onData);
+    child.stderr.on("data", onData);
+    child.on("exit", code => reject(new Error(`server exited with ${code}: ${output}`)));
+  });
+  const url = `http://127.0.0.1:${port}`;
+  if (waitReady) {
+    for (let i = 0; i < 600; ++i) {
+      try { if ((await fetch(url + "/ready")).status === 200) break; } catch (e) { /* starting */ }
+      await new Promise(r => setTimeout(r, 100));
+    }
+  }
+  return {
+    url, child,
+    stop: () => new Promise(resolve => { child.once("exit", resolve); child.kill("SIGTERM"); }),
+  };
+}
