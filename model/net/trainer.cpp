@@ -406,7 +406,7 @@ TrainResult train_detector(const TrainOptions& o) {
     ++steps_done_here;
     const long step = batch.step + 1;
 
-    if (step % 10 == 0 || step == total_steps) {
+    if (step % 10 == 0 || step == total_steps || steps_done_here == 1) {
       const double elapsed = std::chrono::duration<double>(Clock::now() - loop_start).count();
       TrainProgress p;
       p.epoch = epoch, p.epochs = c.epochs, p.step = step, p.steps = total_steps;

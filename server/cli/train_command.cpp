@@ -40,6 +40,7 @@ nlohmann::json epoch_json(const EpochRecord& e) {
 }  // namespace
 
 int run_train(const TrainArgs& args, const std::string& command_line) {
+  install_stop_handler();  // first: a SIGTERM while the data loads stops at the first step, checkpointed
   if (args.data.empty()) throw invalid_input("train needs --data ROOT[:SPLIT]");
   if (args.out_dir.empty()) throw invalid_input("train needs --out DIR");
   DetectorConfig config = load_config(args.config);
@@ -95,7 +96,6 @@ int run_train(const TrainArgs& args, const std::string& command_line) {
     progress["epochs_done"] = epochs;
     write_progress(args.progress_file, progress);
   };
-  install_stop_handler();
   o.cancel = &stop_requested();
   const TrainResult r = train_detector(o);
   std::printf("%s after %zu epochs in %.1f s: %s\n", r.cancelled ? "cancelled" : "trained", r.epochs.size(), r.seconds,

@@ -13,6 +13,7 @@
 #include <thread>
 
 #include "common/text.h"
+#include "support/server_process.h"
 #include "support/test_support.h"
 
 using nlohmann::json;
@@ -23,75 +24,19 @@ namespace {
 const std::string kModel = std::string(VOXELD_SOURCE_DIR) + "/model/zoo/cpu_default.ckpt";
 const std::string kKey = "test-key-123";
 
-// Starts `voxeld serve --port 0 ...`, reads the port it prints, waits for /ready; SIGTERM on destruction.
-class ServerProcess {
+// The suite's server: the committed model, a key, small limits; job records in a private state directory.
+class ServerProcess : public testing::ServerProcess {
  public:
-  explicit ServerProcess(const std::vector<std::string>& extra) {
-    int out[2];
-    if (pipe(out) != 0) throw std::runtime_error("pipe");
-    pid_ = fork();
-    if (pid_ < 0) throw std::runtime_error("fork failed");
-    if (pid_ == 0) {
-      dup2(out[1], STDOUT_FILENO);
-      close(out[0]);
-      std::vector<std::string> args = {VOXELD_BINARY, "serve", "--port",        "0", "--model",      kModel,
-                                       "--api-key",   kKey,    "--max-body-mb", "8", "--max-points", "400000",
-                                       "--queue",     "4"};
-      args.insert(args.end(), extra.begin(), extra.end());
-      std::vector<char*> argv;
-      for (auto& a : args) argv.push_back(a.data());
-      argv.push_back(nullptr);
-      execv(argv[0], argv.data());
-      _exit(127);
-    }
-    close(out[1]);
-    FILE* f = fdopen(out[0], "r");
-    char line[512];
-    while (fgets(line, sizeof(line), f) != nullptr) {
-      int port = 0;
-      if (std::sscanf(line, "voxeld: listening on http://127.0.0.1:%d", &port) == 1) {
-        port_ = port;
-        break;
-      }
-    }
-    // Keep draining the server's stdout so it never blocks on a full pipe.
-    drain_ = std::thread([f] {
-      char buffer[512];
-      while (fgets(buffer, sizeof(buffer), f) != nullptr) {
-      }
-      fclose(f);
-    });
-    if (port_ == 0) throw std::runtime_error("the server printed no port");
-    httplib::Client c("127.0.0.1", port_);
-    for (int i = 0; i < 300; ++i) {
-      auto r = c.Get("/ready");
-      if (r && r->status == 200) return;
-      std::this_thread::sleep_for(std::chrono::milliseconds(100));
-    }
-    throw std::runtime_error("the server never became ready");
-  }
-  ~ServerProcess() {
-    if (pid_ > 0) {  // never kill(-1, ...): that signals every process we may signal
-      kill(pid_, SIGTERM);
-      int status = 0;
-      waitpid(pid_, &status, 0);
-    }
-    drain_.join();
-  }
-  int port() const { return port_; }
-  int stop_and_wait() {
-    if (pid_ <= 0) return -1;
-    kill(pid_, SIGTERM);
-    int status = 0;
-    waitpid(pid_, &status, 0);
-    pid_ = -1;
-    return status;
-  }
+  explicit ServerProcess(const std::vector<std::string>& extra) : testing::ServerProcess(args(extra)) {}
 
  private:
-  pid_t pid_ = -1;
-  int port_ = 0;
-  std::thread drain_;
+  static std::vector<std::string> args(const std::vector<std::string>& extra) {
+    static testing::TempDir state;
+    std::vector<std::string> a = {"--model",      kModel,   "--api-key", kKey, "--max-body-mb", "8",
+                                  "--max-points", "400000", "--queue",   "4",  "--state-dir",   state.file("state")};
+    a.insert(a.end(), extra.begin(), extra.end());
+    return a;
+  }
 };
 
 void expect_error(const httplib::Result& r, int status, const std::string& fragment) {

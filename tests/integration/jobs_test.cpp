@@ -1,0 +1,302 @@
+// Training and evaluation jobs through the real server on loopback: a train job on a tiny SynthKITTI set that
+// finishes and whose checkpoint is then served and evaluated; cancellation; kill -9 of the server during a job,
+// restart, the job interrupted, resumed and finished; SIGTERM leaving a job resumable; a job whose process dies
+// failing without taking the server down; the concurrency limit; auth.
+#include <gtest/gtest.h>
+#include <signal.h>
+
+#include <chrono>
+#include <filesystem>
+#include <fstream>
+#include <functional>
+#include <nlohmann/json.hpp>
+#include <thread>
+
+#include "support/server_process.h"
+#include "support/test_support.h"
+
+namespace fs = std::filesystem;
+using nlohmann::json;
+
+namespace voxeld {
+namespace {
+
+const std::string kModel = std::string(VOXELD_SOURCE_DIR) + "/model/zoo/cpu_default.ckpt";
+const std::string kKey = "jobs-key";
+const httplib::Headers kAuth = {{"Authorization", "Bearer " + kKey}};
+
+std::unique_ptr<testing::ServerProcess> start(const std::string& state_dir, std::vector<std::string> extra = {}) {
+  std::vector<std::string> args = {"--model", kModel, "--api-key", kKey, "--state-dir", state_dir};
+  args.insert(args.end(), extra.begin(), extra.end());
+  return std::make_unique<testing::ServerProcess>(args);
+}
+
+json train_request(int frames, int epochs, bool with_val = false) {
+  json r = {{"kind", "train"},
+            {"data", json::array({{{"synthkitti", {{"frames", frames}, {"seed", 4}}}}})},
+            {"epochs", epochs},
+            {"seed", 1}};
+  if (with_val) r["val"] = json::array({{{"synthkitti", {{"frames", frames}, {"seed", 4}}}}});
+  return r;
+}
+
+json submit(httplib::Client& c, const json& request) {
+  auto r = c.Post("/v1/jobs", kAuth, request.dump(), "application/json");
+  if (!r || r->status != 201) throw std::runtime_error("submit failed: " + (r ? r->body : std::string("no answer")));
+  return json::parse(r->body);
+}
+
+json get_job(httplib::Client& c, long id) {
+  auto r = c.Get("/v1/jobs/" + std::to_string(id));
+  if (!r || r->status != 200) throw std::runtime_error("GET job failed");
+  return json::parse(r->body);
+}
+
+// Polls the job until pred holds or the time runs out; returns the last view.
+json wait_for(httplib::Client& c, long id, const std::function<bool(const json&)>& pred, double seconds) {
+  const auto end = std::chrono::steady_clock::now() + std::chrono::duration<double>(seconds);
+  json j;
+  while (std::chrono::steady_clock::now() < end) {
+    j = get_job(c, id);
+    if (pred(j)) return j;
+    std::this_thread::sleep_for(std::chrono::milliseconds(200));
+  }
+  ADD_FAILURE() << "timed out waiting on job " << id << ": " << j.dump();
+  return j;
+}
+
+bool state_is(const json& j, const std::string& s) {
+  return j["state"] == s;
+}
+
+// The train step has taken its first optimiser step (so it is past start-up and handles SIGTERM).
+bool training(const json& j) {
+  return state_is(j, "running") && j["progress"]["step_name"] == "train" && j["progress"].contains("step");
+}
+
+// Processes whose command line names the job's directory: its steps.
+std::vector<pid_t> job_processes(const std::string& job_dir) {
+  std::vector<pid_t> out;
+  for (const auto& e : fs::directory_iterator("/proc")) {
+    const std::string name = e.path().filename().string();
+    if (name.find_first_not_of("0123456789") != std::string::npos) continue;
+    std::ifstream in(e.path() / "cmdline");
+    std::string cmd((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
+    if (cmd.find(job_dir + "/") != std::string::npos) {
+      out.push_back(std::stoi(name));
+    }
+  }
+  return out;
+}
+
+bool wait_no_processes(const std::string& job_dir, double seconds) {
+  const auto end = std::chrono::steady_clock::now() + std::chrono::duration<double>(seconds);
+  while (std::chrono::steady_clock::now() < end) {
+    if (job_processes(job_dir).empty()) return true;
+    std::this_thread::sleep_for(std::chrono::milliseconds(100));
+  }
+  return false;
+}
+
+class Jobs : public ::testing::Test {
+ protected:
+  void SetUp() override {
+    if (!fs::exists(kModel)) GTEST_SKIP() << "no model at " << kModel;
+  }
+  std::string job_dir(long id) const { return state_.file("state/jobs/" + std::to_string(id)); }
+  testing::TempDir state_;
+};
+
+TEST_F(Jobs, TrainJobFinishesAndItsCheckpointIsServedAndEvaluated) {
+  auto server = start(state_.file("state"));
+  auto c = server->client();
+  const json job = submit(c, train_request(10, 1, true));
+  const long id = job["id"];
+  EXPECT_EQ(job["kind"], "train");
+  const json done = wait_for(
+      c, id, [](const json& j) { return j["finished_at"].is_number(); }, 240);
+  ASSERT_EQ(done["state"], "succeeded") << done.dump(2);
+  EXPECT_EQ(done["runs"], 1);
+  EXPECT_DOUBLE_EQ(done["progress"]["fraction"].get<double>(), 1.0);
+  ASSERT_FALSE(done["loss_history"].empty());
+  EXPECT_EQ(done["loss_history"][0]["split"], "train");
+  EXPECT_GT(done["loss_history"][0]["total"].get<double>(), 0.0);
+  ASSERT_EQ(done["epochs"].size(), 1u);
+  EXPECT_TRUE(done["epochs"][0].contains("val_loss"));  // validated on the val split
+  EXPECT_TRUE(done["epochs"][0]["car_moderate"].contains("3d_ap40"));
+  const std::string ckpt = done["checkpoint"];
+  EXPECT_TRUE(fs::exists(ckpt));
+
+  auto arts = c.Get("/v1/jobs/" + std::to_string(id) + "/artifacts");
+  ASSERT_EQ(arts->status, 200) << arts->body;
+  std::vector<std::string> names;
+  const json listing = json::parse(arts->body);
+  for (const json& a : listing["artifacts"]) names.push_back(a["name"]);
+  for (const char* expected :
+       {"train/latest.ckpt", "train/epoch_1.ckpt", "train/losses.csv", "train/losses.png", "job.log"}) {
+    EXPECT_NE(std::find(names.begin(), names.end(), expected), names.end()) << expected;
+  }
+  auto png = c.Get("/v1/jobs/" + std::to_string(id) + "/artifacts/train/losses.png");
+  ASSERT_EQ(png->status, 200);
+  EXPECT_EQ(png->get_header_value("Content-Type"), "image/png");
+  EXPECT_EQ(png->body.substr(1, 3), "PNG");
+
+  // Evaluated: an eval job of the served (committed) model on the same set's val split. (One epoch on 8 frames
+  // detects nothing yet, and the devkit evaluates no curve without detections.)
+  json eval_req = {{"kind", "eval"},
+                   {"data", {{"synthkitti", {{"frames", 10}, {"seed", 4}}}, {"split", "val"}}},
+                   {"classes", {"Car"}}};
+  const long eval_id = submit(c, eval_req)["id"];
+  const json ev = wait_for(
+      c, eval_id, [](const json& j) { return j["finished_at"].is_number(); }, 120);
+  ASSERT_EQ(ev["state"], "succeeded") << ev.dump(2);
+  ASSERT_TRUE(ev["report"].is_object());
+  EXPECT_TRUE(ev["report"]["strict"]["Car"]["3d"]["moderate"].contains("AP40"));
+  EXPECT_TRUE(ev["report"]["strict"]["Car"]["3d"]["moderate"].contains("AP11"));
+  EXPECT_TRUE(ev["summary"]["classes"]["Car"]["bev"].contains("AP40"));
+  EXPECT_EQ(ev["report"]["frames"], 2);  // 10 frames, val fraction 0.2
+  EXPECT_EQ(ev["request"]["model"], kModel);
+  // The train job's checkpoint is accepted as an eval model too.
+  json job_eval = eval_req;
+  job_eval["model"] = {{"job", id}};
+  const long job_eval_id = submit(c, job_eval)["id"];
+  EXPECT_EQ(get_job(c, job_eval_id)["request"]["model"], ckpt);
+
+  // Served: the job's checkpoint replaces the committed model.
+  const std::string before = json::parse(c.Get("/v1/models/current")->body)["checksum"];
+  auto load = c.Post("/v1/models/load", kAuth, json{{"job", id}}.dump(), "application/json");
+  ASSERT_EQ(load->status, 200) << load->body;
+  const json current = json::parse(c.Get("/v1/models/current")->body);
+  EXPECT_EQ(current["path"], ckpt);
+  EXPECT_NE(current["checksum"], before);
+  EXPECT_EQ(current["epochs_trained"], 1);
+  auto det = c.Post("/v1/detect", std::string(64 * 16, '\0'), "application/octet-stream");
+  ASSERT_EQ(det->status, 200) << det->body;
+  EXPECT_EQ(json::parse(det->body)["model"], current["checksum"]);
+}
+
+TEST_F(Jobs, CancelStopsARunningJobAtACheckpointAndTheQueueWaitsForTheLimit) {
+  auto server = start(state_.file("state"), {"--max-jobs", "1"});
+  auto c = server->client();
+  const long first = submit(c, train_request(8, 200))["id"];
+  const long second = submit(c, train_request(8, 200))["id"];
+  const json running = wait_for(c, first, training, 60);
+  EXPECT_EQ(get_job(c, second)["state"], "queued");  // --max-jobs 1
+  EXPECT_FALSE(job_processes(job_dir(first)).empty());
+
+  auto r = c.Delete("/v1/jobs/" + std::to_string(first));
+  EXPECT_EQ(r->status, 401);  // cancelling needs the key
+  r = c.Delete("/v1/jobs/" + std::to_string(first), kAuth);
+  ASSERT_EQ(r->status, 202) << r->body;
+  const json cancelled = wait_for(
+      c, first, [](const json& j) { return state_is(j, "cancelled"); }, 60);
+  EXPECT_NE(cancelled["error"].get<std::string>().find("cancelled during step 'train'"), std::string::npos);
+  EXPECT_TRUE(wait_no_processes(job_dir(first), 10));
+  EXPECT_TRUE(fs::exists(job_dir(first) + "/train/latest.ckpt"));  // stopped at a checkpoint
+  // The slot is free: the queued job starts; cancelled while running as well.
+  wait_for(c, second, training, 60);
+  r = c.Delete("/v1/jobs/" + std::to_string(second), kAuth);
+  EXPECT_EQ(r->status, 202);
+  wait_for(
+      c, second, [](const json& j) { return state_is(j, "cancelled"); }, 60);
+  r = c.Delete("/v1/jobs/" + std::to_string(second), kAuth);
+  EXPECT_EQ(r->status, 409);
+  auto metrics = c.Get("/metrics");
+  EXPECT_NE(metrics->body.find("voxeld_jobs{state=\"cancelled\"} 2"), std::string::npos) << metrics->body;
+}
+
+TEST_F(Jobs, KillNineDuringAJobThenRestartShowsItInterruptedAndResumeFinishesIt) {
+  auto server = start(state_.file("state"));
+  long id = 0;
+  {
+    auto c = server->client();
+    id = submit(c, train_request(16, 3))["id"];
+    // After the first epoch's checkpoint, before the end.
+    wait_for(
+        c, id, [](const json& j) { return j["progress"].value("epochs_done", json::array()).size() >= 1; }, 180);
+  }
+  const int status = server->signal_and_wait(SIGKILL);
+  EXPECT_TRUE(WIFSIGNALED(status));
+  // The step notices its parent died (PR_SET_PDEATHSIG), checkpoints and stops.
+  EXPECT_TRUE(wait_no_processes(job_dir(id), 30)) << "job process outlived the server";
+
+  server = start(state_.file("state"));
+  auto c = server->client();
+  json j = get_job(c, id);
+  EXPECT_EQ(j["state"], "interrupted");
+  EXPECT_NE(j["error"].get<std::string>().find("server stopped"), std::string::npos) << j.dump();
+  EXPECT_GE(j["epochs"].size(), 1u);  // nothing already recorded was lost
+  auto r = c.Post("/v1/jobs/" + std::to_string(id) + "/resume", kAuth, "", "application/json");
+  ASSERT_EQ(r->status, 200) << r->body;
+  j = wait_for(
+      c, id, [](const json& v) { return v["finished_at"].is_number(); }, 240);
+  ASSERT_EQ(j["state"], "succeeded") << j.dump(2);
+  EXPECT_EQ(j["runs"], 2);
+  ASSERT_EQ(j["epochs"].size(), 3u);
+  for (int e = 0; e < 3; ++e) EXPECT_EQ(j["epochs"][e]["epoch"], e + 1);
+  const std::string log = c.Get("/v1/jobs/" + std::to_string(id) + "/log")->body;
+  EXPECT_NE(log.find("--resume"), std::string::npos);
+}
+
+TEST_F(Jobs, SigtermOfTheServerLeavesARunningJobResumable) {
+  auto server = start(state_.file("state"));
+  long id = 0;
+  {
+    auto c = server->client();
+    id = submit(c, train_request(8, 200))["id"];
+    wait_for(c, id, training, 60);
+  }
+  const int status = server->stop_and_wait();
+  EXPECT_TRUE(WIFEXITED(status) && WEXITSTATUS(status) == 0) << status;
+  EXPECT_TRUE(job_processes(job_dir(id)).empty());  // the server waited for the step to stop
+  server = start(state_.file("state"));
+  auto c = server->client();
+  const json j = get_job(c, id);
+  EXPECT_EQ(j["state"], "interrupted");
+  EXPECT_NE(j["error"].get<std::string>().find("the server stopped during step 'train'"), std::string::npos);
+  EXPECT_TRUE(fs::exists(job_dir(id) + "/train/latest.ckpt"));
+}
+
+TEST_F(Jobs, AJobWhoseProcessDiesFailsAndTheServerKeepsServing) {
+  auto server = start(state_.file("state"));
+  auto c = server->client();
+  const long id = submit(c, train_request(8, 200))["id"];
+  wait_for(c, id, training, 60);
+  for (pid_t pid : job_processes(job_dir(id))) kill(pid, SIGKILL);  // as the kernel's OOM killer would
+  const json j = wait_for(
+      c, id, [](const json& v) { return v["finished_at"].is_number(); }, 30);
+  EXPECT_EQ(j["state"], "failed");
+  EXPECT_NE(j["error"].get<std::string>().find("killed by signal 9"), std::string::npos) << j.dump();
+  EXPECT_EQ(c.Get("/ready")->status, 200);
+  auto det = c.Post("/v1/detect", std::string(64 * 16, '\0'), "application/octet-stream");
+  EXPECT_EQ(det->status, 200);
+  // A failed train job can be resumed from its last checkpoint (or from the start when it had none).
+  auto r = c.Post("/v1/jobs/" + std::to_string(id) + "/resume", kAuth, "", "application/json");
+  EXPECT_EQ(r->status, 200) << r->body;
+}
+
+TEST_F(Jobs, BadRequestsAreJsonErrorsNamingTheProblem) {
+  auto server = start(state_.file("state"), {"--data-root", state_.path()});
+  auto c = server->client();
+  auto post = [&](const json& body) { return c.Post("/v1/jobs", kAuth, body.dump(), "application/json"); };
+  auto check = [](const httplib::Result& r, int status, const std::string& fragment) {
+    ASSERT_TRUE(r);
+    EXPECT_EQ(r->status, status) << r->body;
+    EXPECT_NE(json::parse(r->body)["error"]["message"].get<std::string>().find(fragment), std::string::npos) << r->body;
+  };
+  check(c.Post("/v1/jobs", train_request(8, 1).dump(), "application/json"), 401, "Authorization");
+  check(post({{"kind", "fly"}}), 400, "'kind' must be");
+  check(post({{"kind", "train"}}), 400, "needs 'data'");
+  check(post({{"kind", "train"}, {"data", {{{"root", "/etc"}}}}}), 403, "outside the server's data roots");
+  check(post({{"kind", "train"}, {"data", {{{"root", state_.path()}}}}}), 422, "data[0].root");
+  check(post({{"kind", "train"}, {"data", {{{"synthkitti", {{"frames", 8}}}}}}, {"epochs", 0}}), 422, "epochs");
+  check(post({{"kind", "train"}, {"data", {{{"synthkitti", {{"frames", 8}}}}}}, {"set", {{"lr", "fast"}}}}), 422, "lr");
+  check(post({{"kind", "train"}, {"data", {{{"synthkitti", {{"frames", 8}}}}}}, {"colour", "red"}}), 400,
+        "unknown field 'colour'");
+  check(post({{"kind", "eval"}, {"model", {{"job", 4242}}}, {"data", {{"synthkitti", {{"frames", 8}}}}}}), 404,
+        "no job 4242");
+  check(c.Post("/v1/jobs/77/resume", kAuth, "", "application/json"), 404, "no job 77");
+}
+
+}  // namespace
+}  // namespace voxeld
