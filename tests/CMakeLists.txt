@@ -93,3 +93,7 @@ foreach(check validate responses docs_page)
   set_tests_properties(contract.${check} PROPERTIES LABELS contract SKIP_RETURN_CODE 77 TIMEOUT 600
                        ENVIRONMENT "VOXELD_BINARY=$<TARGET_FILE:voxeld>")
 endforeach()
+
+# The README's server examples, run as written against the real server.
+add_test(NAME readme.server_examples COMMAND bash ${CMAKE_CURRENT_SOURCE_DIR}/integration/readme_examples.sh)
+set_tests_properties(readme.server_examples PROPERTIES LABELS integration SKIP_RETURN_CODE 77 TIMEOUT 600)
