@@ -54,6 +54,7 @@ class Api {
   explicit Api(const Connection& c) : client_(c.url) {
     if (!client_.is_valid()) throw Failure{kUsage, "--url '" + c.url + "' is not an http://HOST:PORT address"};
     client_.set_connection_timeout(5, 0);
+    client_.set_tcp_nodelay(true);
     client_.set_read_timeout(c.timeout_s, 0);
     client_.set_write_timeout(c.timeout_s, 0);
     if (!c.api_key.empty()) client_.set_bearer_token_auth(c.api_key);

@@ -77,9 +77,17 @@ if(VOXELD_BUILD_BENCH)
   add_executable(voxeld_detector_bench bench/detector_bench.cpp)
   target_compile_definitions(voxeld_detector_bench PRIVATE VOXELD_SHARED_DIR="${VOXELD_SHARED_DIR}")
   target_link_libraries(voxeld_detector_bench PRIVATE voxeld_net voxeld_warnings benchmark::benchmark)
+  add_executable(voxeld_load_bench bench/load_bench.cpp)
+  target_include_directories(voxeld_load_bench PRIVATE ${CMAKE_CURRENT_SOURCE_DIR})
+  target_compile_definitions(voxeld_load_bench PRIVATE VOXELD_SHARED_DIR="${VOXELD_SHARED_DIR}"
+                                                       VOXELD_SOURCE_DIR="${PROJECT_SOURCE_DIR}"
+                                                       VOXELD_BINARY="$<TARGET_FILE:voxeld>")
+  target_link_libraries(voxeld_load_bench PRIVATE voxeld_net voxeld_warnings PkgConfig::HTTPLIB)
+  add_dependencies(voxeld_load_bench voxeld)
   add_custom_target(bench COMMAND voxeld_bench COMMAND voxeld_eval_bench COMMAND voxeld_sim_bench
-                    COMMAND voxeld_detector_bench
-                    DEPENDS voxeld_bench voxeld_eval_bench voxeld_sim_bench voxeld_detector_bench USES_TERMINAL)
+                    COMMAND voxeld_detector_bench COMMAND voxeld_load_bench
+                    DEPENDS voxeld_bench voxeld_eval_bench voxeld_sim_bench voxeld_detector_bench voxeld_load_bench
+                    USES_TERMINAL)
 endif()
 
 # The contract (openapi/openapi.yaml valid; real responses of every route match it) and the docs page in a real

@@ -375,6 +375,8 @@ void Server::Impl::routes() {
     send_error(res, ErrorType::Internal, "internal error");
   });
   http.set_payload_max_length(options.max_body_bytes);
+  // Without TCP_NODELAY a response's last segment waits for the client's delayed ACK (~40 ms a request).
+  http.set_tcp_nodelay(true);
   http.set_read_timeout(30, 0);
   http.set_write_timeout(30, 0);
   const int threads = options.http_threads;

@@ -1,0 +1,109 @@
+// Detection through the real server under load: latency p50 / p99 and throughput with 1, 4 and 16 concurrent
+// clients posting a full real frame (000008, octet-stream body, with its calibration), beside the same model run
+// offline in one process on the same frame. Prints the ratio of served to offline throughput (aim >= 0.9) and the
+// error count (aim 0).
+#include <algorithm>
+#include <atomic>
+#include <chrono>
+#include <cstdio>
+#include <filesystem>
+#include <fstream>
+#include <mutex>
+#include <thread>
+#include <vector>
+
+#include "detector/sample.h"
+#include "kitti/dataset.h"
+#include "net/detector.h"
+#include "support/server_process.h"
+#include "support/test_support.h"
+
+namespace {
+
+using Clock = std::chrono::steady_clock;
+const std::string kKitti = std::string(VOXELD_SHARED_DIR) + "/kitti";
+const std::string kModel = std::string(VOXELD_SOURCE_DIR) + "/model/zoo/cpu_default.ckpt";
+
+double percentile(std::vector<double> v, double p) {
+  if (v.empty()) return 0;
+  std::sort(v.begin(), v.end());
+  return v[static_cast<size_t>(std::min<double>(v.size() - 1, p * (v.size() - 1) + 0.5))];
+}
+
+std::string read_binary(const std::string& path) {
+  std::ifstream in(path, std::ios::binary);
+  return std::string((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
+}
+
+}  // namespace
+
+int main() {
+  if (!std::filesystem::exists(kKitti)) {
+    std::printf("load bench: SKIP, no %s\n", kKitti.c_str());
+    return 0;
+  }
+  const std::string cloud_path = kKitti + "/training/velodyne/000008.bin";
+  const std::string calib_path = kKitti + "/training/calib/000008.txt";
+  const std::string body = read_binary(cloud_path);
+
+  // Offline: the model in this process, 2 compute threads, the same crop the server applies.
+  voxeld::set_compute_threads(2);
+  auto detector = voxeld::Detector::load(kModel);
+  const auto index = voxeld::KittiIndex::open(kKitti);
+  const auto frame = index.load("000008");
+  const auto points = voxeld::crop_points(frame.points, frame.calib, std::nullopt, detector->config());
+  for (int i = 0; i < 3; ++i) detector->detect(points);  // warm-up
+  const int offline_n = 40;
+  std::vector<double> offline;
+  const auto t0 = Clock::now();
+  for (int i = 0; i < offline_n; ++i) {
+    const auto s = Clock::now();
+    detector->detect(points);
+    offline.push_back(std::chrono::duration<double, std::milli>(Clock::now() - s).count());
+  }
+  const double offline_rps = offline_n / std::chrono::duration<double>(Clock::now() - t0).count();
+  detector.reset();
+  std::printf("offline, one process: p50 %.1f ms, p99 %.1f ms, %.2f frames/s\n", percentile(offline, 0.5),
+              percentile(offline, 0.99), offline_rps);
+
+  voxeld::testing::TempDir state;
+  voxeld::testing::ServerProcess server({"--model", kModel, "--data-root", kKitti, "--state-dir", state.file("s"),
+                                         "--threads", "2", "--http-threads", "16", "--queue", "32"});
+  std::printf("%8s %10s %10s %12s %10s %8s\n", "clients", "p50 ms", "p99 ms", "frames/s", "x offline", "errors");
+  for (int clients : {1, 4, 16}) {
+    const int per_client = std::max(8, 96 / clients);
+    std::vector<double> latencies;
+    std::mutex mutex;
+    std::atomic<int> errors{0};
+    const std::string target = "/v1/detect?calib_path=" + calib_path;
+    {  // warm-up of the connections
+      auto c = server.client();
+      c.Post(target, body, "application/octet-stream");
+    }
+    const auto start = Clock::now();
+    std::vector<std::thread> threads;
+    for (int t = 0; t < clients; ++t) {
+      threads.emplace_back([&] {
+        auto c = server.client();
+        c.set_keep_alive(true);
+        for (int i = 0; i < per_client; ++i) {
+          const auto s = Clock::now();
+          auto r = c.Post(target, body, "application/octet-stream");
+          const double ms = std::chrono::duration<double, std::milli>(Clock::now() - s).count();
+          if (!r || r->status != 200) {
+            ++errors;
+            continue;
+          }
+          std::lock_guard<std::mutex> lock(mutex);
+          latencies.push_back(ms);
+        }
+      });
+    }
+    for (auto& t : threads) t.join();
+    const double seconds = std::chrono::duration<double>(Clock::now() - start).count();
+    const double rps = latencies.size() / seconds;
+    std::printf("%8d %10.1f %10.1f %12.2f %10.2f %8d\n", clients, percentile(latencies, 0.5),
+                percentile(latencies, 0.99), rps, rps / offline_rps, errors.load());
+  }
+  return 0;
+}
