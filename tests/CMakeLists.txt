@@ -17,10 +17,13 @@ add_executable(voxeld_unit_tests
   unit/kitti_eval_test.cpp
   unit/sim_test.cpp
   unit/detector_test.cpp
+  unit/job_store_test.cpp
+  ${PROJECT_SOURCE_DIR}/server/jobs/job_store.cpp
 )
-target_include_directories(voxeld_unit_tests PRIVATE ${CMAKE_CURRENT_SOURCE_DIR})
+target_include_directories(voxeld_unit_tests PRIVATE ${CMAKE_CURRENT_SOURCE_DIR} ${PROJECT_SOURCE_DIR}/server)
 target_compile_definitions(voxeld_unit_tests PRIVATE VOXELD_SHARED_DIR="${VOXELD_SHARED_DIR}")
-target_link_libraries(voxeld_unit_tests PRIVATE voxeld_model voxeld_warnings GTest::gtest_main nlohmann_json::nlohmann_json)
+target_link_libraries(voxeld_unit_tests PRIVATE voxeld_model voxeld_warnings GTest::gtest_main nlohmann_json::nlohmann_json
+                      SQLite::SQLite3)
 gtest_discover_tests(voxeld_unit_tests PROPERTIES LABELS unit DISCOVERY_TIMEOUT 60)
 
 # The networks (LibTorch): kept out of the sanitizer build, whose unit tests stay torch-free.
