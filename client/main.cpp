@@ -432,7 +432,8 @@ int main(int argc, char** argv) {
       std::printf("%s", api.get_text(job_path + "/log").c_str());
     } else if (artifacts->parsed()) {
       if (artifact.empty()) {
-        for (const json& a : api.get_json(job_path + "/artifacts")["artifacts"])
+        const json listing = api.get_json(job_path + "/artifacts");  // kept: the loop reads into it
+        for (const json& a : listing["artifacts"])
           std::printf("%10ld  %s\n", a.value("bytes", 0L), a.value("name", "").c_str());
       } else {
         const std::string out = artifact_out.empty() ? fs::path(artifact).filename().string() : artifact_out;

@@ -65,6 +65,17 @@ target_link_libraries(voxeld_jobs_tests PRIVATE voxeld_warnings GTest::gtest_mai
 add_dependencies(voxeld_jobs_tests voxeld)
 gtest_discover_tests(voxeld_jobs_tests PROPERTIES LABELS integration DISCOVERY_TIMEOUT 60)
 
+add_executable(voxeld_client_tests integration/client_test.cpp)
+target_include_directories(voxeld_client_tests PRIVATE ${CMAKE_CURRENT_SOURCE_DIR})
+target_compile_definitions(voxeld_client_tests PRIVATE VOXELD_SHARED_DIR="${VOXELD_SHARED_DIR}"
+                                                       VOXELD_SOURCE_DIR="${PROJECT_SOURCE_DIR}"
+                                                       VOXELD_BINARY="$<TARGET_FILE:voxeld>"
+                                                       VOXELD_CLIENT="$<TARGET_FILE:voxeld-client>")
+target_link_libraries(voxeld_client_tests PRIVATE voxeld_warnings GTest::gtest_main nlohmann_json::nlohmann_json
+                      PkgConfig::HTTPLIB)
+add_dependencies(voxeld_client_tests voxeld voxeld-client)
+gtest_discover_tests(voxeld_client_tests PROPERTIES LABELS integration DISCOVERY_TIMEOUT 60)
+
 if(VOXELD_BUILD_BENCH)
   find_package(benchmark REQUIRED)
   add_executable(voxeld_bench bench/io_bench.cpp)

@@ -1,0 +1,128 @@
+// voxeld-client against the real server on loopback: detection (JSON, KITTI lines, pictures), models, a train job
+// followed to the end with --wait, job listing and artifacts, and the exit code of each kind of failure.
+#include <gtest/gtest.h>
+
+#include <array>
+#include <filesystem>
+#include <nlohmann/json.hpp>
+
+#include "support/server_process.h"
+#include "support/test_support.h"
+
+namespace fs = std::filesystem;
+using nlohmann::json;
+
+namespace voxeld {
+namespace {
+
+const std::string kModel = std::string(VOXELD_SOURCE_DIR) + "/model/zoo/cpu_default.ckpt";
+
+struct RunResult {
+  int exit_code;
+  std::string out;  // stdout
+  std::string err;  // stderr
+};
+
+RunResult run_client(const std::string& args, const std::string& env = "") {
+  testing::TempDir tmp;
+  const std::string command =
+      env + " " + VOXELD_CLIENT + " " + args + " 2> " + tmp.file("err");  // stdout through the pipe
+  FILE* pipe = popen(command.c_str(), "r");
+  if (pipe == nullptr) return {-1, "", "popen failed"};
+  std::string out;
+  std::array<char, 4096> buffer{};
+  size_t n;
+  while ((n = fread(buffer.data(), 1, buffer.size(), pipe)) > 0) out.append(buffer.data(), n);
+  const int status = pclose(pipe);
+  std::ifstream err_in(tmp.file("err"));
+  std::string err((std::istreambuf_iterator<char>(err_in)), std::istreambuf_iterator<char>());
+  return {WIFEXITED(status) ? WEXITSTATUS(status) : -1, out, err};
+}
+
+class Client : public ::testing::Test {
+ protected:
+  void SetUp() override {
+    if (!fs::exists(kModel)) GTEST_SKIP() << "no model at " << kModel;
+    server_ = std::make_unique<testing::ServerProcess>(
+        std::vector<std::string>{"--model", kModel, "--api-key", "ck", "--state-dir", dir_.file("state"), "--model-dir",
+                                 std::string(VOXELD_SOURCE_DIR) + "/model/zoo"});
+    url_ = "--url http://127.0.0.1:" + std::to_string(server_->port());
+  }
+  testing::TempDir dir_;
+  std::unique_ptr<testing::ServerProcess> server_;
+  std::string url_;
+};
+
+TEST_F(Client, DetectsModelsAndHealth) {
+  // A SynthKITTI frame: the client works without ../shared.
+  const std::string sim = dir_.file("sim");
+  ASSERT_EQ(
+      std::system((std::string(VOXELD_BINARY) + " simulate --out " + sim + " --frames 2 --seed 3 > /dev/null").c_str()),
+      0);
+  const std::string cloud = sim + "/training/velodyne/000000.bin", calib = sim + "/training/calib/000000.txt";
+  RunResult r = run_client(url_ + " detect " + cloud + " --calib " + calib);
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  const json one = json::parse(r.out);
+  EXPECT_EQ(one["file"], cloud);
+  ASSERT_TRUE(one["detections"].is_array());
+  ASSERT_FALSE(one["detections"].empty()) << "the committed model finds the cars of a SynthKITTI frame";
+  EXPECT_TRUE(one["detections"][0].contains("camera_box"));
+
+  r = run_client(url_ + " detect " + cloud + " " + sim + "/training/velodyne/000001.bin");
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  EXPECT_EQ(json::parse(r.out).size(), 2u);  // one answer a file
+
+  r = run_client(url_ + " detect " + cloud + " --calib " + calib + " --format kitti");
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  EXPECT_EQ(r.out.rfind("Car ", 0), 0u) << r.out;
+
+  r = run_client(url_ + " detect " + cloud + " --calib " + calib + " --image " + sim +
+                 "/training/image_2/000000.png --format png --view camera --out " + dir_.file("pics"));
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  EXPECT_TRUE(fs::file_size(dir_.file("pics/000000.png")) > 1000);
+
+  r = run_client(url_ + " health");
+  EXPECT_EQ(r.exit_code, 0);
+  EXPECT_NE(r.out.find("\"ready\""), std::string::npos);
+  r = run_client(url_ + " models list");
+  EXPECT_NE(r.out.find("cpu_default.ckpt"), std::string::npos);
+  r = run_client(url_ + " models load --name cpu_default.ckpt", "VOXELD_API_KEY=ck");
+  EXPECT_EQ(r.exit_code, 0) << r.err;
+  EXPECT_NE(r.out.find("serving"), std::string::npos);
+}
+
+TEST_F(Client, TrainsWithAProgressBarAndListsTheJob) {
+  RunResult r = run_client(url_ + " --api-key ck jobs train --data synthkitti:8:2 --epochs 1 --wait");
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  EXPECT_EQ(r.out.rfind("job 1 ", 0), 0u) << r.out;  // queued, or running already
+  EXPECT_NE(r.out.find("checkpoint: "), std::string::npos) << r.out;
+  EXPECT_NE(r.err.find("] 100%  job 1 succeeded"), std::string::npos) << r.err;  // the bar's last line
+  r = run_client(url_ + " jobs list");
+  EXPECT_NE(r.out.find("succeeded"), std::string::npos) << r.out;
+  r = run_client(url_ + " jobs artifacts 1");
+  EXPECT_NE(r.out.find("train/latest.ckpt"), std::string::npos) << r.out;
+  r = run_client(url_ + " jobs artifacts 1 --get train/losses.csv --out " + dir_.file("losses.csv"));
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  EXPECT_TRUE(fs::exists(dir_.file("losses.csv")));
+  r = run_client(url_ + " jobs show 1");
+  EXPECT_EQ(json::parse(r.out)["state"], "succeeded");
+}
+
+TEST_F(Client, EachKindOfFailureHasItsExitCode) {
+  RunResult r = run_client(url_ + " jobs cancel 1 --bogus");
+  EXPECT_EQ(r.exit_code, 2) << r.err;  // usage
+  r = run_client("--url http://127.0.0.1:1 health");
+  EXPECT_EQ(r.exit_code, 3) << r.err;  // no connection
+  EXPECT_NE(r.err.find("cannot reach http://127.0.0.1:1"), std::string::npos) << r.err;
+  r = run_client(url_ + " jobs show 77");
+  EXPECT_EQ(r.exit_code, 4) << r.err;  // 4xx
+  EXPECT_NE(r.err.find("HTTP 404 not_found: no job 77"), std::string::npos) << r.err;
+  r = run_client(url_ + " jobs train --data synthkitti:8");  // no key
+  EXPECT_EQ(r.exit_code, 4);
+  EXPECT_NE(r.err.find("HTTP 401"), std::string::npos) << r.err;
+  r = run_client(url_ + " detect /nonexistent.bin");
+  EXPECT_EQ(r.exit_code, 2) << r.err;  // a file that does not exist is a usage error, said before any request
+}
+
+}  // namespace
+}  // namespace voxeld
