@@ -96,7 +96,8 @@ if(VOXELD_BUILD_BENCH)
   target_compile_definitions(voxeld_load_bench PRIVATE VOXELD_SHARED_DIR="${VOXELD_SHARED_DIR}"
                                                        VOXELD_SOURCE_DIR="${PROJECT_SOURCE_DIR}"
                                                        VOXELD_BINARY="$<TARGET_FILE:voxeld>")
-  target_link_libraries(voxeld_load_bench PRIVATE voxeld_net voxeld_warnings PkgConfig::HTTPLIB)
+  target_link_libraries(voxeld_load_bench PRIVATE voxeld_net voxeld_warnings PkgConfig::HTTPLIB
+                        nlohmann_json::nlohmann_json)
   add_dependencies(voxeld_load_bench voxeld)
   add_custom_target(bench COMMAND voxeld_bench COMMAND voxeld_eval_bench COMMAND voxeld_sim_bench
                     COMMAND voxeld_detector_bench COMMAND voxeld_load_bench

@@ -9,6 +9,7 @@
 #include <filesystem>
 #include <fstream>
 #include <mutex>
+#include <nlohmann/json.hpp>
 #include <thread>
 #include <vector>
 
@@ -69,10 +70,11 @@ int main() {
   voxeld::testing::TempDir state;
   voxeld::testing::ServerProcess server({"--model", kModel, "--data-root", kKitti, "--state-dir", state.file("s"),
                                          "--threads", "2", "--http-threads", "16", "--queue", "32"});
-  std::printf("%8s %10s %10s %12s %10s %8s\n", "clients", "p50 ms", "p99 ms", "frames/s", "x offline", "errors");
+  std::printf("%8s %10s %10s %12s %10s %8s %16s\n", "clients", "p50 ms", "p99 ms", "frames/s", "x offline", "errors",
+              "model p50/p99 ms");
   for (int clients : {1, 4, 16}) {
     const int per_client = std::max(8, 96 / clients);
-    std::vector<double> latencies;
+    std::vector<double> latencies, compute;
     std::mutex mutex;
     std::atomic<int> errors{0};
     const std::string target = "/v1/detect?calib_path=" + calib_path;
@@ -94,16 +96,19 @@ int main() {
             ++errors;
             continue;
           }
+          const double server_ms = nlohmann::json::parse(r->body)["timings_ms"]["total"].get<double>();
           std::lock_guard<std::mutex> lock(mutex);
           latencies.push_back(ms);
+          compute.push_back(server_ms);
         }
       });
     }
     for (auto& t : threads) t.join();
     const double seconds = std::chrono::duration<double>(Clock::now() - start).count();
     const double rps = latencies.size() / seconds;
-    std::printf("%8d %10.1f %10.1f %12.2f %10.2f %8d\n", clients, percentile(latencies, 0.5),
-                percentile(latencies, 0.99), rps, rps / offline_rps, errors.load());
+    std::printf("%8d %10.1f %10.1f %12.2f %10.2f %8d %9.1f/%.1f\n", clients, percentile(latencies, 0.5),
+                percentile(latencies, 0.99), rps, rps / offline_rps, errors.load(), percentile(compute, 0.5),
+                percentile(compute, 0.99));
   }
   return 0;
 }
