@@ -94,7 +94,7 @@ components:
         view: {type: string, enum: [bev, camera]}
     ModelInfo:
       type: object
-      required: [path, checksum, config_name, config, classes, point_range, epochs_trained, notes]
+      required: [path, checksum, config_name, config, classes, point_range, epochs_trained, notes, metrics]
       properties:
         path: {type: string}
         checksum: {type: string}
@@ -104,6 +104,13 @@ components:
         point_range: {type: array, items: {type: number}, minItems: 6, maxItems: 6}
         epochs_trained: {type: integer}
         notes: {type: string}
+        metrics:
+          type: object
+          additionalProperties: true
+          description: >
+            What was measured of this checkpoint: the key = value lines of NAME.metrics beside it (the committed model's
+            card figures), and "epochs" (a train job's epochs.json) for a job's checkpoint; empty when nothing was
+            recorded.
     ModelList:
       type: object
       required: [models, current]

@@ -149,10 +149,49 @@ Server::Impl::Handler Server::Impl::wrap(const std::string& route, bool needs_mo
   };
 }
 
+// What was measured of a checkpoint, kept beside it: NAME.metrics (key = value lines, as model/zoo/) and, for a
+// train job's checkpoint, the job's epochs.json (training and validation figures an epoch).
+json recorded_metrics(const std::string& checkpoint) {
+  json out = json::object();
+  const fs::path card = fs::path(checkpoint).replace_extension(".metrics");
+  std::error_code ec;
+  if (fs::is_regular_file(card, ec)) {
+    const std::string content = text::read_file(card.string());
+    for (std::string_view line : text::split_lines(content)) {
+      const size_t eq = line.find('=');
+      if (line.empty() || line[0] == '#' || eq == std::string_view::npos) continue;
+      auto trim = [](std::string_view v) {
+        while (!v.empty() && v.front() == ' ') v.remove_prefix(1);
+        while (!v.empty() && (v.back() == ' ' || v.back() == '\r')) v.remove_suffix(1);
+        return std::string(v);
+      };
+      const std::string key = trim(line.substr(0, eq)), value = trim(line.substr(eq + 1));
+      char* end = nullptr;
+      const double number = std::strtod(value.c_str(), &end);
+      out[key] = (!value.empty() && end == value.c_str() + value.size()) ? json(number) : json(value);
+    }
+  }
+  const fs::path epochs = fs::path(checkpoint).parent_path() / "epochs.json";
+  if (fs::is_regular_file(epochs, ec)) {
+    try {
+      out["epochs"] = json::parse(text::read_file(epochs.string()));
+    } catch (const json::exception&) {
+      // being rewritten by a running job: left out of this answer
+    }
+  }
+  return out;
+}
+
 json Server::Impl::model_json(const service::ModelInfo& m) const {
-  return {
-      {"path", m.path},       {"checksum", m.checksum},       {"config_name", m.config_name}, {"config", m.config_text},
-      {"classes", m.classes}, {"point_range", m.point_range}, {"epochs_trained", m.epoch},    {"notes", m.notes}};
+  return {{"path", m.path},
+          {"checksum", m.checksum},
+          {"config_name", m.config_name},
+          {"config", m.config_text},
+          {"classes", m.classes},
+          {"point_range", m.point_range},
+          {"epochs_trained", m.epoch},
+          {"notes", m.notes},
+          {"metrics", recorded_metrics(m.path)}};
 }
 
 void Server::Impl::detect(const httplib::Request& req, httplib::Response& res) {

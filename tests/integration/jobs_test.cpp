@@ -170,6 +170,7 @@ TEST_F(Jobs, TrainJobFinishesAndItsCheckpointIsServedAndEvaluated) {
   EXPECT_EQ(current["path"], ckpt);
   EXPECT_NE(current["checksum"], before);
   EXPECT_EQ(current["epochs_trained"], 1);
+  EXPECT_EQ(current["metrics"]["epochs"].size(), 1u);  // the job's epoch records come with its checkpoint
   auto det = c.Post("/v1/detect", std::string(64 * 16, '\0'), "application/octet-stream");
   ASSERT_EQ(det->status, 200) << det->body;
   EXPECT_EQ(json::parse(det->body)["model"], current["checksum"]);
