@@ -36,6 +36,7 @@ target_include_directories(voxeld_model SYSTEM PRIVATE ${OpenCV_INCLUDE_DIRS})
 add_library(voxeld_net STATIC
   net/detector.cpp
   net/trainer.cpp
+  net/sparse_ops.cpp
 )
 target_include_directories(voxeld_net PUBLIC ${CMAKE_CURRENT_SOURCE_DIR})
 target_include_directories(voxeld_net SYSTEM PRIVATE ${TORCH_INCLUDE_DIRS})

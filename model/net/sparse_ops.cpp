@@ -1,0 +1,237 @@
+#include "net/sparse_ops.h"
+
+#include <cmath>
+#include <unordered_map>
+
+#include "common/error.h"
+
+namespace voxeld::net {
+
+namespace {
+
+// Keys of (batch, z, y, x) in a grid of the given shape; one int64 each.
+struct SiteKey {
+  Int3 shape;
+  int64_t operator()(int64_t b, int64_t z, int64_t y, int64_t x) const {
+    return ((b * shape[0] + z) * shape[1] + y) * shape[2] + x;
+  }
+};
+
+using SiteMap = std::unordered_map<int64_t, int64_t>;
+
+SiteMap site_map(const torch::Tensor& indices, const SiteKey& key) {
+  const auto idx = indices.to(torch::kCPU, torch::kInt64).contiguous();
+  const int64_t* p = idx.data_ptr<int64_t>();
+  SiteMap map;
+  map.reserve(static_cast<size_t>(idx.size(0)) * 2);
+  for (int64_t i = 0; i < idx.size(0); ++i) {
+    if (!map.emplace(key(p[4 * i], p[4 * i + 1], p[4 * i + 2], p[4 * i + 3]), i).second)
+      throw invalid_input("sparse volume: site listed twice");
+  }
+  return map;
+}
+
+torch::Tensor rows_tensor(const std::vector<int64_t>& v) {
+  return torch::from_blob(const_cast<int64_t*>(v.data()), {static_cast<int64_t>(v.size())}, torch::kInt64).clone();
+}
+
+}  // namespace
+
+Rulebook submanifold_rulebook(const torch::Tensor& indices, const Int3& shape, const Int3& kernel) {
+  for (int64_t k : kernel)
+    if (k % 2 == 0) throw invalid_input("submanifold convolution needs odd kernel sides");
+  const SiteKey key{shape};
+  const SiteMap map = site_map(indices, key);
+  const auto idx = indices.to(torch::kCPU, torch::kInt64).contiguous();
+  const int64_t* p = idx.data_ptr<int64_t>();
+  const int64_t n = idx.size(0);
+  Rulebook rb;
+  rb.out_indices = idx;
+  rb.out_shape = shape;
+  rb.num_out = n;
+  for (int64_t dz = 0; dz < kernel[0]; ++dz) {
+    for (int64_t dy = 0; dy < kernel[1]; ++dy) {
+      for (int64_t dx = 0; dx < kernel[2]; ++dx) {
+        // Output o reads input o + (d - k/2): as a centred dense Conv3d with padding k/2.
+        const int64_t oz = dz - kernel[0] / 2, oy = dy - kernel[1] / 2, ox = dx - kernel[2] / 2;
+        std::vector<int64_t> in_rows, out_rows;
+        for (int64_t o = 0; o < n; ++o) {
+          const int64_t z = p[4 * o + 1] + oz, y = p[4 * o + 2] + oy, x = p[4 * o + 3] + ox;
+          if (z < 0 || y < 0 || x < 0 || z >= shape[0] || y >= shape[1] || x >= shape[2]) continue;
+          const auto it = map.find(key(p[4 * o], z, y, x));
+          if (it == map.end()) continue;
+          in_rows.push_back(it->second);
+          out_rows.push_back(o);
+        }
+        rb.in_rows.push_back(rows_tensor(in_rows));
+        rb.out_rows.push_back(rows_tensor(out_rows));
+      }
+    }
+  }
+  return rb;
+}
+
+Rulebook strided_rulebook(const torch::Tensor& indices, const Int3& shape, const Int3& kernel, const Int3& stride,
+                          const Int3& padding) {
+  Int3 out_shape;
+  for (int a = 0; a < 3; ++a) {
+    out_shape[a] = (shape[a] + 2 * padding[a] - kernel[a]) / stride[a] + 1;
+    if (out_shape[a] <= 0) throw invalid_input("strided sparse convolution: the kernel does not fit the grid");
+  }
+  const SiteKey out_key{out_shape};
+  const auto idx = indices.to(torch::kCPU, torch::kInt64).contiguous();
+  const int64_t* p = idx.data_ptr<int64_t>();
+  const int64_t n = idx.size(0);
+  const int64_t offsets = kernel[0] * kernel[1] * kernel[2];
+  std::vector<std::vector<int64_t>> in_rows(static_cast<size_t>(offsets)), out_rows(static_cast<size_t>(offsets));
+  SiteMap out_map;
+  std::vector<int64_t> out_sites;  // flattened [b, z, y, x]
+  for (int64_t i = 0; i < n; ++i) {
+    const int64_t b = p[4 * i];
+    const Int3 site{p[4 * i + 1], p[4 * i + 2], p[4 * i + 3]};
+    int64_t k = 0;
+    for (int64_t dz = 0; dz < kernel[0]; ++dz) {
+      for (int64_t dy = 0; dy < kernel[1]; ++dy) {
+        for (int64_t dx = 0; dx < kernel[2]; ++dx, ++k) {
+          // i = o * s - pad + d  =>  o = (i + pad - d) / s, when it divides and lies in the output grid.
+          const Int3 d{dz, dy, dx};
+          Int3 o;
+          bool ok = true;
+          for (int a = 0; a < 3 && ok; ++a) {
+            const int64_t num = site[a] + padding[a] - d[a];
+            ok = num >= 0 && num % stride[a] == 0 && num / stride[a] < out_shape[a];
+            o[a] = ok ? num / stride[a] : 0;
+          }
+          if (!ok) continue;
+          const int64_t key = out_key(b, o[0], o[1], o[2]);
+          auto [it, added] = out_map.emplace(key, static_cast<int64_t>(out_sites.size() / 4));
+          if (added) out_sites.insert(out_sites.end(), {b, o[0], o[1], o[2]});
+          in_rows[static_cast<size_t>(k)].push_back(i);
+          out_rows[static_cast<size_t>(k)].push_back(it->second);
+        }
+      }
+    }
+  }
+  Rulebook rb;
+  rb.num_out = static_cast<int64_t>(out_sites.size() / 4);
+  rb.out_indices = rows_tensor(out_sites).reshape({rb.num_out, 4});
+  rb.out_shape = out_shape;
+  for (int64_t k = 0; k < offsets; ++k) {
+    rb.in_rows.push_back(rows_tensor(in_rows[static_cast<size_t>(k)]));
+    rb.out_rows.push_back(rows_tensor(out_rows[static_cast<size_t>(k)]));
+  }
+  return rb;
+}
+
+torch::Tensor sparse_conv(const torch::Tensor& features, const torch::Tensor& weight, const Rulebook& rb) {
+  if (weight.size(0) != static_cast<int64_t>(rb.in_rows.size()))
+    throw invalid_input("sparse_conv: the weight's kernel size does not match the rulebook");
+  torch::Tensor out = torch::zeros({rb.num_out, weight.size(2)}, features.options());
+  for (size_t k = 0; k < rb.in_rows.size(); ++k) {
+    if (rb.in_rows[k].numel() == 0) continue;
+    const auto in_rows = rb.in_rows[k].to(features.device());
+    const auto out_rows = rb.out_rows[k].to(features.device());
+    // Gather, GEMM, scatter-add (out of place, so autograd keeps the graph).
+    out = out.index_add(0, out_rows, features.index_select(0, in_rows).mm(weight[static_cast<int64_t>(k)]));
+  }
+  return out;
+}
+
+torch::Tensor sparse_weight_from_dense(const torch::Tensor& dense) {
+  // (Cout, Cin, kz, ky, kx) -> (kz, ky, kx, Cin, Cout) -> (K, Cin, Cout)
+  return dense.permute({2, 3, 4, 1, 0}).reshape({-1, dense.size(1), dense.size(0)}).contiguous();
+}
+
+torch::Tensor to_dense(const SparseVolume& v) {
+  const int64_t c = v.features.size(1);
+  const auto idx = v.indices.to(torch::kCPU, torch::kInt64);
+  const auto flat = ((idx.select(1, 0) * v.shape[0] + idx.select(1, 1)) * v.shape[1] + idx.select(1, 2)) * v.shape[2] +
+                    idx.select(1, 3);
+  torch::Tensor dense = torch::zeros({v.batch_size * v.shape[0] * v.shape[1] * v.shape[2], c}, v.features.options());
+  dense = dense.index_copy(0, flat.to(v.features.device()), v.features);
+  return dense.reshape({v.batch_size, v.shape[0], v.shape[1], v.shape[2], c}).permute({0, 4, 1, 2, 3});
+}
+
+RoiPoolQuery roi_grid_query(const SparseVolume& volume, const torch::Tensor& rois, const torch::Tensor& roi_batch,
+                            const RoiPoolParams& params) {
+  const SiteKey key{volume.shape};
+  const SiteMap map = site_map(volume.indices, key);
+  const auto boxes = rois.to(torch::kCPU, torch::kDouble).contiguous();
+  const auto batch = roi_batch.to(torch::kCPU, torch::kInt64).contiguous();
+  const int64_t r = boxes.size(0), g = params.grid, per_roi = g * g * g, m = params.max_neighbours;
+  std::vector<int64_t> rows(static_cast<size_t>(r * per_roi * m), -1);
+  std::vector<float> rel(static_cast<size_t>(r * per_roi * m * 3), 0.0f);
+  // Neighbour offsets by increasing Manhattan distance, so the nearest are taken when there are too many.
+  std::vector<Int3> offsets;
+  const int64_t q = params.query_range;
+  for (int64_t dist = 0; dist <= q; ++dist)
+    for (int64_t dz = -dist; dz <= dist; ++dz)
+      for (int64_t dy = -dist; dy <= dist; ++dy)
+        for (int64_t dx = -dist; dx <= dist; ++dx)
+          if (std::abs(dz) + std::abs(dy) + std::abs(dx) == dist) offsets.push_back({dz, dy, dx});
+  const double* bp = boxes.data_ptr<double>();
+  const auto& vs = params.voxel_size;
+  const auto& origin = params.origin;
+  for (int64_t i = 0; i < r; ++i) {
+    const double* b = bp + 7 * i;
+    const double c = std::cos(b[6]), s = std::sin(b[6]);
+    const int64_t bi = batch.data_ptr<int64_t>()[i];
+    for (int64_t gz = 0; gz < g; ++gz) {
+      for (int64_t gy = 0; gy < g; ++gy) {
+        for (int64_t gx = 0; gx < g; ++gx) {
+          // Grid point centres in the box frame, rotated by the heading into the LiDAR frame.
+          const double lx = ((gx + 0.5) / g - 0.5) * b[3], ly = ((gy + 0.5) / g - 0.5) * b[4];
+          const double lz = ((gz + 0.5) / g - 0.5) * b[5];
+          const double px = b[0] + c * lx - s * ly, py = b[1] + s * lx + c * ly, pz = b[2] + lz;
+          const int64_t vx = static_cast<int64_t>(std::floor((px - origin[0]) / vs[0]));
+          const int64_t vy = static_cast<int64_t>(std::floor((py - origin[1]) / vs[1]));
+          const int64_t vz = static_cast<int64_t>(std::floor((pz - origin[2]) / vs[2]));
+          const int64_t point = (i * g + gz) * g * g + gy * g + gx;
+          int64_t found = 0;
+          for (const Int3& o : offsets) {
+            if (found == m) break;
+            const int64_t z = vz + o[0], y = vy + o[1], x = vx + o[2];
+            if (z < 0 || y < 0 || x < 0 || z >= volume.shape[0] || y >= volume.shape[1] || x >= volume.shape[2])
+              continue;
+            const auto it = map.find(key(bi, z, y, x));
+            if (it == map.end()) continue;
+            const size_t slot = static_cast<size_t>(point * m + found);
+            rows[slot] = it->second;
+            rel[3 * slot] = static_cast<float>(origin[0] + (x + 0.5) * vs[0] - px);
+            rel[3 * slot + 1] = static_cast<float>(origin[1] + (y + 0.5) * vs[1] - py);
+            rel[3 * slot + 2] = static_cast<float>(origin[2] + (z + 0.5) * vs[2] - pz);
+            ++found;
+          }
+        }
+      }
+    }
+  }
+  RoiPoolQuery out;
+  out.neighbour_rows = rows_tensor(rows).reshape({r * per_roi, m});
+  out.relative = torch::from_blob(rel.data(), {r * per_roi, m, 3}, torch::kFloat32).clone();
+  return out;
+}
+
+torch::Tensor roi_pool(const SparseVolume& volume, const RoiPoolQuery& query, const RoiPoolParams& params,
+                       const std::function<torch::Tensor(const torch::Tensor&)>& mlp, int64_t num_rois) {
+  const auto device = volume.features.device();
+  const auto rows = query.neighbour_rows.to(device);                                       // (G, M)
+  const auto valid = rows.ge(0);                                                           // (G, M)
+  const auto gathered = volume.features.index_select(0, rows.clamp_min(0).reshape({-1}));  // (G * M, C)
+  const int64_t gm = rows.size(0), m = rows.size(1);
+  const auto rel = query.relative.to(device, volume.features.scalar_type()).reshape({gm * m, 3});
+  auto h = mlp(torch::cat({rel, gathered}, 1)).reshape({gm, m, -1});  // (G, M, Cmlp)
+  const auto mask = valid.unsqueeze(2);
+  torch::Tensor pooled;
+  if (params.max_pool) {
+    pooled = h.masked_fill(mask.logical_not(), -std::numeric_limits<double>::infinity()).amax(1);  // (G, Cmlp)
+    pooled = pooled.masked_fill(valid.any(1, true).logical_not(), 0.0);
+  } else {
+    const auto count = valid.sum(1, true).clamp_min(1).to(h.scalar_type());
+    pooled = (h * mask.to(h.scalar_type())).sum(1) / count;
+  }
+  const int64_t per_roi = static_cast<int64_t>(params.grid) * params.grid * params.grid;
+  return pooled.reshape({num_rois, per_roi, -1});
+}
+
+}  // namespace voxeld::net

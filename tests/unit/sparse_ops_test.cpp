@@ -1,0 +1,181 @@
+// Sparse 3D convolution and Voxel RoI pooling (model/net/sparse_ops.h): submanifold convolution equals a dense
+// Conv3d at the active sites, strided sparse convolution equals a dense strided Conv3d everywhere, both
+// differentiate as central differences in double precision say, and RoI pooling's query finds what it should and
+// differentiates too.
+#include "net/sparse_ops.h"
+
+#include <gtest/gtest.h>
+
+#include <functional>
+#include <random>
+#include <set>
+
+namespace voxeld::net {
+namespace {
+
+// A random sparse volume: each site of the grid active with probability `fill`.
+SparseVolume random_volume(const Int3& shape, int64_t batch, int64_t channels, double fill, uint64_t seed,
+                           torch::Dtype dtype = torch::kFloat32) {
+  std::mt19937_64 rng(seed);
+  std::bernoulli_distribution active(fill);
+  std::vector<int64_t> sites;
+  for (int64_t b = 0; b < batch; ++b)
+    for (int64_t z = 0; z < shape[0]; ++z)
+      for (int64_t y = 0; y < shape[1]; ++y)
+        for (int64_t x = 0; x < shape[2]; ++x)
+          if (active(rng)) sites.insert(sites.end(), {b, z, y, x});
+  SparseVolume v;
+  const int64_t n = static_cast<int64_t>(sites.size() / 4);
+  v.indices = torch::from_blob(sites.data(), {n, 4}, torch::kInt64).clone();
+  torch::manual_seed(seed);
+  v.features = torch::randn({n, channels}, torch::TensorOptions().dtype(dtype));
+  v.shape = shape;
+  v.batch_size = batch;
+  return v;
+}
+
+torch::Tensor dense_conv(const SparseVolume& v, const torch::Tensor& weight, const Int3& stride, const Int3& pad) {
+  return torch::conv3d(to_dense(v), weight, {}, {stride[0], stride[1], stride[2]}, {pad[0], pad[1], pad[2]});
+}
+
+// The dense tensor's values at the given sites: (M, C).
+torch::Tensor at_sites(const torch::Tensor& dense, const torch::Tensor& sites) {
+  const auto s = sites.to(torch::kInt64);
+  return dense.permute({0, 2, 3, 4, 1}).index({s.select(1, 0), s.select(1, 1), s.select(1, 2), s.select(1, 3)});
+}
+
+TEST(SparseConv, SubmanifoldEqualsDenseConv3dAtTheActiveSites) {
+  for (const Int3& kernel : {Int3{3, 3, 3}, Int3{3, 1, 1}, Int3{1, 3, 3}}) {
+    const SparseVolume v = random_volume({5, 7, 6}, 2, 4, 0.3, 11);
+    torch::manual_seed(3);
+    const auto weight = torch::randn({3, 4, kernel[0], kernel[1], kernel[2]});
+    const Rulebook rb = submanifold_rulebook(v.indices, v.shape, kernel);
+    const auto sparse = sparse_conv(v.features, sparse_weight_from_dense(weight), rb);
+    const auto dense = dense_conv(v, weight, {1, 1, 1}, {kernel[0] / 2, kernel[1] / 2, kernel[2] / 2});
+    ASSERT_EQ(sparse.size(0), v.indices.size(0));
+    EXPECT_LT((sparse - at_sites(dense, rb.out_indices)).abs().max().item<double>(), 1e-5)
+        << "kernel " << kernel[0] << kernel[1] << kernel[2];
+  }
+}
+
+TEST(SparseConv, StridedEqualsDenseStridedConv3dOnItsOutputSites) {
+  for (const Int3& stride : {Int3{2, 2, 2}, Int3{2, 1, 1}}) {
+    const SparseVolume v = random_volume({6, 8, 7}, 2, 3, 0.15, 5);
+    torch::manual_seed(4);
+    const auto weight = torch::randn({5, 3, 3, 3, 3});
+    const Int3 pad{1, 1, 1};
+    const Rulebook rb = strided_rulebook(v.indices, v.shape, {3, 3, 3}, stride, pad);
+    const auto sparse = sparse_conv(v.features, sparse_weight_from_dense(weight), rb);
+    const auto dense = dense_conv(v, weight, stride, pad);
+    ASSERT_EQ(rb.out_shape[0], dense.size(2));
+    ASSERT_EQ(rb.out_shape[1], dense.size(3));
+    ASSERT_EQ(rb.out_shape[2], dense.size(4));
+    // Equal on the output sites, and the dense output is zero everywhere else (no input reaches there).
+    SparseVolume out{sparse, rb.out_indices, rb.out_shape, v.batch_size};
+    EXPECT_LT((to_dense(out) - dense).abs().max().item<double>(), 1e-5) << "stride " << stride[0] << stride[1];
+    // Every output site is reached by some input: none is spurious.
+    EXPECT_GT(sparse.abs().sum(1).min().item<double>(), 0.0);
+  }
+}
+
+// Central differences of f at x against autograd's gradient, in double precision.
+void expect_gradient_matches(const std::function<torch::Tensor()>& loss, torch::Tensor& x, double tolerance) {
+  x.mutable_grad() = torch::Tensor();
+  loss().backward();
+  const auto analytic = x.grad().clone();
+  auto flat = x.detach().view({-1});
+  const double eps = 1e-6;
+  double worst = 0;
+  for (int64_t i = 0; i < flat.numel(); i += std::max<int64_t>(1, flat.numel() / 60)) {
+    const double keep = flat[i].item<double>();
+    flat[i] = keep + eps;
+    const double up = loss().item<double>();
+    flat[i] = keep - eps;
+    const double down = loss().item<double>();
+    flat[i] = keep;
+    const double numeric = (up - down) / (2 * eps);
+    const double a = analytic.view({-1})[i].item<double>();
+    worst = std::max(worst, std::abs(a - numeric) / std::max(1.0, std::abs(numeric)));
+  }
+  EXPECT_LT(worst, tolerance);
+}
+
+TEST(SparseConv, GradientsMatchCentralDifferencesInDouble) {
+  SparseVolume v = random_volume({4, 5, 5}, 1, 3, 0.35, 21, torch::kFloat64);
+  v.features.requires_grad_(true);
+  torch::manual_seed(8);
+  auto weight = torch::randn({27, 3, 2}, torch::kFloat64).requires_grad_(true);
+  const Rulebook sub = submanifold_rulebook(v.indices, v.shape, {3, 3, 3});
+  const Rulebook strided = strided_rulebook(v.indices, v.shape, {3, 3, 3}, {2, 2, 2}, {1, 1, 1});
+  for (const Rulebook* rb : {&sub, &strided}) {
+    const auto probe = torch::randn({rb->num_out, 2}, torch::kFloat64);
+    auto loss = [&] { return (sparse_conv(v.features, weight, *rb) * probe).sum(); };
+    expect_gradient_matches(loss, v.features, 1e-7);
+    expect_gradient_matches(loss, weight, 1e-7);
+  }
+}
+
+RoiPoolParams unit_params(int grid, int range, int neighbours, bool max_pool) {
+  RoiPoolParams p;
+  p.grid = grid;
+  p.query_range = range;
+  p.max_neighbours = neighbours;
+  p.max_pool = max_pool;
+  p.voxel_size = {0.5, 0.5, 0.5};
+  p.origin = {0, 0, 0};
+  return p;
+}
+
+TEST(VoxelRoiPooling, QueryFindsTheVoxelsWithinTheManhattanRangeNearestFirst) {
+  // Voxels at (z, y, x) = (2, 4, 4) (the RoI's centre), (2, 4, 6) (distance 2) and (2, 4, 7) (distance 3).
+  SparseVolume v;
+  v.indices = torch::tensor({0, 2, 4, 4, 0, 2, 4, 6, 0, 2, 4, 7}, torch::kInt64).reshape({3, 4});
+  v.features = torch::randn({3, 2});
+  v.shape = {6, 10, 10};
+  // One grid point (grid 1) at the RoI centre, inside voxel (2, 4, 4): centre (2.25, 2.25, 1.25).
+  const auto rois = torch::tensor({2.2, 2.3, 1.2, 1.0, 1.0, 1.0, 0.7}, torch::kFloat64).reshape({1, 7});
+  const auto batch = torch::zeros({1}, torch::kInt64);
+  RoiPoolQuery q = roi_grid_query(v, rois, batch, unit_params(1, 2, 8, true));
+  ASSERT_EQ(q.neighbour_rows.size(0), 1);
+  EXPECT_EQ(q.neighbour_rows[0][0].item<int64_t>(), 0);   // the voxel holding the point first
+  EXPECT_EQ(q.neighbour_rows[0][1].item<int64_t>(), 1);   // distance 2
+  EXPECT_EQ(q.neighbour_rows[0][2].item<int64_t>(), -1);  // distance 3 is out of range
+  EXPECT_NEAR(q.relative[0][0][0].item<double>(), 2.25 - 2.2, 1e-6);
+  EXPECT_NEAR(q.relative[0][1][0].item<double>(), 3.25 - 2.2, 1e-6);
+  // At most max_neighbours.
+  q = roi_grid_query(v, rois, batch, unit_params(1, 3, 1, true));
+  EXPECT_EQ(q.neighbour_rows.size(1), 1);
+  EXPECT_EQ(q.neighbour_rows[0][0].item<int64_t>(), 0);
+  // Another batch element sees none of them, and pools to zeros.
+  const auto other = torch::ones({1}, torch::kInt64);
+  q = roi_grid_query(v, rois, other, unit_params(1, 3, 4, true));
+  EXPECT_EQ(q.neighbour_rows.ge(0).sum().item<int64_t>(), 0);
+  auto mlp = [](const torch::Tensor& x) { return x * 2 + 1; };
+  const auto pooled = roi_pool(v, q, unit_params(1, 3, 4, true), mlp, 1);
+  EXPECT_EQ(pooled.abs().sum().item<double>(), 0.0);
+}
+
+TEST(VoxelRoiPooling, MaxAndAveragePoolingDifferentiateAsCentralDifferencesInDouble) {
+  SparseVolume v = random_volume({6, 12, 12}, 2, 3, 0.25, 31, torch::kFloat64);
+  v.features.requires_grad_(true);
+  const auto rois =
+      torch::tensor({3.0, 3.0, 1.5, 2.0, 1.5, 1.2, 0.4, 2.5, 3.5, 1.5, 1.8, 1.6, 1.0, -0.8}, torch::kFloat64)
+          .reshape({2, 7});
+  const auto batch = torch::tensor({0, 1}, torch::kInt64);
+  torch::manual_seed(12);
+  auto w = torch::randn({6, 4}, torch::kFloat64).requires_grad_(true);
+  for (bool max_pool : {true, false}) {
+    const RoiPoolParams p = unit_params(3, 2, 6, max_pool);
+    const RoiPoolQuery q = roi_grid_query(v, rois, batch, p);
+    EXPECT_GT(q.neighbour_rows.ge(0).sum().item<int64_t>(), 20);
+    const auto probe = torch::randn({2, 27, 4}, torch::kFloat64);
+    auto mlp = [&](const torch::Tensor& x) { return torch::tanh(x.mm(w)); };
+    auto loss = [&] { return (roi_pool(v, q, p, mlp, 2) * probe).sum(); };
+    ASSERT_EQ(roi_pool(v, q, p, mlp, 2).sizes(), (std::vector<int64_t>{2, 27, 4}));
+    expect_gradient_matches(loss, v.features, 1e-6);
+    expect_gradient_matches(loss, w, 1e-6);
+  }
+}
+
+}  // namespace
+}  // namespace voxeld::net
