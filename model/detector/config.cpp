@@ -176,7 +176,7 @@ void DetectorConfig::validate() const {
   require(!vfe_channels.empty() && vfe_channels.size() <= 4, "vfe_channels", "must list 1 to 4 widths");
   for (int c : vfe_channels) require(c >= 2 && c % 2 == 0 && c <= 1024, "vfe_channels", "must be even, in [2, 1024]");
   require(vfe_out >= 1 && vfe_out <= 1024, "vfe_out", "must be in [1, 1024]");
-  require(middle != MiddleKind::Conv3d || middle_channels.size() == 3, "middle_channels", "must list 3 widths");
+  require(middle == MiddleKind::None || middle_channels.size() == 3, "middle_channels", "must list 3 widths");
   if (middle == MiddleKind::Conv3d) {
     // Depth after the three Conv3D layers (stride 2, 1, 2 in z; paddings 1, 0, 1) must stay positive.
     const int d1 = (g[2] + 2 - 3) / 2 + 1, d2 = d1 - 2, d3 = d2 >= 1 ? (d2 + 2 - 3) / 2 + 1 : 0;
@@ -294,7 +294,7 @@ DetectorConfig parse_config(const std::string& content, const std::string& sourc
     else if (key == "vfe_out")
       c.vfe_out = integer();
     else if (key == "middle")
-      c.middle = static_cast<MiddleKind>(choice({"conv3d", "none"}));
+      c.middle = static_cast<MiddleKind>(choice({"conv3d", "none", "sparse"}));
     else if (key == "middle_channels")
       c.middle_channels = ints();
     else if (key == "rpn_layers")
@@ -429,7 +429,7 @@ std::string format_config(const DetectorConfig& c) {
   line("vfe", kVfe[static_cast<int>(c.vfe)]);
   line("vfe_channels", join(as_doubles(c.vfe_channels)));
   line("vfe_out", num(c.vfe_out));
-  line("middle", c.middle == MiddleKind::Conv3d ? "conv3d" : "none");
+  line("middle", c.middle == MiddleKind::Conv3d ? "conv3d" : c.middle == MiddleKind::None ? "none" : "sparse");
   line("middle_channels", join(as_doubles(c.middle_channels)));
   line("rpn_layers", join(as_doubles(c.rpn_layers)));
   line("rpn_strides", join(as_doubles(c.rpn_strides)));

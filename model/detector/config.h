@@ -18,7 +18,9 @@ struct AnchorClass {
 };
 
 enum class VfeKind { Stacked, Single, HandcraftedBev };
-enum class MiddleKind { Conv3d, None };
+// backbone_3d: VoxelNet's dense Conv3D layers, none, or sparse convolution (submanifold and strided, Voxel R-CNN
+// style).
+enum class MiddleKind { Conv3d, None, Sparse };
 enum class LossKind { Paper, Focal };
 enum class OptimizerKind { Sgd, AdamOneCycle };
 

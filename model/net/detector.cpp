@@ -171,8 +171,59 @@ Backbone3dOutput MiddleConv3dImpl::forward(const VfeOutput& vfe, const VoxelBatc
   auto flat = (co.select(1, 1) * ny + co.select(1, 2)) * nx + co.select(1, 3);
   dense.index_put_({co.select(1, 0), flat}, vfe.voxel_features);
   auto volume = dense.permute({0, 2, 1}).reshape({batch.batch_size, in_channels, nz, ny, nx});
-  if (convs->size() == 0) return {volume};
-  return {convs->forward(volume)};
+  if (convs->size() == 0) return {volume, {}};
+  return {convs->forward(volume), {}};
+}
+
+SparseConvBlockImpl::SparseConvBlockImpl(int in, int out) {
+  weight = register_parameter("weight", torch::empty({27, in, out}));
+  // As Conv3d's default (kaiming uniform, a = sqrt 5) over the fan-in of 27 * in.
+  const double bound = 1.0 / std::sqrt(27.0 * in);
+  torch::nn::init::uniform_(weight, -bound, bound);
+  norm = register_module(
+      "norm", torch::nn::BatchNorm1d(torch::nn::BatchNorm1dOptions(out).eps(1e-3).momentum(kBatchNormMomentum)));
+}
+
+torch::Tensor SparseConvBlockImpl::forward(const torch::Tensor& features, const Rulebook& rulebook) {
+  return torch::relu(norm(sparse_conv(features, weight, rulebook)));
+}
+
+MiddleSparseImpl::MiddleSparseImpl(const DetectorConfig& c, int in) : grid(c.grid()) {
+  const auto& m = c.middle_channels;
+  conv_input = register_module("conv_input", SparseConvBlock(in, m[0]));
+  down1 = register_module("down1", SparseConvBlock(m[0], m[1]));
+  conv1 = register_module("conv1", SparseConvBlock(m[1], m[1]));
+  down2 = register_module("down2", SparseConvBlock(m[1], m[2]));
+  conv2 = register_module("conv2", SparseConvBlock(m[2], m[2]));
+  out_channels = m[2];
+  const int d1 = (grid[2] - 1) / 2 + 1;
+  out_depth = (d1 - 1) / 2 + 1;
+}
+
+Backbone3dOutput MiddleSparseImpl::forward(const VfeOutput& vfe, const VoxelBatch& batch) {
+  const Int3 shape{grid[2], grid[1], grid[0]};  // (nz, ny, nx)
+  const Int3 k3{3, 3, 3}, down{2, 1, 1}, pad{1, 1, 1};
+  Backbone3dOutput out;
+  const torch::Tensor sites = batch.coords.to(torch::kCPU, torch::kInt64);  // (V, 4) [b, z, y, x]
+  // Level 1: the voxels themselves.
+  const Rulebook r0 = submanifold_rulebook(sites, shape, k3);
+  torch::Tensor f = conv_input(vfe.voxel_features, r0);  // (V, m0)
+  out.levels.push_back({f, sites, shape, batch.batch_size});
+  // Level 2: stride 2 in z.
+  const Rulebook r1 = strided_rulebook(sites, shape, k3, down, pad);
+  f = down1(f, r1);  // (V1, m1)
+  const Rulebook r1s = submanifold_rulebook(r1.out_indices, r1.out_shape, k3);
+  f = conv1(f, r1s);
+  out.levels.push_back({f, r1.out_indices, r1.out_shape, batch.batch_size});
+  // Level 3: stride 4 in z.
+  const Rulebook r2 = strided_rulebook(r1.out_indices, r1.out_shape, k3, down, pad);
+  f = down2(f, r2);  // (V2, m2)
+  const Rulebook r2s = submanifold_rulebook(r2.out_indices, r2.out_shape, k3);
+  f = conv2(f, r2s);
+  SparseVolume last{f, r2.out_indices, r2.out_shape, batch.batch_size};
+  out.volume = to_dense(last);  // (B, m2, D', ny, nx)
+  out.levels.push_back(std::move(last));
+  return out;
 }
 
 Backbone2dImpl::Backbone2dImpl(const DetectorConfig& c, int in) {
@@ -239,8 +290,13 @@ VoxelNetImpl::VoxelNetImpl(const DetectorConfig& c, int a) : config(c) {
     bev_channels = c.grid()[2] + 2;
   } else {
     vfe = register_module("vfe", VoxelFeatureEncoder(c));
-    backbone_3d = register_module("backbone_3d", MiddleConv3d(c, vfe->out_channels));
-    bev_channels = backbone_3d->out_channels * backbone_3d->out_depth;
+    if (c.middle == MiddleKind::Sparse) {
+      backbone_3d_sparse = register_module("backbone_3d", MiddleSparse(c, vfe->out_channels));
+      bev_channels = backbone_3d_sparse->out_channels * backbone_3d_sparse->out_depth;
+    } else {
+      backbone_3d = register_module("backbone_3d", MiddleConv3d(c, vfe->out_channels));
+      bev_channels = backbone_3d->out_channels * backbone_3d->out_depth;
+    }
   }
   backbone_2d = register_module("backbone_2d", Backbone2d(c, bev_channels));
   dense_head = register_module("dense_head", DenseHead(c, backbone_2d->out_channels, a));
@@ -256,7 +312,8 @@ HeadOutput VoxelNetImpl::forward(const VoxelBatch& batch, std::array<double, 4>*
     const VfeOutput features = vfe(batch);
     if (ms) (*ms)[0] = ms_since(t);
     t = std::chrono::steady_clock::now();
-    const Backbone3dOutput volume = backbone_3d(features, batch);
+    const Backbone3dOutput volume =
+        backbone_3d_sparse ? backbone_3d_sparse(features, batch) : backbone_3d(features, batch);
     // map_to_bev: fold the height axis into channels.
     const auto& v = volume.volume;
     bev.map = v.reshape({v.size(0), v.size(1) * v.size(2), v.size(3), v.size(4)});
@@ -516,6 +573,14 @@ double network_gflops(const DetectorConfig& c, int voxels) {
       cin = c.middle_channels[static_cast<size_t>(k)];
     }
     channels = cin;
+  } else if (c.middle == MiddleKind::Sparse) {
+    // Work at the active sites only: counted as if every level kept the voxel count (an upper bound; the strided
+    // levels merge sites) and every kernel offset found a neighbour (submanifold: fewer).
+    const auto& m = c.middle_channels;
+    const double v = voxels;
+    flops += 2.0 * v * 27 * (c.vfe_out * m[0] + m[0] * m[1] + m[1] * m[1] + m[1] * m[2] + m[2] * m[2]);
+    channels = m[2];
+    depth = ((g[2] - 1) / 2) / 2 + 1;
   } else {
     channels = c.vfe_out;
   }

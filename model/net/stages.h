@@ -7,6 +7,7 @@
 #include "detector/config.h"
 #include "detector/voxelizer.h"
 #include "net/detector.h"
+#include "net/sparse_ops.h"
 
 namespace voxeld::net {
 
@@ -24,7 +25,8 @@ struct VfeOutput {
   torch::Tensor voxel_features;  // (V, C)
 };
 struct Backbone3dOutput {
-  torch::Tensor volume;  // (B, C', D', ny, nx)
+  torch::Tensor volume;              // (B, C', D', ny, nx)
+  std::vector<SparseVolume> levels;  // middle = sparse: each scale's active voxels (for Voxel RoI pooling)
 };
 struct BevMap {
   torch::Tensor map;  // (B, C' * D', ny, nx)
@@ -80,6 +82,26 @@ struct MiddleConv3dImpl : torch::nn::Module {
 };
 TORCH_MODULE(MiddleConv3d);
 
+// Sparse middle layers (middle = sparse), Voxel R-CNN style with the x-y resolution kept for the BEV head: a
+// submanifold 3x3x3 conv, then twice a strided conv (stride 2 in z) and a submanifold conv; BN and ReLU after each.
+// The last level is written densely and its height folded into channels (height compression) by map_to_bev.
+struct SparseConvBlockImpl : torch::nn::Module {
+  SparseConvBlockImpl(int in, int out);
+  torch::Tensor forward(const torch::Tensor& features, const Rulebook& rulebook);  // (N, in) -> (M, out)
+  torch::Tensor weight;                                                            // (27, in, out)
+  torch::nn::BatchNorm1d norm{nullptr};
+};
+TORCH_MODULE(SparseConvBlock);
+
+struct MiddleSparseImpl : torch::nn::Module {
+  MiddleSparseImpl(const DetectorConfig& c, int in_channels);
+  Backbone3dOutput forward(const VfeOutput& vfe, const VoxelBatch& batch);
+  SparseConvBlock conv_input{nullptr}, down1{nullptr}, conv1{nullptr}, down2{nullptr}, conv2{nullptr};
+  std::array<int, 3> grid;
+  int out_channels = 0, out_depth = 0;
+};
+TORCH_MODULE(MiddleSparse);
+
 // VoxelNet's RPN blocks: strided 3x3 conv stacks, each upsampled by a deconvolution to one resolution, concatenated.
 struct Backbone2dImpl : torch::nn::Module {
   Backbone2dImpl(const DetectorConfig& c, int in_channels);
@@ -103,7 +125,8 @@ struct VoxelNetImpl : torch::nn::Module {
   HeadOutput forward(const VoxelBatch& batch, std::array<double, 4>* stage_ms = nullptr);
   DetectorConfig config;
   VoxelFeatureEncoder vfe{nullptr};
-  MiddleConv3d backbone_3d{nullptr};
+  MiddleConv3d backbone_3d{nullptr};         // middle = conv3d or none
+  MiddleSparse backbone_3d_sparse{nullptr};  // middle = sparse (registered as "backbone_3d" too)
   Backbone2d backbone_2d{nullptr};
   DenseHead dense_head{nullptr};
 };

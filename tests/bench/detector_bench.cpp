@@ -52,13 +52,13 @@ void BM_TrainStep(benchmark::State& state) {
 }
 BENCHMARK(BM_TrainStep)->Unit(benchmark::kMillisecond)->UseRealTime()->MinTime(3);
 
-void BM_Detect(benchmark::State& state, const std::string& config_name) {
+void BM_Detect(benchmark::State& state, const std::string& config_name, std::vector<std::string> overrides = {}) {
   if (!std::filesystem::exists(kKitti)) {
     state.SkipWithError("no ../shared/kitti");
     return;
   }
   voxeld::set_compute_threads(2);
-  const auto config = voxeld::load_config(config_name);
+  const auto config = voxeld::with_overrides(voxeld::load_config(config_name), overrides, "bench");
   voxeld::Detector detector(config);
   const auto points = frame_points(config);
   detector.detect(points);  // warm-up: oneDNN builds its kernels on the first call
@@ -87,10 +87,21 @@ BENCHMARK_CAPTURE(BM_Detect, cpu_default, std::string("cpu_default"))
     ->Unit(benchmark::kMillisecond)
     ->UseRealTime()
     ->MinTime(3);
+// The same network with the sparse middle layers (untrained weights: the time does not depend on them).
+BENCHMARK_CAPTURE(BM_Detect, cpu_default_sparse, std::string("cpu_default"), std::vector<std::string>{"middle=sparse"})
+    ->Unit(benchmark::kMillisecond)
+    ->UseRealTime()
+    ->MinTime(3);
 BENCHMARK_CAPTURE(BM_Detect, kitti_voxelnet, std::string("kitti_voxelnet"))
     ->Unit(benchmark::kMillisecond)
     ->UseRealTime()
     ->Iterations(2);
+
+BENCHMARK_CAPTURE(BM_Detect, kitti_voxelnet_sparse, std::string("kitti_voxelnet"),
+                  std::vector<std::string>{"middle=sparse"})
+    ->Unit(benchmark::kMillisecond)
+    ->UseRealTime()
+    ->Iterations(3);
 
 }  // namespace
 

@@ -148,7 +148,8 @@ TEST(Ablation, EveryVariantBuildsTrainsAndDetects) {
   };
   for (const Variant& v :
        {Variant{VfeKind::HandcraftedBev, MiddleKind::None}, Variant{VfeKind::Single, MiddleKind::None},
-        Variant{VfeKind::Stacked, MiddleKind::None}, Variant{VfeKind::Stacked, MiddleKind::Conv3d}}) {
+        Variant{VfeKind::Stacked, MiddleKind::None}, Variant{VfeKind::Stacked, MiddleKind::Conv3d},
+        Variant{VfeKind::Stacked, MiddleKind::Sparse}}) {
     DetectorConfig c = load_config("cpu_default");
     c.vfe = v.vfe;
     c.middle = v.middle;
