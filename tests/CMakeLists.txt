@@ -35,46 +35,23 @@ target_compile_definitions(voxeld_net_tests PRIVATE VOXELD_SHARED_DIR="${VOXELD_
 target_link_libraries(voxeld_net_tests PRIVATE voxeld_net voxeld_warnings GTest::gtest_main ${TORCH_LIBRARIES})
 gtest_discover_tests(voxeld_net_tests PROPERTIES LABELS net DISCOVERY_TIMEOUT 120)
 
-# Black-box tests of the voxeld binary itself.
-add_executable(voxeld_cli_tests integration/cli_test.cpp)
-target_include_directories(voxeld_cli_tests PRIVATE ${CMAKE_CURRENT_SOURCE_DIR})
-target_compile_definitions(voxeld_cli_tests PRIVATE VOXELD_SHARED_DIR="${VOXELD_SHARED_DIR}"
-                                                    VOXELD_SOURCE_DIR="${PROJECT_SOURCE_DIR}"
-                                                    VOXELD_BINARY="$<TARGET_FILE:voxeld>")
-target_link_libraries(voxeld_cli_tests PRIVATE voxeld_model voxeld_warnings GTest::gtest_main)
-add_dependencies(voxeld_cli_tests voxeld)
-gtest_discover_tests(voxeld_cli_tests PROPERTIES LABELS integration DISCOVERY_TIMEOUT 60)
-
-add_executable(voxeld_server_tests integration/server_test.cpp)
-target_include_directories(voxeld_server_tests PRIVATE ${CMAKE_CURRENT_SOURCE_DIR})
-target_compile_definitions(voxeld_server_tests PRIVATE VOXELD_SHARED_DIR="${VOXELD_SHARED_DIR}"
-                                                       VOXELD_SOURCE_DIR="${PROJECT_SOURCE_DIR}"
-                                                       VOXELD_BINARY="$<TARGET_FILE:voxeld>")
-target_link_libraries(voxeld_server_tests PRIVATE voxeld_model voxeld_warnings GTest::gtest_main
-                      nlohmann_json::nlohmann_json PkgConfig::HTTPLIB)
-add_dependencies(voxeld_server_tests voxeld)
-gtest_discover_tests(voxeld_server_tests PROPERTIES LABELS integration DISCOVERY_TIMEOUT 60)
-
-add_executable(voxeld_jobs_tests integration/jobs_test.cpp)
-target_include_directories(voxeld_jobs_tests PRIVATE ${CMAKE_CURRENT_SOURCE_DIR})
-target_compile_definitions(voxeld_jobs_tests PRIVATE VOXELD_SHARED_DIR="${VOXELD_SHARED_DIR}"
-                                                     VOXELD_SOURCE_DIR="${PROJECT_SOURCE_DIR}"
-                                                     VOXELD_BINARY="$<TARGET_FILE:voxeld>")
-target_link_libraries(voxeld_jobs_tests PRIVATE voxeld_warnings GTest::gtest_main nlohmann_json::nlohmann_json
-                      PkgConfig::HTTPLIB)
-add_dependencies(voxeld_jobs_tests voxeld)
-gtest_discover_tests(voxeld_jobs_tests PROPERTIES LABELS integration DISCOVERY_TIMEOUT 60)
-
-add_executable(voxeld_client_tests integration/client_test.cpp)
-target_include_directories(voxeld_client_tests PRIVATE ${CMAKE_CURRENT_SOURCE_DIR})
-target_compile_definitions(voxeld_client_tests PRIVATE VOXELD_SHARED_DIR="${VOXELD_SHARED_DIR}"
-                                                       VOXELD_SOURCE_DIR="${PROJECT_SOURCE_DIR}"
-                                                       VOXELD_BINARY="$<TARGET_FILE:voxeld>"
-                                                       VOXELD_CLIENT="$<TARGET_FILE:voxeld-client>")
-target_link_libraries(voxeld_client_tests PRIVATE voxeld_warnings GTest::gtest_main nlohmann_json::nlohmann_json
-                      PkgConfig::HTTPLIB)
-add_dependencies(voxeld_client_tests voxeld voxeld-client)
-gtest_discover_tests(voxeld_client_tests PROPERTIES LABELS integration DISCOVERY_TIMEOUT 60)
+# Black-box tests of the voxeld binary itself, and of the real server (and voxeld-client) over loopback.
+function(voxeld_integration_test name source)
+  add_executable(${name} ${source})
+  target_include_directories(${name} PRIVATE ${CMAKE_CURRENT_SOURCE_DIR})
+  target_compile_definitions(${name} PRIVATE VOXELD_SHARED_DIR="${VOXELD_SHARED_DIR}"
+                                             VOXELD_SOURCE_DIR="${PROJECT_SOURCE_DIR}"
+                                             VOXELD_BINARY="$<TARGET_FILE:voxeld>"
+                                             VOXELD_CLIENT="$<TARGET_FILE:voxeld-client>")
+  target_link_libraries(${name} PRIVATE voxeld_model voxeld_warnings GTest::gtest_main nlohmann_json::nlohmann_json
+                        PkgConfig::HTTPLIB)
+  add_dependencies(${name} voxeld voxeld-client)
+  gtest_discover_tests(${name} PROPERTIES LABELS integration DISCOVERY_TIMEOUT 60)
+endfunction()
+voxeld_integration_test(voxeld_cli_tests integration/cli_test.cpp)
+voxeld_integration_test(voxeld_server_tests integration/server_test.cpp)
+voxeld_integration_test(voxeld_jobs_tests integration/jobs_test.cpp)
+voxeld_integration_test(voxeld_client_tests integration/client_test.cpp)
 
 if(VOXELD_BUILD_BENCH)
   find_package(benchmark REQUIRED)
