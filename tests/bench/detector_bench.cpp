@@ -5,6 +5,8 @@
 
 #include <chrono>
 #include <filesystem>
+#include <fstream>
+#include <string>
 
 #include "detector/sample.h"
 #include "kitti/dataset.h"
@@ -12,6 +14,20 @@
 #include "net/trainer.h"
 
 namespace {
+
+// Peak resident memory of this process since the last reset_peak_rss(), in MiB (Linux: VmHWM, reset through
+// /proc/self/clear_refs), so each benchmark reports its own peak.
+void reset_peak_rss() {
+  std::ofstream("/proc/self/clear_refs") << "5";
+}
+double peak_rss_mib() {
+  std::ifstream status("/proc/self/status");
+  std::string line;
+  while (std::getline(status, line)) {
+    if (line.rfind("VmHWM:", 0) == 0) return std::stod(line.substr(6)) / 1024.0;
+  }
+  return 0;
+}
 
 const std::string kKitti = std::string(VOXELD_SHARED_DIR) + "/kitti";
 
@@ -58,6 +74,7 @@ void BM_Detect(benchmark::State& state, const std::string& config_name, std::vec
     return;
   }
   voxeld::set_compute_threads(2);
+  reset_peak_rss();
   const auto config = voxeld::with_overrides(voxeld::load_config(config_name), overrides, "bench");
   voxeld::Detector detector(config);
   const auto points = frame_points(config);
@@ -82,6 +99,7 @@ void BM_Detect(benchmark::State& state, const std::string& config_name, std::vec
   state.counters["GFLOP"] = gflop;
   const double seconds = (sum.vfe + sum.backbone_3d + sum.backbone_2d + sum.dense_head) / n / 1000;
   state.counters["GFLOP/s"] = gflop / seconds;
+  state.counters["peak_rss_MiB"] = peak_rss_mib();
 }
 BENCHMARK_CAPTURE(BM_Detect, cpu_default, std::string("cpu_default"))
     ->Unit(benchmark::kMillisecond)
