@@ -17,18 +17,49 @@ struct SiteKey {
   }
 };
 
-using SiteMap = std::unordered_map<int64_t, int64_t>;
-
-SiteMap site_map(const torch::Tensor& indices, const SiteKey& key) {
-  const auto idx = indices.to(torch::kCPU, torch::kInt64).contiguous();
-  const int64_t* p = idx.data_ptr<int64_t>();
-  SiteMap map;
-  map.reserve(static_cast<size_t>(idx.size(0)) * 2);
-  for (int64_t i = 0; i < idx.size(0); ++i) {
-    if (!map.emplace(key(p[4 * i], p[4 * i + 1], p[4 * i + 2], p[4 * i + 3]), i).second)
-      throw invalid_input("sparse volume: site listed twice");
+// Row of each active site: a dense table over the grid where it is small enough (one int32 a cell: direct
+// lookups, the common case for voxel grids), a hash map beyond that.
+class SiteIndex {
+ public:
+  SiteIndex(const torch::Tensor& indices, const SiteKey& key, int64_t batch_size) : key_(key) {
+    const auto idx = indices.to(torch::kCPU, torch::kInt64).contiguous();
+    const int64_t* p = idx.data_ptr<int64_t>();
+    const int64_t cells = batch_size * key.shape[0] * key.shape[1] * key.shape[2];
+    dense_ = cells <= kDenseLimit;
+    if (dense_)
+      table_.assign(static_cast<size_t>(cells), -1);
+    else
+      map_.reserve(static_cast<size_t>(idx.size(0)) * 2);
+    for (int64_t i = 0; i < idx.size(0); ++i) {
+      const int64_t k = key(p[4 * i], p[4 * i + 1], p[4 * i + 2], p[4 * i + 3]);
+      bool fresh;
+      if (dense_) {
+        if (k < 0 || k >= cells) throw invalid_input("sparse volume: a site lies outside the grid");
+        fresh = table_[static_cast<size_t>(k)] < 0;
+        table_[static_cast<size_t>(k)] = static_cast<int32_t>(i);
+      } else {
+        fresh = map_.emplace(k, i).second;
+      }
+      if (!fresh) throw invalid_input("sparse volume: site listed twice");
+    }
   }
-  return map;
+  int64_t find(int64_t b, int64_t z, int64_t y, int64_t x) const {
+    const int64_t k = key_(b, z, y, x);
+    if (dense_) return table_[static_cast<size_t>(k)];
+    const auto it = map_.find(k);
+    return it == map_.end() ? -1 : it->second;
+  }
+
+ private:
+  static constexpr int64_t kDenseLimit = 64LL << 20;  // cells; 256 MiB of table at most
+  SiteKey key_;
+  bool dense_ = false;
+  std::vector<int32_t> table_;
+  std::unordered_map<int64_t, int64_t> map_;
+};
+
+int64_t batch_size_of(const torch::Tensor& indices) {
+  return indices.size(0) == 0 ? 1 : indices.select(1, 0).max().item<int64_t>() + 1;
 }
 
 torch::Tensor rows_tensor(const std::vector<int64_t>& v) {
@@ -41,8 +72,8 @@ Rulebook submanifold_rulebook(const torch::Tensor& indices, const Int3& shape, c
   for (int64_t k : kernel)
     if (k % 2 == 0) throw invalid_input("submanifold convolution needs odd kernel sides");
   const SiteKey key{shape};
-  const SiteMap map = site_map(indices, key);
   const auto idx = indices.to(torch::kCPU, torch::kInt64).contiguous();
+  const SiteIndex sites(idx, key, batch_size_of(idx));
   const int64_t* p = idx.data_ptr<int64_t>();
   const int64_t n = idx.size(0);
   Rulebook rb;
@@ -58,9 +89,9 @@ Rulebook submanifold_rulebook(const torch::Tensor& indices, const Int3& shape, c
         for (int64_t o = 0; o < n; ++o) {
           const int64_t z = p[4 * o + 1] + oz, y = p[4 * o + 2] + oy, x = p[4 * o + 3] + ox;
           if (z < 0 || y < 0 || x < 0 || z >= shape[0] || y >= shape[1] || x >= shape[2]) continue;
-          const auto it = map.find(key(p[4 * o], z, y, x));
-          if (it == map.end()) continue;
-          in_rows.push_back(it->second);
+          const int64_t row = sites.find(p[4 * o], z, y, x);
+          if (row < 0) continue;
+          in_rows.push_back(row);
           out_rows.push_back(o);
         }
         rb.in_rows.push_back(rows_tensor(in_rows));
@@ -84,8 +115,26 @@ Rulebook strided_rulebook(const torch::Tensor& indices, const Int3& shape, const
   const int64_t n = idx.size(0);
   const int64_t offsets = kernel[0] * kernel[1] * kernel[2];
   std::vector<std::vector<int64_t>> in_rows(static_cast<size_t>(offsets)), out_rows(static_cast<size_t>(offsets));
-  SiteMap out_map;
+  // Output rows by output cell: a dense table where the grid is small enough, else a hash map.
+  const int64_t out_cells = batch_size_of(idx) * out_shape[0] * out_shape[1] * out_shape[2];
+  const bool dense = out_cells <= (64LL << 20);
+  std::vector<int32_t> out_table(dense ? static_cast<size_t>(out_cells) : 0, -1);
+  std::unordered_map<int64_t, int64_t> out_map;
   std::vector<int64_t> out_sites;  // flattened [b, z, y, x]
+  auto out_row = [&](int64_t b, const Int3& o) {
+    const int64_t key = out_key(b, o[0], o[1], o[2]);
+    const int64_t next = static_cast<int64_t>(out_sites.size() / 4);
+    int64_t row;
+    if (dense) {
+      int32_t& slot = out_table[static_cast<size_t>(key)];
+      if (slot < 0) slot = static_cast<int32_t>(next);
+      row = slot;
+    } else {
+      row = out_map.emplace(key, next).first->second;
+    }
+    if (row == next) out_sites.insert(out_sites.end(), {b, o[0], o[1], o[2]});
+    return row;
+  };
   for (int64_t i = 0; i < n; ++i) {
     const int64_t b = p[4 * i];
     const Int3 site{p[4 * i + 1], p[4 * i + 2], p[4 * i + 3]};
@@ -103,11 +152,8 @@ Rulebook strided_rulebook(const torch::Tensor& indices, const Int3& shape, const
             o[a] = ok ? num / stride[a] : 0;
           }
           if (!ok) continue;
-          const int64_t key = out_key(b, o[0], o[1], o[2]);
-          auto [it, added] = out_map.emplace(key, static_cast<int64_t>(out_sites.size() / 4));
-          if (added) out_sites.insert(out_sites.end(), {b, o[0], o[1], o[2]});
           in_rows[static_cast<size_t>(k)].push_back(i);
-          out_rows[static_cast<size_t>(k)].push_back(it->second);
+          out_rows[static_cast<size_t>(k)].push_back(out_row(b, o));
         }
       }
     }
@@ -155,7 +201,7 @@ torch::Tensor to_dense(const SparseVolume& v) {
 RoiPoolQuery roi_grid_query(const SparseVolume& volume, const torch::Tensor& rois, const torch::Tensor& roi_batch,
                             const RoiPoolParams& params) {
   const SiteKey key{volume.shape};
-  const SiteMap map = site_map(volume.indices, key);
+  const SiteIndex sites(volume.indices, key, std::max(volume.batch_size, batch_size_of(volume.indices)));
   const auto boxes = rois.to(torch::kCPU, torch::kDouble).contiguous();
   const auto batch = roi_batch.to(torch::kCPU, torch::kInt64).contiguous();
   const int64_t r = boxes.size(0), g = params.grid, per_roi = g * g * g, m = params.max_neighbours;
@@ -193,10 +239,11 @@ RoiPoolQuery roi_grid_query(const SparseVolume& volume, const torch::Tensor& roi
             const int64_t z = vz + o[0], y = vy + o[1], x = vx + o[2];
             if (z < 0 || y < 0 || x < 0 || z >= volume.shape[0] || y >= volume.shape[1] || x >= volume.shape[2])
               continue;
-            const auto it = map.find(key(bi, z, y, x));
-            if (it == map.end()) continue;
+            if (bi < 0 || bi >= std::max(volume.batch_size, int64_t{1})) continue;
+            const int64_t row = sites.find(bi, z, y, x);
+            if (row < 0) continue;
             const size_t slot = static_cast<size_t>(point * m + found);
-            rows[slot] = it->second;
+            rows[slot] = row;
             rel[3 * slot] = static_cast<float>(origin[0] + (x + 0.5) * vs[0] - px);
             rel[3 * slot + 1] = static_cast<float>(origin[1] + (y + 0.5) * vs[1] - py);
             rel[3 * slot + 2] = static_cast<float>(origin[2] + (z + 0.5) * vs[2] - pz);
