@@ -10,8 +10,9 @@ if [ "${1:-}" = "--with-test-tools" ]; then WITH_TEST_TOOLS=1; fi
 PACKAGES=(
   # toolchain
   g++ cmake ninja-build ccache pkg-config git clang-format
-  # networks: LibTorch C++ API (CPU build in Debian)
-  libtorch-dev
+  # networks: LibTorch C++ API (CPU build in Debian), and OpenBLAS (OpenMP build, as LibTorch threads) as the
+  # system BLAS: without it LibTorch's GEMMs run on the reference BLAS, 5-10x slower
+  libtorch-dev libopenblas0-openmp
   # HTTP server/client and JSON at the server edge
   libcpp-httplib-dev nlohmann-json3-dev libssl-dev libbrotli-dev zlib1g-dev
   # command-line parsing (subcommands of the one voxeld binary)

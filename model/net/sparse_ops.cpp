@@ -76,29 +76,27 @@ Rulebook submanifold_rulebook(const torch::Tensor& indices, const Int3& shape, c
   const SiteIndex sites(idx, key, batch_size_of(idx));
   const int64_t* p = idx.data_ptr<int64_t>();
   const int64_t n = idx.size(0);
+  const int64_t offsets = kernel[0] * kernel[1] * kernel[2];
+  std::vector<int64_t> table(static_cast<size_t>(n * offsets), -1);
+  int64_t k = 0;
+  for (int64_t dz = 0; dz < kernel[0]; ++dz) {
+    for (int64_t dy = 0; dy < kernel[1]; ++dy) {
+      for (int64_t dx = 0; dx < kernel[2]; ++dx, ++k) {
+        // Output o reads input o + (d - k/2): as a centred dense Conv3d with padding k/2.
+        const int64_t oz = dz - kernel[0] / 2, oy = dy - kernel[1] / 2, ox = dx - kernel[2] / 2;
+        for (int64_t o = 0; o < n; ++o) {
+          const int64_t z = p[4 * o + 1] + oz, y = p[4 * o + 2] + oy, x = p[4 * o + 3] + ox;
+          if (z < 0 || y < 0 || x < 0 || z >= shape[0] || y >= shape[1] || x >= shape[2]) continue;
+          table[static_cast<size_t>(o * offsets + k)] = sites.find(p[4 * o], z, y, x);
+        }
+      }
+    }
+  }
   Rulebook rb;
   rb.out_indices = idx;
   rb.out_shape = shape;
   rb.num_out = n;
-  for (int64_t dz = 0; dz < kernel[0]; ++dz) {
-    for (int64_t dy = 0; dy < kernel[1]; ++dy) {
-      for (int64_t dx = 0; dx < kernel[2]; ++dx) {
-        // Output o reads input o + (d - k/2): as a centred dense Conv3d with padding k/2.
-        const int64_t oz = dz - kernel[0] / 2, oy = dy - kernel[1] / 2, ox = dx - kernel[2] / 2;
-        std::vector<int64_t> in_rows, out_rows;
-        for (int64_t o = 0; o < n; ++o) {
-          const int64_t z = p[4 * o + 1] + oz, y = p[4 * o + 2] + oy, x = p[4 * o + 3] + ox;
-          if (z < 0 || y < 0 || x < 0 || z >= shape[0] || y >= shape[1] || x >= shape[2]) continue;
-          const int64_t row = sites.find(p[4 * o], z, y, x);
-          if (row < 0) continue;
-          in_rows.push_back(row);
-          out_rows.push_back(o);
-        }
-        rb.in_rows.push_back(rows_tensor(in_rows));
-        rb.out_rows.push_back(rows_tensor(out_rows));
-      }
-    }
-  }
+  rb.neighbours = rows_tensor(table).reshape({n, offsets});
   return rb;
 }
 
@@ -114,7 +112,7 @@ Rulebook strided_rulebook(const torch::Tensor& indices, const Int3& shape, const
   const int64_t* p = idx.data_ptr<int64_t>();
   const int64_t n = idx.size(0);
   const int64_t offsets = kernel[0] * kernel[1] * kernel[2];
-  std::vector<std::vector<int64_t>> in_rows(static_cast<size_t>(offsets)), out_rows(static_cast<size_t>(offsets));
+  std::vector<int64_t> table;  // (M, K) row-major, grown a row per new output site
   // Output rows by output cell: a dense table where the grid is small enough, else a hash map.
   const int64_t out_cells = batch_size_of(idx) * out_shape[0] * out_shape[1] * out_shape[2];
   const bool dense = out_cells <= (64LL << 20);
@@ -132,7 +130,10 @@ Rulebook strided_rulebook(const torch::Tensor& indices, const Int3& shape, const
     } else {
       row = out_map.emplace(key, next).first->second;
     }
-    if (row == next) out_sites.insert(out_sites.end(), {b, o[0], o[1], o[2]});
+    if (row == next) {
+      out_sites.insert(out_sites.end(), {b, o[0], o[1], o[2]});
+      table.insert(table.end(), static_cast<size_t>(offsets), -1);
+    }
     return row;
   };
   for (int64_t i = 0; i < n; ++i) {
@@ -152,8 +153,7 @@ Rulebook strided_rulebook(const torch::Tensor& indices, const Int3& shape, const
             o[a] = ok ? num / stride[a] : 0;
           }
           if (!ok) continue;
-          in_rows[static_cast<size_t>(k)].push_back(i);
-          out_rows[static_cast<size_t>(k)].push_back(out_row(b, o));
+          table[static_cast<size_t>(out_row(b, o) * offsets + k)] = i;
         }
       }
     }
@@ -162,25 +162,20 @@ Rulebook strided_rulebook(const torch::Tensor& indices, const Int3& shape, const
   rb.num_out = static_cast<int64_t>(out_sites.size() / 4);
   rb.out_indices = rows_tensor(out_sites).reshape({rb.num_out, 4});
   rb.out_shape = out_shape;
-  for (int64_t k = 0; k < offsets; ++k) {
-    rb.in_rows.push_back(rows_tensor(in_rows[static_cast<size_t>(k)]));
-    rb.out_rows.push_back(rows_tensor(out_rows[static_cast<size_t>(k)]));
-  }
+  rb.neighbours = rows_tensor(table).reshape({rb.num_out, offsets});
   return rb;
 }
 
 torch::Tensor sparse_conv(const torch::Tensor& features, const torch::Tensor& weight, const Rulebook& rb) {
-  if (weight.size(0) != static_cast<int64_t>(rb.in_rows.size()))
-    throw invalid_input("sparse_conv: the weight's kernel size does not match the rulebook");
-  torch::Tensor out = torch::zeros({rb.num_out, weight.size(2)}, features.options());
-  for (size_t k = 0; k < rb.in_rows.size(); ++k) {
-    if (rb.in_rows[k].numel() == 0) continue;
-    const auto in_rows = rb.in_rows[k].to(features.device());
-    const auto out_rows = rb.out_rows[k].to(features.device());
-    // Gather, GEMM, scatter-add (out of place, so autograd keeps the graph).
-    out = out.index_add(0, out_rows, features.index_select(0, in_rows).mm(weight[static_cast<int64_t>(k)]));
-  }
-  return out;
+  const int64_t k = rb.neighbours.size(1), cin = features.size(1);
+  if (weight.size(0) != k || weight.size(1) != cin)
+    throw invalid_input("sparse_conv: the weight's kernel size or input channels do not match");
+  // Missing neighbours read an appended zero row; gather (M, K * Cin), one GEMM with (K * Cin, Cout).
+  const auto padded = torch::cat({features, torch::zeros({1, cin}, features.options())}, 0);
+  const int64_t zero_row = features.size(0);
+  const auto rows = rb.neighbours.masked_fill(rb.neighbours.lt(0), zero_row).to(features.device());
+  const auto gathered = padded.index_select(0, rows.reshape({-1})).reshape({rb.num_out, k * cin});
+  return gathered.mm(weight.reshape({k * cin, weight.size(2)}));
 }
 
 torch::Tensor sparse_weight_from_dense(const torch::Tensor& dense) {

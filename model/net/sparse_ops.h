@@ -2,10 +2,11 @@
 // runs on a CUDA LibTorch (rulebooks and queries are built on the CPU from the integer coordinates; the features
 // stay where they are). Internal to model/net.
 //
-// Sparse convolution as spconv / MinkowskiEngine compute it: a hash map from active voxel coordinates to rows, a
-// rulebook of (input row, output row) pairs for each kernel offset, and per offset a gather, one GEMM and a
-// scatter-add. Submanifold convolution keeps the input's active sites; strided ("regular") convolution makes every
-// site its kernel reaches active.
+// Sparse convolution with a rulebook as spconv / MinkowskiEngine build it (active coordinates looked up in a hash
+// map, or a dense table where the grid is small), stored as a neighbour table: for each output site and kernel
+// offset, the input row it reads. The convolution is then one gather of the (M, K * Cin) neighbourhoods and one
+// GEMM, which on a CPU beats K gathers, GEMMs and scatters. Submanifold convolution keeps the input's active
+// sites; strided ("regular") convolution makes every site its kernel reaches active.
 #pragma once
 
 #include <torch/torch.h>
@@ -26,8 +27,8 @@ struct SparseVolume {
 };
 
 struct Rulebook {
-  std::vector<torch::Tensor> in_rows, out_rows;  // per kernel offset (kz, ky, kx order): (P_k,) int64 each
-  torch::Tensor out_indices;                     // (M, 4) int64: the output's active sites
+  torch::Tensor neighbours;   // (M, K) int64: input row per output site and kernel offset (kz, ky, kx order), -1 none
+  torch::Tensor out_indices;  // (M, 4) int64: the output's active sites
   Int3 out_shape{};
   int64_t num_out = 0;
 };

@@ -1,3 +1,4 @@
+#include <malloc.h>
 #include <pthread.h>
 #include <signal.h>
 
@@ -10,6 +11,9 @@
 namespace voxeld::cli {
 
 int run_serve(const http::ServeOptions& options) {
+  // One malloc arena for every thread, set before any thread starts: a thread's own arena gives its emptied heaps
+  // back to the kernel, so the detection worker faulted its tensors' pages in again on many passes.
+  mallopt(M_ARENA_MAX, 1);
   // SIGTERM and SIGINT are taken by one thread, which stops the server: in-flight requests finish first.
   sigset_t signals;
   sigemptyset(&signals);
