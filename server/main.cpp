@@ -100,6 +100,8 @@ int main(int argc, char** argv) {
       ->capture_default_str();
   serve_cmd->add_option("--queue", serve.queue_capacity, "Detection requests that may wait (503 above)")
       ->capture_default_str();
+  serve_cmd->add_option("--max-batch", serve.max_batch, "Queued detection requests run in one forward pass")
+      ->capture_default_str();
   serve_cmd->add_option("--state-dir", serve.state_dir, "Job records (SQLite) and job directories")
       ->default_str(voxeld::http::default_state_dir());
   serve_cmd->add_option("--max-jobs", serve.max_jobs, "Jobs running at once (more wait queued)")->capture_default_str();

@@ -637,28 +637,33 @@ double Detector::benchmark_train_step(const std::vector<PointCloud>& points,
 }
 
 std::vector<Detection> Detector::detect(const PointCloud& points, StageTimes* times, const DetectOptions& options) {
+  return detect_batch({&points}, {options}, times)[0];
+}
+
+std::vector<std::vector<Detection>> Detector::detect_batch(const std::vector<const PointCloud*>& clouds,
+                                                           const std::vector<DetectOptions>& options,
+                                                           StageTimes* times) {
+  if (clouds.empty() || clouds.size() != options.size())
+    throw invalid_input("detect_batch: one DetectOptions a cloud, at least one cloud");
   torch::NoGradGuard no_grad;
   impl_->network->eval();
   auto t = std::chrono::steady_clock::now();
-  const Voxels voxels = impl_->voxelizer.voxelize(points, false, 0);
-  impl_->last_voxels = voxels.num_voxels;
-  const net::VoxelBatch batch = net::make_voxel_batch({voxels}, impl_->config);
+  std::vector<Voxels> voxels;
+  for (const PointCloud* cloud : clouds) voxels.push_back(impl_->voxelizer.voxelize(*cloud, false, 0));
+  impl_->last_voxels = voxels.back().num_voxels;
+  const net::VoxelBatch batch = net::make_voxel_batch(voxels, impl_->config);
   const double voxelize_ms = net::ms_since(t);
   std::array<double, 4> stage{};
   const net::HeadOutput out = impl_->network->forward(batch, &stage);
   t = std::chrono::steady_clock::now();
-  std::vector<Detection> detections;
-  if (options.score_threshold < 0 && options.nms_iou < 0) {
-    detections = decode_detections(impl_->config, impl_->anchors, out, 0);
-  } else {
+  std::vector<std::vector<Detection>> detections;
+  for (size_t i = 0; i < clouds.size(); ++i) {
     DetectorConfig c = impl_->config;
-    if (options.score_threshold >= 0) c.score_threshold = options.score_threshold;
-    if (options.nms_iou >= 0) c.nms_iou = options.nms_iou;
-    detections = decode_detections(c, impl_->anchors, out, 0);
+    if (options[i].score_threshold >= 0) c.score_threshold = options[i].score_threshold;
+    if (options[i].nms_iou >= 0) c.nms_iou = options[i].nms_iou;
+    detections.push_back(decode_detections(c, impl_->anchors, out, static_cast<int64_t>(i)));
   }
-  if (times != nullptr) {
-    *times = {voxelize_ms, stage[0], stage[1], stage[2], stage[3], net::ms_since(t)};
-  }
+  if (times != nullptr) *times = {voxelize_ms, stage[0], stage[1], stage[2], stage[3], net::ms_since(t)};
   return detections;
 }
 

@@ -74,6 +74,10 @@ class Detector {
   // Points already cropped as the config wants (see crop_points in detector/sample.h).
   std::vector<Detection> detect(const PointCloud& points, StageTimes* times = nullptr,
                                 const DetectOptions& options = {});
+  // Several clouds in one forward pass, each with its own post-processing; times are the whole batch's.
+  std::vector<std::vector<Detection>> detect_batch(const std::vector<const PointCloud*>& clouds,
+                                                   const std::vector<DetectOptions>& options,
+                                                   StageTimes* times = nullptr);
   // Non-empty voxels of the last detect() call.
   int last_voxel_count() const;
   // One optimiser step of plain SGD on a batch of the given samples' targets (for benchmarks); returns the loss.

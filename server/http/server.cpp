@@ -111,7 +111,8 @@ json parse_json_body(const httplib::Request& req) {
   }
 }
 
-Server::Impl::Impl(const ServeOptions& o) : options(o), models(metrics, o.queue_capacity), roots(o.data_roots) {
+Server::Impl::Impl(const ServeOptions& o)
+    : options(o), models(metrics, o.queue_capacity, o.max_batch), roots(o.data_roots) {
   jobs::JobManagerOptions j;
   j.state_dir = o.state_dir.empty() ? default_state_dir() : o.state_dir;
   j.binary = o.binary;
@@ -308,6 +309,7 @@ void Server::Impl::detect(const httplib::Request& req, httplib::Response& res) {
   }
   json result = format::detections_json(out.detections, num_points, out.times, calib ? &*calib : nullptr);
   result["model"] = out.model_checksum;
+  result["batch_size"] = out.batch_size;
   send_json(res, 200, result);
 }
 

@@ -21,6 +21,7 @@ struct ServeOptions {
   int http_threads = 4;
   int compute_threads = 2;
   int queue_capacity = 16;
+  int max_batch = 1;      // queued detection requests taken into one forward pass
   std::string state_dir;  // jobs.sqlite and job directories; empty: default_state_dir()
   std::string binary;     // the voxeld executable that runs job steps (this one)
   int max_jobs = 1;       // jobs running at once

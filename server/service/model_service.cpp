@@ -23,7 +23,8 @@ std::string file_checksum(const std::string& path) {
   return hex;
 }
 
-ModelService::ModelService(Metrics& metrics, int capacity) : metrics_(metrics), capacity_(capacity) {
+ModelService::ModelService(Metrics& metrics, int capacity, int max_batch)
+    : metrics_(metrics), capacity_(capacity), max_batch_(std::max(1, max_batch)) {
   thread_ = std::thread([this] { worker(); });
 }
 
@@ -94,37 +95,54 @@ std::future<DetectOutcome> ModelService::submit(DetectJob job) {
 
 void ModelService::worker() {
   while (true) {
-    std::pair<DetectJob, std::promise<DetectOutcome>> item;
+    std::vector<std::pair<DetectJob, std::promise<DetectOutcome>>> items;
     std::shared_ptr<Detector> detector;
     std::string checksum;
     {
       std::unique_lock<std::mutex> lock(mutex_);
       wake_.wait(lock, [&] { return stopping_ || !queue_.empty(); });
       if (queue_.empty()) return;  // stopping and drained
-      item = std::move(queue_.front());
-      queue_.pop_front();
+      while (!queue_.empty() && static_cast<int>(items.size()) < max_batch_) {
+        items.push_back(std::move(queue_.front()));
+        queue_.pop_front();
+      }
       metrics_.set_queue_depth(static_cast<int>(queue_.size()));
       detector = detector_;
       checksum = info_ ? info_->checksum : "";
     }
     try {
-      const DetectJob& job = item.first;
-      const PointCloud points = crop_points(job.points, job.calib, std::nullopt, detector->config());
-      DetectOutcome outcome;
-      outcome.detections = detector->detect(points, &outcome.times, job.options);
-      if (!job.classes.empty()) {
-        auto& d = outcome.detections;
-        d.erase(std::remove_if(d.begin(), d.end(),
-                               [&](const Detection& x) {
-                                 return std::find(job.classes.begin(), job.classes.end(), x.label) == job.classes.end();
-                               }),
-                d.end());
+      std::vector<PointCloud> points;
+      std::vector<const PointCloud*> clouds;
+      std::vector<DetectOptions> options;
+      points.reserve(items.size());
+      for (const auto& item : items) {
+        points.push_back(crop_points(item.first.points, item.first.calib, std::nullopt, detector->config()));
+        options.push_back(item.first.options);
       }
-      outcome.model_checksum = checksum;
-      metrics_.observe_detection(outcome.times);
-      item.second.set_value(std::move(outcome));
+      for (const PointCloud& p : points) clouds.push_back(&p);
+      StageTimes times;
+      std::vector<std::vector<Detection>> results = detector->detect_batch(clouds, options, &times);
+      metrics_.observe_detection(times);
+      for (size_t i = 0; i < items.size(); ++i) {
+        const DetectJob& job = items[i].first;
+        DetectOutcome outcome;
+        outcome.detections = std::move(results[i]);
+        outcome.times = times;
+        outcome.batch_size = static_cast<int>(items.size());
+        if (!job.classes.empty()) {
+          auto& d = outcome.detections;
+          d.erase(std::remove_if(d.begin(), d.end(),
+                                 [&](const Detection& x) {
+                                   return std::find(job.classes.begin(), job.classes.end(), x.label) ==
+                                          job.classes.end();
+                                 }),
+                  d.end());
+        }
+        outcome.model_checksum = checksum;
+        items[i].second.set_value(std::move(outcome));
+      }
     } catch (...) {
-      item.second.set_exception(std::current_exception());
+      for (auto& item : items) item.second.set_exception(std::current_exception());
     }
   }
 }

@@ -38,13 +38,15 @@ struct DetectJob {
 
 struct DetectOutcome {
   std::vector<Detection> detections;
-  StageTimes times;
+  StageTimes times;    // of the forward pass that held this request
+  int batch_size = 1;  // requests in that pass
   std::string model_checksum;
 };
 
 class ModelService {
  public:
-  ModelService(Metrics& metrics, int queue_capacity);
+  // max_batch: queued requests the worker takes into one forward pass (1: one at a time).
+  ModelService(Metrics& metrics, int queue_capacity, int max_batch = 1);
   ~ModelService();
 
   // Loads and warms up a checkpoint, then swaps it in. Throws voxeld::Error; the old model keeps serving.
@@ -60,6 +62,7 @@ class ModelService {
   void worker();
   Metrics& metrics_;
   const int capacity_;
+  const int max_batch_;
   mutable std::mutex mutex_;
   std::condition_variable wake_;
   std::deque<std::pair<DetectJob, std::promise<DetectOutcome>>> queue_;

@@ -67,48 +67,52 @@ int main() {
   std::printf("offline, one process: p50 %.1f ms, p99 %.1f ms, %.2f frames/s\n", percentile(offline, 0.5),
               percentile(offline, 0.99), offline_rps);
 
-  voxeld::testing::TempDir state;
-  voxeld::testing::ServerProcess server({"--model", kModel, "--data-root", kKitti, "--state-dir", state.file("s"),
-                                         "--threads", "2", "--http-threads", "16", "--queue", "32"});
-  std::printf("%8s %10s %10s %12s %10s %8s %16s\n", "clients", "p50 ms", "p99 ms", "frames/s", "x offline", "errors",
-              "model p50/p99 ms");
-  for (int clients : {1, 4, 16}) {
-    const int per_client = std::max(8, 96 / clients);
-    std::vector<double> latencies, compute;
-    std::mutex mutex;
-    std::atomic<int> errors{0};
-    const std::string target = "/v1/detect?calib_path=" + calib_path;
-    {  // warm-up of the connections
-      auto c = server.client();
-      c.Post(target, body, "application/octet-stream");
-    }
-    const auto start = Clock::now();
-    std::vector<std::thread> threads;
-    for (int t = 0; t < clients; ++t) {
-      threads.emplace_back([&] {
+  for (int max_batch : {1, 4}) {
+    voxeld::testing::TempDir state;
+    voxeld::testing::ServerProcess server({"--model", kModel, "--data-root", kKitti, "--state-dir", state.file("s"),
+                                           "--threads", "2", "--http-threads", "16", "--queue", "32", "--max-batch",
+                                           std::to_string(max_batch)});
+    std::printf("served, --max-batch %d:\n", max_batch);
+    std::printf("%8s %10s %10s %12s %10s %8s %16s\n", "clients", "p50 ms", "p99 ms", "frames/s", "x offline", "errors",
+                "model p50/p99 ms");
+    for (int clients : max_batch == 1 ? std::vector<int>{1, 4, 16} : std::vector<int>{4, 16}) {
+      const int per_client = std::max(8, 96 / clients);
+      std::vector<double> latencies, compute;
+      std::mutex mutex;
+      std::atomic<int> errors{0};
+      const std::string target = "/v1/detect?calib_path=" + calib_path;
+      {  // warm-up of the connections
         auto c = server.client();
-        c.set_keep_alive(true);
-        for (int i = 0; i < per_client; ++i) {
-          const auto s = Clock::now();
-          auto r = c.Post(target, body, "application/octet-stream");
-          const double ms = std::chrono::duration<double, std::milli>(Clock::now() - s).count();
-          if (!r || r->status != 200) {
-            ++errors;
-            continue;
+        c.Post(target, body, "application/octet-stream");
+      }
+      const auto start = Clock::now();
+      std::vector<std::thread> threads;
+      for (int t = 0; t < clients; ++t) {
+        threads.emplace_back([&] {
+          auto c = server.client();
+          c.set_keep_alive(true);
+          for (int i = 0; i < per_client; ++i) {
+            const auto s = Clock::now();
+            auto r = c.Post(target, body, "application/octet-stream");
+            const double ms = std::chrono::duration<double, std::milli>(Clock::now() - s).count();
+            if (!r || r->status != 200) {
+              ++errors;
+              continue;
+            }
+            const double server_ms = nlohmann::json::parse(r->body)["timings_ms"]["total"].get<double>();
+            std::lock_guard<std::mutex> lock(mutex);
+            latencies.push_back(ms);
+            compute.push_back(server_ms);
           }
-          const double server_ms = nlohmann::json::parse(r->body)["timings_ms"]["total"].get<double>();
-          std::lock_guard<std::mutex> lock(mutex);
-          latencies.push_back(ms);
-          compute.push_back(server_ms);
-        }
-      });
+        });
+      }
+      for (auto& t : threads) t.join();
+      const double seconds = std::chrono::duration<double>(Clock::now() - start).count();
+      const double rps = latencies.size() / seconds;
+      std::printf("%8d %10.1f %10.1f %12.2f %10.2f %8d %9.1f/%.1f\n", clients, percentile(latencies, 0.5),
+                  percentile(latencies, 0.99), rps, rps / offline_rps, errors.load(), percentile(compute, 0.5),
+                  percentile(compute, 0.99));
     }
-    for (auto& t : threads) t.join();
-    const double seconds = std::chrono::duration<double>(Clock::now() - start).count();
-    const double rps = latencies.size() / seconds;
-    std::printf("%8d %10.1f %10.1f %12.2f %10.2f %8d %9.1f/%.1f\n", clients, percentile(latencies, 0.5),
-                percentile(latencies, 0.99), rps, rps / offline_rps, errors.load(), percentile(compute, 0.5),
-                percentile(compute, 0.99));
   }
   return 0;
 }

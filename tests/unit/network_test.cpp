@@ -250,6 +250,35 @@ std::string zoo_dir() {
   return std::string(VOXELD_SOURCE_DIR) + "/model/zoo";
 }
 
+// One forward pass over several clouds (the server's --max-batch) detects what each cloud alone does.
+TEST(Zoo, ABatchDetectsWhatEachCloudAloneDoes) {
+  set_compute_threads(2);
+  auto detector = Detector::load(zoo_dir() + "/cpu_default.ckpt");
+  std::vector<PointCloud> clouds;
+  for (int i = 0; i < 3; ++i) {
+    const sim::SynthFrame frame = sim::generate_frame(40 + i, 0, false);
+    clouds.push_back(crop_points(frame.points, sim::kitti_calibration(), sim::kitti_image_size(), detector->config()));
+  }
+  std::vector<const PointCloud*> pointers = {&clouds[0], &clouds[1], &clouds[2]};
+  std::vector<DetectOptions> options(3);
+  options[2].score_threshold = 0.5;  // each cloud keeps its own options
+  const auto batch = detector->detect_batch(pointers, options);
+  ASSERT_EQ(batch.size(), 3u);
+  size_t total = 0;
+  for (size_t i = 0; i < 3; ++i) {
+    const auto alone = detector->detect(clouds[i], nullptr, options[i]);
+    ASSERT_EQ(batch[i].size(), alone.size()) << "cloud " << i;
+    total += alone.size();
+    for (size_t k = 0; k < alone.size(); ++k) {
+      EXPECT_NEAR(batch[i][k].score, alone[k].score, 1e-4);
+      EXPECT_NEAR(batch[i][k].box.x, alone[k].box.x, 1e-3);
+      EXPECT_NEAR(batch[i][k].box.heading, alone[k].box.heading, 1e-3);
+    }
+  }
+  EXPECT_GT(total, 3u);  // the frames have cars the model finds
+  for (const Detection& d : batch[2]) EXPECT_GE(d.score, 0.5);
+}
+
 // The committed CPU default still scores what its card says on the card's fixed SynthKITTI set.
 TEST(Zoo, CpuDefaultMatchesItsCard) {
   const std::string card = zoo_dir() + "/cpu_default.metrics";
