@@ -4,6 +4,7 @@ add_library(voxeld_model STATIC
   common/text.cpp
   detector/config.cpp
   detector/results.cpp
+  detector/roi_targets.cpp
   detector/sample.cpp
   detector/targets.cpp
   detector/voxelizer.cpp

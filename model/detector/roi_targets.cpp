@@ -1,0 +1,89 @@
+#include "detector/roi_targets.h"
+
+#include <algorithm>
+#include <cmath>
+
+#include "common/error.h"
+#include "geometry/iou.h"
+
+namespace voxeld {
+
+double iou_guided_confidence(double iou, double bg, double fg) {
+  return std::clamp((iou - bg) / (fg - bg), 0.0, 1.0);
+}
+
+std::array<float, 7> encode_roi_residual(const Box3D& roi, const Box3D& gt) {
+  const double c = std::cos(roi.heading), s = std::sin(roi.heading);
+  const double dx = gt.x - roi.x, dy = gt.y - roi.y;
+  const double diagonal = std::hypot(roi.dx, roi.dy);
+  return {static_cast<float>((c * dx + s * dy) / diagonal), static_cast<float>((-s * dx + c * dy) / diagonal),
+          static_cast<float>((gt.z - roi.z) / roi.dz),      static_cast<float>(std::log(gt.dx / roi.dx)),
+          static_cast<float>(std::log(gt.dy / roi.dy)),     static_cast<float>(std::log(gt.dz / roi.dz)),
+          static_cast<float>(gt.heading - roi.heading)};
+}
+
+Box3D decode_roi_residual(const Box3D& roi, const std::array<float, 7>& r) {
+  const double c = std::cos(roi.heading), s = std::sin(roi.heading);
+  const double diagonal = std::hypot(roi.dx, roi.dy);
+  const double lx = r[0] * diagonal, ly = r[1] * diagonal;
+  Box3D b;
+  b.x = roi.x + c * lx - s * ly;
+  b.y = roi.y + s * lx + c * ly;
+  b.z = roi.z + r[2] * roi.dz;
+  b.dx = roi.dx * std::exp(r[3]);
+  b.dy = roi.dy * std::exp(r[4]);
+  b.dz = roi.dz * std::exp(r[5]);
+  b.heading = roi.heading + r[6];
+  return b;
+}
+
+std::vector<RoiTarget> sample_roi_targets(const std::vector<Box3D>& proposals, const std::vector<Box3D>& gt,
+                                          const RoiSampling& p, sim::Rng& rng) {
+  if (!(p.fg_fraction >= 0 && p.fg_fraction <= 1 && p.cls_bg_iou < p.cls_fg_iou && p.rois_per_frame > 0))
+    throw invalid_input("RoI sampling: bad settings (fg_fraction in [0, 1], cls_bg_iou < cls_fg_iou, rois > 0)");
+  std::vector<Box3D> candidates = proposals;
+  candidates.insert(candidates.end(), gt.begin(), gt.end());
+  const Eigen::MatrixXd iou = gt.empty() ? Eigen::MatrixXd() : iou_3d_matrix(candidates, gt);
+  std::vector<RoiTarget> all(candidates.size());
+  std::vector<size_t> fg, hard_bg, easy_bg;
+  for (size_t i = 0; i < candidates.size(); ++i) {
+    RoiTarget& t = all[i];
+    t.roi = candidates[i];
+    if (!gt.empty()) {
+      Eigen::Index best = 0;
+      t.iou = iou.row(static_cast<Eigen::Index>(i)).maxCoeff(&best);
+      t.gt = static_cast<int>(best);
+    }
+    t.confidence = iou_guided_confidence(t.iou, p.cls_bg_iou, p.cls_fg_iou);
+    if (t.iou >= p.reg_fg_iou) {
+      t.regress = true;
+      t.residual = encode_roi_residual(t.roi, gt[static_cast<size_t>(t.gt)]);
+      fg.push_back(i);
+    } else {
+      (t.iou >= p.hard_bg_iou ? hard_bg : easy_bg).push_back(i);
+    }
+  }
+  // Draw k of a list without replacement (partial Fisher-Yates), or all of it when it is short.
+  auto draw = [&](std::vector<size_t>& from, size_t k) {
+    k = std::min(k, from.size());
+    for (size_t i = 0; i < k; ++i) std::swap(from[i], from[i + static_cast<size_t>(rng.uniform() * (from.size() - i))]);
+    from.resize(k);
+    return from;
+  };
+  const size_t n = static_cast<size_t>(p.rois_per_frame);
+  const size_t fg_wanted = static_cast<size_t>(std::round(p.fg_fraction * n));
+  std::vector<size_t> chosen = draw(fg, fg_wanted);
+  const size_t bg_wanted = n - chosen.size();
+  size_t hard_wanted = static_cast<size_t>(std::round(p.hard_bg_fraction * bg_wanted));
+  size_t easy_wanted = bg_wanted - hard_wanted;
+  // When one band is short, the other fills in.
+  if (hard_bg.size() < hard_wanted) easy_wanted += hard_wanted - hard_bg.size();
+  if (easy_bg.size() < easy_wanted) hard_wanted += easy_wanted - easy_bg.size();
+  for (size_t i : draw(hard_bg, hard_wanted)) chosen.push_back(i);
+  for (size_t i : draw(easy_bg, easy_wanted)) chosen.push_back(i);
+  std::vector<RoiTarget> out;
+  for (size_t i : chosen) out.push_back(all[i]);
+  return out;
+}
+
+}  // namespace voxeld

@@ -1,0 +1,106 @@
+// Second-stage training targets (model/detector/roi_targets.h): residuals in the RoI's frame invert exactly, the
+// IoU-guided confidence is the linear ramp, and the RoI sample has the foreground share, the hard-background share
+// and the targets its settings ask for.
+#include "detector/roi_targets.h"
+
+#include <gtest/gtest.h>
+
+#include <cmath>
+#include <set>
+
+#include "common/error.h"
+#include "geometry/iou.h"
+
+namespace voxeld {
+namespace {
+
+Box3D box(double x, double y, double heading, double dx = 3.9, double dy = 1.6, double dz = 1.56) {
+  Box3D b;
+  b.x = x, b.y = y, b.z = -0.8, b.dx = dx, b.dy = dy, b.dz = dz, b.heading = heading;
+  return b;
+}
+
+TEST(RoiTargets, ResidualsInTheRoiFrameInvertExactly) {
+  sim::Rng rng(3);
+  for (int i = 0; i < 200; ++i) {
+    const Box3D roi = box(rng.uniform(0, 60), rng.uniform(-30, 30), rng.uniform(-3.2, 3.2), rng.uniform(1, 5),
+                          rng.uniform(0.5, 2.5), rng.uniform(0.5, 3));
+    Box3D gt = roi;
+    gt.x += rng.uniform(-1, 1), gt.y += rng.uniform(-1, 1), gt.z += rng.uniform(-0.3, 0.3);
+    gt.dx *= rng.uniform(0.8, 1.2), gt.dy *= rng.uniform(0.8, 1.2), gt.dz *= rng.uniform(0.8, 1.2);
+    gt.heading += rng.uniform(-0.5, 0.5);
+    const Box3D back = decode_roi_residual(roi, encode_roi_residual(roi, gt));
+    EXPECT_NEAR(back.x, gt.x, 1e-4);
+    EXPECT_NEAR(back.y, gt.y, 1e-4);
+    EXPECT_NEAR(back.z, gt.z, 1e-5);
+    EXPECT_NEAR(back.dx, gt.dx, 1e-5);
+    EXPECT_NEAR(back.dy, gt.dy, 1e-5);
+    EXPECT_NEAR(back.dz, gt.dz, 1e-5);
+    EXPECT_NEAR(back.heading, gt.heading, 1e-6);
+  }
+  // In the RoI's frame: a box ahead of a RoI heading +y has a positive first residual and no lateral one.
+  const auto r = encode_roi_residual(box(10, 5, M_PI / 2), box(10, 6, M_PI / 2));
+  EXPECT_NEAR(r[0], 1.0 / std::hypot(3.9, 1.6), 1e-6);
+  EXPECT_NEAR(r[1], 0.0, 1e-6);
+  for (int k = 2; k < 7; ++k) EXPECT_NEAR(r[static_cast<size_t>(k)], 0.0, 1e-6);
+}
+
+TEST(RoiTargets, ConfidenceIsTheIouRampBetweenTheThresholds) {
+  EXPECT_DOUBLE_EQ(iou_guided_confidence(0.1, 0.25, 0.75), 0.0);
+  EXPECT_DOUBLE_EQ(iou_guided_confidence(0.25, 0.25, 0.75), 0.0);
+  EXPECT_DOUBLE_EQ(iou_guided_confidence(0.5, 0.25, 0.75), 0.5);
+  EXPECT_DOUBLE_EQ(iou_guided_confidence(0.75, 0.25, 0.75), 1.0);
+  EXPECT_DOUBLE_EQ(iou_guided_confidence(0.9, 0.25, 0.75), 1.0);
+}
+
+TEST(RoiTargets, TheSampleHasItsForegroundAndHardBackgroundShares) {
+  const std::vector<Box3D> gt = {box(10, 0, 0.1), box(25, 5, 1.2)};
+  sim::Rng rng(7);
+  std::vector<Box3D> proposals;
+  for (int i = 0; i < 300; ++i) {  // jittered copies of both cars: from near misses to good fits
+    Box3D b = gt[static_cast<size_t>(i % 2)];
+    const double s = (i % 3 + 1) * 0.35;
+    b.x += rng.uniform(-s, s), b.y += rng.uniform(-s, s), b.heading += rng.uniform(-0.3, 0.3);
+    proposals.push_back(b);
+  }
+  for (int i = 0; i < 300; ++i) proposals.push_back(box(rng.uniform(30, 60), rng.uniform(-20, 20), 0));  // far off
+  RoiSampling p;
+  const auto sample = sample_roi_targets(proposals, gt, p, rng);
+  ASSERT_EQ(sample.size(), 128u);
+  size_t fg = 0, hard = 0;
+  for (const RoiTarget& t : sample) {
+    ASSERT_GE(t.gt, 0);
+    EXPECT_NEAR(t.iou, iou_3d(t.roi, gt[static_cast<size_t>(t.gt)]), 1e-9);
+    EXPECT_DOUBLE_EQ(t.confidence, iou_guided_confidence(t.iou, 0.25, 0.75));
+    EXPECT_EQ(t.regress, t.iou >= 0.55);
+    if (t.regress) {
+      ++fg;
+      const Box3D back = decode_roi_residual(t.roi, t.residual);
+      EXPECT_NEAR(back.x, gt[static_cast<size_t>(t.gt)].x, 1e-4);
+    } else if (t.iou >= 0.1) {
+      ++hard;
+    }
+  }
+  EXPECT_EQ(fg, 64u);  // half, as there are more than 64 foreground candidates
+  EXPECT_EQ(hard, static_cast<size_t>(std::round(0.8 * 64)));
+  // Without ground truth: background only, nothing regressed.
+  const auto empty = sample_roi_targets(proposals, {}, p, rng);
+  ASSERT_EQ(empty.size(), 128u);
+  for (const RoiTarget& t : empty) {
+    EXPECT_EQ(t.gt, -1);
+    EXPECT_FALSE(t.regress);
+    EXPECT_EQ(t.confidence, 0.0);
+  }
+  // Fewer candidates than asked: all of them, each once; the ground-truth boxes themselves are among them.
+  const auto few = sample_roi_targets({box(40, 0, 0)}, gt, p, rng);
+  EXPECT_EQ(few.size(), 3u);
+  size_t perfect = 0;
+  for (const RoiTarget& t : few) perfect += t.iou > 0.999;
+  EXPECT_EQ(perfect, 2u);
+  RoiSampling bad = p;
+  bad.cls_bg_iou = 0.9;
+  EXPECT_THROW(sample_roi_targets(proposals, gt, bad, rng), Error);
+}
+
+}  // namespace
+}  // namespace voxeld
