@@ -38,6 +38,7 @@ add_library(voxeld_net STATIC
   net/detector.cpp
   net/trainer.cpp
   net/sparse_ops.cpp
+  net/roi_head.cpp
 )
 target_include_directories(voxeld_net PUBLIC ${CMAKE_CURRENT_SOURCE_DIR})
 target_include_directories(voxeld_net SYSTEM PRIVATE ${TORCH_INCLUDE_DIRS})

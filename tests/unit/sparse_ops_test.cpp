@@ -4,6 +4,8 @@
 // differentiates too.
 #include "net/sparse_ops.h"
 
+#include "net/roi_head.h"
+
 #include <gtest/gtest.h>
 
 #include <functional>
@@ -175,6 +177,72 @@ TEST(VoxelRoiPooling, MaxAndAveragePoolingDifferentiateAsCentralDifferencesInDou
     expect_gradient_matches(loss, v.features, 1e-6);
     expect_gradient_matches(loss, w, 1e-6);
   }
+}
+
+}  // namespace
+}  // namespace voxeld::net
+
+// The RoI head (net/roi_head.h) on three sparse levels: output shapes, a gradient for every parameter, and it
+// learns: Adam on one fixed set of sampled RoIs brings the confidence and residual losses down.
+namespace voxeld::net {
+namespace {
+
+TEST(RoiHead, PoolsThreeLevelsAndLearnsItsTargets) {
+  torch::manual_seed(1);
+  const Int3 shape{8, 64, 64};
+  SparseVolume l0 = random_volume(shape, 1, 8, 0.2, 41);
+  const Rulebook down1 = strided_rulebook(l0.indices, shape, {3, 3, 3}, {2, 1, 1}, {1, 1, 1});
+  SparseVolume l1{torch::randn({down1.num_out, 12}), down1.out_indices, down1.out_shape, 1};
+  const Rulebook down2 = strided_rulebook(l1.indices, l1.shape, {3, 3, 3}, {2, 1, 1}, {1, 1, 1});
+  SparseVolume l2{torch::randn({down2.num_out, 16}), down2.out_indices, down2.out_shape, 1};
+  const std::vector<SparseVolume> levels = {l0, l1, l2};
+  const std::vector<RoiLevel> info = {{8, {0.4, 0.4, 0.5}, 2}, {12, {0.4, 0.4, 1.0}, 2}, {16, {0.4, 0.4, 2.0}, 2}};
+  RoiHeadOptions o;
+  o.grid = 3;
+  o.fc = {64, 64};
+  o.dropout = 0;
+  o.origin = {0, -12.8, -3};
+  RoiHead head(info, o);
+
+  Box3D a, b;
+  a.x = 8, a.y = -3, a.z = -1, a.dx = 3.9, a.dy = 1.6, a.dz = 1.56, a.heading = 0.3;
+  b = a;
+  b.x = 16, b.y = 5, b.heading = -1.2;
+  sim::Rng rng(5);
+  std::vector<Box3D> proposals;
+  for (int i = 0; i < 120; ++i) {
+    Box3D p = i % 2 ? a : b;
+    p.x += rng.uniform(-1.5, 1.5), p.y += rng.uniform(-1.5, 1.5), p.heading += rng.uniform(-0.4, 0.4);
+    proposals.push_back(p);
+  }
+  RoiSampling sampling;
+  sampling.rois_per_frame = 32;
+  const std::vector<RoiTarget> targets = sample_roi_targets(proposals, {a, b}, sampling, rng);
+  ASSERT_EQ(targets.size(), 32u);
+  const auto rois = roi_tensor(targets);
+  const auto batch = torch::zeros({32}, torch::kInt64);
+
+  RoiHeadOutput out = head->forward(levels, rois, batch);
+  ASSERT_EQ(out.confidence.sizes(), (std::vector<int64_t>{32}));
+  ASSERT_EQ(out.residual.sizes(), (std::vector<int64_t>{32, 7}));
+  RoiLosses first = roi_losses(out, targets);
+  ASSERT_TRUE(std::isfinite(first.total.item<double>()));
+  EXPECT_GT(first.foreground, 0);
+  first.total.backward();
+  for (const auto& p : head->named_parameters()) {
+    ASSERT_TRUE(p.value().grad().defined()) << p.key();
+    EXPECT_GT(p.value().grad().abs().sum().item<double>(), 0.0) << p.key();
+  }
+  torch::optim::Adam adam(head->parameters(), torch::optim::AdamOptions(3e-3));
+  double last = 0;
+  for (int step = 0; step < 80; ++step) {
+    adam.zero_grad();
+    RoiLosses l = roi_losses(head->forward(levels, rois, batch), targets);
+    l.total.backward();
+    adam.step();
+    last = l.total.item<double>();
+  }
+  EXPECT_LT(last, 0.5 * first.total.item<double>()) << "first " << first.total.item<double>() << " last " << last;
 }
 
 }  // namespace

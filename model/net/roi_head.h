@@ -1,0 +1,63 @@
+// The second stage (Voxel R-CNN): Voxel RoI pooling of each proposal from several sparse backbone levels, shared
+// fully connected layers, an IoU-guided confidence and box residuals relative to the proposal (roi_targets.h),
+// and their losses. Internal to model/net; not yet part of a detector config (the detector's wiring comes next).
+#pragma once
+
+#include <torch/torch.h>
+
+#include <array>
+#include <vector>
+
+#include "detector/roi_targets.h"
+#include "net/sparse_ops.h"
+
+namespace voxeld::net {
+
+struct RoiLevel {
+  int channels = 0;
+  std::array<double, 3> voxel_size{};  // (x, y, z) metres of one voxel at this level
+  int query_range = 2;                 // Manhattan distance in this level's voxel index space
+};
+
+struct RoiHeadOptions {
+  int grid = 6;
+  int max_neighbours = 16;
+  bool max_pool = true;
+  int mlp = 32;  // the shared per-neighbour MLP's width at each level
+  std::vector<int> fc = {256, 256};
+  double dropout = 0.3;
+  std::array<double, 3> origin{};  // (x, y, z) of the voxel grid's corner
+};
+
+struct RoiHeadOutput {
+  torch::Tensor confidence;  // (R,) logits of the IoU-guided confidence
+  torch::Tensor residual;    // (R, 7) box residuals in each RoI's frame
+};
+
+struct RoiHeadImpl : torch::nn::Module {
+  RoiHeadImpl(const std::vector<RoiLevel>& levels, const RoiHeadOptions& options);
+  // levels: the backbone's sparse volumes, as many as given to the constructor; rois (R, 7) [x, y, z, dx, dy, dz,
+  // heading]; roi_batch (R,) int64.
+  RoiHeadOutput forward(const std::vector<SparseVolume>& levels, const torch::Tensor& rois,
+                        const torch::Tensor& roi_batch);
+  std::vector<RoiLevel> level_info;
+  RoiHeadOptions options;
+  torch::nn::ModuleList mlps;
+  torch::nn::Sequential shared{nullptr};
+  torch::nn::Linear confidence{nullptr}, residual{nullptr};
+};
+TORCH_MODULE(RoiHead);
+
+struct RoiLosses {
+  torch::Tensor total;  // confidence + regression
+  double confidence = 0, regression = 0;
+  int foreground = 0;
+};
+// BCE of the confidence against the IoU-guided targets over every sampled RoI; SmoothL1 of the residuals over the
+// foreground ones (zero without foreground).
+RoiLosses roi_losses(const RoiHeadOutput& out, const std::vector<RoiTarget>& targets);
+
+// RoIs as a (R, 7) float tensor.
+torch::Tensor roi_tensor(const std::vector<RoiTarget>& targets);
+
+}  // namespace voxeld::net
