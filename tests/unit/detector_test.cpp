@@ -111,13 +111,8 @@ TEST(Targets, EncodeDecodeRoundTrip) {
     for (bool dir : {false, true}) {
       Box3D back = decode_box(encode_box(gt, anchor, dir), anchor);
       if (dir) back.heading = resolve_heading(back.heading, direction_bin(gt.heading));
-      EXPECT_NEAR(back.x, gt.x, 1e-5);
-      EXPECT_NEAR(back.y, gt.y, 1e-5);
-      EXPECT_NEAR(back.z, gt.z, 1e-5);
-      EXPECT_NEAR(back.dx, gt.dx, 1e-5);
-      EXPECT_NEAR(back.dy, gt.dy, 1e-5);
-      EXPECT_NEAR(back.dz, gt.dz, 1e-5);
-      EXPECT_NEAR(std::remainder(back.heading - gt.heading, 2 * M_PI), 0.0, 1e-5);
+      back.heading = gt.heading + std::remainder(back.heading - gt.heading, 2 * M_PI);  // compared modulo 2 pi
+      testing::expect_box_near(back, gt, 1e-5);
     }
   }
   // VoxelNet's encoding, by hand: dx / diagonal, log ratio.

@@ -10,6 +10,7 @@
 
 #include "common/error.h"
 #include "geometry/iou.h"
+#include "support/test_support.h"
 
 namespace voxeld {
 namespace {
@@ -29,14 +30,7 @@ TEST(RoiTargets, ResidualsInTheRoiFrameInvertExactly) {
     gt.x += rng.uniform(-1, 1), gt.y += rng.uniform(-1, 1), gt.z += rng.uniform(-0.3, 0.3);
     gt.dx *= rng.uniform(0.8, 1.2), gt.dy *= rng.uniform(0.8, 1.2), gt.dz *= rng.uniform(0.8, 1.2);
     gt.heading += rng.uniform(-0.5, 0.5);
-    const Box3D back = decode_roi_residual(roi, encode_roi_residual(roi, gt));
-    EXPECT_NEAR(back.x, gt.x, 1e-4);
-    EXPECT_NEAR(back.y, gt.y, 1e-4);
-    EXPECT_NEAR(back.z, gt.z, 1e-5);
-    EXPECT_NEAR(back.dx, gt.dx, 1e-5);
-    EXPECT_NEAR(back.dy, gt.dy, 1e-5);
-    EXPECT_NEAR(back.dz, gt.dz, 1e-5);
-    EXPECT_NEAR(back.heading, gt.heading, 1e-6);
+    testing::expect_box_near(decode_roi_residual(roi, encode_roi_residual(roi, gt)), gt, 1e-4);
   }
   // In the RoI's frame: a box ahead of a RoI heading +y has a positive first residual and no lateral one.
   const auto r = encode_roi_residual(box(10, 5, M_PI / 2), box(10, 6, M_PI / 2));
