@@ -9,8 +9,6 @@
 #include <fstream>
 #include <string>
 
-#include "geometry/box3d.h"
-
 namespace voxeld::testing {
 
 inline std::string shared_dir() {
@@ -49,17 +47,6 @@ class TempDir {
  private:
   std::string path_;
 };
-
-// Two boxes equal field by field within tolerance (the heading compared as given, not modulo 2 pi).
-inline void expect_box_near(const Box3D& actual, const Box3D& expected, double tolerance) {
-  EXPECT_NEAR(actual.x, expected.x, tolerance);
-  EXPECT_NEAR(actual.y, expected.y, tolerance);
-  EXPECT_NEAR(actual.z, expected.z, tolerance);
-  EXPECT_NEAR(actual.dx, expected.dx, tolerance);
-  EXPECT_NEAR(actual.dy, expected.dy, tolerance);
-  EXPECT_NEAR(actual.dz, expected.dz, tolerance);
-  EXPECT_NEAR(actual.heading, expected.heading, tolerance);
-}
 
 inline void write_text(const std::string& path, const std::string& content) {
   std::ofstream out(path, std::ios::binary);

@@ -12,6 +12,7 @@
 #include "detector/voxelizer.h"
 #include "geometry/iou.h"
 #include "sim/rng.h"
+#include "support/box_support.h"
 #include "support/test_support.h"
 
 namespace voxeld {

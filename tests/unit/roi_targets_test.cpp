@@ -10,6 +10,7 @@
 
 #include "common/error.h"
 #include "geometry/iou.h"
+#include "support/box_support.h"
 #include "support/test_support.h"
 
 namespace voxeld {
