@@ -89,8 +89,7 @@ JobManager::JobManager(const JobManagerOptions& options)
   for (JobRecord r : store_.list(JobState::Running)) {
     r.state = JobState::Interrupted;
     r.error = "the server stopped while the job ran (pid " + std::to_string(r.pid) + "); resume it to continue";
-    r.pid = 0;
-    store_.update(r);
+    store_.update(r);  // the pid stays: resume() checks that this process has stopped
   }
   thread_ = std::thread([this] { loop(); });
 }
@@ -174,6 +173,7 @@ void JobManager::finish(long id, JobState state, const std::string& error) {
   r->state = state;
   r->error = error;
   r->finished_at = unix_now();
+  r->pid = 0;  // its process has ended
   store_.update(*r);
 }
 
@@ -299,11 +299,6 @@ void JobManager::reap(long id, Running& run, int status) {
   } else {
     finish(id, JobState::Failed, "step '" + step.name + "' " + describe_exit(status) + ": " + log_tail(id));
   }
-  std::optional<JobRecord> r = store_.get(id);
-  if (r && r->pid != 0) {
-    r->pid = 0;
-    store_.update(*r);
-  }
   run.pid = 0;
 }
 
@@ -326,7 +321,7 @@ void JobManager::loop() {
     }
     if (stopping_) {
       if (running_.empty()) return;
-    } else {
+    } else if (static_cast<int>(running_.size()) < options_.max_running) {  // only query when a slot is free
       std::vector<JobRecord> queued = store_.list(JobState::Queued);
       for (auto q = queued.rbegin(); q != queued.rend() && static_cast<int>(running_.size()) < options_.max_running;
            ++q) {
@@ -384,9 +379,10 @@ json JobManager::view(const JobRecord& r, bool detailed) const {
   }
   if (r.state == JobState::Succeeded) progress["fraction"] = 1.0;
   j["progress"] = progress;
+  // Read once: the summary always, the whole report when detailed.
+  const json report = r.kind == "eval" ? read_json_file(dir / "report.json") : json(nullptr);
   if (r.kind == "eval") {
     // The headline figures (moderate, strict IoU set) beside the full report, which `detailed` adds.
-    const json report = read_json_file(dir / "report.json");
     if (report.is_object() && report.contains("strict")) {
       json summary = json::object();
       for (const auto& [cls, table] : report["strict"].items()) {
@@ -411,7 +407,7 @@ json JobManager::view(const JobRecord& r, bool detailed) const {
       json epochs = read_json_file(dir / "train" / "epochs.json");
       j["epochs"] = epochs.is_array() ? epochs : json::array();
     } else {
-      j["report"] = read_json_file(dir / "report.json");
+      j["report"] = report;
     }
   }
   return j;
