@@ -61,13 +61,14 @@ components:
         alpha: {type: number}
     Timings:
       type: object
-      required: [voxelize, vfe, backbone_3d, backbone_2d, dense_head, postprocess, total]
+      required: [voxelize, vfe, backbone_3d, backbone_2d, dense_head, roi_head, postprocess, total]
       properties:
         voxelize: {type: number}
         vfe: {type: number}
         backbone_3d: {type: number}
         backbone_2d: {type: number}
         dense_head: {type: number}
+        roi_head: {type: number, description: "the second stage (RoI pooling and refinement); 0 for one stage"}
         postprocess: {type: number}
         total: {type: number}
     DetectResponse:
@@ -89,6 +90,7 @@ components:
         image_path: {type: string, description: "the frame's camera image under a data root (format png, view camera)"}
         score_threshold: {type: number, minimum: 0, maximum: 1}
         nms_iou: {type: number, minimum: 0, maximum: 1}
+        first_stage_only: {type: boolean, description: "a two-stage model answers with its dense head's own boxes"}
         classes: {type: array, items: {type: string}}
         format: {type: string, enum: [json, kitti, png]}
         view: {type: string, enum: [bev, camera]}
@@ -182,6 +184,10 @@ components:
             job: {type: integer}
         data: {$ref: '#/components/schemas/Dataset'}
         classes: {type: array, items: {type: string}, default: [Car, Pedestrian, Cyclist]}
+        first_stage_only:
+          type: boolean
+          default: false
+          description: "a two-stage model is scored on its dense head's (RPN's) own boxes: the second stage's gain"
     JobProgress:
       type: object
       description: >
@@ -204,6 +210,8 @@ components:
             negative_cls: {type: number}
             regression: {type: number}
             direction: {type: number}
+            roi_confidence: {type: number}
+            roi_regression: {type: number}
         frames_done: {type: integer}
         frames: {type: integer}
         epochs_done: {type: array, items: {$ref: '#/components/schemas/EpochRecord'}}
@@ -235,6 +243,8 @@ components:
         regression: {type: number}
         direction: {type: number}
         lr: {type: number}
+        roi_confidence: {type: number, description: "two-stage models: the RoI head's confidence BCE"}
+        roi_regression: {type: number, description: "two-stage models: the RoI head's residual SmoothL1"}
     ApPair:
       type: object
       required: [AP11, AP40]
@@ -453,6 +463,8 @@ paths:
       parameters:
         - {name: score_threshold, in: query, schema: {type: number, minimum: 0, maximum: 1}}
         - {name: nms_iou, in: query, schema: {type: number, minimum: 0, maximum: 1}}
+        - {name: first_stage_only, in: query, schema: {type: boolean},
+           description: "a two-stage model answers with its dense head's (RPN's) own boxes, skipping the RoI head"}
         - {name: classes, in: query, schema: {type: string}, description: "comma-separated labels to keep"}
         - {name: calib_path, in: query, schema: {type: string}, description: "with an octet-stream body"}
         - {name: image_path, in: query, schema: {type: string}, description: "with an octet-stream body"}

@@ -48,7 +48,7 @@ int main(int argc, char** argv) {
 
   voxeld::cli::TrainArgs train;
   CLI::App* train_cmd = app.add_subcommand("train", "Train the detector on KITTI trees (SynthKITTI or real)");
-  train_cmd->add_option("--config", train.config, "kitti_voxelnet, cpu_default or a config file")
+  train_cmd->add_option("--config", train.config, "a built-in config (kitti_voxelnet, kitti_voxelnet_roi, kitti_voxel_rcnn, cpu_default, cpu_default_roi) or a config file")
       ->capture_default_str();
   train_cmd->add_option("--data", train.data, "Training KITTI root, ROOT or ROOT:SPLIT (repeatable)")->required();
   train_cmd->add_option("--val", train.val, "Validation KITTI root, ROOT or ROOT:SPLIT (repeatable)");
@@ -78,6 +78,8 @@ int main(int argc, char** argv) {
   detect_cmd->add_option("--out", detect.out_dir, "Directory for KITTI result files");
   detect_cmd->add_option("--score-threshold", detect.score_threshold, "Drop detections scoring below this");
   detect_cmd->add_option("--nms-iou", detect.nms_iou, "Rotated BEV IoU of the final NMS (default: the model's)");
+  detect_cmd->add_flag("--first-stage-only", detect.first_stage_only,
+                       "Two-stage model: score the dense head's (RPN's) own boxes, skipping the RoI head");
   detect_cmd->add_option("--threads", detect.threads, "Compute threads")->capture_default_str();
   detect_cmd->add_option("--progress-file", detect.progress_file, "Keep JSON progress in this file (server jobs)");
 

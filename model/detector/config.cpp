@@ -85,6 +85,169 @@ score_threshold = 0.3
 nms_iou = 0.1
 )";
 
+// The seed's model: VoxelNet at the paper's settings (T = 40 as the seed samples) with the Voxel R-CNN RoI head on
+// its dense Conv3D volumes (each level's non-empty voxels: the sites holding points), Voxel R-CNN's RoI settings.
+const char* kKittiVoxelnetRoi = R"(name = kitti_voxelnet_roi
+point_range = 0, -40, -3, 70.4, 40, 1
+voxel_size = 0.2, 0.2, 0.4
+max_points_per_voxel = 40
+max_voxels_train = 20000
+max_voxels_test = 40000
+vfe = stacked
+vfe_channels = 32, 128
+vfe_out = 128
+middle = conv3d
+middle_channels = 64, 64, 64
+rpn_layers = 4, 6, 6
+rpn_strides = 2, 2, 2
+rpn_filters = 128, 128, 256
+rpn_upsample_strides = 1, 2, 4
+rpn_upsample_filters = 256, 256, 256
+classes = Car
+anchor.Car = 3.9, 1.6, 1.56, -1.0
+match.Car = 0.6, 0.45
+anchor_rotations = 0, 1.5707963267948966
+loss = paper
+direction_classifier = false
+loss_weights = 1.5, 1.0, 1.0, 0.2
+roi_head = true
+roi_levels = 1, 2, 3
+roi_query_ranges = 2, 3, 4
+roi_grid = 6
+roi_max_neighbours = 16
+roi_pool = max
+roi_mlp = 32
+roi_fc = 256, 256
+roi_dropout = 0.3
+roi_per_frame = 128
+proposals_train = 0.8, 9000, 512
+proposals_test = 0.7, 2048, 100
+optimizer = sgd
+lr = 0.01
+lr_decay_epoch = 15
+epochs = 30
+batch_size = 2
+aug_gt_sampling = 0
+score_threshold = 0.3
+nms_iou = 0.1
+)";
+
+// Voxel R-CNN's public reference configuration (car): 0.05 x 0.05 x 0.1 m voxels, the mean of 5 points a voxel,
+// the sparse 16-32-64-64 backbone at strides 1, 2, 4, 8 with conv_out to 128 (256-channel BEV), the [5, 5]-layer
+// 2D backbone, RoI pooling from the stride 2, 4, 8 levels, Adam one-cycle lr 0.01 for 80 epochs.
+const char* kKittiVoxelRcnn = R"(name = kitti_voxel_rcnn
+point_range = 0, -40, -3, 70.4, 40, 1
+voxel_size = 0.05, 0.05, 0.1
+max_points_per_voxel = 5
+max_voxels_train = 16000
+max_voxels_test = 40000
+vfe = mean
+middle = sparse
+middle_channels = 16, 32, 64, 64
+middle_strides = 1, 2, 2, 2
+middle_subm = 2
+middle_out = 128
+rpn_layers = 5, 5
+rpn_strides = 1, 2
+rpn_filters = 64, 128
+rpn_upsample_strides = 1, 2
+rpn_upsample_filters = 128, 128
+classes = Car
+anchor.Car = 3.9, 1.6, 1.56, -1.0
+match.Car = 0.6, 0.45
+anchor_rotations = 0, 1.5707963267948966
+loss = focal
+focal = 0.25, 2
+direction_classifier = true
+loss_weights = 1.0, 1.0, 2.0, 0.2
+roi_head = true
+roi_levels = 2, 3, 4
+roi_query_ranges = 4, 4, 4
+roi_grid = 6
+roi_max_neighbours = 16
+roi_pool = max
+roi_mlp = 32
+roi_fc = 256, 256
+roi_dropout = 0.3
+roi_per_frame = 128
+roi_fg_fraction = 0.5
+roi_fg_iou = 0.55
+roi_confidence_iou = 0.25, 0.75
+proposals_train = 0.8, 9000, 512
+proposals_test = 0.7, 2048, 100
+optimizer = adam_onecycle
+lr = 0.01
+weight_decay = 0.01
+epochs = 80
+batch_size = 2
+grad_clip = 10
+aug_object_rotation = 0
+aug_object_translation = 0
+aug_gt_sampling = 15
+aug_gt_min_points = 5
+score_threshold = 0.3
+nms_iou = 0.1
+)";
+
+// The CPU default with the sparse middle layers and a RoI head sized for 2 cores (16-wide point MLPs, 128-wide
+// shared layers), pooling all three sparse levels.
+const char* kCpuDefaultRoi = R"(name = cpu_default_roi
+point_range = 0, -25.6, -3, 51.2, 25.6, 1
+voxel_size = 0.4, 0.4, 0.5
+max_points_per_voxel = 20
+max_voxels_train = 16000
+max_voxels_test = 24000
+vfe = stacked
+vfe_channels = 16, 32
+vfe_out = 32
+middle = sparse
+middle_channels = 16, 16, 16
+middle_strides = 1, 1, 1
+middle_subm = 1
+rpn_layers = 3, 5, 5
+rpn_strides = 2, 2, 2
+rpn_filters = 64, 64, 128
+rpn_upsample_strides = 1, 2, 4
+rpn_upsample_filters = 64, 64, 64
+classes = Car
+anchor.Car = 3.9, 1.6, 1.56, -1.0
+match.Car = 0.6, 0.45
+anchor_rotations = 0, 1.5707963267948966
+loss = focal
+direction_classifier = true
+loss_weights = 1.5, 1.0, 2.0, 0.2
+roi_head = true
+roi_levels = 1, 2, 3
+roi_query_ranges = 2, 2, 2
+roi_grid = 6
+roi_max_neighbours = 16
+roi_pool = max
+roi_mlp = 16
+roi_fc = 128, 128
+roi_dropout = 0.3
+roi_per_frame = 128
+proposals_train = 0.8, 9000, 512
+proposals_test = 0.7, 2048, 100
+optimizer = adam_onecycle
+lr = 0.003
+weight_decay = 0.01
+epochs = 4
+batch_size = 2
+aug_gt_sampling = 6
+score_threshold = 0.3
+nms_iou = 0.1
+)";
+
+struct Builtin {
+  const char* name;
+  const char* text;
+};
+const Builtin kBuiltins[] = {{"kitti_voxelnet", kKittiVoxelnet},
+                             {"kitti_voxelnet_roi", kKittiVoxelnetRoi},
+                             {"kitti_voxel_rcnn", kKittiVoxelRcnn},
+                             {"cpu_default", kCpuDefault},
+                             {"cpu_default_roi", kCpuDefaultRoi}};
+
 std::vector<double> parse_numbers(const std::string& value, const std::string& source, int line,
                                   const std::string& key) {
   std::vector<double> out;
@@ -139,7 +302,16 @@ std::vector<double> as_doubles(const T& v) {
 }  // namespace
 
 std::vector<std::string> builtin_config_names() {
-  return {"kitti_voxelnet", "cpu_default"};
+  std::vector<std::string> names;
+  for (const Builtin& b : kBuiltins) names.push_back(b.name);
+  return names;
+}
+
+int DetectorConfig::bev_stride() const {
+  if (middle != MiddleKind::Sparse) return 1;
+  int s = 1;
+  for (int k : middle_strides) s *= k;
+  return s;
 }
 
 std::array<int, 3> DetectorConfig::grid() const {
@@ -153,7 +325,7 @@ std::array<int, 3> DetectorConfig::grid() const {
 }
 
 int DetectorConfig::feature_stride() const {
-  return rpn_strides[0] / rpn_upsample_strides[0];
+  return bev_stride() * rpn_strides[0] / rpn_upsample_strides[0];
 }
 
 std::array<int, 2> DetectorConfig::feature_map() const {
@@ -170,13 +342,65 @@ void DetectorConfig::validate() const {
     require(std::abs(cells - std::round(cells)) < 1e-6, "voxel_size", "must divide point_range exactly");
   }
   const auto g = grid();
-  require(static_cast<double>(g[0]) * g[1] * g[2] <= 8e6, "voxel_size", "gives a grid over 8M voxels");
+  // Dense middle layers hold the whole grid; sparse ones only the voxelizer's cell table (4 bytes a cell).
+  const double grid_limit = middle == MiddleKind::Sparse ? 1.2e8 : 8e6;
+  require(static_cast<double>(g[0]) * g[1] * g[2] <= grid_limit, "voxel_size",
+          middle == MiddleKind::Sparse ? "gives a grid over 120M voxels" : "gives a grid over 8M voxels (dense)");
   require(max_points_per_voxel >= 1 && max_points_per_voxel <= 256, "max_points_per_voxel", "must be in [1, 256]");
   require(max_voxels_train >= 100 && max_voxels_test >= 100, "max_voxels_train/max_voxels_test", "must be >= 100");
   require(!vfe_channels.empty() && vfe_channels.size() <= 4, "vfe_channels", "must list 1 to 4 widths");
   for (int c : vfe_channels) require(c >= 2 && c % 2 == 0 && c <= 1024, "vfe_channels", "must be even, in [2, 1024]");
   require(vfe_out >= 1 && vfe_out <= 1024, "vfe_out", "must be in [1, 1024]");
-  require(middle == MiddleKind::None || middle_channels.size() == 3, "middle_channels", "must list 3 widths");
+  require(middle != MiddleKind::Conv3d || middle_channels.size() == 3, "middle_channels",
+          "must list 3 widths for conv3d");
+  for (int c : middle_channels) require(c >= 1 && c <= 1024, "middle_channels", "must be in [1, 1024]");
+  if (middle == MiddleKind::Sparse) {
+    require(vfe != VfeKind::HandcraftedBev, "middle", "sparse needs voxel features (vfe stacked, single or mean)");
+    require(middle_channels.size() >= 2 && middle_channels.size() <= 5, "middle_channels",
+            "must list 2 to 5 widths (one a sparse level)");
+    require(middle_strides.size() == middle_channels.size(), "middle_strides", "must list one stride a level");
+    require(middle_strides[0] == 1, "middle_strides", "must start with 1 (the first level is the voxels)");
+    for (int s : middle_strides) require(s == 1 || s == 2, "middle_strides", "must each be 1 or 2");
+    require(g[0] % bev_stride() == 0 && g[1] % bev_stride() == 0, "middle_strides",
+            "must divide the BEV grid " + std::to_string(g[1]) + " x " + std::to_string(g[0]));
+    require(middle_subm >= 1 && middle_subm <= 4, "middle_subm", "must be in [1, 4]");
+    require(middle_out >= 0 && middle_out <= 1024, "middle_out", "must be in [0, 1024]");
+    int depth = g[2];
+    for (size_t k = 1; k < middle_channels.size(); ++k) depth = (depth - 1) / 2 + 1;
+    require(middle_out == 0 || depth >= 3, "middle_out", "needs >= 3 height bins at the last sparse level");
+  }
+  if (roi_head) {
+    require(vfe != VfeKind::HandcraftedBev && middle != MiddleKind::None, "roi_head",
+            "needs 3D feature volumes to pool from (middle = conv3d or sparse, vfe not bev_handcrafted)");
+    const int levels = static_cast<int>(middle == MiddleKind::Sparse ? middle_channels.size() : 3);
+    require(!roi_levels.empty() && roi_levels.size() <= static_cast<size_t>(levels), "roi_levels",
+            "must list 1 to " + std::to_string(levels) + " levels");
+    std::set<int> distinct;
+    for (int l : roi_levels) {
+      require(l >= 1 && l <= levels, "roi_levels", "must be in [1, " + std::to_string(levels) + "]");
+      require(distinct.insert(l).second, "roi_levels", "lists a level twice");
+    }
+    require(roi_query_ranges.size() == roi_levels.size(), "roi_query_ranges", "must list one range a level");
+    for (int q : roi_query_ranges) require(q >= 0 && q <= 8, "roi_query_ranges", "must be in [0, 8]");
+    require(roi_grid >= 1 && roi_grid <= 12, "roi_grid", "must be in [1, 12]");
+    require(roi_max_neighbours >= 1 && roi_max_neighbours <= 64, "roi_max_neighbours", "must be in [1, 64]");
+    require(roi_mlp >= 1 && roi_mlp <= 256, "roi_mlp", "must be in [1, 256]");
+    require(!roi_fc.empty() && roi_fc.size() <= 4, "roi_fc", "must list 1 to 4 widths");
+    for (int w : roi_fc) require(w >= 1 && w <= 4096, "roi_fc", "must be in [1, 4096]");
+    require(roi_dropout >= 0 && roi_dropout < 1, "roi_dropout", "must be in [0, 1)");
+    require(roi_per_frame >= 1 && roi_per_frame <= 1024, "roi_per_frame", "must be in [1, 1024]");
+    require(roi_fg_fraction >= 0 && roi_fg_fraction <= 1, "roi_fg_fraction", "must be in [0, 1]");
+    require(roi_fg_iou > 0 && roi_fg_iou < 1, "roi_fg_iou", "must be in (0, 1)");
+    require(roi_confidence_iou[0] >= 0 && roi_confidence_iou[0] < roi_confidence_iou[1] && roi_confidence_iou[1] <= 1,
+            "roi_confidence_iou", "must be 0 <= low < high <= 1");
+    require(roi_hard_bg_iou >= 0 && roi_hard_bg_iou < roi_fg_iou, "roi_hard_bg_iou", "must be in [0, roi_fg_iou)");
+    require(weight_roi_confidence >= 0 && weight_roi_regression >= 0, "roi_loss_weights", "must be non-negative");
+    for (const Proposals* p : {&proposals_train, &proposals_test}) {
+      require(p->nms_iou > 0 && p->nms_iou <= 1 && p->pre >= 1 && p->post >= 1 && p->post <= p->pre,
+              p == &proposals_train ? "proposals_train" : "proposals_test",
+              "must be NMS IoU in (0, 1], pre >= post >= 1");
+    }
+  }
   if (middle == MiddleKind::Conv3d) {
     // Depth after the three Conv3D layers (stride 2, 1, 2 in z; paddings 1, 0, 1) must stay positive.
     const int d1 = (g[2] + 2 - 3) / 2 + 1, d2 = d1 - 2, d3 = d2 >= 1 ? (d2 + 2 - 3) / 2 + 1 : 0;
@@ -192,10 +416,11 @@ void DetectorConfig::validate() const {
     require(rpn_layers[b] >= 1 && rpn_strides[b] >= 1 && rpn_filters[b] >= 1 && rpn_upsample_strides[b] >= 1, "rpn_*",
             "must be positive");
     cumulative *= rpn_strides[b];
-    require(cumulative % rpn_upsample_strides[b] == 0 && cumulative / rpn_upsample_strides[b] == feature_stride(),
+    require(cumulative % rpn_upsample_strides[b] == 0 &&
+                cumulative / rpn_upsample_strides[b] == rpn_strides[0] / rpn_upsample_strides[0],
             "rpn_upsample_strides", "must bring every block to the same resolution");
   }
-  for (size_t b = 0, c = 1; b < blocks; ++b) {
+  for (size_t b = 0, c = static_cast<size_t>(bev_stride()); b < blocks; ++b) {
     c *= static_cast<size_t>(rpn_strides[b]);
     require(g[0] % static_cast<int>(c) == 0 && g[1] % static_cast<int>(c) == 0, "rpn_strides",
             "must divide the BEV grid " + std::to_string(g[1]) + " x " + std::to_string(g[0]));
@@ -288,7 +513,7 @@ DetectorConfig parse_config(const std::string& content, const std::string& sourc
     else if (key == "crop_to_camera")
       c.crop_to_camera = parse_bool(value, source, line_no, key);
     else if (key == "vfe")
-      c.vfe = static_cast<VfeKind>(choice({"stacked", "single", "bev_handcrafted"}));
+      c.vfe = static_cast<VfeKind>(choice({"stacked", "single", "bev_handcrafted", "mean"}));
     else if (key == "vfe_channels")
       c.vfe_channels = ints();
     else if (key == "vfe_out")
@@ -297,7 +522,49 @@ DetectorConfig parse_config(const std::string& content, const std::string& sourc
       c.middle = static_cast<MiddleKind>(choice({"conv3d", "none", "sparse"}));
     else if (key == "middle_channels")
       c.middle_channels = ints();
-    else if (key == "rpn_layers")
+    else if (key == "middle_strides")
+      c.middle_strides = ints();
+    else if (key == "middle_subm")
+      c.middle_subm = integer();
+    else if (key == "middle_out")
+      c.middle_out = integer();
+    else if (key == "roi_head")
+      c.roi_head = parse_bool(value, source, line_no, key);
+    else if (key == "roi_levels")
+      c.roi_levels = ints();
+    else if (key == "roi_query_ranges")
+      c.roi_query_ranges = ints();
+    else if (key == "roi_grid")
+      c.roi_grid = integer();
+    else if (key == "roi_max_neighbours")
+      c.roi_max_neighbours = integer();
+    else if (key == "roi_pool")
+      c.roi_max_pool = choice({"avg", "max"}) == 1;
+    else if (key == "roi_mlp")
+      c.roi_mlp = integer();
+    else if (key == "roi_fc")
+      c.roi_fc = ints();
+    else if (key == "roi_dropout")
+      c.roi_dropout = num();
+    else if (key == "roi_per_frame")
+      c.roi_per_frame = integer();
+    else if (key == "roi_fg_fraction")
+      c.roi_fg_fraction = num();
+    else if (key == "roi_fg_iou")
+      c.roi_fg_iou = num();
+    else if (key == "roi_confidence_iou") {
+      const auto v = fixed(2);
+      c.roi_confidence_iou = {v[0], v[1]};
+    } else if (key == "roi_hard_bg_iou")
+      c.roi_hard_bg_iou = num();
+    else if (key == "roi_loss_weights") {
+      const auto v = fixed(2);
+      c.weight_roi_confidence = v[0], c.weight_roi_regression = v[1];
+    } else if (key == "proposals_train" || key == "proposals_test") {
+      const auto v = fixed(3);
+      const auto counts = to_ints({v[1], v[2]}, source, line_no, key);
+      (key == "proposals_train" ? c.proposals_train : c.proposals_test) = {v[0], counts[0], counts[1]};
+    } else if (key == "rpn_layers")
       c.rpn_layers = ints();
     else if (key == "rpn_strides")
       c.rpn_strides = ints();
@@ -405,11 +672,14 @@ DetectorConfig parse_config(const std::string& content, const std::string& sourc
 }
 
 DetectorConfig load_config(const std::string& name_or_path) {
-  if (name_or_path == "kitti_voxelnet") return parse_config(kKittiVoxelnet, "kitti_voxelnet");
-  if (name_or_path == "cpu_default") return parse_config(kCpuDefault, "cpu_default");
+  std::string names;
+  for (const Builtin& b : kBuiltins) {
+    if (name_or_path == b.name) return parse_config(b.text, b.name);
+    names += (names.empty() ? "" : ", ") + std::string(b.name);
+  }
   std::error_code ec;
   if (!std::filesystem::exists(name_or_path, ec)) {
-    throw not_found("config '" + name_or_path + "': neither a built-in (kitti_voxelnet, cpu_default) nor a file");
+    throw not_found("config '" + name_or_path + "': neither a built-in (" + names + ") nor a file");
   }
   return parse_config(text::read_file(name_or_path), name_or_path);
 }
@@ -425,12 +695,15 @@ std::string format_config(const DetectorConfig& c) {
   line("max_voxels_train", num(c.max_voxels_train));
   line("max_voxels_test", num(c.max_voxels_test));
   line("crop_to_camera", c.crop_to_camera ? "true" : "false");
-  static const char* kVfe[] = {"stacked", "single", "bev_handcrafted"};
+  static const char* kVfe[] = {"stacked", "single", "bev_handcrafted", "mean"};
   line("vfe", kVfe[static_cast<int>(c.vfe)]);
   line("vfe_channels", join(as_doubles(c.vfe_channels)));
   line("vfe_out", num(c.vfe_out));
   line("middle", c.middle == MiddleKind::Conv3d ? "conv3d" : c.middle == MiddleKind::None ? "none" : "sparse");
   line("middle_channels", join(as_doubles(c.middle_channels)));
+  line("middle_strides", join(as_doubles(c.middle_strides)));
+  line("middle_subm", num(c.middle_subm));
+  line("middle_out", num(c.middle_out));
   line("rpn_layers", join(as_doubles(c.rpn_layers)));
   line("rpn_strides", join(as_doubles(c.rpn_strides)));
   line("rpn_filters", join(as_doubles(c.rpn_filters)));
@@ -448,6 +721,26 @@ std::string format_config(const DetectorConfig& c) {
   line("direction_classifier", c.direction_classifier ? "true" : "false");
   line("loss_weights", join({c.weight_positive, c.weight_negative, c.weight_regression, c.weight_direction}));
   line("focal", join({c.focal_alpha, c.focal_gamma}));
+  line("roi_head", c.roi_head ? "true" : "false");
+  line("roi_levels", join(as_doubles(c.roi_levels)));
+  line("roi_query_ranges", join(as_doubles(c.roi_query_ranges)));
+  line("roi_grid", num(c.roi_grid));
+  line("roi_max_neighbours", num(c.roi_max_neighbours));
+  line("roi_pool", c.roi_max_pool ? "max" : "avg");
+  line("roi_mlp", num(c.roi_mlp));
+  line("roi_fc", join(as_doubles(c.roi_fc)));
+  line("roi_dropout", num(c.roi_dropout));
+  line("roi_per_frame", num(c.roi_per_frame));
+  line("roi_fg_fraction", num(c.roi_fg_fraction));
+  line("roi_fg_iou", num(c.roi_fg_iou));
+  line("roi_confidence_iou", join(as_doubles(c.roi_confidence_iou)));
+  line("roi_hard_bg_iou", num(c.roi_hard_bg_iou));
+  line("roi_loss_weights", join({c.weight_roi_confidence, c.weight_roi_regression}));
+  auto proposals = [&](const DetectorConfig::Proposals& p) {
+    return join({p.nms_iou, static_cast<double>(p.pre), static_cast<double>(p.post)});
+  };
+  line("proposals_train", proposals(c.proposals_train));
+  line("proposals_test", proposals(c.proposals_test));
   line("optimizer", c.optimizer == OptimizerKind::Sgd ? "sgd" : "adam_onecycle");
   line("lr", num(c.lr));
   line("lr_decay_epoch", num(c.lr_decay_epoch));

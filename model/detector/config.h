@@ -17,7 +17,9 @@ struct AnchorClass {
   double matched = 0.6, unmatched = 0.45;  // BEV IoU: positive at >= matched, negative below unmatched
 };
 
-enum class VfeKind { Stacked, Single, HandcraftedBev };
+// vfe: VoxelNet's stacked VFE layers, a single one, the hand-crafted BEV maps, or the mean of each voxel's points
+// (x, y, z, r; Voxel R-CNN's MeanVFE).
+enum class VfeKind { Stacked, Single, HandcraftedBev, Mean };
 // backbone_3d: VoxelNet's dense Conv3D layers, none, or sparse convolution (submanifold and strided, Voxel R-CNN
 // style).
 enum class MiddleKind { Conv3d, None, Sparse };
@@ -38,7 +40,13 @@ struct DetectorConfig {
   int vfe_out = 128;                          // the final linear layer, max-pooled into one feature a voxel
   // backbone_3d (the middle layers) and map_to_bev
   MiddleKind middle = MiddleKind::Conv3d;
-  std::vector<int> middle_channels = {64, 64, 64};
+  std::vector<int> middle_channels = {64, 64, 64};  // conv3d: the three Conv3D; sparse: one width a level
+  // middle = sparse: level k > 0 starts with a strided conv (stride 2 in z, middle_strides[k] in x and y); every
+  // level holds middle_subm submanifold convs besides; middle_out > 0 adds a (3, 1, 1) conv with stride 2 in z to
+  // that many channels before height compression (Voxel R-CNN's conv_out).
+  std::vector<int> middle_strides = {1, 1, 1};
+  int middle_subm = 1;
+  int middle_out = 0;
   // backbone_2d (VoxelNet's RPN blocks)
   std::vector<int> rpn_layers = {4, 6, 6};
   std::vector<int> rpn_strides = {2, 2, 2};
@@ -67,20 +75,44 @@ struct DetectorConfig {
   bool aug_flip = true;                             // mirror y with probability 0.5
   int aug_gt_sampling = 0;                          // ground-truth boxes pasted a frame (0 = off)
   int aug_gt_min_points = 5;
-  // Post-processing.
+  // roi_head: the second stage (Voxel R-CNN), on the sparse middle layers' levels.
+  bool roi_head = false;
+  std::vector<int> roi_levels = {1, 2, 3};        // 1-based sparse levels pooled
+  std::vector<int> roi_query_ranges = {2, 2, 2};  // Manhattan range a level, in that level's voxels
+  int roi_grid = 6;                               // K: K x K x K grid points a RoI
+  int roi_max_neighbours = 16;
+  bool roi_max_pool = true;  // false: average pooling
+  int roi_mlp = 32;          // width of each level's shared point MLP (two layers)
+  std::vector<int> roi_fc = {256, 256};
+  double roi_dropout = 0.3;
+  int roi_per_frame = 128;  // RoIs sampled a frame in training
+  double roi_fg_fraction = 0.5;
+  double roi_fg_iou = 0.55;                         // regressed (foreground) at 3D IoU >= this
+  std::array<double, 2> roi_confidence_iou = {0.25, 0.75};  // confidence target 0 at or below, 1 at or above
+  double roi_hard_bg_iou = 0.1;
+  double weight_roi_confidence = 1.0, weight_roi_regression = 1.0;
+  // Proposals for the second stage: the dense head's boxes, the `pre` best, rotated NMS, the `post` best kept.
+  struct Proposals {
+    double nms_iou;
+    int pre, post;
+  };
+  Proposals proposals_train{0.8, 9000, 512}, proposals_test{0.7, 2048, 100};
+  // Post-processing (of the second stage where there is one).
   double score_threshold = 0.3;
   double nms_iou = 0.1;
   int nms_pre = 1000, nms_post = 100;
 
   // Derived: voxel grid (nx, ny, nz) and the BEV feature map the head sees.
   std::array<int, 3> grid() const;
-  int feature_stride() const;              // BEV cells of the grid per feature-map cell
+  int bev_stride() const;                  // grid cells per BEV-map cell (the sparse levels' x-y strides)
+  int feature_stride() const;              // grid cells per feature-map cell
   std::array<int, 2> feature_map() const;  // (ny', nx')
 
   void validate() const;
 };
 
-// "kitti_voxelnet" (the paper's settings), "cpu_default" (trains on SynthKITTI on 2 cores) or a file path.
+// A built-in (see builtin_config_names: "kitti_voxelnet", the paper's settings; "cpu_default", trains on SynthKITTI
+// on 2 cores; ...) or a file path.
 DetectorConfig load_config(const std::string& name_or_path);
 DetectorConfig parse_config(const std::string& text, const std::string& source);
 std::string format_config(const DetectorConfig& config);

@@ -12,6 +12,20 @@ double iou_guided_confidence(double iou, double bg, double fg) {
   return std::clamp((iou - bg) / (fg - bg), 0.0, 1.0);
 }
 
+namespace {
+
+// The heading difference in [-pi/2, pi/2]: a ground-truth box facing the other way is the same box turned by pi,
+// so the refinement keeps the RoI's direction (the first stage's direction classifier decides it) and never learns
+// a half turn.
+double heading_residual(double d) {
+  d = std::remainder(d, 2 * M_PI);  // [-pi, pi]
+  if (d > M_PI / 2) d -= M_PI;
+  if (d < -M_PI / 2) d += M_PI;
+  return d;
+}
+
+}  // namespace
+
 std::array<float, 7> encode_roi_residual(const Box3D& roi, const Box3D& gt) {
   const double c = std::cos(roi.heading), s = std::sin(roi.heading);
   const double dx = gt.x - roi.x, dy = gt.y - roi.y;
@@ -19,7 +33,7 @@ std::array<float, 7> encode_roi_residual(const Box3D& roi, const Box3D& gt) {
   return {static_cast<float>((c * dx + s * dy) / diagonal), static_cast<float>((-s * dx + c * dy) / diagonal),
           static_cast<float>((gt.z - roi.z) / roi.dz),      static_cast<float>(std::log(gt.dx / roi.dx)),
           static_cast<float>(std::log(gt.dy / roi.dy)),     static_cast<float>(std::log(gt.dz / roi.dz)),
-          static_cast<float>(gt.heading - roi.heading)};
+          static_cast<float>(heading_residual(gt.heading - roi.heading))};
 }
 
 Box3D decode_roi_residual(const Box3D& roi, const std::array<float, 7>& r) {
@@ -30,9 +44,10 @@ Box3D decode_roi_residual(const Box3D& roi, const std::array<float, 7>& r) {
   b.x = roi.x + c * lx - s * ly;
   b.y = roi.y + s * lx + c * ly;
   b.z = roi.z + r[2] * roi.dz;
-  b.dx = roi.dx * std::exp(r[3]);
-  b.dy = roi.dy * std::exp(r[4]);
-  b.dz = roi.dz * std::exp(r[5]);
+  // Log sizes clamped, so an untrained head cannot give infinite boxes.
+  b.dx = roi.dx * std::exp(std::clamp<double>(r[3], -4.0, 4.0));
+  b.dy = roi.dy * std::exp(std::clamp<double>(r[4], -4.0, 4.0));
+  b.dz = roi.dz * std::exp(std::clamp<double>(r[5], -4.0, 4.0));
   b.heading = roi.heading + r[6];
   return b;
 }

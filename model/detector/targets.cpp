@@ -151,16 +151,22 @@ std::vector<ScoredBox> rotated_nms(std::vector<ScoredBox> boxes, double iou_thre
   std::stable_sort(boxes.begin(), boxes.end(),
                    [](const ScoredBox& a, const ScoredBox& b) { return a.score > b.score; });
   std::vector<ScoredBox> kept;
+  std::vector<double> kept_radius;  // half BEV diagonals: boxes whose circles are apart cannot overlap
   for (const ScoredBox& candidate : boxes) {
     if (static_cast<int>(kept.size()) >= max_keep) break;
     bool suppressed = false;
-    for (const ScoredBox& k : kept) {
+    const double radius = 0.5 * std::hypot(candidate.box.dx, candidate.box.dy);
+    for (size_t j = 0; j < kept.size(); ++j) {
+      const ScoredBox& k = kept[j];
+      const double reach = radius + kept_radius[j];
+      const double dx = k.box.x - candidate.box.x, dy = k.box.y - candidate.box.y;
+      if (dx * dx + dy * dy >= reach * reach) continue;
       if (k.class_index == candidate.class_index && bev_iou(k.box, candidate.box) > iou_threshold) {
         suppressed = true;
         break;
       }
     }
-    if (!suppressed) kept.push_back(candidate);
+    if (!suppressed) kept.push_back(candidate), kept_radius.push_back(radius);
   }
   return kept;
 }

@@ -100,6 +100,11 @@ torch::Tensor VfeLayerImpl::forward(const torch::Tensor& x, const torch::Tensor&
 }
 
 VoxelFeatureEncoderImpl::VoxelFeatureEncoderImpl(const DetectorConfig& c) {
+  if (c.vfe == VfeKind::Mean) {
+    mean = true;
+    out_channels = 4;
+    return;
+  }
   int in = 7;
   const size_t count = c.vfe == VfeKind::Single ? 1 : c.vfe_channels.size();
   for (size_t i = 0; i < count; ++i) {
@@ -116,6 +121,10 @@ VoxelFeatureEncoderImpl::VoxelFeatureEncoderImpl(const DetectorConfig& c) {
 }
 
 VfeOutput VoxelFeatureEncoderImpl::forward(const VoxelBatch& batch) {
+  if (mean) {
+    const auto count = batch.mask.sum(1).clamp_min(1);                        // (V, 1)
+    return {(batch.features.narrow(2, 0, 4) * batch.mask).sum(1) / count};  // (V, 4)
+  }
   torch::Tensor x = batch.features;
   for (const auto& layer : *layers) x = layer->as<VfeLayer>()->forward(x, batch.mask);
   const auto v = x.size(0), t = x.size(1);
@@ -161,7 +170,27 @@ MiddleConv3dImpl::MiddleConv3dImpl(const DetectorConfig& c, int in) : grid(c.gri
   out_channels = m[2];
   const int d1 = (grid[2] + 2 - 3) / 2 + 1, d2 = d1 - 2;
   out_depth = (d2 + 2 - 3) / 2 + 1;
+  keep_levels = c.roi_head;
 }
+
+namespace {
+
+// Each site's z mapped to the output of a 3-wide kernel with this stride and padding whose centre lies nearest
+// (centre of output o: input o * stride - pad + 1), each site once.
+torch::Tensor map_sites_z(const torch::Tensor& sites, int stride, int pad, int64_t depth_out) {
+  auto out = sites.clone();
+  auto z = out.select(1, 1);
+  z.copy_((z + (pad - 1 + stride / 2)).div(stride, "floor").clamp(0, depth_out - 1));
+  return std::get<0>(torch::unique_dim(out, 0));
+}
+
+// A dense volume's features at the given sites: (B, C, D, H, W), (N, 4) [b, z, y, x] -> (N, C).
+torch::Tensor features_at(const torch::Tensor& volume, const torch::Tensor& sites) {
+  const auto s = sites.to(volume.device());
+  return volume.permute({0, 2, 3, 4, 1}).index({s.select(1, 0), s.select(1, 1), s.select(1, 2), s.select(1, 3)});
+}
+
+}  // namespace
 
 Backbone3dOutput MiddleConv3dImpl::forward(const VfeOutput& vfe, const VoxelBatch& batch) {
   // Scatter (V, C) into the dense (B, C, nz, ny, nx) volume.
@@ -172,13 +201,24 @@ Backbone3dOutput MiddleConv3dImpl::forward(const VfeOutput& vfe, const VoxelBatc
   dense.index_put_({co.select(1, 0), flat}, vfe.voxel_features);
   auto volume = dense.permute({0, 2, 1}).reshape({batch.batch_size, in_channels, nz, ny, nx});
   if (convs->size() == 0) return {volume, {}};
-  return {convs->forward(volume), {}};
+  if (!keep_levels) return {convs->forward(volume), {}};
+  Backbone3dOutput out;
+  torch::Tensor sites = co.to(torch::kCPU, torch::kInt64);
+  const int strides[3] = {2, 1, 2}, pads[3] = {1, 0, 1};
+  for (size_t k = 0; k < 3; ++k) {
+    volume = convs[3 * k]->as<FoldedConv3d>()->forward(volume);
+    volume = torch::relu(convs[3 * k + 1]->as<torch::nn::BatchNorm3d>()->forward(volume));
+    sites = map_sites_z(sites, strides[k], pads[k], volume.size(2));
+    out.levels.push_back({features_at(volume, sites), sites, {volume.size(2), ny, nx}, batch.batch_size});
+  }
+  out.volume = volume;
+  return out;
 }
 
-SparseConvBlockImpl::SparseConvBlockImpl(int in, int out) {
-  weight = register_parameter("weight", torch::empty({27, in, out}));
-  // As Conv3d's default (kaiming uniform, a = sqrt 5) over the fan-in of 27 * in.
-  const double bound = 1.0 / std::sqrt(27.0 * in);
+SparseConvBlockImpl::SparseConvBlockImpl(int in, int out, int kernel_volume) {
+  weight = register_parameter("weight", torch::empty({kernel_volume, in, out}));
+  // As Conv3d's default (kaiming uniform, a = sqrt 5) over the fan-in of K * in.
+  const double bound = 1.0 / std::sqrt(static_cast<double>(kernel_volume) * in);
   torch::nn::init::uniform_(weight, -bound, bound);
   norm = register_module(
       "norm", torch::nn::BatchNorm1d(torch::nn::BatchNorm1dOptions(out).eps(1e-3).momentum(kBatchNormMomentum)));
@@ -188,42 +228,84 @@ torch::Tensor SparseConvBlockImpl::forward(const torch::Tensor& features, const 
   return torch::relu(norm(sparse_conv(features, weight, rulebook)));
 }
 
-MiddleSparseImpl::MiddleSparseImpl(const DetectorConfig& c, int in) : grid(c.grid()) {
+MiddleSparseImpl::MiddleSparseImpl(const DetectorConfig& c, int in) : strides(c.middle_strides), grid(c.grid()) {
   const auto& m = c.middle_channels;
-  conv_input = register_module("conv_input", SparseConvBlock(in, m[0]));
-  down1 = register_module("down1", SparseConvBlock(m[0], m[1]));
-  conv1 = register_module("conv1", SparseConvBlock(m[1], m[1]));
-  down2 = register_module("down2", SparseConvBlock(m[1], m[2]));
-  conv2 = register_module("conv2", SparseConvBlock(m[2], m[2]));
-  out_channels = m[2];
-  const int d1 = (grid[2] - 1) / 2 + 1;
-  out_depth = (d1 - 1) / 2 + 1;
+  int depth = grid[2];
+  for (size_t k = 0; k < m.size(); ++k) {
+    torch::nn::ModuleList level;
+    // Level 1 starts with the submanifold conv_input; later levels with their strided conv.
+    level->push_back(SparseConvBlock(k == 0 ? in : m[k - 1], m[k]));
+    for (int j = k == 0 ? 1 : 0; j < c.middle_subm; ++j) level->push_back(SparseConvBlock(m[k], m[k]));
+    levels.push_back(register_module("conv" + std::to_string(k + 1), level));
+    if (k > 0) depth = (depth - 1) / 2 + 1;
+  }
+  out_channels = m.back();
+  if (c.middle_out > 0) {
+    conv_out = register_module("conv_out", SparseConvBlock(m.back(), c.middle_out, 3));
+    out_channels = c.middle_out;
+    depth = (depth - 3) / 2 + 1;
+  }
+  out_depth = depth;
 }
 
 Backbone3dOutput MiddleSparseImpl::forward(const VfeOutput& vfe, const VoxelBatch& batch) {
-  const Int3 shape{grid[2], grid[1], grid[0]};  // (nz, ny, nx)
-  const Int3 k3{3, 3, 3}, down{2, 1, 1}, pad{1, 1, 1};
+  const Int3 k3{3, 3, 3};
   Backbone3dOutput out;
-  const torch::Tensor sites = batch.coords.to(torch::kCPU, torch::kInt64);  // (V, 4) [b, z, y, x]
-  // Level 1: the voxels themselves.
-  const Rulebook r0 = submanifold_rulebook(sites, shape, k3);
-  torch::Tensor f = conv_input(vfe.voxel_features, r0);  // (V, m0)
-  out.levels.push_back({f, sites, shape, batch.batch_size});
-  // Level 2: stride 2 in z.
-  const Rulebook r1 = strided_rulebook(sites, shape, k3, down, pad);
-  f = down1(f, r1);  // (V1, m1)
-  const Rulebook r1s = submanifold_rulebook(r1.out_indices, r1.out_shape, k3);
-  f = conv1(f, r1s);
-  out.levels.push_back({f, r1.out_indices, r1.out_shape, batch.batch_size});
-  // Level 3: stride 4 in z.
-  const Rulebook r2 = strided_rulebook(r1.out_indices, r1.out_shape, k3, down, pad);
-  f = down2(f, r2);  // (V2, m2)
-  const Rulebook r2s = submanifold_rulebook(r2.out_indices, r2.out_shape, k3);
-  f = conv2(f, r2s);
-  SparseVolume last{f, r2.out_indices, r2.out_shape, batch.batch_size};
-  out.volume = to_dense(last);  // (B, m2, D', ny, nx)
-  out.levels.push_back(std::move(last));
+  torch::Tensor sites = batch.coords.to(torch::kCPU, torch::kInt64);  // (V, 4) [b, z, y, x]
+  Int3 shape{grid[2], grid[1], grid[0]};                              // (nz, ny, nx)
+  torch::Tensor f = vfe.voxel_features;                               // (V, C)
+  for (size_t k = 0; k < levels.size(); ++k) {
+    size_t first_subm = 0;
+    if (k > 0) {
+      const int64_t s = strides[k];
+      const Rulebook down = strided_rulebook(sites, shape, k3, {2, s, s}, {1, 1, 1});
+      f = levels[k][0]->as<SparseConvBlock>()->forward(f, down);  // (V_k, m_k)
+      sites = down.out_indices, shape = down.out_shape;
+      first_subm = 1;
+    }
+    if (first_subm < levels[k]->size()) {
+      const Rulebook subm = submanifold_rulebook(sites, shape, k3);
+      for (size_t j = first_subm; j < levels[k]->size(); ++j) f = levels[k][j]->as<SparseConvBlock>()->forward(f, subm);
+    }
+    out.levels.push_back({f, sites, shape, batch.batch_size});
+  }
+  if (conv_out) {
+    const Rulebook r = strided_rulebook(sites, shape, {3, 1, 1}, {2, 1, 1}, {0, 0, 0});
+    out.volume = to_dense({conv_out(f, r), r.out_indices, r.out_shape, batch.batch_size});
+  } else {
+    out.volume = to_dense(out.levels.back());  // (B, m_last, D', ny / s, nx / s)
+  }
   return out;
+}
+
+std::vector<RoiLevel> roi_levels_of(const DetectorConfig& c) {
+  // Every level's voxel size and grid origin: a 3-wide kernel with stride s and padding p centres output o on
+  // input o * s - p + 1, so the output grid's origin moves by (1.5 - p - s / 2) input voxels.
+  std::vector<RoiLevel> all;
+  std::array<double, 3> size = c.voxel_size, origin = {c.point_range[0], c.point_range[1], c.point_range[2]};
+  auto through = [&](int axis, int stride, int pad) {
+    origin[static_cast<size_t>(axis)] += (1.5 - pad - 0.5 * stride) * size[static_cast<size_t>(axis)];
+    size[static_cast<size_t>(axis)] *= stride;
+  };
+  if (c.middle == MiddleKind::Sparse) {
+    for (size_t k = 0; k < c.middle_channels.size(); ++k) {
+      if (k > 0) through(0, c.middle_strides[k], 1), through(1, c.middle_strides[k], 1), through(2, 2, 1);
+      all.push_back({c.middle_channels[k], size, 0, origin});
+    }
+  } else {
+    const int strides[3] = {2, 1, 2}, pads[3] = {1, 0, 1};
+    for (size_t k = 0; k < 3; ++k) {
+      through(2, strides[k], pads[k]);
+      all.push_back({c.middle_channels[k], size, 0, origin});
+    }
+  }
+  std::vector<RoiLevel> chosen;
+  for (size_t i = 0; i < c.roi_levels.size(); ++i) {
+    RoiLevel l = all.at(static_cast<size_t>(c.roi_levels[i] - 1));
+    l.query_range = c.roi_query_ranges[i];
+    chosen.push_back(l);
+  }
+  return chosen;
 }
 
 Backbone2dImpl::Backbone2dImpl(const DetectorConfig& c, int in) {
@@ -300,10 +382,27 @@ VoxelNetImpl::VoxelNetImpl(const DetectorConfig& c, int a) : config(c) {
   }
   backbone_2d = register_module("backbone_2d", Backbone2d(c, bev_channels));
   dense_head = register_module("dense_head", DenseHead(c, backbone_2d->out_channels, a));
+  if (c.roi_head) {
+    RoiHeadOptions o;
+    o.grid = c.roi_grid;
+    o.max_neighbours = c.roi_max_neighbours;
+    o.max_pool = c.roi_max_pool;
+    o.mlp = c.roi_mlp;
+    o.fc = c.roi_fc;
+    o.dropout = c.roi_dropout;
+    roi_head = register_module("roi_head", RoiHead(roi_levels_of(c), o));
+  }
 }
 
-HeadOutput VoxelNetImpl::forward(const VoxelBatch& batch, std::array<double, 4>* ms) {
+RoiHeadOutput VoxelNetImpl::second_stage(const FirstStageOutput& first, const torch::Tensor& rois,
+                                         const torch::Tensor& roi_batch) {
+  if (!roi_head) throw invalid_input("second stage: the config has no roi_head");
+  return roi_head->forward(first.levels, rois, roi_batch);
+}
+
+FirstStageOutput VoxelNetImpl::forward(const VoxelBatch& batch, std::array<double, 4>* ms) {
   auto t = std::chrono::steady_clock::now();
+  FirstStageOutput result;
   BevMap bev;
   if (config.vfe == VfeKind::HandcraftedBev) {
     bev.map = batch.bev;
@@ -317,15 +416,18 @@ HeadOutput VoxelNetImpl::forward(const VoxelBatch& batch, std::array<double, 4>*
     // map_to_bev: fold the height axis into channels.
     const auto& v = volume.volume;
     bev.map = v.reshape({v.size(0), v.size(1) * v.size(2), v.size(3), v.size(4)});
+    if (config.roi_head) {
+      for (int l : config.roi_levels) result.levels.push_back(volume.levels.at(static_cast<size_t>(l - 1)));
+    }
     if (ms) (*ms)[1] = ms_since(t);
   }
   t = std::chrono::steady_clock::now();
   const Backbone2dOutput features = backbone_2d(bev);
   if (ms) (*ms)[2] = ms_since(t);
   t = std::chrono::steady_clock::now();
-  HeadOutput out = dense_head(features);
+  result.head = dense_head(features);
   if (ms) (*ms)[3] = ms_since(t);
-  return out;
+  return result;
 }
 
 TargetBatch make_target_batch(const std::vector<AnchorTargets>& targets) {
@@ -550,6 +652,104 @@ std::vector<Detection> net::decode_detections(const DetectorConfig& c, const Anc
   return detections;
 }
 
+std::vector<Detection> net::proposals_of(const DetectorConfig& c, const AnchorSet& anchors, const HeadOutput& out,
+                                         int64_t batch_index, const DetectorConfig::Proposals& settings) {
+  torch::NoGradGuard no_grad;
+  HeadOutput detached{out.cls.detach(), out.reg.detach(), out.dir.defined() ? out.dir.detach() : torch::Tensor()};
+  DetectorConfig p = c;
+  p.score_threshold = 0, p.nms_pre = settings.pre, p.nms_iou = settings.nms_iou, p.nms_post = settings.post;
+  return decode_detections(p, anchors, detached, batch_index);
+}
+
+net::RoiBatch net::roi_batch_of(const std::vector<std::vector<Box3D>>& rois_per_frame) {
+  std::vector<float> boxes;
+  std::vector<int64_t> frames;
+  for (size_t f = 0; f < rois_per_frame.size(); ++f) {
+    for (const Box3D& b : rois_per_frame[f]) {
+      for (double v : b.as_array()) boxes.push_back(static_cast<float>(v));
+      frames.push_back(static_cast<int64_t>(f));
+    }
+  }
+  const auto r = static_cast<int64_t>(frames.size());
+  return {torch::from_blob(boxes.data(), {r, 7}, torch::kFloat32).clone(),
+          torch::from_blob(frames.data(), {r}, torch::kInt64).clone()};
+}
+
+std::vector<Detection> net::refine_detections(const DetectorConfig& c, const std::vector<Detection>& proposals,
+                                              const RoiHeadOutput& out, int64_t first_row) {
+  const auto n = static_cast<int64_t>(proposals.size());
+  if (n == 0) return {};
+  const auto scores = torch::sigmoid(out.confidence.narrow(0, first_row, n)).to(torch::kCPU).contiguous();  // (n,)
+  const auto residual = out.residual.narrow(0, first_row, n).to(torch::kCPU, torch::kFloat32).contiguous();  // (n, 7)
+  const float* s = scores.data_ptr<float>();
+  const float* r = residual.data_ptr<float>();
+  std::vector<ScoredBox> boxes;
+  for (int64_t i = 0; i < n; ++i) {
+    if (!(s[i] >= c.score_threshold)) continue;
+    std::array<float, 7> delta;
+    std::copy(r + i * 7, r + i * 7 + 7, delta.begin());
+    const Detection& p = proposals[static_cast<size_t>(i)];
+    boxes.push_back({decode_roi_residual(p.box, delta), s[i], p.class_index});
+  }
+  std::vector<Detection> detections;
+  for (const ScoredBox& b : rotated_nms(std::move(boxes), c.nms_iou, c.nms_post)) {
+    detections.push_back({b.box, b.class_index, c.classes[static_cast<size_t>(b.class_index)].name, b.score});
+  }
+  return detections;
+}
+
+net::RoiLosses net::second_stage_losses(VoxelNetImpl& network, const AnchorSet& anchors, const FirstStageOutput& first,
+                                        const std::vector<std::vector<Box3D>>& gt_boxes, sim::Rng& rng) {
+  const DetectorConfig& c = network.config;
+  RoiSampling sampling;
+  sampling.rois_per_frame = c.roi_per_frame;
+  sampling.fg_fraction = c.roi_fg_fraction;
+  sampling.reg_fg_iou = c.roi_fg_iou;
+  sampling.cls_bg_iou = c.roi_confidence_iou[0];
+  sampling.cls_fg_iou = c.roi_confidence_iou[1];
+  sampling.hard_bg_iou = c.roi_hard_bg_iou;
+  std::vector<RoiTarget> targets;
+  std::vector<std::vector<Box3D>> rois(gt_boxes.size());
+  for (size_t f = 0; f < gt_boxes.size(); ++f) {
+    std::vector<Box3D> proposals;
+    for (const Detection& d : proposals_of(c, anchors, first.head, static_cast<int64_t>(f), c.proposals_train))
+      proposals.push_back(d.box);
+    auto sampled = sample_roi_targets(proposals, gt_boxes[f], sampling, rng);
+    for (RoiTarget& t : sampled) {
+      rois[f].push_back(t.roi);
+      targets.push_back(std::move(t));
+    }
+  }
+  if (targets.empty()) {
+    RoiLosses none;
+    none.total = torch::zeros({});
+    return none;
+  }
+  const RoiBatch batch = roi_batch_of(rois);
+  const RoiHeadOutput out = network.second_stage(first, batch.rois, batch.batch);
+  return roi_losses(out, targets, c.weight_roi_confidence, c.weight_roi_regression);
+}
+
+net::Losses net::detector_losses(VoxelNetImpl& network, const AnchorSet& anchors, const FirstStageOutput& out,
+                                 const TargetBatch& targets, const std::vector<std::vector<Box3D>>& gt_boxes,
+                                 sim::Rng& rng) {
+  Losses l = compute_losses(network.config, out.head, targets);
+  if (network.config.roi_head) {
+    const RoiLosses roi = second_stage_losses(network, anchors, out, gt_boxes, rng);
+    l.total = l.total + roi.total;
+    l.roi_confidence = roi.confidence, l.roi_regression = roi.regression;
+  }
+  return l;
+}
+
+std::vector<std::vector<Box3D>> net::class_boxes(const std::vector<std::vector<GroundTruth>>& gt) {
+  std::vector<std::vector<Box3D>> boxes(gt.size());
+  for (size_t i = 0; i < gt.size(); ++i)
+    for (const GroundTruth& g : gt[i])
+      if (g.class_index >= 0) boxes[i].push_back(g.box);
+  return boxes;
+}
+
 double network_gflops(const DetectorConfig& c, int voxels) {
   const auto g = c.grid();
   double flops = 0;
@@ -578,13 +778,22 @@ double network_gflops(const DetectorConfig& c, int voxels) {
     // levels merge sites) and every kernel offset found a neighbour (submanifold: fewer).
     const auto& m = c.middle_channels;
     const double v = voxels;
-    flops += 2.0 * v * 27 * (c.vfe_out * m[0] + m[0] * m[1] + m[1] * m[1] + m[1] * m[2] + m[2] * m[2]);
-    channels = m[2];
-    depth = ((g[2] - 1) / 2) / 2 + 1;
+    int cin = c.vfe == VfeKind::Mean ? 4 : c.vfe_out;
+    for (size_t k = 0; k < m.size(); ++k) {
+      flops += 2.0 * v * 27 * (cin * m[k] + (c.middle_subm - (k == 0 ? 1 : 0)) * m[k] * m[k]);
+      cin = m[k];
+      if (k > 0) depth = (depth - 1) / 2 + 1;
+    }
+    channels = m.back();
+    if (c.middle_out > 0) {
+      flops += 2.0 * v * 3 * m.back() * c.middle_out;
+      channels = c.middle_out;
+      depth = (depth - 3) / 2 + 1;
+    }
   } else {
     channels = c.vfe_out;
   }
-  int in = channels * depth, stride = 1, concat = 0;
+  int in = channels * depth, stride = c.bev_stride(), concat = 0;
   for (size_t b = 0; b < c.rpn_layers.size(); ++b) {
     stride *= c.rpn_strides[b];
     const double cells = plane / (static_cast<double>(stride) * stride);
@@ -598,6 +807,15 @@ double network_gflops(const DetectorConfig& c, int voxels) {
   const double head_cells = plane / (static_cast<double>(c.feature_stride()) * c.feature_stride());
   const int anchors = static_cast<int>(c.classes.size() * c.anchor_rotations.size());
   flops += 2.0 * head_cells * concat * anchors * (1 + 7 + (c.direction_classifier ? 2 : 0));
+  if (c.roi_head) {
+    // The RoI head on proposals_test.post RoIs, every grid point with all its neighbours (an upper bound).
+    const double points = static_cast<double>(c.proposals_test.post) * c.roi_grid * c.roi_grid * c.roi_grid;
+    for (const net::RoiLevel& l : net::roi_levels_of(c))
+      flops += 2.0 * points * c.roi_max_neighbours * ((3 + l.channels) * c.roi_mlp + c.roi_mlp * c.roi_mlp);
+    double in_fc = points / c.proposals_test.post * c.roi_mlp * static_cast<double>(c.roi_levels.size());
+    for (int w : c.roi_fc) flops += 2.0 * c.proposals_test.post * in_fc * w, in_fc = w;
+    flops += 2.0 * c.proposals_test.post * in_fc * 8;
+  }
   return flops / 1e9;
 }
 
@@ -630,7 +848,9 @@ double Detector::benchmark_train_step(const std::vector<PointCloud>& points,
   torch::optim::SGD sgd(net->parameters(), torch::optim::SGDOptions(1e-4));
   sgd.zero_grad();
   const auto out = net->forward(net::make_voxel_batch(voxels, impl_->config));
-  const net::Losses l = net::compute_losses(impl_->config, out, net::make_target_batch(targets));
+  sim::Rng rng(1);
+  const net::Losses l =
+      net::detector_losses(*net, impl_->anchors, out, net::make_target_batch(targets), net::class_boxes(gt), rng);
   l.total.backward();
   sgd.step();
   return l.total.item<double>();
@@ -654,16 +874,47 @@ std::vector<std::vector<Detection>> Detector::detect_batch(const std::vector<con
   const net::VoxelBatch batch = net::make_voxel_batch(voxels, impl_->config);
   const double voxelize_ms = net::ms_since(t);
   std::array<double, 4> stage{};
-  const net::HeadOutput out = impl_->network->forward(batch, &stage);
+  const net::FirstStageOutput out = impl_->network->forward(batch, &stage);
   t = std::chrono::steady_clock::now();
-  std::vector<std::vector<Detection>> detections;
+  const DetectorConfig& model = impl_->config;
+  std::vector<std::vector<Detection>> detections(clouds.size());
+  std::vector<std::vector<Detection>> proposals(clouds.size());
+  std::vector<size_t> refined;  // the clouds the second stage refines
   for (size_t i = 0; i < clouds.size(); ++i) {
-    DetectorConfig c = impl_->config;
+    DetectorConfig c = model;
     if (options[i].score_threshold >= 0) c.score_threshold = options[i].score_threshold;
     if (options[i].nms_iou >= 0) c.nms_iou = options[i].nms_iou;
-    detections.push_back(decode_detections(c, impl_->anchors, out, static_cast<int64_t>(i)));
+    const auto frame = static_cast<int64_t>(i);
+    if (model.roi_head && !options[i].first_stage_only) {
+      proposals[i] = net::proposals_of(c, impl_->anchors, out.head, frame, model.proposals_test);
+      refined.push_back(i);
+    } else {
+      detections[i] = decode_detections(c, impl_->anchors, out.head, frame);
+    }
   }
-  if (times != nullptr) *times = {voxelize_ms, stage[0], stage[1], stage[2], stage[3], net::ms_since(t)};
+  double post_ms = net::ms_since(t), roi_ms = 0;
+  if (!refined.empty()) {
+    t = std::chrono::steady_clock::now();
+    std::vector<std::vector<Box3D>> rois(clouds.size());
+    for (size_t i : refined)
+      for (const Detection& d : proposals[i]) rois[i].push_back(d.box);
+    const net::RoiBatch roi_batch = net::roi_batch_of(rois);
+    net::RoiHeadOutput refinement;
+    if (roi_batch.rois.size(0) > 0) refinement = impl_->network->second_stage(out, roi_batch.rois, roi_batch.batch);
+    roi_ms = net::ms_since(t);
+    t = std::chrono::steady_clock::now();
+    int64_t row = 0;
+    for (size_t i = 0; i < clouds.size(); ++i) {
+      if (proposals[i].empty()) continue;
+      DetectorConfig c = model;
+      if (options[i].score_threshold >= 0) c.score_threshold = options[i].score_threshold;
+      if (options[i].nms_iou >= 0) c.nms_iou = options[i].nms_iou;
+      detections[i] = net::refine_detections(c, proposals[i], refinement, row);
+      row += static_cast<int64_t>(proposals[i].size());
+    }
+    post_ms += net::ms_since(t);
+  }
+  if (times != nullptr) *times = {voxelize_ms, stage[0], stage[1], stage[2], stage[3], roi_ms, post_ms};
   return detections;
 }
 

@@ -1,7 +1,9 @@
 // The VoxelNet detector, torch-free at its interface: LibTorch stays inside model/net/*.cpp. The stages are named
 // as OpenPCDet names them and pass typed structs (net/stages.h):
 //   voxelize -> vfe -> backbone_3d (middle layers) -> map_to_bev -> backbone_2d (RPN blocks) -> dense_head
-//   -> post-processing (decode, score threshold, rotated NMS).
+//   -> post-processing (decode, score threshold, rotated NMS);
+// with roi_head: dense_head -> proposals (top-K after rotated NMS) -> roi_head (Voxel RoI pooling from the 3D
+//   levels, refinement) -> final score threshold and NMS.
 #pragma once
 
 #include <memory>
@@ -21,16 +23,18 @@ struct Detection {
   float score = 0;
 };
 
-// Milliseconds spent in each stage of one detect() call.
+// Milliseconds spent in each stage of one detect() call; roi_head is 0 without a second stage. postprocess holds
+// the decoding and NMS of both stages (proposals and final boxes).
 struct StageTimes {
-  double voxelize = 0, vfe = 0, backbone_3d = 0, backbone_2d = 0, dense_head = 0, postprocess = 0;
-  double total() const { return voxelize + vfe + backbone_3d + backbone_2d + dense_head + postprocess; }
+  double voxelize = 0, vfe = 0, backbone_3d = 0, backbone_2d = 0, dense_head = 0, roi_head = 0, postprocess = 0;
+  double total() const { return voxelize + vfe + backbone_3d + backbone_2d + dense_head + roi_head + postprocess; }
 };
 
 // Per-call post-processing settings; a negative value keeps the model's own.
 struct DetectOptions {
-  double score_threshold = -1;  // candidates scoring below this are dropped before NMS
-  double nms_iou = -1;          // rotated BEV IoU above which the lower-scoring box is suppressed
+  double score_threshold = -1;    // candidates scoring below this are dropped before NMS
+  double nms_iou = -1;            // rotated BEV IoU above which the lower-scoring box is suppressed
+  bool first_stage_only = false;  // a two-stage model: the dense head's own boxes, the RoI head skipped
 };
 
 // What a checkpoint says about itself besides its weights.
@@ -80,7 +84,8 @@ class Detector {
                                                    StageTimes* times = nullptr);
   // Non-empty voxels of the last detect() call.
   int last_voxel_count() const;
-  // One optimiser step of plain SGD on a batch of the given samples' targets (for benchmarks); returns the loss.
+  // One optimiser step of plain SGD on a batch of the given samples' targets, both stages where the config has
+  // two (for benchmarks); returns the loss.
   double benchmark_train_step(const std::vector<PointCloud>& points, const std::vector<std::vector<GroundTruth>>& gt);
 
   struct Impl;

@@ -42,7 +42,7 @@ RoiHeadOutput RoiHeadImpl::forward(const std::vector<SparseVolume>& levels, cons
     p.max_neighbours = options.max_neighbours;
     p.max_pool = options.max_pool;
     p.voxel_size = level_info[l].voxel_size;
-    p.origin = options.origin;
+    p.origin = level_info[l].origin;
     const RoiPoolQuery q = roi_grid_query(levels[l], rois, roi_batch, p);
     auto mlp = mlps[l]->as<torch::nn::Sequential>();
     pooled.push_back(roi_pool(
@@ -64,7 +64,8 @@ torch::Tensor roi_tensor(const std::vector<RoiTarget>& targets) {
   return torch::from_blob(v.data(), {static_cast<int64_t>(targets.size()), 7}, torch::kFloat32).clone();
 }
 
-RoiLosses roi_losses(const RoiHeadOutput& out, const std::vector<RoiTarget>& targets) {
+RoiLosses roi_losses(const RoiHeadOutput& out, const std::vector<RoiTarget>& targets, double weight_confidence,
+                     double weight_regression) {
   const int64_t r = static_cast<int64_t>(targets.size());
   if (out.confidence.size(0) != r) throw invalid_input("RoI losses: one target a RoI");
   std::vector<float> confidence, residual;
@@ -89,7 +90,7 @@ RoiLosses roi_losses(const RoiHeadOutput& out, const std::vector<RoiTarget>& tar
         torch::from_blob(residual.data(), {static_cast<int64_t>(fg.size()), 7}, torch::kFloat32).clone().to(options);
     reg_loss = torch::smooth_l1_loss(out.residual.index_select(0, rows), target, at::Reduction::Mean, 1.0 / 9.0) * 7;
   }
-  l.total = conf_loss + reg_loss;
+  l.total = weight_confidence * conf_loss + weight_regression * reg_loss;
   l.confidence = conf_loss.item<double>();
   l.regression = reg_loss.item<double>();
   l.foreground = static_cast<int>(fg.size());

@@ -1,6 +1,6 @@
 // The second stage (Voxel R-CNN): Voxel RoI pooling of each proposal from several sparse backbone levels, shared
 // fully connected layers, an IoU-guided confidence and box residuals relative to the proposal (roi_targets.h),
-// and their losses. Internal to model/net; not yet part of a detector config (the detector's wiring comes next).
+// and their losses. Internal to model/net; built by VoxelNet when the config has roi_head = true.
 #pragma once
 
 #include <torch/torch.h>
@@ -17,6 +17,7 @@ struct RoiLevel {
   int channels = 0;
   std::array<double, 3> voxel_size{};  // (x, y, z) metres of one voxel at this level
   int query_range = 2;                 // Manhattan distance in this level's voxel index space
+  std::array<double, 3> origin{};      // (x, y, z) where this level's voxel (0, 0, 0) has its corner
 };
 
 struct RoiHeadOptions {
@@ -26,7 +27,6 @@ struct RoiHeadOptions {
   int mlp = 32;  // the shared per-neighbour MLP's width at each level
   std::vector<int> fc = {256, 256};
   double dropout = 0.3;
-  std::array<double, 3> origin{};  // (x, y, z) of the voxel grid's corner
 };
 
 struct RoiHeadOutput {
@@ -49,13 +49,14 @@ struct RoiHeadImpl : torch::nn::Module {
 TORCH_MODULE(RoiHead);
 
 struct RoiLosses {
-  torch::Tensor total;  // confidence + regression
+  torch::Tensor total;  // weighted confidence + regression
   double confidence = 0, regression = 0;
   int foreground = 0;
 };
 // BCE of the confidence against the IoU-guided targets over every sampled RoI; SmoothL1 of the residuals over the
 // foreground ones (zero without foreground).
-RoiLosses roi_losses(const RoiHeadOutput& out, const std::vector<RoiTarget>& targets);
+RoiLosses roi_losses(const RoiHeadOutput& out, const std::vector<RoiTarget>& targets, double weight_confidence = 1,
+                     double weight_regression = 1);
 
 // RoIs as a (R, 7) float tensor.
 torch::Tensor roi_tensor(const std::vector<RoiTarget>& targets);

@@ -1,6 +1,7 @@
 #include "net/sparse_ops.h"
 
 #include <cmath>
+#include <limits>
 #include <unordered_map>
 
 #include "common/error.h"
@@ -213,6 +214,7 @@ RoiPoolQuery roi_grid_query(const SparseVolume& volume, const torch::Tensor& roi
   const double* bp = boxes.data_ptr<double>();
   const auto& vs = params.voxel_size;
   const auto& origin = params.origin;
+#pragma omp parallel for schedule(dynamic, 4)
   for (int64_t i = 0; i < r; ++i) {
     const double* b = bp + 7 * i;
     const double c = std::cos(b[6]), s = std::sin(b[6]);
@@ -256,24 +258,41 @@ RoiPoolQuery roi_grid_query(const SparseVolume& volume, const torch::Tensor& roi
 
 torch::Tensor roi_pool(const SparseVolume& volume, const RoiPoolQuery& query, const RoiPoolParams& params,
                        const std::function<torch::Tensor(const torch::Tensor&)>& mlp, int64_t num_rois) {
+  // Only the (grid point, neighbour) pairs that found a voxel go through the MLP, in chunks: most grid points have
+  // few non-empty voxels in range, and one padded (G, M, 3 + C) tensor of a few hundred MB cost more in page
+  // faults than in arithmetic (glibc maps every block over 32 MB afresh; chunks stay in the reused heap).
+  constexpr int64_t kChunk = 1 << 16;
   const auto device = volume.features.device();
-  const auto rows = query.neighbour_rows.to(device);                                       // (G, M)
-  const auto valid = rows.ge(0);                                                           // (G, M)
-  const auto gathered = volume.features.index_select(0, rows.clamp_min(0).reshape({-1}));  // (G * M, C)
-  const int64_t gm = rows.size(0), m = rows.size(1);
-  const auto rel = query.relative.to(device, volume.features.scalar_type()).reshape({gm * m, 3});
-  auto h = mlp(torch::cat({rel, gathered}, 1)).reshape({gm, m, -1});  // (G, M, Cmlp)
-  const auto mask = valid.unsqueeze(2);
-  torch::Tensor pooled;
+  const auto type = volume.features.scalar_type();
+  const int64_t g = query.neighbour_rows.size(0), m = query.neighbour_rows.size(1);
+  const auto flat = query.neighbour_rows.reshape({-1});      // (G * M)
+  const auto pairs = flat.ge(0).nonzero().squeeze(1);        // (N,) positions in the padded table, by grid point
+  const auto rows = flat.index_select(0, pairs).to(device);  // (N,) voxel rows
+  const auto point = pairs.div(m, "floor").to(device);       // (N,) grid point of each pair
+  const auto rel = query.relative.reshape({g * m, 3}).index_select(0, pairs).to(device, type);  // (N, 3)
+  const int64_t n = pairs.size(0);
+  torch::Tensor pooled;  // (G, Cmlp)
+  for (int64_t start = 0; start < n || (n == 0 && start == 0); start += kChunk) {
+    const int64_t len = std::min(kChunk, n - start);
+    const auto chunk_rows = rows.narrow(0, start, len), chunk_point = point.narrow(0, start, len);
+    const auto h = mlp(torch::cat({rel.narrow(0, start, len), volume.features.index_select(0, chunk_rows)}, 1));
+    if (!pooled.defined()) {
+      // Max: from -inf, so a grid point's max is over its own neighbours only; average: sums, divided below.
+      pooled = params.max_pool ? torch::full({g, h.size(1)}, -std::numeric_limits<double>::infinity(), h.options())
+                               : torch::zeros({g, h.size(1)}, h.options());
+    }
+    if (len == 0) break;
+    const auto index = chunk_point.unsqueeze(1).expand({len, h.size(1)});
+    pooled = params.max_pool ? pooled.scatter_reduce(0, index, h, "amax") : pooled.index_add(0, chunk_point, h);
+  }
+  const auto count = torch::zeros({g}, pooled.options()).index_add(0, point, torch::ones({n}, pooled.options()));
   if (params.max_pool) {
-    pooled = h.masked_fill(mask.logical_not(), -std::numeric_limits<double>::infinity()).amax(1);  // (G, Cmlp)
-    pooled = pooled.masked_fill(valid.any(1, true).logical_not(), 0.0);
+    pooled = pooled.masked_fill(count.eq(0).unsqueeze(1), 0.0);  // no neighbour: zeros
   } else {
-    const auto count = valid.sum(1, true).clamp_min(1).to(h.scalar_type());
-    pooled = (h * mask.to(h.scalar_type())).sum(1) / count;
+    pooled = pooled / count.clamp_min(1).unsqueeze(1);
   }
   const int64_t per_roi = static_cast<int64_t>(params.grid) * params.grid * params.grid;
-  return pooled.reshape({num_rois, per_roi, -1});
+  return pooled.reshape({num_rois, per_roi, pooled.size(1)});
 }
 
 }  // namespace voxeld::net

@@ -7,6 +7,7 @@
 #include "detector/config.h"
 #include "detector/voxelizer.h"
 #include "net/detector.h"
+#include "net/roi_head.h"
 #include "net/sparse_ops.h"
 
 namespace voxeld::net {
@@ -25,8 +26,8 @@ struct VfeOutput {
   torch::Tensor voxel_features;  // (V, C)
 };
 struct Backbone3dOutput {
-  torch::Tensor volume;              // (B, C', D', ny, nx)
-  std::vector<SparseVolume> levels;  // middle = sparse: each scale's active voxels (for Voxel RoI pooling)
+  torch::Tensor volume;              // (B, C', D', ny / s, nx / s), s = bev_stride
+  std::vector<SparseVolume> levels;  // each level's non-empty voxels (for Voxel RoI pooling; with roi_head or sparse)
 };
 struct BevMap {
   torch::Tensor map;  // (B, C' * D', ny, nx)
@@ -49,7 +50,8 @@ struct VfeLayerImpl : torch::nn::Module {
 };
 TORCH_MODULE(VfeLayer);
 
-// Stacked (or single) VFE layers, then a final linear layer max-pooled into one feature a voxel.
+// Stacked (or single) VFE layers, then a final linear layer max-pooled into one feature a voxel; or (vfe = mean)
+// the mean of the voxel's points' x, y, z, r.
 struct VoxelFeatureEncoderImpl : torch::nn::Module {
   explicit VoxelFeatureEncoderImpl(const DetectorConfig& c);
   VfeOutput forward(const VoxelBatch& batch);
@@ -57,6 +59,7 @@ struct VoxelFeatureEncoderImpl : torch::nn::Module {
   torch::nn::Linear final_linear{nullptr};
   torch::nn::BatchNorm1d final_norm{nullptr};
   int out_channels = 0;
+  bool mean = false;
 };
 TORCH_MODULE(VoxelFeatureEncoder);
 
@@ -71,7 +74,9 @@ struct FoldedConv3dImpl : torch::nn::Module {
 };
 TORCH_MODULE(FoldedConv3d);
 
-// VoxelNet's middle layers: three Conv3D (strides 2, 1, 2 in z), on the voxel features scattered densely.
+// VoxelNet's middle layers: three Conv3D (strides 2, 1, 2 in z), on the voxel features scattered densely. With
+// keep_levels, each layer's output at the sites holding points (their z mapped through the layer) is kept as a
+// sparse level for RoI pooling.
 struct MiddleConv3dImpl : torch::nn::Module {
   MiddleConv3dImpl(const DetectorConfig& c, int in_channels);
   Backbone3dOutput forward(const VfeOutput& vfe, const VoxelBatch& batch);
@@ -79,16 +84,18 @@ struct MiddleConv3dImpl : torch::nn::Module {
   std::array<int, 3> grid;
   int in_channels;
   int out_channels = 0, out_depth = 0;
+  bool keep_levels = false;
 };
 TORCH_MODULE(MiddleConv3d);
 
-// Sparse middle layers (middle = sparse), Voxel R-CNN style with the x-y resolution kept for the BEV head: a
-// submanifold 3x3x3 conv, then twice a strided conv (stride 2 in z) and a submanifold conv; BN and ReLU after each.
-// The last level is written densely and its height folded into channels (height compression) by map_to_bev.
+// Sparse middle layers (middle = sparse), as Voxel R-CNN's backbone: level 1 a submanifold 3x3x3 conv on the voxels
+// (and middle_subm - 1 more); each later level a strided 3x3x3 conv (stride 2 in z, middle_strides in x and y)
+// and middle_subm submanifold convs; BN and ReLU after each. middle_out > 0 adds conv_out, a (3, 1, 1) conv with
+// stride 2 in z. The last volume is written densely and its height folded into channels by map_to_bev.
 struct SparseConvBlockImpl : torch::nn::Module {
-  SparseConvBlockImpl(int in, int out);
+  SparseConvBlockImpl(int in, int out, int kernel_volume = 27);
   torch::Tensor forward(const torch::Tensor& features, const Rulebook& rulebook);  // (N, in) -> (M, out)
-  torch::Tensor weight;                                                            // (27, in, out)
+  torch::Tensor weight;                                                            // (K, in, out)
   torch::nn::BatchNorm1d norm{nullptr};
 };
 TORCH_MODULE(SparseConvBlock);
@@ -96,7 +103,9 @@ TORCH_MODULE(SparseConvBlock);
 struct MiddleSparseImpl : torch::nn::Module {
   MiddleSparseImpl(const DetectorConfig& c, int in_channels);
   Backbone3dOutput forward(const VfeOutput& vfe, const VoxelBatch& batch);
-  SparseConvBlock conv_input{nullptr}, down1{nullptr}, conv1{nullptr}, down2{nullptr}, conv2{nullptr};
+  std::vector<torch::nn::ModuleList> levels;  // registered as conv1, conv2, ...: [strided,] submanifold...
+  SparseConvBlock conv_out{nullptr};
+  std::vector<int> strides;
   std::array<int, 3> grid;
   int out_channels = 0, out_depth = 0;
 };
@@ -119,18 +128,30 @@ struct DenseHeadImpl : torch::nn::Module {
 };
 TORCH_MODULE(DenseHead);
 
-// The whole first stage.
+struct FirstStageOutput {
+  HeadOutput head;
+  std::vector<SparseVolume> levels;  // the 3D levels the RoI head pools from (roi_head = true), else empty
+};
+
+// The whole network: the first stage, and the RoI head where the config has one (run by second_stage).
 struct VoxelNetImpl : torch::nn::Module {
   VoxelNetImpl(const DetectorConfig& c, int anchors_per_location);
-  HeadOutput forward(const VoxelBatch& batch, std::array<double, 4>* stage_ms = nullptr);
+  // stage_ms: vfe, backbone_3d, backbone_2d, dense_head.
+  FirstStageOutput forward(const VoxelBatch& batch, std::array<double, 4>* stage_ms = nullptr);
+  // The RoI head on the kept levels: rois (R, 7), roi_batch (R,) int64.
+  RoiHeadOutput second_stage(const FirstStageOutput& first, const torch::Tensor& rois, const torch::Tensor& roi_batch);
   DetectorConfig config;
   VoxelFeatureEncoder vfe{nullptr};
   MiddleConv3d backbone_3d{nullptr};         // middle = conv3d or none
   MiddleSparse backbone_3d_sparse{nullptr};  // middle = sparse (registered as "backbone_3d" too)
   Backbone2d backbone_2d{nullptr};
   DenseHead dense_head{nullptr};
+  RoiHead roi_head{nullptr};  // roi_head = true
 };
 TORCH_MODULE(VoxelNet);
+
+// The RoI head's view of the middle layers' levels: channels, voxel size, query range and grid origin of each.
+std::vector<RoiLevel> roi_levels_of(const DetectorConfig& c);
 
 // Targets of a batch, as tensors.
 struct TargetBatch {
@@ -143,6 +164,7 @@ TargetBatch make_target_batch(const std::vector<AnchorTargets>& targets);
 struct Losses {
   torch::Tensor total;
   double positive_cls = 0, negative_cls = 0, regression = 0, direction = 0;
+  double roi_confidence = 0, roi_regression = 0;  // the second stage's, added by add_second_stage
   int positives = 0;
 };
 // The seed's loss (1.5 x mean BCE over positives + 1.0 x mean BCE over negatives + mean SmoothL1 over positives),
@@ -152,6 +174,32 @@ Losses compute_losses(const DetectorConfig& c, const HeadOutput& out, const Targ
 // Scores, the nms_pre best above the threshold, decoded, direction-resolved, rotated NMS.
 std::vector<Detection> decode_detections(const DetectorConfig& c, const AnchorSet& anchors, const HeadOutput& out,
                                          int64_t batch_index);
+
+// The second stage's proposals of one frame: the dense head's boxes (no score threshold), the `pre` best,
+// rotated NMS at nms_iou, the `post` best kept.
+std::vector<Detection> proposals_of(const DetectorConfig& c, const AnchorSet& anchors, const HeadOutput& out,
+                                    int64_t batch_index, const DetectorConfig::Proposals& settings);
+
+// Proposals as RoIs: (R, 7) boxes and (R,) int64 frame indices.
+struct RoiBatch {
+  torch::Tensor rois, batch;
+};
+RoiBatch roi_batch_of(const std::vector<std::vector<Box3D>>& rois_per_frame);
+
+// The refined detections of one frame: each RoI's box decoded from its residuals, scored by its IoU-guided
+// confidence, score threshold, rotated NMS, nms_post kept; classes are the proposals'.
+std::vector<Detection> refine_detections(const DetectorConfig& c, const std::vector<Detection>& proposals,
+                                         const RoiHeadOutput& out, int64_t first_row);
+
+// The second stage's training loss on a batch: RoIs sampled from each frame's proposals and ground truth.
+// gt_boxes: each frame's boxes of the config's classes (ignored ones left out).
+RoiLosses second_stage_losses(VoxelNetImpl& network, const AnchorSet& anchors, const FirstStageOutput& first,
+                              const std::vector<std::vector<Box3D>>& gt_boxes, sim::Rng& rng);
+// Both stages' loss of a batch: compute_losses, plus second_stage_losses where the config has a RoI head.
+Losses detector_losses(VoxelNetImpl& network, const AnchorSet& anchors, const FirstStageOutput& out,
+                       const TargetBatch& targets, const std::vector<std::vector<Box3D>>& gt_boxes, sim::Rng& rng);
+// The boxes of the config's classes in each frame's ground truth.
+std::vector<std::vector<Box3D>> class_boxes(const std::vector<std::vector<GroundTruth>>& gt);
 
 }  // namespace voxeld::net
 

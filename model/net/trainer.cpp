@@ -73,6 +73,7 @@ LoadedFrames load_frames(const std::vector<TrainData>& data, const DetectorConfi
 struct PreparedBatch {
   std::vector<Voxels> voxels;
   std::vector<AnchorTargets> targets;
+  std::vector<std::vector<GroundTruth>> gt;  // after augmentation: the second stage samples its RoIs against these
   long step = 0;
   bool end = false;
 };
@@ -123,11 +124,11 @@ void set_lr(torch::optim::Optimizer& optimizer, double lr) {
 }
 
 struct LossSums {
-  double total = 0, pos = 0, neg = 0, reg = 0, dir = 0;
+  double total = 0, pos = 0, neg = 0, reg = 0, dir = 0, roi_conf = 0, roi_reg = 0;
   int count = 0;
   void add(const net::Losses& l) {
     total += l.total.item<double>(), pos += l.positive_cls, neg += l.negative_cls, reg += l.regression,
-        dir += l.direction;
+        dir += l.direction, roi_conf += l.roi_confidence, roi_reg += l.roi_regression;
     ++count;
   }
   double mean(double v) const { return count ? v / count : 0; }
@@ -135,13 +136,14 @@ struct LossSums {
 
 // Like the seed's Fig. 5: each loss component on the training batches, and the validation total by epoch.
 struct LossPoint {
-  double epoch, total, positive, negative, regression, direction;
+  double epoch, total, positive, negative, regression, direction, roi_confidence, roi_regression;
 };
 
 void write_loss_plot(const std::string& path, const std::vector<EpochRecord>& epochs,
                      const std::vector<LossPoint>& train_points) {
   PlotSeries total{"train total", {}, {}}, pos{"train positive cls", {}, {}}, neg{"train negative cls", {}, {}},
-      reg{"train regression", {}, {}}, dir{"train direction", {}, {}}, val{"val total", {}, {}};
+      reg{"train regression", {}, {}}, dir{"train direction", {}, {}}, val{"val total", {}, {}},
+      roi_conf{"train RoI confidence", {}, {}}, roi_reg{"train RoI regression", {}, {}};
   double hi = 1e-3, lo = 1e9;
   auto add = [&](PlotSeries& s, double x, double y) {
     if (!(y > 0)) return;
@@ -151,6 +153,7 @@ void write_loss_plot(const std::string& path, const std::vector<EpochRecord>& ep
   for (const LossPoint& p : train_points) {
     add(total, p.epoch, p.total), add(pos, p.epoch, p.positive), add(neg, p.epoch, p.negative);
     add(reg, p.epoch, p.regression), add(dir, p.epoch, p.direction);
+    add(roi_conf, p.epoch, p.roi_confidence), add(roi_reg, p.epoch, p.roi_regression);
   }
   for (const EpochRecord& e : epochs)
     if (e.validated) add(val, e.epoch, e.val_loss);
@@ -165,7 +168,8 @@ void write_loss_plot(const std::string& path, const std::vector<EpochRecord>& ep
                 hi * 1.2,
                 true};
   std::vector<PlotSeries> series = {total, pos, neg, reg};
-  if (!dir.x.empty()) series.push_back(dir);
+  for (const PlotSeries* optional : {&dir, &roi_conf, &roi_reg})
+    if (!optional->x.empty()) series.push_back(*optional);
   series.push_back(val);
   write_png(path, render_line_plot_png(axes, series));
 }
@@ -291,6 +295,7 @@ TrainResult train_detector(const TrainOptions& o) {
             augment(s, c, database.entries.empty() ? nullptr : &database, rng);
             batch.voxels.push_back(impl.voxelizer.voxelize(s.points, true, rng.next()));
             batch.targets.push_back(assign_targets(c, impl.anchors, s.gt));
+            batch.gt.push_back(std::move(s.gt));
           }
           queue.push(std::move(batch));
         }
@@ -308,7 +313,8 @@ TrainResult train_detector(const TrainOptions& o) {
   const std::string csv_path = (fs::path(o.out_dir) / "losses.csv").string();
   std::string csv = o.resume && fs::exists(csv_path)
                         ? text::read_file(csv_path)
-                        : "epoch,step,split,total,positive_cls,negative_cls,regression,direction,lr\n";
+                        : "epoch,step,split,total,positive_cls,negative_cls,regression,direction,lr,roi_confidence,"
+                          "roi_regression\n";
   std::vector<LossPoint> train_points;
   LossSums epoch_sums, interval;
   auto last_checkpoint = Clock::now();
@@ -333,10 +339,13 @@ TrainResult train_detector(const TrainOptions& o) {
       {
         torch::NoGradGuard no_grad;
         network->eval();
+        sim::Rng rng = sim::Rng::stream(o.seed, 7);  // the same RoI samples every epoch
         for (const Sample& s : val.samples) {
           const Voxels v = impl.voxelizer.voxelize(s.points, false, 0);
           const auto out = network->forward(net::make_voxel_batch({v}, c));
-          sums.add(net::compute_losses(c, out, net::make_target_batch({assign_targets(c, impl.anchors, s.gt)})));
+          sums.add(net::detector_losses(*network, impl.anchors, out,
+                                        net::make_target_batch({assign_targets(c, impl.anchors, s.gt)}),
+                                        net::class_boxes({s.gt}), rng));
         }
         network->train();
       }
@@ -344,8 +353,9 @@ TrainResult train_detector(const TrainOptions& o) {
       rec.val_loss = sums.mean(sums.total);
       rec.val_positive_cls = sums.mean(sums.pos), rec.val_negative_cls = sums.mean(sums.neg);
       rec.val_regression = sums.mean(sums.reg), rec.val_direction = sums.mean(sums.dir);
-      std::snprintf(line, sizeof(line), "%d,%ld,val,%.6f,%.6f,%.6f,%.6f,%.6f,\n", epoch, step, rec.val_loss,
-                    rec.val_positive_cls, rec.val_negative_cls, rec.val_regression, rec.val_direction);
+      std::snprintf(line, sizeof(line), "%d,%ld,val,%.6f,%.6f,%.6f,%.6f,%.6f,,%.6f,%.6f\n", epoch, step, rec.val_loss,
+                    rec.val_positive_cls, rec.val_negative_cls, rec.val_regression, rec.val_direction,
+                    sums.mean(sums.roi_conf), sums.mean(sums.roi_reg));
       csv += line;
       const Validation v = validate_detector(*detector, o.val);
       network->train();
@@ -396,8 +406,10 @@ TrainResult train_detector(const TrainOptions& o) {
     const net::VoxelBatch voxels = net::make_voxel_batch(batch.voxels, c);
     const net::TargetBatch targets = net::make_target_batch(batch.targets);
     optimizer->zero_grad();
-    const net::HeadOutput out = network->forward(voxels);
-    const net::Losses losses = net::compute_losses(c, out, targets);
+    const net::FirstStageOutput out = network->forward(voxels);
+    sim::Rng roi_rng = sim::Rng::stream(o.seed, 2000003ULL + static_cast<uint64_t>(batch.step));
+    const net::Losses losses =
+        net::detector_losses(*network, impl.anchors, out, targets, net::class_boxes(batch.gt), roi_rng);
     losses.total.backward();
     torch::nn::utils::clip_grad_norm_(network->parameters(), c.grad_clip);
     optimizer->step();
@@ -413,18 +425,23 @@ TrainResult train_detector(const TrainOptions& o) {
       p.loss = interval.mean(interval.total), p.positive_cls = interval.mean(interval.pos);
       p.negative_cls = interval.mean(interval.neg), p.regression = interval.mean(interval.reg);
       p.direction = interval.mean(interval.dir), p.lr = lr;
+      p.two_stage = c.roi_head;
+      p.roi_confidence = interval.mean(interval.roi_conf), p.roi_regression = interval.mean(interval.roi_reg);
       p.samples_per_second = steps_done_here * c.batch_size / std::max(elapsed, 1e-9);
       p.eta_seconds = (total_steps - step) * elapsed / std::max<long>(1, steps_done_here);
-      std::snprintf(line, sizeof(line), "%d,%ld,train,%.6f,%.6f,%.6f,%.6f,%.6f,%.6g\n", epoch, step, p.loss,
-                    p.positive_cls, p.negative_cls, p.regression, p.direction, lr);
+      std::snprintf(line, sizeof(line), "%d,%ld,train,%.6f,%.6f,%.6f,%.6f,%.6f,%.6g,%.6f,%.6f\n", epoch, step, p.loss,
+                    p.positive_cls, p.negative_cls, p.regression, p.direction, lr, p.roi_confidence,
+                    p.roi_regression);
       csv += line;
       train_points.push_back({static_cast<double>(step) / steps_per_epoch, p.loss, p.positive_cls, p.negative_cls,
-                              p.regression, p.direction});
+                              p.regression, p.direction, p.roi_confidence, p.roi_regression});
+      char roi[96] = "";
+      if (c.roi_head) std::snprintf(roi, sizeof(roi), " roi conf %.4f reg %.4f", p.roi_confidence, p.roi_regression);
       std::fprintf(stderr,
-                   "\repoch %d/%d step %ld/%ld loss %.4f (pos %.4f neg %.4f reg %.4f dir %.4f) lr %.2e %.1f samples/s "
-                   "ETA %ldm%02lds   ",
+                   "\repoch %d/%d step %ld/%ld loss %.4f (pos %.4f neg %.4f reg %.4f dir %.4f%s) lr %.2e %.1f "
+                   "samples/s ETA %ldm%02lds   ",
                    epoch, c.epochs, step, total_steps, p.loss, p.positive_cls, p.negative_cls, p.regression,
-                   p.direction, lr, p.samples_per_second, static_cast<long>(p.eta_seconds) / 60,
+                   p.direction, roi, lr, p.samples_per_second, static_cast<long>(p.eta_seconds) / 60,
                    static_cast<long>(p.eta_seconds) % 60);
       std::fflush(stderr);
       if (o.on_progress) o.on_progress(p);

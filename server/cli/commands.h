@@ -77,6 +77,7 @@ struct DetectArgs {
   std::string out_dir;          // KITTI result files
   double score_threshold = -1;  // < 0: the model's
   double nms_iou = -1;          // < 0: the model's
+  bool first_stage_only = false;  // a two-stage model scored on its dense head's boxes
   int threads = 2;
   std::string progress_file;  // JSON progress for the server's job manager
 };

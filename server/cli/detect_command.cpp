@@ -21,8 +21,8 @@ namespace {
 void print_times(const StageTimes& t) {
   std::fprintf(stderr,
                "stages (ms): voxelize %.1f, vfe %.1f, backbone_3d %.1f, backbone_2d %.1f, dense_head %.1f, "
-               "postprocess %.1f, total %.1f\n",
-               t.voxelize, t.vfe, t.backbone_3d, t.backbone_2d, t.dense_head, t.postprocess, t.total());
+               "roi_head %.1f, postprocess %.1f, total %.1f\n",
+               t.voxelize, t.vfe, t.backbone_3d, t.backbone_2d, t.dense_head, t.roi_head, t.postprocess, t.total());
 }
 
 std::vector<DrawBox> draw_boxes(const std::vector<Detection>& dets) {
@@ -44,6 +44,9 @@ int run_detect(const DetectArgs& args) {
   DetectOptions options;
   options.score_threshold = args.score_threshold;
   options.nms_iou = args.nms_iou;
+  options.first_stage_only = args.first_stage_only;
+  if (args.first_stage_only && !config.roi_head)
+    std::fprintf(stderr, "note: %s has one stage; --first-stage-only changes nothing\n", args.model.c_str());
   if (!args.cloud_file.empty()) {
     const PointCloud cloud = read_point_cloud(args.cloud_file);
     std::optional<Calibration> calib;
@@ -94,7 +97,7 @@ int run_detect(const DetectArgs& args) {
     StageTimes t;
     const auto dets = detector->detect(points, &t, options);
     sum.voxelize += t.voxelize, sum.vfe += t.vfe, sum.backbone_3d += t.backbone_3d, sum.backbone_2d += t.backbone_2d;
-    sum.dense_head += t.dense_head, sum.postprocess += t.postprocess;
+    sum.dense_head += t.dense_head, sum.roi_head += t.roi_head, sum.postprocess += t.postprocess;
     write_results((fs::path(args.out_dir) / (ids[i] + ".txt")).string(),
                   detections_to_kitti(dets, *frame.calib, frame.image_size.value_or(kKittiImageSize)));
     if (!args.render_dir.empty()) {
@@ -113,7 +116,7 @@ int run_detect(const DetectArgs& args) {
   std::fprintf(stderr, "\n");
   const double n = std::max<size_t>(1, ids.size());
   print_times({sum.voxelize / n, sum.vfe / n, sum.backbone_3d / n, sum.backbone_2d / n, sum.dense_head / n,
-               sum.postprocess / n});
+               sum.roi_head / n, sum.postprocess / n});
   std::printf("wrote %zu result files to %s\n", ids.size(), args.out_dir.c_str());
   return 0;
 }

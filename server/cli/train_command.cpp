@@ -88,6 +88,10 @@ int run_train(const TrainArgs& args, const std::string& command_line) {
                      {"lr", p.lr},
                      {"samples_per_second", p.samples_per_second},
                      {"eta_seconds", p.eta_seconds}});
+    if (p.two_stage) {
+      progress["loss"]["roi_confidence"] = p.roi_confidence;
+      progress["loss"]["roi_regression"] = p.roi_regression;
+    }
     write_progress(args.progress_file, progress);
   };
   o.on_epoch = [&](const EpochRecord& e) {

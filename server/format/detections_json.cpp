@@ -30,6 +30,7 @@ json detections_json(const std::vector<Detection>& detections, long num_points, 
             {"backbone_3d", t.backbone_3d},
             {"backbone_2d", t.backbone_2d},
             {"dense_head", t.dense_head},
+            {"roi_head", t.roi_head},
             {"postprocess", t.postprocess},
             {"total", t.total()}}}};
 }

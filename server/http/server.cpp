@@ -237,6 +237,17 @@ void Server::Impl::detect(const httplib::Request& req, httplib::Response& res) {
   }
   job.options.score_threshold = number_param(req, is_json ? &body : nullptr, "score_threshold", 0, 1);
   job.options.nms_iou = number_param(req, is_json ? &body : nullptr, "nms_iou", 0, 1);
+  // first_stage_only: a two-stage model answers with its dense head's own boxes (true/false, or 1/0 in a query).
+  if (is_json && body.contains("first_stage_only")) {
+    if (!body["first_stage_only"].is_boolean())
+      throw ApiError(ErrorType::InvalidRequest, "first_stage_only must be true or false");
+    job.options.first_stage_only = body["first_stage_only"].get<bool>();
+  } else if (req.has_param("first_stage_only")) {
+    const std::string v = req.get_param_value("first_stage_only");
+    if (v != "true" && v != "false" && v != "1" && v != "0")
+      throw ApiError(ErrorType::InvalidRequest, "first_stage_only must be true or false, got '" + v + "'");
+    job.options.first_stage_only = v == "true" || v == "1";
+  }
   const auto info = models.info();
   std::vector<std::string> classes;
   if (is_json && body.contains("classes")) {

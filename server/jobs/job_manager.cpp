@@ -37,7 +37,8 @@ json read_json_file(const fs::path& path) {
   }
 }
 
-// losses.csv (epoch,step,split,total,positive_cls,negative_cls,regression,direction,lr) as a list of points.
+// losses.csv (epoch,step,split,total,positive_cls,negative_cls,regression,direction,lr[,roi_confidence,
+// roi_regression]) as a list of points.
 json loss_history(const fs::path& csv) {
   json out = json::array();
   std::ifstream in(csv);
@@ -54,6 +55,7 @@ json loss_history(const fs::path& csv) {
                 {"total", std::stod(f[3])},      {"positive_cls", std::stod(f[4])}, {"negative_cls", std::stod(f[5])},
                 {"regression", std::stod(f[6])}, {"direction", std::stod(f[7])}};
       if (f.size() > 8 && !f[8].empty()) p["lr"] = std::stod(f[8]);
+      if (f.size() > 10) p["roi_confidence"] = std::stod(f[9]), p["roi_regression"] = std::stod(f[10]);
       out.push_back(p);
     } catch (const std::exception&) {
       continue;  // a line being written

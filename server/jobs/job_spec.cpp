@@ -176,7 +176,7 @@ json normalise_train(const json& body, const SpecContext& context) {
 }
 
 json normalise_eval(const json& body, const SpecContext& context) {
-  allow_only(body, "eval job", {"kind", "model", "data", "classes"});
+  allow_only(body, "eval job", {"kind", "model", "data", "classes", "first_stage_only"});
   json out = {{"kind", "eval"}};
   if (body.contains("model")) {
     out["model"] = model_checkpoint(body["model"], context);
@@ -196,6 +196,11 @@ json normalise_eval(const json& body, const SpecContext& context) {
         bad("classes must be KITTI class names");
     }
     out["classes"] = c;
+  }
+  out["first_stage_only"] = false;
+  if (body.contains("first_stage_only")) {
+    if (!body["first_stage_only"].is_boolean()) bad("first_stage_only must be true or false");
+    out["first_stage_only"] = body["first_stage_only"];
   }
   return out;
 }
@@ -281,6 +286,7 @@ std::vector<JobCommand> job_commands(const json& request, const std::string& job
                    {"detect", "--model", request["model"].get<std::string>(), "--data", root, "--frames",
                     has_image_set ? image_set : "all", "--out", results, "--threads", std::to_string(threads),
                     "--progress-file", progress}});
+  if (request.value("first_stage_only", false)) steps.back().args.push_back("--first-stage-only");
   std::string classes;
   for (const json& c : request["classes"]) classes += (classes.empty() ? "" : ",") + c.get<std::string>();
   JobCommand eval{

@@ -24,6 +24,7 @@ void Metrics::observe_detection(const StageTimes& t) {
   stage_seconds_["backbone_3d"].observe(t.backbone_3d / 1000);
   stage_seconds_["backbone_2d"].observe(t.backbone_2d / 1000);
   stage_seconds_["dense_head"].observe(t.dense_head / 1000);
+  stage_seconds_["roi_head"].observe(t.roi_head / 1000);
   stage_seconds_["postprocess"].observe(t.postprocess / 1000);
   stage_seconds_["total"].observe(t.total() / 1000);
 }

@@ -45,13 +45,14 @@ void BM_ConvPeak(benchmark::State& state) {
 }
 BENCHMARK(BM_ConvPeak)->Unit(benchmark::kMillisecond)->Iterations(1);
 
-void BM_TrainStep(benchmark::State& state) {
+void BM_TrainStep(benchmark::State& state, const std::string& config_name) {
   if (!std::filesystem::exists(kKitti)) {
     state.SkipWithError("no ../shared/kitti");
     return;
   }
   voxeld::set_compute_threads(2);
-  const auto config = voxeld::load_config("cpu_default");
+  reset_peak_rss();
+  const auto config = voxeld::load_config(config_name);
   voxeld::Detector detector(config);
   const auto index = voxeld::KittiIndex::open(kKitti);
   std::vector<voxeld::PointCloud> points;
@@ -65,8 +66,17 @@ void BM_TrainStep(benchmark::State& state) {
   for (auto _ : state) benchmark::DoNotOptimize(detector.benchmark_train_step(points, gt));
   state.counters["samples/s"] =
       benchmark::Counter(2.0 * static_cast<double>(state.iterations()), benchmark::Counter::kIsRate);
+  state.counters["peak_rss_MiB"] = peak_rss_mib();
 }
-BENCHMARK(BM_TrainStep)->Unit(benchmark::kMillisecond)->UseRealTime()->MinTime(3);
+BENCHMARK_CAPTURE(BM_TrainStep, cpu_default, std::string("cpu_default"))
+    ->Unit(benchmark::kMillisecond)
+    ->UseRealTime()
+    ->MinTime(3);
+// Both stages: the RoI head on 128 RoIs a frame sampled from the proposals.
+BENCHMARK_CAPTURE(BM_TrainStep, cpu_default_roi, std::string("cpu_default_roi"))
+    ->Unit(benchmark::kMillisecond)
+    ->UseRealTime()
+    ->MinTime(3);
 
 void BM_Detect(benchmark::State& state, const std::string& config_name, std::vector<std::string> overrides = {}) {
   if (!std::filesystem::exists(kKitti)) {
@@ -84,7 +94,8 @@ void BM_Detect(benchmark::State& state, const std::string& config_name, std::vec
     voxeld::StageTimes t;
     benchmark::DoNotOptimize(detector.detect(points, &t));
     sum.voxelize += t.voxelize, sum.vfe += t.vfe, sum.backbone_3d += t.backbone_3d;
-    sum.backbone_2d += t.backbone_2d, sum.dense_head += t.dense_head, sum.postprocess += t.postprocess;
+    sum.backbone_2d += t.backbone_2d, sum.dense_head += t.dense_head, sum.roi_head += t.roi_head;
+    sum.postprocess += t.postprocess;
   }
   const double n = static_cast<double>(state.iterations());
   state.counters["voxelize_ms"] = sum.voxelize / n;
@@ -92,12 +103,14 @@ void BM_Detect(benchmark::State& state, const std::string& config_name, std::vec
   state.counters["backbone_3d_ms"] = sum.backbone_3d / n;
   state.counters["backbone_2d_ms"] = sum.backbone_2d / n;
   state.counters["head_ms"] = sum.dense_head / n;
+  state.counters["roi_head_ms"] = sum.roi_head / n;
   state.counters["post_ms"] = sum.postprocess / n;
+  state.counters["frame_ms"] = sum.total() / n;
   state.counters["points"] = static_cast<double>(points.rows());
   state.counters["params"] = static_cast<double>(detector.parameter_count());
   const double gflop = voxeld::network_gflops(config, detector.last_voxel_count());
   state.counters["GFLOP"] = gflop;
-  const double seconds = (sum.vfe + sum.backbone_3d + sum.backbone_2d + sum.dense_head) / n / 1000;
+  const double seconds = (sum.vfe + sum.backbone_3d + sum.backbone_2d + sum.dense_head + sum.roi_head) / n / 1000;
   state.counters["GFLOP/s"] = gflop / seconds;
   state.counters["peak_rss_MiB"] = peak_rss_mib();
 }
@@ -110,6 +123,17 @@ BENCHMARK_CAPTURE(BM_Detect, cpu_default_sparse, std::string("cpu_default"), std
     ->Unit(benchmark::kMillisecond)
     ->UseRealTime()
     ->MinTime(3);
+// Two stages: the sparse CPU default with its RoI head, and the same with the dense middle layers (RoI pooling from
+// the Conv3D volumes at the sites holding points). Untrained, the proposal NMS still keeps its 100 RoIs.
+BENCHMARK_CAPTURE(BM_Detect, cpu_default_roi, std::string("cpu_default_roi"))
+    ->Unit(benchmark::kMillisecond)
+    ->UseRealTime()
+    ->MinTime(3);
+BENCHMARK_CAPTURE(BM_Detect, cpu_default_roi_dense, std::string("cpu_default_roi"),
+                  std::vector<std::string>{"middle=conv3d"})
+    ->Unit(benchmark::kMillisecond)
+    ->UseRealTime()
+    ->MinTime(3);
 BENCHMARK_CAPTURE(BM_Detect, kitti_voxelnet, std::string("kitti_voxelnet"))
     ->Unit(benchmark::kMillisecond)
     ->UseRealTime()
@@ -117,6 +141,22 @@ BENCHMARK_CAPTURE(BM_Detect, kitti_voxelnet, std::string("kitti_voxelnet"))
 
 BENCHMARK_CAPTURE(BM_Detect, kitti_voxelnet_sparse, std::string("kitti_voxelnet"),
                   std::vector<std::string>{"middle=sparse"})
+    ->Unit(benchmark::kMillisecond)
+    ->UseRealTime()
+    ->Iterations(3);
+
+// The seed's model (VoxelNet + RoI head) at the paper's settings, dense and sparse, and Voxel R-CNN's reference
+// configuration (0.05 m voxels, sparse 4-level backbone).
+BENCHMARK_CAPTURE(BM_Detect, kitti_voxelnet_roi, std::string("kitti_voxelnet_roi"))
+    ->Unit(benchmark::kMillisecond)
+    ->UseRealTime()
+    ->Iterations(2);
+BENCHMARK_CAPTURE(BM_Detect, kitti_voxelnet_roi_sparse, std::string("kitti_voxelnet_roi"),
+                  std::vector<std::string>{"middle=sparse"})
+    ->Unit(benchmark::kMillisecond)
+    ->UseRealTime()
+    ->Iterations(3);
+BENCHMARK_CAPTURE(BM_Detect, kitti_voxel_rcnn, std::string("kitti_voxel_rcnn"))
     ->Unit(benchmark::kMillisecond)
     ->UseRealTime()
     ->Iterations(3);

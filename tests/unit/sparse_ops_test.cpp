@@ -196,12 +196,13 @@ TEST(RoiHead, PoolsThreeLevelsAndLearnsItsTargets) {
   const Rulebook down2 = strided_rulebook(l1.indices, l1.shape, {3, 3, 3}, {2, 1, 1}, {1, 1, 1});
   SparseVolume l2{torch::randn({down2.num_out, 16}), down2.out_indices, down2.out_shape, 1};
   const std::vector<SparseVolume> levels = {l0, l1, l2};
-  const std::vector<RoiLevel> info = {{8, {0.4, 0.4, 0.5}, 2}, {12, {0.4, 0.4, 1.0}, 2}, {16, {0.4, 0.4, 2.0}, 2}};
+  const std::vector<RoiLevel> info = {{8, {0.4, 0.4, 0.5}, 2, {0, -12.8, -3}},
+                                      {12, {0.4, 0.4, 1.0}, 2, {0, -12.8, -3}},
+                                      {16, {0.4, 0.4, 2.0}, 2, {0, -12.8, -3}}};
   RoiHeadOptions o;
   o.grid = 3;
   o.fc = {64, 64};
   o.dropout = 0;
-  o.origin = {0, -12.8, -3};
   RoiHead head(info, o);
 
   Box3D a, b;
