@@ -232,6 +232,7 @@ int main(int argc, char** argv) {
     std::vector<std::string> files;
     std::string calib, image, out_dir, format = "json", view = "bev", classes;
     double score_threshold = -1, nms_iou = -1;
+    bool first_stage_only = false;
   } det;
   CLI::App* detect = app.add_subcommand("detect", "Detect objects in KITTI .bin clouds (uploaded)");
   detect->add_option("files", det.files, "KITTI .bin point clouds")->required()->check(CLI::ExistingFile);
@@ -245,6 +246,8 @@ int main(int argc, char** argv) {
   detect->add_option("--score-threshold", det.score_threshold, "Drop detections scoring below this");
   detect->add_option("--nms-iou", det.nms_iou, "Final NMS IoU");
   detect->add_option("--classes", det.classes, "Keep only these classes (comma separated)");
+  detect->add_flag("--first-stage-only", det.first_stage_only,
+                   "A two-stage model answers with its dense head's (RPN's) own boxes");
 
   CLI::App* models = app.add_subcommand("models", "Models the server can serve");
   models->require_subcommand(1);
@@ -284,7 +287,7 @@ int main(int argc, char** argv) {
   struct {
     std::string model_name, model_path, data, classes;
     long model_job = 0;
-    bool wait = false;
+    bool wait = false, first_stage_only = false;
   } ev;
   CLI::App* eval = jobs->add_subcommand("eval", "Start an eval job (KITTI AP11 / AP40 of a model on a dataset)");
   eval->add_option("--data", ev.data, "ROOT[:SPLIT] on the server (default split val), or synthkitti:FRAMES[:SEED]")
@@ -293,6 +296,8 @@ int main(int argc, char** argv) {
   eval->add_option("--model-path", ev.model_path, "A checkpoint under a data root");
   eval->add_option("--model-job", ev.model_job, "A succeeded train job's checkpoint");
   eval->add_option("--classes", ev.classes, "Classes to evaluate (comma separated)");
+  eval->add_flag("--first-stage-only", ev.first_stage_only,
+                 "Score a two-stage model's dense head (RPN) alone: the second stage's gain");
   eval->add_flag("--wait", ev.wait, "Follow the job with a progress bar until it ends");
   std::string state_filter;
   CLI::App* list = jobs->add_subcommand("list", "All jobs, newest first");
@@ -338,6 +343,7 @@ int main(int argc, char** argv) {
       std::string query = "?format=" + det.format + "&view=" + det.view;
       if (det.score_threshold >= 0) query += "&score_threshold=" + std::to_string(det.score_threshold);
       if (det.nms_iou >= 0) query += "&nms_iou=" + std::to_string(det.nms_iou);
+      if (det.first_stage_only) query += "&first_stage_only=true";
       if (!det.classes.empty()) query += "&classes=" + det.classes;
       json all = json::array();
       for (const std::string& file : det.files) {
@@ -401,6 +407,7 @@ int main(int argc, char** argv) {
       if (!ev.model_name.empty()) body["model"] = {{"name", ev.model_name}};
       if (!ev.model_path.empty()) body["model"] = {{"path", fs::absolute(ev.model_path).string()}};
       if (ev.model_job > 0) body["model"] = {{"job", ev.model_job}};
+      if (ev.first_stage_only) body["first_stage_only"] = true;
       if (!ev.classes.empty()) {
         body["classes"] = json::array();
         std::stringstream ss(ev.classes);

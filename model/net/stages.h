@@ -1,5 +1,5 @@
 // The network's stages as LibTorch modules, and the typed structs passed between them. Internal to model/net:
-// only detector.cpp and trainer.cpp include LibTorch.
+// only model/net/*.cpp include LibTorch.
 #pragma once
 
 #include <torch/torch.h>

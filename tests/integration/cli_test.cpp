@@ -220,6 +220,43 @@ TEST(CliDetect, FramesOfATreeToResultFilesThatEvaluate) {
   EXPECT_NE(r.output.find("Car         3d"), std::string::npos) << r.output;
 }
 
+// A two-stage model from `voxeld train --config cpu_default_roi`, then `voxeld detect` with and without
+// --first-stage-only: the RoI head runs (its time in the JSON) or is skipped, and the result files of both evaluate.
+TEST(CliDetect, TwoStageModelAndFirstStageOnly) {
+  testing::TempDir out;
+  RunResult r = run_voxeld("simulate --out " + out.file("synth") + " --frames 6 --seed 32 --no-images");
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  r = run_voxeld("train --config cpu_default_roi --data " + out.file("synth") + ":trainval --epochs 1 --out " +
+                 out.file("run"));
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  EXPECT_NE(r.output.find("roi conf"), std::string::npos) << r.output;  // the progress line shows the RoI losses
+  const std::string model = out.file("run/latest.ckpt");
+  const std::string cloud = out.file("synth/training/velodyne/000001.bin");
+  auto roi_ms = [](const std::string& output) {
+    const size_t at = output.find("\"roi_head\":");
+    return at == std::string::npos ? -1.0 : std::stod(output.substr(at + 11));
+  };
+  r = run_voxeld("detect --model " + model + " " + cloud + " --json");
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  EXPECT_GT(roi_ms(r.output), 0) << r.output;
+  r = run_voxeld("detect --model " + model + " " + cloud + " --json --first-stage-only");
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  EXPECT_EQ(roi_ms(r.output), 0) << r.output;
+  for (const auto& [flag, dir] :
+       std::vector<std::pair<std::string, std::string>>{{"", "two_stage"}, {" --first-stage-only", "first_stage"}}) {
+    r = run_voxeld("detect --model " + model + " --data " + out.file("synth") + " --frames all --out " + out.file(dir) +
+                   flag);
+    ASSERT_EQ(r.exit_code, 0) << r.output;
+    EXPECT_NE(r.output.find("roi_head"), std::string::npos) << r.output;
+    r = run_voxeld("eval --gt " + out.file("synth/training/label_2") + " --det " + out.file(dir) + " --classes Car");
+    ASSERT_EQ(r.exit_code, 0) << r.output;
+  }
+  // On a one-stage model the switch is said to change nothing.
+  r = run_voxeld("detect --model " + kZooModel + " " + cloud + " --first-stage-only");
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  EXPECT_NE(r.output.find("has one stage"), std::string::npos) << r.output;
+}
+
 TEST(CliDetect, DamagedCheckpointIsAClearError) {
   testing::TempDir out;
   testing::write_text(out.file("bad.ckpt"), "not a checkpoint");

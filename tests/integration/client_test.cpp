@@ -68,6 +68,12 @@ TEST_F(Client, DetectsModelsAndHealth) {
   ASSERT_FALSE(one["detections"].empty()) << "the committed model finds the cars of a SynthKITTI frame";
   EXPECT_TRUE(one["detections"][0].contains("camera_box"));
 
+  // --first-stage-only reaches the server (a one-stage model: the same boxes, no RoI head time).
+  r = run_client(url_ + " detect " + cloud + " --calib " + calib + " --first-stage-only");
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  EXPECT_EQ(json::parse(r.out)["detections"], one["detections"]);
+  EXPECT_EQ(json::parse(r.out)["timings_ms"]["roi_head"], 0.0);
+
   r = run_client(url_ + " detect " + cloud + " " + sim + "/training/velodyne/000001.bin");
   ASSERT_EQ(r.exit_code, 0) << r.err;
   EXPECT_EQ(json::parse(r.out).size(), 2u);  // one answer a file

@@ -130,6 +130,14 @@ TEST_F(Server, DetectsARealFrameInEveryBodyForm) {
   r = c.Post("/v1/detect?format=kitti&calib_path=" + t + "calib/000008.txt", bin, "application/octet-stream");
   ASSERT_EQ(r->status, 200) << r->body;
   EXPECT_EQ(r->get_header_value("Content-Type"), "text/plain");
+
+  // The served model has one stage: first_stage_only gives the same boxes, and no RoI head time either way.
+  r = c.Post("/v1/detect?first_stage_only=true&calib_path=" + t + "calib/000008.txt", bin, "application/octet-stream");
+  ASSERT_EQ(r->status, 200) << r->body;
+  const json first = json::parse(r->body);
+  EXPECT_EQ(first["detections"], a["detections"]);
+  EXPECT_EQ(first["timings_ms"]["roi_head"], 0.0);
+  EXPECT_EQ(a["timings_ms"]["roi_head"], 0.0);
 }
 
 TEST_F(Server, BadUploadsAreJsonErrors) {
@@ -143,6 +151,8 @@ TEST_F(Server, BadUploadsAreJsonErrors) {
   expect_error(c.Post("/v1/detect", "<xml/>", "text/xml"), 415, "Content-Type");
   expect_error(c.Post("/v1/detect", "{not json", "application/json"), 400, "not valid JSON");
   expect_error(c.Post("/v1/detect", json{{"file", "x"}}.dump(), "application/json"), 400, "missing field 'path'");
+  expect_error(c.Post("/v1/detect?first_stage_only=maybe", std::string(32, '\0'), "application/octet-stream"), 400,
+               "first_stage_only must be true or false");
   // 500,000 points: under the body limit, over the point cap.
   expect_error(c.Post("/v1/detect", std::string(500000 * 16, '\0'), "application/octet-stream"), 413, "over the limit");
   // Over the 8 MB body limit.

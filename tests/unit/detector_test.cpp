@@ -35,6 +35,45 @@ TEST(Config, BuiltinsParseAndRoundTrip) {
   EXPECT_EQ(paper.feature_map(), (std::array<int, 2>{200, 176}));
   EXPECT_EQ(paper.max_points_per_voxel, 35);
   EXPECT_DOUBLE_EQ(paper.weight_positive, 1.5);
+  // Voxel R-CNN's reference: 0.05 m voxels, the sparse backbone at stride 8 in x-y, the head at 200 x 176.
+  const DetectorConfig rcnn = load_config("kitti_voxel_rcnn");
+  EXPECT_EQ(rcnn.grid(), (std::array<int, 3>{1408, 1600, 40}));
+  EXPECT_EQ(rcnn.bev_stride(), 8);
+  EXPECT_EQ(rcnn.feature_map(), (std::array<int, 2>{200, 176}));
+  EXPECT_TRUE(rcnn.roi_head);
+  EXPECT_EQ(rcnn.proposals_train.pre, 9000);
+  EXPECT_EQ(rcnn.proposals_test.post, 100);
+  const DetectorConfig seed = load_config("kitti_voxelnet_roi");
+  EXPECT_EQ(seed.max_points_per_voxel, 40);  // the seed's T
+  EXPECT_EQ(seed.middle, MiddleKind::Conv3d);
+  EXPECT_EQ(seed.roi_grid, 6);
+  // A checkpoint's config written before the second stage existed reads as one stage.
+  std::string old_text = format_config(paper);
+  for (const char* key : {"roi_", "proposals_", "middle_strides", "middle_subm", "middle_out"}) {
+    for (size_t at; (at = old_text.find(std::string("\n") + key)) != std::string::npos;)
+      old_text.erase(at + 1, old_text.find('\n', at + 1) - at);
+  }
+  EXPECT_EQ(old_text.find("roi_head"), std::string::npos);
+  EXPECT_FALSE(parse_config(old_text, "old").roi_head);
+}
+
+TEST(Config, SecondStageSettingsAreChecked) {
+  const std::string base = format_config(load_config("cpu_default_roi"));
+  auto with = [&](const std::string& key, const std::string& value) {
+    std::string text = base;
+    const size_t at = text.find("\n" + key + " = ") + 1;
+    text.replace(at, text.find('\n', at) - at, key + " = " + value);
+    return text;
+  };
+  EXPECT_VOXELD_ERROR(parse_config(with("middle", "none"), "cfg"), "roi_head", "3D feature volumes");
+  EXPECT_VOXELD_ERROR(parse_config(with("roi_levels", "1, 4"), "cfg"), "roi_levels", "[1, 3]");
+  EXPECT_VOXELD_ERROR(parse_config(with("roi_query_ranges", "2, 2"), "cfg"), "roi_query_ranges", "one range a level");
+  EXPECT_VOXELD_ERROR(parse_config(with("proposals_test", "0.7, 100, 2048"), "cfg"), "proposals_test", "pre >= post");
+  EXPECT_VOXELD_ERROR(parse_config(with("roi_pool", "sum"), "cfg"), "roi_pool", "'sum' is not one of avg, max");
+  EXPECT_VOXELD_ERROR(parse_config(with("middle_strides", "2, 1, 1"), "cfg"), "middle_strides", "start with 1");
+  EXPECT_VOXELD_ERROR(parse_config(with("middle_strides", "1, 2"), "cfg"), "middle_strides", "one stride a level");
+  EXPECT_VOXELD_ERROR(parse_config(with("roi_confidence_iou", "0.75, 0.25"), "cfg"), "roi_confidence_iou");
+  EXPECT_FALSE(parse_config(with("roi_pool", "avg"), "cfg").roi_max_pool);
 }
 
 TEST(Config, BadValuesNameTheKey) {
@@ -174,6 +213,28 @@ TEST(Targets, RotatedNmsKeepsTheBestOfOverlappingBoxes) {
   EXPECT_FLOAT_EQ(kept[0].score, 0.9f);
   EXPECT_FLOAT_EQ(kept[1].score, 0.7f);
   EXPECT_EQ(rotated_nms(boxes, 0.1, 1).size(), 1u);
+  // The bounding-circle shortcut changes nothing: the same boxes as greedy NMS over every pair, on crowded scenes.
+  sim::Rng rng(11);
+  std::vector<ScoredBox> crowd;
+  for (int i = 0; i < 400; ++i) {
+    crowd.push_back({{rng.uniform(0, 20), rng.uniform(0, 20), 0, rng.uniform(1, 5), rng.uniform(0.5, 2.5), 1.5,
+                      rng.uniform(-3.1, 3.1)},
+                     static_cast<float>(rng.uniform(0, 1)),
+                     0});
+  }
+  for (double threshold : {0.1, 0.5, 0.8}) {
+    std::vector<ScoredBox> sorted = crowd, reference;
+    std::stable_sort(sorted.begin(), sorted.end(),
+                     [](const ScoredBox& a, const ScoredBox& b) { return a.score > b.score; });
+    for (const ScoredBox& b : sorted) {
+      bool keep = true;
+      for (const ScoredBox& k : reference) keep = keep && bev_iou(k.box, b.box) <= threshold;
+      if (keep) reference.push_back(b);
+    }
+    const auto kept = rotated_nms(crowd, threshold, 1000);
+    ASSERT_EQ(kept.size(), reference.size()) << threshold;
+    for (size_t i = 0; i < kept.size(); ++i) EXPECT_EQ(kept[i].score, reference[i].score);
+  }
 }
 
 TEST(Augment, KeepsPointsWithTheirBoxes) {

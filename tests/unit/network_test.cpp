@@ -145,21 +145,65 @@ TEST(Ablation, EveryVariantBuildsTrainsAndDetects) {
   struct Variant {
     VfeKind vfe;
     MiddleKind middle;
+    bool roi_head;
   };
   for (const Variant& v :
-       {Variant{VfeKind::HandcraftedBev, MiddleKind::None}, Variant{VfeKind::Single, MiddleKind::None},
-        Variant{VfeKind::Stacked, MiddleKind::None}, Variant{VfeKind::Stacked, MiddleKind::Conv3d},
-        Variant{VfeKind::Stacked, MiddleKind::Sparse}}) {
+       {Variant{VfeKind::HandcraftedBev, MiddleKind::None, false}, Variant{VfeKind::Single, MiddleKind::None, false},
+        Variant{VfeKind::Stacked, MiddleKind::None, false}, Variant{VfeKind::Stacked, MiddleKind::Conv3d, false},
+        Variant{VfeKind::Stacked, MiddleKind::Sparse, false}, Variant{VfeKind::Stacked, MiddleKind::Conv3d, true},
+        Variant{VfeKind::Stacked, MiddleKind::Sparse, true}, Variant{VfeKind::Mean, MiddleKind::Sparse, true}}) {
     DetectorConfig c = load_config("cpu_default");
     c.vfe = v.vfe;
     c.middle = v.middle;
+    c.roi_head = v.roi_head;
+    const std::string name = std::to_string(static_cast<int>(v.vfe)) + " " +
+                             std::to_string(static_cast<int>(v.middle)) + (v.roi_head ? " roi" : "");
     Detector detector(c);
     const PointCloud points = crop_points(frame.points, sim::kitti_calibration(), sim::kitti_image_size(), c);
     const double loss = detector.benchmark_train_step({points}, {ground_truth_of(labels, sim::kitti_calibration(), c)});
-    EXPECT_TRUE(std::isfinite(loss)) << static_cast<int>(v.vfe) << " " << static_cast<int>(v.middle);
-    EXPECT_GT(loss, 0);
-    EXPECT_NO_THROW(detector.detect(points));
-    EXPECT_GT(network_gflops(c, detector.last_voxel_count()), 0);
+    EXPECT_TRUE(std::isfinite(loss)) << name;
+    EXPECT_GT(loss, 0) << name;
+    StageTimes times;
+    EXPECT_NO_THROW(detector.detect(points, &times)) << name;
+    EXPECT_EQ(times.roi_head > 0, v.roi_head) << name;
+    EXPECT_GT(network_gflops(c, detector.last_voxel_count()), 0) << name;
+  }
+}
+
+// The RoI head's view of the sparse levels: a strided conv centres output site o on input o * 2 - 1 + 1 = 2o, so a
+// level's voxel centres (from roi_levels_of) must land on the centres of the input voxels the kernels centre on.
+TEST(SecondStage, LevelGeometryFollowsTheStridedConvolutions) {
+  DetectorConfig c = load_config("kitti_voxel_rcnn");
+  c.roi_levels = {1, 2, 3, 4}, c.roi_query_ranges = {1, 1, 1, 1};
+  const std::vector<net::RoiLevel> levels = net::roi_levels_of(c);
+  ASSERT_EQ(levels.size(), 4u);
+  EXPECT_EQ(levels[1].channels, 32);
+  for (size_t a = 0; a < 3; ++a) EXPECT_NEAR(levels[3].voxel_size[a], c.voxel_size[a] * 8, 1e-12);
+  // Sites at multiples of 8 are kernel centres at every level.
+  const auto sites =
+      torch::tensor({0, 8, 24, 32, 0, 16, 48, 96, 0, 7, 21, 33, 0, 24, 400, 1000}, torch::kInt64).reshape({4, 4});
+  net::Int3 shape{c.grid()[2], c.grid()[1], c.grid()[0]};
+  torch::Tensor in = sites;
+  for (size_t k = 1; k < levels.size(); ++k) {
+    const net::Rulebook r = net::strided_rulebook(in, shape, {3, 3, 3}, {2, 2, 2}, {1, 1, 1});
+    const auto centre_input = r.neighbours.select(1, 13);  // kernel offset (1, 1, 1)
+    int checked = 0;
+    for (int64_t o = 0; o < r.num_out; ++o) {
+      const int64_t i = centre_input[o].item<int64_t>();
+      if (i < 0) continue;
+      ++checked;
+      for (int a = 0; a < 3; ++a) {  // index columns are (z, y, x); sizes and origins (x, y, z)
+        const auto col = static_cast<int64_t>(3 - a);
+        const double out_centre =
+            levels[k].origin[static_cast<size_t>(a)] +
+            (r.out_indices[o][col].item<int64_t>() + 0.5) * levels[k].voxel_size[static_cast<size_t>(a)];
+        const double in_centre = levels[k - 1].origin[static_cast<size_t>(a)] +
+                                 (in[i][col].item<int64_t>() + 0.5) * levels[k - 1].voxel_size[static_cast<size_t>(a)];
+        EXPECT_NEAR(out_centre, in_centre, 1e-9) << "level " << k + 1 << " axis " << a;
+      }
+    }
+    EXPECT_GE(checked, 3) << "level " << k + 1;  // the three aligned sites at least
+    in = r.out_indices, shape = r.out_shape;
   }
 }
 
@@ -204,6 +248,74 @@ TEST(Learning, OverfitsOneRealFrame) {
   }
   ASSERT_GE(cars, 4);
   EXPECT_EQ(recovered, cars);
+}
+
+// The two-stage CPU model overfits the same frame: the refined boxes recover every car at 3D IoU 0.7, the RoI head
+// takes time, and --first-stage-only gives the dense head's own boxes (other scores, no RoI head time).
+TEST(Learning, TwoStageOverfitsOneRealFrame) {
+  VOXELD_REQUIRE_KITTI();
+  set_compute_threads(2);
+  DetectorConfig c = load_config("cpu_default_roi");
+  c.aug_gt_sampling = 0, c.aug_object_rotation = 0, c.aug_object_translation = 0, c.aug_global_rotation = 0;
+  c.aug_flip = false, c.aug_global_scale = {1, 1};
+  c.epochs = 250;
+  c.batch_size = 1;
+  testing::TempDir dir;
+  for (const char* sub : {"velodyne", "label_2", "calib"}) {
+    std::filesystem::create_directories(dir.file(std::string("kitti/training/") + sub));
+  }
+  const std::string src = testing::kitti_dir() + "/training/";
+  for (const auto& [sub, ext] :
+       std::vector<std::pair<std::string, std::string>>{{"velodyne", ".bin"}, {"label_2", ".txt"}, {"calib", ".txt"}}) {
+    std::filesystem::create_symlink(src + sub + "/000008" + ext, dir.file("kitti/training/" + sub + "/000008" + ext));
+  }
+  TrainOptions o;
+  o.config = c;
+  o.train = {{dir.file("kitti"), "all", 0}};
+  o.out_dir = dir.file("run");
+  o.checkpoint_minutes = 1000;
+  train_detector(o);
+  const std::string csv = text::read_file(dir.file("run/losses.csv"));
+  EXPECT_NE(csv.find("roi_confidence,roi_regression"), std::string::npos);
+
+  auto detector = Detector::load(dir.file("run/latest.ckpt"));
+  const KittiFrame frame = KittiIndex::open(dir.file("kitti")).load("000008");
+  const PointCloud points = crop_points(frame.points, frame.calib, frame.image_size, c);
+  StageTimes two_times, one_times;
+  const auto refined = detector->detect(points, &two_times);
+  DetectOptions first_only;
+  first_only.first_stage_only = true;
+  const auto proposals = detector->detect(points, &one_times, first_only);
+  EXPECT_GT(two_times.roi_head, 0);
+  EXPECT_EQ(one_times.roi_head, 0);
+  ASSERT_FALSE(proposals.empty());
+  int cars = 0, recovered = 0;
+  double refined_iou = 0, first_iou = 0;
+  for (const GroundTruth& g : ground_truth_of(frame.labels, *frame.calib, c)) {
+    if (g.class_index != 0 || count_points_in_box(g.box, frame.points) < 50) continue;
+    if (g.box.x > c.point_range[3] || std::abs(g.box.y) > c.point_range[4]) continue;
+    ++cars;
+    double best = 0, best_first = 0;
+    for (const Detection& d : refined) best = std::max(best, iou_3d(d.box, g.box));
+    for (const Detection& d : proposals) best_first = std::max(best_first, iou_3d(d.box, g.box));
+    recovered += best > 0.7;
+    refined_iou += best, first_iou += best_first;
+  }
+  ASSERT_GE(cars, 4);
+  RecordProperty("mean_refined_iou", std::to_string(refined_iou / cars));
+  RecordProperty("mean_first_stage_iou", std::to_string(first_iou / cars));
+  std::printf("two-stage overfit: mean best 3D IoU %.3f refined, %.3f first stage alone, over %d cars\n",
+              refined_iou / cars, first_iou / cars, cars);
+  EXPECT_EQ(recovered, cars);
+  // The refined boxes are the RoI head's: scored by its confidence, not by the dense head.
+  bool differs = refined.size() != proposals.size();
+  for (size_t i = 0; !differs && i < refined.size(); ++i) differs = refined[i].score != proposals[i].score;
+  EXPECT_TRUE(differs);
+  // Saved and loaded, the two-stage model answers the same.
+  detector->save(dir.file("again.ckpt"), {});
+  const auto again = Detector::load(dir.file("again.ckpt"))->detect(points);
+  ASSERT_EQ(again.size(), refined.size());
+  for (size_t i = 0; i < again.size(); ++i) EXPECT_FLOAT_EQ(again[i].score, refined[i].score);
 }
 
 // End to end in a few minutes: SynthKITTI written to disk, the CPU default trained on it, then scored on frames

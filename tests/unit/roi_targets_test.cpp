@@ -38,6 +38,14 @@ TEST(RoiTargets, ResidualsInTheRoiFrameInvertExactly) {
   EXPECT_NEAR(r[0], 1.0 / std::hypot(3.9, 1.6), 1e-6);
   EXPECT_NEAR(r[1], 0.0, 1e-6);
   for (int k = 2; k < 7; ++k) EXPECT_NEAR(r[static_cast<size_t>(k)], 0.0, 1e-6);
+  // A ground-truth box facing the other way is the same box turned by pi: the heading residual stays within
+  // [-pi/2, pi/2], and the decoded box keeps the RoI's direction.
+  const Box3D roi = box(20, 3, 0.2), flipped = box(20.5, 3, 0.3 + M_PI);
+  const auto f = encode_roi_residual(roi, flipped);
+  EXPECT_NEAR(f[6], 0.1, 1e-6);
+  const Box3D back = decode_roi_residual(roi, f);
+  EXPECT_NEAR(back.heading, 0.3, 1e-6);
+  EXPECT_NEAR(back.x, 20.5, 1e-5);
 }
 
 TEST(RoiTargets, ConfidenceIsTheIouRampBetweenTheThresholds) {
