@@ -120,6 +120,7 @@ roi_mlp = 32
 roi_fc = 256, 256
 roi_dropout = 0.3
 roi_per_frame = 128
+roi_loss_weights = 1, 1, 1
 proposals_train = 0.8, 9000, 512
 proposals_test = 0.7, 2048, 100
 optimizer = sgd
@@ -173,6 +174,7 @@ roi_per_frame = 128
 roi_fg_fraction = 0.5
 roi_fg_iou = 0.55
 roi_confidence_iou = 0.25, 0.75
+roi_loss_weights = 1, 1, 1
 proposals_train = 0.8, 9000, 512
 proposals_test = 0.7, 2048, 100
 optimizer = adam_onecycle
@@ -394,7 +396,8 @@ void DetectorConfig::validate() const {
     require(roi_confidence_iou[0] >= 0 && roi_confidence_iou[0] < roi_confidence_iou[1] && roi_confidence_iou[1] <= 1,
             "roi_confidence_iou", "must be 0 <= low < high <= 1");
     require(roi_hard_bg_iou >= 0 && roi_hard_bg_iou < roi_fg_iou, "roi_hard_bg_iou", "must be in [0, roi_fg_iou)");
-    require(weight_roi_confidence >= 0 && weight_roi_regression >= 0, "roi_loss_weights", "must be non-negative");
+    require(weight_roi_confidence >= 0 && weight_roi_regression >= 0 && weight_roi_corner >= 0, "roi_loss_weights",
+            "must be non-negative");
     for (const Proposals* p : {&proposals_train, &proposals_test}) {
       require(p->nms_iou > 0 && p->nms_iou <= 1 && p->pre >= 1 && p->post >= 1 && p->post <= p->pre,
               p == &proposals_train ? "proposals_train" : "proposals_test",
@@ -558,8 +561,9 @@ DetectorConfig parse_config(const std::string& content, const std::string& sourc
     } else if (key == "roi_hard_bg_iou")
       c.roi_hard_bg_iou = num();
     else if (key == "roi_loss_weights") {
-      const auto v = fixed(2);
-      c.weight_roi_confidence = v[0], c.weight_roi_regression = v[1];
+      const auto v = nums();  // confidence, regression[, corner]: written before the corner loss, two numbers
+      if (v.size() != 2 && v.size() != 3) throw parse_error(source, line_no, key, "expected 2 or 3 numbers");
+      c.weight_roi_confidence = v[0], c.weight_roi_regression = v[1], c.weight_roi_corner = v.size() == 3 ? v[2] : 0;
     } else if (key == "proposals_train" || key == "proposals_test") {
       const auto v = fixed(3);
       const auto counts = to_ints({v[1], v[2]}, source, line_no, key);
@@ -735,7 +739,7 @@ std::string format_config(const DetectorConfig& c) {
   line("roi_fg_iou", num(c.roi_fg_iou));
   line("roi_confidence_iou", join(as_doubles(c.roi_confidence_iou)));
   line("roi_hard_bg_iou", num(c.roi_hard_bg_iou));
-  line("roi_loss_weights", join({c.weight_roi_confidence, c.weight_roi_regression}));
+  line("roi_loss_weights", join({c.weight_roi_confidence, c.weight_roi_regression, c.weight_roi_corner}));
   auto proposals = [&](const DetectorConfig::Proposals& p) {
     return join({p.nms_iou, static_cast<double>(p.pre), static_cast<double>(p.post)});
   };

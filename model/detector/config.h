@@ -87,10 +87,10 @@ struct DetectorConfig {
   double roi_dropout = 0.3;
   int roi_per_frame = 128;  // RoIs sampled a frame in training
   double roi_fg_fraction = 0.5;
-  double roi_fg_iou = 0.55;                         // regressed (foreground) at 3D IoU >= this
+  double roi_fg_iou = 0.55;                                 // regressed (foreground) at 3D IoU >= this
   std::array<double, 2> roi_confidence_iou = {0.25, 0.75};  // confidence target 0 at or below, 1 at or above
   double roi_hard_bg_iou = 0.1;
-  double weight_roi_confidence = 1.0, weight_roi_regression = 1.0;
+  double weight_roi_confidence = 1.0, weight_roi_regression = 1.0, weight_roi_corner = 0.0;  // corner: Voxel R-CNN's
   // Proposals for the second stage: the dense head's boxes, the `pre` best, rotated NMS, the `post` best kept.
   struct Proposals {
     double nms_iou;

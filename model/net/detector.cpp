@@ -122,7 +122,7 @@ VoxelFeatureEncoderImpl::VoxelFeatureEncoderImpl(const DetectorConfig& c) {
 
 VfeOutput VoxelFeatureEncoderImpl::forward(const VoxelBatch& batch) {
   if (mean) {
-    const auto count = batch.mask.sum(1).clamp_min(1);                        // (V, 1)
+    const auto count = batch.mask.sum(1).clamp_min(1);                      // (V, 1)
     return {(batch.features.narrow(2, 0, 4) * batch.mask).sum(1) / count};  // (V, 4)
   }
   torch::Tensor x = batch.features;
@@ -679,7 +679,7 @@ std::vector<Detection> net::refine_detections(const DetectorConfig& c, const std
                                               const RoiHeadOutput& out, int64_t first_row) {
   const auto n = static_cast<int64_t>(proposals.size());
   if (n == 0) return {};
-  const auto scores = torch::sigmoid(out.confidence.narrow(0, first_row, n)).to(torch::kCPU).contiguous();  // (n,)
+  const auto scores = torch::sigmoid(out.confidence.narrow(0, first_row, n)).to(torch::kCPU).contiguous();   // (n,)
   const auto residual = out.residual.narrow(0, first_row, n).to(torch::kCPU, torch::kFloat32).contiguous();  // (n, 7)
   const float* s = scores.data_ptr<float>();
   const float* r = residual.data_ptr<float>();
@@ -727,7 +727,7 @@ net::RoiLosses net::second_stage_losses(VoxelNetImpl& network, const AnchorSet& 
   }
   const RoiBatch batch = roi_batch_of(rois);
   const RoiHeadOutput out = network.second_stage(first, batch.rois, batch.batch);
-  return roi_losses(out, targets, c.weight_roi_confidence, c.weight_roi_regression);
+  return roi_losses(out, targets, c.weight_roi_confidence, c.weight_roi_regression, c.weight_roi_corner);
 }
 
 net::Losses net::detector_losses(VoxelNetImpl& network, const AnchorSet& anchors, const FirstStageOutput& out,

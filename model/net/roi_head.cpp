@@ -1,5 +1,7 @@
 #include "net/roi_head.h"
 
+#include <cmath>
+
 #include "common/error.h"
 
 namespace voxeld::net {
@@ -64,8 +66,39 @@ torch::Tensor roi_tensor(const std::vector<RoiTarget>& targets) {
   return torch::from_blob(v.data(), {static_cast<int64_t>(targets.size()), 7}, torch::kFloat32).clone();
 }
 
+namespace {
+
+// (F, 7) boxes -> (F, 8, 3) corners, differentiable.
+torch::Tensor box_corners(const torch::Tensor& b) {
+  static const float kSigns[8][3] = {{1, 1, 1},  {1, -1, 1},  {-1, -1, 1},  {-1, 1, 1},
+                                     {1, 1, -1}, {1, -1, -1}, {-1, -1, -1}, {-1, 1, -1}};
+  const auto signs =
+      torch::from_blob(const_cast<float*>(&kSigns[0][0]), {1, 8, 3}, torch::kFloat32).to(b.device(), b.scalar_type());
+  const auto local = signs * b.narrow(1, 3, 3).unsqueeze(1) * 0.5;  // (F, 8, 3)
+  const auto c = torch::cos(b.select(1, 6)).unsqueeze(1), s = torch::sin(b.select(1, 6)).unsqueeze(1);
+  const auto lx = local.select(2, 0), ly = local.select(2, 1);
+  return torch::stack({b.select(1, 0).unsqueeze(1) + c * lx - s * ly, b.select(1, 1).unsqueeze(1) + s * lx + c * ly,
+                       b.select(1, 2).unsqueeze(1) + local.select(2, 2)},
+                      2);
+}
+
+// The residuals applied to their RoIs as decode_roi_residual does, differentiable in the residuals: (F, 7) each.
+torch::Tensor decode_residuals(const torch::Tensor& rois, const torch::Tensor& r) {
+  const auto c = torch::cos(rois.select(1, 6)), s = torch::sin(rois.select(1, 6));
+  const auto diagonal = torch::sqrt(rois.select(1, 3).square() + rois.select(1, 4).square());
+  const auto lx = r.select(1, 0) * diagonal, ly = r.select(1, 1) * diagonal;
+  const auto sizes = rois.narrow(1, 3, 3) * torch::exp(r.narrow(1, 3, 3).clamp(-4, 4));
+  return torch::cat(
+      {(rois.select(1, 0) + c * lx - s * ly).unsqueeze(1), (rois.select(1, 1) + s * lx + c * ly).unsqueeze(1),
+       (rois.select(1, 2) + r.select(1, 2) * rois.select(1, 5)).unsqueeze(1), sizes,
+       (rois.select(1, 6) + r.select(1, 6)).unsqueeze(1)},
+      1);
+}
+
+}  // namespace
+
 RoiLosses roi_losses(const RoiHeadOutput& out, const std::vector<RoiTarget>& targets, double weight_confidence,
-                     double weight_regression) {
+                     double weight_regression, double weight_corner) {
   const int64_t r = static_cast<int64_t>(targets.size());
   if (out.confidence.size(0) != r) throw invalid_input("RoI losses: one target a RoI");
   std::vector<float> confidence, residual;
@@ -88,9 +121,31 @@ RoiLosses roi_losses(const RoiHeadOutput& out, const std::vector<RoiTarget>& tar
         torch::from_blob(fg.data(), {static_cast<int64_t>(fg.size())}, torch::kInt64).clone().to(out.residual.device());
     const auto target =
         torch::from_blob(residual.data(), {static_cast<int64_t>(fg.size()), 7}, torch::kFloat32).clone().to(options);
-    reg_loss = torch::smooth_l1_loss(out.residual.index_select(0, rows), target, at::Reduction::Mean, 1.0 / 9.0) * 7;
+    const auto predicted = out.residual.index_select(0, rows);  // (F, 7)
+    reg_loss = weight_regression * torch::smooth_l1_loss(predicted, target, at::Reduction::Mean, 1.0 / 9.0) * 7;
+    if (weight_corner > 0) {
+      // Voxel R-CNN's corner loss: the decoded box's 8 corners against the ground truth's, whichever way it faces
+      // (the smaller distance to it or to it turned by pi), Huber with delta 1, averaged.
+      std::vector<float> roi_values, gt_values;
+      for (int64_t i : fg) {
+        const RoiTarget& t = targets[static_cast<size_t>(i)];
+        const Box3D gt = decode_roi_residual(t.roi, t.residual);
+        for (double v : t.roi.as_array()) roi_values.push_back(static_cast<float>(v));
+        for (double v : gt.as_array()) gt_values.push_back(static_cast<float>(v));
+      }
+      const auto f = static_cast<int64_t>(fg.size());
+      const auto rois = torch::from_blob(roi_values.data(), {f, 7}, torch::kFloat32).clone().to(options);
+      auto gt = torch::from_blob(gt_values.data(), {f, 7}, torch::kFloat32).clone().to(options);
+      const auto corners = box_corners(decode_residuals(rois, predicted));  // (F, 8, 3)
+      const auto gt_corners = box_corners(gt);
+      gt.select(1, 6).add_(M_PI);
+      const auto flipped = box_corners(gt);
+      const auto distance = torch::min((corners - gt_corners).norm(2, 2), (corners - flipped).norm(2, 2));  // (F, 8)
+      const auto huber = torch::where(distance < 1.0, 0.5 * distance.square(), distance - 0.5);
+      reg_loss = reg_loss + weight_corner * huber.mean();
+    }
   }
-  l.total = weight_confidence * conf_loss + weight_regression * reg_loss;
+  l.total = weight_confidence * conf_loss + reg_loss;
   l.confidence = conf_loss.item<double>();
   l.regression = reg_loss.item<double>();
   l.foreground = static_cast<int>(fg.size());

@@ -49,14 +49,15 @@ struct RoiHeadImpl : torch::nn::Module {
 TORCH_MODULE(RoiHead);
 
 struct RoiLosses {
-  torch::Tensor total;  // weighted confidence + regression
-  double confidence = 0, regression = 0;
+  torch::Tensor total;                    // weighted confidence + regression
+  double confidence = 0, regression = 0;  // regression: weighted SmoothL1 + corner
   int foreground = 0;
 };
 // BCE of the confidence against the IoU-guided targets over every sampled RoI; SmoothL1 of the residuals over the
-// foreground ones (zero without foreground).
+// foreground ones (zero without foreground), plus with weight_corner > 0 the corner loss of their decoded boxes
+// (counted in `regression`).
 RoiLosses roi_losses(const RoiHeadOutput& out, const std::vector<RoiTarget>& targets, double weight_confidence = 1,
-                     double weight_regression = 1);
+                     double weight_regression = 1, double weight_corner = 0);
 
 // RoIs as a (R, 7) float tensor.
 torch::Tensor roi_tensor(const std::vector<RoiTarget>& targets);

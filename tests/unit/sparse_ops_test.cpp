@@ -248,3 +248,47 @@ TEST(RoiHead, PoolsThreeLevelsAndLearnsItsTargets) {
 
 }  // namespace
 }  // namespace voxeld::net
+
+// Voxel R-CNN's corner loss: zero where the residuals are the targets, positive and differentiable elsewhere, and
+// blind to which way the ground truth faces.
+namespace voxeld::net {
+namespace {
+
+TEST(RoiLosses, CornerLossIsZeroAtTheTargetAndBlindToDirection) {
+  RoiTarget t;
+  t.roi = {10, 2, -1, 3.9, 1.6, 1.5, 0.4};
+  const Box3D gt{10.4, 2.3, -0.9, 4.1, 1.7, 1.6, 0.5};
+  t.regress = true;
+  t.residual = encode_roi_residual(t.roi, gt);
+  t.confidence = 1;
+  const std::vector<RoiTarget> targets = {t};
+  auto output = [&](const std::array<float, 7>& r) {
+    RoiHeadOutput out;
+    out.confidence = torch::full({1}, 3.0);
+    out.residual = torch::from_blob(const_cast<float*>(r.data()), {1, 7}, torch::kFloat32).clone().requires_grad_(true);
+    return out;
+  };
+  const RoiLosses exact = roi_losses(output(t.residual), targets, 1, 1, 1);
+  const RoiLosses exact_no_corner = roi_losses(output(t.residual), targets, 1, 1, 0);
+  EXPECT_NEAR(exact.regression, 0.0, 1e-6);
+  EXPECT_NEAR(exact.total.item<double>(), exact_no_corner.total.item<double>(), 1e-6);
+  std::array<float, 7> off = t.residual;
+  off[0] += 0.2f, off[6] += 0.3f;
+  RoiHeadOutput moved = output(off);
+  const RoiLosses with_corner = roi_losses(moved, targets, 1, 1, 1);
+  const RoiLosses without = roi_losses(output(off), targets, 1, 1, 0);
+  EXPECT_GT(with_corner.regression, without.regression + 1e-3);
+  with_corner.total.backward();
+  EXPECT_GT(moved.residual.grad().abs().sum().item<double>(), 0.0);
+  // A prediction turned by pi is the same box: the same corner loss (the residual SmoothL1 alone would differ).
+  std::array<float, 7> turned = off;
+  turned[6] += static_cast<float>(M_PI);
+  const double corner = roi_losses(output(off), targets, 0, 0, 1).regression;
+  EXPECT_GT(corner, 0.01);
+  EXPECT_NEAR(roi_losses(output(turned), targets, 0, 0, 1).regression, corner, 1e-4);
+  EXPECT_GT(roi_losses(output(turned), targets, 0, 1, 0).regression,
+            roi_losses(output(off), targets, 0, 1, 0).regression);
+}
+
+}  // namespace
+}  // namespace voxeld::net
