@@ -266,7 +266,7 @@ int main(int argc, char** argv) {
   CLI::App* jobs = app.add_subcommand("jobs", "Training and evaluation jobs");
   jobs->require_subcommand(1);
   struct {
-    std::string config = "cpu_default";
+    std::string config = "cpu_default_roi";
     std::vector<std::string> data, val, set;
     int epochs = 0, batch_size = 0, max_frames = 0;
     long seed = 0;

@@ -48,9 +48,9 @@ struct SimulateArgs {
 int run_simulate(const SimulateArgs& args);
 
 struct TrainArgs {
-  std::string config = "cpu_default";  // a built-in name or a config file
-  std::vector<std::string> data;       // KITTI roots, each ROOT or ROOT:SPLIT (default split train)
-  std::vector<std::string> val;        // validation roots, ROOT or ROOT:SPLIT (default split val)
+  std::string config = "cpu_default_roi";  // a built-in name or a config file
+  std::vector<std::string> data;           // KITTI roots, each ROOT or ROOT:SPLIT (default split train)
+  std::vector<std::string> val;            // validation roots, ROOT or ROOT:SPLIT (default split val)
   std::string out_dir;
   int epochs = 0;      // 0: the config's
   int batch_size = 0;  // 0: the config's
@@ -73,10 +73,10 @@ struct DetectArgs {
   std::string render_dir;
   std::string data_root;  // ... or frames of a KITTI tree
   std::string split = "training";
-  std::string frames;           // ImageSets file or 'all'
-  std::string out_dir;          // KITTI result files
-  double score_threshold = -1;  // < 0: the model's
-  double nms_iou = -1;          // < 0: the model's
+  std::string frames;             // ImageSets file or 'all'
+  std::string out_dir;            // KITTI result files
+  double score_threshold = -1;    // < 0: the model's
+  double nms_iou = -1;            // < 0: the model's
   bool first_stage_only = false;  // a two-stage model scored on its dense head's boxes
   int threads = 2;
   std::string progress_file;  // JSON progress for the server's job manager

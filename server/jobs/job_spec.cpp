@@ -111,7 +111,7 @@ json normalise_train(const json& body, const SpecContext& context) {
              {"kind", "config", "set", "data", "val", "epochs", "batch_size", "seed", "max_frames", "val_every",
               "checkpoint_minutes", "resume_from"});
   json out = {{"kind", "train"}};
-  std::string config_name = text(body, "config", "train job", "cpu_default");
+  std::string config_name = text(body, "config", "train job", "cpu_default_roi");
   const auto builtins = builtin_config_names();
   if (std::find(builtins.begin(), builtins.end(), config_name) == builtins.end())
     config_name = context.data_roots->file(config_name, "config");

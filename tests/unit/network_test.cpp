@@ -391,33 +391,35 @@ TEST(Zoo, ABatchDetectsWhatEachCloudAloneDoes) {
   for (const Detection& d : batch[2]) EXPECT_GE(d.score, 0.5);
 }
 
-// The committed CPU default still scores what its card says on the card's fixed SynthKITTI set.
-TEST(Zoo, CpuDefaultMatchesItsCard) {
-  const std::string card = zoo_dir() + "/cpu_default.metrics";
-  ASSERT_TRUE(std::filesystem::exists(card)) << card;
-  std::map<std::string, double> expected;
-  for (auto line : text::split_lines(text::read_file(card))) {
-    const auto t = text::split_whitespace(line);
-    if (t.size() == 3 && t[1] == "=")
-      expected[std::string(t[0])] = text::parse_double(t[2], card, 0, std::string(t[0]));
+// The committed models still score what their cards say on the cards' fixed SynthKITTI set.
+TEST(Zoo, CommittedModelsMatchTheirCards) {
+  for (const std::string name : {"cpu_default", "cpu_default_roi"}) {
+    const std::string card = zoo_dir() + "/" + name + ".metrics";
+    ASSERT_TRUE(std::filesystem::exists(card)) << card;
+    std::map<std::string, double> expected;
+    for (auto line : text::split_lines(text::read_file(card))) {
+      const auto t = text::split_whitespace(line);
+      if (t.size() == 3 && t[1] == "=")
+        expected[std::string(t[0])] = text::parse_double(t[2], card, 0, std::string(t[0]));
+    }
+    set_compute_threads(2);
+    auto detector = Detector::load(zoo_dir() + "/" + name + ".ckpt");
+    testing::TempDir dir;
+    sim::SynthOptions synth;
+    synth.out_dir = dir.file("synth");
+    synth.frames = static_cast<int>(expected.at("synth_eval_frames"));
+    synth.seed = static_cast<uint64_t>(expected.at("synth_eval_seed"));
+    synth.images = false;
+    sim::write_dataset(synth);
+    const Validation v = validate_detector(*detector, {{dir.file("synth"), "trainval", 0}});
+    const auto& car = v.result.classes.at(0);
+    ASSERT_EQ(car.thresholds.name, "Car");
+    const double ap3d = car.curves[static_cast<size_t>(eval::Metric::ThreeD)][1].ap40;
+    const double apbev = car.curves[static_cast<size_t>(eval::Metric::Bev)][1].ap40;
+    RecordProperty(name + "_car_3d_ap40_moderate", std::to_string(ap3d));
+    EXPECT_NEAR(ap3d, expected.at("car_3d_ap40_moderate"), 1.0) << name;
+    EXPECT_NEAR(apbev, expected.at("car_bev_ap40_moderate"), 1.0) << name;
   }
-  set_compute_threads(2);
-  auto detector = Detector::load(zoo_dir() + "/cpu_default.ckpt");
-  testing::TempDir dir;
-  sim::SynthOptions synth;
-  synth.out_dir = dir.file("synth");
-  synth.frames = static_cast<int>(expected.at("synth_eval_frames"));
-  synth.seed = static_cast<uint64_t>(expected.at("synth_eval_seed"));
-  synth.images = false;
-  sim::write_dataset(synth);
-  const Validation v = validate_detector(*detector, {{dir.file("synth"), "trainval", 0}});
-  const auto& car = v.result.classes.at(0);
-  ASSERT_EQ(car.thresholds.name, "Car");
-  const double ap3d = car.curves[static_cast<size_t>(eval::Metric::ThreeD)][1].ap40;
-  const double apbev = car.curves[static_cast<size_t>(eval::Metric::Bev)][1].ap40;
-  RecordProperty("car_3d_ap40_moderate", std::to_string(ap3d));
-  EXPECT_NEAR(ap3d, expected.at("car_3d_ap40_moderate"), 1.0);
-  EXPECT_NEAR(apbev, expected.at("car_bev_ap40_moderate"), 1.0);
 }
 
 }  // namespace
