@@ -365,30 +365,36 @@ std::string zoo_dir() {
 // One forward pass over several clouds (the server's --max-batch) detects what each cloud alone does.
 TEST(Zoo, ABatchDetectsWhatEachCloudAloneDoes) {
   set_compute_threads(2);
-  auto detector = Detector::load(zoo_dir() + "/cpu_default.ckpt");
-  std::vector<PointCloud> clouds;
-  for (int i = 0; i < 3; ++i) {
-    const sim::SynthFrame frame = sim::generate_frame(40 + i, 0, false);
-    clouds.push_back(crop_points(frame.points, sim::kitti_calibration(), sim::kitti_image_size(), detector->config()));
-  }
-  std::vector<const PointCloud*> pointers = {&clouds[0], &clouds[1], &clouds[2]};
-  std::vector<DetectOptions> options(3);
-  options[2].score_threshold = 0.5;  // each cloud keeps its own options
-  const auto batch = detector->detect_batch(pointers, options);
-  ASSERT_EQ(batch.size(), 3u);
-  size_t total = 0;
-  for (size_t i = 0; i < 3; ++i) {
-    const auto alone = detector->detect(clouds[i], nullptr, options[i]);
-    ASSERT_EQ(batch[i].size(), alone.size()) << "cloud " << i;
-    total += alone.size();
-    for (size_t k = 0; k < alone.size(); ++k) {
-      EXPECT_NEAR(batch[i][k].score, alone[k].score, 1e-4);
-      EXPECT_NEAR(batch[i][k].box.x, alone[k].box.x, 1e-3);
-      EXPECT_NEAR(batch[i][k].box.heading, alone[k].box.heading, 1e-3);
+  // One stage, and two (the RoI head pools each frame's proposals from its own frame's voxels; the middle cloud
+  // asks for the first stage alone).
+  for (const std::string name : {"cpu_default", "cpu_default_roi"}) {
+    auto detector = Detector::load(zoo_dir() + "/" + name + ".ckpt");
+    std::vector<PointCloud> clouds;
+    for (int i = 0; i < 3; ++i) {
+      const sim::SynthFrame frame = sim::generate_frame(40 + i, 0, false);
+      clouds.push_back(
+          crop_points(frame.points, sim::kitti_calibration(), sim::kitti_image_size(), detector->config()));
     }
+    std::vector<const PointCloud*> pointers = {&clouds[0], &clouds[1], &clouds[2]};
+    std::vector<DetectOptions> options(3);
+    options[1].first_stage_only = true;
+    options[2].score_threshold = 0.5;  // each cloud keeps its own options
+    const auto batch = detector->detect_batch(pointers, options);
+    ASSERT_EQ(batch.size(), 3u);
+    size_t total = 0;
+    for (size_t i = 0; i < 3; ++i) {
+      const auto alone = detector->detect(clouds[i], nullptr, options[i]);
+      ASSERT_EQ(batch[i].size(), alone.size()) << name << " cloud " << i;
+      total += alone.size();
+      for (size_t k = 0; k < alone.size(); ++k) {
+        EXPECT_NEAR(batch[i][k].score, alone[k].score, 1e-4) << name;
+        EXPECT_NEAR(batch[i][k].box.x, alone[k].box.x, 1e-3) << name;
+        EXPECT_NEAR(batch[i][k].box.heading, alone[k].box.heading, 1e-3) << name;
+      }
+    }
+    EXPECT_GT(total, 3u) << name;  // the frames have cars the model finds
+    for (const Detection& d : batch[2]) EXPECT_GE(d.score, 0.5) << name;
   }
-  EXPECT_GT(total, 3u);  // the frames have cars the model finds
-  for (const Detection& d : batch[2]) EXPECT_GE(d.score, 0.5);
 }
 
 // The committed models still score what their cards say on the cards' fixed SynthKITTI set.
