@@ -30,9 +30,12 @@ std::array<float, 7> encode_roi_residual(const Box3D& roi, const Box3D& gt) {
   const double c = std::cos(roi.heading), s = std::sin(roi.heading);
   const double dx = gt.x - roi.x, dy = gt.y - roi.y;
   const double diagonal = std::hypot(roi.dx, roi.dy);
-  return {static_cast<float>((c * dx + s * dy) / diagonal), static_cast<float>((-s * dx + c * dy) / diagonal),
-          static_cast<float>((gt.z - roi.z) / roi.dz),      static_cast<float>(std::log(gt.dx / roi.dx)),
-          static_cast<float>(std::log(gt.dy / roi.dy)),     static_cast<float>(std::log(gt.dz / roi.dz)),
+  return {static_cast<float>((c * dx + s * dy) / diagonal),
+          static_cast<float>((-s * dx + c * dy) / diagonal),
+          static_cast<float>((gt.z - roi.z) / roi.dz),
+          static_cast<float>(std::log(gt.dx / roi.dx)),
+          static_cast<float>(std::log(gt.dy / roi.dy)),
+          static_cast<float>(std::log(gt.dz / roi.dz)),
           static_cast<float>(heading_residual(gt.heading - roi.heading))};
 }
 

@@ -430,8 +430,7 @@ TrainResult train_detector(const TrainOptions& o) {
       p.samples_per_second = steps_done_here * c.batch_size / std::max(elapsed, 1e-9);
       p.eta_seconds = (total_steps - step) * elapsed / std::max<long>(1, steps_done_here);
       std::snprintf(line, sizeof(line), "%d,%ld,train,%.6f,%.6f,%.6f,%.6f,%.6f,%.6g,%.6f,%.6f\n", epoch, step, p.loss,
-                    p.positive_cls, p.negative_cls, p.regression, p.direction, lr, p.roi_confidence,
-                    p.roi_regression);
+                    p.positive_cls, p.negative_cls, p.regression, p.direction, lr, p.roi_confidence, p.roi_regression);
       csv += line;
       train_points.push_back({static_cast<double>(step) / steps_per_epoch, p.loss, p.positive_cls, p.negative_cls,
                               p.regression, p.direction, p.roi_confidence, p.roi_regression});

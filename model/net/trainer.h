@@ -24,7 +24,7 @@ struct TrainProgress {
   int epoch = 0, epochs = 0;  // epoch is 1-based while running
   long step = 0, steps = 0;   // optimiser steps over the whole run
   double loss = 0, positive_cls = 0, negative_cls = 0, regression = 0, direction = 0, lr = 0;
-  bool two_stage = false;                      // the RoI head's losses below are meaningful
+  bool two_stage = false;  // the RoI head's losses below are meaningful
   double roi_confidence = 0, roi_regression = 0;
   double samples_per_second = 0, eta_seconds = 0;
 };
