@@ -6,6 +6,7 @@
 #include <atomic>
 #include <chrono>
 #include <cstdio>
+#include <cstdlib>
 #include <filesystem>
 #include <fstream>
 #include <mutex>
@@ -23,7 +24,10 @@ namespace {
 
 using Clock = std::chrono::steady_clock;
 const std::string kKitti = std::string(VOXELD_SHARED_DIR) + "/kitti";
-const std::string kModel = std::string(VOXELD_SOURCE_DIR) + "/model/zoo/cpu_default.ckpt";
+// The served default (two stages); VOXELD_BENCH_MODEL names another checkpoint (e.g. model/zoo/cpu_default.ckpt).
+const std::string kModel = std::getenv("VOXELD_BENCH_MODEL") != nullptr
+                               ? std::string(std::getenv("VOXELD_BENCH_MODEL"))
+                               : std::string(VOXELD_SOURCE_DIR) + "/model/zoo/cpu_default_roi.ckpt";
 
 double percentile(std::vector<double> v, double p) {
   if (v.empty()) return 0;
