@@ -323,6 +323,13 @@ TrainResult train_detector(const TrainOptions& o) {
   int current_epoch = static_cast<int>(start_step / steps_per_epoch) + 1;
   auto epoch_start = Clock::now();
   char line[512];
+  // The RoI head's two columns of losses.csv: empty for a one-stage model.
+  auto roi_columns = [&](double confidence, double regression) {
+    if (!c.roi_head) return std::string(",");
+    char cells[64];
+    std::snprintf(cells, sizeof(cells), "%.6f,%.6f", confidence, regression);
+    return std::string(cells);
+  };
 
   auto finish_epoch = [&](int epoch, long step) {
     EpochRecord rec;
@@ -353,9 +360,9 @@ TrainResult train_detector(const TrainOptions& o) {
       rec.val_loss = sums.mean(sums.total);
       rec.val_positive_cls = sums.mean(sums.pos), rec.val_negative_cls = sums.mean(sums.neg);
       rec.val_regression = sums.mean(sums.reg), rec.val_direction = sums.mean(sums.dir);
-      std::snprintf(line, sizeof(line), "%d,%ld,val,%.6f,%.6f,%.6f,%.6f,%.6f,,%.6f,%.6f\n", epoch, step, rec.val_loss,
+      std::snprintf(line, sizeof(line), "%d,%ld,val,%.6f,%.6f,%.6f,%.6f,%.6f,,%s\n", epoch, step, rec.val_loss,
                     rec.val_positive_cls, rec.val_negative_cls, rec.val_regression, rec.val_direction,
-                    sums.mean(sums.roi_conf), sums.mean(sums.roi_reg));
+                    roi_columns(sums.mean(sums.roi_conf), sums.mean(sums.roi_reg)).c_str());
       csv += line;
       const Validation v = validate_detector(*detector, o.val);
       network->train();
@@ -429,8 +436,9 @@ TrainResult train_detector(const TrainOptions& o) {
       p.roi_confidence = interval.mean(interval.roi_conf), p.roi_regression = interval.mean(interval.roi_reg);
       p.samples_per_second = steps_done_here * c.batch_size / std::max(elapsed, 1e-9);
       p.eta_seconds = (total_steps - step) * elapsed / std::max<long>(1, steps_done_here);
-      std::snprintf(line, sizeof(line), "%d,%ld,train,%.6f,%.6f,%.6f,%.6f,%.6f,%.6g,%.6f,%.6f\n", epoch, step, p.loss,
-                    p.positive_cls, p.negative_cls, p.regression, p.direction, lr, p.roi_confidence, p.roi_regression);
+      std::snprintf(line, sizeof(line), "%d,%ld,train,%.6f,%.6f,%.6f,%.6f,%.6f,%.6g,%s\n", epoch, step, p.loss,
+                    p.positive_cls, p.negative_cls, p.regression, p.direction, lr,
+                    roi_columns(p.roi_confidence, p.roi_regression).c_str());
       csv += line;
       train_points.push_back({static_cast<double>(step) / steps_per_epoch, p.loss, p.positive_cls, p.negative_cls,
                               p.regression, p.direction, p.roi_confidence, p.roi_regression});

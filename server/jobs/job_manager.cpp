@@ -55,7 +55,7 @@ json loss_history(const fs::path& csv) {
                 {"total", std::stod(f[3])},      {"positive_cls", std::stod(f[4])}, {"negative_cls", std::stod(f[5])},
                 {"regression", std::stod(f[6])}, {"direction", std::stod(f[7])}};
       if (f.size() > 8 && !f[8].empty()) p["lr"] = std::stod(f[8]);
-      if (f.size() > 10) p["roi_confidence"] = std::stod(f[9]), p["roi_regression"] = std::stod(f[10]);
+      if (f.size() > 10 && !f[9].empty()) p["roi_confidence"] = std::stod(f[9]), p["roi_regression"] = std::stod(f[10]);
       out.push_back(p);
     } catch (const std::exception&) {
       continue;  // a line being written

@@ -121,6 +121,10 @@ TEST_F(Jobs, TrainJobFinishesAndItsCheckpointIsServedAndEvaluated) {
   ASSERT_FALSE(done["loss_history"].empty());
   EXPECT_EQ(done["loss_history"][0]["split"], "train");
   EXPECT_GT(done["loss_history"][0]["total"].get<double>(), 0.0);
+  // The default config is two-stage: the RoI head's losses are in the history and the progress.
+  EXPECT_EQ(done["request"]["config"], "cpu_default_roi");
+  EXPECT_GT(done["loss_history"][0]["roi_confidence"].get<double>(), 0.0) << done["loss_history"][0].dump();
+  EXPECT_TRUE(done["progress"]["loss"].contains("roi_regression")) << done["progress"].dump();
   ASSERT_EQ(done["epochs"].size(), 1u);
   EXPECT_TRUE(done["epochs"][0].contains("val_loss"));  // validated on the val split
   EXPECT_TRUE(done["epochs"][0]["car_moderate"].contains("3d_ap40"));
