@@ -1,5 +1,6 @@
 #include "net/sparse_ops.h"
 
+#include <algorithm>
 #include <cmath>
 #include <limits>
 #include <unordered_map>
@@ -258,41 +259,43 @@ RoiPoolQuery roi_grid_query(const SparseVolume& volume, const torch::Tensor& roi
 
 torch::Tensor roi_pool(const SparseVolume& volume, const RoiPoolQuery& query, const RoiPoolParams& params,
                        const std::function<torch::Tensor(const torch::Tensor&)>& mlp, int64_t num_rois) {
-  // Only the (grid point, neighbour) pairs that found a voxel go through the MLP, in chunks: most grid points have
-  // few non-empty voxels in range, and one padded (G, M, 3 + C) tensor of a few hundred MB cost more in page
-  // faults than in arithmetic (glibc maps every block over 32 MB afresh; chunks stay in the reused heap).
-  constexpr int64_t kChunk = 1 << 16;
+  // Only the (grid point, neighbour) pairs that found a voxel go through the MLP, a few thousand grid points at a
+  // time: most grid points have few non-empty voxels in range, and one padded (G, M, 3 + C) tensor of a few hundred
+  // MB cost more in page faults than in arithmetic (glibc maps every block over 32 MB afresh; chunks stay in the
+  // reused heap). Each chunk's MLP outputs are laid into its own small padded (points, M, C) table and pooled there.
+  constexpr int64_t kPointsPerChunk = 4096;
   const auto device = volume.features.device();
   const auto type = volume.features.scalar_type();
   const int64_t g = query.neighbour_rows.size(0), m = query.neighbour_rows.size(1);
-  const auto flat = query.neighbour_rows.reshape({-1});      // (G * M)
-  const auto pairs = flat.ge(0).nonzero().squeeze(1);        // (N,) positions in the padded table, by grid point
-  const auto rows = flat.index_select(0, pairs).to(device);  // (N,) voxel rows
-  const auto point = pairs.div(m, "floor").to(device);       // (N,) grid point of each pair
-  const auto rel = query.relative.reshape({g * m, 3}).index_select(0, pairs).to(device, type);  // (N, 3)
+  const auto flat = query.neighbour_rows.reshape({-1}).to(torch::kCPU);  // (G * M)
+  const auto pairs = flat.ge(0).nonzero().squeeze(1).contiguous();       // (N,) positions in the padded table, sorted
+  const auto rows = flat.index_select(0, pairs).to(device);              // (N,) voxel rows
+  const auto rel = query.relative.reshape({g * m, 3}).to(torch::kCPU).index_select(0, pairs).to(device, type);
   const int64_t n = pairs.size(0);
-  torch::Tensor pooled;  // (G, Cmlp)
-  for (int64_t start = 0; start < n || (n == 0 && start == 0); start += kChunk) {
-    const int64_t len = std::min(kChunk, n - start);
-    const auto chunk_rows = rows.narrow(0, start, len), chunk_point = point.narrow(0, start, len);
-    const auto h = mlp(torch::cat({rel.narrow(0, start, len), volume.features.index_select(0, chunk_rows)}, 1));
-    if (!pooled.defined()) {
-      // Max: from -inf, so a grid point's max is over its own neighbours only; average: sums, divided below.
-      pooled = params.max_pool ? torch::full({g, h.size(1)}, -std::numeric_limits<double>::infinity(), h.options())
-                               : torch::zeros({g, h.size(1)}, h.options());
-    }
-    if (len == 0) break;
-    const auto index = chunk_point.unsqueeze(1).expand({len, h.size(1)});
-    pooled = params.max_pool ? pooled.scatter_reduce(0, index, h, "amax") : pooled.index_add(0, chunk_point, h);
-  }
-  const auto count = torch::zeros({g}, pooled.options()).index_add(0, point, torch::ones({n}, pooled.options()));
-  if (params.max_pool) {
-    pooled = pooled.masked_fill(count.eq(0).unsqueeze(1), 0.0);  // no neighbour: zeros
-  } else {
-    pooled = pooled / count.clamp_min(1).unsqueeze(1);
+  const int64_t* position = pairs.data_ptr<int64_t>();
+  std::vector<torch::Tensor> pooled;  // (points of the chunk, Cmlp) each
+  for (int64_t first = 0; first < g; first += kPointsPerChunk) {
+    const int64_t points = std::min(kPointsPerChunk, g - first);
+    // The chunk's pairs: positions in [first * M, (first + points) * M).
+    const int64_t lo = std::lower_bound(position, position + n, first * m) - position;
+    const int64_t hi = std::lower_bound(position, position + n, (first + points) * m) - position;
+    const auto h =
+        mlp(torch::cat({rel.narrow(0, lo, hi - lo), volume.features.index_select(0, rows.narrow(0, lo, hi - lo))},
+                       1));                                                    // (pairs, Cmlp)
+    const auto slots = (pairs.narrow(0, lo, hi - lo) - first * m).to(device);  // (pairs,) in the chunk's table
+    const auto fill = params.max_pool ? -std::numeric_limits<double>::infinity() : 0.0;
+    const auto table = torch::index_put(torch::full({points * m, h.size(1)}, fill, h.options()), {slots}, h)
+                           .reshape({points, m, h.size(1)});  // (points, M, Cmlp)
+    const auto count = torch::zeros({points * m}, h.options())
+                           .index_fill(0, slots, 1.0)
+                           .reshape({points, m})
+                           .sum(1, true);                                           // (points, 1) neighbours found
+    pooled.push_back(params.max_pool ? table.amax(1).masked_fill(count.eq(0), 0.0)  // no neighbour: zeros
+                                     : table.sum(1) / count.clamp_min(1));
   }
   const int64_t per_roi = static_cast<int64_t>(params.grid) * params.grid * params.grid;
-  return pooled.reshape({num_rois, per_roi, pooled.size(1)});
+  const auto out = torch::cat(pooled, 0);  // (G, Cmlp)
+  return out.reshape({num_rois, per_roi, out.size(1)});
 }
 
 }  // namespace voxeld::net
