@@ -38,6 +38,7 @@ add_executable(voxeld
   cli/serve_command.cpp
   cli/detect_command.cpp
   cli/eval_command.cpp
+  cli/export_command.cpp
   cli/render_command.cpp
   cli/simulate_command.cpp
   cli/train_command.cpp

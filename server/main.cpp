@@ -86,6 +86,12 @@ int main(int argc, char** argv) {
   detect_cmd->add_option("--threads", detect.threads, "Compute threads")->capture_default_str();
   detect_cmd->add_option("--progress-file", detect.progress_file, "Keep JSON progress in this file (server jobs)");
 
+  voxeld::cli::ExportArgs export_args;
+  CLI::App* export_cmd =
+      app.add_subcommand("export", "Rewrite a checkpoint with float16 weights (half the size; the model zoo's files)");
+  export_cmd->add_option("--model", export_args.model, "Checkpoint to read")->required();
+  export_cmd->add_option("--out", export_args.out, "Checkpoint to write")->required();
+
   voxeld::http::ServeOptions serve;
   double max_body_mb = 64;
   CLI::App* serve_cmd = app.add_subcommand("serve", "Serve the detector over HTTP (REST, JSON)");
@@ -130,6 +136,7 @@ int main(int argc, char** argv) {
       return voxeld::cli::run_train(train, command_line);
     }
     if (detect_cmd->parsed()) return voxeld::cli::run_detect(detect);
+    if (export_cmd->parsed()) return voxeld::cli::run_export(export_args);
     if (serve_cmd->parsed()) {
       serve.max_body_bytes = static_cast<size_t>(max_body_mb * 1024 * 1024);
       std::error_code ec;

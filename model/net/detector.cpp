@@ -546,13 +546,14 @@ std::string tensor_string(const torch::Tensor& t) {
 
 }  // namespace
 
-void Detector::save(const std::string& path, const CheckpointMeta& meta) const {
+void Detector::save(const std::string& path, const CheckpointMeta& meta, bool half_weights) const {
   torch::serialize::OutputArchive archive;
   archive.write("voxeld_format_version", torch::tensor({static_cast<int64_t>(kCheckpointFormatVersion)}));
   archive.write("voxeld_config", string_tensor(format_config(impl_->config)));
   archive.write("voxeld_notes", string_tensor(meta.notes));
   archive.write("voxeld_progress", torch::tensor({static_cast<int64_t>(meta.epoch), static_cast<int64_t>(meta.step)}));
-  for (const auto& p : impl_->network->named_parameters()) archive.write("param." + p.key(), p.value());
+  for (const auto& p : impl_->network->named_parameters())
+    archive.write("param." + p.key(), half_weights ? p.value().detach().to(torch::kHalf) : p.value());
   for (const auto& b : impl_->network->named_buffers()) archive.write("buffer." + b.key(), b.value());
   const std::string tmp = path + ".tmp";
   try {

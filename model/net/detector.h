@@ -68,8 +68,9 @@ class Detector {
   // Throws InvalidInput naming the file for a damaged file, a file that is no voxeld checkpoint, another format
   // version, or weights that do not fit the checkpoint's own config.
   static std::unique_ptr<Detector> load(const std::string& path, CheckpointMeta* meta = nullptr);
-  // Written to PATH.tmp and renamed: a kill mid-write never leaves a damaged checkpoint.
-  void save(const std::string& path, const CheckpointMeta& meta) const;
+  // Written to PATH.tmp and renamed: a kill mid-write never leaves a damaged checkpoint. half_weights stores the
+  // floating-point parameters as float16 (half the file, for the model zoo); load() reads either into float32.
+  void save(const std::string& path, const CheckpointMeta& meta, bool half_weights = false) const;
 
   const DetectorConfig& config() const;
   const AnchorSet& anchors() const;

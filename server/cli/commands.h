@@ -83,6 +83,13 @@ struct DetectArgs {
 };
 int run_detect(const DetectArgs& args);
 
+// `voxeld export`: a checkpoint rewritten with float16 weights (half the size: the model zoo's files), its config,
+// notes and progress kept.
+struct ExportArgs {
+  std::string model, out;
+};
+int run_export(const ExportArgs& args);
+
 int run_serve(const http::ServeOptions& options);
 
 }  // namespace voxeld::cli

@@ -2,6 +2,7 @@
 // and learning itself (overfitting one real frame; an end-to-end run on SynthKITTI).
 #include <gtest/gtest.h>
 
+#include <algorithm>
 #include <cmath>
 #include <filesystem>
 #include <map>
@@ -105,6 +106,22 @@ TEST(Checkpoint, RoundTripAndClearErrors) {
   const auto da = a.detect(points), db = b->detect(points);
   ASSERT_EQ(da.size(), db.size());
   for (size_t i = 0; i < da.size(); ++i) EXPECT_FLOAT_EQ(da[i].score, db[i].score);
+  // float16 weights (voxeld export): half the file, read back into float32, nearly the same detections.
+  a.save(dir.file("half.ckpt"), {3, 120, "unit test"}, true);
+  EXPECT_LT(std::filesystem::file_size(dir.file("half.ckpt")), std::filesystem::file_size(dir.file("a.ckpt")) * 6 / 10);
+  const auto half = Detector::load(dir.file("half.ckpt"));
+  DetectOptions every;
+  every.score_threshold = 0;  // the untrained model's scores sit below the default threshold
+  auto scores = [&](Detector& d) {
+    std::vector<float> out;
+    for (const Detection& det : d.detect(points, nullptr, every)) out.push_back(det.score);
+    std::sort(out.begin(), out.end());
+    return out;
+  };
+  const auto full_scores = scores(a), half_scores = scores(*half);
+  ASSERT_GT(full_scores.size(), 10u);
+  ASSERT_EQ(half_scores.size(), full_scores.size());
+  for (size_t i = 0; i < full_scores.size(); ++i) EXPECT_NEAR(half_scores[i], full_scores[i], 1e-2);
 
   // A damaged file, a file that is not a checkpoint, a missing file.
   std::string bytes = text::read_file(dir.file("a.ckpt"));
