@@ -86,51 +86,13 @@ nms_iou = 0.1
 )";
 
 // The seed's model: VoxelNet at the paper's settings (T = 40 as the seed samples) with the Voxel R-CNN RoI head on
-// its dense Conv3D volumes (each level's non-empty voxels: the sites holding points), Voxel R-CNN's RoI settings.
+// its dense Conv3D volumes (each level's non-empty voxels: the sites holding points), Voxel R-CNN's RoI settings
+// (the defaults of the roi_* keys) and its corner loss. Overrides of kitti_voxelnet.
 const char* kKittiVoxelnetRoi = R"(name = kitti_voxelnet_roi
-point_range = 0, -40, -3, 70.4, 40, 1
-voxel_size = 0.2, 0.2, 0.4
 max_points_per_voxel = 40
-max_voxels_train = 20000
-max_voxels_test = 40000
-vfe = stacked
-vfe_channels = 32, 128
-vfe_out = 128
-middle = conv3d
-middle_channels = 64, 64, 64
-rpn_layers = 4, 6, 6
-rpn_strides = 2, 2, 2
-rpn_filters = 128, 128, 256
-rpn_upsample_strides = 1, 2, 4
-rpn_upsample_filters = 256, 256, 256
-classes = Car
-anchor.Car = 3.9, 1.6, 1.56, -1.0
-match.Car = 0.6, 0.45
-anchor_rotations = 0, 1.5707963267948966
-loss = paper
-direction_classifier = false
-loss_weights = 1.5, 1.0, 1.0, 0.2
 roi_head = true
-roi_levels = 1, 2, 3
 roi_query_ranges = 2, 3, 4
-roi_grid = 6
-roi_max_neighbours = 16
-roi_pool = max
-roi_mlp = 32
-roi_fc = 256, 256
-roi_dropout = 0.3
-roi_per_frame = 128
 roi_loss_weights = 1, 1, 1
-proposals_train = 0.8, 9000, 512
-proposals_test = 0.7, 2048, 100
-optimizer = sgd
-lr = 0.01
-lr_decay_epoch = 15
-epochs = 30
-batch_size = 2
-aug_gt_sampling = 0
-score_threshold = 0.3
-nms_iou = 0.1
 )";
 
 // Voxel R-CNN's public reference configuration (car): 0.05 x 0.05 x 0.1 m voxels, the mean of 5 points a voxel,
@@ -192,63 +154,24 @@ nms_iou = 0.1
 )";
 
 // The CPU default with the sparse middle layers and a RoI head sized for 2 cores (16-wide point MLPs, 128-wide
-// shared layers), pooling all three sparse levels.
+// shared layers), pooling all three sparse levels. Overrides of cpu_default.
 const char* kCpuDefaultRoi = R"(name = cpu_default_roi
-point_range = 0, -25.6, -3, 51.2, 25.6, 1
-voxel_size = 0.4, 0.4, 0.5
-max_points_per_voxel = 20
-max_voxels_train = 16000
-max_voxels_test = 24000
-vfe = stacked
-vfe_channels = 16, 32
-vfe_out = 32
 middle = sparse
-middle_channels = 16, 16, 16
-middle_strides = 1, 1, 1
-middle_subm = 1
-rpn_layers = 3, 5, 5
-rpn_strides = 2, 2, 2
-rpn_filters = 64, 64, 128
-rpn_upsample_strides = 1, 2, 4
-rpn_upsample_filters = 64, 64, 64
-classes = Car
-anchor.Car = 3.9, 1.6, 1.56, -1.0
-match.Car = 0.6, 0.45
-anchor_rotations = 0, 1.5707963267948966
-loss = focal
-direction_classifier = true
-loss_weights = 1.5, 1.0, 2.0, 0.2
 roi_head = true
-roi_levels = 1, 2, 3
-roi_query_ranges = 2, 2, 2
-roi_grid = 6
-roi_max_neighbours = 16
-roi_pool = max
 roi_mlp = 16
 roi_fc = 128, 128
-roi_dropout = 0.3
-roi_per_frame = 128
-proposals_train = 0.8, 9000, 512
-proposals_test = 0.7, 2048, 100
-optimizer = adam_onecycle
-lr = 0.003
-weight_decay = 0.01
-epochs = 4
-batch_size = 2
-aug_gt_sampling = 6
-score_threshold = 0.3
-nms_iou = 0.1
 )";
 
 struct Builtin {
   const char* name;
   const char* text;
+  const char* base;  // text holds overrides of this built-in; null: text is the whole config
 };
-const Builtin kBuiltins[] = {{"kitti_voxelnet", kKittiVoxelnet},
-                             {"kitti_voxelnet_roi", kKittiVoxelnetRoi},
-                             {"kitti_voxel_rcnn", kKittiVoxelRcnn},
-                             {"cpu_default", kCpuDefault},
-                             {"cpu_default_roi", kCpuDefaultRoi}};
+const Builtin kBuiltins[] = {{"kitti_voxelnet", kKittiVoxelnet, nullptr},
+                             {"kitti_voxelnet_roi", kKittiVoxelnetRoi, "kitti_voxelnet"},
+                             {"kitti_voxel_rcnn", kKittiVoxelRcnn, nullptr},
+                             {"cpu_default", kCpuDefault, nullptr},
+                             {"cpu_default_roi", kCpuDefaultRoi, "cpu_default"}};
 
 std::vector<double> parse_numbers(const std::string& value, const std::string& source, int line,
                                   const std::string& key) {
@@ -678,8 +601,21 @@ DetectorConfig parse_config(const std::string& content, const std::string& sourc
 DetectorConfig load_config(const std::string& name_or_path) {
   std::string names;
   for (const Builtin& b : kBuiltins) {
-    if (name_or_path == b.name) return parse_config(b.text, b.name);
-    names += (names.empty() ? "" : ", ") + std::string(b.name);
+    if (name_or_path != b.name) {
+      names += (names.empty() ? "" : ", ") + std::string(b.name);
+      continue;
+    }
+    if (b.base == nullptr) return parse_config(b.text, b.name);
+    std::vector<std::string> overrides;
+    for (auto line : text::split_lines(b.text)) {
+      const std::string l(line);
+      const size_t eq = l.find('=');
+      if (eq == std::string::npos) continue;
+      const std::string key_part = l.substr(0, eq);
+      const auto key = text::split_whitespace(key_part);
+      overrides.push_back(std::string(key.at(0)) + "=" + l.substr(l.find_first_not_of(" \t", eq + 1)));
+    }
+    return with_overrides(load_config(b.base), overrides, b.name);
   }
   std::error_code ec;
   if (!std::filesystem::exists(name_or_path, ec)) {

@@ -47,6 +47,15 @@ TEST(Config, BuiltinsParseAndRoundTrip) {
   EXPECT_EQ(seed.max_points_per_voxel, 40);  // the seed's T
   EXPECT_EQ(seed.middle, MiddleKind::Conv3d);
   EXPECT_EQ(seed.roi_grid, 6);
+  EXPECT_TRUE(seed.roi_head);
+  EXPECT_EQ(seed.roi_query_ranges, (std::vector<int>{2, 3, 4}));
+  EXPECT_DOUBLE_EQ(seed.weight_roi_corner, 1.0);
+  // Everything else as the paper's VoxelNet.
+  DetectorConfig as_paper = seed;
+  as_paper.name = paper.name, as_paper.max_points_per_voxel = paper.max_points_per_voxel;
+  as_paper.roi_head = false, as_paper.roi_query_ranges = paper.roi_query_ranges;
+  as_paper.weight_roi_corner = paper.weight_roi_corner;
+  EXPECT_EQ(format_config(as_paper), format_config(paper));
   // A checkpoint's config written before the second stage existed reads as one stage.
   std::string old_text = format_config(paper);
   for (const char* key : {"roi_", "proposals_", "middle_strides", "middle_subm", "middle_out"}) {

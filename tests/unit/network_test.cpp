@@ -414,6 +414,15 @@ TEST(Zoo, ABatchDetectsWhatEachCloudAloneDoes) {
   }
 }
 
+// The built-in configs are the committed models' own (cpu_default_roi is written as overrides of cpu_default).
+TEST(Zoo, CommittedModelsCarryTheirBuiltinConfig) {
+  for (const std::string name : {"cpu_default", "cpu_default_roi"}) {
+    EXPECT_EQ(format_config(Detector::load(zoo_dir() + "/" + name + ".ckpt")->config()),
+              format_config(load_config(name)))
+        << name;
+  }
+}
+
 // The committed models still score what their cards say on the cards' fixed SynthKITTI set.
 TEST(Zoo, CommittedModelsMatchTheirCards) {
   for (const std::string name : {"cpu_default", "cpu_default_roi"}) {
