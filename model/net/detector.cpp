@@ -878,26 +878,27 @@ std::vector<std::vector<Detection>> Detector::detect_batch(const std::vector<con
   const net::FirstStageOutput out = impl_->network->forward(batch, &stage);
   t = std::chrono::steady_clock::now();
   const DetectorConfig& model = impl_->config;
+  std::vector<DetectorConfig> configs(clouds.size(), model);  // each cloud's post-processing settings
   std::vector<std::vector<Detection>> detections(clouds.size());
   std::vector<std::vector<Detection>> proposals(clouds.size());
-  std::vector<size_t> refined;  // the clouds the second stage refines
+  bool refine = false;  // some cloud goes through the second stage
   for (size_t i = 0; i < clouds.size(); ++i) {
-    DetectorConfig c = model;
+    DetectorConfig& c = configs[i];
     if (options[i].score_threshold >= 0) c.score_threshold = options[i].score_threshold;
     if (options[i].nms_iou >= 0) c.nms_iou = options[i].nms_iou;
     const auto frame = static_cast<int64_t>(i);
     if (model.roi_head && !options[i].first_stage_only) {
       proposals[i] = net::proposals_of(c, impl_->anchors, out.head, frame, model.proposals_test);
-      refined.push_back(i);
+      refine = true;
     } else {
       detections[i] = decode_detections(c, impl_->anchors, out.head, frame);
     }
   }
   double post_ms = net::ms_since(t), roi_ms = 0;
-  if (!refined.empty()) {
+  if (refine) {
     t = std::chrono::steady_clock::now();
     std::vector<std::vector<Box3D>> rois(clouds.size());
-    for (size_t i : refined)
+    for (size_t i = 0; i < clouds.size(); ++i)
       for (const Detection& d : proposals[i]) rois[i].push_back(d.box);
     const net::RoiBatch roi_batch = net::roi_batch_of(rois);
     net::RoiHeadOutput refinement;
@@ -907,10 +908,7 @@ std::vector<std::vector<Detection>> Detector::detect_batch(const std::vector<con
     int64_t row = 0;
     for (size_t i = 0; i < clouds.size(); ++i) {
       if (proposals[i].empty()) continue;
-      DetectorConfig c = model;
-      if (options[i].score_threshold >= 0) c.score_threshold = options[i].score_threshold;
-      if (options[i].nms_iou >= 0) c.nms_iou = options[i].nms_iou;
-      detections[i] = net::refine_detections(c, proposals[i], refinement, row);
+      detections[i] = net::refine_detections(configs[i], proposals[i], refinement, row);
       row += static_cast<int64_t>(proposals[i].size());
     }
     post_ms += net::ms_since(t);

@@ -224,18 +224,19 @@ TEST(SecondStage, LevelGeometryFollowsTheStridedConvolutions) {
   }
 }
 
-// Overfitting one real frame: a few hundred steps without augmentation recover its cars.
-TEST(Learning, OverfitsOneRealFrame) {
-  VOXELD_REQUIRE_KITTI();
-  set_compute_threads(2);
-  DetectorConfig c = load_config("cpu_default");
+// A config trained on one frame, 250 steps: no augmentation, batch 1.
+DetectorConfig overfit_config(const std::string& name) {
+  DetectorConfig c = load_config(name);
   c.aug_gt_sampling = 0, c.aug_object_rotation = 0, c.aug_object_translation = 0, c.aug_global_rotation = 0;
   c.aug_flip = false, c.aug_global_scale = {1, 1};
-  c.lr = 0.003;
   c.epochs = 250;
   c.batch_size = 1;
-  testing::TempDir dir;
-  // One frame: a KITTI root holding only 000008 (six cars), linked from the shared copy.
+  return c;
+}
+
+// The config trained on frame 000008 alone (six cars): a KITTI root in dir holding only that frame, linked from the
+// shared copy; returns the trained checkpoint.
+std::string train_on_frame_8(const DetectorConfig& c, const testing::TempDir& dir) {
   for (const char* sub : {"velodyne", "label_2", "calib", "image_2"}) {
     std::filesystem::create_directories(dir.file(std::string("kitti/training/") + sub));
   }
@@ -249,8 +250,17 @@ TEST(Learning, OverfitsOneRealFrame) {
   o.train = {{dir.file("kitti"), "all", 0}};
   o.out_dir = dir.file("run");
   o.checkpoint_minutes = 1000;
-  train_detector(o);
-  auto detector = Detector::load(dir.file("run/latest.ckpt"));
+  return train_detector(o).checkpoint;
+}
+
+// Overfitting one real frame: a few hundred steps without augmentation recover its cars.
+TEST(Learning, OverfitsOneRealFrame) {
+  VOXELD_REQUIRE_KITTI();
+  set_compute_threads(2);
+  DetectorConfig c = overfit_config("cpu_default");
+  c.lr = 0.003;
+  testing::TempDir dir;
+  auto detector = Detector::load(train_on_frame_8(c, dir));
   const KittiFrame frame = KittiIndex::open(dir.file("kitti")).load("000008");
   const auto dets = detector->detect(crop_points(frame.points, frame.calib, frame.image_size, c));
   int cars = 0, recovered = 0;
@@ -272,30 +282,13 @@ TEST(Learning, OverfitsOneRealFrame) {
 TEST(Learning, TwoStageOverfitsOneRealFrame) {
   VOXELD_REQUIRE_KITTI();
   set_compute_threads(2);
-  DetectorConfig c = load_config("cpu_default_roi");
-  c.aug_gt_sampling = 0, c.aug_object_rotation = 0, c.aug_object_translation = 0, c.aug_global_rotation = 0;
-  c.aug_flip = false, c.aug_global_scale = {1, 1};
-  c.epochs = 250;
-  c.batch_size = 1;
+  const DetectorConfig c = overfit_config("cpu_default_roi");
   testing::TempDir dir;
-  for (const char* sub : {"velodyne", "label_2", "calib"}) {
-    std::filesystem::create_directories(dir.file(std::string("kitti/training/") + sub));
-  }
-  const std::string src = testing::kitti_dir() + "/training/";
-  for (const auto& [sub, ext] :
-       std::vector<std::pair<std::string, std::string>>{{"velodyne", ".bin"}, {"label_2", ".txt"}, {"calib", ".txt"}}) {
-    std::filesystem::create_symlink(src + sub + "/000008" + ext, dir.file("kitti/training/" + sub + "/000008" + ext));
-  }
-  TrainOptions o;
-  o.config = c;
-  o.train = {{dir.file("kitti"), "all", 0}};
-  o.out_dir = dir.file("run");
-  o.checkpoint_minutes = 1000;
-  train_detector(o);
+  const std::string checkpoint = train_on_frame_8(c, dir);
   const std::string csv = text::read_file(dir.file("run/losses.csv"));
   EXPECT_NE(csv.find("roi_confidence,roi_regression"), std::string::npos);
 
-  auto detector = Detector::load(dir.file("run/latest.ckpt"));
+  auto detector = Detector::load(checkpoint);
   const KittiFrame frame = KittiIndex::open(dir.file("kitti")).load("000008");
   const PointCloud points = crop_points(frame.points, frame.calib, frame.image_size, c);
   StageTimes two_times, one_times;
