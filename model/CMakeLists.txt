@@ -20,7 +20,10 @@ add_library(voxeld_model STATIC
   kitti/label.cpp
   render/plots.cpp
   render/render.cpp
+  sim/ground_pcl.cpp
+  sim/hybrid.cpp
   sim/lidar.cpp
+  sim/object_bank.cpp
   sim/raycast.cpp
   sim/realism.cpp
   sim/scene.cpp
@@ -30,7 +33,7 @@ add_library(voxeld_model STATIC
 target_include_directories(voxeld_model PUBLIC ${CMAKE_CURRENT_SOURCE_DIR})
 target_link_libraries(voxeld_model
   PUBLIC Eigen3::Eigen Threads::Threads OpenMP::OpenMP_CXX
-  PRIVATE voxeld_warnings ${OpenCV_LIBS} PkgConfig::PCL_IO)
+  PRIVATE voxeld_warnings ${OpenCV_LIBS} PkgConfig::PCL_IO PkgConfig::PCL_SAC)
 target_include_directories(voxeld_model SYSTEM PRIVATE ${OpenCV_INCLUDE_DIRS})
 
 # The networks: the only translation units that include LibTorch (its headers cost ~25 s a file to compile).

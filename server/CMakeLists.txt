@@ -37,6 +37,7 @@ add_executable(voxeld
   cli/job_progress.cpp
   cli/serve_command.cpp
   cli/detect_command.cpp
+  cli/pseudo_label_command.cpp
   cli/eval_command.cpp
   cli/export_command.cpp
   cli/render_command.cpp

@@ -45,6 +45,12 @@ int main(int argc, char** argv) {
   simulate_cmd->add_option("--val-fraction", simulate.val_fraction, "Share of frames in ImageSets/val.txt")
       ->capture_default_str();
   simulate_cmd->add_option("--compare-to", simulate.compare_to, "Real KITTI root: print real vs synthetic figures");
+  simulate_cmd->add_option("--backgrounds", simulate.backgrounds,
+                           "Real KITTI root, ROOT or ROOT:SPLIT: ray cast simulated objects into its scans (hybrid)");
+  simulate_cmd->add_option("--bank", simulate.bank,
+                           "Real KITTI root, ROOT or ROOT:SPLIT: bank of real objects to paste");
+  simulate_cmd->add_option("--bank-objects", simulate.bank_objects, "Real objects pasted a hybrid frame (with --bank)")
+      ->capture_default_str();
 
   voxeld::cli::TrainArgs train;
   CLI::App* train_cmd = app.add_subcommand("train", "Train the detector on KITTI trees (SynthKITTI or real)");
@@ -67,6 +73,31 @@ int main(int argc, char** argv) {
   train_cmd->add_option("--threads", train.threads, "Compute threads")->capture_default_str();
   train_cmd->add_option("--set", train.set, "Override a config key: key=value (repeatable)");
   train_cmd->add_option("--progress-file", train.progress_file, "Keep JSON progress in this file (server jobs)");
+  train_cmd->add_option("--bank", train.bank,
+                        "Real KITTI root, ROOT or ROOT:SPLIT: bank of real objects pasted by aug_bank_objects "
+                        "(repeatable)");
+  train_cmd->add_option("--init", train.init,
+                        "Start from this checkpoint's weights (fine-tuning; a new optimiser and schedule)");
+
+  voxeld::cli::PseudoLabelArgs pseudo;
+  CLI::App* pseudo_cmd =
+      app.add_subcommand("pseudo-label",
+                         "Label unlabelled scans with a model for self-training: a KITTI tree of confident labels and "
+                         "ignored regions");
+  pseudo_cmd->add_option("--model", pseudo.model, "Checkpoint")->required();
+  pseudo_cmd
+      ->add_option("--data", pseudo.data,
+                   "Scans: a KITTI root (ROOT or ROOT:SPLIT) or a raw drive directory (velodyne_points/data/, "
+                   "calib.txt)")
+      ->required();
+  pseudo_cmd->add_option("--out", pseudo.out_dir, "Output KITTI root")->required();
+  pseudo_cmd->add_option("--positive", pseudo.positive, "Score at or above which a box becomes a label")
+      ->capture_default_str();
+  pseudo_cmd
+      ->add_option("--ignore", pseudo.ignore,
+                   "Score at or above which a box (below --positive) becomes an ignored region")
+      ->capture_default_str();
+  pseudo_cmd->add_option("--threads", pseudo.threads, "Compute threads")->capture_default_str();
 
   voxeld::cli::DetectArgs detect;
   CLI::App* detect_cmd = app.add_subcommand("detect", "Detect objects in one cloud or in frames of a KITTI tree");
@@ -136,6 +167,7 @@ int main(int argc, char** argv) {
       return voxeld::cli::run_train(train, command_line);
     }
     if (detect_cmd->parsed()) return voxeld::cli::run_detect(detect);
+    if (pseudo_cmd->parsed()) return voxeld::cli::run_pseudo_label(pseudo);
     if (export_cmd->parsed()) return voxeld::cli::run_export(export_args);
     if (serve_cmd->parsed()) {
       serve.max_body_bytes = static_cast<size_t>(max_body_mb * 1024 * 1024);

@@ -19,6 +19,7 @@ add_executable(voxeld_unit_tests
   unit/detector_test.cpp
   unit/job_store_test.cpp
   unit/roi_targets_test.cpp
+  unit/sim_to_real_test.cpp
   ${PROJECT_SOURCE_DIR}/server/jobs/job_store.cpp
 )
 target_include_directories(voxeld_unit_tests PRIVATE ${CMAKE_CURRENT_SOURCE_DIR} ${PROJECT_SOURCE_DIR}/server)

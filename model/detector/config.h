@@ -75,6 +75,9 @@ struct DetectorConfig {
   bool aug_flip = true;                             // mirror y with probability 0.5
   int aug_gt_sampling = 0;                          // ground-truth boxes pasted a frame (0 = off)
   int aug_gt_min_points = 5;
+  // Real objects pasted a frame from the object bank (voxeld train --bank): turned about the sensor, stood on the
+  // scene's ground, merged along the rays (sim/object_bank.h). 0 = off.
+  int aug_bank_objects = 0;
   // roi_head: the second stage (Voxel R-CNN), on the sparse middle layers' levels.
   bool roi_head = false;
   std::vector<int> roi_levels = {1, 2, 3};        // 1-based sparse levels pooled

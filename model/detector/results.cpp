@@ -1,5 +1,7 @@
 #include "detector/results.h"
 
+#include "common/error.h"
+
 namespace voxeld {
 
 std::vector<KittiObject> detections_to_kitti(const std::vector<Detection>& detections, const Calibration& calib,
@@ -20,6 +22,30 @@ std::vector<KittiObject> detections_to_kitti(const std::vector<Detection>& detec
     out.push_back(o);
   }
   return out;
+}
+
+std::vector<KittiObject> pseudo_labels(const std::vector<Detection>& detections, const Calibration& calib,
+                                       ImageSize image, double positive, double ignore) {
+  if (!(ignore >= 0 && ignore <= positive && positive <= 1)) {
+    throw invalid_input("pseudo labels: need 0 <= ignore <= positive <= 1, got ignore " + std::to_string(ignore) +
+                        ", positive " + std::to_string(positive));
+  }
+  std::vector<Detection> kept;
+  for (const Detection& d : detections)
+    if (d.score >= ignore) kept.push_back(d);
+  std::vector<KittiObject> labels = detections_to_kitti(kept, calib, image);
+  for (KittiObject& l : labels) {
+    if (l.score.value_or(0) >= positive) {
+      l.occluded = 0;  // unknown for a pseudo-label; 0 keeps it in every difficulty's training set
+      l.truncated = 0;
+    } else {
+      l.type = "DontCare";
+      l.occluded = -1;
+      l.truncated = -1;
+    }
+    l.score.reset();
+  }
+  return labels;
 }
 
 }  // namespace voxeld

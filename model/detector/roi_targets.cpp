@@ -56,12 +56,13 @@ Box3D decode_roi_residual(const Box3D& roi, const std::array<float, 7>& r) {
 }
 
 std::vector<RoiTarget> sample_roi_targets(const std::vector<Box3D>& proposals, const std::vector<Box3D>& gt,
-                                          const RoiSampling& p, sim::Rng& rng) {
+                                          const RoiSampling& p, sim::Rng& rng, const std::vector<Box3D>& ignored) {
   if (!(p.fg_fraction >= 0 && p.fg_fraction <= 1 && p.cls_bg_iou < p.cls_fg_iou && p.rois_per_frame > 0))
     throw invalid_input("RoI sampling: bad settings (fg_fraction in [0, 1], cls_bg_iou < cls_fg_iou, rois > 0)");
   std::vector<Box3D> candidates = proposals;
   candidates.insert(candidates.end(), gt.begin(), gt.end());
   const Eigen::MatrixXd iou = gt.empty() ? Eigen::MatrixXd() : iou_3d_matrix(candidates, gt);
+  const Eigen::MatrixXd ignored_iou = ignored.empty() ? Eigen::MatrixXd() : iou_3d_matrix(candidates, ignored);
   std::vector<RoiTarget> all(candidates.size());
   std::vector<size_t> fg, hard_bg, easy_bg;
   for (size_t i = 0; i < candidates.size(); ++i) {
@@ -77,7 +78,7 @@ std::vector<RoiTarget> sample_roi_targets(const std::vector<Box3D>& proposals, c
       t.regress = true;
       t.residual = encode_roi_residual(t.roi, gt[static_cast<size_t>(t.gt)]);
       fg.push_back(i);
-    } else {
+    } else if (ignored.empty() || ignored_iou.row(static_cast<Eigen::Index>(i)).maxCoeff() < p.hard_bg_iou) {
       (t.iou >= p.hard_bg_iou ? hard_bg : easy_bg).push_back(i);
     }
   }

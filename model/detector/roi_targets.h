@@ -41,7 +41,10 @@ Box3D decode_roi_residual(const Box3D& roi, const std::array<float, 7>& residual
 
 // Up to rois_per_frame RoIs from proposals + ground truth: the foreground (IoU >= reg_fg_iou) up to its share, the
 // rest background with hard_bg_fraction of it from the hard band; fewer when the frame has fewer candidates.
+// A candidate short of foreground that overlaps an ignored box (3D IoU >= hard_bg_iou) is never drawn: an uncertain
+// object is neither a target nor background.
 std::vector<RoiTarget> sample_roi_targets(const std::vector<Box3D>& proposals, const std::vector<Box3D>& gt,
-                                          const RoiSampling& sampling, sim::Rng& rng);
+                                          const RoiSampling& sampling, sim::Rng& rng,
+                                          const std::vector<Box3D>& ignored = {});
 
 }  // namespace voxeld

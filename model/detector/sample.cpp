@@ -16,8 +16,12 @@ std::vector<GroundTruth> ground_truth_of(const std::vector<KittiObject>& labels,
   };
   std::vector<GroundTruth> gt;
   for (const KittiObject& o : labels) {
-    if (o.is_dontcare()) continue;
-    if (!(o.box.h > 0 && o.box.w > 0 && o.box.l > 0)) continue;
+    if (!(o.box.h > 0 && o.box.w > 0 && o.box.l > 0)) continue;  // KITTI's DontCare regions have no 3D box
+    if (o.is_dontcare()) {
+      // A DontCare with a 3D box (an uncertain pseudo-label): an ignored region for every class.
+      gt.push_back({camera_to_lidar_box(o.box, calib), -1});
+      continue;
+    }
     int k = index_of(o.type);
     if (k == -2) {
       const bool neighbour =
@@ -83,7 +87,7 @@ PointCloud remove_inside(const PointCloud& points, const std::vector<Box3D>& box
 
 }  // namespace
 
-void augment(Sample& s, const DetectorConfig& c, const GtDatabase* db, sim::Rng& rng) {
+void augment(Sample& s, const DetectorConfig& c, const GtDatabase* db, sim::Rng& rng, const sim::ObjectBank* bank) {
   // Ground-truth sampling: paste objects from other frames where they were, if they collide with nothing.
   if (db != nullptr && !db->entries.empty() && c.aug_gt_sampling > 0) {
     std::vector<const GtDatabase::Entry*> pasted;
@@ -107,6 +111,20 @@ void augment(Sample& s, const DetectorConfig& c, const GtDatabase* db, sim::Rng&
         at += e->points.rows();
       }
       s.points = std::move(merged);
+    }
+  }
+
+  // Real objects from the bank, placed as the sensor would have seen them there.
+  if (bank != nullptr && c.aug_bank_objects > 0 && s.ground) {
+    std::vector<Box3D> occupied;
+    for (const GroundTruth& g : s.gt) occupied.push_back(g.box);
+    sim::PasteOptions paste;
+    paste.count = c.aug_bank_objects;
+    paste.types.clear();
+    for (const AnchorClass& k : c.classes) paste.types.push_back(k.name);
+    for (const sim::PlacedObject& p : sim::paste_from_bank(s.points, occupied, *bank, *s.ground, paste, rng)) {
+      for (size_t k = 0; k < c.classes.size(); ++k)
+        if (c.classes[k].name == p.type) s.gt.push_back({p.box, static_cast<int>(k)});
     }
   }
 

@@ -7,6 +7,8 @@
 #include "detector/config.h"
 #include "detector/targets.h"
 #include "kitti/dataset.h"
+#include "sim/ground.h"
+#include "sim/object_bank.h"
 #include "sim/rng.h"
 
 namespace voxeld {
@@ -15,6 +17,7 @@ struct Sample {
   std::string id;
   PointCloud points;  // (N, 4)
   std::vector<GroundTruth> gt;
+  std::optional<sim::GroundEstimate> ground;  // estimated where real objects are pasted (aug_bank_objects)
 };
 
 // KITTI labels -> ground truth: classes of the config by index, their neighbours (Van for Car, Person_sitting for
@@ -39,8 +42,10 @@ struct GtDatabase {
 GtDatabase build_gt_database(const std::vector<Sample>& samples, int min_points);
 
 // The seed's augmentations in order: ground-truth sampling (paste up to aug_gt_sampling boxes that collide with
-// nothing), per-object rotation and translation (skipped for an object whose new box would collide), then global
-// flip, rotation and scaling.
-void augment(Sample& sample, const DetectorConfig& config, const GtDatabase* database, sim::Rng& rng);
+// nothing), real objects from the bank (up to aug_bank_objects, where the sample has a ground estimate: turned
+// about the sensor, on the ground, merged along the rays), per-object rotation and translation (skipped for an
+// object whose new box would collide), then global flip, rotation and scaling.
+void augment(Sample& sample, const DetectorConfig& config, const GtDatabase* database, sim::Rng& rng,
+             const sim::ObjectBank* bank = nullptr);
 
 }  // namespace voxeld

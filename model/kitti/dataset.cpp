@@ -13,6 +13,13 @@ namespace fs = std::filesystem;
 
 namespace voxeld {
 
+RootSpec parse_root_spec(const std::string& spec, const std::string& default_split) {
+  const size_t colon = spec.rfind(':');
+  if (colon != std::string::npos && colon > 0 && spec.find('/', colon) == std::string::npos)
+    return {spec.substr(0, colon), spec.substr(colon + 1)};
+  return {spec, default_split};
+}
+
 ImageSize read_png_size(const std::string& path) {
   std::ifstream in(path, std::ios::binary);
   if (!in) throw not_found(path + ": no such file");

@@ -15,6 +15,13 @@
 
 namespace voxeld {
 
+// "ROOT:SPLIT" or "ROOT" (then default_split) -> {root, split}. A colon followed by a path separator belongs to the
+// root.
+struct RootSpec {
+  std::string root, split;
+};
+RootSpec parse_root_spec(const std::string& spec, const std::string& default_split);
+
 // Width and height from a PNG's IHDR chunk, without decoding the image. Throws naming the file.
 ImageSize read_png_size(const std::string& path);
 

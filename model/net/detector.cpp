@@ -700,7 +700,7 @@ std::vector<Detection> net::refine_detections(const DetectorConfig& c, const std
 }
 
 net::RoiLosses net::second_stage_losses(VoxelNetImpl& network, const AnchorSet& anchors, const FirstStageOutput& first,
-                                        const std::vector<std::vector<Box3D>>& gt_boxes, sim::Rng& rng) {
+                                        const std::vector<FrameBoxes>& gt_boxes, sim::Rng& rng) {
   const DetectorConfig& c = network.config;
   RoiSampling sampling;
   sampling.rois_per_frame = c.roi_per_frame;
@@ -715,7 +715,7 @@ net::RoiLosses net::second_stage_losses(VoxelNetImpl& network, const AnchorSet& 
     std::vector<Box3D> proposals;
     for (const Detection& d : proposals_of(c, anchors, first.head, static_cast<int64_t>(f), c.proposals_train))
       proposals.push_back(d.box);
-    auto sampled = sample_roi_targets(proposals, gt_boxes[f], sampling, rng);
+    auto sampled = sample_roi_targets(proposals, gt_boxes[f].objects, sampling, rng, gt_boxes[f].ignored);
     for (RoiTarget& t : sampled) {
       rois[f].push_back(t.roi);
       targets.push_back(std::move(t));
@@ -732,8 +732,7 @@ net::RoiLosses net::second_stage_losses(VoxelNetImpl& network, const AnchorSet& 
 }
 
 net::Losses net::detector_losses(VoxelNetImpl& network, const AnchorSet& anchors, const FirstStageOutput& out,
-                                 const TargetBatch& targets, const std::vector<std::vector<Box3D>>& gt_boxes,
-                                 sim::Rng& rng) {
+                                 const TargetBatch& targets, const std::vector<FrameBoxes>& gt_boxes, sim::Rng& rng) {
   Losses l = compute_losses(network.config, out.head, targets);
   if (network.config.roi_head) {
     const RoiLosses roi = second_stage_losses(network, anchors, out, gt_boxes, rng);
@@ -743,11 +742,10 @@ net::Losses net::detector_losses(VoxelNetImpl& network, const AnchorSet& anchors
   return l;
 }
 
-std::vector<std::vector<Box3D>> net::class_boxes(const std::vector<std::vector<GroundTruth>>& gt) {
-  std::vector<std::vector<Box3D>> boxes(gt.size());
+std::vector<net::FrameBoxes> net::class_boxes(const std::vector<std::vector<GroundTruth>>& gt) {
+  std::vector<FrameBoxes> boxes(gt.size());
   for (size_t i = 0; i < gt.size(); ++i)
-    for (const GroundTruth& g : gt[i])
-      if (g.class_index >= 0) boxes[i].push_back(g.box);
+    for (const GroundTruth& g : gt[i]) (g.class_index >= 0 ? boxes[i].objects : boxes[i].ignored).push_back(g.box);
   return boxes;
 }
 

@@ -191,15 +191,19 @@ RoiBatch roi_batch_of(const std::vector<std::vector<Box3D>>& rois_per_frame);
 std::vector<Detection> refine_detections(const DetectorConfig& c, const std::vector<Detection>& proposals,
                                          const RoiHeadOutput& out, int64_t first_row);
 
+// A frame's ground truth for the second stage: the boxes of the config's classes, and the ignored ones (Van for
+// Car, uncertain pseudo-labels) near which no background RoI is drawn.
+struct FrameBoxes {
+  std::vector<Box3D> objects, ignored;
+};
 // The second stage's training loss on a batch: RoIs sampled from each frame's proposals and ground truth.
-// gt_boxes: each frame's boxes of the config's classes (ignored ones left out).
 RoiLosses second_stage_losses(VoxelNetImpl& network, const AnchorSet& anchors, const FirstStageOutput& first,
-                              const std::vector<std::vector<Box3D>>& gt_boxes, sim::Rng& rng);
+                              const std::vector<FrameBoxes>& gt_boxes, sim::Rng& rng);
 // Both stages' loss of a batch: compute_losses, plus second_stage_losses where the config has a RoI head.
 Losses detector_losses(VoxelNetImpl& network, const AnchorSet& anchors, const FirstStageOutput& out,
-                       const TargetBatch& targets, const std::vector<std::vector<Box3D>>& gt_boxes, sim::Rng& rng);
-// The boxes of the config's classes in each frame's ground truth.
-std::vector<std::vector<Box3D>> class_boxes(const std::vector<std::vector<GroundTruth>>& gt);
+                       const TargetBatch& targets, const std::vector<FrameBoxes>& gt_boxes, sim::Rng& rng);
+// Each frame's ground truth split into the config's classes and ignored boxes.
+std::vector<FrameBoxes> class_boxes(const std::vector<std::vector<GroundTruth>>& gt);
 
 }  // namespace voxeld::net
 

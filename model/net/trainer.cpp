@@ -228,15 +228,59 @@ TrainResult train_detector(const TrainOptions& o) {
     std::fprintf(stderr, "resuming from %s: %d epochs, %ld steps done\n", latest.c_str(), meta.epoch, meta.step);
   } else {
     detector = std::make_unique<Detector>(c, o.seed);
+    if (!o.init.empty()) {
+      // Fine-tuning: every parameter and buffer from the init checkpoint, by name and shape.
+      const std::unique_ptr<Detector> init = Detector::load(o.init);
+      torch::NoGradGuard no_grad;
+      const auto from_params = init->impl().network->named_parameters(true);
+      const auto from_buffers = init->impl().network->named_buffers(true);
+      auto copy_all = [&](const torch::OrderedDict<std::string, torch::Tensor>& to,
+                          const torch::OrderedDict<std::string, torch::Tensor>& from) {
+        for (const auto& item : to) {
+          const torch::Tensor* source = from.find(item.key());
+          if (source == nullptr || !source->sizes().equals(item.value().sizes())) {
+            throw invalid_input(o.init + ": its weights do not fit the config '" + c.name + "' (" + item.key() +
+                                (source == nullptr ? " missing)" : " has another shape)"));
+          }
+          item.value().copy_(*source);
+        }
+      };
+      copy_all(detector->impl().network->named_parameters(true), from_params);
+      copy_all(detector->impl().network->named_buffers(true), from_buffers);
+      std::fprintf(stderr, "initialised from %s\n", o.init.c_str());
+    }
   }
   auto& impl = detector->impl();
   auto& network = impl.network;
 
   std::fprintf(stderr, "loading training frames...\n");
-  const LoadedFrames data = load_frames(o.train, c, false);
+  LoadedFrames data = load_frames(o.train, c, false);
   if (data.samples.empty()) throw invalid_input("train: the training splits hold no frames");
   const GtDatabase database =
       c.aug_gt_sampling > 0 ? build_gt_database(data.samples, c.aug_gt_min_points) : GtDatabase{};
+  sim::ObjectBank bank;
+  if (c.aug_bank_objects > 0) {
+    if (o.bank.empty())
+      throw invalid_input("train: aug_bank_objects = " + std::to_string(c.aug_bank_objects) +
+                          " needs --bank ROOT[:SPLIT] (labelled real frames)");
+    std::vector<std::string> types;
+    for (const AnchorClass& k : c.classes) types.push_back(k.name);
+    for (const TrainData& d : o.bank) {
+      sim::ObjectBank part = sim::build_object_bank(d.root, d.split, types, c.aug_gt_min_points);
+      for (auto& object : part.objects) bank.objects.push_back(std::move(object));
+    }
+    if (bank.objects.empty()) throw invalid_input("train: the --bank frames hold no object of the config's classes");
+    // The ground of every sample, where pasted objects stand (a scene without a plane gets none pasted).
+    std::vector<Sample>& samples = data.samples;
+#pragma omp parallel for schedule(dynamic, 16)
+    for (long i = 0; i < static_cast<long>(samples.size()); ++i) {
+      try {
+        samples[static_cast<size_t>(i)].ground = sim::GroundEstimate::fit(samples[static_cast<size_t>(i)].points);
+      } catch (const Error&) {
+      }
+    }
+    std::fprintf(stderr, "object bank: %zu real objects\n", bank.objects.size());
+  }
   const long steps_per_epoch = static_cast<long>((data.samples.size() + static_cast<size_t>(c.batch_size) - 1) /
                                                  static_cast<size_t>(c.batch_size));
   const long total_steps = steps_per_epoch * c.epochs;
@@ -292,7 +336,7 @@ TrainResult train_detector(const TrainOptions& o) {
                ++k) {
             Sample s = data.samples[order[static_cast<size_t>(k)]];
             sim::Rng rng = sim::Rng::stream(o.seed, static_cast<uint64_t>(step) * 131 + static_cast<uint64_t>(k));
-            augment(s, c, database.entries.empty() ? nullptr : &database, rng);
+            augment(s, c, database.entries.empty() ? nullptr : &database, rng, bank.objects.empty() ? nullptr : &bank);
             batch.voxels.push_back(impl.voxelizer.voxelize(s.points, true, rng.next()));
             batch.targets.push_back(assign_targets(c, impl.anchors, s.gt));
             batch.gt.push_back(std::move(s.gt));

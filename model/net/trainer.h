@@ -42,7 +42,9 @@ struct EpochRecord {
 struct TrainOptions {
   DetectorConfig config;
   std::vector<TrainData> train;
-  std::vector<TrainData> val;  // empty: no validation
+  std::vector<TrainData> val;   // empty: no validation
+  std::vector<TrainData> bank;  // labelled real frames whose objects aug_bank_objects pastes
+  std::string init;             // a checkpoint whose weights start the run (same network shape); empty: random
   std::string out_dir;
   int val_every = 1;               // validate every K epochs (and after the last)
   bool resume = false;             // continue from out_dir/latest.ckpt

@@ -134,7 +134,7 @@ SceneIndex::SceneIndex(const Scene& scene, const Eigen::Vector3d& origin, const 
 void SceneIndex::cast_all(const Eigen::Vector3d& dir, double max_t, std::vector<Hit>& hits) const {
   hits.clear();
   Hit hit;
-  if (intersect_ground(scene_.ground, origin_, dir, hit) && hit.t <= max_t) hits.push_back(hit);
+  if (scene_.has_ground && intersect_ground(scene_.ground, origin_, dir, hit) && hit.t <= max_t) hits.push_back(hit);
   const double az = std::atan2(dir.y(), dir.x());
   const int bin = std::clamp(static_cast<int>((az + M_PI) / (2 * M_PI) * kBins), 0, kBins - 1);
   for (const auto* list : {&bins_[static_cast<size_t>(bin)], &everywhere_}) {

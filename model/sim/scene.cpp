@@ -2,6 +2,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <stdexcept>
 
 #include "geometry/iou.h"
 
@@ -149,24 +150,19 @@ struct Builder {
     return true;
   }
 
+  // The parts of a drawn shape, in the object's frame. Annotators' boxes hold mirrors and rounded corners: a
+  // vehicle's body sits a few centimetres inside its label.
+  std::vector<Part> parts_of(const ObjectShape& shape) {
+    if (shape.type == "Pedestrian") return pedestrian_parts(shape.height);
+    if (shape.type == "Cyclist") return cyclist_parts(shape.length, shape.height);
+    const double slack = rng.uniform(0.04, 0.12);
+    return vehicle_parts(shape.kind, shape.length - 2 * slack, shape.width - 2 * slack, shape.height - slack / 2);
+  }
+
   bool place_vehicle(double u, double v, double yaw_road) {
     const double pick = rng.uniform();
-    std::string kind, type = "Car";
-    double L, W, H;
-    if (pick < 0.42)
-      kind = "sedan", L = rng.uniform(4.1, 4.8), W = rng.uniform(1.66, 1.82), H = rng.uniform(1.38, 1.52);
-    else if (pick < 0.7)
-      kind = "hatchback", L = rng.uniform(3.5, 4.15), W = rng.uniform(1.6, 1.75), H = rng.uniform(1.42, 1.55);
-    else if (pick < 0.87)
-      kind = "suv", L = rng.uniform(4.3, 4.9), W = rng.uniform(1.78, 1.95), H = rng.uniform(1.62, 1.85);
-    else if (pick < 0.96)
-      kind = type = "Van", L = rng.uniform(4.7, 5.6), W = rng.uniform(1.9, 2.05), H = rng.uniform(1.9, 2.3);
-    else
-      kind = type = "Truck", L = rng.uniform(6.5, 10.0), W = rng.uniform(2.3, 2.5), H = rng.uniform(2.8, 3.5);
-    // Annotators' boxes hold mirrors and rounded corners: the body sits a few centimetres inside its label.
-    const double slack = rng.uniform(0.04, 0.12);
-    return place_object(type, vehicle_parts(kind, L - 2 * slack, W - 2 * slack, H - slack / 2), u, v, yaw_road, L, W, H,
-                        0.25);
+    const ObjectShape shape = draw_object_shape(rng, pick < 0.87 ? "Car" : (pick < 0.96 ? "Van" : "Truck"));
+    return place_object(shape.type, parts_of(shape), u, v, yaw_road, shape.length, shape.width, shape.height, 0.25);
   }
 
   void add_static_box(double u, double v, double length, double width, double z0, double z1, double yaw_road,
@@ -212,6 +208,46 @@ struct Builder {
 };
 
 }  // namespace
+
+ObjectShape draw_object_shape(Rng& rng, const std::string& type) {
+  ObjectShape s;
+  s.type = s.kind = type;
+  if (type == "Car") {
+    // Label sizes as KITTI's annotators boxed its cars (278 cars of ../shared: length 3.98 +- 0.35 m, width
+    // 1.62 +- 0.08, height 1.60 +- 0.18); the mix below averages 4.02 x 1.65 x 1.51.
+    const double pick = rng.uniform() * 0.87;
+    if (pick < 0.42)
+      s.kind = "sedan", s.length = rng.uniform(3.8, 4.5), s.width = rng.uniform(1.56, 1.72),
+      s.height = rng.uniform(1.38, 1.52);
+    else if (pick < 0.7)
+      s.kind = "hatchback", s.length = rng.uniform(3.3, 3.9), s.width = rng.uniform(1.52, 1.66),
+      s.height = rng.uniform(1.42, 1.58);
+    else
+      s.kind = "suv", s.length = rng.uniform(4.1, 4.7), s.width = rng.uniform(1.66, 1.84),
+      s.height = rng.uniform(1.62, 1.85);
+  } else if (type == "Van") {
+    s.length = rng.uniform(4.7, 5.6), s.width = rng.uniform(1.9, 2.05), s.height = rng.uniform(1.9, 2.3);
+  } else if (type == "Truck") {
+    s.length = rng.uniform(6.5, 10.0), s.width = rng.uniform(2.3, 2.5), s.height = rng.uniform(2.8, 3.5);
+  } else if (type == "Pedestrian") {
+    s.height = rng.uniform(1.5, 1.92), s.length = rng.uniform(0.5, 0.95), s.width = rng.uniform(0.5, 0.72);
+  } else if (type == "Cyclist") {
+    s.length = rng.uniform(1.55, 1.9), s.width = rng.uniform(0.5, 0.7), s.height = rng.uniform(1.6, 1.85);
+  } else {
+    throw std::invalid_argument("draw_object_shape: no simulated object of type '" + type + "'");
+  }
+  return s;
+}
+
+int add_object(Scene& scene, Rng& rng, const ObjectShape& shape, double x, double y, double base_z, double yaw) {
+  Builder b{scene, rng, {}};
+  const int index = static_cast<int>(scene.objects.size());
+  yaw = wrap_angle(yaw);
+  scene.objects.push_back(
+      {shape.type, Box3D{x, y, base_z + shape.height / 2, shape.length, shape.width, shape.height, yaw}});
+  b.add_parts(b.parts_of(shape), x, y, base_z, yaw, index);
+  return index;
+}
 
 Scene generate_scene(Rng& rng, const SceneOptions& options) {
   Scene scene;
@@ -322,20 +358,20 @@ Scene generate_scene(Rng& rng, const SceneOptions& options) {
     const double u0 = rng.uniform(-extent * 0.3, extent * 0.8), v0 = side * (hw + rng.uniform(0.5, sw - 0.3));
     const int size = rng.chance(0.6) ? 1 : rng.integer(2, 4);
     for (int k = 0; k < size; ++k) {
-      const double H = rng.uniform(1.5, 1.92), L = rng.uniform(0.5, 0.95), W = rng.uniform(0.5, 0.72);
-      b.place_object("Pedestrian", b.pedestrian_parts(H), u0 + k * rng.uniform(0.8, 1.4), v0 + rng.normal(0, 0.3),
-                     rng.uniform(-M_PI, M_PI), L, W, H, 0.1, kerb);
+      const ObjectShape p = draw_object_shape(rng, "Pedestrian");
+      b.place_object(p.type, b.parts_of(p), u0 + k * rng.uniform(0.8, 1.4), v0 + rng.normal(0, 0.3),
+                     rng.uniform(-M_PI, M_PI), p.length, p.width, p.height, 0.1, kerb);
     }
   }
 
   // Cyclists at the road's edge.
   const int cyclists = rng.chance(0.5) ? rng.integer(1, 2) : 0;
   for (int k = 0; k < cyclists; ++k) {
-    const double L = rng.uniform(1.55, 1.9), W = rng.uniform(0.5, 0.7), H = rng.uniform(1.6, 1.85);
+    const ObjectShape c = draw_object_shape(rng, "Cyclist");
     const bool oncoming = rng.chance(0.4);
     const double v = (oncoming ? 1.0 : -1.0) * (hw - rng.uniform(0.6, 1.6));
-    b.place_object("Cyclist", b.cyclist_parts(L, H), rng.uniform(-extent * 0.3, extent * 0.8), v,
-                   (oncoming ? M_PI : 0.0) + rng.normal(0, 0.08), L, W, H, 0.2);
+    b.place_object(c.type, b.parts_of(c), rng.uniform(-extent * 0.3, extent * 0.8), v,
+                   (oncoming ? M_PI : 0.0) + rng.normal(0, 0.08), c.length, c.width, c.height, 0.2);
   }
   return scene;
 }

@@ -58,6 +58,7 @@ struct Road {
 
 struct Scene {
   Ground ground;
+  bool has_ground = true;  // false: rays meet only the primitives (objects to insert into a real scan)
   Road road;
   std::vector<Primitive> primitives;
   std::vector<SceneObject> objects;
@@ -68,5 +69,18 @@ struct SceneOptions {
 };
 
 Scene generate_scene(Rng& rng, const SceneOptions& options = {});
+
+// One labelled object before it is placed: its kind (sedan, hatchback, suv for a Car; else the type), its KITTI
+// type and its label box's length, width and height.
+struct ObjectShape {
+  std::string kind, type;
+  double length = 0, width = 0, height = 0;
+};
+// A random shape of a KITTI type: Car (sedan, hatchback or SUV), Van, Truck, Pedestrian or Cyclist, sized as
+// SynthKITTI sizes them. Throws std::invalid_argument for another type.
+ObjectShape draw_object_shape(Rng& rng, const std::string& type);
+// Adds the object's primitives (body, glass, wheels, ...) and its label to the scene, standing on base_z at (x, y)
+// with heading yaw (LiDAR frame); returns its index in scene.objects. No collision test: the caller places it.
+int add_object(Scene& scene, Rng& rng, const ObjectShape& shape, double x, double y, double base_z, double yaw);
 
 }  // namespace voxeld::sim

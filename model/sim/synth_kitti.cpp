@@ -68,9 +68,10 @@ std::vector<Eigen::Vector3d> box_samples(const Box3D& b) {
   return out;
 }
 
-// Fraction of the object hidden from the sensor: rays to points on the object's own primitives that meet
-// something else first.
-double hidden_fraction(const Scene& scene, const SceneIndex& index, int object) {
+}  // namespace
+
+double hidden_fraction(const Scene& scene, const SceneIndex& index, int object,
+                       const std::function<bool(const Eigen::Vector3d&)>& blocked) {
   int total = 0, hidden = 0;
   std::vector<Hit> hits;
   for (const Primitive& p : scene.primitives) {
@@ -88,6 +89,10 @@ double hidden_fraction(const Scene& scene, const SceneIndex& index, int object) 
       if (distance < 0.5) continue;
       index.cast_all(target / distance, distance, hits);
       ++total;
+      if (blocked && blocked(target)) {
+        ++hidden;
+        continue;
+      }
       for (const Hit& h : hits) {
         if (h.primitive != nullptr && h.primitive->object == object) break;                 // reached the object itself
         if (h.primitive != nullptr && h.primitive->material.pass_through >= 0.5) continue;  // glass
@@ -106,7 +111,33 @@ int occlusion_level(double hidden) {
   return 3;  // fully hidden: KITTI's "unknown"
 }
 
-}  // namespace
+std::optional<KittiObject> simulated_label(const std::string& type, const Box3D& box, int occluded,
+                                           const Calibration& calib, ImageSize size) {
+  const CameraBox cam = lidar_to_camera_box(box, calib);
+  if (cam.z < 0.5) return std::nullopt;  // behind the camera
+  const auto box2d = project_to_image_box(camera_box_corners(cam), calib, size);
+  if (!box2d) return std::nullopt;  // outside the camera's view: KITTI labels nothing there
+  KittiObject label;
+  label.bbox = *box2d;
+  const double range = std::hypot(box.x, box.y);
+  if (range > kMaxLabelRange || box2d->height() < kMinLabelHeightPx) {
+    label.type = "DontCare";
+    label.truncated = -1;
+    label.occluded = -1;
+    label.alpha = -10;
+    label.box = CameraBox{-1, -1, -1, -1000, -1000, -1000, -10};
+    return label;
+  }
+  label.type = type;
+  int outside = 0;
+  const auto samples = box_samples(box);
+  for (const auto& s : samples) outside += in_image(calib, size, s) ? 0 : 1;
+  label.truncated = std::round(100.0 * outside / static_cast<double>(samples.size())) / 100.0;
+  label.occluded = occluded;
+  label.box = cam;
+  label.alpha = observation_alpha(cam);
+  return label;
+}
 
 SynthFrame generate_frame(uint64_t seed, int index, bool with_image, const LidarModel& lidar) {
   Rng scene_rng = Rng::stream(seed, static_cast<uint64_t>(index) * 2);
@@ -126,30 +157,11 @@ SynthFrame generate_frame(uint64_t seed, int index, bool with_image, const Lidar
   const SceneIndex index_from_sensor(scene, Eigen::Vector3d::Zero());
   for (size_t i = 0; i < scene.objects.size(); ++i) {
     const SceneObject& obj = scene.objects[i];
-    const CameraBox cam = lidar_to_camera_box(obj.box, calib);
-    if (cam.z < 0.5) continue;  // behind the camera
-    const auto box2d = project_to_image_box(camera_box_corners(cam), calib, size);
-    if (!box2d) continue;  // outside the camera's view: KITTI labels nothing there
-    KittiObject label;
-    label.bbox = *box2d;
-    const double range = std::hypot(obj.box.x, obj.box.y);
-    if (range > kMaxLabelRange || box2d->height() < kMinLabelHeightPx) {
-      label.type = "DontCare";
-      label.truncated = -1;
-      label.occluded = -1;
-      label.alpha = -10;
-      label.box = CameraBox{-1, -1, -1, -1000, -1000, -1000, -10};
-    } else {
-      label.type = obj.type;
-      int outside = 0;
-      const auto samples = box_samples(obj.box);
-      for (const auto& s : samples) outside += in_image(calib, size, s) ? 0 : 1;
-      label.truncated = std::round(100.0 * outside / static_cast<double>(samples.size())) / 100.0;
-      label.occluded = occlusion_level(hidden_fraction(scene, index_from_sensor, static_cast<int>(i)));
-      label.box = cam;
-      label.alpha = observation_alpha(cam);
-    }
-    frame.labels.push_back(label);
+    auto label = simulated_label(obj.type, obj.box, 0, calib, size);
+    if (!label) continue;
+    if (!label->is_dontcare())
+      label->occluded = occlusion_level(hidden_fraction(scene, index_from_sensor, static_cast<int>(i)));
+    frame.labels.push_back(*label);
     frame.label_object.push_back(static_cast<int>(i));
     frame.points_in_label.push_back(points_per_object[i]);
   }

@@ -7,6 +7,7 @@
 
 #include <cstdint>
 #include <functional>
+#include <optional>
 #include <string>
 #include <vector>
 
@@ -14,6 +15,7 @@
 #include "kitti/camera_geometry.h"
 #include "kitti/label.h"
 #include "sim/lidar.h"
+#include "sim/raycast.h"
 
 namespace voxeld::sim {
 
@@ -29,6 +31,18 @@ struct SynthFrame {
   std::vector<int> points_in_label;      // LiDAR points on each labelled object
   std::vector<unsigned char> image_png;  // image_2, when asked for
 };
+
+// The KITTI label SynthKITTI gives an object box: nullopt outside the camera's view; DontCare beyond 70 m or under
+// 18 px high; else the type, truncation (the share of points spread through the box that fall outside the image),
+// the given occlusion level, the 2D box of the projection clipped to the image, and alpha.
+std::optional<KittiObject> simulated_label(const std::string& type, const Box3D& box, int occluded,
+                                           const Calibration& calib, ImageSize size);
+// Fraction of an object hidden from the sensor: rays to points on the object's own primitives that meet something
+// else first, or for which `blocked(target)` says something outside the scene (a real return) is nearer.
+double hidden_fraction(const Scene& scene, const SceneIndex& index, int object,
+                       const std::function<bool(const Eigen::Vector3d&)>& blocked = {});
+// KITTI's occlusion levels from the hidden fraction: 0 under 0.2, 1 under 0.55, 2 under 0.95, else 3.
+int occlusion_level(double hidden);
 
 SynthFrame generate_frame(uint64_t seed, int index, bool with_image, const LidarModel& lidar = {});
 

@@ -42,7 +42,10 @@ struct SimulateArgs {
   long long seed = 0;
   bool no_images = false;
   double val_fraction = 0.2;
-  std::string compare_to;  // a real KITTI root: print real vs synthetic figures
+  std::string compare_to;   // a real KITTI root: print real vs synthetic figures
+  std::string backgrounds;  // ROOT[:SPLIT] of real scans: hybrid frames (simulated objects in real scans)
+  std::string bank;         // ROOT[:SPLIT] of labelled real frames: their objects pasted into hybrid frames
+  int bank_objects = 4;     // with --bank
 };
 
 int run_simulate(const SimulateArgs& args);
@@ -60,8 +63,10 @@ struct TrainArgs {
   double checkpoint_minutes = 10;
   long long seed = 0;
   int threads = 2;
-  std::vector<std::string> set;  // config overrides, key=value
-  std::string progress_file;     // JSON progress for the server's job manager
+  std::vector<std::string> set;   // config overrides, key=value
+  std::string progress_file;      // JSON progress for the server's job manager
+  std::vector<std::string> bank;  // ROOT[:SPLIT] of labelled real frames (default split train)
+  std::string init;               // checkpoint whose weights start the run
 };
 int run_train(const TrainArgs& args, const std::string& command_line);
 
@@ -82,6 +87,18 @@ struct DetectArgs {
   std::string progress_file;  // JSON progress for the server's job manager
 };
 int run_detect(const DetectArgs& args);
+
+// `voxeld pseudo-label`: a model labels unlabelled scans for self-training (ST3D-style): boxes scoring at least
+// `positive` become labels, those between `ignore` and `positive` ignored regions (DontCare with a 3D box: neither
+// positive nor negative in training).
+struct PseudoLabelArgs {
+  std::string model;
+  std::string data;  // KITTI ROOT[:SPLIT], or a raw drive directory with velodyne_points/data/*.bin and calib.txt
+  std::string out_dir;
+  double positive = 0.6, ignore = 0.3;
+  int threads = 2;
+};
+int run_pseudo_label(const PseudoLabelArgs& args);
 
 // `voxeld export`: a checkpoint rewritten with float16 weights (half the size: the model zoo's files), its config,
 // notes and progress kept.

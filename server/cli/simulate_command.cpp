@@ -4,6 +4,7 @@
 #include "cli/commands.h"
 #include "common/error.h"
 #include "kitti/dataset.h"
+#include "sim/hybrid.h"
 #include "sim/realism.h"
 #include "sim/synth_kitti.h"
 
@@ -36,6 +37,32 @@ class Progress {
 
 int run_simulate(const SimulateArgs& args) {
   if (args.seed < 0) throw invalid_input("--seed must be non-negative");
+  if (!args.backgrounds.empty()) {
+    if (!args.compare_to.empty()) throw invalid_input("simulate: --backgrounds and --compare-to do not combine");
+    if (args.out_dir.empty()) throw invalid_input("simulate --backgrounds needs --out DIR");
+    if (!args.bank.empty() && args.bank_objects <= 0)
+      throw invalid_input("simulate: --bank-objects must be positive with --bank, got " +
+                          std::to_string(args.bank_objects));
+    sim::HybridDatasetOptions options;
+    const RootSpec bg = parse_root_spec(args.backgrounds, "");
+    options.backgrounds_root = bg.root, options.backgrounds_split = bg.split;
+    if (!args.bank.empty()) {
+      const RootSpec bank = parse_root_spec(args.bank, "train");
+      options.bank_root = bank.root, options.bank_split = bank.split;
+      options.frame.bank_objects = args.bank_objects;
+    }
+    options.out_dir = args.out_dir;
+    options.frames = args.frames;
+    options.seed = static_cast<uint64_t>(args.seed);
+    Progress progress("simulate");
+    const auto start = std::chrono::steady_clock::now();
+    sim::write_hybrid_dataset(options, std::ref(progress));
+    const double seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
+    std::printf("wrote %d hybrid frames on %s to %s in %.1f s\n", args.frames, args.backgrounds.c_str(),
+                args.out_dir.c_str(), seconds);
+    return 0;
+  }
+  if (!args.bank.empty()) throw invalid_input("simulate: --bank needs --backgrounds ROOT[:SPLIT]");
   if (args.out_dir.empty() && args.compare_to.empty())
     throw invalid_input("simulate needs --out DIR or --compare-to ROOT");
   if (args.frames <= 0) throw invalid_input("--frames must be positive, got " + std::to_string(args.frames));

@@ -5,6 +5,7 @@
 #include "cli/job_progress.h"
 #include "common/error.h"
 #include "common/text.h"
+#include "kitti/dataset.h"
 #include "net/trainer.h"
 
 namespace voxeld::cli {
@@ -13,14 +14,8 @@ namespace {
 
 TrainData parse_root(const std::string& spec, const std::string& default_split, int max_frames) {
   TrainData d;
-  const size_t colon = spec.rfind(':');
-  if (colon != std::string::npos && colon > 0 && spec.find('/', colon) == std::string::npos) {
-    d.root = spec.substr(0, colon);
-    d.split = spec.substr(colon + 1);
-  } else {
-    d.root = spec;
-    d.split = default_split;
-  }
+  const RootSpec r = parse_root_spec(spec, default_split);
+  d.root = r.root, d.split = r.split;
   d.max_frames = max_frames;
   return d;
 }
@@ -53,6 +48,8 @@ int run_train(const TrainArgs& args, const std::string& command_line) {
   o.config = config;
   for (const auto& d : args.data) o.train.push_back(parse_root(d, "train", args.max_frames));
   for (const auto& d : args.val) o.val.push_back(parse_root(d, "val", 0));
+  for (const auto& d : args.bank) o.bank.push_back(parse_root(d, "train", 0));
+  o.init = args.init;
   o.out_dir = args.out_dir;
   o.val_every = args.val_every;
   o.resume = args.resume;

@@ -1,0 +1,254 @@
+#include "sim/object_bank.h"
+
+#include <algorithm>
+#include <cmath>
+#include <filesystem>
+#include <unordered_map>
+
+#include "common/error.h"
+#include "geometry/iou.h"
+#include "kitti/camera_geometry.h"
+#include "kitti/dataset.h"
+
+namespace voxeld::sim {
+
+namespace {
+
+constexpr double kAzimuthCell = 0.2 * M_PI / 180, kElevationCell = 0.4 * M_PI / 180;
+
+struct RayCell {
+  int azimuth, elevation;
+  bool operator==(const RayCell& o) const { return azimuth == o.azimuth && elevation == o.elevation; }
+};
+struct RayCellHash {
+  size_t operator()(const RayCell& c) const {
+    return std::hash<int64_t>()((static_cast<int64_t>(c.azimuth) << 32) ^ static_cast<uint32_t>(c.elevation));
+  }
+};
+
+RayCell ray_cell(double x, double y, double z) {
+  const double azimuth = std::atan2(y, x), elevation = std::atan2(z, std::hypot(x, y));
+  return {static_cast<int>(std::floor(azimuth / kAzimuthCell)),
+          static_cast<int>(std::floor(elevation / kElevationCell))};
+}
+
+double range_of(const PointCloud& p, Eigen::Index i) {
+  return std::sqrt(double(p(i, 0)) * p(i, 0) + double(p(i, 1)) * p(i, 1) + double(p(i, 2)) * p(i, 2));
+}
+
+// Distance along the ray from the sensor (the origin) towards `target` at which it enters the box; +inf if never.
+double ray_enters_box(const Box3D& b, double tx, double ty, double tz) {
+  const double c = std::cos(b.heading), s = std::sin(b.heading);
+  // Origin and direction in the box's frame.
+  const double ox = c * (-b.x) + s * (-b.y), oy = -s * (-b.x) + c * (-b.y), oz = -b.z;
+  const double dx = c * tx + s * ty, dy = -s * tx + c * ty, dz = tz;
+  const double half[3] = {b.dx / 2, b.dy / 2, b.dz / 2}, o[3] = {ox, oy, oz}, d[3] = {dx, dy, dz};
+  double t0 = 0, t1 = 1;  // parametrised along origin -> target
+  for (int k = 0; k < 3; ++k) {
+    if (std::abs(d[k]) < 1e-12) {
+      if (std::abs(o[k]) > half[k]) return INFINITY;
+      continue;
+    }
+    double a = (-half[k] - o[k]) / d[k], bb = (half[k] - o[k]) / d[k];
+    if (a > bb) std::swap(a, bb);
+    t0 = std::max(t0, a), t1 = std::min(t1, bb);
+    if (t0 > t1) return INFINITY;
+  }
+  return t0 * std::sqrt(tx * tx + ty * ty + tz * tz);
+}
+
+PointCloud rows_where(const PointCloud& p, const std::vector<char>& keep) {
+  const auto n = static_cast<Eigen::Index>(std::count(keep.begin(), keep.end(), 1));
+  PointCloud out(n, 4);
+  Eigen::Index k = 0;
+  for (Eigen::Index i = 0; i < p.rows(); ++i)
+    if (keep[static_cast<size_t>(i)]) out.row(k++) = p.row(i);
+  return out;
+}
+
+int64_t cell_key(double x, double y, double z) {
+  const RayCell c = ray_cell(x, y, z);
+  return (static_cast<int64_t>(c.azimuth) << 32) ^ static_cast<uint32_t>(c.elevation);
+}
+
+}  // namespace
+
+void RayCellRanges::add(double x, double y, double z) {
+  const float r = static_cast<float>(std::sqrt(x * x + y * y + z * z));
+  auto [it, added] = nearest_.emplace(cell_key(x, y, z), r);
+  if (!added) it->second = std::min(it->second, r);
+}
+
+double RayCellRanges::nearest(double x, double y, double z) const {
+  const auto it = nearest_.find(cell_key(x, y, z));
+  return it == nearest_.end() ? INFINITY : it->second;
+}
+
+int ObjectBank::count(const std::string& type) const {
+  return static_cast<int>(
+      std::count_if(objects.begin(), objects.end(), [&](const BankObject& o) { return o.type == type; }));
+}
+
+void add_to_bank(ObjectBank& bank, const PointCloud& points, const std::vector<KittiObject>& labels,
+                 const Calibration& calib, const std::string& source, const std::vector<std::string>& types,
+                 int min_points) {
+  for (const KittiObject& label : labels) {
+    if (label.is_dontcare() || !(label.box.h > 0 && label.box.w > 0 && label.box.l > 0)) continue;
+    if (!types.empty() && std::find(types.begin(), types.end(), label.type) == types.end()) continue;
+    BankObject o;
+    o.type = label.type;
+    o.box = camera_to_lidar_box(label.box, calib);
+    o.range = std::hypot(o.box.x, o.box.y);
+    o.azimuth = std::atan2(o.box.y, o.box.x);
+    o.source = source;
+    std::vector<char> inside(static_cast<size_t>(points.rows()), 0);
+    for (Eigen::Index i = 0; i < points.rows(); ++i)
+      inside[static_cast<size_t>(i)] = point_in_box(o.box, points(i, 0), points(i, 1), points(i, 2)) ? 1 : 0;
+    o.points = rows_where(points, inside);
+    if (o.points.rows() < min_points) continue;
+    bank.objects.push_back(std::move(o));
+  }
+}
+
+ObjectBank build_object_bank(const std::string& root, const std::string& split, const std::vector<std::string>& types,
+                             int min_points) {
+  const KittiIndex index = KittiIndex::open(root);
+  const bool has_split = std::filesystem::exists(std::filesystem::path(root) / "ImageSets" / (split + ".txt"));
+  ObjectBank bank;
+  for (const std::string& id : has_split ? index.image_set(split) : index.frame_ids()) {
+    const KittiFrame frame = index.load(id);
+    if (!frame.calib) throw not_found(root + ": frame " + id + " has no calibration");
+    add_to_bank(bank, frame.points, frame.labels, *frame.calib, root + ":" + id, types, min_points);
+  }
+  return bank;
+}
+
+PlacedObject rotate_about_sensor(const BankObject& object, double angle, double dz) {
+  const double c = std::cos(angle), s = std::sin(angle);
+  PlacedObject p;
+  p.type = object.type;
+  p.box = object.box;
+  p.box.x = c * object.box.x - s * object.box.y;
+  p.box.y = s * object.box.x + c * object.box.y;
+  p.box.z += dz;
+  p.box.heading = wrap_angle(object.box.heading + angle);
+  p.points = object.points;
+  for (Eigen::Index i = 0; i < p.points.rows(); ++i) {
+    const double x = object.points(i, 0), y = object.points(i, 1);
+    p.points(i, 0) = static_cast<float>(c * x - s * y);
+    p.points(i, 1) = static_cast<float>(s * x + c * y);
+    p.points(i, 2) = static_cast<float>(object.points(i, 2) + dz);
+  }
+  return p;
+}
+
+MergeStats paste_along_rays(PointCloud& scene, const PlacedObject& object) {
+  constexpr double kMargin = 0.2;  // metres: returns this close along a ray are the same surface's
+  MergeStats stats;
+  // The nearest scene return in each ray cell, and whether each scene point lies inside the object's box.
+  std::unordered_map<RayCell, double, RayCellHash> scene_nearest;
+  std::vector<char> in_box(static_cast<size_t>(scene.rows()), 0);
+  for (Eigen::Index i = 0; i < scene.rows(); ++i) {
+    if (point_in_box(object.box, scene(i, 0), scene(i, 1), scene(i, 2))) {
+      in_box[static_cast<size_t>(i)] = 1;
+      continue;
+    }
+    const RayCell cell = ray_cell(scene(i, 0), scene(i, 1), scene(i, 2));
+    auto [it, added] = scene_nearest.emplace(cell, range_of(scene, i));
+    if (!added) it->second = std::min(it->second, range_of(scene, i));
+  }
+  // Object points hidden behind a nearer scene return; the cells where the object returns light.
+  std::vector<char> keep_object(static_cast<size_t>(object.points.rows()), 1);
+  std::unordered_map<RayCell, double, RayCellHash> object_nearest;
+  for (Eigen::Index i = 0; i < object.points.rows(); ++i) {
+    const PointCloud& p = object.points;
+    const RayCell cell = ray_cell(p(i, 0), p(i, 1), p(i, 2));
+    const double r = range_of(p, i);
+    const auto it = scene_nearest.find(cell);
+    if (it != scene_nearest.end() && it->second < r - kMargin) {
+      keep_object[static_cast<size_t>(i)] = 0;
+      ++stats.object_hidden;
+      continue;
+    }
+    ++stats.object_kept;
+    auto [o, added] = object_nearest.emplace(cell, r);
+    if (!added) o->second = std::min(o->second, r);
+  }
+  // Scene points inside the box, or behind the object: the ray meets the box first where the object returned
+  // light in that cell or a neighbouring one (windows and gaps between the object's points let rays through).
+  std::vector<char> keep_scene(static_cast<size_t>(scene.rows()), 1);
+  for (Eigen::Index i = 0; i < scene.rows(); ++i) {
+    bool remove = in_box[static_cast<size_t>(i)] != 0;
+    if (!remove && !object_nearest.empty()) {
+      const RayCell cell = ray_cell(scene(i, 0), scene(i, 1), scene(i, 2));
+      bool lit = false;
+      for (int da = -1; da <= 1 && !lit; ++da)
+        for (int de = -1; de <= 1 && !lit; ++de)
+          lit = object_nearest.count({cell.azimuth + da, cell.elevation + de}) > 0;
+      if (lit) {
+        const double enter = ray_enters_box(object.box, scene(i, 0), scene(i, 1), scene(i, 2));
+        remove = enter < range_of(scene, i) - kMargin;
+      }
+    }
+    if (remove) keep_scene[static_cast<size_t>(i)] = 0, ++stats.scene_removed;
+  }
+  const PointCloud kept_scene = rows_where(scene, keep_scene);
+  const PointCloud kept_object = rows_where(object.points, keep_object);
+  PointCloud merged(kept_scene.rows() + kept_object.rows(), 4);
+  merged.topRows(kept_scene.rows()) = kept_scene;
+  merged.bottomRows(kept_object.rows()) = kept_object;
+  scene = std::move(merged);
+  return stats;
+}
+
+int above_ground_points_in(const PointCloud& scene, const GroundEstimate& ground, const Box3D& box, double margin) {
+  Box3D grown = box;
+  grown.dx += 2 * margin, grown.dy += 2 * margin;
+  const double bottom = box.z - box.dz / 2, top = box.z + box.dz / 2;
+  const double reach = 0.5 * std::hypot(grown.dx, grown.dy);
+  int count = 0;
+  for (Eigen::Index i = 0; i < scene.rows(); ++i) {
+    const double x = scene(i, 0), y = scene(i, 1), z = scene(i, 2);
+    if (std::abs(x - box.x) > reach || std::abs(y - box.y) > reach || z > top + 0.3) continue;
+    if (z < std::max(bottom, ground.height(x, y)) + 0.25) continue;
+    Box3D column = grown;
+    column.z = (bottom + top + 0.3) / 2, column.dz = top + 0.3 - bottom;
+    if (point_in_box(column, x, y, z)) ++count;
+  }
+  return count;
+}
+
+std::vector<PlacedObject> paste_from_bank(PointCloud& scene, std::vector<Box3D>& occupied, const ObjectBank& bank,
+                                          const GroundEstimate& ground, const PasteOptions& options, Rng& rng) {
+  std::vector<const BankObject*> candidates;
+  for (const BankObject& o : bank.objects)
+    if (std::find(options.types.begin(), options.types.end(), o.type) != options.types.end()) candidates.push_back(&o);
+  std::vector<PlacedObject> placed;
+  if (candidates.empty() || options.count <= 0) return placed;
+  for (int attempt = 0; attempt < options.count * 4 && static_cast<int>(placed.size()) < options.count; ++attempt) {
+    const BankObject& source = *candidates[static_cast<size_t>(rng.next() % candidates.size())];
+    const double azimuth = rng.uniform(-options.max_azimuth, options.max_azimuth);
+    const double angle = azimuth - source.azimuth;
+    PlacedObject candidate = rotate_about_sensor(source, angle);
+    if (!ground.observed(candidate.box.x, candidate.box.y)) continue;  // no ground seen there: a wall, an occlusion
+    const double dz = ground.height(candidate.box.x, candidate.box.y) - (candidate.box.z - candidate.box.dz / 2);
+    if (std::abs(dz) > 0.6) continue;
+    candidate = rotate_about_sensor(source, angle, dz);
+    Rect2D footprint = bev_rect(candidate.box);
+    footprint.length += 0.6, footprint.width += 0.6;
+    const bool collides = std::any_of(occupied.begin(), occupied.end(), [&](const Box3D& b) {
+      return rotated_intersection_area(footprint, bev_rect(b)) > 0;
+    });
+    if (collides || above_ground_points_in(scene, ground, candidate.box, 0.2) > 3) continue;
+    PointCloud merged = scene;
+    const MergeStats stats = paste_along_rays(merged, candidate);
+    if (stats.object_kept < options.min_points_kept) continue;
+    scene = std::move(merged);
+    candidate.hidden = static_cast<double>(stats.object_hidden) / (stats.object_kept + stats.object_hidden);
+    occupied.push_back(candidate.box);
+    placed.push_back(std::move(candidate));
+  }
+  return placed;
+}
+
+}  // namespace voxeld::sim

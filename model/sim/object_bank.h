@@ -1,0 +1,94 @@
+// A bank of real objects: the points inside every labelled object of real KITTI frames, with its label and the
+// range and azimuth it was seen at, pasted into other scenes (synthetic or real) during training and in hybrid
+// simulation. Placement keeps the sensor geometry physical: an object is turned about the sensor's z axis (its
+// range, elevation and the side the sensor sees stay as recorded), stood on the target scene's ground, and merged
+// with the scene so that each ray returns from whichever surface it meets first.
+#pragma once
+
+#include <cstdint>
+#include <string>
+#include <unordered_map>
+#include <vector>
+
+#include "geometry/box3d.h"
+#include "io/point_cloud.h"
+#include "kitti/calib.h"
+#include "kitti/label.h"
+#include "sim/ground.h"
+#include "sim/rng.h"
+
+namespace voxeld::sim {
+
+// The nearest return of a scan in each ray cell (0.2 degrees of azimuth x 0.4 of elevation, about one HDL-64E
+// beam): what a ray towards a point meets first.
+class RayCellRanges {
+ public:
+  void add(double x, double y, double z);
+  // The nearest return in the cell of the ray through (x, y, z); +inf when the cell holds none.
+  double nearest(double x, double y, double z) const;
+
+ private:
+  std::unordered_map<int64_t, float> nearest_;
+};
+
+struct BankObject {
+  std::string type;    // KITTI class
+  Box3D box;           // LiDAR frame, where it was seen
+  PointCloud points;   // (M, 4) the points inside the box, LiDAR frame
+  double range = 0;    // of the box centre in the ground plane, metres
+  double azimuth = 0;  // atan2(y, x) of the box centre
+  std::string source;  // "ROOT:ID" of its frame
+};
+
+struct ObjectBank {
+  std::vector<BankObject> objects;
+  int count(const std::string& type) const;
+};
+
+// The labelled objects of one frame whose type is in `types` (every non-DontCare type when empty) and whose box
+// holds at least min_points points.
+void add_to_bank(ObjectBank& bank, const PointCloud& points, const std::vector<KittiObject>& labels,
+                 const Calibration& calib, const std::string& source, const std::vector<std::string>& types,
+                 int min_points);
+// Every such object of a KITTI tree's split (ImageSets/SPLIT.txt, or every frame when the file is absent).
+// Throws naming the root for a missing tree or a frame without calibration.
+ObjectBank build_object_bank(const std::string& root, const std::string& split, const std::vector<std::string>& types,
+                             int min_points);
+
+struct PlacedObject {
+  std::string type;
+  Box3D box;
+  PointCloud points;  // (M, 4)
+  double hidden = 0;  // share of its points that the scene hid when it was merged in
+};
+
+// The object turned about the sensor's z axis by `angle` and lifted by `dz`.
+PlacedObject rotate_about_sensor(const BankObject& object, double angle, double dz = 0);
+
+// How a merge went: the object's points kept and hidden, and the scene's points it removed.
+struct MergeStats {
+  int object_kept = 0, object_hidden = 0, scene_removed = 0;
+};
+
+// Merges an object into a scan along the sensor's rays. Object points with a scene return nearer on their ray
+// (a ray cell of 0.2 x 0.4 degrees) are hidden; scene points inside the object's box, or whose ray meets the box
+// before them where the object returned light, are removed.
+MergeStats paste_along_rays(PointCloud& scene, const PlacedObject& object);
+
+// Pastes up to `count` bank objects of the given classes into a scene. Each is turned about the sensor to an azimuth
+// within +-max_azimuth, stood on the estimated ground (where the scan saw ground; at most 0.6 m from its recorded
+// height), kept clear of `occupied` boxes (BEV, 0.3 m margin) and of the scene's above-ground points, and merged
+// along rays. Returns the placed objects (their boxes appended to `occupied`).
+struct PasteOptions {
+  int count = 0;
+  std::vector<std::string> types = {"Car"};
+  double max_azimuth = 0.70;  // radians: KITTI's left camera sees about +-40 degrees
+  int min_points_kept = 5;    // an object left with fewer visible points is taken out again
+};
+std::vector<PlacedObject> paste_from_bank(PointCloud& scene, std::vector<Box3D>& occupied, const ObjectBank& bank,
+                                          const GroundEstimate& ground, const PasteOptions& options, Rng& rng);
+
+// Points of the scene above the ground (by more than 0.25 m) inside a box grown by `margin` in x and y.
+int above_ground_points_in(const PointCloud& scene, const GroundEstimate& ground, const Box3D& box, double margin);
+
+}  // namespace voxeld::sim

@@ -1,0 +1,273 @@
+// Sim-to-real data: simulated objects ray cast into real scans (sim/hybrid.h), the bank of real objects
+// (sim/object_bank.h), the ground estimate, ignored regions and pseudo-labels for self-training.
+#include <gtest/gtest.h>
+
+#include <cmath>
+
+#include "common/error.h"
+#include "detector/results.h"
+#include "detector/roi_targets.h"
+#include "detector/sample.h"
+#include "detector/targets.h"
+#include "geometry/iou.h"
+#include "kitti/camera_geometry.h"
+#include "sim/ground.h"
+#include "sim/hybrid.h"
+#include "sim/object_bank.h"
+#include "sim/raycast.h"
+#include "sim/synth_kitti.h"
+#include "support/test_support.h"
+
+namespace voxeld {
+namespace {
+
+constexpr double kGroundZ = -1.73;
+
+// A flat road 1.73 m under the sensor, sampled every 0.25 m out to 60 m, and a wall across it at x = 58 m.
+PointCloud flat_road_with_wall() {
+  std::vector<float> v;
+  for (double x = 2.0; x < 60.0; x += 0.25)
+    for (double y = -30.0; y < 30.0; y += 0.25) v.insert(v.end(), {float(x), float(y), float(kGroundZ), 0.3f});
+  for (double y = -30.0; y < 30.0; y += 0.1)
+    for (double z = kGroundZ; z < 3.0; z += 0.1) v.insert(v.end(), {58.0f, float(y), float(z), 0.5f});
+  return Eigen::Map<const PointCloud>(v.data(), static_cast<Eigen::Index>(v.size() / 4), 4);
+}
+
+double bottom_of(const Box3D& b) {
+  return b.z - b.dz / 2;
+}
+
+TEST(Ground, FitsAFlatRoadAndKnowsWhereItSawGround) {
+  const sim::GroundEstimate g = sim::GroundEstimate::fit(flat_road_with_wall());
+  EXPECT_NEAR(g.height(20, 5), kGroundZ, 0.02);
+  EXPECT_NEAR(g.plane().x(), 0.0, 1e-3);
+  EXPECT_TRUE(g.observed(20, 5));
+  EXPECT_FALSE(g.observed(20, 45));  // no points out there
+  EXPECT_THROW(sim::GroundEstimate::fit(PointCloud(10, 4)), Error);
+}
+
+TEST(Hybrid, AnInsertedObjectRemovesTheRealPointBehindItAndKeepsTheOneBeside) {
+  sim::Scene scene;
+  scene.has_ground = false;
+  sim::Rng rng(3);
+  const sim::ObjectShape shape = sim::draw_object_shape(rng, "Car");
+  sim::add_object(scene, rng, shape, 15.0, 0.0, kGroundZ, 0.0);
+  const Box3D car = scene.objects[0].box;
+  // Real returns: behind the car on the ray through its lower body, beside it (that ray misses), and a post in
+  // front of it at 10 m on the ray towards the car's side.
+  const Eigen::Vector3d towards_body = Eigen::Vector3d(car.x, car.y, kGroundZ + 0.6).normalized();
+  const Eigen::Vector3d behind = towards_body * 30.0, beside = Eigen::Vector3d(30.0, 8.0, kGroundZ + 0.6);
+  const Eigen::Vector3d post = Eigen::Vector3d(car.x, car.y + 0.3, kGroundZ + 0.6).normalized() * 10.0;
+  PointCloud real(3, 4);
+  real << float(behind.x()), float(behind.y()), float(behind.z()), 0.4f, float(beside.x()), float(beside.y()),
+      float(beside.z()), 0.4f, float(post.x()), float(post.y()), float(post.z()), 0.4f;
+  const sim::Scan scan = sim::scan_scene(scene, sim::LidarModel{}, rng);
+  ASSERT_GT(scan.points.rows(), 100);  // the car alone, seen by the HDL-64E model
+  const sim::MergedScan merged = sim::merge_along_rays(real, scene, scan, rng);
+  EXPECT_EQ(merged.real_removed, 1);
+  bool behind_kept = false, beside_kept = false, post_kept = false;
+  for (Eigen::Index i = 0; i < merged.points.rows(); ++i) {
+    if (merged.object[static_cast<size_t>(i)] != -1) continue;
+    const Eigen::Vector3d p(merged.points(i, 0), merged.points(i, 1), merged.points(i, 2));
+    behind_kept |= (p - behind).norm() < 1e-3, beside_kept |= (p - beside).norm() < 1e-3;
+    post_kept |= (p - post).norm() < 1e-3;
+  }
+  EXPECT_FALSE(behind_kept);
+  EXPECT_TRUE(beside_kept);
+  EXPECT_TRUE(post_kept);
+  // Simulated returns in the post's ray cell lie behind the post: dropped.
+  sim::RayCellRanges post_cell;
+  post_cell.add(post.x(), post.y(), post.z());
+  for (Eigen::Index i = 0; i < merged.points.rows(); ++i) {
+    if (merged.object[static_cast<size_t>(i)] < 0) continue;
+    EXPECT_FALSE(std::isfinite(post_cell.nearest(merged.points(i, 0), merged.points(i, 1), merged.points(i, 2))))
+        << "a simulated return hidden by the post survived";
+  }
+  EXPECT_GT(merged.simulated_dropped, 0);
+  EXPECT_EQ(merged.points.rows(), 2 + scan.points.rows() - merged.simulated_dropped);
+}
+
+TEST(Hybrid, InsertedObjectsStandOnTheGroundAndNeverCollide) {
+  KittiFrame bg;
+  bg.id = "flat";
+  bg.points = flat_road_with_wall();
+  bg.calib = sim::kitti_calibration();
+  // Two labelled cars already there.
+  for (const Box3D& b :
+       {Box3D{12, 2, kGroundZ + 0.75, 4.0, 1.7, 1.5, 0.0}, Box3D{25, -3, kGroundZ + 0.75, 4.2, 1.7, 1.5, 0.1}}) {
+    KittiObject o;
+    o.type = "Car";
+    o.box = lidar_to_camera_box(b, *bg.calib);
+    o.bbox = {100, 100, 200, 200};
+    bg.labels.push_back(o);
+  }
+  int inserted = 0;
+  for (uint64_t seed = 1; seed <= 5; ++seed) {
+    const sim::HybridFrame f = sim::make_hybrid_frame(bg, {}, nullptr, seed);
+    inserted += f.inserted;
+    std::vector<Box3D> boxes;
+    for (const KittiObject& l : f.labels)
+      if (!l.is_dontcare()) boxes.push_back(camera_to_lidar_box(l.box, *bg.calib));
+    ASSERT_EQ(static_cast<int>(boxes.size()), 2 + f.inserted - 0);
+    for (size_t i = 0; i < boxes.size(); ++i) {
+      EXPECT_NEAR(bottom_of(boxes[i]), kGroundZ, 0.03) << "box " << i << " of seed " << seed;
+      for (size_t j = i + 1; j < boxes.size(); ++j)
+        EXPECT_EQ(rotated_intersection_area(bev_rect(boxes[i]), bev_rect(boxes[j])), 0.0) << i << " " << j;
+    }
+    // Every inserted object in view returns light; the wall behind them lost the points they hide.
+    for (size_t i = 2; i < boxes.size(); ++i) EXPECT_GT(count_points_in_box(boxes[i], f.points), 0) << i;
+    EXPECT_GT(f.real_removed, 0);
+  }
+  EXPECT_GE(inserted, 10);  // 4-10 tried a frame on an open road
+  // The same seed gives the same frame.
+  EXPECT_EQ(sim::make_hybrid_frame(bg, {}, nullptr, 2).points, sim::make_hybrid_frame(bg, {}, nullptr, 2).points);
+}
+
+TEST(ObjectBank, ExtractionRoundTripsALabelledCarsPoints) {
+  VOXELD_REQUIRE_KITTI();
+  const KittiFrame frame = KittiIndex::open(testing::kitti_dir()).load("000008");
+  sim::ObjectBank bank;
+  sim::add_to_bank(bank, frame.points, frame.labels, *frame.calib, "kitti:000008", {"Car"}, 20);
+  ASSERT_GE(bank.count("Car"), 3);
+  for (const sim::BankObject& o : bank.objects) {
+    EXPECT_EQ(o.points.rows(), count_points_in_box(o.box, frame.points));
+    EXPECT_NEAR(o.range, std::hypot(o.box.x, o.box.y), 1e-9);
+    // Turned about the sensor and back: the same points; turned: the same range and height of every point.
+    const sim::PlacedObject turned = sim::rotate_about_sensor(o, 0.4);
+    const sim::PlacedObject back = sim::rotate_about_sensor({o.type, turned.box, turned.points, 0, 0, ""}, -0.4);
+    EXPECT_LT((back.points - o.points).cwiseAbs().maxCoeff(), 1e-4);
+    EXPECT_NEAR(back.box.x, o.box.x, 1e-9);
+    EXPECT_NEAR(wrap_angle(back.box.heading - o.box.heading), 0.0, 1e-9);
+    for (Eigen::Index i = 0; i < o.points.rows(); ++i) {
+      EXPECT_NEAR(std::hypot(turned.points(i, 0), turned.points(i, 1)), std::hypot(o.points(i, 0), o.points(i, 1)),
+                  1e-4);
+      EXPECT_EQ(turned.points(i, 2), o.points(i, 2));
+    }
+    EXPECT_EQ(count_points_in_box(turned.box, turned.points), o.points.rows());
+  }
+}
+
+TEST(ObjectBank, PastedObjectsStandOnTheGroundHideWhatIsBehindAndNeverCollide) {
+  VOXELD_REQUIRE_KITTI();
+  const KittiIndex index = KittiIndex::open(testing::kitti_dir());
+  sim::ObjectBank bank;
+  for (const char* id : {"000003", "000008", "000045"}) {
+    const KittiFrame f = index.load(id);
+    sim::add_to_bank(bank, f.points, f.labels, *f.calib, id, {"Car"}, 20);
+  }
+  PointCloud scene = flat_road_with_wall();
+  const sim::GroundEstimate ground = sim::GroundEstimate::fit(scene);
+  std::vector<Box3D> occupied = {Box3D{12, 2, kGroundZ + 0.75, 4.0, 1.7, 1.5, 0.0}};
+  sim::Rng rng(5);
+  sim::PasteOptions options;
+  options.count = 6;
+  const Eigen::Index before = scene.rows();
+  const auto placed = sim::paste_from_bank(scene, occupied, bank, ground, options, rng);
+  ASSERT_GE(placed.size(), 3u);
+  ASSERT_EQ(occupied.size(), placed.size() + 1);
+  for (size_t i = 0; i < placed.size(); ++i) {
+    const Box3D& b = placed[i].box;
+    EXPECT_NEAR(bottom_of(b), ground.height(b.x, b.y), 0.02);
+    EXPECT_LE(std::abs(std::atan2(b.y, b.x)), options.max_azimuth + 1e-9);
+    EXPECT_GE(count_points_in_box(b, scene), options.min_points_kept);
+    for (size_t j = 0; j < occupied.size(); ++j)
+      if (j != i + 1) {
+        EXPECT_EQ(rotated_intersection_area(bev_rect(b), bev_rect(occupied[j])), 0.0);
+      }
+  }
+  EXPECT_LT(scene.rows(), before + 6 * 2000);  // the road and wall points behind the objects went
+}
+
+TEST(ObjectBank, PasteAlongRaysHidesTheFarSideAndRemovesWhatIsBehind) {
+  // An object: a 1 x 1 m wall of points at x = 10; scene: a point right behind it, one beside, one in front.
+  sim::PlacedObject object;
+  object.type = "Car";
+  object.box = Box3D{10.1, 0, 0, 0.4, 1.2, 1.2, 0};
+  std::vector<float> v;
+  for (double y = -0.5; y <= 0.5; y += 0.02)
+    for (double z = -0.5; z <= 0.5; z += 0.05) v.insert(v.end(), {10.0f, float(y), float(z), 0.2f});
+  object.points = Eigen::Map<const PointCloud>(v.data(), static_cast<Eigen::Index>(v.size() / 4), 4);
+  PointCloud scene(3, 4);
+  scene << 20.0f, 0.0f, 0.0f, 0.1f,  // behind: removed
+      20.0f, 5.0f, 0.0f, 0.1f,       // beside: kept
+      5.0f, 0.1f, 0.05f, 0.1f;       // in front: kept, and the object points behind it hidden
+  const sim::MergeStats stats = sim::paste_along_rays(scene, object);
+  EXPECT_EQ(stats.scene_removed, 1);
+  EXPECT_GT(stats.object_hidden, 0);
+  EXPECT_EQ(stats.object_kept + stats.object_hidden, object.points.rows());
+  EXPECT_EQ(scene.rows(), 2 + stats.object_kept);
+  EXPECT_EQ(scene(0, 1), 5.0f);
+  EXPECT_EQ(scene(1, 0), 5.0f);
+}
+
+TEST(IgnoredRegions, MakeAnchorsNeitherPositiveNorNegative) {
+  DetectorConfig c = load_config("cpu_default");
+  const AnchorSet anchors = make_anchors(c);
+  const Box3D at_anchor = anchors.boxes[anchors.boxes.size() / 2 + 1];
+  const AnchorTargets none = assign_targets(c, anchors, {});
+  const AnchorTargets ignored = assign_targets(c, anchors, {{at_anchor, -1}});
+  const AnchorTargets object = assign_targets(c, anchors, {{at_anchor, 0}});
+  EXPECT_EQ(ignored.num_positive, 0);
+  int became_ignored = 0;
+  for (size_t i = 0; i < anchors.boxes.size(); ++i) {
+    EXPECT_EQ(none.labels[i], 0);
+    if (object.labels[i] == 1) {
+      EXPECT_EQ(ignored.labels[i], -1) << "an anchor positive for an object must be ignored for the region";
+      ++became_ignored;
+    }
+    if (ignored.labels[i] == -1) {
+      EXPECT_LT(ignored.direction[i], 0);
+    }
+  }
+  EXPECT_GT(became_ignored, 0);
+  EXPECT_EQ(ignored.num_negative,
+            none.num_negative - static_cast<int>(std::count(ignored.labels.begin(), ignored.labels.end(), -1)));
+}
+
+TEST(IgnoredRegions, ADontCareWithABoxIsIgnoredAndTheSecondStageDrawsNoRoiOnIt) {
+  const Calibration& calib = sim::kitti_calibration();
+  const DetectorConfig c = load_config("cpu_default_roi");
+  const Box3D box{20, 1, -0.98, 4, 1.7, 1.5, 0.2};
+  KittiObject region, plain;
+  region.type = plain.type = "DontCare";
+  region.box = lidar_to_camera_box(box, calib);
+  plain.box = CameraBox{-1, -1, -1, -1000, -1000, -1000, -10};
+  const auto gt = ground_truth_of({region, plain}, calib, c);
+  ASSERT_EQ(gt.size(), 1u);
+  EXPECT_EQ(gt[0].class_index, -1);
+  EXPECT_NEAR(gt[0].box.x, 20, 1e-6);
+  // RoIs: proposals on the region are never drawn; a far one still is.
+  std::vector<Box3D> proposals = {box, Box3D{box.x + 0.3, box.y, box.z, 4, 1.7, 1.5, 0.2},
+                                  Box3D{40, -5, -1, 4, 1.7, 1.5, 0}};
+  sim::Rng rng(1);
+  const auto rois = sample_roi_targets(proposals, {}, RoiSampling{}, rng, {box});
+  ASSERT_EQ(rois.size(), 1u);
+  EXPECT_NEAR(rois[0].roi.x, 40, 1e-9);
+  sim::Rng rng2(1);
+  EXPECT_EQ(sample_roi_targets(proposals, {}, RoiSampling{}, rng2).size(), 3u);
+}
+
+TEST(PseudoLabels, ConfidentBoxesAreLabelsUncertainOnesIgnoredRegions) {
+  const Calibration& calib = sim::kitti_calibration();
+  std::vector<Detection> dets = {{Box3D{15, 0, -0.98, 3.9, 1.6, 1.5, 0}, 0, "Car", 0.9f},
+                                 {Box3D{25, 3, -0.98, 3.9, 1.6, 1.5, 0}, 0, "Car", 0.45f},
+                                 {Box3D{35, -3, -0.98, 3.9, 1.6, 1.5, 0}, 0, "Car", 0.1f}};
+  const auto labels = pseudo_labels(dets, calib, kKittiImageSize, 0.6, 0.3);
+  ASSERT_EQ(labels.size(), 2u);
+  EXPECT_EQ(labels[0].type, "Car");
+  EXPECT_FALSE(labels[0].score.has_value());
+  EXPECT_EQ(labels[1].type, "DontCare");
+  EXPECT_GT(labels[1].box.l, 0);
+  // Through the label file format and back: a label and an ignored region.
+  const auto parsed = parse_labels(format_labels(labels), "pseudo");
+  const auto gt = ground_truth_of(parsed, calib, load_config("cpu_default"));
+  ASSERT_EQ(gt.size(), 2u);
+  EXPECT_EQ(gt[0].class_index, 0);
+  EXPECT_EQ(gt[1].class_index, -1);
+  EXPECT_NEAR(gt[1].box.x, 25, 0.02);
+  EXPECT_THROW(pseudo_labels(dets, calib, kKittiImageSize, 0.3, 0.6), Error);
+  EXPECT_THROW(pseudo_labels(dets, calib, kKittiImageSize, 1.5, 0.3), Error);
+}
+
+}  // namespace
+}  // namespace voxeld
