@@ -170,6 +170,20 @@ components:
           description: continue another train job's run (its checkpoint, losses and epochs are copied first)
           properties:
             job: {type: integer}
+        bank:
+          type: array
+          items: {$ref: '#/components/schemas/Dataset'}
+          description: >
+            labelled real KITTI trees under a data root ({"root", "split"}) whose objects the config's
+            aug_bank_objects pastes into training frames (turned about the sensor, on the ground, merged along the
+            rays); required when aug_bank_objects > 0 (422 otherwise)
+        init:
+          type: object
+          description: "fine-tuning: start from this checkpoint's weights (exactly one of name, path, job); 422 when they do not fit the config"
+          properties:
+            name: {type: string}
+            path: {type: string}
+            job: {type: integer}
     EvalJobRequest:
       type: object
       required: [kind, data]

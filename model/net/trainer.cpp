@@ -210,6 +210,10 @@ TrainResult train_detector(const TrainOptions& o) {
   const DetectorConfig& c = o.config;
   c.validate();
   if (o.train.empty()) throw invalid_input("train: no training data");
+  if (c.aug_bank_objects > 0 && o.bank.empty()) {
+    throw invalid_input("train: aug_bank_objects = " + std::to_string(c.aug_bank_objects) +
+                        " needs --bank ROOT[:SPLIT] (labelled real frames)");
+  }
   std::error_code ec;
   fs::create_directories(o.out_dir, ec);
   if (ec || !fs::is_directory(o.out_dir)) throw io_error(o.out_dir + ": cannot create output directory");
@@ -260,9 +264,6 @@ TrainResult train_detector(const TrainOptions& o) {
       c.aug_gt_sampling > 0 ? build_gt_database(data.samples, c.aug_gt_min_points) : GtDatabase{};
   sim::ObjectBank bank;
   if (c.aug_bank_objects > 0) {
-    if (o.bank.empty())
-      throw invalid_input("train: aug_bank_objects = " + std::to_string(c.aug_bank_objects) +
-                          " needs --bank ROOT[:SPLIT] (labelled real frames)");
     std::vector<std::string> types;
     for (const AnchorClass& k : c.classes) types.push_back(k.name);
     for (const TrainData& d : o.bank) {

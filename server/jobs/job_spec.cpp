@@ -109,7 +109,7 @@ std::string model_checkpoint(const json& m, const SpecContext& context) {
 json normalise_train(const json& body, const SpecContext& context) {
   allow_only(body, "train job",
              {"kind", "config", "set", "data", "val", "epochs", "batch_size", "seed", "max_frames", "val_every",
-              "checkpoint_minutes", "resume_from"});
+              "checkpoint_minutes", "resume_from", "bank", "init"});
   json out = {{"kind", "train"}};
   std::string config_name = text(body, "config", "train job", "cpu_default_roi");
   const auto builtins = builtin_config_names();
@@ -131,15 +131,32 @@ json normalise_train(const json& body, const SpecContext& context) {
       set[key] = v;
     }
   }
+  int bank_objects = 0;
   try {
     DetectorConfig config = with_overrides(load_config(config_name), overrides, "config " + config_name);
     if (body.contains("epochs")) config.epochs = static_cast<int>(integer(body, "epochs", "train job", 1, 1, 1000));
     if (body.contains("batch_size"))
       config.batch_size = static_cast<int>(integer(body, "batch_size", "train job", 1, 1, 64));
     config.validate();
+    bank_objects = config.aug_bank_objects;
   } catch (const Error& e) {
     invalid(e.what());
   }
+  // The bank of real objects that aug_bank_objects pastes: labelled real trees under a data root.
+  out["bank"] = json::array();
+  if (body.contains("bank")) {
+    if (!body["bank"].is_array()) bad("bank must be a list of datasets {\"root\", \"split\"}");
+    for (size_t i = 0; i < body["bank"].size(); ++i) {
+      const std::string where = "bank[" + std::to_string(i) + "]";
+      if (body["bank"][i].is_object() && body["bank"][i].contains("synthkitti"))
+        bad(where + " must be a real KITTI tree {\"root\", \"split\"}, not SynthKITTI");
+      out["bank"].push_back(normalise_data(body["bank"][i], where, context, "train"));
+    }
+  }
+  if (bank_objects > 0 && out["bank"].empty())
+    invalid("set.aug_bank_objects = " + std::to_string(bank_objects) + " needs 'bank': labelled real datasets");
+  // Fine-tuning: the weights of a checkpoint by name, path or job.
+  if (body.contains("init")) out["init"] = model_checkpoint(body["init"], context);
   out["config"] = config_name;
   out["set"] = set;
   if (!body.contains("data") || !body["data"].is_array() || body["data"].empty())
@@ -261,6 +278,10 @@ std::vector<JobCommand> job_commands(const json& request, const std::string& job
       const std::string root = dataset_root(d, job_dir, steps, simulated);
       train.args.insert(train.args.end(), {"--val", root + ":" + d["split"].get<std::string>()});
     }
+    for (const json& d : request.value("bank", json::array()))
+      train.args.insert(train.args.end(),
+                        {"--bank", d["root"].get<std::string>() + ":" + d["split"].get<std::string>()});
+    if (request.contains("init")) train.args.insert(train.args.end(), {"--init", request["init"].get<std::string>()});
     train.args.insert(train.args.end(), {"--out", (fs::path(job_dir) / "train").string()});
     for (const auto& [key, flag] :
          {std::pair<const char*, const char*>{"epochs", "--epochs"}, {"batch_size", "--batch-size"}}) {

@@ -281,3 +281,90 @@ TEST(CliTrain, BadArgumentsAreClearErrors) {
 
 }  // namespace
 }  // namespace voxeld
+
+namespace voxeld {
+namespace {
+
+const std::string kTwoStageZooModel = std::string(VOXELD_SOURCE_DIR) + "/model/zoo/cpu_default_roi.ckpt";
+
+// Issue 12's tools end to end on real frames: hybrid frames on real backgrounds with pasted bank objects, a
+// fine-tuning run that pastes bank objects, and pseudo-labels of real scans that train as labels and ignored
+// regions.
+TEST(CliSimToReal, HybridFramesBankPastingAndPseudoLabelsTrain) {
+  VOXELD_REQUIRE_KITTI();
+  testing::TempDir out;
+  const std::string kitti = testing::kitti_dir();
+  RunResult r = run_voxeld("simulate --backgrounds " + kitti + ":val --bank " + kitti + ":train --bank-objects 2 " +
+                           "--frames 4 --seed 5 --out " + out.file("hybrid"));
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  EXPECT_NE(r.output.find("object bank:"), std::string::npos) << r.output;
+  const KittiIndex hybrid = KittiIndex::open(out.file("hybrid"));
+  ASSERT_EQ(hybrid.image_set("train").size(), 4u);
+  const KittiFrame frame = hybrid.load("000000");
+  const KittiFrame background = KittiIndex::open(kitti).load("000000");  // the first frame of val.txt
+  EXPECT_GT(frame.labels.size(), background.labels.size());
+  EXPECT_NE(text::read_file(out.file("hybrid/backgrounds.txt")).find("000000 " + kitti + ":000000"), std::string::npos);
+
+  r = run_voxeld("pseudo-label --model " + kTwoStageZooModel + " --data " + kitti + ":val --out " + out.file("pseudo") +
+                 " --positive 0.7 --ignore 0.3");
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  EXPECT_NE(r.output.find("pseudo-labelled 9 scans"), std::string::npos) << r.output;
+  const std::string labels = text::read_file(out.file("pseudo/training/label_2/000008.txt"));
+  EXPECT_NE(labels.find("Car "), std::string::npos) << labels;
+
+  r = run_voxeld("train --config cpu_default_roi --init " + kTwoStageZooModel + " --data " + out.file("hybrid") +
+                 " --data " + out.file("pseudo") + " --bank " + kitti + ":train --set aug_bank_objects=3 " +
+                 "--epochs 1 --max-frames 3 --out " + out.file("run"));
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  EXPECT_NE(r.output.find("initialised from"), std::string::npos) << r.output;
+  EXPECT_NE(r.output.find("object bank: "), std::string::npos) << r.output;
+  EXPECT_TRUE(std::filesystem::exists(out.file("run/latest.ckpt")));
+}
+
+TEST(CliSimToReal, BadArgumentsAreClearErrors) {
+  testing::TempDir out;
+  const std::string kitti = testing::kitti_dir();
+  RunResult r = run_voxeld("simulate --backgrounds /nonexistent/kitti --frames 2 --out " + out.file("h"));
+  EXPECT_NE(r.exit_code, 0);
+  EXPECT_NE(r.output.find("/nonexistent/kitti"), std::string::npos) << r.output;
+  r = run_voxeld("simulate --backgrounds " + kitti + " --frames 2");
+  EXPECT_EQ(r.exit_code, 2);
+  EXPECT_NE(r.output.find("--backgrounds needs --out"), std::string::npos) << r.output;
+  r = run_voxeld("simulate --bank " + kitti + " --frames 2 --out " + out.file("h"));
+  EXPECT_EQ(r.exit_code, 2);
+  EXPECT_NE(r.output.find("--bank needs --backgrounds"), std::string::npos) << r.output;
+  r = run_voxeld("simulate --backgrounds " + kitti + " --bank " + kitti + " --bank-objects 0 --out " + out.file("h"));
+  EXPECT_EQ(r.exit_code, 2);
+  EXPECT_NE(r.output.find("--bank-objects must be positive"), std::string::npos) << r.output;
+  r = run_voxeld("simulate --backgrounds " + kitti + " --compare-to " + kitti + " --out " + out.file("h"));
+  EXPECT_EQ(r.exit_code, 2);
+  EXPECT_NE(r.output.find("do not combine"), std::string::npos) << r.output;
+  if (testing::has_kitti()) {
+    r = run_voxeld("simulate --backgrounds " + kitti + ":nosuchsplit --frames 2 --out " + out.file("h"));
+    EXPECT_NE(r.exit_code, 0);
+    EXPECT_NE(r.output.find("nosuchsplit.txt: no such split"), std::string::npos) << r.output;
+    r = run_voxeld("train --config cpu_default_roi --set aug_bank_objects=3 --data " + kitti + " --out " +
+                   out.file("run"));
+    EXPECT_EQ(r.exit_code, 2);
+    EXPECT_NE(r.output.find("needs --bank ROOT[:SPLIT]"), std::string::npos) << r.output;
+    r = run_voxeld("train --config cpu_default_roi --init " + kZooModel + " --data " + kitti +
+                   " --max-frames 1 --out " + out.file("run2"));
+    EXPECT_EQ(r.exit_code, 2);
+    EXPECT_NE(r.output.find("cpu_default.ckpt: its weights do not fit the config 'cpu_default_roi'"), std::string::npos)
+        << r.output;
+  }
+  r = run_voxeld("train --config cpu_default_roi --set aug_bank_objects=99 --data /nonexistent --out " +
+                 out.file("run"));
+  EXPECT_EQ(r.exit_code, 2);
+  EXPECT_NE(r.output.find("aug_bank_objects must be in [0, 50]"), std::string::npos) << r.output;
+  r = run_voxeld("pseudo-label --model " + kTwoStageZooModel + " --data " + kitti + " --out " + out.file("p") +
+                 " --positive 0.5 --ignore 0.8");
+  EXPECT_EQ(r.exit_code, 2);
+  EXPECT_NE(r.output.find("need 0 <= --ignore <= --positive <= 1"), std::string::npos) << r.output;
+  r = run_voxeld("pseudo-label --model " + kTwoStageZooModel + " --data /nonexistent/drive --out " + out.file("p"));
+  EXPECT_NE(r.exit_code, 0);
+  EXPECT_NE(r.output.find("/nonexistent/drive"), std::string::npos) << r.output;
+}
+
+}  // namespace
+}  // namespace voxeld

@@ -313,6 +313,44 @@ TEST_F(Jobs, BadRequestsAreJsonErrorsNamingTheProblem) {
   check(post({{"kind", "eval"}, {"data", {{"synthkitti", {{"frames", 8}}}}}, {"first_stage_only", "yes"}}), 400,
         "first_stage_only must be true or false");
   check(c.Post("/v1/jobs/77/resume", kAuth, "", "application/json"), 404, "no job 77");
+  // Bank pasting needs a bank of real trees; fine-tuning needs a checkpoint that exists.
+  const json synth = {{{"synthkitti", {{"frames", 8}}}}};
+  check(post({{"kind", "train"}, {"data", synth}, {"set", {{"aug_bank_objects", 4}}}}), 422, "needs 'bank'");
+  check(post({{"kind", "train"}, {"data", synth}, {"bank", synth}}), 400, "bank[0] must be a real KITTI tree");
+  check(post({{"kind", "train"}, {"data", synth}, {"bank", {{{"root", "/etc"}}}}}), 403, "outside");
+  check(post({{"kind", "train"}, {"data", synth}, {"init", {{"name", "nothing.ckpt"}}}}), 404, "nothing.ckpt");
+}
+
+// A fine-tuning job with bank pasting is stored normalised and runs `voxeld train --bank ... --init ...`.
+TEST_F(Jobs, AFineTuningJobWithABankOfRealObjectsRunsTrainWithThem) {
+  VOXELD_REQUIRE_KITTI();
+  const std::string kitti = fs::canonical(testing::kitti_dir()).string();
+  auto server =
+      start(state_.file("state"), {"--data-root", kitti, "--data-root", fs::path(kModel).parent_path().string()});
+  auto c = server->client();
+  const json body = {{"kind", "train"},
+                     {"data", {{{"root", kitti}, {"split", "val"}}}},
+                     {"bank", {{{"root", kitti}}}},
+                     {"init", {{"path", fs::canonical(kModel).string()}}},
+                     {"config", "cpu_default"},
+                     {"set", {{"aug_bank_objects", 3}}},
+                     {"epochs", 1},
+                     {"max_frames", 2}};
+  auto r = c.Post("/v1/jobs", kAuth, body.dump(), "application/json");
+  ASSERT_TRUE(r);
+  ASSERT_EQ(r->status, 201) << r->body;
+  const long id = json::parse(r->body)["id"].get<long>();
+  const json done = wait_for(
+      c, id, [](const json& j) { return state_is(j, "succeeded") || state_is(j, "failed"); }, 240);
+  ASSERT_EQ(done["state"], "succeeded") << done.dump();
+  EXPECT_EQ(done["request"]["bank"][0]["root"], kitti);
+  EXPECT_EQ(done["request"]["bank"][0]["split"], "train");
+  EXPECT_EQ(done["request"]["init"], fs::canonical(kModel).string());
+  auto log = c.Get("/v1/jobs/" + std::to_string(id) + "/log", kAuth);
+  ASSERT_TRUE(log);
+  EXPECT_NE(log->body.find("--bank " + kitti + ":train"), std::string::npos) << log->body;
+  EXPECT_NE(log->body.find("initialised from"), std::string::npos) << log->body;
+  EXPECT_NE(log->body.find("object bank: "), std::string::npos) << log->body;
 }
 
 }  // namespace
