@@ -267,9 +267,10 @@ int main(int argc, char** argv) {
   jobs->require_subcommand(1);
   struct {
     std::string config = "cpu_default_roi";
-    std::vector<std::string> data, val, set;
+    std::vector<std::string> data, val, set, bank;
+    std::string init_name, init_path;
     int epochs = 0, batch_size = 0, max_frames = 0;
-    long seed = 0;
+    long seed = 0, init_job = 0;
     bool wait = false;
   } tr;
   CLI::App* train = jobs->add_subcommand("train", "Start a train job");
@@ -283,6 +284,14 @@ int main(int argc, char** argv) {
   train->add_option("--max-frames", tr.max_frames, "Frames a dataset at most");
   train->add_option("--seed", tr.seed, "Random seed");
   train->add_option("--set", tr.set, "Config override key=value (repeatable)");
+  train->add_option("--bank", tr.bank,
+                    "ROOT[:SPLIT] on the server: labelled real frames whose objects aug_bank_objects pastes "
+                    "(repeatable)");
+  auto* in = train->add_option("--init-name", tr.init_name, "Fine-tune from a checkpoint in the model directory");
+  auto* ip = train->add_option("--init-path", tr.init_path, "Fine-tune from a checkpoint under a data root");
+  auto* ij = train->add_option("--init-job", tr.init_job, "Fine-tune from a succeeded train job's checkpoint");
+  in->excludes(ip)->excludes(ij);
+  ip->excludes(ij);
   train->add_flag("--wait", tr.wait, "Follow the job with a progress bar until it ends");
   struct {
     std::string model_name, model_path, data, classes;
@@ -389,6 +398,10 @@ int main(int argc, char** argv) {
       json body = {{"kind", "train"}, {"config", tr.config}, {"data", json::array()}, {"val", json::array()}};
       for (const auto& d : tr.data) body["data"].push_back(dataset(d, "train"));
       for (const auto& d : tr.val) body["val"].push_back(dataset(d, "val"));
+      for (const auto& d : tr.bank) body["bank"].push_back(dataset(d, "train"));
+      if (!tr.init_name.empty()) body["init"] = {{"name", tr.init_name}};
+      if (!tr.init_path.empty()) body["init"] = {{"path", fs::absolute(tr.init_path).string()}};
+      if (tr.init_job > 0) body["init"] = {{"job", tr.init_job}};
       if (tr.epochs > 0) body["epochs"] = tr.epochs;
       if (tr.batch_size > 0) body["batch_size"] = tr.batch_size;
       if (tr.max_frames > 0) body["max_frames"] = tr.max_frames;

@@ -154,7 +154,7 @@ components:
       required: [kind, data]
       properties:
         kind: {type: string, enum: [train]}
-        config: {type: string, description: "a built-in config (kitti_voxelnet, kitti_voxelnet_roi, kitti_voxel_rcnn, cpu_default, cpu_default_roi) or a config file under a data root", default: cpu_default_roi}
+        config: {type: string, description: "a built-in config (kitti_voxelnet, kitti_voxelnet_roi, kitti_voxel_rcnn, cpu_default, cpu_default_roi, cpu_real_roi) or a config file under a data root", default: cpu_default_roi}
         set: {type: object, additionalProperties: true, description: "config overrides KEY -> VALUE"}
         data: {type: array, minItems: 1, items: {$ref: '#/components/schemas/Dataset'}}
         val: {type: array, items: {$ref: '#/components/schemas/Dataset'}}

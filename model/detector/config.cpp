@@ -162,16 +162,24 @@ roi_mlp = 16
 roi_fc = 128, 128
 )";
 
+// The CPU default adapted to real scans (issue 12's recipe): cpu_default_roi fine-tuned from its committed weights on
+// SynthKITTI, hybrid frames (simulated objects in real scans), real frames and pseudo-labelled real scans, with real
+// objects from the bank pasted along the rays. Overrides of cpu_default_roi.
+const char* kCpuRealRoi = R"(name = cpu_real_roi
+lr = 0.002
+epochs = 2
+aug_bank_objects = 6
+)";
+
 struct Builtin {
   const char* name;
   const char* text;
   const char* base;  // text holds overrides of this built-in; null: text is the whole config
 };
-const Builtin kBuiltins[] = {{"kitti_voxelnet", kKittiVoxelnet, nullptr},
-                             {"kitti_voxelnet_roi", kKittiVoxelnetRoi, "kitti_voxelnet"},
-                             {"kitti_voxel_rcnn", kKittiVoxelRcnn, nullptr},
-                             {"cpu_default", kCpuDefault, nullptr},
-                             {"cpu_default_roi", kCpuDefaultRoi, "cpu_default"}};
+const Builtin kBuiltins[] = {
+    {"kitti_voxelnet", kKittiVoxelnet, nullptr},        {"kitti_voxelnet_roi", kKittiVoxelnetRoi, "kitti_voxelnet"},
+    {"kitti_voxel_rcnn", kKittiVoxelRcnn, nullptr},     {"cpu_default", kCpuDefault, nullptr},
+    {"cpu_default_roi", kCpuDefaultRoi, "cpu_default"}, {"cpu_real_roi", kCpuRealRoi, "cpu_default_roi"}};
 
 std::vector<double> parse_numbers(const std::string& value, const std::string& source, int line,
                                   const std::string& key) {

@@ -219,40 +219,18 @@ void write_hybrid_dataset(const HybridDatasetOptions& o, const std::function<voi
   }
 
   const fs::path root(o.out_dir), training = root / "training";
-  std::error_code ec;
-  for (const char* sub : {"velodyne", "label_2", "calib"}) {
-    fs::create_directories(training / sub, ec);
-    if (ec) throw io_error((training / sub).string() + ": cannot create directory: " + ec.message());
-  }
-  fs::create_directories(root / "ImageSets", ec);
-  if (ec) throw io_error((root / "ImageSets").string() + ": cannot create directory: " + ec.message());
-
-  std::atomic<int> done{0};
-  std::mutex mutex;
-  std::exception_ptr failure;
-#pragma omp parallel for schedule(dynamic, 1)
-  for (int i = 0; i < o.frames; ++i) {
-    try {
-      const KittiFrame& bg = backgrounds[static_cast<size_t>(i) % backgrounds.size()];
-      const HybridFrame f = make_hybrid_frame(bg, o.frame, bank.objects.empty() ? nullptr : &bank,
-                                              splitmix64(o.seed) ^ splitmix64(static_cast<uint64_t>(i) + 1));
-      char id[16];
-      std::snprintf(id, sizeof(id), "%06d", i);
-      write_kitti_bin((training / "velodyne" / (std::string(id) + ".bin")).string(), f.points);
-      write_labels((training / "label_2" / (std::string(id) + ".txt")).string(), f.labels);
-      text::write_file_atomic((training / "calib" / (std::string(id) + ".txt")).string(),
-                              format_calibration(*bg.calib));
-      const int finished = ++done;
-      if (progress) {
-        std::lock_guard<std::mutex> lock(mutex);
-        progress(finished, o.frames);
-      }
-    } catch (...) {
-      std::lock_guard<std::mutex> lock(mutex);
-      if (!failure) failure = std::current_exception();
-    }
-  }
-  if (failure) std::rethrow_exception(failure);
+  make_tree_dirs(o.out_dir, {"velodyne", "label_2", "calib"});
+  for_each_frame_parallel(
+      o.frames,
+      [&](int i, const std::string& id) {
+        const KittiFrame& bg = backgrounds[static_cast<size_t>(i) % backgrounds.size()];
+        const HybridFrame f = make_hybrid_frame(bg, o.frame, bank.objects.empty() ? nullptr : &bank,
+                                                splitmix64(o.seed) ^ splitmix64(static_cast<uint64_t>(i) + 1));
+        write_kitti_bin((training / "velodyne" / (id + ".bin")).string(), f.points);
+        write_labels((training / "label_2" / (id + ".txt")).string(), f.labels);
+        text::write_file_atomic((training / "calib" / (id + ".txt")).string(), format_calibration(*bg.calib));
+      },
+      progress);
   std::string list, sources;
   for (int i = 0; i < o.frames; ++i) {
     char id[16];

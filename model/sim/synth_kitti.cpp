@@ -176,43 +176,32 @@ void SynthOptions::validate() const {
   if (!(val_fraction >= 0 && val_fraction < 1)) throw invalid_input("simulate: --val-fraction must be in [0, 1)");
 }
 
-void write_dataset(const SynthOptions& options, const std::function<void(int, int)>& progress) {
-  options.validate();
-  const fs::path root(options.out_dir), training = root / "training";
+void make_tree_dirs(const std::string& root, const std::vector<std::string>& subs) {
   std::error_code ec;
-  for (const char* sub : {"velodyne", "label_2", "calib", "image_2"}) {
-    if (!options.images && std::string(sub) == "image_2") continue;
-    fs::create_directories(training / sub, ec);
-    if (ec) throw io_error((training / sub).string() + ": cannot create directory: " + ec.message());
+  for (const std::string& sub : subs) {
+    const fs::path dir = fs::path(root) / "training" / sub;
+    fs::create_directories(dir, ec);
+    if (ec) throw io_error(dir.string() + ": cannot create directory: " + ec.message());
   }
-  fs::create_directories(root / "ImageSets", ec);
-  if (ec) throw io_error((root / "ImageSets").string() + ": cannot create directory: " + ec.message());
-  // Probe writability now rather than after minutes of simulation.
-  text::write_file_atomic((root / "ImageSets" / ".write_test").string(), "");
-  fs::remove(root / "ImageSets" / ".write_test", ec);
+  fs::create_directories(fs::path(root) / "ImageSets", ec);
+  if (ec) throw io_error((fs::path(root) / "ImageSets").string() + ": cannot create directory: " + ec.message());
+}
 
-  const std::string calib_text = format_calibration(kitti_calibration());
+void for_each_frame_parallel(int count, const std::function<void(int, const std::string&)>& write_frame,
+                             const std::function<void(int, int)>& progress) {
   std::atomic<int> done{0};
   std::mutex progress_mutex;
   std::exception_ptr failure;
 #pragma omp parallel for schedule(dynamic, 1)
-  for (int i = 0; i < options.frames; ++i) {
+  for (int i = 0; i < count; ++i) {
     try {
       char id[16];
       std::snprintf(id, sizeof(id), "%06d", i);
-      const SynthFrame f = generate_frame(options.seed, i, options.images);
-      write_kitti_bin((training / "velodyne" / (std::string(id) + ".bin")).string(), f.points);
-      write_labels((training / "label_2" / (std::string(id) + ".txt")).string(), f.labels);
-      text::write_file_atomic((training / "calib" / (std::string(id) + ".txt")).string(), calib_text);
-      if (options.images) {
-        text::write_file_atomic(
-            (training / "image_2" / (std::string(id) + ".png")).string(),
-            std::string_view(reinterpret_cast<const char*>(f.image_png.data()), f.image_png.size()));
-      }
+      write_frame(i, id);
       const int finished = ++done;
       if (progress) {
         std::lock_guard<std::mutex> lock(progress_mutex);
-        progress(finished, options.frames);
+        progress(finished, count);
       }
     } catch (...) {
       std::lock_guard<std::mutex> lock(progress_mutex);
@@ -220,6 +209,34 @@ void write_dataset(const SynthOptions& options, const std::function<void(int, in
     }
   }
   if (failure) std::rethrow_exception(failure);
+}
+
+void write_dataset(const SynthOptions& options, const std::function<void(int, int)>& progress) {
+  options.validate();
+  const fs::path root(options.out_dir), training = root / "training";
+  std::vector<std::string> subs = {"velodyne", "label_2", "calib"};
+  if (options.images) subs.push_back("image_2");
+  make_tree_dirs(options.out_dir, subs);
+  // Probe writability now rather than after minutes of simulation.
+  text::write_file_atomic((root / "ImageSets" / ".write_test").string(), "");
+  std::error_code ec;
+  fs::remove(root / "ImageSets" / ".write_test", ec);
+
+  const std::string calib_text = format_calibration(kitti_calibration());
+  for_each_frame_parallel(
+      options.frames,
+      [&](int i, const std::string& id) {
+        const SynthFrame f = generate_frame(options.seed, i, options.images);
+        write_kitti_bin((training / "velodyne" / (id + ".bin")).string(), f.points);
+        write_labels((training / "label_2" / (id + ".txt")).string(), f.labels);
+        text::write_file_atomic((training / "calib" / (id + ".txt")).string(), calib_text);
+        if (options.images) {
+          text::write_file_atomic(
+              (training / "image_2" / (id + ".png")).string(),
+              std::string_view(reinterpret_cast<const char*>(f.image_png.data()), f.image_png.size()));
+        }
+      },
+      progress);
 
   std::string train, val, all;
   const int every =

@@ -55,6 +55,13 @@ struct SynthOptions {
   void validate() const;
 };
 
+// Creates ROOT/training/SUB for each of `subs` and ROOT/ImageSets; throws naming the directory it cannot create.
+void make_tree_dirs(const std::string& root, const std::vector<std::string>& subs);
+// Runs write_frame(i, "NNNNNN") for frames 0 .. count-1 in parallel (OpenMP), calling progress(done, count) from one
+// thread at a time; the first exception a frame throws is rethrown once the loop is over.
+void for_each_frame_parallel(int count, const std::function<void(int, const std::string&)>& write_frame,
+                             const std::function<void(int, int)>& progress);
+
 // Writes OUT/training/{velodyne,label_2,calib,image_2}/NNNNNN.* and OUT/ImageSets/{train,val,trainval}.txt.
 // `progress(done, total)` is called as frames finish (from one thread at a time).
 void write_dataset(const SynthOptions& options, const std::function<void(int, int)>& progress = {});
