@@ -11,7 +11,7 @@ COPY . .
 RUN rm -rf build && bash scripts/build.sh && ln -s /opt/voxeld/build/release/server/voxeld /usr/local/bin/voxeld \
     && ln -s /opt/voxeld/build/release/client/voxeld-client /usr/local/bin/voxeld-client
 
-# Serves model/zoo/cpu_default_roi.ckpt; mount KITTI data and pass --data-root to allow {"path": ...} requests and
+# Serves model/zoo/cpu_real_roi.ckpt; mount KITTI data and pass --data-root to allow {"path": ...} requests and
 # dataset roots of jobs. Job records and artifacts live in the volume, so a new container resumes old jobs.
 VOLUME /var/lib/voxeld
 EXPOSE 8080

@@ -57,7 +57,7 @@ int main(int argc, char** argv) {
   train_cmd
       ->add_option("--config", train.config,
                    "a built-in config (kitti_voxelnet, kitti_voxelnet_roi, kitti_voxel_rcnn, cpu_default, "
-                   "cpu_default_roi) or a config file")
+                   "cpu_default_roi, cpu_real_roi) or a config file")
       ->capture_default_str();
   train_cmd->add_option("--data", train.data, "Training KITTI root, ROOT or ROOT:SPLIT (repeatable)")->required();
   train_cmd->add_option("--val", train.val, "Validation KITTI root, ROOT or ROOT:SPLIT (repeatable)");
@@ -129,7 +129,7 @@ int main(int argc, char** argv) {
   serve_cmd->add_option("--host", serve.host, "Address to bind")->capture_default_str();
   serve_cmd->add_option("--port", serve.port, "Port (0: any free port)")->capture_default_str();
   serve_cmd->add_option("--model", serve.model,
-                        "Checkpoint to serve (default: model/zoo/cpu_default_roi.ckpt, the two-stage CPU default)");
+                        "Checkpoint to serve (default: model/zoo/cpu_real_roi.ckpt, the two-stage CPU default)");
   serve_cmd->add_option("--model-dir", serve.model_dir, "Directory of checkpoints for /v1/models");
   serve_cmd->add_option("--data-root", serve.data_roots,
                         "Directory that {\"path\": ...} requests may read (repeatable)");

@@ -11,7 +11,7 @@ namespace voxeld::http {
 struct ServeOptions {
   std::string host = "127.0.0.1";
   int port = 8080;
-  std::string model;                    // checkpoint to serve; empty: model/zoo/cpu_default_roi.ckpt
+  std::string model;                    // checkpoint to serve; empty: model/zoo/cpu_real_roi.ckpt
   std::string model_dir;                // checkpoints listed by /v1/models and loadable by name
   std::vector<std::string> data_roots;  // where {"path": ...} may point
   std::string api_key;                  // Bearer key for state-changing routes; empty: none needed

@@ -27,7 +27,7 @@ const std::string kKitti = std::string(VOXELD_SHARED_DIR) + "/kitti";
 // The served default (two stages); VOXELD_BENCH_MODEL names another checkpoint (e.g. model/zoo/cpu_default.ckpt).
 const std::string kModel = std::getenv("VOXELD_BENCH_MODEL") != nullptr
                                ? std::string(std::getenv("VOXELD_BENCH_MODEL"))
-                               : std::string(VOXELD_SOURCE_DIR) + "/model/zoo/cpu_default_roi.ckpt";
+                               : std::string(VOXELD_SOURCE_DIR) + "/model/zoo/cpu_real_roi.ckpt";
 
 double percentile(std::vector<double> v, double p) {
   if (v.empty()) return 0;

@@ -347,6 +347,10 @@ TEST(CliSimToReal, BadArgumentsAreClearErrors) {
                    out.file("run"));
     EXPECT_EQ(r.exit_code, 2);
     EXPECT_NE(r.output.find("needs --bank ROOT[:SPLIT]"), std::string::npos) << r.output;
+    r = run_voxeld("train --config cpu_default_roi --set aug_bank_objects=3 --bank /nonexistent/bank --data " + kitti +
+                   ":val --out " + out.file("run3"));
+    EXPECT_NE(r.exit_code, 0);
+    EXPECT_NE(r.output.find("/nonexistent/bank: no such KITTI root"), std::string::npos) << r.output;
     r = run_voxeld("train --config cpu_default_roi --init " + kZooModel + " --data " + kitti +
                    " --max-frames 1 --out " + out.file("run2"));
     EXPECT_EQ(r.exit_code, 2);

@@ -409,7 +409,7 @@ TEST(Zoo, ABatchDetectsWhatEachCloudAloneDoes) {
 
 // The built-in configs are the committed models' own (cpu_default_roi is written as overrides of cpu_default).
 TEST(Zoo, CommittedModelsCarryTheirBuiltinConfig) {
-  for (const std::string name : {"cpu_default", "cpu_default_roi"}) {
+  for (const std::string name : {"cpu_default", "cpu_default_roi", "cpu_real_roi"}) {
     EXPECT_EQ(format_config(Detector::load(zoo_dir() + "/" + name + ".ckpt")->config()),
               format_config(load_config(name)))
         << name;
@@ -418,7 +418,7 @@ TEST(Zoo, CommittedModelsCarryTheirBuiltinConfig) {
 
 // The committed models still score what their cards say on the cards' fixed SynthKITTI set.
 TEST(Zoo, CommittedModelsMatchTheirCards) {
-  for (const std::string name : {"cpu_default", "cpu_default_roi"}) {
+  for (const std::string name : {"cpu_default", "cpu_default_roi", "cpu_real_roi"}) {
     const std::string card = zoo_dir() + "/" + name + ".metrics";
     ASSERT_TRUE(std::filesystem::exists(card)) << card;
     std::map<std::string, double> expected;
