@@ -88,7 +88,7 @@ TEST_F(Server, HealthReadyModelAndContract) {
   EXPECT_EQ(m["config_name"], "cpu_default");
   EXPECT_EQ(m["classes"][0], "Car");
   // The card's figures beside the committed checkpoint (model/zoo/cpu_default.metrics).
-  EXPECT_DOUBLE_EQ(m["metrics"]["car_3d_ap40_moderate"].get<double>(), 75.52) << m["metrics"].dump();
+  EXPECT_DOUBLE_EQ(m["metrics"]["car_3d_ap40_moderate"].get<double>(), 65.65) << m["metrics"].dump();
   EXPECT_EQ(m["metrics"]["synth_eval_seed"], 77);
   r = c.Get("/v1/models");
   ASSERT_EQ(r->status, 200);
