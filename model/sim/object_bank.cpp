@@ -20,10 +20,13 @@ struct RayCell {
   int azimuth, elevation;
   bool operator==(const RayCell& o) const { return azimuth == o.azimuth && elevation == o.elevation; }
 };
+// Both indices as 32-bit patterns in one 64-bit key (unsigned: no shift of a negative value).
+uint64_t key_of(const RayCell& c) {
+  return (static_cast<uint64_t>(static_cast<uint32_t>(c.azimuth)) << 32) | static_cast<uint32_t>(c.elevation);
+}
+
 struct RayCellHash {
-  size_t operator()(const RayCell& c) const {
-    return std::hash<int64_t>()((static_cast<int64_t>(c.azimuth) << 32) ^ static_cast<uint32_t>(c.elevation));
-  }
+  size_t operator()(const RayCell& c) const { return std::hash<uint64_t>()(key_of(c)); }
 };
 
 RayCell ray_cell(double x, double y, double z) {
@@ -66,9 +69,8 @@ PointCloud rows_where(const PointCloud& p, const std::vector<char>& keep) {
   return out;
 }
 
-int64_t cell_key(double x, double y, double z) {
-  const RayCell c = ray_cell(x, y, z);
-  return (static_cast<int64_t>(c.azimuth) << 32) ^ static_cast<uint32_t>(c.elevation);
+uint64_t cell_key(double x, double y, double z) {
+  return key_of(ray_cell(x, y, z));
 }
 
 }  // namespace

@@ -28,7 +28,7 @@ class RayCellRanges {
   double nearest(double x, double y, double z) const;
 
  private:
-  std::unordered_map<int64_t, float> nearest_;
+  std::unordered_map<uint64_t, float> nearest_;
 };
 
 struct BankObject {
