@@ -131,4 +131,11 @@ std::vector<std::string> KittiIndex::image_set(const std::string& name) const {
   return read_image_set((fs::path(root_) / "ImageSets" / (name + ".txt")).string());
 }
 
+std::vector<std::string> KittiIndex::split_frames(const std::string& name) const {
+  if (name.empty()) return frame_ids();
+  const fs::path file = fs::path(root_) / "ImageSets" / (name + ".txt");
+  if (!fs::exists(file)) throw not_found(file.string() + ": no such split");
+  return read_image_set(file.string());
+}
+
 }  // namespace voxeld

@@ -57,6 +57,9 @@ class KittiIndex {
   KittiFrame load(const std::string& id, const std::string& split = "training") const;
   // ROOT/ImageSets/NAME.txt
   std::vector<std::string> image_set(const std::string& name) const;
+  // The frames of a named split (its ImageSets file must exist: NotFound naming it), or every training frame when
+  // `name` is empty.
+  std::vector<std::string> split_frames(const std::string& name) const;
 
  private:
   std::string root_;

@@ -4,7 +4,6 @@
 #pragma once
 
 #include <Eigen/Core>
-#include <optional>
 #include <vector>
 
 #include "io/point_cloud.h"
@@ -29,10 +28,5 @@ class GroundEstimate {
   Eigen::Vector3d plane_ = Eigen::Vector3d(0, 0, -1.73);
   std::vector<float> cell_height_;  // (kCells * kCells,), NaN where unobserved
 };
-
-// Whether a point is ground: within `tolerance` metres of the estimate.
-inline bool is_ground_point(const GroundEstimate& g, float x, float y, float z, double tolerance = 0.2) {
-  return std::abs(z - g.height(x, y)) <= tolerance;
-}
 
 }  // namespace voxeld::sim

@@ -1,11 +1,9 @@
 #include "sim/hybrid.h"
 
 #include <algorithm>
-#include <atomic>
 #include <cmath>
 #include <cstdio>
 #include <filesystem>
-#include <mutex>
 
 #include "common/error.h"
 #include "common/text.h"
@@ -45,13 +43,10 @@ double margin_of(const std::string& type) {
   return type == "Pedestrian" || type == "Cyclist" ? 0.15 : 0.3;
 }
 
-}  // namespace
-
-MergedScan merge_along_rays(const PointCloud& real, const Scene& inserted, const Scan& simulated, Rng& rng) {
+// merge_along_rays with the real scan's ray cells and the inserted scene's index already built.
+MergedScan merge_with(const PointCloud& real, const RayCellRanges& real_nearest, const Scene& inserted,
+                      const SceneIndex& index, const Scan& simulated, Rng& rng) {
   MergedScan out;
-  RayCellRanges real_nearest;
-  for (Eigen::Index i = 0; i < real.rows(); ++i) real_nearest.add(real(i, 0), real(i, 1), real(i, 2));
-  const SceneIndex index(inserted, Eigen::Vector3d::Zero());
   std::vector<char> keep_real(static_cast<size_t>(real.rows()), 1);
   std::vector<Hit> hits;
   for (Eigen::Index i = 0; i < real.rows() && !inserted.objects.empty(); ++i) {
@@ -90,6 +85,14 @@ MergedScan merge_along_rays(const PointCloud& real, const Scene& inserted, const
   return out;
 }
 
+}  // namespace
+
+MergedScan merge_along_rays(const PointCloud& real, const Scene& inserted, const Scan& simulated, Rng& rng) {
+  RayCellRanges real_nearest;
+  for (Eigen::Index i = 0; i < real.rows(); ++i) real_nearest.add(real(i, 0), real(i, 1), real(i, 2));
+  return merge_with(real, real_nearest, inserted, SceneIndex(inserted, Eigen::Vector3d::Zero()), simulated, rng);
+}
+
 HybridFrame make_hybrid_frame(const KittiFrame& background, const HybridOptions& o, const ObjectBank* bank,
                               uint64_t seed, const LidarModel& lidar) {
   if (!background.calib) throw not_found("hybrid frame: background " + background.id + " has no calibration");
@@ -114,7 +117,6 @@ HybridFrame make_hybrid_frame(const KittiFrame& background, const HybridOptions&
   scene.has_ground = false;
   scene.ground.z0 = ground.height(0, 0);
   const int wanted = rng.integer(o.min_objects, o.max_objects);
-  std::vector<std::string> inserted_types;
   for (int attempt = 0; attempt < wanted * 8 && static_cast<int>(scene.objects.size()) < wanted; ++attempt) {
     const std::string type = draw_type(rng);
     const ObjectShape shape = draw_object_shape(rng, type);
@@ -133,28 +135,25 @@ HybridFrame make_hybrid_frame(const KittiFrame& background, const HybridOptions&
     if (collides || above_ground_points_in(real, ground, box, margin_of(type)) > 2) continue;
     add_object(scene, rng, shape, x, y, base, heading);
     occupied.push_back(box);
-    inserted_types.push_back(type);
   }
 
   HybridFrame frame;
   // The inserted objects as the sensor sees them alone, then merged with the real returns along the rays.
   const Scan scan = scan_scene(scene, lidar, rng);
-  MergedScan merged = merge_along_rays(real, scene, scan, rng);
-  frame.points = std::move(merged.points);
-  frame.real_removed = merged.real_removed;
   RayCellRanges real_nearest;
   for (Eigen::Index i = 0; i < real.rows(); ++i) real_nearest.add(real(i, 0), real(i, 1), real(i, 2));
   const SceneIndex index(scene, Eigen::Vector3d::Zero());
+  MergedScan merged = merge_with(real, real_nearest, scene, index, scan, rng);
+  frame.points = std::move(merged.points);
+  frame.real_removed = merged.real_removed;
 
   // Real objects from the bank, turned about the sensor, merged along the rays as well.
   std::vector<PlacedObject> pasted;
-  std::vector<double> pasted_hidden;
   if (bank != nullptr && o.bank_objects > 0) {
     PasteOptions paste;
     paste.count = o.bank_objects;
     paste.types = o.bank_types;
     pasted = paste_from_bank(frame.points, occupied, *bank, ground, paste, rng);
-    for (const PlacedObject& p : pasted) pasted_hidden.push_back(p.hidden);
   }
 
   // Labels: the real ones, with occlusion raised where inserted objects hide their points now.
@@ -180,8 +179,8 @@ HybridFrame make_hybrid_frame(const KittiFrame& background, const HybridOptions&
     frame.labels.push_back(*label);
     ++frame.inserted;
   }
-  for (size_t k = 0; k < pasted.size(); ++k) {
-    auto label = simulated_label(pasted[k].type, pasted[k].box, occlusion_level(pasted_hidden[k]), calib, size);
+  for (const PlacedObject& p : pasted) {
+    auto label = simulated_label(p.type, p.box, occlusion_level(p.hidden), calib, size);
     if (!label) continue;
     frame.labels.push_back(*label);
     ++frame.pasted;
@@ -197,18 +196,11 @@ void write_hybrid_dataset(const HybridDatasetOptions& o, const std::function<voi
   if (o.frame.bank_objects > 0 && o.bank_root.empty())
     throw invalid_input("simulate: --bank-objects needs --bank ROOT[:SPLIT]");
   const KittiIndex index = KittiIndex::open(o.backgrounds_root);
-  std::vector<std::string> ids;
-  if (o.backgrounds_split.empty()) {
-    ids = index.frame_ids();
-  } else {
-    const fs::path split = fs::path(o.backgrounds_root) / "ImageSets" / (o.backgrounds_split + ".txt");
-    if (!fs::exists(split)) throw not_found(split.string() + ": no such split (--backgrounds ROOT:SPLIT)");
-    ids = index.image_set(o.backgrounds_split);
-  }
+  const std::vector<std::string> ids = index.split_frames(o.backgrounds_split);
   if (ids.empty()) throw invalid_input(o.backgrounds_root + ": no background frames");
   ObjectBank bank;
   if (!o.bank_root.empty()) {
-    bank = build_object_bank(o.bank_root, o.bank_split.empty() ? "train" : o.bank_split, o.frame.bank_types, 20);
+    bank = build_object_bank(o.bank_root, o.bank_split, o.frame.bank_types, 20);
     std::fprintf(stderr, "object bank: %zu objects (%d cars) from %s\n", bank.objects.size(), bank.count("Car"),
                  o.bank_root.c_str());
   }

@@ -2,8 +2,6 @@
 
 #include <algorithm>
 #include <cmath>
-#include <filesystem>
-#include <unordered_map>
 
 #include "common/error.h"
 #include "geometry/iou.h"
@@ -18,16 +16,11 @@ constexpr double kAzimuthCell = 0.2 * M_PI / 180, kElevationCell = 0.4 * M_PI / 
 
 struct RayCell {
   int azimuth, elevation;
-  bool operator==(const RayCell& o) const { return azimuth == o.azimuth && elevation == o.elevation; }
 };
 // Both indices as 32-bit patterns in one 64-bit key (unsigned: no shift of a negative value).
 uint64_t key_of(const RayCell& c) {
   return (static_cast<uint64_t>(static_cast<uint32_t>(c.azimuth)) << 32) | static_cast<uint32_t>(c.elevation);
 }
-
-struct RayCellHash {
-  size_t operator()(const RayCell& c) const { return std::hash<uint64_t>()(key_of(c)); }
-};
 
 RayCell ray_cell(double x, double y, double z) {
   const double azimuth = std::atan2(y, x), elevation = std::atan2(z, std::hypot(x, y));
@@ -69,21 +62,25 @@ PointCloud rows_where(const PointCloud& p, const std::vector<char>& keep) {
   return out;
 }
 
-uint64_t cell_key(double x, double y, double z) {
-  return key_of(ray_cell(x, y, z));
-}
-
 }  // namespace
 
 void RayCellRanges::add(double x, double y, double z) {
   const float r = static_cast<float>(std::sqrt(x * x + y * y + z * z));
-  auto [it, added] = nearest_.emplace(cell_key(x, y, z), r);
+  auto [it, added] = nearest_.emplace(key_of(ray_cell(x, y, z)), r);
   if (!added) it->second = std::min(it->second, r);
 }
 
 double RayCellRanges::nearest(double x, double y, double z) const {
-  const auto it = nearest_.find(cell_key(x, y, z));
+  const auto it = nearest_.find(key_of(ray_cell(x, y, z)));
   return it == nearest_.end() ? INFINITY : it->second;
+}
+
+bool RayCellRanges::any_near(double x, double y, double z) const {
+  const RayCell c = ray_cell(x, y, z);
+  for (int da = -1; da <= 1; ++da)
+    for (int de = -1; de <= 1; ++de)
+      if (nearest_.count(key_of({c.azimuth + da, c.elevation + de}))) return true;
+  return false;
 }
 
 int ObjectBank::count(const std::string& type) const {
@@ -100,8 +97,6 @@ void add_to_bank(ObjectBank& bank, const PointCloud& points, const std::vector<K
     BankObject o;
     o.type = label.type;
     o.box = camera_to_lidar_box(label.box, calib);
-    o.range = std::hypot(o.box.x, o.box.y);
-    o.azimuth = std::atan2(o.box.y, o.box.x);
     o.source = source;
     std::vector<char> inside(static_cast<size_t>(points.rows()), 0);
     for (Eigen::Index i = 0; i < points.rows(); ++i)
@@ -115,9 +110,8 @@ void add_to_bank(ObjectBank& bank, const PointCloud& points, const std::vector<K
 ObjectBank build_object_bank(const std::string& root, const std::string& split, const std::vector<std::string>& types,
                              int min_points) {
   const KittiIndex index = KittiIndex::open(root);
-  const bool has_split = std::filesystem::exists(std::filesystem::path(root) / "ImageSets" / (split + ".txt"));
   ObjectBank bank;
-  for (const std::string& id : has_split ? index.image_set(split) : index.frame_ids()) {
+  for (const std::string& id : index.split_frames(split)) {
     const KittiFrame frame = index.load(id);
     if (!frame.calib) throw not_found(root + ": frame " + id + " has no calibration");
     add_to_bank(bank, frame.points, frame.labels, *frame.calib, root + ":" + id, types, min_points);
@@ -144,63 +138,47 @@ PlacedObject rotate_about_sensor(const BankObject& object, double angle, double 
   return p;
 }
 
-MergeStats paste_along_rays(PointCloud& scene, const PlacedObject& object) {
+PointCloud paste_along_rays(const PointCloud& scene, const PlacedObject& object, MergeStats* stats_out) {
   constexpr double kMargin = 0.2;  // metres: returns this close along a ray are the same surface's
   MergeStats stats;
   // The nearest scene return in each ray cell, and whether each scene point lies inside the object's box.
-  std::unordered_map<RayCell, double, RayCellHash> scene_nearest;
-  std::vector<char> in_box(static_cast<size_t>(scene.rows()), 0);
+  RayCellRanges scene_nearest;
+  std::vector<char> keep_scene(static_cast<size_t>(scene.rows()), 1);
   for (Eigen::Index i = 0; i < scene.rows(); ++i) {
-    if (point_in_box(object.box, scene(i, 0), scene(i, 1), scene(i, 2))) {
-      in_box[static_cast<size_t>(i)] = 1;
-      continue;
-    }
-    const RayCell cell = ray_cell(scene(i, 0), scene(i, 1), scene(i, 2));
-    auto [it, added] = scene_nearest.emplace(cell, range_of(scene, i));
-    if (!added) it->second = std::min(it->second, range_of(scene, i));
+    if (point_in_box(object.box, scene(i, 0), scene(i, 1), scene(i, 2)))
+      keep_scene[static_cast<size_t>(i)] = 0;
+    else
+      scene_nearest.add(scene(i, 0), scene(i, 1), scene(i, 2));
   }
   // Object points hidden behind a nearer scene return; the cells where the object returns light.
-  std::vector<char> keep_object(static_cast<size_t>(object.points.rows()), 1);
-  std::unordered_map<RayCell, double, RayCellHash> object_nearest;
-  for (Eigen::Index i = 0; i < object.points.rows(); ++i) {
-    const PointCloud& p = object.points;
-    const RayCell cell = ray_cell(p(i, 0), p(i, 1), p(i, 2));
-    const double r = range_of(p, i);
-    const auto it = scene_nearest.find(cell);
-    if (it != scene_nearest.end() && it->second < r - kMargin) {
+  const PointCloud& p = object.points;
+  std::vector<char> keep_object(static_cast<size_t>(p.rows()), 1);
+  RayCellRanges object_lit;
+  for (Eigen::Index i = 0; i < p.rows(); ++i) {
+    if (scene_nearest.nearest(p(i, 0), p(i, 1), p(i, 2)) < range_of(p, i) - kMargin) {
       keep_object[static_cast<size_t>(i)] = 0;
       ++stats.object_hidden;
       continue;
     }
     ++stats.object_kept;
-    auto [o, added] = object_nearest.emplace(cell, r);
-    if (!added) o->second = std::min(o->second, r);
+    object_lit.add(p(i, 0), p(i, 1), p(i, 2));
   }
   // Scene points inside the box, or behind the object: the ray meets the box first where the object returned
   // light in that cell or a neighbouring one (windows and gaps between the object's points let rays through).
-  std::vector<char> keep_scene(static_cast<size_t>(scene.rows()), 1);
   for (Eigen::Index i = 0; i < scene.rows(); ++i) {
-    bool remove = in_box[static_cast<size_t>(i)] != 0;
-    if (!remove && !object_nearest.empty()) {
-      const RayCell cell = ray_cell(scene(i, 0), scene(i, 1), scene(i, 2));
-      bool lit = false;
-      for (int da = -1; da <= 1 && !lit; ++da)
-        for (int de = -1; de <= 1 && !lit; ++de)
-          lit = object_nearest.count({cell.azimuth + da, cell.elevation + de}) > 0;
-      if (lit) {
-        const double enter = ray_enters_box(object.box, scene(i, 0), scene(i, 1), scene(i, 2));
-        remove = enter < range_of(scene, i) - kMargin;
-      }
-    }
-    if (remove) keep_scene[static_cast<size_t>(i)] = 0, ++stats.scene_removed;
+    char& keep = keep_scene[static_cast<size_t>(i)];
+    if (keep && stats.object_kept > 0 && object_lit.any_near(scene(i, 0), scene(i, 1), scene(i, 2)) &&
+        ray_enters_box(object.box, scene(i, 0), scene(i, 1), scene(i, 2)) < range_of(scene, i) - kMargin)
+      keep = 0;
+    if (!keep) ++stats.scene_removed;
   }
   const PointCloud kept_scene = rows_where(scene, keep_scene);
-  const PointCloud kept_object = rows_where(object.points, keep_object);
+  const PointCloud kept_object = rows_where(p, keep_object);
   PointCloud merged(kept_scene.rows() + kept_object.rows(), 4);
   merged.topRows(kept_scene.rows()) = kept_scene;
   merged.bottomRows(kept_object.rows()) = kept_object;
-  scene = std::move(merged);
-  return stats;
+  if (stats_out != nullptr) *stats_out = stats;
+  return merged;
 }
 
 int above_ground_points_in(const PointCloud& scene, const GroundEstimate& ground, const Box3D& box, double margin) {
@@ -208,13 +186,13 @@ int above_ground_points_in(const PointCloud& scene, const GroundEstimate& ground
   grown.dx += 2 * margin, grown.dy += 2 * margin;
   const double bottom = box.z - box.dz / 2, top = box.z + box.dz / 2;
   const double reach = 0.5 * std::hypot(grown.dx, grown.dy);
+  Box3D column = grown;  // from the box's bottom to 0.3 m over its top
+  column.z = (bottom + top + 0.3) / 2, column.dz = top + 0.3 - bottom;
   int count = 0;
   for (Eigen::Index i = 0; i < scene.rows(); ++i) {
     const double x = scene(i, 0), y = scene(i, 1), z = scene(i, 2);
     if (std::abs(x - box.x) > reach || std::abs(y - box.y) > reach || z > top + 0.3) continue;
     if (z < std::max(bottom, ground.height(x, y)) + 0.25) continue;
-    Box3D column = grown;
-    column.z = (bottom + top + 0.3) / 2, column.dz = top + 0.3 - bottom;
     if (point_in_box(column, x, y, z)) ++count;
   }
   return count;
@@ -230,20 +208,20 @@ std::vector<PlacedObject> paste_from_bank(PointCloud& scene, std::vector<Box3D>&
   for (int attempt = 0; attempt < options.count * 4 && static_cast<int>(placed.size()) < options.count; ++attempt) {
     const BankObject& source = *candidates[static_cast<size_t>(rng.next() % candidates.size())];
     const double azimuth = rng.uniform(-options.max_azimuth, options.max_azimuth);
-    const double angle = azimuth - source.azimuth;
-    PlacedObject candidate = rotate_about_sensor(source, angle);
-    if (!ground.observed(candidate.box.x, candidate.box.y)) continue;  // no ground seen there: a wall, an occlusion
-    const double dz = ground.height(candidate.box.x, candidate.box.y) - (candidate.box.z - candidate.box.dz / 2);
+    // Where the turn puts the box: ground seen there, and within reach of its recorded height.
+    const double x = source.range() * std::cos(azimuth), y = source.range() * std::sin(azimuth);
+    if (!ground.observed(x, y)) continue;  // no ground seen there: a wall, an occlusion
+    const double dz = ground.height(x, y) - (source.box.z - source.box.dz / 2);
     if (std::abs(dz) > 0.6) continue;
-    candidate = rotate_about_sensor(source, angle, dz);
+    PlacedObject candidate = rotate_about_sensor(source, azimuth - source.azimuth(), dz);
     Rect2D footprint = bev_rect(candidate.box);
     footprint.length += 0.6, footprint.width += 0.6;
     const bool collides = std::any_of(occupied.begin(), occupied.end(), [&](const Box3D& b) {
       return rotated_intersection_area(footprint, bev_rect(b)) > 0;
     });
     if (collides || above_ground_points_in(scene, ground, candidate.box, 0.2) > 3) continue;
-    PointCloud merged = scene;
-    const MergeStats stats = paste_along_rays(merged, candidate);
+    MergeStats stats;
+    PointCloud merged = paste_along_rays(scene, candidate, &stats);
     if (stats.object_kept < options.min_points_kept) continue;
     scene = std::move(merged);
     candidate.hidden = static_cast<double>(stats.object_hidden) / (stats.object_kept + stats.object_hidden);

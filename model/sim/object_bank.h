@@ -5,6 +5,7 @@
 // with the scene so that each ray returns from whichever surface it meets first.
 #pragma once
 
+#include <cmath>
 #include <cstdint>
 #include <string>
 #include <unordered_map>
@@ -26,18 +27,20 @@ class RayCellRanges {
   void add(double x, double y, double z);
   // The nearest return in the cell of the ray through (x, y, z); +inf when the cell holds none.
   double nearest(double x, double y, double z) const;
+  // Whether that cell or one of its eight neighbours holds a return.
+  bool any_near(double x, double y, double z) const;
 
  private:
   std::unordered_map<uint64_t, float> nearest_;
 };
 
 struct BankObject {
-  std::string type;    // KITTI class
-  Box3D box;           // LiDAR frame, where it was seen
-  PointCloud points;   // (M, 4) the points inside the box, LiDAR frame
-  double range = 0;    // of the box centre in the ground plane, metres
-  double azimuth = 0;  // atan2(y, x) of the box centre
-  std::string source;  // "ROOT:ID" of its frame
+  std::string type;                                            // KITTI class
+  Box3D box;                                                   // LiDAR frame, where it was seen
+  PointCloud points;                                           // (M, 4) the points inside the box, LiDAR frame
+  std::string source;                                          // "ROOT:ID" of its frame
+  double range() const { return std::hypot(box.x, box.y); }    // of the box centre in the ground plane, metres
+  double azimuth() const { return std::atan2(box.y, box.x); }  // of the box centre
 };
 
 struct ObjectBank {
@@ -50,8 +53,8 @@ struct ObjectBank {
 void add_to_bank(ObjectBank& bank, const PointCloud& points, const std::vector<KittiObject>& labels,
                  const Calibration& calib, const std::string& source, const std::vector<std::string>& types,
                  int min_points);
-// Every such object of a KITTI tree's split (ImageSets/SPLIT.txt, or every frame when the file is absent).
-// Throws naming the root for a missing tree or a frame without calibration.
+// Every such object of a KITTI tree's split (ImageSets/SPLIT.txt; every frame when `split` is empty). Throws naming
+// the root, the split file or the frame for a missing tree, a missing split or a frame without calibration.
 ObjectBank build_object_bank(const std::string& root, const std::string& split, const std::vector<std::string>& types,
                              int min_points);
 
@@ -72,8 +75,8 @@ struct MergeStats {
 
 // Merges an object into a scan along the sensor's rays. Object points with a scene return nearer on their ray
 // (a ray cell of 0.2 x 0.4 degrees) are hidden; scene points inside the object's box, or whose ray meets the box
-// before them where the object returned light, are removed.
-MergeStats paste_along_rays(PointCloud& scene, const PlacedObject& object);
+// before them where the object returned light, are removed. Returns the merged scan; the scene is left as it was.
+PointCloud paste_along_rays(const PointCloud& scene, const PlacedObject& object, MergeStats* stats = nullptr);
 
 // Pastes up to `count` bank objects of the given classes into a scene. Each is turned about the sensor to an azimuth
 // within +-max_azimuth, stood on the estimated ground (where the scan saw ground; at most 0.6 m from its recorded

@@ -87,12 +87,12 @@ double hidden_fraction(const Scene& scene, const SceneIndex& index, int object,
           p.centre + Eigen::Vector3d(std::cos(p.yaw) * o.x(), std::sin(p.yaw) * o.x(), o.z());
       const double distance = target.norm();
       if (distance < 0.5) continue;
-      index.cast_all(target / distance, distance, hits);
       ++total;
       if (blocked && blocked(target)) {
         ++hidden;
         continue;
       }
+      index.cast_all(target / distance, distance, hits);
       for (const Hit& h : hits) {
         if (h.primitive != nullptr && h.primitive->object == object) break;                 // reached the object itself
         if (h.primitive != nullptr && h.primitive->material.pass_through >= 0.5) continue;  // glass

@@ -43,15 +43,7 @@ std::vector<Scan> scans_of(const std::string& spec) {
   }
   const RootSpec r = parse_root_spec(spec, "");
   const KittiIndex index = KittiIndex::open(r.root);
-  std::vector<std::string> ids;
-  if (!r.split.empty()) {
-    const fs::path split = fs::path(r.root) / "ImageSets" / (r.split + ".txt");
-    if (!fs::exists(split)) throw not_found(split.string() + ": no such split");
-    ids = index.image_set(r.split);
-  } else {
-    ids = index.frame_ids();
-  }
-  for (const std::string& id : ids) {
+  for (const std::string& id : index.split_frames(r.split)) {
     const KittiFramePaths p = index.paths(id);
     if (p.calib.empty()) throw not_found(r.root + ": frame " + id + " has no calibration");
     std::optional<ImageSize> image;

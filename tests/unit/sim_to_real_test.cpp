@@ -131,10 +131,10 @@ TEST(ObjectBank, ExtractionRoundTripsALabelledCarsPoints) {
   ASSERT_GE(bank.count("Car"), 3);
   for (const sim::BankObject& o : bank.objects) {
     EXPECT_EQ(o.points.rows(), count_points_in_box(o.box, frame.points));
-    EXPECT_NEAR(o.range, std::hypot(o.box.x, o.box.y), 1e-9);
+    EXPECT_NEAR(o.range(), std::hypot(o.box.x, o.box.y), 1e-9);
     // Turned about the sensor and back: the same points; turned: the same range and height of every point.
     const sim::PlacedObject turned = sim::rotate_about_sensor(o, 0.4);
-    const sim::PlacedObject back = sim::rotate_about_sensor({o.type, turned.box, turned.points, 0, 0, ""}, -0.4);
+    const sim::PlacedObject back = sim::rotate_about_sensor({o.type, turned.box, turned.points, ""}, -0.4);
     EXPECT_LT((back.points - o.points).cwiseAbs().maxCoeff(), 1e-4);
     EXPECT_NEAR(back.box.x, o.box.x, 1e-9);
     EXPECT_NEAR(wrap_angle(back.box.heading - o.box.heading), 0.0, 1e-9);
@@ -191,13 +191,15 @@ TEST(ObjectBank, PasteAlongRaysHidesTheFarSideAndRemovesWhatIsBehind) {
   scene << 20.0f, 0.0f, 0.0f, 0.1f,  // behind: removed
       20.0f, 5.0f, 0.0f, 0.1f,       // beside: kept
       5.0f, 0.1f, 0.05f, 0.1f;       // in front: kept, and the object points behind it hidden
-  const sim::MergeStats stats = sim::paste_along_rays(scene, object);
+  sim::MergeStats stats;
+  const PointCloud merged = sim::paste_along_rays(scene, object, &stats);
   EXPECT_EQ(stats.scene_removed, 1);
   EXPECT_GT(stats.object_hidden, 0);
   EXPECT_EQ(stats.object_kept + stats.object_hidden, object.points.rows());
-  EXPECT_EQ(scene.rows(), 2 + stats.object_kept);
-  EXPECT_EQ(scene(0, 1), 5.0f);
-  EXPECT_EQ(scene(1, 0), 5.0f);
+  EXPECT_EQ(merged.rows(), 2 + stats.object_kept);
+  EXPECT_EQ(merged(0, 1), 5.0f);
+  EXPECT_EQ(merged(1, 0), 5.0f);
+  EXPECT_EQ(scene.rows(), 3);  // the scene itself is left as it was
 }
 
 TEST(IgnoredRegions, MakeAnchorsNeitherPositiveNorNegative) {
