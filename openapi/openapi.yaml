@@ -14,6 +14,7 @@ tags:
   - {name: models, description: "The served model and the checkpoints it can swap to"}
   - {name: detection, description: "3D boxes for one point cloud"}
   - {name: jobs, description: "Training and evaluation jobs run in child processes"}
+  - {name: viewer, description: "The web viewer and what it reads: frames under a data root, their ground truth, points"}
 components:
   securitySchemes:
     bearer:
@@ -94,6 +95,52 @@ components:
         classes: {type: array, items: {type: string}}
         format: {type: string, enum: [json, kitti, png]}
         view: {type: string, enum: [bev, camera]}
+    FrameFiles:
+      type: object
+      required: [id, cloud, calib, label, image]
+      properties:
+        id: {type: string, example: "000008"}
+        cloud: {type: string, description: "the point cloud (.bin, .pcd or .ply)"}
+        calib: {type: string, nullable: true}
+        label: {type: string, nullable: true}
+        image: {type: string, nullable: true}
+    FrameList:
+      type: object
+      required: [root, layout, split, set, total, offset, frames]
+      properties:
+        root: {type: string}
+        layout:
+          type: string
+          enum: [kitti, files]
+          description: "kitti: ROOT/{training,testing}/velodyne...; files: a directory of .bin / .pcd / .ply scans"
+        split: {type: string, nullable: true, enum: [training, testing, null]}
+        set: {type: string, nullable: true, description: "the ImageSets file the frames come from"}
+        total: {type: integer, description: "frames in the tree (or set), of which this page lists some"}
+        offset: {type: integer}
+        frames: {type: array, items: {$ref: '#/components/schemas/FrameFiles'}}
+    GroundTruthBox:
+      type: object
+      required: [label, box, truncated, occluded, difficulty]
+      properties:
+        label: {type: string}
+        box: {$ref: '#/components/schemas/Box'}
+        truncated: {type: number}
+        occluded: {type: integer}
+        difficulty:
+          type: string
+          nullable: true
+          enum: [easy, moderate, hard, null]
+          description: "the easiest KITTI difficulty that counts the object; null when even hard ignores it"
+    Frame:
+      allOf:
+        - {$ref: '#/components/schemas/FrameFiles'}
+        - type: object
+          required: [ground_truth]
+          properties:
+            ground_truth:
+              type: array
+              description: "the label's objects as LiDAR-frame boxes (DontCare left out); empty without label or calib"
+              items: {$ref: '#/components/schemas/GroundTruthBox'}
     ModelInfo:
       type: object
       required: [path, checksum, config_name, config, classes, point_range, epochs_trained, notes, metrics]
@@ -209,8 +256,9 @@ components:
         samples_per_second, eta_seconds, epochs_done; detect: frames_done, frames, eta_seconds.
       properties:
         step_name: {type: string, enum: [simulate, train, detect, eval]}
-        step_index: {type: integer}
-        steps: {type: integer}
+        step_index: {type: integer, description: "which of the job's step_count steps (simulate, train, ...) runs, from 1"}
+        step_count: {type: integer}
+        steps: {type: integer, description: "train: the run's optimiser steps in all (step counts up to it)"}
         fraction: {type: number, minimum: 0, maximum: 1}
         eta_seconds: {type: number}
         epoch: {type: integer}
@@ -418,6 +466,124 @@ paths:
             text/html:
               schema: {type: string}
         '401': {$ref: '#/components/responses/Error'}
+  /:
+    get:
+      tags: [viewer]
+      summary: Leads to the web viewer
+      responses:
+        '302':
+          description: "Location: /viewer"
+  /viewer:
+    get:
+      tags: [viewer]
+      summary: The web viewer (detections in 3D, jobs and their curves)
+      description: >
+        One page served from files embedded at build time (three.js from Debian's libjs-three); it makes no request
+        to another origin (Content-Security-Policy default-src 'self'). Public even with --auth-all: the page holds
+        no data, and every API call it makes sends the key the user types in (kept in sessionStorage).
+      responses:
+        '200':
+          description: HTML
+          content:
+            text/html:
+              schema: {type: string}
+  /viewer/{file}:
+    get:
+      tags: [viewer]
+      summary: The viewer's scripts and style sheet
+      parameters:
+        - {name: file, in: path, required: true, schema: {type: string, example: viewer.js}}
+      responses:
+        '200':
+          description: The file
+          content:
+            text/javascript:
+              schema: {type: string}
+            text/css:
+              schema: {type: string}
+            text/html:
+              schema: {type: string}
+        '404': {$ref: '#/components/responses/Error'}
+  /v1/frames:
+    get:
+      tags: [viewer]
+      summary: The frames of a KITTI tree (or a directory of scans) under a data root
+      parameters:
+        - {name: root, in: query, required: true, schema: {type: string}, description: "a directory under a data root"}
+        - {name: split, in: query, schema: {type: string, enum: [training, testing], default: training}}
+        - {name: set, in: query, schema: {type: string}, description: "an ImageSets file name (val, train, ...)"}
+        - {name: offset, in: query, schema: {type: integer, minimum: 0, default: 0}}
+        - {name: limit, in: query, schema: {type: integer, minimum: 1, maximum: 1000, default: 200}}
+      responses:
+        '200':
+          description: A page of the frames, in id order
+          content:
+            application/json:
+              schema: {$ref: '#/components/schemas/FrameList'}
+        '400': {$ref: '#/components/responses/Error'}
+        '401': {$ref: '#/components/responses/Error'}
+        '403': {$ref: '#/components/responses/Error'}
+        '404': {$ref: '#/components/responses/Error'}
+        '422': {$ref: '#/components/responses/Error'}
+  /v1/frames/{id}:
+    get:
+      tags: [viewer]
+      summary: One frame's files and its ground truth as LiDAR-frame boxes
+      parameters:
+        - {name: id, in: path, required: true, schema: {type: string, example: "000008"}}
+        - {name: root, in: query, required: true, schema: {type: string}}
+        - {name: split, in: query, schema: {type: string, enum: [training, testing], default: training}}
+      responses:
+        '200':
+          description: The frame
+          content:
+            application/json:
+              schema: {$ref: '#/components/schemas/Frame'}
+        '400': {$ref: '#/components/responses/Error'}
+        '401': {$ref: '#/components/responses/Error'}
+        '403': {$ref: '#/components/responses/Error'}
+        '404': {$ref: '#/components/responses/Error'}
+  /v1/points:
+    post:
+      tags: [viewer]
+      summary: A cloud's points as the server reads them, as KITTI .bin bytes
+      description: >
+        The same bodies as POST /v1/detect (an upload, a multipart 'cloud' part, or JSON with "path"), and the same
+        limits; the answer is float32 x, y, z, reflectance a point, so a .pcd or .ply shows exactly what the detector
+        reads. The point count is in X-Voxeld-Points.
+      parameters:
+        - {name: cloud_format, in: query, schema: {type: string, enum: [bin, pcd, ply], default: bin}}
+      requestBody:
+        required: true
+        content:
+          application/octet-stream:
+            schema: {type: string, format: binary}
+          multipart/form-data:
+            schema:
+              type: object
+              required: [cloud]
+              properties:
+                cloud: {type: string, format: binary}
+          application/json:
+            schema:
+              type: object
+              required: [path]
+              properties:
+                path: {type: string}
+      responses:
+        '200':
+          description: The points
+          headers:
+            X-Voxeld-Points: {schema: {type: integer}}
+          content:
+            application/octet-stream:
+              schema: {type: string, format: binary}
+        '400': {$ref: '#/components/responses/Error'}
+        '401': {$ref: '#/components/responses/Error'}
+        '403': {$ref: '#/components/responses/Error'}
+        '404': {$ref: '#/components/responses/Error'}
+        '413': {$ref: '#/components/responses/Error'}
+        '415': {$ref: '#/components/responses/Error'}
   /v1/models:
     get:
       tags: [models]
@@ -469,8 +635,9 @@ paths:
       tags: [detection]
       summary: Detect objects in one point cloud
       description: >
-        The body is a KITTI .bin (float32 x, y, z, reflectance; application/octet-stream), a multipart upload with a
-        'cloud' part (and optional 'calib' and 'image' parts), or JSON naming a file under a data root. With a
+        The body is a point cloud (application/octet-stream: a KITTI .bin, float32 x, y, z, reflectance, or a PCD /
+        PLY file with cloud_format), a multipart upload with a 'cloud' part (its file name's .pcd or .ply says the
+        format, anything else is a .bin; optional 'calib' and 'image' parts), or JSON naming a file under a data root. With a
         calibration the cloud is cropped to the camera's view and camera-frame fields are added. format=kitti
         answers KITTI result lines, format=png a picture (bird's-eye view, or the camera image with view=camera).
         The parameters may also be JSON fields of a path request.
@@ -482,6 +649,8 @@ paths:
         - {name: classes, in: query, schema: {type: string}, description: "comma-separated labels to keep"}
         - {name: calib_path, in: query, schema: {type: string}, description: "with an octet-stream body"}
         - {name: image_path, in: query, schema: {type: string}, description: "with an octet-stream body"}
+        - {name: cloud_format, in: query, schema: {type: string, enum: [bin, pcd, ply], default: bin},
+           description: "what an octet-stream body is"}
         - {name: format, in: query, schema: {type: string, enum: [json, kitti, png]}}
         - {name: view, in: query, schema: {type: string, enum: [bev, camera]}}
       requestBody:

@@ -21,6 +21,8 @@ PACKAGES=(
   libeigen3-dev libpcl-dev libopencv-dev
   # job records; the contract as JSON for the docs page
   libsqlite3-dev sqlite3 libyaml-cpp-dev
+  # the web viewer's 3D drawing (three.js and its OrbitControls, embedded into the binary at build time)
+  libjs-three
   # tests and benchmarks
   libgtest-dev libgmock-dev libbenchmark-dev
   # integration tests: curl for smoke checks (and the README's examples)

@@ -88,7 +88,7 @@ endif()
 # browser: Node.js tools from tests/contract/package.json, installed by scripts/install-deps.sh --with-test-tools.
 # Without them these tests are reported as skipped, with the reason.
 set(VOXELD_CONTRACT_DIR ${PROJECT_SOURCE_DIR}/tests/contract)
-foreach(check validate responses docs_page)
+foreach(check validate responses docs_page viewer_page)
   add_test(NAME contract.${check}
            COMMAND bash ${VOXELD_CONTRACT_DIR}/run.sh ${check}.mjs
            WORKING_DIRECTORY ${VOXELD_CONTRACT_DIR})

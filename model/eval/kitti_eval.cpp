@@ -473,4 +473,13 @@ LoadedEval load_eval_frames(const std::string& gt_dir, const std::string& det_di
   return out;
 }
 
+std::optional<Difficulty> difficulty_of(const KittiObject& object) {
+  const double height = object.bbox.y2 - object.bbox.y1;
+  for (int d = 0; d < 3; ++d) {
+    if (object.occluded <= kMaxOcclusion[d] && object.truncated <= kMaxTruncation[d] && height > kMinHeight[d])
+      return static_cast<Difficulty>(d);
+  }
+  return std::nullopt;
+}
+
 }  // namespace voxeld::eval

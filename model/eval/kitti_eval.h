@@ -21,7 +21,10 @@ enum class Difficulty { Easy = 0, Moderate = 1, Hard = 2 };
 enum class Metric { Bbox = 0, Bev = 1, ThreeD = 2, Aos = 3 };
 
 const char* difficulty_name(Difficulty d);  // easy, moderate, hard
-const char* metric_name(Metric m);          // bbox, bev, 3d, aos
+// The easiest difficulty whose filters (2D height, occlusion, truncation) count a ground-truth object; none when
+// even hard ignores it.
+std::optional<Difficulty> difficulty_of(const KittiObject& object);
+const char* metric_name(Metric m);  // bbox, bev, 3d, aos
 
 // The IoU a match needs, per metric (bbox, bev, 3d), for one class.
 struct ClassThresholds {

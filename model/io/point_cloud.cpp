@@ -1,11 +1,13 @@
 #include "io/point_cloud.h"
 
 #include <sys/stat.h>
+#include <unistd.h>
 
 #include <cerrno>
 #include <cmath>
 #include <cstdint>
 #include <cstdio>
+#include <cstdlib>
 #include <cstring>
 #include <memory>
 #include <system_error>
@@ -18,15 +20,6 @@ namespace voxeld {
 namespace {
 
 constexpr size_t kBytesPerPoint = 4 * sizeof(float);
-
-std::string extension_of(const std::string& path) {
-  const size_t dot = path.find_last_of('.');
-  const size_t slash = path.find_last_of('/');
-  if (dot == std::string::npos || (slash != std::string::npos && dot < slash)) return "";
-  std::string ext = path.substr(dot + 1);
-  for (char& c : ext) c = static_cast<char>(std::tolower(static_cast<unsigned char>(c)));
-  return ext;
-}
 
 void check_size(size_t size_bytes, const std::string& name) {
   if (size_bytes % kBytesPerPoint != 0) {
@@ -91,12 +84,52 @@ void write_kitti_bin(const std::string& path, const PointCloud& cloud) {
   text::write_file_atomic(path, std::string_view(bytes, static_cast<size_t>(cloud.size()) * sizeof(float)));
 }
 
+std::string cloud_format_of(const std::string& path) {
+  const size_t dot = path.find_last_of('.');
+  const size_t slash = path.find_last_of('/');
+  if (dot == std::string::npos || (slash != std::string::npos && dot < slash)) return "";
+  std::string ext = path.substr(dot + 1);
+  for (char& c : ext) c = static_cast<char>(std::tolower(static_cast<unsigned char>(c)));
+  return ext;
+}
+
 PointCloud read_point_cloud(const std::string& path) {
-  const std::string ext = extension_of(path);
+  const std::string ext = cloud_format_of(path);
   if (ext == "bin") return read_kitti_bin(path);
   if (ext == "pcd") return read_pcd(path);
   if (ext == "ply") return read_ply(path);
   throw invalid_input(path + ": unknown point cloud format '." + ext + "' (expected .bin, .pcd or .ply)");
+}
+
+PointCloud parse_point_cloud(const void* data, size_t size_bytes, const std::string& format, const std::string& name) {
+  if (format == "bin") return parse_kitti_bin(data, size_bytes, name);
+  if (format != "pcd" && format != "ply")
+    throw invalid_input(name + ": unknown point cloud format '" + format + "' (expected bin, pcd or ply)");
+  const char* dir = std::getenv("TMPDIR");
+  std::string file = std::string(dir != nullptr && *dir != '\0' ? dir : "/tmp") + "/voxeld-cloud-XXXXXX." + format;
+  const int fd = mkstemps(file.data(), static_cast<int>(format.size() + 1));
+  if (fd < 0) throw io_error("cannot create a temporary file for " + name + ": " + std::strerror(errno));
+  const char* bytes = static_cast<const char*>(data);
+  size_t written = 0;
+  while (written < size_bytes) {
+    const ssize_t n = ::write(fd, bytes + written, size_bytes - written);
+    if (n <= 0) break;
+    written += static_cast<size_t>(n);
+  }
+  ::close(fd);
+  try {
+    if (written != size_bytes) throw io_error("cannot write the temporary file for " + name);
+    PointCloud cloud = format == "pcd" ? read_pcd(file) : read_ply(file);
+    ::unlink(file.c_str());
+    return cloud;
+  } catch (const Error& e) {
+    ::unlink(file.c_str());
+    // The reader names the temporary file; the caller knows the cloud by `name`.
+    std::string message = e.what();
+    for (size_t at = message.find(file); at != std::string::npos; at = message.find(file, at + name.size()))
+      message.replace(at, file.size(), name);
+    throw Error(e.kind(), message);
+  }
 }
 
 }  // namespace voxeld

@@ -26,6 +26,13 @@ PointCloud read_ply(const std::string& path);
 // Dispatches on the extension: .bin, .pcd, .ply.
 PointCloud read_point_cloud(const std::string& path);
 
+// The extension of a file name, lower-case and without the dot ("bin" for "000008.BIN"); empty when it has none.
+std::string cloud_format_of(const std::string& file_name);
+
+// A cloud from memory (an upload) in `format` (bin, pcd or ply); `name` appears in error messages in place of a
+// path. PCL reads only files, so PCD and PLY go through a private temporary file that is removed again.
+PointCloud parse_point_cloud(const void* data, size_t size_bytes, const std::string& format, const std::string& name);
+
 // Throws naming `name`, the point and the field when any value is NaN or Inf.
 void check_finite(const PointCloud& cloud, const std::string& name);
 

@@ -94,7 +94,7 @@ VfeLayerImpl::VfeLayerImpl(int in, int out) {
 torch::Tensor VfeLayerImpl::forward(const torch::Tensor& x, const torch::Tensor& mask) {
   const auto v = x.size(0), t = x.size(1);
   auto h = linear(x.reshape({v * t, x.size(2)}));
-  h = torch::relu(norm(h)).reshape({v, t, -1}) * mask;  // (V, T, C/2)
+  h = torch::relu(norm(h)).reshape({v, t, h.size(1)}) * mask;  // (V, T, C/2); V may be 0 (an empty cloud)
   auto pooled = masked_max(h, mask).unsqueeze(1).expand({v, t, h.size(2)});
   return torch::cat({h, pooled}, 2) * mask;  // (V, T, C)
 }
@@ -128,8 +128,8 @@ VfeOutput VoxelFeatureEncoderImpl::forward(const VoxelBatch& batch) {
   torch::Tensor x = batch.features;
   for (const auto& layer : *layers) x = layer->as<VfeLayer>()->forward(x, batch.mask);
   const auto v = x.size(0), t = x.size(1);
-  auto h = torch::relu(final_norm(final_linear(x.reshape({v * t, x.size(2)})))).reshape({v, t, -1});
-  return {masked_max(h, batch.mask)};
+  auto h = torch::relu(final_norm(final_linear(x.reshape({v * t, x.size(2)}))));  // (V T, C_out)
+  return {masked_max(h.reshape({v, t, h.size(1)}), batch.mask)};
 }
 
 FoldedConv3dImpl::FoldedConv3dImpl(int in, int out, int stride, int pad) : stride_z(stride), pad_z(pad) {

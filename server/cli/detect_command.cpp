@@ -80,6 +80,9 @@ int run_detect(const DetectArgs& args) {
   const KittiIndex index = KittiIndex::open(args.data_root);
   std::vector<std::string> ids =
       args.frames.empty() || args.frames == "all" ? index.frame_ids(args.split) : read_image_set(args.frames);
+  if (ids.empty())
+    throw invalid_input((args.frames.empty() || args.frames == "all" ? args.data_root : args.frames) +
+                        ": lists no frames");
   std::error_code ec;
   fs::create_directories(args.out_dir, ec);
   if (ec) throw io_error(args.out_dir + ": cannot create directory");

@@ -2,6 +2,7 @@
 #include <cstdio>
 
 #include "cli/commands.h"
+#include "common/error.h"
 #include "common/text.h"
 #include "eval/eval_report.h"
 #include "format/eval_json.h"
@@ -12,6 +13,7 @@ namespace voxeld::cli {
 int run_eval(const EvalArgs& args) {
   const auto start = std::chrono::steady_clock::now();
   const std::vector<std::string> ids = args.frames.empty() ? std::vector<std::string>{} : read_image_set(args.frames);
+  if (!args.frames.empty() && ids.empty()) throw invalid_input(args.frames + ": lists no frames");
   const eval::LoadedEval loaded = eval::load_eval_frames(args.gt_dir, args.det_dir, ids);
   if (!loaded.missing_results.empty()) {
     std::printf("note: %zu ground-truth frames have no result file and count as frames without detections:",

@@ -195,46 +195,62 @@ json Server::Impl::model_json(const service::ModelInfo& m) const {
           {"metrics", recorded_metrics(m.path)}};
 }
 
-void Server::Impl::detect(const httplib::Request& req, httplib::Response& res) {
-  service::DetectJob job;
+CloudRequest Server::Impl::read_cloud_request(const httplib::Request& req) const {
+  CloudRequest c;
   const std::string type = req.get_header_value("Content-Type");
-  json body;
-  const bool is_json = type.rfind("application/json", 0) == 0;
-  if (is_json) {
-    body = parse_json_body(req);
-    if (!body.is_object()) throw ApiError(ErrorType::InvalidRequest, "body must be a JSON object");
+  c.is_json = type.rfind("application/json", 0) == 0;
+  if (c.is_json) {
+    c.body = parse_json_body(req);
+    if (!c.body.is_object()) throw ApiError(ErrorType::InvalidRequest, "body must be a JSON object");
   }
-  std::string image_path;  // a camera picture needs the frame's image
-  std::optional<std::string> image_bytes;
   if (type.rfind("application/octet-stream", 0) == 0) {
     if (req.body.empty()) throw ApiError(ErrorType::InvalidRequest, "empty body: expected a KITTI .bin point cloud");
-    job.points = parse_kitti_bin(req.body.data(), req.body.size(), "upload");
+    // cloud_format: what the body is (bin by default; pcd and ply are read through PCL).
+    const std::string format = req.has_param("cloud_format") ? req.get_param_value("cloud_format") : "bin";
+    if (format != "bin" && format != "pcd" && format != "ply")
+      throw ApiError(ErrorType::InvalidRequest, "cloud_format must be bin, pcd or ply");
+    c.points = parse_point_cloud(req.body.data(), req.body.size(), format, "upload");
     if (req.has_param("calib_path"))
-      job.calib = read_calibration(roots.file(req.get_param_value("calib_path"), "calib_path"));
-    if (req.has_param("image_path")) image_path = roots.file(req.get_param_value("image_path"), "image_path");
+      c.calib = read_calibration(roots.file(req.get_param_value("calib_path"), "calib_path"));
+    if (req.has_param("image_path")) c.image_path = roots.file(req.get_param_value("image_path"), "image_path");
   } else if (type.rfind("multipart/form-data", 0) == 0) {
     if (!req.has_file("cloud"))
-      throw ApiError(ErrorType::InvalidRequest, "multipart upload needs a 'cloud' part (.bin)");
+      throw ApiError(ErrorType::InvalidRequest, "multipart upload needs a 'cloud' part (.bin, .pcd or .ply)");
     const auto cloud = req.get_file_value("cloud");
     if (cloud.content.empty()) throw ApiError(ErrorType::InvalidRequest, "the 'cloud' part is empty");
-    job.points = parse_kitti_bin(cloud.content.data(), cloud.content.size(), "upload '" + cloud.filename + "'");
-    if (req.has_file("calib")) job.calib = parse_calibration(req.get_file_value("calib").content, "upload 'calib'");
-    if (req.has_file("image")) image_bytes = req.get_file_value("image").content;
-  } else if (is_json) {
-    job.points = read_point_cloud(roots.file(string_field(body, "path", true), "path"));
-    const std::string calib = string_field(body, "calib_path", false);
-    if (!calib.empty()) job.calib = read_calibration(roots.file(calib, "calib_path"));
-    const std::string image = string_field(body, "image_path", false);
-    if (!image.empty()) image_path = roots.file(image, "image_path");
+    // The part's file name says its format; a name without .pcd or .ply is a KITTI .bin.
+    std::string format = cloud_format_of(cloud.filename);
+    if (format != "pcd" && format != "ply") format = "bin";
+    c.points = parse_point_cloud(cloud.content.data(), cloud.content.size(), format, "upload '" + cloud.filename + "'");
+    if (req.has_file("calib")) c.calib = parse_calibration(req.get_file_value("calib").content, "upload 'calib'");
+    if (req.has_file("image")) c.image_bytes = req.get_file_value("image").content;
+  } else if (c.is_json) {
+    c.points = read_point_cloud(roots.file(string_field(c.body, "path", true), "path"));
+    const std::string calib = string_field(c.body, "calib_path", false);
+    if (!calib.empty()) c.calib = read_calibration(roots.file(calib, "calib_path"));
+    const std::string image = string_field(c.body, "image_path", false);
+    if (!image.empty()) c.image_path = roots.file(image, "image_path");
   } else {
     throw ApiError(
         ErrorType::UnsupportedMediaType,
         "Content-Type '" + type + "': send application/octet-stream, multipart/form-data or application/json");
   }
-  if (job.points.rows() > options.max_points) {
-    throw ApiError(ErrorType::PayloadTooLarge, "the cloud has " + std::to_string(job.points.rows()) +
+  if (c.points.rows() > options.max_points) {
+    throw ApiError(ErrorType::PayloadTooLarge, "the cloud has " + std::to_string(c.points.rows()) +
                                                    " points, over the limit of " + std::to_string(options.max_points));
   }
+  return c;
+}
+
+void Server::Impl::detect(const httplib::Request& req, httplib::Response& res) {
+  CloudRequest cloud_request = read_cloud_request(req);
+  const bool is_json = cloud_request.is_json;
+  const json& body = cloud_request.body;
+  const std::string& image_path = cloud_request.image_path;  // a camera picture needs the frame's image
+  const std::optional<std::string>& image_bytes = cloud_request.image_bytes;
+  service::DetectJob job;
+  job.points = std::move(cloud_request.points);
+  job.calib = cloud_request.calib;
   job.options.score_threshold = number_param(req, is_json ? &body : nullptr, "score_threshold", 0, 1);
   job.options.nms_iou = number_param(req, is_json ? &body : nullptr, "nms_iou", 0, 1);
   // first_stage_only: a two-stage model answers with its dense head's own boxes (true/false, or 1/0 in a query).
@@ -405,6 +421,7 @@ void Server::Impl::routes() {
   http.Post("/v1/detect", wrap("/v1/detect", true, Access::Read,
                                [this](const httplib::Request& req, httplib::Response& res) { detect(req, res); }));
   job_routes();
+  viewer_routes();
 
   // httplib's own answers (unknown route, body over the limit) get the same JSON error body.
   http.set_error_handler([](const httplib::Request& req, httplib::Response& res) {

@@ -5,13 +5,16 @@
 #include <functional>
 #include <memory>
 #include <nlohmann/json.hpp>
+#include <optional>
 #include <string>
 #include <thread>
 
 #include "http/api_error.h"
 #include "http/data_roots.h"
 #include "http/server.h"
+#include "io/point_cloud.h"
 #include "jobs/job_manager.h"
+#include "kitti/calib.h"
 #include "service/metrics.h"
 #include "service/model_service.h"
 
@@ -22,6 +25,17 @@ namespace voxeld::http {
 
 void send_json(httplib::Response& res, int status, const nlohmann::json& body);
 nlohmann::json parse_json_body(const httplib::Request& req);  // throws ApiError 400 / 415
+
+// The point cloud of a detection or points request, parsed from its body: an upload (octet-stream, or multipart
+// with 'cloud', 'calib' and 'image' parts) or JSON naming files under the data roots.
+struct CloudRequest {
+  PointCloud points;  // (N, 4), at most --max-points rows
+  std::optional<Calibration> calib;
+  std::string image_path;                  // a frame's camera image under a data root
+  std::optional<std::string> image_bytes;  // an uploaded camera image
+  bool is_json = false;
+  nlohmann::json body;  // the JSON body's other fields (options)
+};
 
 struct Server::Impl {
   ServeOptions options;
@@ -45,6 +59,8 @@ struct Server::Impl {
 
   void routes();
   void job_routes();
+  void viewer_routes();
+  CloudRequest read_cloud_request(const httplib::Request& req) const;  // throws ApiError 400/403/404/413/415
   void detect(const httplib::Request& req, httplib::Response& res);
   nlohmann::json model_json(const service::ModelInfo& m) const;
   jobs::SpecContext spec_context() const;

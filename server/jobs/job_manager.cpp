@@ -375,7 +375,7 @@ json JobManager::view(const JobRecord& r, bool detailed) const {
     auto it = running_.find(r.id);
     if (it != running_.end()) {
       progress["step_index"] = it->second.step + 1;
-      progress["steps"] = it->second.steps.size();
+      progress["step_count"] = it->second.steps.size();  // not "steps": a train step reports its own steps
       progress["step_name"] = it->second.steps[it->second.step].name;
     }
   }

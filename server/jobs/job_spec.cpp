@@ -81,12 +81,17 @@ json normalise_data(const json& d, const std::string& where, const SpecContext& 
   allow_only(d, where, {"root", "split"});
   const std::string root = text(d, "root", where, "");
   const std::string canonical = context.data_roots->directory(root, where + ".root");
+  const std::string split_file = split_name(d, where, split);
   try {
     KittiIndex::open(canonical);
+    // An empty ImageSets file would run a job on nothing (and an eval would score every label as missed).
+    const fs::path image_set = fs::path(canonical) / "ImageSets" / (split_file + ".txt");
+    if (fs::exists(image_set) && read_image_set(image_set.string()).empty())
+      invalid(where + ".split: " + image_set.string() + " lists no frames");
   } catch (const Error& e) {
     invalid(where + ".root: " + e.what());
   }
-  return {{"root", canonical}, {"split", split_name(d, where, split)}};
+  return {{"root", canonical}, {"split", split_file}};
 }
 
 std::string model_checkpoint(const json& m, const SpecContext& context) {

@@ -33,7 +33,7 @@ async function call(base, method, p, { body, type, key } = {}) {
   const headers = {};
   if (type) headers["Content-Type"] = type;
   if (key) headers["Authorization"] = "Bearer " + key;
-  const res = await fetch(base + p, { method, headers, body });
+  const res = await fetch(base + p, { method, headers, body, redirect: "manual" });
   const contentType = (res.headers.get("content-type") || "").split(";")[0].trim();
   const raw = Buffer.from(await res.arrayBuffer());
   const t = template(p);
@@ -57,7 +57,7 @@ async function call(base, method, p, { body, type, key } = {}) {
       }
     }
   }
-  return { status: res.status, json, raw, contentType };
+  return { status: res.status, json, raw, contentType, location: res.headers.get("location") };
 }
 
 function expect(result, status, what) {
@@ -89,6 +89,60 @@ try {
   // service
   for (const p of ["/health", "/ready", "/metrics", "/openapi.yaml", "/openapi.json", "/docs"])
     expect(await call(u, "GET", p), 200, p);
+  // the viewer and what it reads
+  const home = expect(await call(u, "GET", "/"), 302, "/ leads to the viewer");
+  if (home.status === 302 && !(home.location || "").endsWith("/viewer")) failures.push("/: not led to /viewer");
+  for (const p of ["/viewer", "/viewer/viewer.js", "/viewer/viewer.css", "/viewer/three.min.js"])
+    expect(await call(u, "GET", p), 200, p);
+  expect(await call(u, "GET", "/viewer/nope.js"), 404, "a file the viewer lacks");
+  const q = root => "?" + new URLSearchParams({ root });
+  const frames = expect(await call(u, "GET", "/v1/frames" + q(data)), 200, "frames of a root");
+  if (frames.json && frames.json.total !== 6) failures.push(`frames: total ${frames.json.total}, the root has 6`);
+  const page = expect(await call(u, "GET", "/v1/frames" + q(data) + "&set=val&offset=0&limit=1"), 200, "a page");
+  if (page.json && (page.json.frames.length !== 1 || page.json.frames[0].id !== "000004"))
+    failures.push("frames: set=val&limit=1 is not [000004]");
+  expect(await call(u, "GET", "/v1/frames" + q(path.join(data, "training", "velodyne"))), 200, "a directory of scans");
+  expect(await call(u, "GET", "/v1/frames"), 400, "frames without root");
+  expect(await call(u, "GET", "/v1/frames" + q(tmp)), 403, "frames outside the roots");
+  expect(await call(u, "GET", "/v1/frames" + q(path.join(data, "nope"))), 404, "frames of a missing directory");
+  expect(await call(u, "GET", "/v1/frames" + q(data) + "&set=nope"), 404, "frames of a missing ImageSets file");
+  expect(await call(u, "GET", "/v1/frames" + q(data) + "&limit=0"), 422, "frames with limit 0");
+  const frame = expect(await call(u, "GET", "/v1/frames/000001" + q(data)), 200, "one frame");
+  const labelled = fs.readFileSync(path.join(data, "training", "label_2", "000001.txt"), "utf8").trim().split("\n")
+    .filter(l => !l.startsWith("DontCare")).length;
+  if (frame.json && frame.json.ground_truth.length !== labelled)
+    failures.push(`frame: ${frame.json.ground_truth.length} ground-truth boxes, the label has ${labelled}`);
+  expect(await call(u, "GET", "/v1/frames/000001"), 400, "a frame without root");
+  expect(await call(u, "GET", "/v1/frames/000001" + q(tmp)), 403, "a frame outside the roots");
+  expect(await call(u, "GET", "/v1/frames/999999" + q(data)), 404, "an unknown frame");
+  const points = expect(await call(u, "POST", "/v1/points", { body: cloud, type: "application/octet-stream" }), 200,
+                        "points of an upload");
+  if (points.raw && Buffer.compare(points.raw, cloud) !== 0) failures.push("points: not the uploaded .bin back");
+  // An ASCII PCD of three points: read through PCL, answered as .bin bytes.
+  const pcd = "# .PCD v0.7\nVERSION 0.7\nFIELDS x y z intensity\nSIZE 4 4 4 4\nTYPE F F F F\nCOUNT 1 1 1 1\n" +
+              "WIDTH 3\nHEIGHT 1\nVIEWPOINT 0 0 0 1 0 0 0\nPOINTS 3\nDATA ascii\n1 2 3 0.5\n4 5 6 0.25\n7 8 9 0\n";
+  const fromPcd = expect(await call(u, "POST", "/v1/points?cloud_format=pcd", { body: pcd,
+                                                                                 type: "application/octet-stream" }),
+                         200, "points of a PCD upload");
+  if (fromPcd.raw && (fromPcd.raw.length !== 48 || new Float32Array(fromPcd.raw.buffer, fromPcd.raw.byteOffset, 12)[4] !== 4))
+    failures.push("points: the PCD's points did not come back");
+  const pcdForm = new FormData();
+  pcdForm.append("cloud", new Blob([pcd]), "three.pcd");
+  expect(await call(u, "POST", "/v1/detect", { body: pcdForm }), 200, "detect a multipart PCD");
+  expect(await call(u, "POST", "/v1/points", { body: JSON.stringify({ path: path.join(data, "training", "velodyne",
+                                                                                        "000001.bin") }),
+                                               type: json }), 200, "points by path");
+  expect(await call(u, "POST", "/v1/points", { body: Buffer.alloc(0), type: "application/octet-stream" }), 400,
+         "points of an empty body");
+  expect(await call(u, "POST", "/v1/points?cloud_format=las", { body: cloud, type: "application/octet-stream" }), 400,
+         "points of an unknown format");
+  expect(await call(u, "POST", "/v1/points", { body: JSON.stringify({ path: outside }), type: json }), 403,
+         "points outside the roots");
+  expect(await call(u, "POST", "/v1/points", { body: JSON.stringify({ path: path.join(data, "missing.bin") }),
+                                               type: json }), 404, "points of a missing file");
+  expect(await call(u, "POST", "/v1/points", { body: Buffer.alloc(5 << 20), type: "application/octet-stream" }), 413,
+         "points of an oversized body");
+  expect(await call(u, "POST", "/v1/points", { body: "x", type: "text/plain" }), 415, "points of text/plain");
   // models
   expect(await call(u, "GET", "/v1/models"), 200, "models");
   expect(await call(u, "GET", "/v1/models/current"), 200, "current");
@@ -191,6 +245,11 @@ try {
     expect(await call(b, "GET", p), 401, `${p} without a key (--auth-all)`);
   expect(await call(b, "POST", "/v1/detect", { body: cloud, type: "application/octet-stream" }), 401,
          "detect without a key (--auth-all)");
+  expect(await call(b, "GET", "/viewer"), 200, "the viewer page needs no key (--auth-all)");
+  for (const p of ["/v1/frames" + q(data), "/v1/frames/000001" + q(data)])
+    expect(await call(b, "GET", p), 401, `${p} without a key (--auth-all)`);
+  expect(await call(b, "POST", "/v1/points", { body: cloud, type: "application/octet-stream" }), 401,
+         "points without a key (--auth-all)");
 } finally {
   await server.stop();
   await bare.stop();

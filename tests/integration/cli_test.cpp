@@ -139,6 +139,22 @@ TEST(CliEval, MissingResultsAreCountedAndSaid) {
   EXPECT_NE(r.output.find("Car         bbox    0.70 | not evaluated"), std::string::npos) << r.output;
 }
 
+// An empty frame list would score every label as missed (eval) or write nothing (detect): both refuse it.
+TEST(CliEval, AnEmptyFrameListIsAnError) {
+  testing::TempDir out;
+  ASSERT_EQ(run_voxeld("simulate --out " + out.file("synth") + " --frames 2 --seed 5 --no-images").exit_code, 0);
+  testing::write_text(out.file("empty.txt"), "\n");
+  std::filesystem::create_directories(out.file("det"));
+  RunResult r = run_voxeld("eval --gt " + out.file("synth") + "/training/label_2 --det " + out.file("det") +
+                           " --frames " + out.file("empty.txt"));
+  EXPECT_EQ(r.exit_code, 2);
+  EXPECT_NE(r.output.find("empty.txt: lists no frames"), std::string::npos) << r.output;
+  r = run_voxeld("detect --model " + std::string(VOXELD_SOURCE_DIR) + "/model/zoo/cpu_default.ckpt --data " +
+                 out.file("synth") + " --frames " + out.file("empty.txt") + " --out " + out.file("det"));
+  EXPECT_EQ(r.exit_code, 2);
+  EXPECT_NE(r.output.find("empty.txt: lists no frames"), std::string::npos) << r.output;
+}
+
 TEST(CliEval, BadResultLineNamesFileAndLine) {
   VOXELD_REQUIRE_KITTI();
   testing::TempDir out;

@@ -319,6 +319,13 @@ TEST_F(Jobs, BadRequestsAreJsonErrorsNamingTheProblem) {
   check(post({{"kind", "train"}, {"data", synth}, {"bank", synth}}), 400, "bank[0] must be a real KITTI tree");
   check(post({{"kind", "train"}, {"data", synth}, {"bank", {{{"root", "/etc"}}}}}), 403, "outside");
   check(post({{"kind", "train"}, {"data", synth}, {"init", {{"name", "nothing.ckpt"}}}}), 404, "nothing.ckpt");
+  // An empty ImageSets file would run the job on nothing.
+  fs::create_directories(state_.file("tree/training/velodyne"));
+  fs::create_directories(state_.file("tree/ImageSets"));
+  testing::write_text(state_.file("tree/training/velodyne/000000.bin"), std::string(16, '\0'));
+  testing::write_text(state_.file("tree/ImageSets/val.txt"), "");
+  check(post({{"kind", "eval"}, {"data", {{"root", state_.file("tree")}, {"split", "val"}}}}), 422,
+        "ImageSets/val.txt lists no frames");
 }
 
 // A fine-tuning job with bank pasting is stored normalised and runs `voxeld train --bank ... --init ...`.

@@ -407,6 +407,26 @@ TEST(Zoo, ABatchDetectsWhatEachCloudAloneDoes) {
   }
 }
 
+// A cloud with no point in the detection range (or none at all) has no voxel: no detections, not an error, alone
+// and batched beside a real frame.
+TEST(Zoo, CloudsWithoutVoxelsDetectNothing) {
+  set_compute_threads(2);
+  for (const std::string name : {"cpu_default", "cpu_real_roi"}) {
+    auto detector = Detector::load(zoo_dir() + "/" + name + ".ckpt");
+    const PointCloud none(0, 4);
+    PointCloud far(1, 4);
+    far << 500, 500, 3, 0.5;
+    EXPECT_TRUE(detector->detect(none).empty()) << name;
+    EXPECT_TRUE(detector->detect(far).empty()) << name;
+    const sim::SynthFrame frame = sim::generate_frame(41, 0, false);
+    const PointCloud real =
+        crop_points(frame.points, sim::kitti_calibration(), sim::kitti_image_size(), detector->config());
+    const auto batch = detector->detect_batch({&far, &real}, std::vector<DetectOptions>(2));
+    EXPECT_TRUE(batch[0].empty()) << name;
+    EXPECT_EQ(batch[1].size(), detector->detect(real).size()) << name;
+  }
+}
+
 // The built-in configs are the committed models' own (cpu_default_roi is written as overrides of cpu_default).
 TEST(Zoo, CommittedModelsCarryTheirBuiltinConfig) {
   for (const std::string name : {"cpu_default", "cpu_default_roi", "cpu_real_roi"}) {

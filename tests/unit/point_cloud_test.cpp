@@ -113,5 +113,35 @@ TEST(PointCloud, BrokenPcdAndUnknownExtensionAreErrors) {
   EXPECT_VOXELD_ERROR(read_ply(dir.file("missing.ply")), "missing.ply", "no such file");
 }
 
+TEST(PointCloud, UploadsInEveryFormatParseFromMemory) {
+  const std::string pcd =
+      "VERSION 0.7\nFIELDS x y z intensity\nSIZE 4 4 4 4\nTYPE F F F F\nCOUNT 1 1 1 1\n"
+      "WIDTH 2\nHEIGHT 1\nVIEWPOINT 0 0 0 1 0 0 0\nPOINTS 2\nDATA ascii\n1 2 3 0.5\n-1 -2 -3 0.25\n";
+  const PointCloud a = parse_point_cloud(pcd.data(), pcd.size(), "pcd", "upload 'a.pcd'");
+  ASSERT_EQ(a.rows(), 2);
+  EXPECT_FLOAT_EQ(a(1, 2), -3.0f);
+  const std::string ply =
+      "ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\nproperty float y\nproperty float z\n"
+      "property float intensity\nend_header\n7 8 9 0.125\n";
+  const PointCloud b = parse_point_cloud(ply.data(), ply.size(), "ply", "upload");
+  ASSERT_EQ(b.rows(), 1);
+  EXPECT_FLOAT_EQ(b(0, 3), 0.125f);
+  const PointCloud c = parse_point_cloud(a.data(), static_cast<size_t>(a.size()) * sizeof(float), "bin", "upload");
+  EXPECT_TRUE(c.isApprox(a));
+  // Errors name the upload, never the temporary file it went through.
+  const std::string broken = "this is not a pcd file\n";
+  try {
+    parse_point_cloud(broken.data(), broken.size(), "pcd", "upload 'b.pcd'");
+    FAIL();
+  } catch (const Error& e) {
+    EXPECT_NE(std::string(e.what()).find("upload 'b.pcd'"), std::string::npos) << e.what();
+    EXPECT_EQ(std::string(e.what()).find("voxeld-cloud-"), std::string::npos) << e.what();
+  }
+  EXPECT_VOXELD_ERROR(parse_point_cloud(broken.data(), broken.size(), "las", "upload"), "upload",
+                      "unknown point cloud format 'las'");
+  EXPECT_EQ(cloud_format_of("dir.v2/000008.BIN"), "bin");
+  EXPECT_EQ(cloud_format_of("dir.v2/scan"), "");
+}
+
 }  // namespace
 }  // namespace voxeld
