@@ -4,8 +4,25 @@
 set -euo pipefail
 # --with-test-tools adds what only the tests need: Debian's chromium (the docs page in a real browser), Node.js
 # if absent, and the npm packages of tests/contract (OpenAPI validator, JSON schema checks, playwright-core).
-WITH_TEST_TOOLS=0
-if [ "${1:-}" = "--with-test-tools" ]; then WITH_TEST_TOOLS=1; fi
+# --runtime installs only the shared libraries the two binaries load (the container's runtime stage).
+# --with-container-tools adds podman, buildah and debootstrap (scripts/test-container.sh).
+WITH_TEST_TOOLS=0 RUNTIME_ONLY=0 WITH_CONTAINER_TOOLS=0
+case "${1:-}" in
+  --with-test-tools) WITH_TEST_TOOLS=1 ;;
+  --runtime) RUNTIME_ONLY=1 ;;
+  --with-container-tools) WITH_CONTAINER_TOOLS=1 ;;
+  "") ;;
+  *) echo "install-deps: unknown option '$1' (--with-test-tools, --with-container-tools, --runtime)" >&2; exit 2 ;;
+esac
+
+# What `readelf -d` lists as NEEDED by build/release/server/voxeld and client/voxeld-client, by Debian package.
+RUNTIME_PACKAGES=(
+  libtorch1.13 libopenblas0-openmp libgomp1
+  libcpp-httplib0.11 libsqlite3-0 libyaml-cpp0.7
+  libpcl-common1.13 libpcl-io1.13 libpcl-sample-consensus1.13
+  libopencv-core406 libopencv-imgproc406 libopencv-imgcodecs406
+  ca-certificates
+)
 
 PACKAGES=(
   # toolchain
@@ -28,6 +45,8 @@ PACKAGES=(
   # integration tests: curl for smoke checks (and the README's examples)
   curl ca-certificates
 )
+if [ "$RUNTIME_ONLY" = 1 ]; then PACKAGES=("${RUNTIME_PACKAGES[@]}"); fi
+if [ "$WITH_CONTAINER_TOOLS" = 1 ]; then PACKAGES=(podman buildah debootstrap crun uidmap git curl ccache); fi
 if [ "$WITH_TEST_TOOLS" = 1 ]; then
   PACKAGES+=(chromium)
   if ! command -v node > /dev/null; then PACKAGES+=(nodejs npm); fi

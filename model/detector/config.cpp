@@ -164,9 +164,10 @@ roi_fc = 128, 128
 
 // The CPU default adapted to real scans (issue 12's recipe): cpu_default_roi fine-tuned from its committed weights on
 // SynthKITTI, hybrid frames (simulated objects in real scans), real frames and pseudo-labelled real scans, with real
-// objects from the bank pasted along the rays. Overrides of cpu_default_roi.
+// objects from the bank pasted along the rays, in two rounds (the first with --set lr=0.002, the second as here;
+// model/zoo/cpu_real_roi.md). Overrides of cpu_default_roi.
 const char* kCpuRealRoi = R"(name = cpu_real_roi
-lr = 0.002
+lr = 0.001
 epochs = 2
 aug_bank_objects = 6
 )";
