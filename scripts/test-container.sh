@@ -133,12 +133,13 @@ stop_server
 
 step "a new container on the same state volume"
 start_server
-api "localhost:$PORT/v1/jobs/$JOB" | python3 -c '
+api "localhost:$PORT/v1/jobs/$JOB" > "$WORK/job.json" || fail "the new container lost job $JOB"
+python3 - "$WORK/job.json" << 'EOF' || fail "the new container lost the job's record"
 import json, sys
-j = json.load(sys.stdin)
+j = json.load(open(sys.argv[1]))
 assert j["state"] == "succeeded" and j["checkpoint"], j
-print(f"job {j[\"id\"]} found by the new container: {j[\"state\"]}, checkpoint {j[\"checkpoint\"]}")' ||
-  fail "the new container lost the job"
+print("job %d found by the new container: %s, checkpoint %s" % (j["id"], j["state"], j["checkpoint"]))
+EOF
 api "localhost:$PORT/v1/jobs/$JOB/artifacts" | grep -q 'train/latest.ckpt' || fail "the job's artifacts are gone"
 stop_server
 echo "test-container: passed in $(($(date +%s) - START)) s"

@@ -6,6 +6,7 @@
 
 #include "cli/commands.h"
 #include "common/error.h"
+#include "common/text.h"
 
 int main(int argc, char** argv) {
   CLI::App app{"voxeld: LiDAR 3D object detection (VoxelNet + Voxel RoI pooling) -- train, evaluate, serve"};
@@ -135,6 +136,9 @@ int main(int argc, char** argv) {
                         "Directory that {\"path\": ...} requests may read (repeatable)");
   serve_cmd->add_option("--api-key", serve.api_key, "Bearer key for state-changing routes (or $VOXELD_API_KEY)")
       ->envname("VOXELD_API_KEY");
+  std::string api_key_file;
+  serve_cmd->add_option("--api-key-file", api_key_file,
+                        "File whose first line is the key (keeps it out of the process's command line)");
   serve_cmd->add_flag("--auth-all", serve.auth_all, "Require the key on every route but /health and /ready");
   serve_cmd->add_option("--max-body-mb", max_body_mb, "Largest request body (413 above)")->capture_default_str();
   serve_cmd->add_option("--max-points", serve.max_points, "Largest cloud in points (413 above)")->capture_default_str();
@@ -171,6 +175,16 @@ int main(int argc, char** argv) {
     if (export_cmd->parsed()) return voxeld::cli::run_export(export_args);
     if (serve_cmd->parsed()) {
       serve.max_body_bytes = static_cast<size_t>(max_body_mb * 1024 * 1024);
+      if (!api_key_file.empty()) {
+        if (!serve.api_key.empty())
+          throw voxeld::invalid_input("give the key once: --api-key (or $VOXELD_API_KEY) or --api-key-file");
+        const std::string content = voxeld::text::read_file(api_key_file);
+        const auto lines = voxeld::text::split_lines(content);
+        if (!lines.empty()) serve.api_key = std::string(lines.front());
+        while (!serve.api_key.empty() && (serve.api_key.back() == '\r' || serve.api_key.back() == ' '))
+          serve.api_key.pop_back();
+        if (serve.api_key.empty()) throw voxeld::invalid_input(api_key_file + ":1: field key: the key file is empty");
+      }
       std::error_code ec;
       serve.binary = std::filesystem::read_symlink("/proc/self/exe", ec).string();
       if (ec) serve.binary = argv[0];
@@ -178,7 +192,8 @@ int main(int argc, char** argv) {
     }
   } catch (const voxeld::Error& e) {
     std::fprintf(stderr, "voxeld: error: %s\n", e.what());
-    return e.kind() == voxeld::Error::Kind::InvalidInput ? 2 : 1;
+    const auto kind = e.kind();
+    return kind == voxeld::Error::Kind::InvalidInput || kind == voxeld::Error::Kind::TooLarge ? 2 : 1;
   } catch (const std::exception& e) {
     std::fprintf(stderr, "voxeld: internal error: %s\n", e.what());
     return 1;

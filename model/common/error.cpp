@@ -27,6 +27,7 @@ const char* kind_name(Error::Kind kind) {
     case Error::Kind::NotFound: return "not_found";
     case Error::Kind::Io: return "io";
     case Error::Kind::Unsupported: return "unsupported";
+    case Error::Kind::TooLarge: return "too_large";
     case Error::Kind::Internal: return "internal";
   }
   return "internal";

@@ -14,6 +14,7 @@ class Error : public std::runtime_error {
     NotFound,      // a file, frame or resource that does not exist
     Io,            // the OS refused a read or write
     Unsupported,   // a valid request this build cannot serve
+    TooLarge,      // input over a size limit (points a cloud claims, ...)
     Internal,      // a broken invariant inside voxeld
   };
 

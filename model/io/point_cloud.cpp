@@ -51,7 +51,14 @@ void check_finite(const PointCloud& cloud, const std::string& name) {
   }
 }
 
-PointCloud read_kitti_bin(const std::string& path) {
+void check_point_limit(long points, long max_points, const std::string& name) {
+  if (max_points > 0 && points > max_points) {
+    throw Error(Error::Kind::TooLarge, name + ": the cloud has " + std::to_string(points) +
+                                           " points, over the limit of " + std::to_string(max_points));
+  }
+}
+
+PointCloud read_kitti_bin(const std::string& path, long max_points) {
   struct stat info {};
   if (stat(path.c_str(), &info) != 0) {
     if (errno == ENOENT) throw not_found(path + ": no such file");
@@ -60,6 +67,7 @@ PointCloud read_kitti_bin(const std::string& path) {
   if (!S_ISREG(info.st_mode)) throw invalid_input(path + ": not a regular file");
   const size_t size_bytes = static_cast<size_t>(info.st_size);
   check_size(size_bytes, path);
+  check_point_limit(static_cast<long>(size_bytes / kBytesPerPoint), max_points, path);
 
   std::unique_ptr<FILE, int (*)(FILE*)> file(std::fopen(path.c_str(), "rb"), &std::fclose);
   if (!file) throw io_error(path + ": cannot open: " + std::generic_category().message(errno));
@@ -71,8 +79,9 @@ PointCloud read_kitti_bin(const std::string& path) {
   return cloud;
 }
 
-PointCloud parse_kitti_bin(const void* data, size_t size_bytes, const std::string& name) {
+PointCloud parse_kitti_bin(const void* data, size_t size_bytes, const std::string& name, long max_points) {
   check_size(size_bytes, name);
+  check_point_limit(static_cast<long>(size_bytes / kBytesPerPoint), max_points, name);
   PointCloud cloud(static_cast<Eigen::Index>(size_bytes / kBytesPerPoint), 4);
   if (size_bytes > 0) std::memcpy(cloud.data(), data, size_bytes);
   check_finite(cloud, name);
@@ -93,16 +102,17 @@ std::string cloud_format_of(const std::string& path) {
   return ext;
 }
 
-PointCloud read_point_cloud(const std::string& path) {
+PointCloud read_point_cloud(const std::string& path, long max_points) {
   const std::string ext = cloud_format_of(path);
-  if (ext == "bin") return read_kitti_bin(path);
-  if (ext == "pcd") return read_pcd(path);
-  if (ext == "ply") return read_ply(path);
+  if (ext == "bin") return read_kitti_bin(path, max_points);
+  if (ext == "pcd") return read_pcd(path, max_points);
+  if (ext == "ply") return read_ply(path, max_points);
   throw invalid_input(path + ": unknown point cloud format '." + ext + "' (expected .bin, .pcd or .ply)");
 }
 
-PointCloud parse_point_cloud(const void* data, size_t size_bytes, const std::string& format, const std::string& name) {
-  if (format == "bin") return parse_kitti_bin(data, size_bytes, name);
+PointCloud parse_point_cloud(const void* data, size_t size_bytes, const std::string& format, const std::string& name,
+                             long max_points) {
+  if (format == "bin") return parse_kitti_bin(data, size_bytes, name, max_points);
   if (format != "pcd" && format != "ply")
     throw invalid_input(name + ": unknown point cloud format '" + format + "' (expected bin, pcd or ply)");
   const char* dir = std::getenv("TMPDIR");
@@ -119,7 +129,7 @@ PointCloud parse_point_cloud(const void* data, size_t size_bytes, const std::str
   ::close(fd);
   try {
     if (written != size_bytes) throw io_error("cannot write the temporary file for " + name);
-    PointCloud cloud = format == "pcd" ? read_pcd(file) : read_ply(file);
+    PointCloud cloud = format == "pcd" ? read_pcd(file, max_points) : read_ply(file, max_points);
     ::unlink(file.c_str());
     return cloud;
   } catch (const Error& e) {

@@ -6,6 +6,7 @@
 #include <sys/stat.h>
 
 #include <algorithm>
+#include <charconv>
 #include <fstream>
 #include <map>
 
@@ -52,11 +53,39 @@ PointCloud from_blob(const pcl::PCLPointCloud2& blob, const std::string& path) {
   return cloud;
 }
 
-// PCL 1.13's PCDReader dereferences garbage on a malformed header (it crashed on a text file in our tests), so the
-// header is checked here first: the keys PCL relies on, with consistent field counts.
-void check_pcd_header(const std::string& path) {
+long parse_count(const std::string& value, const std::string& path, int line, const std::string& field) {
+  long n = 0;
+  const auto [end, ec] = std::from_chars(value.data(), value.data() + value.size(), n);
+  if (ec != std::errc() || end != value.data() + value.size() || n < 0)
+    throw parse_error(path, line, field, "'" + value + "' is not a count");
+  return n;
+}
+
+// The bytes a cloud's data section must hold at least for `points` points: binary data `bytes_per_point` a point;
+// ASCII at least one character and a separator a value.
+void check_claimed_size(const std::string& path, const std::string& field, long points, double min_bytes,
+                        double data_bytes) {
+  if (min_bytes > data_bytes) {
+    throw parse_error(path, 0, field,
+                      "claims " + std::to_string(points) + " points, which need at least " +
+                          std::to_string(static_cast<long long>(min_bytes)) + " bytes, but the file holds " +
+                          std::to_string(static_cast<long long>(data_bytes)) + " after its header");
+  }
+}
+
+double file_size(const std::string& path) {
+  struct stat info {};
+  if (stat(path.c_str(), &info) != 0) throw not_found(path + ": no such file");
+  return static_cast<double>(info.st_size);
+}
+
+// PCL 1.13's PCDReader dereferences garbage on a malformed header (it crashed on a text file in our tests), and
+// allocates whatever POINTS claims, so the header is checked here first: the keys PCL relies on, consistent field
+// counts, and a point count the file's bytes can hold. Returns the point count.
+long check_pcd_header(const std::string& path) {
   std::ifstream in(path, std::ios::binary);
   std::map<std::string, std::vector<std::string>> keys;
+  std::map<std::string, int> key_line;
   std::string line;
   int line_no = 0;
   while (std::getline(in, line) && line_no < 64) {
@@ -75,8 +104,10 @@ void check_pcd_header(const std::string& path) {
     for (size_t i = 1; i < tokens.size(); ++i) values.emplace_back(tokens[i]);
     if (values.empty()) throw parse_error(path, line_no, key, "no value");
     keys[key] = values;
+    key_line[key] = line_no;
     if (key == "DATA") break;
   }
+  const double header_bytes = in ? static_cast<double>(in.tellg()) : file_size(path);
   for (const char* required : {"FIELDS", "SIZE", "TYPE", "WIDTH", "POINTS", "DATA"}) {
     if (!keys.count(required)) throw parse_error(path, 0, required, "missing from the PCD header");
   }
@@ -92,21 +123,111 @@ void check_pcd_header(const std::string& path) {
   if (data != "ascii" && data != "binary" && data != "binary_compressed") {
     throw parse_error(path, 0, "DATA", "'" + data + "' is not ascii, binary or binary_compressed");
   }
+  const long points = parse_count(keys["POINTS"][0], path, key_line["POINTS"], "POINTS");
+  const long width = parse_count(keys["WIDTH"][0], path, key_line["WIDTH"], "WIDTH");
+  const long height = keys.count("HEIGHT") ? parse_count(keys["HEIGHT"][0], path, key_line["HEIGHT"], "HEIGHT") : 1;
+  if (static_cast<double>(width) * static_cast<double>(height) != static_cast<double>(points)) {
+    throw parse_error(
+        path, key_line["POINTS"], "POINTS",
+        std::to_string(points) + " is not WIDTH x HEIGHT = " + std::to_string(width) + " x " + std::to_string(height));
+  }
+  double bytes_per_point = 0, values_per_point = 0;
+  for (size_t i = 0; i < fields; ++i) {
+    const long size = parse_count(keys["SIZE"][i], path, key_line["SIZE"], "SIZE");
+    if (size != 1 && size != 2 && size != 4 && size != 8)
+      throw parse_error(path, key_line["SIZE"], "SIZE", "'" + keys["SIZE"][i] + "' is not 1, 2, 4 or 8 bytes");
+    const long count = keys.count("COUNT") ? parse_count(keys["COUNT"][i], path, key_line["COUNT"], "COUNT") : 1;
+    if (count < 1 || count > 1 << 20) throw parse_error(path, key_line["COUNT"], "COUNT", "out of range");
+    bytes_per_point += static_cast<double>(size * count);
+    values_per_point += static_cast<double>(count);
+  }
+  const double data_bytes = file_size(path) - header_bytes;
+  const double n = static_cast<double>(points);
+  if (data == "binary") check_claimed_size(path, "POINTS", points, n * bytes_per_point, data_bytes);
+  if (data == "ascii") check_claimed_size(path, "POINTS", points, n * values_per_point * 2 - 1, data_bytes);
+  // LZF expands at most about 100 times; the 8-byte sizes header comes first.
+  if (data == "binary_compressed")
+    check_claimed_size(path, "POINTS", points, n * bytes_per_point / 128, std::max(0.0, data_bytes - 8));
+  return points;
 }
 
+// PLY: the header's elements and their properties, checked against the bytes the file holds. Returns the vertex
+// count.
+long check_ply_header(const std::string& path) {
+  std::ifstream in(path, std::ios::binary);
+  std::string line;
+  int line_no = 0;
+  if (!std::getline(in, line) || (line != "ply" && line != "ply\r"))
+    throw parse_error(path, 1, "", "not a readable PLY file (no 'ply' line)");
+  ++line_no;
+  static const std::map<std::string, double> kSizes = {{"char", 1},  {"int8", 1},    {"uchar", 1},  {"uint8", 1},
+                                                       {"short", 2}, {"int16", 2},   {"ushort", 2}, {"uint16", 2},
+                                                       {"int", 4},   {"int32", 4},   {"uint", 4},   {"uint32", 4},
+                                                       {"float", 4}, {"float32", 4}, {"double", 8}, {"float64", 8}};
+  std::string format;
+  double min_bytes = 0, element_bytes = 0, element_count = 0, ascii_values = 0;
+  long vertices = -1;
+  bool ended = false;
+  auto close_element = [&] {
+    min_bytes += element_count * (format == "ascii" ? std::max(1.0, ascii_values) * 2 : element_bytes);
+  };
+  while (std::getline(in, line) && line_no < 4096) {
+    ++line_no;
+    if (!line.empty() && line.back() == '\r') line.pop_back();
+    const auto tokens = text::split_whitespace(line);
+    if (tokens.empty()) continue;
+    const std::string key(tokens[0]);
+    if (key == "comment" || key == "obj_info") continue;
+    if (key == "end_header") {
+      ended = true;
+      break;
+    }
+    if (key == "format") {
+      if (tokens.size() < 2) throw parse_error(path, line_no, "format", "no value");
+      format = std::string(tokens[1]);
+      if (format != "ascii" && format != "binary_little_endian" && format != "binary_big_endian")
+        throw parse_error(path, line_no, "format", "'" + format + "' is not ascii or binary");
+    } else if (key == "element") {
+      if (tokens.size() != 3) throw parse_error(path, line_no, "element", "expected 'element NAME COUNT'");
+      close_element();
+      element_count = static_cast<double>(parse_count(std::string(tokens[2]), path, line_no, "element"));
+      element_bytes = 0;
+      ascii_values = 0;
+      if (tokens[1] == "vertex") vertices = static_cast<long>(element_count);
+    } else if (key == "property") {
+      const bool list = tokens.size() >= 2 && tokens[1] == "list";
+      if (tokens.size() != (list ? 5u : 3u)) throw parse_error(path, line_no, "property", "malformed");
+      const auto type = kSizes.find(std::string(tokens[list ? 2 : 1]));
+      if (type == kSizes.end())
+        throw parse_error(path, line_no, "property", "unknown type '" + std::string(tokens[list ? 2 : 1]) + "'");
+      element_bytes += type->second;  // a list holds at least its count
+      ascii_values += 1;
+    } else {
+      throw parse_error(path, line_no, key, "not a PLY header keyword");
+    }
+  }
+  if (!ended) throw parse_error(path, 0, "end_header", "missing from the PLY header");
+  if (format.empty()) throw parse_error(path, 0, "format", "missing from the PLY header");
+  if (vertices < 0) throw parse_error(path, 0, "vertex", "the PLY file has no vertex element");
+  close_element();
+  const double data_bytes = file_size(path) - static_cast<double>(in.tellg());
+  check_claimed_size(path, "element vertex", vertices, format == "ascii" ? min_bytes - 1 : min_bytes, data_bytes);
+  return vertices;
+}
 }  // namespace
 
-PointCloud read_pcd(const std::string& path) {
+PointCloud read_pcd(const std::string& path, long max_points) {
   require_file(path);
-  check_pcd_header(path);
+  check_point_limit(check_pcd_header(path), max_points, path);
   pcl::PCLPointCloud2 blob;
   pcl::PCDReader reader;
   if (reader.read(path, blob) < 0) throw parse_error(path, 0, "", "not a readable PCD file");
   return from_blob(blob, path);
 }
 
-PointCloud read_ply(const std::string& path) {
+PointCloud read_ply(const std::string& path, long max_points) {
   require_file(path);
+  check_point_limit(check_ply_header(path), max_points, path);
   pcl::PCLPointCloud2 blob;
   pcl::PLYReader reader;
   if (reader.read(path, blob) < 0) throw parse_error(path, 0, "", "not a readable PLY file");

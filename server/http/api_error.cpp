@@ -35,7 +35,14 @@ const char* type_name(ErrorType type) {
 }
 
 nlohmann::json error_body(ErrorType type, const std::string& message) {
-  return {{"error", {{"code", status_of(type)}, {"type", type_name(type)}, {"message", message}}}};
+  // A message can echo the request (a path, a file name, a bad line): a huge one is cut, never sent back whole.
+  constexpr size_t kMaxMessage = 2000;
+  std::string text = message;
+  if (text.size() > kMaxMessage) {
+    text = text.substr(0, kMaxMessage) + "... (cut at " + std::to_string(kMaxMessage) + " of " +
+           std::to_string(message.size()) + " bytes)";
+  }
+  return {{"error", {{"code", status_of(type)}, {"type", type_name(type)}, {"message", text}}}};
 }
 
 }  // namespace voxeld::http

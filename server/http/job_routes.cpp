@@ -1,5 +1,6 @@
 // Training and evaluation jobs over HTTP: submit, list, show, cancel, resume, the progress stream (server-sent
 // events), logs and artifacts. The jobs themselves run in child processes (jobs/job_manager.h).
+#include <charconv>
 #include <chrono>
 #include <filesystem>
 #include <fstream>
@@ -46,8 +47,11 @@ jobs::SpecContext Server::Impl::spec_context() const {
 }
 
 long Server::Impl::job_id(const httplib::Request& req) const {
-  const long id = std::stol(req.matches[1]);
-  if (!jobs->get(id)) throw ApiError(ErrorType::NotFound, "no job " + std::to_string(id));
+  const std::string text = req.matches[1];  // digits only (the route's pattern), but maybe past a long's range
+  long id = 0;
+  const auto [end, ec] = std::from_chars(text.data(), text.data() + text.size(), id);
+  if (ec != std::errc() || end != text.data() + text.size() || !jobs->get(id))
+    throw ApiError(ErrorType::NotFound, "no job " + text);
   return id;
 }
 
@@ -161,7 +165,7 @@ void Server::Impl::job_routes() {
             sink.done();
             return true;
           }
-          const std::string data = jobs->view(*r, false).dump();
+          const std::string data = jobs->view(*r, false).dump(-1, ' ', false, json::error_handler_t::replace);
           if (data != *last) {
             const std::string event = "event: job\ndata: " + data + "\n\n";
             if (!sink.write(event.data(), event.size())) return false;

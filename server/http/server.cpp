@@ -48,6 +48,7 @@ ErrorType error_type_of(const Error& e) {
     case Error::Kind::InvalidInput: return ErrorType::InvalidRequest;
     case Error::Kind::NotFound: return ErrorType::NotFound;
     case Error::Kind::Unsupported: return ErrorType::Unprocessable;
+    case Error::Kind::TooLarge: return ErrorType::PayloadTooLarge;
     case Error::Kind::Io:
     case Error::Kind::Internal: return ErrorType::Internal;
   }
@@ -96,7 +97,8 @@ double number_param(const httplib::Request& req, const json* body, const char* k
 
 void send_json(httplib::Response& res, int status, const json& body) {
   res.status = status;
-  res.set_content(body.dump(2), "application/json");
+  // Strings may carry bytes a client sent that are not UTF-8 (echoed in an error): replaced by U+FFFD, never a throw.
+  res.set_content(body.dump(2, ' ', false, json::error_handler_t::replace), "application/json");
 }
 
 json parse_json_body(const httplib::Request& req) {
@@ -126,7 +128,12 @@ void Server::Impl::require_key(const httplib::Request& req) const {
   const std::string header = req.get_header_value("Authorization");
   if (header.rfind("Bearer ", 0) != 0)
     throw ApiError(ErrorType::Authentication, "missing 'Authorization: Bearer <key>'");
-  if (header.substr(7) != options.api_key) throw ApiError(ErrorType::Authentication, "wrong API key");
+  // Constant time: how long the comparison takes tells nothing about how much of the key matched.
+  const std::string given = header.substr(7);
+  const std::string& key = options.api_key;
+  unsigned char diff = given.size() == key.size() ? 0 : 1;
+  for (size_t i = 0; i < given.size(); ++i) diff |= static_cast<unsigned char>(given[i] ^ key[i % key.size()]);
+  if (diff != 0) throw ApiError(ErrorType::Authentication, "wrong API key");
 }
 
 Server::Impl::Handler Server::Impl::wrap(const std::string& route, bool needs_model, Access access, Handler handler) {
@@ -209,7 +216,7 @@ CloudRequest Server::Impl::read_cloud_request(const httplib::Request& req) const
     const std::string format = req.has_param("cloud_format") ? req.get_param_value("cloud_format") : "bin";
     if (format != "bin" && format != "pcd" && format != "ply")
       throw ApiError(ErrorType::InvalidRequest, "cloud_format must be bin, pcd or ply");
-    c.points = parse_point_cloud(req.body.data(), req.body.size(), format, "upload");
+    c.points = parse_point_cloud(req.body.data(), req.body.size(), format, "upload", options.max_points);
     if (req.has_param("calib_path"))
       c.calib = read_calibration(roots.file(req.get_param_value("calib_path"), "calib_path"));
     if (req.has_param("image_path")) c.image_path = roots.file(req.get_param_value("image_path"), "image_path");
@@ -221,11 +228,12 @@ CloudRequest Server::Impl::read_cloud_request(const httplib::Request& req) const
     // The part's file name says its format; a name without .pcd or .ply is a KITTI .bin.
     std::string format = cloud_format_of(cloud.filename);
     if (format != "pcd" && format != "ply") format = "bin";
-    c.points = parse_point_cloud(cloud.content.data(), cloud.content.size(), format, "upload '" + cloud.filename + "'");
+    c.points = parse_point_cloud(cloud.content.data(), cloud.content.size(), format, "upload '" + cloud.filename + "'",
+                                 options.max_points);
     if (req.has_file("calib")) c.calib = parse_calibration(req.get_file_value("calib").content, "upload 'calib'");
     if (req.has_file("image")) c.image_bytes = req.get_file_value("image").content;
   } else if (c.is_json) {
-    c.points = read_point_cloud(roots.file(string_field(c.body, "path", true), "path"));
+    c.points = read_point_cloud(roots.file(string_field(c.body, "path", true), "path"), options.max_points);
     const std::string calib = string_field(c.body, "calib_path", false);
     if (!calib.empty()) c.calib = read_calibration(roots.file(calib, "calib_path"));
     const std::string image = string_field(c.body, "image_path", false);
@@ -428,8 +436,13 @@ void Server::Impl::routes() {
     if (!res.body.empty()) return;
     if (res.status == 404)
       send_error(res, ErrorType::NotFound, "no route " + req.method + " " + req.path);
+    else if (res.status == 413 &&
+             req.get_header_value("Content-Type").rfind("application/x-www-form-urlencoded", 0) == 0)
+      send_error(res, ErrorType::PayloadTooLarge,
+                 "urlencoded bodies are limited to " + std::to_string(CPPHTTPLIB_FORM_URL_ENCODED_PAYLOAD_MAX_LENGTH) +
+                     " bytes by the HTTP library: send JSON, octet-stream or multipart");
     else if (res.status == 413)
-      send_error(res, ErrorType::PayloadTooLarge, "body over the server's limit");
+      send_error(res, ErrorType::PayloadTooLarge, "body over the server's limit (--max-body-mb)");
     else if (res.status == 405)
       send_json(res, 405, error_body(ErrorType::InvalidRequest, "method not allowed"));
     else if (res.status == 400)

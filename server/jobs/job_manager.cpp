@@ -6,6 +6,7 @@
 #include <sys/resource.h>
 #include <sys/wait.h>
 #include <unistd.h>
+#include <charconv>
 
 #include <chrono>
 #include <cstring>
@@ -105,8 +106,16 @@ std::string JobManager::job_dir(long id) const {
 }
 
 JobRecord JobManager::submit(const json& request) {
-  const long id = store_.insert(request.at("kind").get<std::string>(), request.dump(), unix_now());
+  // A job directory no record owns (a database lost or truncated) is never adopted: the new id is past it.
+  long past_dirs = 1;
   std::error_code ec;
+  for (const auto& e : fs::directory_iterator(fs::path(options_.state_dir) / "jobs", ec)) {
+    const std::string name = e.path().filename().string();
+    long n = 0;
+    const auto [end, err] = std::from_chars(name.data(), name.data() + name.size(), n);
+    if (err == std::errc() && end == name.data() + name.size() && n >= past_dirs) past_dirs = n + 1;
+  }
+  const long id = store_.insert(request.at("kind").get<std::string>(), request.dump(), unix_now(), past_dirs);
   fs::create_directories(job_dir(id), ec);
   if (ec) throw io_error(job_dir(id) + ": cannot create the job directory: " + ec.message());
   wake_.notify_all();

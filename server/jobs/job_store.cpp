@@ -124,10 +124,15 @@ JobStore::~JobStore() {
   sqlite3_close(db_);
 }
 
-long JobStore::insert(const std::string& kind, const std::string& request, double now) {
+long JobStore::insert(const std::string& kind, const std::string& request, double now, long min_id) {
   std::lock_guard<std::mutex> lock(mutex_);
-  Statement s(db_, "INSERT INTO jobs (kind, state, request, created_at) VALUES (?, 'queued', ?, ?)", path_);
-  s.bind(1, kind).bind(2, request).bind(3, now);
+  // sqlite_sequence holds the largest id AUTOINCREMENT gave out (absent before the first insert).
+  Statement s(db_,
+              "INSERT INTO jobs (id, kind, state, request, created_at) VALUES (MAX(?, 1 + COALESCE((SELECT seq FROM "
+              "sqlite_sequence WHERE name = 'jobs'), 0), 1 + COALESCE((SELECT MAX(id) FROM jobs), 0)), ?, 'queued', "
+              "?, ?)",
+              path_);
+  s.bind(1, min_id).bind(2, kind).bind(3, request).bind(4, now);
   s.step();
   return static_cast<long>(sqlite3_last_insert_rowid(db_));
 }

@@ -35,7 +35,9 @@ class JobStore {
   JobStore(const JobStore&) = delete;
   JobStore& operator=(const JobStore&) = delete;
 
-  long insert(const std::string& kind, const std::string& request, double now);
+  // The new record's id is the next of every id this database has given out, and at least `min_id`: the caller
+  // passes one past the job directories on disk, so a lost or truncated database never hands out an id again.
+  long insert(const std::string& kind, const std::string& request, double now, long min_id = 1);
   void update(const JobRecord& record);  // every mutable field, by id
   std::optional<JobRecord> get(long id) const;
   std::vector<JobRecord> list(std::optional<JobState> state = std::nullopt) const;  // newest first

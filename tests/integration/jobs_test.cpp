@@ -290,6 +290,26 @@ TEST_F(Jobs, AJobWhoseProcessDiesFailsAndTheServerKeepsServing) {
   EXPECT_EQ(r->status, 200) << r->body;
 }
 
+// A state directory whose database was lost (or truncated to zero bytes) keeps its job directories; a new job never
+// takes one of their ids, so it never shows another job's checkpoints as its own.
+TEST_F(Jobs, ALostDatabaseNeverReusesAJobDirectory) {
+  fs::create_directories(state_.file("state/jobs/7/train"));
+  testing::write_text(state_.file("state/jobs/7/train/latest.ckpt"), "an old job's checkpoint");
+  testing::write_text(state_.file("state/jobs.sqlite"), "");
+  auto server = start(state_.file("state"));
+  auto c = server->client();
+  auto r = c.Post("/v1/jobs", kAuth, train_request(8, 1).dump(), "application/json");
+  ASSERT_TRUE(r);
+  ASSERT_EQ(r->status, 201) << r->body;
+  const long id = json::parse(r->body)["id"].get<long>();
+  EXPECT_EQ(id, 8);
+  auto artifacts = c.Get("/v1/jobs/" + std::to_string(id) + "/artifacts");
+  ASSERT_TRUE(artifacts);
+  EXPECT_EQ(artifacts->body.find("an old job"), std::string::npos);
+  EXPECT_EQ(c.Get("/v1/jobs/7")->status, 404);
+  c.Delete("/v1/jobs/" + std::to_string(id), kAuth);
+}
+
 TEST_F(Jobs, BadRequestsAreJsonErrorsNamingTheProblem) {
   auto server = start(state_.file("state"), {"--data-root", state_.path()});
   auto c = server->client();

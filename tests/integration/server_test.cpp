@@ -8,6 +8,7 @@
 
 #include <chrono>
 #include <cstdio>
+#include <cstdlib>
 #include <filesystem>
 #include <nlohmann/json.hpp>
 #include <thread>
@@ -162,6 +163,45 @@ TEST_F(Server, BadUploadsAreJsonErrors) {
   expect_error(c.Get("/v1/nothing"), 404, "no route GET /v1/nothing");
 }
 
+// Input that is not UTF-8, or huge, is echoed escaped and cut in a 4xx, never a 500; ids past a long are 404s.
+TEST_F(Server, HostileInputGetsCleanErrors) {
+  auto c = client();
+  auto clean = [](const httplib::Result& r, int status) {
+    ASSERT_TRUE(r) << "no response";
+    EXPECT_EQ(r->status, status) << r->body;
+    const json body = json::parse(r->body, nullptr, false);  // valid JSON, so valid UTF-8
+    ASSERT_TRUE(body.is_object() && body.contains("error")) << r->body;
+    EXPECT_LT(r->body.size(), 4096u);
+  };
+  clean(c.Post("/v1/detect", "{\"path\": \"\xff\xfe\"}", "application/json"), 400);
+  clean(c.Post("/v1/detect", std::string("\xff\xfe{}"), "application/json"), 400);
+  httplib::MultipartFormDataItems parts = {{"cloud", std::string(32, '\0'), "a.bin", "application/octet-stream"},
+                                           {"calib", "P0: \xff\xfe\xfd garbage\n", "c.txt", "text/plain"}};
+  clean(c.Post("/v1/detect", parts), 400);
+  clean(c.Post("/v1/detect", json{{"path", "/" + std::string(1 << 20, 'a')}}.dump(), "application/json"), 403);
+  // A 100-byte PLY claiming 10^11 vertices: a quick 400, nothing allocated; a PCD over --max-points: 413 unread.
+  testing::write_text(root_->file("data/huge.ply"),
+                      "ply\nformat binary_little_endian 1.0\nelement vertex 100000000000\nproperty float x\n"
+                      "property float y\nproperty float z\nend_header\n");
+  // (The message is the header check's: PCL's reader, which allocated first, never says "claims".)
+  expect_error(c.Post("/v1/detect", json{{"path", root_->file("data/huge.ply")}}.dump(), "application/json"), 400,
+               "claims 100000000000 points");
+  std::string pcd =
+      "VERSION 0.7\nFIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nCOUNT 1 1 1\nWIDTH 500000\nHEIGHT 1\n"
+      "VIEWPOINT 0 0 0 1 0 0 0\nPOINTS 500000\nDATA binary\n";
+  pcd.append(500000 * 12, '\0');
+  expect_error(c.Post("/v1/points?cloud_format=pcd", pcd, "application/octet-stream"), 413,
+               "500000 points, over the limit of 400000");
+  expect_error(c.Post("/v1/detect", std::string(1 << 20, 'a'), "application/x-www-form-urlencoded"), 413,
+               "urlencoded bodies are limited to 8192 bytes");
+  const std::string huge = "/v1/jobs/99999999999999999999999";
+  for (const std::string& p : {huge, huge + "/log", huge + "/artifacts", huge + "/events"})
+    expect_error(c.Get(p), 404, "no job 99999999999999999999999");
+  httplib::Headers auth = {{"Authorization", std::string("Bearer ") + kKey}};
+  expect_error(c.Delete(huge, auth), 404, "no job");
+  expect_error(c.Post(huge + "/resume", auth, "", "application/json"), 404, "no job");
+}
+
 TEST_F(Server, PathsOutsideTheDataRootsAreRefused) {
   auto c = client();
   expect_error(c.Post("/v1/detect", json{{"path", "/etc/passwd"}}.dump(), "application/json"), 403, "outside");
@@ -205,6 +245,34 @@ TEST_F(Server, MetricsCountRequestsAndStages) {
   EXPECT_NE(r->body.find("voxeld_detect_stage_seconds_bucket{stage=\"backbone_2d\""), std::string::npos);
   EXPECT_NE(r->body.find("voxeld_model_info{config=\"cpu_default\""), std::string::npos);
   EXPECT_NE(r->body.find("voxeld_detect_queue_depth"), std::string::npos);
+}
+
+// --api-key-file keeps the key out of /proc/PID/cmdline; the key is compared whole (a prefix or a longer key is
+// wrong), and a missing or empty key file, or a key given twice, is a clear error at start.
+TEST(ServerLifecycle, TheKeyCanComeFromAFile) {
+  if (!std::filesystem::exists(kModel)) GTEST_SKIP() << "no model at " << kModel;
+  testing::TempDir dir;
+  testing::write_text(dir.file("key"), "from-a-file\n");
+  testing::ServerProcess server({"--model", kModel, "--api-key-file", dir.file("key"), "--state-dir", dir.file("s")});
+  httplib::Client c("127.0.0.1", server.port());
+  auto load = [&](const std::string& key) {
+    return c.Post("/v1/models/load", {{"Authorization", "Bearer " + key}}, "{}", "application/json");
+  };
+  for (const std::string bad : {"wrong", "from-a-fil", "from-a-file2"}) expect_error(load(bad), 401, "wrong API key");
+  expect_error(load(""), 401, "Authorization");
+  expect_error(load("from-a-file"), 400, "give exactly one of");  // past the key check
+  const std::string voxeld = VOXELD_BINARY;
+  auto start_fails = [&](const std::string& args, const std::string& fragment, int code) {
+    const std::string out = dir.file("out.txt");
+    const int rc = std::system((voxeld + " serve --port 0 " + args + " > " + out + " 2>&1").c_str());
+    EXPECT_TRUE(WIFEXITED(rc) && WEXITSTATUS(rc) == code) << args;
+    const std::string said = text::read_file(out);
+    EXPECT_NE(said.find(fragment), std::string::npos) << said;
+  };
+  start_fails("--api-key-file " + dir.file("missing"), dir.file("missing") + ": no such file", 1);
+  testing::write_text(dir.file("empty"), "\n");
+  start_fails("--api-key-file " + dir.file("empty"), "the key file is empty", 2);
+  start_fails("--api-key K --api-key-file " + dir.file("key"), "give the key once", 2);
 }
 
 TEST(ServerLifecycle, SigtermStopsCleanly) {

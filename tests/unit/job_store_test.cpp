@@ -4,12 +4,32 @@
 
 #include <gtest/gtest.h>
 
+#include <filesystem>
+
 #include "common/error.h"
 
 #include "support/test_support.h"
 
 namespace voxeld::jobs {
 namespace {
+
+// Ids never repeat: past every id the file gave out and past the caller's floor (the job directories on disk), also
+// after the file was truncated to nothing.
+TEST(JobStore, IdsNeverRepeat) {
+  testing::TempDir dir;
+  const std::string path = dir.file("jobs.sqlite");
+  {
+    JobStore store(path);
+    EXPECT_EQ(store.insert("train", "{}", 1), 1);
+    EXPECT_EQ(store.insert("train", "{}", 2, 10), 10);
+    EXPECT_EQ(store.insert("train", "{}", 3), 11);
+    EXPECT_EQ(store.insert("train", "{}", 4, 5), 12);
+  }
+  std::filesystem::resize_file(path, 0);
+  JobStore store(path);
+  EXPECT_TRUE(store.list(std::nullopt).empty());
+  EXPECT_EQ(store.insert("eval", "{}", 5, 13), 13);
+}
 
 TEST(JobStore, RecordsSurviveReopeningTheFile) {
   testing::TempDir dir;

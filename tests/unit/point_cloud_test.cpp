@@ -143,5 +143,49 @@ TEST(PointCloud, UploadsInEveryFormatParseFromMemory) {
   EXPECT_EQ(cloud_format_of("dir.v2/scan"), "");
 }
 
+// Sizes a header claims are checked against the bytes the file holds before anything is allocated (a 100-byte PLY
+// claiming 10^11 vertices once cost 65 s and 14.7 GB), and every reader honours a point limit.
+TEST(PointCloud, ClaimedSizesAreCheckedBeforeAnythingIsRead) {
+  testing::TempDir dir;
+  testing::write_text(dir.file("huge.ply"),
+                      "ply\nformat binary_little_endian 1.0\nelement vertex 100000000000\nproperty float x\n"
+                      "property float y\nproperty float z\nend_header\n" +
+                          std::string(12, '\0'));
+  EXPECT_VOXELD_ERROR(read_ply(dir.file("huge.ply")), "huge.ply", "claims 100000000000 points", "holds 12");
+  testing::write_text(dir.file("huge_ascii.ply"),
+                      "ply\nformat ascii 1.0\nelement vertex 1000\nproperty float x\nproperty float y\n"
+                      "property float z\nend_header\n1 2 3\n");
+  EXPECT_VOXELD_ERROR(read_point_cloud(dir.file("huge_ascii.ply")), "claims 1000 points");
+  testing::write_text(dir.file("huge.pcd"),
+                      "VERSION 0.7\nFIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nCOUNT 1 1 1\nWIDTH 100000000000\n"
+                      "HEIGHT 1\nVIEWPOINT 0 0 0 1 0 0 0\nPOINTS 100000000000\nDATA binary\n" +
+                          std::string(24, '\0'));
+  EXPECT_VOXELD_ERROR(read_pcd(dir.file("huge.pcd")), "huge.pcd", "field POINTS", "claims 100000000000 points");
+  testing::write_text(dir.file("mismatch.pcd"),
+                      "VERSION 0.7\nFIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nWIDTH 3\nHEIGHT 1\nPOINTS 2\n"
+                      "DATA ascii\n1 2 3\n4 5 6\n");
+  EXPECT_VOXELD_ERROR(read_pcd(dir.file("mismatch.pcd")), "mismatch.pcd:7", "not WIDTH x HEIGHT");
+  // A binary PCD that holds what it claims still reads.
+  std::string ok =
+      "VERSION 0.7\nFIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nCOUNT 1 1 1\nWIDTH 2\nHEIGHT 1\n"
+      "VIEWPOINT 0 0 0 1 0 0 0\nPOINTS 2\nDATA binary\n";
+  const float xyz[6] = {1, 2, 3, 4, 5, 6};
+  ok.append(reinterpret_cast<const char*>(xyz), sizeof(xyz));
+  testing::write_text(dir.file("ok.pcd"), ok);
+  ASSERT_EQ(read_pcd(dir.file("ok.pcd")).rows(), 2);
+  // The limit: an Error of kind TooLarge, before the points are read.
+  for (const std::string name : {"ok.pcd", "a.bin"}) {
+    if (name == "a.bin") write_kitti_bin(dir.file(name), PointCloud::Zero(2, 4));
+    try {
+      read_point_cloud(dir.file(name), 1);
+      FAIL() << name;
+    } catch (const Error& e) {
+      EXPECT_EQ(e.kind(), Error::Kind::TooLarge) << e.what();
+      EXPECT_NE(std::string(e.what()).find("2 points, over the limit of 1"), std::string::npos) << e.what();
+    }
+    EXPECT_EQ(read_point_cloud(dir.file(name), 2).rows(), 2);
+  }
+}
+
 }  // namespace
 }  // namespace voxeld

@@ -499,6 +499,11 @@ function evalTables(report) {
         for (const ap of ["AP11", "AP40"])
           for (const d of ["easy", "moderate", "hard"]) tr.insertCell().textContent = fmt(t[metric][d][ap]);
       }
+      if (!body.rows.length) {
+        const cell = body.insertRow().insertCell();
+        cell.colSpan = 7;
+        cell.textContent = `not evaluated: no ${cls} detection (the KITTI devkit's rule)`;
+      }
       host.appendChild(table);
     }
   }
