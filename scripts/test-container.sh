@@ -31,7 +31,11 @@ cleanup() {
 }
 trap cleanup EXIT
 
-fail() { echo "test-container: FAIL: $*" >&2; exit 1; }
+fail() {
+  echo "test-container: FAIL: $*" >&2
+  for log in "$WORK"/server-*.log; do [ -f "$log" ] && { echo "--- $log" >&2; tail -20 "$log" >&2; }; done
+  exit 1
+}
 step() { echo "== test-container: $* ($(($(date +%s) - START)) s)"; }
 
 # The state volume: a host directory the image's unprivileged user (uid 10001) owns.
@@ -80,6 +84,9 @@ start_server() {
   local ctr
   ctr=$(buildah from --pull-never "$TAG")
   CONTAINERS+=("$ctr")
+  # buildah mounts the image's own VOLUME (an empty anonymous one) over a -v at the same path about one run in
+  # three (measured: 7 of 10); the working container drops that declaration so the state volume is the one mounted.
+  buildah config --volume /var/lib/voxeld- "$ctr"
   buildah run --isolation chroot -v "$STATE:/var/lib/voxeld" -v "$(realpath "$DATA"):/data/synth:ro" "$ctr" -- \
     env VOXELD_API_KEY=$KEY voxeld serve --host 127.0.0.1 --port "$PORT" --state-dir /var/lib/voxeld \
     --model-dir /opt/voxeld/model/zoo --data-root /data/synth > "$WORK/server-${#CONTAINERS[@]}.log" 2>&1 &
@@ -133,7 +140,8 @@ stop_server
 
 step "a new container on the same state volume"
 start_server
-api "localhost:$PORT/v1/jobs/$JOB" > "$WORK/job.json" || fail "the new container lost job $JOB"
+api "localhost:$PORT/v1/jobs/$JOB" > "$WORK/job.json" ||
+  fail "the new container lost job $JOB: $(api "localhost:$PORT/v1/jobs" 2>&1 | head -c 600; ls -la "$STATE" "$STATE/jobs")"
 python3 - "$WORK/job.json" << 'EOF' || fail "the new container lost the job's record"
 import json, sys
 j = json.load(open(sys.argv[1]))

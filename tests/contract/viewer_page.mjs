@@ -187,6 +187,10 @@ try {
   check(await page.getAttribute("#job-detail", "data-stream") === "end", "the event stream did not end");
   await page.waitForFunction(() => Number(document.querySelector("#loss-chart").dataset.points) > 0, null,
                              { timeout: 20000 });
+  // The artifact list is fetched after the job's detail: wait for it rather than read it at once.
+  await page.waitForFunction(() => [...document.querySelectorAll("#artifacts li")]
+                                     .some(li => li.textContent.startsWith("train/latest.ckpt")), null,
+                             { timeout: 20000 }).catch(() => {});
   const artifacts = await page.$$eval("#artifacts li", l => l.map(x => x.textContent));
   check(artifacts.some(a => a.startsWith("train/latest.ckpt")), `artifacts listed: ${artifacts.join("; ")}`);
   await page.screenshot({ path: path.join(shots, "viewer-train-job.png") });
