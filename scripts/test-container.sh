@@ -23,9 +23,13 @@ HOST_VOXELD=${VOXELD_BINARY:-build/release/server/voxeld}
 
 cleanup() {
   set +e
-  stop_server
+  if [ -n "$SERVER" ]; then stop_server; fi
   for c in "${CONTAINERS[@]}"; do buildah rm "$c" > /dev/null 2>&1; done
   podman rmi -f "$TAG" "$BUILD_TAG" > /dev/null 2>&1
+  # The build's intermediate layers (untagged images that were not there before it ran).
+  for id in $(podman images -a -q --filter dangling=true 2> /dev/null); do
+    grep -qx "$id" "$WORK/images-before" 2> /dev/null || podman rmi -f "$id" > /dev/null 2>&1
+  done
   if [ "$MADE_BASE" = 1 ] && [ "${VOXELD_KEEP_BASE:-0}" != 1 ]; then podman rmi -f "$BASE" > /dev/null 2>&1; fi
   rm -rf "$WORK"
 }
@@ -65,6 +69,7 @@ git ls-files -co --exclude-standard -z | tar --null -T - -c | tar -C "$WORK/cont
 CCACHE=${CCACHE_DIR:-$HOME/.cache/ccache}
 mkdir -p "$CCACHE"
 
+podman images -a -q > "$WORK/images-before"
 step "podman build (runtime stage)"
 podman build --isolation chroot --format docker --pull=never -v "$CCACHE:/ccache" -f docker/Dockerfile \
   -t "$TAG" "$WORK/context" > "$WORK/build.log" 2>&1 || { tail -40 "$WORK/build.log"; fail "podman build failed"; }
