@@ -243,11 +243,7 @@ CloudRequest Server::Impl::read_cloud_request(const httplib::Request& req) const
         ErrorType::UnsupportedMediaType,
         "Content-Type '" + type + "': send application/octet-stream, multipart/form-data or application/json");
   }
-  if (c.points.rows() > options.max_points) {
-    throw ApiError(ErrorType::PayloadTooLarge, "the cloud has " + std::to_string(c.points.rows()) +
-                                                   " points, over the limit of " + std::to_string(options.max_points));
-  }
-  return c;
+  return c;  // every reader above enforced --max-points (TooLarge, 413) before it allocated the points
 }
 
 void Server::Impl::detect(const httplib::Request& req, httplib::Response& res) {

@@ -5,17 +5,10 @@ import SwaggerParser from "@apidevtools/swagger-parser";
 import fs from "node:fs";
 import os from "node:os";
 import path from "node:path";
-import { fileURLToPath } from "node:url";
-import { startServer } from "./server.mjs";
+import { browserOrSkip, source, startServer, voxeldBinary } from "./server.mjs";
 
-const here = path.dirname(fileURLToPath(import.meta.url));
-const source = path.join(here, "..", "..");
-const binary = process.env.VOXELD_BINARY || path.join(source, "build", "release", "server", "voxeld");
-const browserPath = process.env.CHROMIUM || "/usr/bin/chromium";
-if (!fs.existsSync(browserPath)) {
-  console.log(`SKIP: no browser at ${browserPath} (scripts/install-deps.sh --with-test-tools installs chromium)`);
-  process.exit(77);
-}
+const binary = voxeldBinary;
+const browserPath = browserOrSkip();
 const spec = await SwaggerParser.parse(path.join(source, "openapi", "openapi.yaml"));
 const tmp = fs.mkdtempSync(path.join(os.tmpdir(), "voxeld-docs-"));
 const server = await startServer(binary, ["--state-dir", tmp], { waitReady: false });

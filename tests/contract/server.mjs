@@ -1,5 +1,20 @@
 // Starts the real voxeld server on a free loopback port and stops it again.
 import { spawn } from "node:child_process";
+import fs from "node:fs";
+import path from "node:path";
+import { fileURLToPath } from "node:url";
+
+// The checkout, the voxeld binary under test, and Debian's chromium (exit 77, ctest's skip, when it is absent).
+export const source = path.join(path.dirname(fileURLToPath(import.meta.url)), "..", "..");
+export const voxeldBinary = process.env.VOXELD_BINARY || path.join(source, "build", "release", "server", "voxeld");
+export function browserOrSkip() {
+  const browser = process.env.CHROMIUM || "/usr/bin/chromium";
+  if (!fs.existsSync(browser)) {
+    console.log(`SKIP: no browser at ${browser} (scripts/install-deps.sh --with-test-tools installs chromium)`);
+    process.exit(77);
+  }
+  return browser;
+}
 
 export async function startServer(binary, args, { waitReady = true } = {}) {
   const child = spawn(binary, ["serve", "--port", "0", ...args], { stdio: ["ignore", "pipe", "pipe"] });
