@@ -46,6 +46,7 @@ pkg_check_modules(PCL_SAC REQUIRED IMPORTED_TARGET pcl_sample_consensus)
 pkg_check_modules(HTTPLIB REQUIRED IMPORTED_TARGET GLOBAL cpp-httplib)
 find_package(CLI11 REQUIRED)
 find_package(SQLite3 REQUIRED)
+find_package(ZLIB REQUIRED)
 find_package(yaml-cpp REQUIRED)
 # LibTorch (Debian's libtorch-dev is the CPU build; a CUDA LibTorch works the same through Torch_DIR).
 find_package(Torch REQUIRED)

@@ -1,221 +1,19 @@
 // voxeld-client: detection, jobs and models of a running `voxeld serve`, from the shell.
 // Exit codes: 0 done, 1 a job that ended without success (jobs wait), 2 usage, 3 no connection,
 // 4 client-side error (a 4xx answer, an unreadable local file), 5 server-side error (a 5xx answer).
-#include <httplib.h>
-#include <unistd.h>
-
 #include <CLI/CLI.hpp>
-#include <chrono>
 #include <cstdio>
 #include <cstdlib>
 #include <filesystem>
-#include <fstream>
-#include <nlohmann/json.hpp>
-#include <optional>
+#include <sstream>
 #include <string>
-#include <thread>
 #include <vector>
 
+#include "api.h"
+#include "table1.h"
+
 namespace fs = std::filesystem;
-using nlohmann::json;
-
-namespace {
-
-constexpr int kJobNotSucceeded = 1, kUsage = 2, kConnection = 3, kClientSide = 4, kServerSide = 5;
-
-// Raised with the exit code it maps to; main() prints it once.
-struct Failure {
-  int code;
-  std::string message;
-};
-
-struct Connection {
-  std::string url = "http://127.0.0.1:8080";
-  std::string api_key;
-  int timeout_s = 300;
-};
-
-std::string read_local(const std::string& path) {
-  std::ifstream in(path, std::ios::binary);
-  if (!in) throw Failure{kClientSide, path + ": cannot read the file"};
-  return std::string((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
-}
-
-void write_local(const fs::path& path, const std::string& content) {
-  std::error_code ec;
-  if (path.has_parent_path()) fs::create_directories(path.parent_path(), ec);
-  std::ofstream out(path, std::ios::binary);
-  out << content;
-  if (!out) throw Failure{kClientSide, path.string() + ": cannot write the file"};
-}
-
-class Api {
- public:
-  explicit Api(const Connection& c) : client_(c.url) {
-    if (!client_.is_valid()) throw Failure{kUsage, "--url '" + c.url + "' is not an http://HOST:PORT address"};
-    client_.set_connection_timeout(5, 0);
-    client_.set_tcp_nodelay(true);
-    client_.set_read_timeout(c.timeout_s, 0);
-    client_.set_write_timeout(c.timeout_s, 0);
-    if (!c.api_key.empty()) client_.set_bearer_token_auth(c.api_key);
-    url_ = c.url;
-  }
-
-  httplib::Result checked(httplib::Result r, const std::string& what) {
-    if (!r) {
-      throw Failure{kConnection, what + ": cannot reach " + url_ + " (" + httplib::to_string(r.error()) + ")"};
-    }
-    if (r->status >= 400) {
-      std::string message = r->body;
-      try {
-        const json body = json::parse(r->body);
-        message = body.at("error").at("type").get<std::string>() + ": " + body["error"]["message"].get<std::string>();
-      } catch (const std::exception&) {
-      }
-      throw Failure{r->status >= 500 ? kServerSide : kClientSide,
-                    what + ": HTTP " + std::to_string(r->status) + " " + message};
-    }
-    return r;
-  }
-  json get_json(const std::string& path) { return json::parse(checked(client_.Get(path), "GET " + path)->body); }
-  std::string get_text(const std::string& path) { return checked(client_.Get(path), "GET " + path)->body; }
-  json post_json(const std::string& path, const json& body) {
-    return json::parse(checked(client_.Post(path, body.dump(), "application/json"), "POST " + path)->body);
-  }
-  json del(const std::string& path) { return json::parse(checked(client_.Delete(path), "DELETE " + path)->body); }
-  httplib::Result post_multipart(const std::string& path, const httplib::MultipartFormDataItems& items) {
-    return checked(client_.Post(path, items), "POST " + path);
-  }
-  // Server-sent events: on_event(name, data) until it returns false or the stream ends.
-  void events(const std::string& path, const std::function<bool(const std::string&, const std::string&)>& on_event) {
-    std::string buffer;
-    bool stop = false;
-    auto r = client_.Get(path, [&](const char* data, size_t n) {
-      buffer.append(data, n);
-      size_t end;
-      while ((end = buffer.find("\n\n")) != std::string::npos) {
-        const std::string block = buffer.substr(0, end);
-        buffer.erase(0, end + 2);
-        std::string name = "message", payload;
-        size_t start = 0;
-        while (start < block.size()) {
-          size_t nl = block.find('\n', start);
-          if (nl == std::string::npos) nl = block.size();
-          const std::string line = block.substr(start, nl - start);
-          if (line.rfind("event: ", 0) == 0) name = line.substr(7);
-          if (line.rfind("data: ", 0) == 0) payload += line.substr(6);
-          start = nl + 1;
-        }
-        if (!payload.empty() && !on_event(name, payload)) {
-          stop = true;
-          return false;
-        }
-      }
-      return true;
-    });
-    if (!stop) checked(std::move(r), "GET " + path);
-  }
-
- private:
-  httplib::Client client_;
-  std::string url_;
-};
-
-void print_json(const json& j) {
-  std::printf("%s\n", j.dump(2).c_str());
-}
-
-std::string duration(double seconds) {
-  const long s = static_cast<long>(seconds + 0.5);
-  char out[32];
-  if (s >= 3600)
-    std::snprintf(out, sizeof(out), "%ldh%02ldm", s / 3600, (s / 60) % 60);
-  else
-    std::snprintf(out, sizeof(out), "%ldm%02lds", s / 60, s % 60);
-  return out;
-}
-
-// One line on stderr: [#######-------------]  35%  train epoch 2/5 step 28/80 loss 2.18 ETA 1m37s
-void progress_line(const json& job, bool tty) {
-  const json& p = job.value("progress", json::object());
-  const double fraction = p.value("fraction", 0.0);
-  const int width = 24, filled = static_cast<int>(fraction * width + 0.5);
-  std::string bar(static_cast<size_t>(filled), '#');
-  bar.append(static_cast<size_t>(width - filled), '-');
-  std::string detail = job.value("state", "") + " " + p.value("step_name", "");
-  if (p.contains("step") && p.contains("steps")) {
-    detail += " epoch " + std::to_string(p.value("epoch", 0)) + "/" + std::to_string(p.value("epochs", 0)) + " step " +
-              std::to_string(p.value("step", 0L)) + "/" + std::to_string(p.value("steps", 0L));
-  }
-  if (p.contains("frames_done")) {
-    detail += " frame " + std::to_string(p.value("frames_done", 0L)) + "/" + std::to_string(p.value("frames", 0L));
-  }
-  if (p.contains("loss")) {
-    char loss[48];
-    std::snprintf(loss, sizeof(loss), " loss %.3f", p["loss"].value("total", 0.0));
-    detail += loss;
-  }
-  if (p.contains("eta_seconds")) detail += " ETA " + duration(p["eta_seconds"].get<double>());
-  std::fprintf(stderr, "%s[%s] %3.0f%%  job %ld %s%s", tty ? "\r" : "", bar.c_str(), fraction * 100,
-               job.value("id", 0L), detail.c_str(), tty ? "\033[K" : "\n");
-  std::fflush(stderr);
-}
-
-// Follows a job until it stops; returns 0 when it succeeded.
-int wait_job(Api& api, long id, bool quiet) {
-  const bool tty = isatty(STDERR_FILENO) != 0;
-  json last;
-  auto last_print = std::chrono::steady_clock::now() - std::chrono::hours(1);
-  api.events("/v1/jobs/" + std::to_string(id) + "/events", [&](const std::string& name, const std::string& data) {
-    last = json::parse(data);
-    const auto now = std::chrono::steady_clock::now();
-    // Not a terminal: a line every 10 s at most, so logs stay readable.
-    if (!quiet && (tty || name == "end" || now - last_print > std::chrono::seconds(10))) {
-      progress_line(last, tty);
-      last_print = now;
-    }
-    return name != "end";
-  });
-  if (!quiet && tty) std::fprintf(stderr, "\n");
-  const json job = api.get_json("/v1/jobs/" + std::to_string(id));
-  const std::string state = job.value("state", "");
-  std::fprintf(stderr, "job %ld %s%s\n", id, state.c_str(),
-               job["error"].is_string() ? (": " + job["error"].get<std::string>()).c_str() : "");
-  if (job.contains("summary")) print_json(job["summary"]);
-  if (job["checkpoint"].is_string()) std::printf("checkpoint: %s\n", job["checkpoint"].get<std::string>().c_str());
-  return state == "succeeded" ? 0 : kJobNotSucceeded;
-}
-
-// ROOT or ROOT:SPLIT, or synthkitti:FRAMES[:SEED]
-json dataset(const std::string& spec, const std::string& default_split) {
-  if (spec.rfind("synthkitti:", 0) == 0) {
-    const std::string rest = spec.substr(11);
-    const size_t colon = rest.find(':');
-    try {
-      json s = {{"frames", std::stol(rest.substr(0, colon))}};
-      if (colon != std::string::npos) s["seed"] = std::stol(rest.substr(colon + 1));
-      return {{"synthkitti", s}, {"split", default_split}};
-    } catch (const std::exception&) {
-      throw Failure{kUsage, "'" + spec + "': write synthkitti:FRAMES[:SEED]"};
-    }
-  }
-  const size_t colon = spec.rfind(':');
-  if (colon != std::string::npos && colon > 0 && spec.find('/', colon) == std::string::npos)
-    return {{"root", fs::absolute(spec.substr(0, colon)).string()}, {"split", spec.substr(colon + 1)}};
-  return {{"root", fs::absolute(spec).string()}, {"split", default_split}};
-}
-
-void print_jobs(const json& list) {
-  std::printf("%-6s %-6s %-12s %-8s %s\n", "ID", "KIND", "STATE", "DONE", "ERROR");
-  for (const json& j : list) {
-    const double fraction = j["progress"].value("fraction", 0.0);
-    std::printf("%-6ld %-6s %-12s %7.0f%% %s\n", j.value("id", 0L), j.value("kind", "").c_str(),
-                j.value("state", "").c_str(), fraction * 100,
-                j["error"].is_string() ? j["error"].get<std::string>().c_str() : "");
-  }
-}
-
-}  // namespace
+using namespace voxeld::client;
 
 int main(int argc, char** argv) {
   CLI::App app{"voxeld-client: detect, train, evaluate and manage models on a voxeld server"};
@@ -294,12 +92,15 @@ int main(int argc, char** argv) {
   ip->excludes(ij);
   train->add_flag("--wait", tr.wait, "Follow the job with a progress bar until it ends");
   struct {
-    std::string model_name, model_path, data, classes;
+    std::string model_name, model_path, classes;
+    std::vector<std::string> data;
     long model_job = 0;
     bool wait = false, first_stage_only = false;
   } ev;
   CLI::App* eval = jobs->add_subcommand("eval", "Start an eval job (KITTI AP11 / AP40 of a model on a dataset)");
-  eval->add_option("--data", ev.data, "ROOT[:SPLIT] on the server (default split val), or synthkitti:FRAMES[:SEED]")
+  eval->add_option("--data", ev.data,
+                   "ROOT[:SPLIT] on the server (default split val), or synthkitti:FRAMES[:SEED]; repeat to score "
+                   "several KITTI trees as one set")
       ->required();
   eval->add_option("--model-name", ev.model_name, "A checkpoint in the model directory (default: the served one)");
   eval->add_option("--model-path", ev.model_path, "A checkpoint under a data root");
@@ -330,6 +131,32 @@ int main(int argc, char** argv) {
   artifacts->add_option("--get", artifact, "Artifact name to download");
   artifacts->add_option("--out", artifact_out, "Where to write it (default: its base name)");
   list->add_flag("--json", json_out, "Print JSON");
+
+  Table1Options t1;
+  t1.real = {"../shared/kitti:val", "../shared/kitti_extra:all"};
+  CLI::App* table1 = app.add_subcommand(
+      "reproduce-table1",
+      "Run the seed's ablation (Table I) as train and eval jobs on the server and write the report (Markdown + PNGs)");
+  table1->add_option("--out", t1.out, "The report; its PNGs go beside it")->capture_default_str();
+  table1->add_option("--config", t1.config, "Base config of every row")->capture_default_str();
+  table1->add_option("--frames", t1.frames, "SynthKITTI frames (80% train, 20% val)")->capture_default_str();
+  table1->add_option("--data-seed", t1.data_seed, "SynthKITTI seed")->capture_default_str();
+  table1->add_option("--epochs", t1.epochs, "Epochs of every row")->capture_default_str();
+  table1->add_option("--seeds", t1.seeds, "Training seeds: rows (e) and (f) run with each, the others the first")
+      ->delimiter(',')
+      ->capture_default_str();
+  table1
+      ->add_option("--real", t1.real,
+                   "Real labelled KITTI trees ROOT:SPLIT on the server, scored as one set (repeatable; 'none' "
+                   "skips)")
+      ->capture_default_str();
+  table1->add_option("--rows", t1.rows, "Rows to run, of abcdef")->capture_default_str();
+  table1->add_option("--notes", t1.notes, "A Markdown file of notes on the results, put under the verdicts")
+      ->check(CLI::ExistingFile);
+  table1->add_flag("--resume", t1.resume,
+                   "Continue a run cut short: reuse the succeeded jobs listed in OUT's .jobs.json beside it");
+  table1->add_flag("--allow-existing-jobs", t1.allow_existing_jobs,
+                   "Run on a server that already holds jobs (the report is then not from a clean state)");
 
   try {
     app.parse(argc, argv);
@@ -416,7 +243,12 @@ int main(int argc, char** argv) {
       return tr.wait ? wait_job(api, job.value("id", 0L), false) : 0;
     }
     if (eval->parsed()) {
-      json body = {{"kind", "eval"}, {"data", dataset(ev.data, "val")}};
+      json body = {{"kind", "eval"}};
+      if (ev.data.size() == 1) {
+        body["data"] = dataset(ev.data[0], "val");
+      } else {
+        for (const std::string& d : ev.data) body["data"].push_back(dataset(d, "val"));
+      }
       if (!ev.model_name.empty()) body["model"] = {{"name", ev.model_name}};
       if (!ev.model_path.empty()) body["model"] = {{"path", fs::absolute(ev.model_path).string()}};
       if (ev.model_job > 0) body["model"] = {{"job", ev.model_job}};
@@ -429,6 +261,12 @@ int main(int argc, char** argv) {
       const json job = api.post_json("/v1/jobs", body);
       std::printf("job %ld %s\n", job.value("id", 0L), job.value("state", "").c_str());
       return ev.wait ? wait_job(api, job.value("id", 0L), false) : 0;
+    }
+    if (table1->parsed()) {
+      if (t1.real.size() == 1 && t1.real[0] == "none") t1.real.clear();
+      if (t1.rows.find_first_not_of("abcdef") != std::string::npos || t1.rows.empty())
+        throw Failure{kUsage, "--rows takes letters of abcdef, got '" + t1.rows + "'"};
+      return reproduce_table1(api, t1);
     }
     const std::string job_path = "/v1/jobs/" + std::to_string(job_id);
     if (list->parsed()) {

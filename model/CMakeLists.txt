@@ -14,6 +14,7 @@ add_library(voxeld_model STATIC
   geometry/iou.cpp
   io/point_cloud.cpp
   io/point_cloud_pcl.cpp
+  io/zip_archive.cpp
   kitti/calib.cpp
   kitti/camera_geometry.cpp
   kitti/dataset.cpp
@@ -33,7 +34,7 @@ add_library(voxeld_model STATIC
 target_include_directories(voxeld_model PUBLIC ${CMAKE_CURRENT_SOURCE_DIR})
 target_link_libraries(voxeld_model
   PUBLIC Eigen3::Eigen Threads::Threads OpenMP::OpenMP_CXX
-  PRIVATE voxeld_warnings ${OpenCV_LIBS} PkgConfig::PCL_IO PkgConfig::PCL_SAC)
+  PRIVATE voxeld_warnings ${OpenCV_LIBS} PkgConfig::PCL_IO PkgConfig::PCL_SAC ZLIB::ZLIB)
 target_include_directories(voxeld_model SYSTEM PRIVATE ${OpenCV_INCLUDE_DIRS})
 
 # The networks: the only translation units that include LibTorch (its headers cost ~25 s a file to compile).

@@ -33,7 +33,7 @@ components:
             type:
               type: string
               enum: [invalid_request, authentication, forbidden, not_found, conflict, payload_too_large,
-                     unsupported_media_type, unprocessable, unavailable, internal]
+                     unsupported_media_type, unprocessable, unavailable, insufficient_storage, internal]
             message: {type: string}
     Box:
       type: array
@@ -243,7 +243,14 @@ components:
             name: {type: string}
             path: {type: string}
             job: {type: integer}
-        data: {$ref: '#/components/schemas/Dataset'}
+        data:
+          description: >
+            one dataset, or a list of KITTI trees under data roots scored as one set (a detection step each, one
+            evaluation of all their frames: the real frames of several drives); trees listed together need distinct
+            frame ids and a SynthKITTI set is evaluated alone (422 otherwise); at most 16
+          oneOf:
+            - {$ref: '#/components/schemas/Dataset'}
+            - {type: array, minItems: 1, maxItems: 16, items: {$ref: '#/components/schemas/Dataset'}}
         classes: {type: array, items: {type: string}, default: [Car, Pedestrian, Cyclist]}
         first_stage_only:
           type: boolean
@@ -332,7 +339,7 @@ components:
         per_frame_iou: {type: object, additionalProperties: true}
     Job:
       type: object
-      required: [id, kind, state, created_at, started_at, finished_at, error, runs, request, progress]
+      required: [id, kind, state, created_at, started_at, finished_at, error, runs, request, progress, steps]
       properties:
         id: {type: integer}
         kind: {type: string, enum: [train, eval]}
@@ -344,6 +351,25 @@ components:
         runs: {type: integer, description: "times started (a resume adds one)"}
         request: {type: object, additionalProperties: true, description: "the request as the server normalised it"}
         progress: {$ref: '#/components/schemas/JobProgress'}
+        steps:
+          type: array
+          description: >
+            every step each run of the job started (a resume adds its own), with the command it ran in the job's
+            directory, its start and end (Unix seconds) and its outcome; finished_at, seconds and outcome are null
+            while it runs (or when the server stopped during it)
+          items:
+            type: object
+            required: [run, index, count, name, command, started_at, finished_at, seconds, outcome]
+            properties:
+              run: {type: integer}
+              index: {type: integer, description: "which of the run's count steps, from 1"}
+              count: {type: integer}
+              name: {type: string, enum: [simulate, train, detect, eval]}
+              command: {type: string, example: "voxeld train --config cpu_default_roi --data ..."}
+              started_at: {type: number}
+              finished_at: {type: number, nullable: true}
+              seconds: {type: number, nullable: true}
+              outcome: {type: string, nullable: true, description: "succeeded, or how it ended (exited with code 1, was killed by signal 9, ...)"}
         checkpoint: {type: string, nullable: true, description: "train jobs - the latest checkpoint"}
         summary:
           type: object
@@ -388,6 +414,13 @@ components:
   responses:
     Error:
       description: An error
+      content:
+        application/json:
+          schema: {$ref: '#/components/schemas/Error'}
+    StorageFull:
+      description: >
+        The disk, a quota or a file-size limit refused a write the request needed (type insufficient_storage):
+        nothing of the request was stored, what was stored before stays, and the server goes on serving
       content:
         application/json:
           schema: {$ref: '#/components/schemas/Error'}
@@ -716,6 +749,7 @@ paths:
         '415': {$ref: '#/components/responses/Error'}
         '422': {$ref: '#/components/responses/Error'}
         '503': {$ref: '#/components/responses/Error'}
+        '507': {$ref: '#/components/responses/StorageFull'}
     get:
       tags: [jobs]
       summary: All jobs, newest first
@@ -763,6 +797,7 @@ paths:
         '401': {$ref: '#/components/responses/Error'}
         '404': {$ref: '#/components/responses/Error'}
         '409': {$ref: '#/components/responses/Error'}
+        '507': {$ref: '#/components/responses/StorageFull'}
   /v1/jobs/{id}/resume:
     parameters: [{$ref: '#/components/parameters/JobId'}]
     post:
@@ -778,6 +813,7 @@ paths:
         '401': {$ref: '#/components/responses/Error'}
         '404': {$ref: '#/components/responses/Error'}
         '409': {$ref: '#/components/responses/Error'}
+        '507': {$ref: '#/components/responses/StorageFull'}
   /v1/jobs/{id}/events:
     parameters: [{$ref: '#/components/parameters/JobId'}]
     get:

@@ -30,7 +30,7 @@ PACKAGES=(
   # networks: LibTorch C++ API (CPU build in Debian), and OpenBLAS (OpenMP build, as LibTorch threads) as the
   # system BLAS: without it LibTorch's GEMMs run on the reference BLAS, 5-10x slower
   libtorch-dev libopenblas0-openmp
-  # HTTP server/client and JSON at the server edge
+  # HTTP server/client and JSON at the server edge; zlib also checks checkpoints' CRC-32 before they are loaded
   libcpp-httplib-dev nlohmann-json3-dev libssl-dev libbrotli-dev zlib1g-dev
   # command-line parsing (subcommands of the one voxeld binary)
   libcli11-dev

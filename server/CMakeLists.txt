@@ -56,6 +56,7 @@ add_library(voxeld_viewer_assets STATIC ${CMAKE_CURRENT_BINARY_DIR}/viewer_asset
 
 add_library(voxeld_http STATIC
   http/api_error.cpp
+  http/connection_guard.cpp
   http/data_roots.cpp
   http/job_routes.cpp
   http/openapi_json.cpp

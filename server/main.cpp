@@ -28,9 +28,11 @@ int main(int argc, char** argv) {
 
   voxeld::cli::EvalArgs eval;
   CLI::App* eval_cmd = app.add_subcommand("eval", "Score KITTI result files against labels as the official devkit");
-  eval_cmd->add_option("--gt", eval.gt_dir, "Ground-truth label_2 directory")->required();
+  eval_cmd->add_option("--gt", eval.gt_dirs, "Ground-truth label_2 directory (repeat to score several trees as one)")
+      ->required();
   eval_cmd->add_option("--det", eval.det_dir, "Result directory (one NNNNNN.txt a frame, 16 fields)")->required();
-  eval_cmd->add_option("--frames", eval.frames, "ImageSets file of frame ids (default: every ground-truth frame)");
+  eval_cmd->add_option("--frames", eval.frames,
+                       "ImageSets file of frame ids, one a --gt in order (default: every ground-truth frame)");
   eval_cmd->add_option("--classes", eval.classes, "Classes to evaluate")->delimiter(',')->capture_default_str();
   eval_cmd->add_option("--json", eval.json_out, "Write the full report (AP11, AP40, curves) as JSON");
   eval_cmd->add_option("--plots", eval.plots_dir, "Write precision-recall and per-frame IoU PNGs here");
@@ -142,7 +144,18 @@ int main(int argc, char** argv) {
   serve_cmd->add_flag("--auth-all", serve.auth_all, "Require the key on every route but /health and /ready");
   serve_cmd->add_option("--max-body-mb", max_body_mb, "Largest request body (413 above)")->capture_default_str();
   serve_cmd->add_option("--max-points", serve.max_points, "Largest cloud in points (413 above)")->capture_default_str();
-  serve_cmd->add_option("--http-threads", serve.http_threads, "HTTP worker threads")->capture_default_str();
+  serve_cmd
+      ->add_option("--http-threads", serve.http_threads,
+                   "HTTP threads kept ready (more start while connections are held)")
+      ->capture_default_str();
+  serve_cmd->add_option("--max-connections", serve.max_connections, "Open connections at most (one more: 503)")
+      ->capture_default_str()
+      ->check(CLI::Range(1, 65536));
+  serve_cmd
+      ->add_option("--header-timeout", serve.header_timeout_s,
+                   "Seconds a connection has for its request line and headers (bodies: 256 KiB/s after it)")
+      ->capture_default_str()
+      ->check(CLI::Range(0.1, 3600.0));
   serve_cmd->add_option("--threads", serve.compute_threads, "LibTorch/OpenMP threads for detection")
       ->capture_default_str();
   serve_cmd->add_option("--queue", serve.queue_capacity, "Detection requests that may wait (503 above)")

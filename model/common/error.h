@@ -15,6 +15,7 @@ class Error : public std::runtime_error {
     Io,            // the OS refused a read or write
     Unsupported,   // a valid request this build cannot serve
     TooLarge,      // input over a size limit (points a cloud claims, ...)
+    StorageFull,   // the disk, a quota or a file-size limit refused a write: nothing was stored
     Internal,      // a broken invariant inside voxeld
   };
 
@@ -31,6 +32,9 @@ Error parse_error(const std::string& file, int line, const std::string& field, c
 Error not_found(const std::string& what);
 Error invalid_input(const std::string& what);
 Error io_error(const std::string& what);
+Error storage_full(const std::string& what);
+// io_error, or storage_full when errno says the disk, a quota or a file-size limit refused the write.
+Error write_error(const std::string& what, int errno_value);
 
 const char* kind_name(Error::Kind kind);
 

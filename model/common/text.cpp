@@ -1,5 +1,10 @@
 #include "common/text.h"
 
+#include <fcntl.h>
+#include <unistd.h>
+
+#include <atomic>
+
 #include <cerrno>
 #include <cmath>
 #include <cstdio>
@@ -25,17 +30,36 @@ std::string read_file(const std::string& path) {
 }
 
 void write_file_atomic(const std::string& path, std::string_view content) {
-  const std::string tmp = path + ".tmp";
-  {
-    std::ofstream out(tmp, std::ios::binary | std::ios::trunc);
-    if (!out) throw io_error(tmp + ": cannot open for writing: " + std::generic_category().message(errno));
-    out.write(content.data(), static_cast<std::streamsize>(content.size()));
-    out.flush();
-    if (!out) throw io_error(tmp + ": write failed");
+  // A name of its own per process and call: two writers of the same file (jobs simulating one shared set) must
+  // not truncate each other's temporary file; the rename makes either complete version the file.
+  static std::atomic<unsigned long> counter{0};
+  const std::string tmp = path + ".tmp." + std::to_string(getpid()) + "." + std::to_string(counter++);
+  // POSIX calls, so a full disk is reported as such (errno) and its partial file removed.
+  const int fd = open(tmp.c_str(), O_WRONLY | O_CREAT | O_TRUNC | O_CLOEXEC, 0644);
+  if (fd < 0) throw write_error(tmp + ": cannot open for writing", errno);
+  const char* p = content.data();
+  size_t left = content.size();
+  while (left > 0) {
+    const ssize_t n = write(fd, p, left);
+    if (n < 0 && errno == EINTR) continue;
+    if (n <= 0) {
+      const int e = n < 0 ? errno : ENOSPC;
+      close(fd);
+      std::remove(tmp.c_str());
+      throw write_error(tmp + ": write failed", e);
+    }
+    p += n;
+    left -= static_cast<size_t>(n);
+  }
+  if (close(fd) != 0) {
+    const int e = errno;
+    std::remove(tmp.c_str());
+    throw write_error(tmp + ": write failed", e);
   }
   if (std::rename(tmp.c_str(), path.c_str()) != 0) {
+    const int e = errno;
     std::remove(tmp.c_str());
-    throw io_error(path + ": rename failed: " + std::generic_category().message(errno));
+    throw write_error(path + ": rename failed", e);
   }
 }
 

@@ -5,6 +5,7 @@
 #include <cmath>
 #include <filesystem>
 #include <functional>
+#include <map>
 #include <numeric>
 #include <set>
 
@@ -446,28 +447,46 @@ std::set<std::string> ids_in(const std::string& dir, const char* what) {
 
 LoadedEval load_eval_frames(const std::string& gt_dir, const std::string& det_dir,
                             const std::vector<std::string>& frame_ids) {
-  const std::set<std::string> gt_ids = ids_in(gt_dir, "ground-truth");
+  return load_eval_frames(std::vector<GroundTruthSet>{{gt_dir, frame_ids}}, det_dir);
+}
+
+LoadedEval load_eval_frames(const std::vector<GroundTruthSet>& sets, const std::string& det_dir) {
+  if (sets.empty()) throw invalid_input("evaluation needs at least one ground-truth directory");
+  std::vector<std::set<std::string>> gt_ids;
+  for (const GroundTruthSet& s : sets) gt_ids.push_back(ids_in(s.gt_dir, "ground-truth"));
   const std::set<std::string> det_ids = ids_in(det_dir, "result");
   for (const std::string& id : det_ids) {
-    if (!gt_ids.count(id)) {
+    bool known = false;
+    for (const auto& ids : gt_ids) known = known || ids.count(id) > 0;
+    if (!known) {
+      std::string dirs;
+      for (const GroundTruthSet& s : sets) dirs += (dirs.empty() ? "" : ", ") + s.gt_dir;
       throw invalid_input((fs::path(det_dir) / (id + ".txt")).string() + ": result file for frame " + id +
-                          ", which has no ground truth in " + gt_dir);
+                          ", which has no ground truth in " + dirs);
     }
   }
-  std::vector<std::string> ids(frame_ids.begin(), frame_ids.end());
-  if (ids.empty()) ids.assign(gt_ids.begin(), gt_ids.end());
   LoadedEval out;
-  out.frames.resize(ids.size());
-  for (size_t i = 0; i < ids.size(); ++i) {
-    const std::string& id = ids[i];
-    if (!gt_ids.count(id))
-      throw not_found((fs::path(gt_dir) / (id + ".txt")).string() + ": no ground truth for frame " + id);
-    out.frames[i].id = id;
-    out.frames[i].gt = read_labels((fs::path(gt_dir) / (id + ".txt")).string(), LabelFile::Labels);
-    if (det_ids.count(id)) {
-      out.frames[i].det = read_labels((fs::path(det_dir) / (id + ".txt")).string(), LabelFile::Results);
-    } else {
-      out.missing_results.push_back(id);
+  std::map<std::string, std::string> chosen_from;  // frame id -> its label directory
+  for (size_t k = 0; k < sets.size(); ++k) {
+    const std::string& gt_dir = sets[k].gt_dir;
+    std::vector<std::string> ids(sets[k].frame_ids.begin(), sets[k].frame_ids.end());
+    if (ids.empty()) ids.assign(gt_ids[k].begin(), gt_ids[k].end());
+    for (const std::string& id : ids) {
+      if (!gt_ids[k].count(id))
+        throw not_found((fs::path(gt_dir) / (id + ".txt")).string() + ": no ground truth for frame " + id);
+      const auto [it, fresh] = chosen_from.emplace(id, gt_dir);
+      if (!fresh)
+        throw invalid_input("frame " + id + " is selected from both " + it->second + " and " + gt_dir +
+                            "; one result file cannot score both");
+      EvalFrame frame;
+      frame.id = id;
+      frame.gt = read_labels((fs::path(gt_dir) / (id + ".txt")).string(), LabelFile::Labels);
+      if (det_ids.count(id)) {
+        frame.det = read_labels((fs::path(det_dir) / (id + ".txt")).string(), LabelFile::Results);
+      } else {
+        out.missing_results.push_back(id);
+      }
+      out.frames.push_back(std::move(frame));
     }
   }
   return out;

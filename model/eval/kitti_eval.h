@@ -97,4 +97,13 @@ struct LoadedEval {
 LoadedEval load_eval_frames(const std::string& gt_dir, const std::string& det_dir,
                             const std::vector<std::string>& frame_ids = {});
 
+// Several label directories (KITTI trees of other drives, say) scored as one set against one result directory:
+// each with its frame ids (empty = all of its frames). A result file must have ground truth in one of them, and a
+// frame id may be selected from one directory only.
+struct GroundTruthSet {
+  std::string gt_dir;
+  std::vector<std::string> frame_ids;
+};
+LoadedEval load_eval_frames(const std::vector<GroundTruthSet>& sets, const std::string& det_dir);
+
 }  // namespace voxeld::eval

@@ -10,6 +10,7 @@
 #include <filesystem>
 
 #include "common/error.h"
+#include "io/zip_archive.h"
 #include "net/stages.h"
 
 namespace voxeld {
@@ -569,6 +570,19 @@ void Detector::save(const std::string& path, const CheckpointMeta& meta, bool ha
 std::unique_ptr<Detector> Detector::load(const std::string& path, CheckpointMeta* meta) {
   std::error_code ec;
   if (!std::filesystem::is_regular_file(path, ec)) throw not_found(path + ": no such checkpoint");
+  // Every record's bytes against its CRC-32 before LibTorch unpickles anything: it trusts sizes it reads there.
+  verify_zip_archive(path);
+  try {
+    return load_verified(path, meta);
+  } catch (const Error&) {
+    throw;
+  } catch (const std::exception& e) {
+    // A damaged archive whose records still match their checksums (written so): a clear error, never a 500.
+    throw invalid_input(path + ": not a loadable voxeld checkpoint (" + std::string(e.what()).substr(0, 200) + ")");
+  }
+}
+
+std::unique_ptr<Detector> Detector::load_verified(const std::string& path, CheckpointMeta* meta) {
   torch::serialize::InputArchive archive;
   try {
     archive.load_from(path);

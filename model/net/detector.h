@@ -67,6 +67,7 @@ class Detector {
 
   // Throws InvalidInput naming the file for a damaged file, a file that is no voxeld checkpoint, another format
   // version, or weights that do not fit the checkpoint's own config.
+  // Every record of the archive is checked against its CRC-32 first (io/zip_archive.h).
   static std::unique_ptr<Detector> load(const std::string& path, CheckpointMeta* meta = nullptr);
   // Written to PATH.tmp and renamed: a kill mid-write never leaves a damaged checkpoint. half_weights stores the
   // floating-point parameters as float16 (half the file, for the model zoo); load() reads either into float32.
@@ -93,6 +94,7 @@ class Detector {
   Impl& impl() { return *impl_; }
 
  private:
+  static std::unique_ptr<Detector> load_verified(const std::string& path, CheckpointMeta* meta);
   std::unique_ptr<Impl> impl_;
 };
 

@@ -14,6 +14,7 @@
 #include "common/text.h"
 #include "detector/results.h"
 #include "detector/sample.h"
+#include "io/zip_archive.h"
 #include "net/stages.h"
 #include "render/plots.h"
 #include "render/render.h"
@@ -168,9 +169,8 @@ void write_loss_plot(const std::string& path, const std::vector<EpochRecord>& ep
                 hi * 1.2,
                 true};
   std::vector<PlotSeries> series = {total, pos, neg, reg};
-  for (const PlotSeries* optional : {&dir, &roi_conf, &roi_reg})
+  for (const PlotSeries* optional : {&dir, &roi_conf, &roi_reg, &val})  // val: only where it was validated
     if (!optional->x.empty()) series.push_back(*optional);
-  series.push_back(val);
   write_png(path, render_line_plot_png(axes, series));
 }
 
@@ -298,13 +298,13 @@ TrainResult train_detector(const TrainOptions& o) {
         network->parameters(), torch::optim::AdamWOptions(c.lr).betas({0.95, 0.99}).weight_decay(c.weight_decay));
   }
   if (o.resume && fs::exists(latest_optim) && meta.step > 0) {
+    verify_zip_archive(latest_optim);  // checksums before LibTorch trusts its sizes
     try {
       torch::serialize::InputArchive archive;
       archive.load_from(latest_optim);
       optimizer->load(archive);
-    } catch (const c10::Error& e) {
-      throw invalid_input(latest_optim + ": damaged optimiser state (" +
-                          std::string(e.what_without_backtrace()).substr(0, 160) + ")");
+    } catch (const std::exception& e) {
+      throw invalid_input(latest_optim + ": damaged optimiser state (" + std::string(e.what()).substr(0, 160) + ")");
     }
   }
   auto save_all = [&](int epochs_done, long step) {

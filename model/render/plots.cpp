@@ -16,7 +16,9 @@ namespace {
 constexpr int kWidth = 720, kHeight = 480;
 constexpr int kLeft = 70, kRight = 20, kTop = 40, kBottom = 55;
 
-const cv::Scalar kPalette[] = {{200, 120, 30}, {40, 160, 40}, {40, 40, 210}, {160, 60, 160}, {30, 160, 200}};
+// Eight distinguishable colours (BGR): a loss plot of a two-stage model has eight series.
+const cv::Scalar kPalette[] = {{200, 120, 30}, {40, 160, 40}, {40, 40, 210},   {160, 60, 160},
+                               {30, 160, 200}, {20, 20, 20},  {150, 150, 150}, {170, 170, 0}};
 
 struct Frame {
   PlotAxes axes;

@@ -26,9 +26,9 @@ struct RenderArgs {
 int run_render(const RenderArgs& args);
 
 struct EvalArgs {
-  std::string gt_dir;   // KITTI label_2 directory
-  std::string det_dir;  // KITTI result files (label format + score)
-  std::string frames;   // an ImageSets file (one id a line); empty = every ground-truth frame
+  std::vector<std::string> gt_dirs;  // KITTI label_2 directories, scored as one set
+  std::string det_dir;               // KITTI result files (label format + score)
+  std::vector<std::string> frames;   // ImageSets files, one a --gt in order; none = every ground-truth frame
   std::vector<std::string> classes = {"Car", "Pedestrian", "Cyclist"};
   std::string json_out;   // write the JSON report here
   std::string plots_dir;  // write precision-recall and per-frame IoU PNGs here

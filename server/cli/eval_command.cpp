@@ -12,9 +12,20 @@ namespace voxeld::cli {
 
 int run_eval(const EvalArgs& args) {
   const auto start = std::chrono::steady_clock::now();
-  const std::vector<std::string> ids = args.frames.empty() ? std::vector<std::string>{} : read_image_set(args.frames);
-  if (!args.frames.empty() && ids.empty()) throw invalid_input(args.frames + ": lists no frames");
-  const eval::LoadedEval loaded = eval::load_eval_frames(args.gt_dir, args.det_dir, ids);
+  if (!args.frames.empty() && args.frames.size() != args.gt_dirs.size())
+    throw invalid_input("eval: " + std::to_string(args.gt_dirs.size()) +
+                        " --gt directories need as many --frames files (" + std::to_string(args.frames.size()) +
+                        " given), or none");
+  std::vector<eval::GroundTruthSet> sets;
+  for (size_t i = 0; i < args.gt_dirs.size(); ++i) {
+    eval::GroundTruthSet set{args.gt_dirs[i], {}};
+    if (!args.frames.empty()) {
+      set.frame_ids = read_image_set(args.frames[i]);
+      if (set.frame_ids.empty()) throw invalid_input(args.frames[i] + ": lists no frames");
+    }
+    sets.push_back(std::move(set));
+  }
+  const eval::LoadedEval loaded = eval::load_eval_frames(sets, args.det_dir);
   if (!loaded.missing_results.empty()) {
     std::printf("note: %zu ground-truth frames have no result file and count as frames without detections:",
                 loaded.missing_results.size());

@@ -14,6 +14,8 @@ int run_serve(const http::ServeOptions& options) {
   // One malloc arena for every thread, set before any thread starts: a thread's own arena gives its emptied heaps
   // back to the kernel, so the detection worker faulted its tensors' pages in again on many passes.
   mallopt(M_ARENA_MAX, 1);
+  // A write past a file-size limit (RLIMIT_FSIZE) fails that write, answered as 507, instead of killing the server.
+  signal(SIGXFSZ, SIG_IGN);
   // SIGTERM and SIGINT are taken by one thread, which stops the server: in-flight requests finish first.
   sigset_t signals;
   sigemptyset(&signals);

@@ -13,6 +13,7 @@ int status_of(ErrorType type) {
     case ErrorType::UnsupportedMediaType: return 415;
     case ErrorType::Unprocessable: return 422;
     case ErrorType::Unavailable: return 503;
+    case ErrorType::InsufficientStorage: return 507;
     case ErrorType::Internal: return 500;
   }
   return 500;
@@ -29,6 +30,7 @@ const char* type_name(ErrorType type) {
     case ErrorType::UnsupportedMediaType: return "unsupported_media_type";
     case ErrorType::Unprocessable: return "unprocessable";
     case ErrorType::Unavailable: return "unavailable";
+    case ErrorType::InsufficientStorage: return "insufficient_storage";
     case ErrorType::Internal: return "internal";
   }
   return "internal";

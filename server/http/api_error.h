@@ -18,6 +18,7 @@ enum class ErrorType {
   UnsupportedMediaType,  // 415
   Unprocessable,         // 422: well-formed but invalid (a point cloud with NaN, a bad config value)
   Unavailable,           // 503: no model yet, or the detection queue is full
+  InsufficientStorage,   // 507: the disk (or a quota) is full: nothing of the request was stored
   Internal,              // 500
 };
 

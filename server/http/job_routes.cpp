@@ -41,7 +41,7 @@ jobs::SpecContext Server::Impl::spec_context() const {
   c.data_roots = &roots;
   c.model_dir = options.model_dir;
   const auto current = models.info();
-  c.current_model = current ? current->path : "";
+  c.current_model = current ? fs::absolute(current->path).lexically_normal().string() : "";  // steps run elsewhere
   c.job_checkpoint = [this](long id) { return job_checkpoint(id); };
   return c;
 }
@@ -127,7 +127,9 @@ void Server::Impl::job_routes() {
             it.disable_recursion_pending();
             continue;
           }
-          if (it->is_regular_file(ec) && rel.extension() != ".tmp")
+          // Files being written (NAME.tmp or write_file_atomic's NAME.tmp.PID.N) are not artifacts yet.
+          const std::string leaf = rel.filename().string();
+          if (it->is_regular_file(ec) && rel.extension() != ".tmp" && leaf.find(".tmp.") == std::string::npos)
             files.emplace_back(rel.string(), static_cast<long>(it->file_size(ec)));
         }
         std::sort(files.begin(), files.end());
@@ -160,6 +162,7 @@ void Server::Impl::job_routes() {
         auto idle = std::make_shared<int>(0);
         res.set_header("Cache-Control", "no-cache");
         res.set_chunked_content_provider("text/event-stream", [this, id, last, idle](size_t, httplib::DataSink& sink) {
+          ConnectionGuard::streaming();  // as long as the job runs: no deadline
           const auto r = jobs->get(id);
           if (!r) {
             sink.done();

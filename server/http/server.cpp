@@ -5,6 +5,7 @@
 #include <algorithm>
 #include <chrono>
 #include <cstdio>
+#include <cstdlib>
 #include <filesystem>
 #include <nlohmann/json.hpp>
 #include <sstream>
@@ -49,6 +50,7 @@ ErrorType error_type_of(const Error& e) {
     case Error::Kind::NotFound: return ErrorType::NotFound;
     case Error::Kind::Unsupported: return ErrorType::Unprocessable;
     case Error::Kind::TooLarge: return ErrorType::PayloadTooLarge;
+    case Error::Kind::StorageFull: return ErrorType::InsufficientStorage;
     case Error::Kind::Io:
     case Error::Kind::Internal: return ErrorType::Internal;
   }
@@ -139,6 +141,7 @@ void Server::Impl::require_key(const httplib::Request& req) const {
 Server::Impl::Handler Server::Impl::wrap(const std::string& route, bool needs_model, Access access, Handler handler) {
   return [this, route, needs_model, access, handler](const httplib::Request& req, httplib::Response& res) {
     const auto start = std::chrono::steady_clock::now();
+    ConnectionGuard::handling();  // the body is read: no deadline while the handler runs
     try {
       if (access == Access::Write || (access == Access::Read && options.auth_all)) require_key(req);
       if (needs_model && !models.ready()) throw ApiError(ErrorType::Unavailable, "loading: the model is not ready yet");
@@ -457,8 +460,21 @@ void Server::Impl::routes() {
   http.set_tcp_nodelay(true);
   http.set_read_timeout(30, 0);
   http.set_write_timeout(30, 0);
-  const int threads = options.http_threads;
-  http.new_task_queue = [threads] { return new httplib::ThreadPool(static_cast<size_t>(threads)); };
+  // A thread for every connection and deadlines by phase (http/connection_guard.h): slow or idle clients cannot
+  // hold the threads that /health, /ready and detection need.
+  ConnectionGuardOptions guard;
+  guard.min_threads = options.http_threads;
+  guard.max_connections = options.max_connections;
+  guard.header_seconds = options.header_timeout_s;
+  http.new_task_queue = [this, guard] { return new ConnectionGuard(guard, [this] { return bound_port; }); };
+  http.set_keep_alive_timeout(5);
+  http.set_keep_alive_max_count(100);
+  http.set_pre_routing_handler([](const httplib::Request& req, httplib::Response&) {
+    ConnectionGuard::headers_read(std::strtoull(req.get_header_value("Content-Length").c_str(), nullptr, 10));
+    return httplib::Server::HandlerResponse::Unhandled;
+  });
+  http.set_post_routing_handler(
+      [](const httplib::Request&, httplib::Response& res) { ConnectionGuard::answered(res.body.size()); });
 }
 
 Server::Server(const ServeOptions& options) : impl_(std::make_unique<Impl>(options)) {

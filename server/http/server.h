@@ -18,7 +18,9 @@ struct ServeOptions {
   bool auth_all = false;                // the key for every route but /health and /ready
   size_t max_body_bytes = 64u << 20;
   long max_points = 1'000'000;
-  int http_threads = 4;
+  int http_threads = 4;          // HTTP threads kept ready; more start while connections are held (ConnectionGuard)
+  int max_connections = 256;     // open connections at most: one more gets a 503 and is closed
+  double header_timeout_s = 10;  // request line and headers within this; bodies and answers at 256 KiB/s after it
   int compute_threads = 2;
   int queue_capacity = 16;
   int max_batch = 1;      // queued detection requests taken into one forward pass

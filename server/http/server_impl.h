@@ -21,6 +21,8 @@
 // After Eigen (pulled in above): httplib includes <resolv.h>, whose `_res` macro breaks Eigen's headers.
 #include <httplib.h>
 
+#include "http/connection_guard.h"  // (includes httplib too)
+
 namespace voxeld::http {
 
 void send_json(httplib::Response& res, int status, const nlohmann::json& body);

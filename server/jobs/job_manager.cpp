@@ -9,6 +9,7 @@
 #include <charconv>
 
 #include <chrono>
+#include <cstdio>
 #include <cstring>
 #include <filesystem>
 #include <fstream>
@@ -81,12 +82,22 @@ double unix_now() {
   return std::chrono::duration<double>(std::chrono::system_clock::now().time_since_epoch()).count();
 }
 
-JobManager::JobManager(const JobManagerOptions& options)
-    : options_(options), store_([&] {
+namespace {
+// Job steps run inside their job directory, so every path handed to them is absolute.
+JobManagerOptions absolute_paths(JobManagerOptions o) {
+  std::error_code ec;
+  const fs::path state = fs::absolute(o.state_dir, ec);
+  if (!ec) o.state_dir = state.lexically_normal().string();
+  return o;
+}
+}  // namespace
+
+JobManager::JobManager(const JobManagerOptions& given)
+    : options_(absolute_paths(given)), store_([&] {
         std::error_code ec;
-        fs::create_directories(fs::path(options.state_dir) / "jobs", ec);
-        if (ec) throw io_error(options.state_dir + ": cannot create the state directory: " + ec.message());
-        return (fs::path(options.state_dir) / "jobs.sqlite").string();
+        fs::create_directories(fs::path(options_.state_dir) / "jobs", ec);
+        if (ec) throw io_error(options_.state_dir + ": cannot create the state directory: " + ec.message());
+        return (fs::path(options_.state_dir) / "jobs.sqlite").string();
       }()) {
   // Whatever was running when the last server stopped (or was killed) can only be resumed now.
   for (JobRecord r : store_.list(JobState::Running)) {
@@ -115,19 +126,38 @@ JobRecord JobManager::submit(const json& request) {
     const auto [end, err] = std::from_chars(name.data(), name.data() + name.size(), n);
     if (err == std::errc() && end == name.data() + name.size() && n >= past_dirs) past_dirs = n + 1;
   }
+  // Under the lock: the loop must not start the job before its directory exists (or its record is taken back).
+  std::unique_lock<std::mutex> lock(mutex_);
   const long id = store_.insert(request.at("kind").get<std::string>(), request.dump(), unix_now(), past_dirs);
   fs::create_directories(job_dir(id), ec);
-  if (ec) throw io_error(job_dir(id) + ": cannot create the job directory: " + ec.message());
+  if (ec) {
+    // Nothing half made stays behind: no record points at a directory that is not there.
+    store_.remove(id);
+    throw write_error(job_dir(id) + ": cannot create the job directory", ec.value());
+  }
+  lock.unlock();
   wake_.notify_all();
   return *store_.get(id);
 }
 
 std::optional<JobRecord> JobManager::get(long id) const {
-  return store_.get(id);
+  std::optional<JobRecord> r = store_.get(id);
+  std::lock_guard<std::mutex> lock(mutex_);
+  const auto pending = unrecorded_.find(id);
+  if (r && pending != unrecorded_.end()) r = pending->second;  // its outcome, not yet in the database
+  return r;
 }
 
 std::vector<JobRecord> JobManager::list(std::optional<JobState> state) const {
-  return store_.list(state);
+  std::vector<JobRecord> all = store_.list();
+  std::lock_guard<std::mutex> lock(mutex_);
+  std::vector<JobRecord> out;
+  for (JobRecord& r : all) {
+    const auto pending = unrecorded_.find(r.id);
+    if (pending != unrecorded_.end()) r = pending->second;
+    if (!state || r.state == *state) out.push_back(std::move(r));
+  }
+  return out;
 }
 
 JobRecord JobManager::cancel(long id) {
@@ -185,7 +215,24 @@ void JobManager::finish(long id, JobState state, const std::string& error) {
   r->error = error;
   r->finished_at = unix_now();
   r->pid = 0;  // its process has ended
-  store_.update(*r);
+  try {
+    store_.update(*r);
+  } catch (const Error& e) {
+    // A full disk: the outcome is kept here and written once the database takes writes again (loop()).
+    std::fprintf(stderr, "voxeld: job %ld ended but its record cannot be written yet: %s\n", id, e.what());
+    unrecorded_[id] = *r;
+  }
+}
+
+void JobManager::record_pending() {
+  for (auto it = unrecorded_.begin(); it != unrecorded_.end();) {
+    try {
+      store_.update(it->second);
+      it = unrecorded_.erase(it);
+    } catch (const Error&) {
+      return;  // still full: try again on the next pass
+    }
+  }
 }
 
 std::string JobManager::log_tail(long id) const {
@@ -261,9 +308,47 @@ bool JobManager::launch_step(long id, Running& run) {
   std::optional<JobRecord> r = store_.get(id);
   if (r) {
     r->pid = pid;
-    store_.update(*r);
+    try {
+      store_.update(*r);  // for resume's check after a restart; the step runs either way
+    } catch (const Error& e) {
+      std::fprintf(stderr, "voxeld: job %ld: cannot record the pid of its step: %s\n", id, e.what());
+    }
   }
+  std::string command = "voxeld";
+  for (const std::string& a : step.args)
+    command += a.find_first_of(" \t'\"") == std::string::npos ? " " + a : " '" + a + "'";  // as a shell reads it
+  record_step(id,
+              {{"run", r ? r->runs : 0},
+               {"index", run.step + 1},
+               {"count", run.steps.size()},
+               {"name", step.name},
+               {"command", command},
+               {"started_at", unix_now()},
+               {"finished_at", nullptr},
+               {"seconds", nullptr},
+               {"outcome", nullptr}},
+              false);
   return true;
+}
+
+void JobManager::record_step(long id, const json& entry, bool update_last) const {
+  // steps.json: every step each run started, with its command, times and outcome (GET /v1/jobs/{id} "steps").
+  const fs::path path = fs::path(job_dir(id)) / "steps.json";
+  json steps = read_json_file(path);
+  if (!steps.is_array()) steps = json::array();
+  if (update_last && !steps.empty()) {
+    json& last = steps.back();
+    for (const auto& [key, value] : entry.items()) last[key] = value;
+    if (last["started_at"].is_number() && last["finished_at"].is_number())
+      last["seconds"] = last["finished_at"].get<double>() - last["started_at"].get<double>();
+  } else {
+    steps.push_back(entry);
+  }
+  try {
+    text::write_file_atomic(path.string(), steps.dump(1) + "\n");
+  } catch (const Error&) {
+    // The record of steps is informative; the job itself goes on.
+  }
 }
 
 void JobManager::start_job(JobRecord r) {
@@ -283,7 +368,14 @@ void JobManager::start_job(JobRecord r) {
   }
   if (request.contains("resume_from")) resume = fs::exists(train_checkpoint(dir));
   Running run;
-  run.steps = job_commands(request, dir, resume, options_.job_threads);
+  try {
+    run.steps =
+        job_commands(request, dir, (fs::path(options_.state_dir) / "datasets").string(), resume, options_.job_threads);
+  } catch (const Error& e) {
+    if (e.kind() == Error::Kind::StorageFull) throw;  // the loop tries again once there is room
+    finish(r.id, JobState::Failed, std::string("cannot set the job up: ") + e.what());  // a tree since removed, ...
+    return;
+  }
   r.state = JobState::Running;
   r.started_at = unix_now();
   r.finished_at = 0;
@@ -296,6 +388,7 @@ void JobManager::start_job(JobRecord r) {
 void JobManager::reap(long id, Running& run, int status) {
   const bool ok = WIFEXITED(status) && WEXITSTATUS(status) == 0;
   const JobCommand& step = run.steps[run.step];
+  record_step(id, {{"finished_at", unix_now()}, {"outcome", ok ? "succeeded" : describe_exit(status)}}, true);
   if (run.cancel_requested) {
     finish(id, JobState::Cancelled, "cancelled during step '" + step.name + "'");
   } else if (stopping_) {
@@ -315,12 +408,35 @@ void JobManager::reap(long id, Running& run, int status) {
 
 void JobManager::loop() {
   std::unique_lock<std::mutex> lock(mutex_);
+  double retry_after = 0;  // after a failed write, queued jobs wait a little before the next try
   while (true) {
+    try {
+      loop_once(retry_after);
+    } catch (const std::exception& e) {
+      // Nothing thrown here may end the server (std::terminate): a full disk refuses a write, the loop goes on.
+      std::fprintf(stderr, "voxeld: jobs: %s\n", e.what());
+      retry_after = unix_now() + 5;
+    }
+    if (stopping_ && running_.empty()) return;
+    wake_.wait_for(lock, std::chrono::milliseconds(200));
+  }
+}
+
+void JobManager::loop_once(double& retry_after) {
+  record_pending();
+  {
     for (auto it = running_.begin(); it != running_.end();) {
       int status = 0;
       const pid_t done = waitpid(it->second.pid, &status, WNOHANG);
       if (done == it->second.pid) {
-        reap(it->first, it->second, status);
+        try {
+          reap(it->first, it->second, status);
+        } catch (const std::exception& e) {
+          // The step has ended either way: the job fails with the reason instead of waiting on a reaped pid.
+          finish(it->first, JobState::Failed,
+                 std::string("cannot go on after step '") + it->second.steps[it->second.step].name + "': " + e.what());
+          it->second.pid = 0;
+        }
         if (it->second.pid == 0) {
           it = running_.erase(it);
           continue;
@@ -330,16 +446,14 @@ void JobManager::loop() {
       }
       ++it;
     }
-    if (stopping_) {
-      if (running_.empty()) return;
-    } else if (static_cast<int>(running_.size()) < options_.max_running) {  // only query when a slot is free
+    if (!stopping_ && static_cast<int>(running_.size()) < options_.max_running && unix_now() >= retry_after) {
+      // Only queried when a slot is free.
       std::vector<JobRecord> queued = store_.list(JobState::Queued);
       for (auto q = queued.rbegin(); q != queued.rend() && static_cast<int>(running_.size()) < options_.max_running;
            ++q) {
         start_job(*q);  // oldest first
       }
     }
-    wake_.wait_for(lock, std::chrono::milliseconds(200));
   }
 }
 
@@ -411,6 +525,10 @@ json JobManager::view(const JobRecord& r, bool detailed) const {
   if (r.kind == "train") {
     const std::string ckpt = train_checkpoint(dir.string());
     j["checkpoint"] = fs::exists(ckpt) ? json(ckpt) : json(nullptr);
+  }
+  {
+    const json steps = read_json_file(dir / "steps.json");
+    j["steps"] = steps.is_array() ? steps : json::array();
   }
   if (detailed) {
     if (r.kind == "train") {

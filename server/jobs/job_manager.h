@@ -61,9 +61,13 @@ class JobManager {
     double term_sent_at = 0;  // 0: no SIGTERM yet
   };
   void loop();
+  void loop_once(double& retry_after);  // reaps ended steps, starts queued jobs; throws on a refused write
+  void record_pending();                // writes the outcomes a full disk held back
   void start_job(JobRecord record);
   bool launch_step(long id, Running& run);  // false: fork failed, the job is marked failed
   void reap(long id, Running& run, int status);
+  // Appends a step's start to steps.json, or (update_last) adds its end to the last entry.
+  void record_step(long id, const nlohmann::json& entry, bool update_last) const;
   void finish(long id, JobState state, const std::string& error);
   std::string log_tail(long id) const;
 
@@ -72,6 +76,7 @@ class JobManager {
   mutable std::mutex mutex_;
   std::condition_variable wake_;
   std::map<long, Running> running_;
+  std::map<long, JobRecord> unrecorded_;  // ended jobs whose record a full disk has not taken yet
   bool stopping_ = false;
   std::thread thread_;
 };

@@ -1,10 +1,12 @@
 #include "jobs/job_spec.h"
 
 #include <cmath>
+#include <map>
 #include <regex>
 #include <set>
 
 #include "common/error.h"
+#include "common/text.h"
 #include "detector/config.h"
 #include "http/api_error.h"
 #include "kitti/dataset.h"
@@ -108,7 +110,8 @@ std::string model_checkpoint(const json& m, const SpecContext& context) {
       !fs::is_regular_file(fs::path(context.model_dir) / name)) {
     throw ApiError(ErrorType::NotFound, "model '" + name + "' is not in the model directory");
   }
-  return (fs::path(context.model_dir) / name).string();
+  // Absolute: the job's steps run in the job's directory.
+  return fs::absolute(fs::path(context.model_dir) / name).lexically_normal().string();
 }
 
 json normalise_train(const json& body, const SpecContext& context) {
@@ -207,8 +210,36 @@ json normalise_eval(const json& body, const SpecContext& context) {
       throw ApiError(ErrorType::Unavailable, "no model is served yet; name one with 'model'");
     out["model"] = context.current_model;
   }
-  if (!body.contains("data")) bad("eval job needs 'data': a dataset");
-  out["data"] = normalise_data(body["data"], "data", context, "val");
+  // One dataset, or several scored as one set (real frames of several trees): detection on each, one evaluation.
+  if (!body.contains("data")) bad("eval job needs 'data': a dataset or a list of datasets");
+  const json entries = body["data"].is_array() ? body["data"] : json::array({body["data"]});
+  if (entries.empty()) bad("data must name at least one dataset");
+  if (entries.size() > 16) bad("data lists " + std::to_string(entries.size()) + " datasets; at most 16");
+  out["data"] = json::array();
+  std::map<std::string, std::string> frame_owner;  // frame id -> the dataset it is scored from
+  for (size_t i = 0; i < entries.size(); ++i) {
+    const std::string where = body["data"].is_array() ? "data[" + std::to_string(i) + "]" : "data";
+    json d = normalise_data(entries[i], where, context, "val");
+    if (entries.size() > 1) {
+      // Results of all datasets share one directory, so their frame ids must not collide.
+      if (d.contains("synthkitti"))
+        invalid(where +
+                ": a SynthKITTI set numbers its frames from 000000 like any other; evaluate it in a job of "
+                "its own");
+      const std::string root = d["root"].get<std::string>();
+      const fs::path image_set = fs::path(root) / "ImageSets" / (d["split"].get<std::string>() + ".txt");
+      const KittiIndex index = KittiIndex::open(root);
+      const std::vector<std::string> ids =
+          fs::exists(image_set) ? read_image_set(image_set.string()) : index.frame_ids("training");
+      for (const std::string& id : ids) {
+        const auto [it, fresh] = frame_owner.emplace(id, root);
+        if (!fresh)
+          invalid(where + ": frame " + id + " is in both " + it->second + " and " + root +
+                  "; datasets scored together need distinct frame ids");
+      }
+    }
+    out["data"].push_back(d);
+  }
   out["classes"] = json::array({"Car", "Pedestrian", "Cyclist"});
   if (body.contains("classes")) {
     const json& c = body["classes"];
@@ -227,19 +258,21 @@ json normalise_eval(const json& body, const SpecContext& context) {
   return out;
 }
 
-std::string synth_dir(const std::string& job_dir, const json& s) {
+std::string synth_dir(const std::string& datasets_dir, const json& s) {
   char name[128];
   std::snprintf(name, sizeof(name), "synthkitti_f%ld_s%ld_v%.3f", s["frames"].get<long>(), s["seed"].get<long>(),
                 s["val_fraction"].get<double>());
-  return (fs::path(job_dir) / name).string();
+  return (fs::path(datasets_dir) / name).string();
 }
 
 // The KITTI root of a dataset entry, adding its simulate step when it is SynthKITTI (once per distinct set).
-std::string dataset_root(const json& d, const std::string& job_dir, std::vector<JobCommand>& steps,
+// SynthKITTI sets live in the state directory's datasets/, shared by every job that names the same frames, seed
+// and val fraction: the simulator writes the same bytes for them, so they are simulated once.
+std::string dataset_root(const json& d, const std::string& datasets_dir, std::vector<JobCommand>& steps,
                          std::set<std::string>& simulated) {
   if (d.contains("root")) return d["root"].get<std::string>();
   const json& s = d["synthkitti"];
-  const std::string dir = synth_dir(job_dir, s);
+  const std::string dir = synth_dir(datasets_dir, s);
   // A set written completely by an earlier run (ImageSets are written last) is not simulated again.
   const bool complete = fs::exists(fs::path(dir) / "ImageSets" / "trainval.txt");
   if (!complete && simulated.insert(dir).second) {
@@ -266,7 +299,8 @@ std::string train_checkpoint(const std::string& job_dir) {
   return (fs::path(job_dir) / "train" / "latest.ckpt").string();
 }
 
-std::vector<JobCommand> job_commands(const json& request, const std::string& job_dir, bool resume, int threads) {
+std::vector<JobCommand> job_commands(const json& request, const std::string& job_dir, const std::string& datasets_dir,
+                                     bool resume, int threads) {
   std::vector<JobCommand> steps;
   std::set<std::string> simulated;
   const std::string progress = (fs::path(job_dir) / "progress.json").string();
@@ -276,11 +310,11 @@ std::vector<JobCommand> job_commands(const json& request, const std::string& job
     for (const auto& [key, value] : request["set"].items())
       train.args.insert(train.args.end(), {"--set", key + "=" + value.get<std::string>()});
     for (const json& d : request["data"]) {
-      const std::string root = dataset_root(d, job_dir, steps, simulated);
+      const std::string root = dataset_root(d, datasets_dir, steps, simulated);
       train.args.insert(train.args.end(), {"--data", root + ":" + d["split"].get<std::string>()});
     }
     for (const json& d : request["val"]) {
-      const std::string root = dataset_root(d, job_dir, steps, simulated);
+      const std::string root = dataset_root(d, datasets_dir, steps, simulated);
       train.args.insert(train.args.end(), {"--val", root + ":" + d["split"].get<std::string>()});
     }
     for (const json& d : request.value("bank", json::array()))
@@ -302,24 +336,40 @@ std::vector<JobCommand> job_commands(const json& request, const std::string& job
     steps.push_back(train);
     return steps;
   }
-  const json& d = request["data"];
-  const std::string root = dataset_root(d, job_dir, steps, simulated);
-  const std::string image_set = (fs::path(root) / "ImageSets" / (d["split"].get<std::string>() + ".txt")).string();
-  // A SynthKITTI set is written by an earlier step, so its ImageSets file need not exist yet.
-  const bool has_image_set = d.contains("synthkitti") || fs::exists(image_set);
+  // Stored requests of earlier versions hold one dataset object; newer ones a list.
+  const json datasets = request["data"].is_array() ? request["data"] : json::array({request["data"]});
   const std::string results = (fs::path(job_dir) / "results").string();
-  steps.push_back({"detect",
-                   {"detect", "--model", request["model"].get<std::string>(), "--data", root, "--frames",
-                    has_image_set ? image_set : "all", "--out", results, "--threads", std::to_string(threads),
-                    "--progress-file", progress}});
-  if (request.value("first_stage_only", false)) steps.back().args.push_back("--first-stage-only");
   std::string classes;
   for (const json& c : request["classes"]) classes += (classes.empty() ? "" : ",") + c.get<std::string>();
-  JobCommand eval{
-      "eval",
-      {"eval", "--gt", (fs::path(root) / "training" / "label_2").string(), "--det", results, "--classes", classes,
-       "--json", (fs::path(job_dir) / "report.json").string(), "--plots", (fs::path(job_dir) / "plots").string()}};
-  if (has_image_set) eval.args.insert(eval.args.end(), {"--frames", image_set});
+  JobCommand eval{"eval",
+                  {"eval", "--det", results, "--classes", classes, "--json",
+                   (fs::path(job_dir) / "report.json").string(), "--plots", (fs::path(job_dir) / "plots").string()}};
+  std::vector<std::string> image_sets;
+  for (const json& d : datasets) {
+    const std::string root = dataset_root(d, datasets_dir, steps, simulated);
+    const std::string image_set = (fs::path(root) / "ImageSets" / (d["split"].get<std::string>() + ".txt")).string();
+    // A SynthKITTI set is written by an earlier step, so its ImageSets file need not exist yet.
+    const bool has_image_set = d.contains("synthkitti") || fs::exists(image_set);
+    JobCommand detect{"detect",
+                      {"detect", "--model", request["model"].get<std::string>(), "--data", root, "--frames",
+                       has_image_set ? image_set : "all", "--out", results, "--threads", std::to_string(threads),
+                       "--progress-file", progress}};
+    if (request.value("first_stage_only", false)) detect.args.push_back("--first-stage-only");
+    steps.push_back(detect);
+    eval.args.insert(eval.args.end(), {"--gt", (fs::path(root) / "training" / "label_2").string()});
+    // --frames pairs with each --gt, so a tree without its ImageSets file lists its frames in the job directory.
+    if (has_image_set) {
+      image_sets.push_back(image_set);
+    } else {
+      const std::string listed =
+          (fs::path(job_dir) / ("frames_" + std::to_string(image_sets.size()) + ".txt")).string();
+      std::string ids;
+      for (const std::string& id : KittiIndex::open(root).frame_ids("training")) ids += id + "\n";
+      text::write_file_atomic(listed, ids);
+      image_sets.push_back(listed);
+    }
+  }
+  for (const std::string& f : image_sets) eval.args.insert(eval.args.end(), {"--frames", f});
   steps.push_back(eval);
   return steps;
 }

@@ -3,8 +3,8 @@
 //
 // train: {"kind": "train", "config": NAME_OR_PATH, "set": {KEY: VALUE}, "data": [DATA...], "val": [DATA...],
 //         "epochs", "batch_size", "seed", "max_frames", "val_every", "checkpoint_minutes", "resume_from": {"job": ID}}
-// eval:  {"kind": "eval", "model": {"name" | "path" | "job"} (default: the served model), "data": DATA,
-//         "classes": [...]}
+// eval:  {"kind": "eval", "model": {"name" | "path" | "job"} (default: the served model), "data": DATA or [DATA...]
+//         (several KITTI trees with distinct frame ids, scored as one set), "classes": [...]}
 // DATA:  {"root": DIR (inside a data root), "split": IMAGESET, "max_frames": N} or {"synthkitti": {"frames", "seed"}}
 #pragma once
 
@@ -36,8 +36,9 @@ struct JobCommand {
 };
 
 // The steps of a normalised request, run in order in job_dir; resume continues a train job from its checkpoint.
-std::vector<JobCommand> job_commands(const nlohmann::json& request, const std::string& job_dir, bool resume,
-                                     int threads);
+// SynthKITTI sets are simulated into datasets_dir (shared by the jobs of one state directory).
+std::vector<JobCommand> job_commands(const nlohmann::json& request, const std::string& job_dir,
+                                     const std::string& datasets_dir, bool resume, int threads);
 
 // Where a train job leaves its checkpoint.
 std::string train_checkpoint(const std::string& job_dir);

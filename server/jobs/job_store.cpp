@@ -1,8 +1,12 @@
 #include "jobs/job_store.h"
 
 #include <sqlite3.h>
+#include <sys/resource.h>
+#include <sys/stat.h>
+#include <sys/statvfs.h>
 
 #include <array>
+#include <cerrno>
 
 #include "common/error.h"
 
@@ -12,6 +16,25 @@ namespace {
 
 constexpr std::array<const char*, 6> kStateNames = {"queued", "running",   "succeeded",
                                                     "failed", "cancelled", "interrupted"};
+
+// Whether the file system holding `path` is (nearly) full, or the process's file-size limit is (nearly) reached by
+// the database or its write-ahead log.
+bool storage_exhausted(const std::string& path) {
+  constexpr unsigned long long kMargin = 1ull << 20;
+  struct statvfs fs {};
+  const std::string dir = path.substr(0, path.find_last_of('/') + 1);
+  if (statvfs(dir.empty() ? "." : dir.c_str(), &fs) == 0 &&
+      static_cast<unsigned long long>(fs.f_bavail) * fs.f_frsize < kMargin)
+    return true;
+  rlimit limit{};
+  if (getrlimit(RLIMIT_FSIZE, &limit) != 0 || limit.rlim_cur == RLIM_INFINITY) return false;
+  for (const std::string& file : {path, path + "-wal", path + "-shm"}) {
+    struct stat st {};
+    if (stat(file.c_str(), &st) == 0 && static_cast<unsigned long long>(st.st_size) + kMargin >= limit.rlim_cur)
+      return true;
+  }
+  return false;
+}
 
 // A prepared statement that finalises itself.
 class Statement {
@@ -47,7 +70,14 @@ class Statement {
 
  private:
   [[noreturn]] void fail(const char* what) const {
-    throw io_error(path_ + ": SQLite " + what + " failed: " + sqlite3_errmsg(db_));
+    const std::string message = path_ + ": SQLite " + what + " failed: " + sqlite3_errmsg(db_);
+    // A full disk, a quota or a file-size limit: SQLITE_FULL, or a refused write (SQLite keeps no errno for a
+    // write past RLIMIT_FSIZE) while the disk or the limit is exhausted.
+    const int code = sqlite3_extended_errcode(db_), e = sqlite3_system_errno(db_);
+    if ((code & 0xff) == SQLITE_FULL || e == ENOSPC || e == EDQUOT || e == EFBIG ||
+        (code == SQLITE_IOERR_WRITE && storage_exhausted(path_)))
+      throw storage_full(message + " (no space left for the job database)");
+    throw io_error(message);
   }
   sqlite3* db_;
   sqlite3_stmt* stmt_ = nullptr;
@@ -135,6 +165,13 @@ long JobStore::insert(const std::string& kind, const std::string& request, doubl
   s.bind(1, min_id).bind(2, kind).bind(3, request).bind(4, now);
   s.step();
   return static_cast<long>(sqlite3_last_insert_rowid(db_));
+}
+
+void JobStore::remove(long id) {
+  std::lock_guard<std::mutex> lock(mutex_);
+  Statement s(db_, "DELETE FROM jobs WHERE id = ?", path_);
+  s.bind(1, id);
+  s.step();
 }
 
 void JobStore::update(const JobRecord& r) {

@@ -39,6 +39,7 @@ class JobStore {
   // passes one past the job directories on disk, so a lost or truncated database never hands out an id again.
   long insert(const std::string& kind, const std::string& request, double now, long min_id = 1);
   void update(const JobRecord& record);  // every mutable field, by id
+  void remove(long id);                  // a record whose job could not be set up (its directory not made)
   std::optional<JobRecord> get(long id) const;
   std::vector<JobRecord> list(std::optional<JobState> state = std::nullopt) const;  // newest first
 

@@ -229,6 +229,31 @@ try {
   expect(await call(u, "DELETE", `/v1/jobs/${long.json.id}`, { key: "bad" }), 401, "cancel with a wrong key");
   expect(await call(u, "POST", `/v1/jobs/${long.json.id}/resume`, { key: "bad", body: "" }), 401, "resume, wrong key");
 
+  // A server on a full disk (a 2 MB file-size limit: SQLite's log reaches it after a few hundred records): the
+  // writes a request needs answer 507; what was stored stays.
+  const full = await startServer(binary, ["--state-dir", path.join(tmp, "state3"), "--api-key", K, "--model",
+                                          path.join(models, "cpu_default.ckpt")],
+                                 { wrap: ["prlimit", "--fsize=2097152", "--"] });
+  try {
+    const f = full.url;
+    const job = JSON.stringify({ kind: "train", data: [{ synthkitti: { frames: 4, seed: 1 } }], epochs: 1 });
+    const kept = expect(await call(f, "POST", "/v1/jobs", { key: K, type: json, body: job }), 201, "a job");
+    const stopped = expect(await call(f, "POST", "/v1/jobs", { key: K, type: json, body: job }), 201, "a second job");
+    expect(await call(f, "DELETE", `/v1/jobs/${stopped.json.id}`, { key: K }), 200, "cancel a queued job");
+    let last = kept, queued = kept;
+    for (let i = 0; i < 3000 && last.status === 201; ++i) {
+      if (last.json) queued = last;
+      last = await call(f, "POST", "/v1/jobs", { key: K, type: json, body: job });
+    }
+    expect(last, 507, "a job on a full disk");
+    expect(await call(f, "DELETE", `/v1/jobs/${queued.json.id}`, { key: K }), 507, "cancel on a full disk");
+    expect(await call(f, "POST", `/v1/jobs/${stopped.json.id}/resume`, { key: K, body: "" }), 507,
+           "resume on a full disk");
+    expect(await call(f, "GET", `/v1/jobs/${kept.json.id}`), 200, "a stored job on a full disk");
+  } finally {
+    await full.stop();
+  }
+
   // A server whose model never loads, with --auth-all: 503 and 401 answers.
   const b = bare.url;
   expect(await call(b, "GET", "/health"), 200, "health without a model");

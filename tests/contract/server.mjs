@@ -16,8 +16,10 @@ export function browserOrSkip() {
   return browser;
 }
 
-export async function startServer(binary, args, { waitReady = true } = {}) {
-  const child = spawn(binary, ["serve", "--port", "0", ...args], { stdio: ["ignore", "pipe", "pipe"] });
+// wrap: a command the server runs under (["prlimit", "--fsize=N", "--"]: a file-size limit, a full disk as files see it).
+export async function startServer(binary, args, { waitReady = true, wrap = [] } = {}) {
+  const command = [...wrap, binary, "serve", "--port", "0", ...args];
+  const child = spawn(command[0], command.slice(1), { stdio: ["ignore", "pipe", "pipe"] });
   let output = "";
   const port = await new Promise((resolve, reject) => {
     const timer = setTimeout(() => reject(new Error("server did not start: " + output)), 60000);

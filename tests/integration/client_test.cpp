@@ -114,6 +114,38 @@ TEST_F(Client, TrainsWithAProgressBarAndListsTheJob) {
   EXPECT_EQ(json::parse(r.out)["state"], "succeeded");
 }
 
+// The seed's ablation through the job API, at a toy budget: rows (a) and (e), (e) with two seeds, one train and
+// one eval job each, the report with its tables, verdicts and figures; a second run needs a clean server or --resume,
+// which reuses the jobs that succeeded.
+TEST_F(Client, ReproducesTable1RowsThroughTheJobApi) {
+  const std::string out = dir_.file("t1/table1.md");
+  const std::string args =
+      url_ + " --api-key ck reproduce-table1 --rows ae --frames 8 --epochs 1 --seeds 1,2 " + "--real none --out " + out;
+  RunResult r = run_client(args);
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  EXPECT_NE(r.err.find("row (e) seed 2 train: job 5"), std::string::npos) << r.err;
+  const std::string md = testing::read_text(out);
+  EXPECT_NE(md.find("| (a) | Hand-crafted BEV baseline | 77.32 |"), std::string::npos) << md;
+  size_t e_rows = 0;
+  for (size_t at = md.find("| (e) | VoxelNet"); at != std::string::npos; at = md.find("| (e) | VoxelNet", at + 1))
+    ++e_rows;
+  EXPECT_EQ(e_rows, 2u) << md;
+  EXPECT_NE(md.find("Row (e) over 2 seeds: 3D AP40"), std::string::npos) << md;
+  EXPECT_NE(md.find("- (a) -> (e): 3D AP40"), std::string::npos) << md;
+  EXPECT_NE(md.find("voxeld train --config cpu_default --set aug_bank_objects=0"), std::string::npos) << md;
+  EXPECT_EQ(md.find("Real KITTI frames"), std::string::npos);  // --real none
+  for (const char* png : {"t1/table1_e_losses.png", "t1/table1_e_iou.png"})
+    EXPECT_EQ(testing::read_text(dir_.file(png)).substr(1, 3), "PNG") << png;
+  // Measured from a clean state only, unless a cut-short run is resumed.
+  r = run_client(args);
+  EXPECT_EQ(r.exit_code, 2) << r.err;
+  EXPECT_NE(r.err.find("clean state"), std::string::npos) << r.err;
+  r = run_client(args + " --resume");
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  EXPECT_NE(r.err.find("row (e) seed 2 train: job 5 (done before)"), std::string::npos) << r.err;
+  EXPECT_EQ(json::parse(run_client(url_ + " jobs list --json").out)["jobs"].size(), 6u);  // nothing ran again
+}
+
 TEST_F(Client, EachKindOfFailureHasItsExitCode) {
   RunResult r = run_client(url_ + " jobs cancel 1 --bogus");
   EXPECT_EQ(r.exit_code, 2) << r.err;  // usage

@@ -4,12 +4,14 @@
 // failing without taking the server down; the concurrency limit; auth.
 #include <gtest/gtest.h>
 #include <signal.h>
+#include <sys/resource.h>
 
 #include <chrono>
 #include <filesystem>
 #include <fstream>
 #include <functional>
 #include <nlohmann/json.hpp>
+#include <random>
 #include <thread>
 
 #include "support/server_process.h"
@@ -130,6 +132,18 @@ TEST_F(Jobs, TrainJobFinishesAndItsCheckpointIsServedAndEvaluated) {
   EXPECT_TRUE(done["epochs"][0]["car_moderate"].contains("3d_ap40"));
   const std::string ckpt = done["checkpoint"];
   EXPECT_TRUE(fs::exists(ckpt));
+  // Its steps with their commands, times and outcomes: the set simulated once (val is the same set), then train.
+  ASSERT_EQ(done["steps"].size(), 2u) << done["steps"].dump(2);
+  EXPECT_EQ(done["steps"][0]["name"], "simulate");
+  EXPECT_EQ(done["steps"][1]["name"], "train");
+  for (const json& step : done["steps"]) {
+    EXPECT_EQ(step["outcome"], "succeeded");
+    EXPECT_GT(step["seconds"].get<double>(), 0.0);
+    EXPECT_EQ(step["command"].get<std::string>().rfind("voxeld ", 0), 0u) << step["command"];
+  }
+  EXPECT_NE(done["steps"][1]["command"].get<std::string>().find("--epochs 1"), std::string::npos);
+  // SynthKITTI sets live in the state directory, shared by the jobs that name them.
+  EXPECT_TRUE(fs::exists(state_.file("state/datasets/synthkitti_f10_s4_v0.200/ImageSets/val.txt")));
 
   auto arts = c.Get("/v1/jobs/" + std::to_string(id) + "/artifacts");
   ASSERT_EQ(arts->status, 200) << arts->body;
@@ -159,6 +173,10 @@ TEST_F(Jobs, TrainJobFinishesAndItsCheckpointIsServedAndEvaluated) {
   EXPECT_TRUE(ev["report"]["strict"]["Car"]["3d"]["moderate"].contains("AP11"));
   EXPECT_TRUE(ev["summary"]["classes"]["Car"]["bev"].contains("AP40"));
   EXPECT_EQ(ev["report"]["frames"], 2);  // 10 frames, val fraction 0.2
+  // The train job simulated that set already: the eval job detects and scores, it does not simulate again.
+  ASSERT_EQ(ev["steps"].size(), 2u) << ev["steps"].dump(2);
+  EXPECT_EQ(ev["steps"][0]["name"], "detect");
+  EXPECT_EQ(ev["steps"][1]["name"], "eval");
   EXPECT_EQ(ev["request"]["model"], kModel);
   // The train job's checkpoint is accepted as an eval model too.
   json job_eval = eval_req;
@@ -346,6 +364,172 @@ TEST_F(Jobs, BadRequestsAreJsonErrorsNamingTheProblem) {
   testing::write_text(state_.file("tree/ImageSets/val.txt"), "");
   check(post({{"kind", "eval"}, {"data", {{"root", state_.file("tree")}, {"split", "val"}}}}), 422,
         "ImageSets/val.txt lists no frames");
+}
+
+// A server started with relative --state-dir and --model-dir: its job steps run inside their job directories, so
+// the server hands them absolute paths (a relative state dir once wrote checkpoints under the job directory).
+TEST_F(Jobs, RelativeStateAndModelDirectoriesWork) {
+  fs::create_directories(state_.file("zoo"));
+  fs::copy_file(kModel, state_.file("zoo/cpu_default.ckpt"));
+  testing::ServerProcess server(
+      {"--model", "zoo/cpu_default.ckpt", "--model-dir", "zoo", "--api-key", kKey, "--state-dir", "state"}, true,
+      state_.path());
+  auto c = server.client();
+  const long train = submit(c, train_request(8, 1))["id"];
+  const json trained = wait_for(
+      c, train, [](const json& j) { return j["finished_at"].is_number(); }, 240);
+  ASSERT_EQ(trained["state"], "succeeded") << trained.dump(2);
+  EXPECT_TRUE(fs::exists(state_.file("state/jobs/" + std::to_string(train) + "/train/latest.ckpt")));
+  const json set = {{"synthkitti", {{"frames", 8}, {"seed", 4}}}, {"split", "val"}};
+  for (const json& model : {json{{"name", "cpu_default.ckpt"}}, json{{"job", train}}, json()}) {
+    json request = {{"kind", "eval"}, {"data", set}, {"classes", {"Car"}}};
+    if (!model.is_null()) request["model"] = model;  // null: the served model
+    const long id = submit(c, request)["id"];
+    const json ev = wait_for(
+        c, id, [](const json& j) { return j["finished_at"].is_number(); }, 120);
+    EXPECT_EQ(ev["state"], "succeeded") << ev.dump(2);
+    EXPECT_EQ(ev["request"]["model"].get<std::string>().front(), '/') << ev["request"]["model"];
+  }
+}
+
+// A full disk (the server under a 2 MB file-size limit: SQLite's write-ahead log reaches it after a few hundred
+// records): requests that must store something answer 507 with a JSON body, nothing stored is lost, reads and
+// health go on, the outcome of a job that ends meanwhile is kept and written once there is room again.
+TEST_F(Jobs, AFullDiskFailsTheWriteNotTheServer) {
+  testing::ServerProcess server({"--model", kModel, "--api-key", kKey, "--state-dir", state_.file("state")}, true, "",
+                                2L << 20);
+  auto c = server.client();
+  auto post = [&](const json& body) { return c.Post("/v1/jobs", kAuth, body.dump(), "application/json"); };
+  // One job that runs (its simulate step under the same limit) and a cancelled one, then queued ones until full.
+  const json first = json::parse(post(train_request(4, 1))->body);
+  const long cancelled = submit(c, train_request(4, 1))["id"];
+  ASSERT_EQ(c.Delete("/v1/jobs/" + std::to_string(cancelled), kAuth)->status, 200);
+  std::vector<long> accepted = {first["id"].get<long>(), cancelled};
+  int status = 0;
+  std::string body;
+  for (int i = 0; i < 3000 && status != 507; ++i) {
+    auto r = post(train_request(4, 1));
+    ASSERT_TRUE(r);
+    status = r->status, body = r->body;
+    if (status == 201) accepted.push_back(json::parse(body)["id"]);
+    if (status != 201) break;
+  }
+  ASSERT_EQ(status, 507) << body;
+  const json error = json::parse(body)["error"];
+  EXPECT_EQ(error["type"], "insufficient_storage");
+  EXPECT_NE(error["message"].get<std::string>().find("SQLite"), std::string::npos) << error;
+  // Still serving: health, readiness, detection, and every stored job.
+  EXPECT_EQ(c.Get("/health")->status, 200);
+  EXPECT_EQ(c.Get("/ready")->status, 200);
+  EXPECT_EQ(c.Post("/v1/detect", std::string(64 * 16, '\0'), "application/octet-stream")->status, 200);
+  const json listed = json::parse(c.Get("/v1/jobs")->body);
+  EXPECT_EQ(listed["jobs"].size(), accepted.size());
+  // Other writes refused the same way: cancelling a queued job, resuming the cancelled one.
+  const long queued = accepted.back();
+  auto del = c.Delete("/v1/jobs/" + std::to_string(queued), kAuth);
+  EXPECT_EQ(del->status, 507) << del->body;
+  auto resume = c.Post("/v1/jobs/" + std::to_string(cancelled) + "/resume", kAuth, "", "application/json");
+  EXPECT_EQ(resume->status, 507) << resume->body;
+  EXPECT_EQ(get_job(c, queued)["state"], "queued");
+  // Room again (the limit lifted): the server writes what it held back and takes jobs again.
+  rlimit limit{};
+  ASSERT_EQ(prlimit(server.pid(), RLIMIT_FSIZE, nullptr, &limit), 0);
+  limit.rlim_cur = limit.rlim_max;
+  ASSERT_EQ(prlimit(server.pid(), RLIMIT_FSIZE, &limit, nullptr), 0);
+  const json ended = wait_for(
+      c, accepted[0], [](const json& j) { return j["finished_at"].is_number(); }, 120);
+  EXPECT_NE(ended["state"], "running") << ended.dump();
+  auto again = c.Delete("/v1/jobs/" + std::to_string(queued), kAuth);
+  EXPECT_EQ(again->status, 200) << again->body;
+  EXPECT_EQ(post(train_request(4, 1))->status, 201);
+}
+
+// Twenty kill -9 of the server at random moments of its jobs, a restart each time: every accepted job is still
+// there, none is left "running", every interrupted one resumes, and the last run finishes what it resumed.
+TEST_F(Jobs, TwentyKillNinesLoseNoJobAndEachInterruptedOneResumes) {
+  std::mt19937 rng(20);
+  std::vector<long> accepted;
+  for (int round = 0; round < 20; ++round) {
+    auto server = start(state_.file("state"));
+    auto c = server->client();
+    for (const json& j : json::parse(c.Get("/v1/jobs")->body)["jobs"]) {
+      EXPECT_NE(j["state"], "running") << "after a kill, job " << j["id"] << " still shows running";
+      if (j["state"] == "interrupted") {
+        auto r = c.Post("/v1/jobs/" + std::to_string(j["id"].get<long>()) + "/resume", kAuth, "", "application/json");
+        EXPECT_TRUE(r->status == 200 || r->status == 409) << r->body;  // 409: its old step is still stopping
+      }
+    }
+    accepted.push_back(submit(c, train_request(4, 2))["id"]);
+    std::this_thread::sleep_for(std::chrono::milliseconds(200 + rng() % 2500));
+    EXPECT_TRUE(WIFSIGNALED(server->signal_and_wait(SIGKILL)));
+  }
+  for (long id : accepted) EXPECT_TRUE(wait_no_processes(job_dir(id), 30)) << "job " << id << " outlived the server";
+  auto server = start(state_.file("state"));
+  auto c = server->client();
+  const json jobs = json::parse(c.Get("/v1/jobs")->body)["jobs"];
+  ASSERT_EQ(jobs.size(), accepted.size());  // not one record lost
+  std::vector<long> to_finish;
+  for (const json& j : jobs) {
+    EXPECT_TRUE(j["state"] == "interrupted" || j["state"] == "succeeded" || j["state"] == "queued") << j.dump();
+    if (j["state"] == "interrupted") {
+      auto r = c.Post("/v1/jobs/" + std::to_string(j["id"].get<long>()) + "/resume", kAuth, "", "application/json");
+      ASSERT_EQ(r->status, 200) << r->body;
+    }
+    if (j["state"] != "succeeded") to_finish.push_back(j["id"]);
+  }
+  // The last one resumed (or queued) finishes: its run is whole after the kills.
+  ASSERT_FALSE(to_finish.empty());
+  const json last = wait_for(
+      c, to_finish.back(), [](const json& j) { return j["finished_at"].is_number(); }, 600);
+  EXPECT_EQ(last["state"], "succeeded") << last.dump(2);
+}
+
+// A job database that is not one (overwritten with garbage): the server does not start, and says which file.
+TEST_F(Jobs, ADamagedDatabaseIsAClearErrorAtStart) {
+  fs::create_directories(state_.file("state"));
+  testing::write_text(state_.file("state/jobs.sqlite"), std::string(4096, 'x'));
+  const std::string out = state_.file("out.txt");
+  const int rc = std::system((std::string(VOXELD_BINARY) + " serve --port 0 --model " + kModel + " --state-dir " +
+                              state_.file("state") + " > " + out + " 2>&1")
+                                 .c_str());
+  EXPECT_TRUE(WIFEXITED(rc) && WEXITSTATUS(rc) != 0);
+  const std::string said = testing::read_text(out);
+  EXPECT_NE(said.find(state_.file("state/jobs.sqlite")), std::string::npos) << said;
+  EXPECT_NE(said.find("not a database"), std::string::npos) << said;
+}
+
+// One eval job over several KITTI trees (the real frames of other drives): a detection step each and one
+// evaluation of all their frames together, as the real validation protocol scores them.
+TEST_F(Jobs, AnEvalJobScoresSeveralTreesAsOneSet) {
+  const std::string kitti = testing::kitti_dir(), extra = testing::shared_dir() + "/kitti_extra";
+  if (!fs::exists(kitti + "/ImageSets/val.txt") || !fs::exists(extra + "/ImageSets/all.txt"))
+    GTEST_SKIP() << "../shared/kitti or ../shared/kitti_extra is absent";
+  auto server = start(state_.file("state"), {"--data-root", kitti, "--data-root", extra});
+  auto c = server->client();
+  const json trees = {{{"root", kitti}, {"split", "val"}}, {{"root", extra}, {"split", "all"}}};
+  const long id = submit(c, {{"kind", "eval"}, {"data", trees}, {"classes", {"Car"}}})["id"];
+  const json ev = wait_for(
+      c, id, [](const json& j) { return j["finished_at"].is_number(); }, 240);
+  ASSERT_EQ(ev["state"], "succeeded") << ev.dump(2);
+  ASSERT_EQ(ev["steps"].size(), 3u) << ev["steps"].dump(2);
+  EXPECT_EQ(ev["steps"][0]["name"], "detect");
+  EXPECT_EQ(ev["steps"][1]["name"], "detect");
+  const std::string eval_command = ev["steps"][2]["command"];
+  EXPECT_NE(eval_command.find("--gt " + fs::canonical(kitti).string() + "/training/label_2"), std::string::npos);
+  EXPECT_NE(eval_command.find("--gt " + fs::canonical(extra).string() + "/training/label_2"), std::string::npos);
+  EXPECT_EQ(ev["report"]["frames"], 18);                               // 9 + 9
+  EXPECT_EQ(ev["report"]["strict"]["Car"]["num_gt"]["moderate"], 34);  // the real-val protocol's 34 moderate cars
+  EXPECT_TRUE(ev["request"]["data"].is_array());
+  // Datasets scored together must not share frame ids: the same tree twice, or SynthKITTI with anything.
+  auto post = [&](const json& body) { return c.Post("/v1/jobs", kAuth, body.dump(), "application/json"); };
+  auto twice = post({{"kind", "eval"}, {"data", {trees[0], trees[0]}}});
+  ASSERT_EQ(twice->status, 422) << twice->body;
+  EXPECT_NE(twice->body.find("is in both"), std::string::npos) << twice->body;
+  auto synth = post({{"kind", "eval"}, {"data", {trees[0], {{"synthkitti", {{"frames", 8}}}}}}});
+  ASSERT_EQ(synth->status, 422) << synth->body;
+  EXPECT_NE(synth->body.find("in a job of its own"), std::string::npos) << synth->body;
+  auto empty = post({{"kind", "eval"}, {"data", json::array()}});
+  ASSERT_EQ(empty->status, 400) << empty->body;
 }
 
 // A fine-tuning job with bank pasting is stored normalised and runs `voxeld train --bank ... --init ...`.

@@ -2,10 +2,14 @@
 // status this milestone's routes can give, auth, metrics, and the contract document.
 #include <gtest/gtest.h>
 #include <httplib.h>
+#include <netinet/in.h>
+#include <poll.h>
 #include <signal.h>
+#include <sys/socket.h>
 #include <sys/wait.h>
 #include <unistd.h>
 
+#include <atomic>
 #include <chrono>
 #include <cstdio>
 #include <cstdlib>
@@ -273,6 +277,100 @@ TEST(ServerLifecycle, TheKeyCanComeFromAFile) {
   testing::write_text(dir.file("empty"), "\n");
   start_fails("--api-key-file " + dir.file("empty"), "the key file is empty", 2);
   start_fails("--api-key K --api-key-file " + dir.file("key"), "give the key once", 2);
+}
+
+// A raw loopback connection to the server, for clients that misbehave on purpose.
+class RawConnection {
+ public:
+  explicit RawConnection(int port) {
+    fd_ = socket(AF_INET, SOCK_STREAM, 0);
+    sockaddr_in addr{};
+    addr.sin_family = AF_INET;
+    addr.sin_port = htons(static_cast<uint16_t>(port));
+    addr.sin_addr.s_addr = htonl(INADDR_LOOPBACK);
+    if (connect(fd_, reinterpret_cast<sockaddr*>(&addr), sizeof(addr)) != 0) throw std::runtime_error("connect");
+  }
+  ~RawConnection() { close(fd_); }
+  bool send_text(const std::string& s) { return ::send(fd_, s.data(), s.size(), MSG_NOSIGNAL) == ssize_t(s.size()); }
+  // Whether the server closed the connection (recv sees the end or a reset) within `seconds`; what it sent first.
+  bool closed_within(double seconds, std::string* said = nullptr) {
+    const auto end = std::chrono::steady_clock::now() + std::chrono::duration<double>(seconds);
+    while (std::chrono::steady_clock::now() < end) {
+      pollfd p{fd_, POLLIN, 0};
+      if (poll(&p, 1, 50) > 0) {
+        char buffer[4096];
+        const ssize_t n = recv(fd_, buffer, sizeof(buffer), 0);
+        if (n <= 0) return true;
+        if (said) said->append(buffer, static_cast<size_t>(n));
+      }
+    }
+    return false;
+  }
+
+ private:
+  int fd_ = -1;
+};
+
+// Slow and idle clients hold connections, not the server: with 4 ready HTTP threads, 4 clients sending their
+// headers a byte at a time and 4 claiming a body they never send, health, readiness and detection answer at once;
+// the server closes the slow ones at their deadlines; past --max-connections a new connection gets a JSON 503.
+TEST(ServerLifecycle, SlowClientsHoldTheirConnectionsNotTheServer) {
+  if (!std::filesystem::exists(kModel)) GTEST_SKIP() << "no model at " << kModel;
+  testing::TempDir dir;
+  testing::ServerProcess server({"--model", kModel, "--state-dir", dir.file("s"), "--http-threads", "4",
+                                 "--header-timeout", "2", "--max-connections", "12"});
+  std::vector<std::unique_ptr<RawConnection>> trickle, stalled;
+  for (int i = 0; i < 4; ++i) {
+    trickle.push_back(std::make_unique<RawConnection>(server.port()));
+    stalled.push_back(std::make_unique<RawConnection>(server.port()));
+    ASSERT_TRUE(
+        stalled.back()->send_text("POST /v1/detect HTTP/1.1\r\nHost: x\r\nContent-Type: "
+                                  "application/octet-stream\r\nContent-Length: 100000\r\n\r\n"));
+  }
+  const std::string request = "GET /health HTTP/1.1\r\nHost: x\r\n";
+  std::atomic<bool> stop{false};
+  std::thread trickler([&] {
+    for (size_t k = 0; k < request.size() && !stop; ++k) {
+      for (auto& t : trickle) t->send_text(std::string(1, request[k]));
+      std::this_thread::sleep_for(std::chrono::milliseconds(300));
+    }
+  });
+  std::this_thread::sleep_for(std::chrono::milliseconds(500));
+  httplib::Client c("127.0.0.1", server.port());
+  c.set_read_timeout(5, 0);
+  for (const char* route : {"/health", "/ready"}) {
+    const auto start = std::chrono::steady_clock::now();
+    auto r = c.Get(route);
+    ASSERT_TRUE(r) << route;
+    EXPECT_EQ(r->status, 200);
+    EXPECT_LT(std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count(), 1.0) << route;
+  }
+  auto det = c.Post("/v1/detect", std::string(64 * 16, '\0'), "application/octet-stream");
+  ASSERT_TRUE(det);
+  EXPECT_EQ(det->status, 200) << det->body;
+  // Their deadlines: headers within 2 s; a 100 kB body within 2 s + 100 kB at 256 KiB/s.
+  for (auto& t : trickle) EXPECT_TRUE(t->closed_within(4.0)) << "a client trickling its headers was not closed";
+  for (auto& t : stalled) EXPECT_TRUE(t->closed_within(3.0)) << "a client stalling its body was not closed";
+  stop = true;
+  trickler.join();
+  // The connection cap: 12 held (opened 20 ms apart: httplib listens with a backlog of 5, and a burst waits for
+  // SYN retries), the next one is told so.
+  std::vector<std::unique_ptr<RawConnection>> held;
+  for (int i = 0; i < 12; ++i) {
+    held.push_back(std::make_unique<RawConnection>(server.port()));
+    std::this_thread::sleep_for(std::chrono::milliseconds(20));
+  }
+  std::this_thread::sleep_for(std::chrono::milliseconds(300));
+  RawConnection one_more(server.port());
+  std::string said;
+  EXPECT_TRUE(one_more.closed_within(2.0, &said));
+  EXPECT_NE(said.find("503"), std::string::npos) << said;
+  EXPECT_NE(said.find("too many connections"), std::string::npos) << said;
+  held.clear();
+  std::this_thread::sleep_for(std::chrono::milliseconds(300));
+  auto after = c.Get("/health");
+  ASSERT_TRUE(after);
+  EXPECT_EQ(after->status, 200);
 }
 
 TEST(ServerLifecycle, SigtermStopsCleanly) {

@@ -4,6 +4,7 @@
 
 #include <httplib.h>
 #include <signal.h>
+#include <sys/resource.h>
 #include <sys/wait.h>
 #include <unistd.h>
 
@@ -18,7 +19,10 @@ namespace voxeld::testing {
 
 class ServerProcess {
  public:
-  explicit ServerProcess(const std::vector<std::string>& args, bool wait_ready = true) {
+  // cwd: the directory the server starts in (relative paths in args are relative to it); empty: the test's.
+  // file_size_limit > 0: the server runs under that RLIMIT_FSIZE soft limit (a full disk, as files see it).
+  explicit ServerProcess(const std::vector<std::string>& args, bool wait_ready = true, const std::string& cwd = "",
+                         long file_size_limit = 0) {
     int out[2];
     if (pipe(out) != 0) throw std::runtime_error("pipe");
     pid_ = fork();
@@ -26,6 +30,13 @@ class ServerProcess {
     if (pid_ == 0) {
       dup2(out[1], STDOUT_FILENO);
       close(out[0]);
+      if (!cwd.empty() && chdir(cwd.c_str()) != 0) _exit(126);
+      if (file_size_limit > 0) {
+        rlimit limit{};
+        getrlimit(RLIMIT_FSIZE, &limit);
+        limit.rlim_cur = static_cast<rlim_t>(file_size_limit);
+        if (setrlimit(RLIMIT_FSIZE, &limit) != 0) _exit(126);
+      }
       std::vector<std::string> all = {VOXELD_BINARY, "serve", "--port", "0"};
       all.insert(all.end(), args.begin(), args.end());
       std::vector<char*> argv;

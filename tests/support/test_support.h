@@ -53,6 +53,12 @@ inline void write_text(const std::string& path, const std::string& content) {
   out << content;
 }
 
+// The whole file ("" when it cannot be read).
+inline std::string read_text(const std::string& path) {
+  std::ifstream in(path, std::ios::binary);
+  return std::string((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
+}
+
 }  // namespace voxeld::testing
 
 // Skips the test, saying why, when the real KITTI frames are not beside the checkout.

@@ -155,5 +155,29 @@ TEST_F(EvalInputs, GroundTruthFrameWithoutResultsCountsAsNoDetections) {
                       "no ground truth for frame 000003");
 }
 
+// Two label directories scored as one set against one result directory (real frames of several trees).
+TEST_F(EvalInputs, SeveralLabelDirectoriesScoreAsOneSet) {
+  std::filesystem::create_directories(dir_.file("gt2"));
+  testing::write_text(dir_.file("gt2/000007.txt"),
+                      "Car 0.00 0 -1.58 587.01 173.33 614.12 200.12 1.65 1.67 3.64 -0.65 1.71 46.70 -1.59\n");
+  testing::write_text(dir_.file("det/000007.txt"),
+                      "Car -1 -1 -1.58 587.01 173.33 614.12 200.12 1.65 1.67 3.64 -0.65 1.71 46.70 -1.59 0.9\n");
+  const LoadedEval loaded = load_eval_frames({{dir_.file("gt"), {}}, {dir_.file("gt2"), {}}}, dir_.file("det"));
+  std::vector<std::string> ids;
+  for (const EvalFrame& f : loaded.frames) ids.push_back(f.id);
+  EXPECT_EQ(ids, (std::vector<std::string>{"000001", "000002", "000007"}));
+  EXPECT_EQ(loaded.missing_results, (std::vector<std::string>{"000001", "000002"}));
+  EXPECT_EQ(evaluate(loaded.frames, OverlapSet::strict({"Car"})).classes[0].num_gt[1], 3);
+  // Frame ids choose their directory; one id from two directories is refused, as is a result of neither.
+  EXPECT_EQ(
+      load_eval_frames({{dir_.file("gt"), {"000002"}}, {dir_.file("gt2"), {"000007"}}}, dir_.file("det")).frames.size(),
+      2u);
+  EXPECT_VOXELD_ERROR(load_eval_frames({{dir_.file("gt"), {}}, {dir_.file("gt2"), {}}, {dir_.file("gt"), {"000001"}}},
+                                       dir_.file("det")),
+                      "frame 000001 is selected from both");
+  EXPECT_VOXELD_ERROR(load_eval_frames({{dir_.file("gt"), {}}}, dir_.file("det")), "det/000007.txt",
+                      "no ground truth in");
+}
+
 }  // namespace
 }  // namespace voxeld::eval

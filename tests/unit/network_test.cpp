@@ -2,6 +2,8 @@
 // and learning itself (overfitting one real frame; an end-to-end run on SynthKITTI).
 #include <gtest/gtest.h>
 
+#include <random>
+
 #include <algorithm>
 #include <cmath>
 #include <filesystem>
@@ -11,6 +13,7 @@
 #include "common/text.h"
 #include "detector/sample.h"
 #include "geometry/iou.h"
+#include "io/zip_archive.h"
 #include "kitti/dataset.h"
 #include "net/stages.h"
 #include "net/trainer.h"
@@ -130,6 +133,44 @@ TEST(Checkpoint, RoundTripAndClearErrors) {
   text::write_file_atomic(dir.file("text.ckpt"), "hello");
   EXPECT_VOXELD_ERROR(Detector::load(dir.file("text.ckpt")), "text.ckpt", "damaged or not a voxeld checkpoint");
   EXPECT_VOXELD_ERROR(Detector::load(dir.file("none.ckpt")), "none.ckpt", "no such checkpoint");
+}
+
+// A checkpoint's records are checked against their CRC-32 before LibTorch reads them: the byte of issue 14 (in
+// data.pkl of the committed cpu_default_roi.ckpt, where it made a load grow past 15 GB) is an error naming the
+// record, and so is every other single flipped byte that changes what a load reads; none crashes or throws
+// anything but voxeld's error.
+TEST(Checkpoint, FlippedBytesAreClearErrorsBeforeAnythingIsAllocated) {
+  const std::string zoo = std::string(VOXELD_SOURCE_DIR) + "/model/zoo/cpu_default_roi.ckpt";
+  if (!std::filesystem::exists(zoo)) GTEST_SKIP() << "no committed model at " << zoo;
+  const std::string bytes = text::read_file(zoo);
+  ASSERT_GT(verify_zip_archive(zoo).size(), 100u);
+  testing::TempDir dir;
+  std::string flipped = bytes;
+  ASSERT_EQ(flipped[5022021], '\0');
+  flipped[5022021] = 0x39;
+  text::write_file_atomic(dir.file("flip.ckpt"), flipped);
+  EXPECT_VOXELD_ERROR(Detector::load(dir.file("flip.ckpt")), "flip.ckpt", "record 'roi_half.ckpt/data.pkl'", "CRC-32");
+  // A size in the central directory, the record count, a local header.
+  const std::vector<ZipRecord> records = verify_zip_archive(zoo);
+  std::mt19937 rng(14);
+  int loaded = 0, refused = 0;
+  for (int i = 0; i < 40; ++i) {
+    std::string b = bytes;
+    const size_t at = i < 20 ? records.back().offset + records.back().size +
+                                   rng() % (b.size() - records.back().offset - records.back().size)
+                             : rng() % b.size();  // the first 20 in the headers and directory after the last record
+    b[at] = static_cast<char>(b[at] ^ (1 + rng() % 255));
+    text::write_file_atomic(dir.file("f.ckpt"), b);
+    try {
+      Detector::load(dir.file("f.ckpt"));
+      ++loaded;  // a byte no load reads (a comment, padding, a local header's copy of a name)
+    } catch (const Error& e) {
+      EXPECT_EQ(e.kind(), Error::Kind::InvalidInput) << e.what();
+      EXPECT_NE(std::string(e.what()).find("f.ckpt"), std::string::npos) << e.what();
+      ++refused;
+    }
+  }
+  EXPECT_GT(refused, 25) << loaded << " loaded";
 }
 
 TEST(Checkpoint, ResumingUnderAnotherConfigIsAnError) {

@@ -2,6 +2,8 @@
 
 #include <gtest/gtest.h>
 
+#include <thread>
+
 #include "common/error.h"
 #include "support/test_support.h"
 
@@ -43,7 +45,26 @@ TEST(Text, AtomicWriteReplacesWholeFile) {
   text::write_file_atomic(dir.file("a.txt"), "first version, long");
   text::write_file_atomic(dir.file("a.txt"), "second");
   EXPECT_EQ(text::read_file(dir.file("a.txt")), "second");
-  EXPECT_FALSE(std::filesystem::exists(dir.file("a.txt.tmp")));
+  // Nothing but the file is left beside it.
+  int entries = 0;
+  for (const auto& e : std::filesystem::directory_iterator(dir.path())) entries += e.path().filename() != "a.txt";
+  EXPECT_EQ(entries, 0);
+}
+
+// Two threads writing the same file at once (jobs simulating one shared set) each use their own temporary file, so
+// the file is always one complete version.
+TEST(Text, ConcurrentAtomicWritesLeaveOneCompleteVersion) {
+  testing::TempDir dir;
+  const std::string a(200000, 'a'), b(100000, 'b');
+  std::thread other([&] {
+    for (int i = 0; i < 50; ++i) text::write_file_atomic(dir.file("f.bin"), a);
+  });
+  for (int i = 0; i < 50; ++i) {
+    text::write_file_atomic(dir.file("f.bin"), b);
+    const std::string now = text::read_file(dir.file("f.bin"));
+    EXPECT_TRUE(now == a || now == b) << "a torn file of " << now.size() << " bytes";
+  }
+  other.join();
 }
 
 }  // namespace

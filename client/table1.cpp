@@ -1,0 +1,417 @@
+#include "table1.h"
+
+#include <algorithm>
+#include <chrono>
+#include <cmath>
+#include <cstdio>
+#include <ctime>
+#include <filesystem>
+#include <map>
+#include <optional>
+#include <sstream>
+
+namespace fs = std::filesystem;
+
+namespace voxeld::client {
+
+namespace {
+
+// The seed's augmentation (its section IV.B.5): per-object rotation U[-pi/10, pi/10] and translation N(0, 1) m
+// (x and y here), global scaling U[0.95, 1.05] and rotation U[-pi/4, pi/4]. No flip and no ground-truth sampling:
+// the seed names neither.
+const json kSeedAugmentation = {{"aug_object_rotation", "0.3141592653589793"},
+                                {"aug_object_translation", "1.0"},
+                                {"aug_global_scale", "0.95, 1.05"},
+                                {"aug_global_rotation", "0.7853981633974483"}};
+const json kNoAugmentation = {{"aug_object_rotation", "0"},
+                              {"aug_object_translation", "0"},
+                              {"aug_global_scale", "1, 1"},
+                              {"aug_global_rotation", "0"}};
+
+struct Row {
+  char id;
+  std::string title;
+  std::string seed_ap;  // the seed's Table I figure (moderate car AP, KITTI val)
+  json set;             // config overrides on top of the base config
+  bool every_seed;      // run with every training seed (the rows whose noise the table sizes)
+};
+
+std::vector<Row> table_rows() {
+  auto with = [](json base, const json& more) {
+    for (const auto& [k, v] : more.items()) base[k] = v;
+    base["aug_flip"] = "false";
+    base["aug_gt_sampling"] = "0";
+    base["aug_bank_objects"] = "0";
+    return base;
+  };
+  return {
+      {'a', "Hand-crafted BEV baseline", "77.32",
+       with({{"vfe", "bev_handcrafted"}, {"middle", "none"}}, kNoAugmentation), false},
+      {'b', "Single-layer VFE", "81.12", with({{"vfe", "single"}, {"middle", "none"}}, kNoAugmentation), false},
+      {'c', "Stacked VFE layers", "84.62", with({{"vfe", "stacked"}, {"middle", "none"}}, kNoAugmentation), false},
+      {'d', "+ 3D convolutional middle layers", "87.45",
+       with({{"vfe", "stacked"}, {"middle", "conv3d"}}, kNoAugmentation), false},
+      {'e', "VoxelNet (+ the seed's augmentation)", "89.60",
+       with({{"vfe", "stacked"}, {"middle", "conv3d"}}, kSeedAugmentation), true},
+      {'f', "(e) + Voxel RoI pooling (the seed's model)", "-",
+       with({{"vfe", "stacked"}, {"middle", "conv3d"}, {"roi_head", "true"}, {"roi_mlp", "16"}, {"roi_fc", "128, 128"}},
+            kSeedAugmentation),
+       true},
+  };
+}
+
+struct Measured {
+  long train_job = 0, synth_job = 0, real_job = 0;
+  long seed = 0;
+  double train_seconds = 0;
+  json synth, real;  // eval reports (null when not run)
+  std::vector<std::string> commands;
+};
+
+std::string fixed(double v, int digits = 2) {
+  if (!std::isfinite(v)) return "-";
+  char out[32];
+  std::snprintf(out, sizeof(out), "%.*f", digits, v);
+  return out;
+}
+
+// A moderate Car figure of an eval report: metric 3d | bev | aos, "AP40" | "AP11"; NaN when absent.
+double figure(const json& report, const std::string& metric, const std::string& ap) {
+  if (!report.is_object()) return NAN;
+  // A model with no detection above its score threshold: the devkit evaluates no curve, its AP is 0.
+  if (report.contains("strict") && report["strict"].contains("Car")) {
+    for (const json& m : report["strict"]["Car"].value("not_evaluated", json::array()))
+      if (m == metric) return 0;
+  }
+  const json* p = &report;
+  for (const std::string& key : {std::string("strict"), std::string("Car"), metric, std::string("moderate"), ap}) {
+    if (!p->is_object() || !p->contains(key)) return NAN;
+    p = &(*p)[key];
+  }
+  return p->is_number() ? p->get<double>() : NAN;
+}
+
+double mean_iou(const json& report) {
+  if (!report.is_object() || !report.contains("per_frame_iou")) return NAN;
+  const json& m = report["per_frame_iou"]["mean"];
+  return m.is_number() ? m.get<double>() : NAN;
+}
+
+long moderate_cars(const json& report) {
+  if (!report.is_object() || !report.contains("strict") || !report["strict"].contains("Car")) return 0;
+  return report["strict"]["Car"]["num_gt"].value("moderate", 0L);
+}
+
+// The jobs of a run by step ("row (a) seed 1 train" -> id), kept beside the report so that --resume reuses the
+// steps that succeeded when a run was cut short.
+class Manifest {
+ public:
+  Manifest(fs::path path, bool resume) : path_(std::move(path)) {
+    if (resume && fs::exists(path_)) {
+      try {
+        jobs_ = json::parse(read_local(path_.string()));
+      } catch (const json::exception&) {
+        throw Failure{kClientSide, path_.string() + ": not the JSON a run writes; remove it to start afresh"};
+      }
+    }
+    if (!jobs_.is_object()) jobs_ = json::object();
+  }
+  std::optional<long> get(const std::string& step) const {
+    if (!jobs_.contains(step)) return std::nullopt;
+    return jobs_[step].get<long>();
+  }
+  void put(const std::string& step, long id) {
+    jobs_[step] = id;
+    write_local(path_, jobs_.dump(1) + "\n");
+  }
+
+ private:
+  fs::path path_;
+  json jobs_;
+};
+
+// When the run's jobs were created and finished (Unix seconds), so a resumed report still gives the run's span.
+struct Span {
+  double first = INFINITY, last = 0;
+  void add(const json& job) {
+    if (job["created_at"].is_number()) first = std::min(first, job["created_at"].get<double>());
+    if (job["finished_at"].is_number()) last = std::max(last, job["finished_at"].get<double>());
+  }
+};
+Span run_span;
+
+// Submits a job, follows it to its end over SSE; throws Failure unless it succeeded. A step the manifest holds a
+// succeeded job for is not run again.
+json run_job(Api& api, Manifest& manifest, const json& body, const std::string& what) {
+  if (const auto previous = manifest.get(what)) {
+    const json job = api.get_json("/v1/jobs/" + std::to_string(*previous));
+    if (job.value("state", "") == "succeeded") {
+      std::fprintf(stderr, "%s: job %ld (done before)\n", what.c_str(), *previous);
+      run_span.add(job);
+      return job;
+    }
+  }
+  const json accepted = api.post_json("/v1/jobs", body);
+  const long id = accepted.value("id", 0L);
+  manifest.put(what, id);
+  std::fprintf(stderr, "%s: job %ld\n", what.c_str(), id);
+  const json job = follow_job(api, id, false);
+  run_span.add(job);
+  if (job.value("state", "") != "succeeded") {
+    throw Failure{kJobNotSucceeded, what + ": job " + std::to_string(id) + " " + job.value("state", "") + ": " +
+                                        (job["error"].is_string() ? job["error"].get<std::string>() : "")};
+  }
+  return job;
+}
+
+double step_seconds(const json& job, const std::string& name) {
+  double s = 0;
+  for (const json& step : job.value("steps", json::array())) {
+    if (step.value("name", "") == name && step["seconds"].is_number()) s += step["seconds"].get<double>();
+  }
+  return s;
+}
+
+// A committed report names paths relative to the checkout it is run from, never this machine's own.
+std::string relative_paths(std::string text) {
+  std::error_code ec;
+  const fs::path cwd = fs::current_path(ec);
+  if (ec) return text;
+  for (const auto& [prefix, replacement] :
+       {std::pair<std::string, std::string>{cwd.string() + "/", ""}, {cwd.parent_path().string() + "/", "../"}}) {
+    if (prefix.size() <= 1) continue;
+    for (size_t at = text.find(prefix); at != std::string::npos; at = text.find(prefix, at + replacement.size()))
+      text.replace(at, prefix.size(), replacement);
+  }
+  return text;
+}
+
+std::vector<std::string> commands_of(const json& job) {
+  std::vector<std::string> out;
+  for (const json& step : job.value("steps", json::array())) out.push_back(relative_paths(step.value("command", "")));
+  return out;
+}
+
+// Downloads the job artifact whose name ends with `suffix` to `path`; false when the job has none.
+bool fetch_artifact(Api& api, long job, const std::string& suffix, const fs::path& path) {
+  const std::string base = "/v1/jobs/" + std::to_string(job);
+  const json listing = api.get_json(base + "/artifacts");
+  for (const json& a : listing.value("artifacts", json::array())) {
+    const std::string name = a.value("name", "");
+    if (name.size() >= suffix.size() && name.compare(name.size() - suffix.size(), suffix.size(), suffix) == 0) {
+      write_local(path, api.get_text(base + "/artifacts/" + name));
+      return true;
+    }
+  }
+  return false;
+}
+
+std::string set_text(const json& set) {
+  std::string out;
+  for (const auto& [k, v] : set.items()) out += (out.empty() ? "" : ", ") + k + " = " + v.get<std::string>();
+  return out;
+}
+
+// Mean and half the spread of the values (the seeds of one row).
+std::pair<double, double> mean_spread(const std::vector<double>& v) {
+  if (v.empty()) return {NAN, NAN};
+  double sum = 0, lo = v[0], hi = v[0];
+  for (double x : v) sum += x, lo = std::min(lo, x), hi = std::max(hi, x);
+  return {sum / static_cast<double>(v.size()), (hi - lo) / 2};
+}
+
+}  // namespace
+
+int reproduce_table1(Api& api, const Table1Options& o) {
+  const auto started = std::chrono::steady_clock::now();
+  if (o.seeds.empty()) throw Failure{kUsage, "--seeds needs at least one seed"};
+  const json health = api.get_json("/health");
+  (void)health;
+  const json existing = api.get_json("/v1/jobs");
+  Manifest manifest(fs::path(o.out).replace_extension(".jobs.json"), o.resume);
+  if (!existing.value("jobs", json::array()).empty() && !o.allow_existing_jobs && !o.resume) {
+    throw Failure{kUsage, "the server already holds " + std::to_string(existing["jobs"].size()) +
+                              " jobs; the table is measured from a clean state (a new --state-dir), or pass "
+                              "--allow-existing-jobs"};
+  }
+  const json synth = {{"synthkitti", {{"frames", o.frames}, {"seed", o.data_seed}}}};
+  json real_data = json::array();
+  for (const std::string& spec : o.real) real_data.push_back(dataset(spec, "val"));
+
+  const std::vector<Row> rows = table_rows();
+  std::map<char, std::vector<Measured>> measured;
+  const fs::path out_path(o.out);
+  const fs::path figures = out_path.parent_path();
+  const std::string stem = out_path.stem().string();
+  for (const Row& row : rows) {
+    if (o.rows.find(row.id) == std::string::npos) continue;
+    const size_t seeds = row.every_seed ? o.seeds.size() : 1;
+    for (size_t k = 0; k < seeds; ++k) {
+      Measured m;
+      m.seed = o.seeds[k];
+      const std::string name = std::string("row (") + row.id + ") seed " + std::to_string(m.seed);
+      json train = {{"kind", "train"},
+                    {"config", o.config},
+                    {"set", row.set},
+                    {"data", json::array({json{{"synthkitti", synth["synthkitti"]}, {"split", "train"}}})},
+                    {"epochs", o.epochs},
+                    {"seed", m.seed},
+                    {"checkpoint_minutes", 5}};
+      const json trained = run_job(api, manifest, train, name + " train");
+      m.train_job = trained.value("id", 0L);
+      m.train_seconds = step_seconds(trained, "train");
+      m.commands = commands_of(trained);
+      const json model = {{"job", m.train_job}};
+      const json synth_eval = run_job(api, manifest,
+                                      {{"kind", "eval"},
+                                       {"model", model},
+                                       {"data", {{"synthkitti", synth["synthkitti"]}, {"split", "val"}}},
+                                       {"classes", {"Car"}}},
+                                      name + " eval on SynthKITTI val");
+      m.synth_job = synth_eval.value("id", 0L);
+      m.synth = api.get_json("/v1/jobs/" + std::to_string(m.synth_job)).value("report", json());
+      for (const std::string& c : commands_of(synth_eval)) m.commands.push_back(c);
+      if (!real_data.empty()) {
+        const json real_eval =
+            run_job(api, manifest, {{"kind", "eval"}, {"model", model}, {"data", real_data}, {"classes", {"Car"}}},
+                    name + " eval on real");
+        m.real_job = real_eval.value("id", 0L);
+        m.real = api.get_json("/v1/jobs/" + std::to_string(m.real_job)).value("report", json());
+        for (const std::string& c : commands_of(real_eval)) m.commands.push_back(c);
+      }
+      // The seed's Fig. 5-7 in kind for rows (e) and (f): loss curves and the per-frame IoU of the first seed.
+      if ((row.id == 'e' || row.id == 'f') && k == 0) {
+        fetch_artifact(api, m.train_job, "losses.png", figures / (stem + "_" + row.id + "_losses.png"));
+        fetch_artifact(api, m.synth_job, "per_frame_iou.png", figures / (stem + "_" + row.id + "_iou.png"));
+      }
+      measured[row.id].push_back(m);
+    }
+  }
+
+  // The report.
+  std::ostringstream md;
+  const std::time_t now = std::time(nullptr);
+  char date[32];
+  std::strftime(date, sizeof(date), "%Y-%m-%d", std::gmtime(&now));
+  const Measured* any = measured.empty() ? nullptr : &measured.begin()->second.front();
+  md << "# The seed's ablation (Table I), reproduced through the job API\n\n";
+  md << "Measured " << date << " by `voxeld-client reproduce-table1` against a `voxeld serve` started on a clean "
+     << "state directory: every number below comes from the server's own train and eval jobs (ids and commands at "
+     << "the end). Nothing was tuned on these figures; rerun the same command to remeasure.\n\n";
+  md << "- Data: SynthKITTI, " << o.frames << " frames of seed " << o.data_seed << " (its `train` split to train, "
+     << "its held-out `val` split to score: " << (any ? moderate_cars(any->synth) : 0) << " moderate cars)";
+  if (!o.real.empty()) {
+    md << "; real KITTI: ";
+    for (size_t i = 0; i < o.real.size(); ++i)
+      md << (i ? " + " : "") << "`" << fs::path(o.real[i]).lexically_normal().string() << "`";
+    md << " scored as one set (" << (any ? moderate_cars(any->real) : 0) << " moderate cars)";
+  }
+  md << ".\n- Every row: the built-in config `" << o.config << "` (the grid sized for 2 cores) with the row's "
+     << "overrides, " << o.epochs << (o.epochs == 1 ? " epoch" : " epochs")
+     << " at the config's batch size, the same data, training seed " << o.seeds[0] << " (rows (e) and (f) also seed";
+  for (size_t i = 1; i < o.seeds.size(); ++i) md << " " << o.seeds[i];
+  md << "), no flip and no ground-truth sampling (the seed names neither). Rows (a)-(d) train without augmentation; "
+     << "(e) and (f) with the seed's (object rotation U[-pi/10, pi/10], translation N(0, 1) m in x and y, global "
+     << "scaling U[0.95, 1.05], global rotation U[-pi/4, pi/4]).\n";
+  md << "- Scores: Car, moderate, KITTI's strict IoU (0.7), AP40 and AP11, by the server's eval jobs (`voxeld eval`: "
+     << "the official devkit's protocol); mean IoU is the seed's per-frame figure (the best 3D IoU of each moderate "
+     << "car, averaged a frame, then over frames; a model with no detection above its score threshold scores AP 0, "
+        "which "
+     << "the devkit leaves unevaluated). The seed's figures are its Table I (KITTI val, moderate car AP; "
+     << "the paper does not say which AP or IoU) and its mean IoU of 0.644 after 15 epochs.\n\n";
+
+  auto cell_pair = [](double ap40, double ap11) { return fixed(ap40) + " / " + fixed(ap11); };
+  md << "## SynthKITTI val\n\n| row | description | seed AP | 3D AP40 / AP11 | BEV AP40 / AP11 | AOS AP40 / AP11 | "
+        "mean IoU | train time | seed |\n| --- | --- | --- | --- | --- | --- | --- | --- | --- |\n";
+  for (const Row& row : rows) {
+    for (const Measured& m : measured[row.id]) {
+      md << "| (" << row.id << ") | " << row.title << " | " << row.seed_ap << " | "
+         << cell_pair(figure(m.synth, "3d", "AP40"), figure(m.synth, "3d", "AP11")) << " | "
+         << cell_pair(figure(m.synth, "bev", "AP40"), figure(m.synth, "bev", "AP11")) << " | "
+         << cell_pair(figure(m.synth, "aos", "AP40"), figure(m.synth, "aos", "AP11")) << " | "
+         << fixed(mean_iou(m.synth), 3) << " | " << duration(m.train_seconds) << " | " << m.seed << " |\n";
+    }
+  }
+  if (!o.real.empty()) {
+    md << "\n## Real KITTI frames\n\n| row | description | 3D AP40 / AP11 | BEV AP40 / AP11 | AOS AP40 / AP11 | "
+          "mean IoU | seed |\n| --- | --- | --- | --- | --- | --- | --- |\n";
+    for (const Row& row : rows) {
+      for (const Measured& m : measured[row.id]) {
+        md << "| (" << row.id << ") | " << row.title << " | "
+           << cell_pair(figure(m.real, "3d", "AP40"), figure(m.real, "3d", "AP11")) << " | "
+           << cell_pair(figure(m.real, "bev", "AP40"), figure(m.real, "bev", "AP11")) << " | "
+           << cell_pair(figure(m.real, "aos", "AP40"), figure(m.real, "aos", "AP11")) << " | "
+           << fixed(mean_iou(m.real), 3) << " | " << m.seed << " |\n";
+      }
+    }
+  }
+
+  // Each step of the seed's ordering against the seeds' spread.
+  md << "\n## Does the seed's ordering hold?\n\n";
+  double noise = 0;
+  int noise_rows = 0;
+  std::map<char, double> mean_ap, mean_bev;
+  for (const Row& row : rows) {
+    std::vector<double> ap, bev;
+    for (const Measured& m : measured[row.id]) {
+      ap.push_back(figure(m.synth, "3d", "AP40"));
+      bev.push_back(figure(m.synth, "bev", "AP40"));
+    }
+    if (ap.empty()) continue;
+    const auto [mean, spread] = mean_spread(ap);
+    mean_ap[row.id] = mean;
+    mean_bev[row.id] = mean_spread(bev).first;
+    if (ap.size() > 1) {
+      md << "- Row (" << row.id << ") over " << ap.size() << " seeds: 3D AP40 " << fixed(mean) << " +/- "
+         << fixed(spread) << " (half the range).\n";
+      noise = std::max(noise, spread);
+      ++noise_rows;
+    }
+  }
+  // Each row against the one before it among the rows run.
+  std::string steps;
+  for (const Row& row : rows)
+    if (mean_ap.count(row.id)) steps += row.id;
+  for (size_t i = 0; i + 1 < steps.size(); ++i) {
+    const char from = steps[i], to = steps[i + 1];
+    if (!std::isfinite(mean_ap[to]) || !std::isfinite(mean_ap[from])) continue;
+    const double d = mean_ap[to] - mean_ap[from], db = mean_bev[to] - mean_bev[from];
+    std::string verdict = d > 0 ? "holds" : "does not hold";
+    if (noise_rows > 0 && std::fabs(d) <= noise) verdict += ", within the seeds' spread";
+    md << "- (" << from << ") -> (" << to << "): 3D AP40 " << (d >= 0 ? "+" : "") << fixed(d) << ", BEV AP40 "
+       << (db >= 0 ? "+" : "") << fixed(db) << " on SynthKITTI val: " << verdict << ".\n";
+  }
+
+  if (!o.notes.empty()) md << "\n" << read_local(o.notes) << "\n";
+  md << "\n## Figures\n\n";
+  for (char id : {'e', 'f'}) {
+    if (measured[id].empty()) continue;
+    md << "Row (" << id << "), seed " << measured[id].front().seed << ": losses (train job "
+       << measured[id].front().train_job << ") and the per-frame IoU on SynthKITTI val (eval job "
+       << measured[id].front().synth_job << ").\n\n";
+    md << "![row " << id << " losses](" << stem << "_" << id << "_losses.png)\n![row " << id << " per-frame IoU]("
+       << stem << "_" << id << "_iou.png)\n\n";
+  }
+
+  md << "## Jobs\n\n| row | seed | train job | SynthKITTI eval job | real eval job | overrides |\n"
+        "| --- | --- | --- | --- | --- | --- |\n";
+  for (const Row& row : rows) {
+    for (const Measured& m : measured[row.id]) {
+      md << "| (" << row.id << ") | " << m.seed << " | " << m.train_job << " | " << m.synth_job << " | "
+         << (m.real_job ? std::to_string(m.real_job) : "-") << " | " << set_text(row.set) << " |\n";
+    }
+  }
+  md << "\nCommands the server ran (in each job's directory under the state directory; the first row's, the others "
+        "differ by their `--set` overrides and `--seed`):\n\n```\n";
+  if (any) {
+    for (const std::string& c : any->commands) md << c << "\n";
+  }
+  md << "```\n\nWall time of the whole run, from its first job's submission to its last job's end: "
+     << duration(run_span.last > run_span.first ? run_span.last - run_span.first : 0.0) << " (this command: "
+     << duration(std::chrono::duration<double>(std::chrono::steady_clock::now() - started).count()) << ").\n";
+  write_local(out_path, md.str());
+  std::fprintf(stderr, "wrote %s\n", out_path.c_str());
+  return 0;
+}
+
+}  // namespace voxeld::client

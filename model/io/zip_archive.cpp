@@ -1,0 +1,145 @@
+#include "io/zip_archive.h"
+
+#include <zlib.h>
+
+#include <algorithm>
+#include <cstring>
+#include <fstream>
+
+#include "common/error.h"
+
+namespace voxeld {
+
+namespace {
+
+constexpr uint32_t kLocalHeader = 0x04034b50, kCentralHeader = 0x02014b50, kEndOfDirectory = 0x06054b50,
+                   kZip64End = 0x06064b50, kZip64Locator = 0x07064b50;
+
+// Little-endian reads bounded by the buffer; out of range reads fail the check.
+class Bytes {
+ public:
+  Bytes(const std::string& path, const std::string& data) : path_(path), data_(data) {}
+  uint64_t size() const { return data_.size(); }
+  uint16_t u16(uint64_t at) const { return static_cast<uint16_t>(read(at, 2)); }
+  uint32_t u32(uint64_t at) const { return static_cast<uint32_t>(read(at, 4)); }
+  uint64_t u64(uint64_t at) const { return read(at, 8); }
+  const char* at(uint64_t offset, uint64_t length) const {
+    if (offset > data_.size() || length > data_.size() - offset) fail("a record reaches past the end of the file");
+    return data_.data() + offset;
+  }
+  [[noreturn]] void fail(const std::string& what) const {
+    throw invalid_input(path_ + ": damaged or not a voxeld checkpoint: " + what);
+  }
+
+ private:
+  uint64_t read(uint64_t at_offset, int bytes) const {
+    const char* p = at(at_offset, static_cast<uint64_t>(bytes));
+    uint64_t v = 0;
+    for (int i = bytes - 1; i >= 0; --i) v = (v << 8) | static_cast<unsigned char>(p[i]);
+    return v;
+  }
+  const std::string& path_;
+  const std::string& data_;
+};
+
+}  // namespace
+
+std::vector<ZipRecord> verify_zip_archive(const std::string& path) {
+  std::ifstream in(path, std::ios::binary);
+  if (!in) throw not_found(path + ": cannot open the file");
+  const std::string data((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
+  const Bytes b(path, data);
+  if (b.size() < 22) b.fail("shorter than a ZIP directory");
+
+  // The end-of-directory record: within the last 64 KiB + 22 bytes (its comment is at most 65535 bytes).
+  uint64_t end = b.size() - 22;
+  const uint64_t lowest = b.size() > 65557 ? b.size() - 65557 : 0;
+  while (b.u32(end) != kEndOfDirectory) {
+    if (end == lowest) b.fail("no ZIP end-of-directory record (not a LibTorch archive, or cut short)");
+    --end;
+  }
+  uint64_t entries = b.u16(end + 10), directory_size = b.u32(end + 12), directory = b.u32(end + 16);
+  if (end >= 20 && b.u32(end - 20) == kZip64Locator) {
+    const uint64_t z = b.u64(end - 20 + 8);
+    if (b.u32(z) != kZip64End) b.fail("the ZIP64 locator points at no ZIP64 directory record");
+    entries = b.u64(z + 32), directory_size = b.u64(z + 40), directory = b.u64(z + 48);
+  }
+  if (entries == 0) b.fail("the archive holds no records");
+  if (directory > b.size() || directory_size > b.size() - directory)
+    b.fail("the central directory lies outside the file");
+  // Each central-directory entry is at least 46 bytes: a count beyond that is a damaged count.
+  if (entries > directory_size / 46) b.fail("the record count does not fit the central directory");
+
+  std::vector<ZipRecord> records;
+  records.reserve(static_cast<size_t>(entries));
+  uint64_t p = directory;
+  for (uint64_t i = 0; i < entries; ++i) {
+    if (b.u32(p) != kCentralHeader) b.fail("central directory entry " + std::to_string(i) + " is malformed");
+    const uint16_t method = b.u16(p + 10);
+    ZipRecord r;
+    r.crc32 = b.u32(p + 16);
+    uint64_t compressed = b.u32(p + 20), size = b.u32(p + 24), local = b.u32(p + 42);
+    const uint16_t name_length = b.u16(p + 28), extra_length = b.u16(p + 30), comment_length = b.u16(p + 32);
+    r.name.assign(b.at(p + 46, name_length), name_length);
+    // ZIP64: the 64-bit values of the fields set to 0xFFFFFFFF, in this order, in extra field 0x0001.
+    for (uint64_t e = p + 46 + name_length; e + 4 <= p + 46 + name_length + extra_length;) {
+      const uint16_t id = b.u16(e), length = b.u16(e + 2);
+      if (id == 0x0001) {
+        uint64_t q = e + 4;
+        if (size == 0xFFFFFFFFu) size = b.u64(q), q += 8;
+        if (compressed == 0xFFFFFFFFu) compressed = b.u64(q), q += 8;
+        if (local == 0xFFFFFFFFu) local = b.u64(q), q += 8;
+      }
+      e += 4 + length;
+    }
+    const std::string record = "record '" + r.name + "'";
+    // LibTorch stores tensors and deflates a few small records (its code/ files).
+    if (method != 0 && method != 8) b.fail(record + " uses compression method " + std::to_string(method));
+    if (method == 0 && compressed != size) b.fail(record + ": its stored and unpacked sizes differ");
+    // Deflate expands at most ~1032x; a size past that (or past 1 GiB for a small record) is a damaged size.
+    if (method == 8 && (size > compressed * 1032 + 64 || (size > (1u << 30) && size > compressed * 4)))
+      b.fail(record + ": its unpacked size does not fit its compressed size");
+    if (b.u32(local) != kLocalHeader) b.fail(record + ": no local header where the directory points");
+    r.offset = local + 30 + b.u16(local + 26) + b.u16(local + 28);
+    r.size = compressed;
+    if (r.offset > directory || r.size > directory - r.offset) b.fail(record + " runs into the central directory");
+    const char* bytes = b.at(r.offset, r.size);
+    std::string inflated;
+    if (method == 8) {
+      inflated.resize(size);
+      z_stream z{};
+      if (inflateInit2(&z, -MAX_WBITS) != Z_OK) b.fail(record + ": cannot start inflating it");
+      z.next_in = reinterpret_cast<Bytef*>(const_cast<char*>(bytes));
+      z.avail_in = static_cast<uInt>(std::min<uint64_t>(compressed, 0xFFFFFFFFu));
+      z.next_out = reinterpret_cast<Bytef*>(inflated.data());
+      z.avail_out = static_cast<uInt>(std::min<uint64_t>(size, 0xFFFFFFFFu));
+      const int rc = inflate(&z, Z_FINISH);
+      const uint64_t produced = z.total_out;
+      inflateEnd(&z);
+      if (rc != Z_STREAM_END || produced != size) b.fail(record + ": its compressed bytes do not inflate to its size");
+      bytes = inflated.data();
+    }
+    // zlib's crc32 takes at most 4 GiB a call.
+    uLong crc = crc32(0L, Z_NULL, 0);
+    for (uint64_t done = 0; done < size;) {
+      const uInt n = static_cast<uInt>(std::min<uint64_t>(size - done, 1u << 30));
+      crc = crc32(crc, reinterpret_cast<const Bytef*>(bytes + done), n);
+      done += n;
+    }
+    if (static_cast<uint32_t>(crc) != r.crc32) b.fail(record + " does not match its CRC-32: its bytes were changed");
+    records.push_back(std::move(r));
+    p += 46 + name_length + extra_length + comment_length;
+  }
+  // No two records share bytes.
+  std::vector<const ZipRecord*> by_offset;
+  for (const ZipRecord& r : records) by_offset.push_back(&r);
+  std::sort(by_offset.begin(), by_offset.end(),
+            [](const ZipRecord* x, const ZipRecord* y) { return x->offset < y->offset; });
+  for (size_t i = 1; i < by_offset.size(); ++i) {
+    if (by_offset[i - 1]->offset + by_offset[i - 1]->size > by_offset[i]->offset)
+      b.fail("records '" + by_offset[i - 1]->name + "' and '" + by_offset[i]->name + "' overlap");
+  }
+  return records;
+}
+
+}  // namespace voxeld

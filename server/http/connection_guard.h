@@ -1,0 +1,75 @@
+// The HTTP server's connections kept from starving each other. httplib gives each connection a thread of a fixed
+// pool for as long as it lasts and only bounds each read (a byte every 2 s never trips it), so four slow clients
+// once held all four threads and /health stopped answering. ConnectionGuard is httplib's task queue instead:
+//   - a thread for every connection, started when none is idle (up to max_connections; idle ones above
+//     min_threads leave after a while), so a held connection never delays another;
+//   - deadlines by phase, enforced by a watchdog that shuts the socket down: the request line and headers within
+//     header_seconds of the connection (or of the previous answer on a kept-alive one), the body at
+//     min_body_bytes_per_second after a grace of header_seconds, an answer written at that rate after the same grace;
+//     a handler that runs (a detection in the queue) or a response that streams (server-sent events) has none;
+//   - beyond max_connections a new connection gets a 503 and is closed.
+// httplib hands the queue only a closure, not the socket, so the guard finds each new socket in /proc/self/fd (the
+// one connected socket on the server's port it has not seen) as the accept thread enqueues it.
+#pragma once
+
+#include <httplib.h>
+
+#include <atomic>
+#include <condition_variable>
+#include <deque>
+#include <functional>
+#include <map>
+#include <memory>
+#include <mutex>
+#include <thread>
+
+namespace voxeld::http {
+
+struct ConnectionGuardOptions {
+  int min_threads = 4;
+  int max_connections = 256;
+  double header_seconds = 10;
+  double min_body_bytes_per_second = 256 * 1024;
+};
+
+class ConnectionGuard : public httplib::TaskQueue {
+ public:
+  // port: the server's listening port, read when connections arrive (it is known once the server is bound).
+  ConnectionGuard(const ConnectionGuardOptions& options, std::function<int()> port);
+  ~ConnectionGuard() override;
+
+  void enqueue(std::function<void()> fn) override;
+  void shutdown() override;
+
+  // Phases of the calling thread's connection, called by the routes: headers read (content_length bytes of body
+  // to come), the handler running, the answer being written, a response that streams for as long as it lasts.
+  static void headers_read(size_t content_length);
+  static void handling();
+  static void answered(size_t response_bytes);
+  static void streaming();
+
+  struct Stats {
+    long open = 0, peak = 0, threads = 0, cut = 0, refused = 0;
+  };
+  Stats stats() const;
+
+  struct Connection;  // one accepted socket and its phase
+
+ private:
+  void worker();
+  void watchdog();
+  std::shared_ptr<Connection> track_new_socket();
+
+  ConnectionGuardOptions options_;
+  std::function<int()> port_;
+  mutable std::mutex mutex_;
+  std::condition_variable wake_, watchdog_wake_, stopped_;
+  std::deque<std::pair<std::function<void()>, std::shared_ptr<Connection>>> tasks_;
+  std::map<unsigned long, std::shared_ptr<Connection>> open_;  // by socket inode
+  int idle_ = 0, running_threads_ = 0;  // workers are detached; shutdown() waits for running_threads_ == 0
+  long peak_ = 0, cut_ = 0, refused_ = 0;
+  bool stopping_ = false;
+  std::thread watchdog_;
+};
+
+}  // namespace voxeld::http
