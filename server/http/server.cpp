@@ -469,7 +469,15 @@ void Server::Impl::routes() {
   http.new_task_queue = [this, guard] { return new ConnectionGuard(guard, [this] { return bound_port; }); };
   http.set_keep_alive_timeout(5);
   http.set_keep_alive_max_count(100);
-  http.set_pre_routing_handler([](const httplib::Request& req, httplib::Response&) {
+  http.set_pre_routing_handler([](const httplib::Request& req, httplib::Response& res) {
+    // httplib reads a POST without Content-Length or chunking until the client closes or its read timeout (30 s)
+    // ends; HTTP/1.1 gives such a request no body, so it is answered at once.
+    if ((req.method == "POST" || req.method == "PUT") && !req.has_header("Content-Length") &&
+        req.get_header_value("Transfer-Encoding").find("chunked") == std::string::npos) {
+      send_error(res, ErrorType::InvalidRequest,
+                 "a " + req.method + " needs 'Content-Length' (0 for no body) or 'Transfer-Encoding: chunked'");
+      return httplib::Server::HandlerResponse::Handled;
+    }
     ConnectionGuard::headers_read(std::strtoull(req.get_header_value("Content-Length").c_str(), nullptr, 10));
     return httplib::Server::HandlerResponse::Unhandled;
   });

@@ -348,6 +348,15 @@ TEST(ServerLifecycle, SlowClientsHoldTheirConnectionsNotTheServer) {
   auto det = c.Post("/v1/detect", std::string(64 * 16, '\0'), "application/octet-stream");
   ASSERT_TRUE(det);
   EXPECT_EQ(det->status, 200) << det->body;
+  // A POST without Content-Length has no body (HTTP/1.1): answered at once, not after httplib's 30 s read timeout.
+  {
+    RawConnection no_length(server.port());
+    ASSERT_TRUE(no_length.send_text("POST /v1/detect HTTP/1.1\r\nHost: x\r\n\r\n"));
+    std::string said;
+    no_length.closed_within(1.0, &said);  // the answer within the second (the connection may stay open)
+    EXPECT_NE(said.find("HTTP/1.1 400"), std::string::npos) << said;
+    EXPECT_NE(said.find("needs 'Content-Length'"), std::string::npos) << said;
+  }
   // Their deadlines: headers within 2 s; a 100 kB body within 2 s + 100 kB at 256 KiB/s.
   for (auto& t : trickle) EXPECT_TRUE(t->closed_within(4.0)) << "a client trickling its headers was not closed";
   for (auto& t : stalled) EXPECT_TRUE(t->closed_within(3.0)) << "a client stalling its body was not closed";
