@@ -246,9 +246,20 @@ try {
       last = await call(f, "POST", "/v1/jobs", { key: K, type: json, body: job });
     }
     expect(last, 507, "a job on a full disk");
-    expect(await call(f, "DELETE", `/v1/jobs/${queued.json.id}`, { key: K }), 507, "cancel on a full disk");
-    expect(await call(f, "POST", `/v1/jobs/${stopped.json.id}/resume`, { key: K, body: "" }), 507,
-           "resume on a full disk");
+    // An update needs fewer bytes than an insert, so one may still fit: cancel queued jobs (newest first) until a
+    // cancel is refused, then resume cancelled ones until a resume is refused.
+    let cancel = { status: 0 }, cancelledIds = [stopped.json.id];
+    for (let id = queued.json.id; id > kept.json.id && cancel.status !== 507; --id) {
+      cancel = await call(f, "DELETE", `/v1/jobs/${id}`, { key: K });
+      if (cancel.status === 200) cancelledIds.push(id);
+    }
+    expect(cancel, 507, "cancel on a full disk");
+    let resume = { status: 0 };
+    for (const id of cancelledIds) {
+      resume = await call(f, "POST", `/v1/jobs/${id}/resume`, { key: K, body: "" });
+      if (resume.status === 507) break;
+    }
+    expect(resume, 507, "resume on a full disk");
     expect(await call(f, "GET", `/v1/jobs/${kept.json.id}`), 200, "a stored job on a full disk");
   } finally {
     await full.stop();

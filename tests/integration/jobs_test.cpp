@@ -424,13 +424,28 @@ TEST_F(Jobs, AFullDiskFailsTheWriteNotTheServer) {
   EXPECT_EQ(c.Post("/v1/detect", std::string(64 * 16, '\0'), "application/octet-stream")->status, 200);
   const json listed = json::parse(c.Get("/v1/jobs")->body);
   EXPECT_EQ(listed["jobs"].size(), accepted.size());
-  // Other writes refused the same way: cancelling a queued job, resuming the cancelled one.
-  const long queued = accepted.back();
-  auto del = c.Delete("/v1/jobs/" + std::to_string(queued), kAuth);
-  EXPECT_EQ(del->status, 507) << del->body;
-  auto resume = c.Post("/v1/jobs/" + std::to_string(cancelled) + "/resume", kAuth, "", "application/json");
-  EXPECT_EQ(resume->status, 507) << resume->body;
-  EXPECT_EQ(get_job(c, queued)["state"], "queued");
+  // Other writes refused the same way. An update needs fewer bytes than an insert, so one may still fit: cancel
+  // queued jobs, newest first, until a cancel is refused; then resume the cancelled ones until a resume is.
+  std::vector<long> cancelled_ids = {cancelled};
+  long queued = 0;
+  int cancel_status = 0;
+  for (size_t k = accepted.size() - 1; k >= 2 && cancel_status != 507; --k) {
+    auto del = c.Delete("/v1/jobs/" + std::to_string(accepted[k]), kAuth);
+    ASSERT_TRUE(del);
+    cancel_status = del->status;
+    if (cancel_status == 200) cancelled_ids.push_back(accepted[k]);
+    if (cancel_status == 507) queued = accepted[k];
+  }
+  ASSERT_EQ(cancel_status, 507);
+  EXPECT_EQ(get_job(c, queued)["state"], "queued");  // the refused cancel changed nothing
+  int resume_status = 0;
+  for (long id : cancelled_ids) {
+    auto resume = c.Post("/v1/jobs/" + std::to_string(id) + "/resume", kAuth, "", "application/json");
+    ASSERT_TRUE(resume);
+    resume_status = resume->status;
+    if (resume_status == 507) break;
+  }
+  EXPECT_EQ(resume_status, 507);
   // Room again (the limit lifted): the server writes what it held back and takes jobs again.
   rlimit limit{};
   ASSERT_EQ(prlimit(server.pid(), RLIMIT_FSIZE, nullptr, &limit), 0);
