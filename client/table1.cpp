@@ -225,8 +225,7 @@ std::pair<double, double> mean_spread(const std::vector<double>& v) {
 int reproduce_table1(Api& api, const Table1Options& o) {
   const auto started = std::chrono::steady_clock::now();
   if (o.seeds.empty()) throw Failure{kUsage, "--seeds needs at least one seed"};
-  const json health = api.get_json("/health");
-  (void)health;
+  api.get_json("/health");  // reachable, before anything is submitted
   const json existing = api.get_json("/v1/jobs");
   Manifest manifest(fs::path(o.out).replace_extension(".jobs.json"), o.resume);
   if (!existing.value("jobs", json::array()).empty() && !o.allow_existing_jobs && !o.resume) {

@@ -32,7 +32,7 @@ int main(int argc, char** argv) {
       ->required();
   eval_cmd->add_option("--det", eval.det_dir, "Result directory (one NNNNNN.txt a frame, 16 fields)")->required();
   eval_cmd->add_option("--frames", eval.frames,
-                       "ImageSets file of frame ids, one a --gt in order (default: every ground-truth frame)");
+                       "ImageSets file of frame ids, or all, one a --gt in order (default: every ground-truth frame)");
   eval_cmd->add_option("--classes", eval.classes, "Classes to evaluate")->delimiter(',')->capture_default_str();
   eval_cmd->add_option("--json", eval.json_out, "Write the full report (AP11, AP40, curves) as JSON");
   eval_cmd->add_option("--plots", eval.plots_dir, "Write precision-recall and per-frame IoU PNGs here");

@@ -19,7 +19,7 @@ int run_eval(const EvalArgs& args) {
   std::vector<eval::GroundTruthSet> sets;
   for (size_t i = 0; i < args.gt_dirs.size(); ++i) {
     eval::GroundTruthSet set{args.gt_dirs[i], {}};
-    if (!args.frames.empty()) {
+    if (!args.frames.empty() && args.frames[i] != "all") {
       set.frame_ids = read_image_set(args.frames[i]);
       if (set.frame_ids.empty()) throw invalid_input(args.frames[i] + ": lists no frames");
     }

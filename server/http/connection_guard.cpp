@@ -105,12 +105,10 @@ void ConnectionGuard::enqueue(std::function<void()> fn) {
     (void)ignored;
     ::shutdown(c->fd, SHUT_RDWR);
     open_.erase(c->inode);
-    ++refused_;
     lock.unlock();
     fn();
     return;
   }
-  peak_ = std::max<long>(peak_, static_cast<long>(open_.size()));
   tasks_.emplace_back(std::move(fn), std::move(c));
   if (idle_ == 0 && running_threads_ < options_.max_connections + 1) {
     ++running_threads_;
@@ -165,7 +163,6 @@ void ConnectionGuard::watchdog() {
       if (now - c->since > limit && inode_of(c->fd) == inode) {
         ::shutdown(c->fd, SHUT_RDWR);
         c->cut = true;
-        ++cut_;
       }
     }
   }
@@ -204,11 +201,6 @@ void ConnectionGuard::answered(size_t response_bytes) {
 }
 void ConnectionGuard::streaming() {
   set_phase(Phase::Streaming);
-}
-
-ConnectionGuard::Stats ConnectionGuard::stats() const {
-  std::lock_guard<std::mutex> lock(mutex_);
-  return {static_cast<long>(open_.size()), peak_, running_threads_, cut_, refused_};
 }
 
 }  // namespace voxeld::http

@@ -48,11 +48,6 @@ class ConnectionGuard : public httplib::TaskQueue {
   static void answered(size_t response_bytes);
   static void streaming();
 
-  struct Stats {
-    long open = 0, peak = 0, threads = 0, cut = 0, refused = 0;
-  };
-  Stats stats() const;
-
   struct Connection;  // one accepted socket and its phase
 
  private:
@@ -67,7 +62,6 @@ class ConnectionGuard : public httplib::TaskQueue {
   std::deque<std::pair<std::function<void()>, std::shared_ptr<Connection>>> tasks_;
   std::map<unsigned long, std::shared_ptr<Connection>> open_;  // by socket inode
   int idle_ = 0, running_threads_ = 0;  // workers are detached; shutdown() waits for running_threads_ == 0
-  long peak_ = 0, cut_ = 0, refused_ = 0;
   bool stopping_ = false;
   std::thread watchdog_;
 };

@@ -424,35 +424,33 @@ void JobManager::loop() {
 
 void JobManager::loop_once(double& retry_after) {
   record_pending();
-  {
-    for (auto it = running_.begin(); it != running_.end();) {
-      int status = 0;
-      const pid_t done = waitpid(it->second.pid, &status, WNOHANG);
-      if (done == it->second.pid) {
-        try {
-          reap(it->first, it->second, status);
-        } catch (const std::exception& e) {
-          // The step has ended either way: the job fails with the reason instead of waiting on a reaped pid.
-          finish(it->first, JobState::Failed,
-                 std::string("cannot go on after step '") + it->second.steps[it->second.step].name + "': " + e.what());
-          it->second.pid = 0;
-        }
-        if (it->second.pid == 0) {
-          it = running_.erase(it);
-          continue;
-        }
-      } else if (it->second.term_sent_at > 0 && unix_now() - it->second.term_sent_at > options_.stop_grace_s) {
-        kill(-it->second.pid, SIGKILL);
+  for (auto it = running_.begin(); it != running_.end();) {
+    int status = 0;
+    const pid_t done = waitpid(it->second.pid, &status, WNOHANG);
+    if (done == it->second.pid) {
+      try {
+        reap(it->first, it->second, status);
+      } catch (const std::exception& e) {
+        // The step has ended either way: the job fails with the reason instead of waiting on a reaped pid.
+        finish(it->first, JobState::Failed,
+               std::string("cannot go on after step '") + it->second.steps[it->second.step].name + "': " + e.what());
+        it->second.pid = 0;
       }
-      ++it;
+      if (it->second.pid == 0) {
+        it = running_.erase(it);
+        continue;
+      }
+    } else if (it->second.term_sent_at > 0 && unix_now() - it->second.term_sent_at > options_.stop_grace_s) {
+      kill(-it->second.pid, SIGKILL);
     }
-    if (!stopping_ && static_cast<int>(running_.size()) < options_.max_running && unix_now() >= retry_after) {
-      // Only queried when a slot is free.
-      std::vector<JobRecord> queued = store_.list(JobState::Queued);
-      for (auto q = queued.rbegin(); q != queued.rend() && static_cast<int>(running_.size()) < options_.max_running;
-           ++q) {
-        start_job(*q);  // oldest first
-      }
+    ++it;
+  }
+  if (!stopping_ && static_cast<int>(running_.size()) < options_.max_running && unix_now() >= retry_after) {
+    // Only queried when a slot is free.
+    std::vector<JobRecord> queued = store_.list(JobState::Queued);
+    for (auto q = queued.rbegin(); q != queued.rend() && static_cast<int>(running_.size()) < options_.max_running;
+         ++q) {
+      start_job(*q);  // oldest first
     }
   }
 }

@@ -6,7 +6,6 @@
 #include <set>
 
 #include "common/error.h"
-#include "common/text.h"
 #include "detector/config.h"
 #include "http/api_error.h"
 #include "kitti/dataset.h"
@@ -357,17 +356,8 @@ std::vector<JobCommand> job_commands(const json& request, const std::string& job
     if (request.value("first_stage_only", false)) detect.args.push_back("--first-stage-only");
     steps.push_back(detect);
     eval.args.insert(eval.args.end(), {"--gt", (fs::path(root) / "training" / "label_2").string()});
-    // --frames pairs with each --gt, so a tree without its ImageSets file lists its frames in the job directory.
-    if (has_image_set) {
-      image_sets.push_back(image_set);
-    } else {
-      const std::string listed =
-          (fs::path(job_dir) / ("frames_" + std::to_string(image_sets.size()) + ".txt")).string();
-      std::string ids;
-      for (const std::string& id : KittiIndex::open(root).frame_ids("training")) ids += id + "\n";
-      text::write_file_atomic(listed, ids);
-      image_sets.push_back(listed);
-    }
+    // --frames pairs with each --gt; "all" (as for detect): every ground-truth frame of a tree without the file.
+    image_sets.push_back(has_image_set ? image_set : "all");
   }
   for (const std::string& f : image_sets) eval.args.insert(eval.args.end(), {"--frames", f});
   steps.push_back(eval);
