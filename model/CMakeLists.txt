@@ -40,6 +40,7 @@ target_include_directories(voxeld_model SYSTEM PRIVATE ${OpenCV_INCLUDE_DIRS})
 # The networks: the only translation units that include LibTorch (its headers cost ~25 s a file to compile).
 add_library(voxeld_net STATIC
   net/detector.cpp
+  net/inference.cpp
   net/trainer.cpp
   net/sparse_ops.cpp
   net/roi_head.cpp

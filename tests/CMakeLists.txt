@@ -29,7 +29,7 @@ target_link_libraries(voxeld_unit_tests PRIVATE voxeld_model voxeld_warnings GTe
 gtest_discover_tests(voxeld_unit_tests PROPERTIES LABELS unit DISCOVERY_TIMEOUT 60)
 
 # The networks (LibTorch): kept out of the sanitizer build, whose unit tests stay torch-free.
-add_executable(voxeld_net_tests unit/network_test.cpp unit/sparse_ops_test.cpp)
+add_executable(voxeld_net_tests unit/network_test.cpp unit/sparse_ops_test.cpp unit/inference_test.cpp)
 target_include_directories(voxeld_net_tests PRIVATE ${CMAKE_CURRENT_SOURCE_DIR})
 target_include_directories(voxeld_net_tests SYSTEM PRIVATE ${TORCH_INCLUDE_DIRS})
 target_compile_definitions(voxeld_net_tests PRIVATE VOXELD_SHARED_DIR="${VOXELD_SHARED_DIR}"
@@ -63,12 +63,15 @@ if(VOXELD_BUILD_BENCH)
   target_link_libraries(voxeld_bench PRIVATE voxeld_model voxeld_warnings benchmark::benchmark)
   add_executable(voxeld_eval_bench bench/eval_bench.cpp)
   target_include_directories(voxeld_eval_bench PRIVATE ${CMAKE_CURRENT_SOURCE_DIR})
-  target_compile_definitions(voxeld_eval_bench PRIVATE VOXELD_SHARED_DIR="${VOXELD_SHARED_DIR}")
+  target_compile_definitions(voxeld_eval_bench PRIVATE VOXELD_SHARED_DIR="${VOXELD_SHARED_DIR}"
+                                                       VOXELD_BINARY="$<TARGET_FILE:voxeld>")
   target_link_libraries(voxeld_eval_bench PRIVATE voxeld_model voxeld_warnings benchmark::benchmark)
+  add_dependencies(voxeld_eval_bench voxeld)
   add_executable(voxeld_sim_bench bench/sim_bench.cpp)
   target_link_libraries(voxeld_sim_bench PRIVATE voxeld_model voxeld_warnings benchmark::benchmark)
   add_executable(voxeld_detector_bench bench/detector_bench.cpp)
-  target_compile_definitions(voxeld_detector_bench PRIVATE VOXELD_SHARED_DIR="${VOXELD_SHARED_DIR}")
+  target_compile_definitions(voxeld_detector_bench PRIVATE VOXELD_SHARED_DIR="${VOXELD_SHARED_DIR}"
+                                                           VOXELD_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
   target_link_libraries(voxeld_detector_bench PRIVATE voxeld_net voxeld_warnings benchmark::benchmark)
   add_executable(voxeld_load_bench bench/load_bench.cpp)
   target_include_directories(voxeld_load_bench PRIVATE ${CMAKE_CURRENT_SOURCE_DIR})

@@ -3,6 +3,7 @@
 #include <strings.h>
 #include <algorithm>
 #include <cmath>
+#include <exception>
 #include <filesystem>
 #include <functional>
 #include <map>
@@ -142,6 +143,8 @@ FrameCache build_cache(const EvalFrame& f) {
 struct ClassView {
   std::vector<int> ignored_gt, ignored_det;
   int n_gt = 0;
+  // Some ground truth or detection counts (0 above): a frame without one adds nothing to any statistic.
+  bool counts = false;
 };
 
 ClassView clean_data(const EvalFrame& f, const std::string& cls, int difficulty) {
@@ -173,24 +176,36 @@ ClassView clean_data(const EvalFrame& f, const std::string& cls, int difficulty)
     else
       v.ignored_det.push_back(-1);
   }
+  v.counts = v.n_gt > 0 || std::find(v.ignored_det.begin(), v.ignored_det.end(), 0) != v.ignored_det.end();
   return v;
 }
 
 struct Stats {
   int tp = 0, fp = 0, fn = 0;
   double similarity = 0;  // -1: neither TP nor FP in this frame
-  std::vector<double> tp_scores;
 };
 
-// The devkit's computeStatistics, over precomputed overlaps.
+// compute_statistics' working memory, one a thread: it runs millions of times on the val split.
+struct Scratch {
+  std::vector<double> delta;
+  std::vector<char> assigned, below_threshold;
+};
+
+// The devkit's computeStatistics, over precomputed overlaps; the scores of true positives go to tp_scores
+// where given.
 Stats compute_statistics(const FrameCache& c, const ClassView& v, int metric, double min_overlap, bool compute_fp,
-                         bool compute_aos, double thresh) {
+                         bool compute_aos, double thresh, std::vector<double>* tp_scores = nullptr) {
   const EvalFrame& f = *c.frame;
   const Eigen::MatrixXd& overlap = c.overlap[static_cast<size_t>(metric)];
   const size_t nd = f.det.size();
   Stats s;
-  std::vector<double> delta;
-  std::vector<char> assigned(nd, 0), below_threshold(nd, 0);
+  thread_local Scratch scratch;
+  std::vector<double>& delta = scratch.delta;
+  std::vector<char>& assigned = scratch.assigned;
+  std::vector<char>& below_threshold = scratch.below_threshold;
+  delta.clear();
+  assigned.assign(nd, 0);
+  below_threshold.assign(nd, 0);
   if (compute_fp)
     for (size_t j = 0; j < nd; ++j) below_threshold[j] = *f.det[j].score < thresh;
 
@@ -224,7 +239,7 @@ Stats compute_statistics(const FrameCache& c, const ClassView& v, int metric, do
       assigned[static_cast<size_t>(det_idx)] = 1;
     } else if (valid_detection != kNoDetection) {
       ++s.tp;
-      s.tp_scores.push_back(*f.det[static_cast<size_t>(det_idx)].score);
+      if (tp_scores) tp_scores->push_back(*f.det[static_cast<size_t>(det_idx)].score);
       if (compute_aos) delta.push_back(f.gt[i].alpha - f.det[static_cast<size_t>(det_idx)].alpha);
       assigned[static_cast<size_t>(det_idx)] = 1;
     }
@@ -288,9 +303,8 @@ ClassCurves eval_class(const std::vector<FrameCache>& caches, const std::vector<
   std::vector<std::vector<double>> scores(caches.size());
 #pragma omp parallel for schedule(dynamic, 16)
   for (long i = 0; i < n_frames; ++i) {
-    scores[static_cast<size_t>(i)] = compute_statistics(caches[static_cast<size_t>(i)], views[static_cast<size_t>(i)],
-                                                        metric, min_overlap, false, false, 0)
-                                         .tp_scores;
+    const auto k = static_cast<size_t>(i);
+    if (views[k].counts) compute_statistics(caches[k], views[k], metric, min_overlap, false, false, 0, &scores[k]);
   }
   std::vector<double> v;
   for (const auto& view : views) out.n_gt += view.n_gt;
@@ -302,15 +316,14 @@ ClassCurves eval_class(const std::vector<FrameCache>& caches, const std::vector<
   std::vector<Stats> per(caches.size() * nt);
 #pragma omp parallel for schedule(dynamic, 16)
   for (long i = 0; i < n_frames; ++i) {
-    for (size_t t = 0; t < nt; ++t) {
-      Stats s = compute_statistics(caches[static_cast<size_t>(i)], views[static_cast<size_t>(i)], metric, min_overlap,
-                                   true, compute_aos, thresholds[t]);
-      s.tp_scores.clear();
-      per[static_cast<size_t>(i) * nt + t] = std::move(s);
-    }
+    const auto k = static_cast<size_t>(i);
+    if (!views[k].counts) continue;
+    for (size_t t = 0; t < nt; ++t)
+      per[k * nt + t] = compute_statistics(caches[k], views[k], metric, min_overlap, true, compute_aos, thresholds[t]);
   }
   std::vector<double> tp(nt, 0), fp(nt, 0), fn(nt, 0), similarity(nt, 0);
   for (size_t i = 0; i < caches.size(); ++i) {
+    if (!views[i].counts) continue;
     for (size_t t = 0; t < nt; ++t) {
       const Stats& s = per[i * nt + t];
       tp[t] += s.tp;
@@ -349,6 +362,10 @@ OverlapSet OverlapSet::lenient(const std::vector<std::string>& classes) {
 }
 
 EvalResult evaluate(const std::vector<EvalFrame>& frames, const OverlapSet& overlaps) {
+  return std::move(evaluate(frames, std::vector<OverlapSet>{overlaps}).front());
+}
+
+std::vector<EvalResult> evaluate(const std::vector<EvalFrame>& frames, const std::vector<OverlapSet>& sets) {
   for (const EvalFrame& f : frames) {
     for (const KittiObject& d : f.det) {
       if (!d.score) throw invalid_input("frame " + f.id + ": detection of " + d.type + " has no score");
@@ -365,42 +382,48 @@ EvalResult evaluate(const std::vector<EvalFrame>& frames, const OverlapSet& over
   for (const EvalFrame& f : frames)
     for (const KittiObject& d : f.det) compute_aos &= d.alpha != -10;
 
-  EvalResult result;
-  result.overlap_set = overlaps.name;
-  result.num_frames = static_cast<int>(frames.size());
-  for (const ClassThresholds& cls : overlaps.classes) {
-    ClassResult cr;
-    cr.thresholds = cls;
-    // The devkit evaluates a metric of a class only where some detection of that class provides it.
-    for (const EvalFrame& f : frames) {
-      for (const KittiObject& d : f.det) {
-        if (!same_class(d.type, cls.name)) continue;
-        cr.evaluated[0] = cr.evaluated[0] || d.bbox.x1 >= 0;
-        cr.evaluated[1] = cr.evaluated[1] || d.box.x != -1000;
-        cr.evaluated[2] = cr.evaluated[2] || d.box.y != -1000;
+  std::vector<EvalResult> results;
+  for (const OverlapSet& overlaps : sets) {
+    EvalResult result;
+    result.overlap_set = overlaps.name;
+    result.num_frames = static_cast<int>(frames.size());
+    for (const ClassThresholds& cls : overlaps.classes) {
+      ClassResult cr;
+      cr.thresholds = cls;
+      // The devkit evaluates a metric of a class only where some detection of that class provides it.
+      for (const EvalFrame& f : frames) {
+        for (const KittiObject& d : f.det) {
+          if (!same_class(d.type, cls.name)) continue;
+          cr.evaluated[0] = cr.evaluated[0] || d.bbox.x1 >= 0;
+          cr.evaluated[1] = cr.evaluated[1] || d.box.x != -1000;
+          cr.evaluated[2] = cr.evaluated[2] || d.box.y != -1000;
+        }
       }
+      cr.evaluated[3] = cr.evaluated[0] && compute_aos;
+      for (int difficulty = 0; difficulty < 3; ++difficulty) {
+        std::vector<ClassView> views(frames.size());
+#pragma omp parallel for schedule(dynamic, 64)
+        for (long i = 0; i < static_cast<long>(frames.size()); ++i)
+          views[static_cast<size_t>(i)] = clean_data(frames[static_cast<size_t>(i)], cls.name, difficulty);
+        for (int metric = 0; metric < 3; ++metric) {
+          if (!cr.evaluated[static_cast<size_t>(metric)]) continue;
+          const bool aos = metric == 0 && cr.evaluated[3];
+          const ClassCurves curves = eval_class(caches, views, metric, cls.overlap[static_cast<size_t>(metric)], aos);
+          cr.curves[static_cast<size_t>(metric)][static_cast<size_t>(difficulty)] = curves.precision;
+          if (aos) cr.curves[3][static_cast<size_t>(difficulty)] = curves.aos;
+          cr.num_gt[static_cast<size_t>(difficulty)] = curves.n_gt;
+        }
+        if (!cr.evaluated[0] && !cr.evaluated[1] && !cr.evaluated[2]) {
+          int n = 0;
+          for (const ClassView& v : views) n += v.n_gt;
+          cr.num_gt[static_cast<size_t>(difficulty)] = n;
+        }
+      }
+      result.classes.push_back(std::move(cr));
     }
-    cr.evaluated[3] = cr.evaluated[0] && compute_aos;
-    for (int difficulty = 0; difficulty < 3; ++difficulty) {
-      std::vector<ClassView> views(frames.size());
-      for (size_t i = 0; i < frames.size(); ++i) views[i] = clean_data(frames[i], cls.name, difficulty);
-      for (int metric = 0; metric < 3; ++metric) {
-        if (!cr.evaluated[static_cast<size_t>(metric)]) continue;
-        const bool aos = metric == 0 && cr.evaluated[3];
-        const ClassCurves curves = eval_class(caches, views, metric, cls.overlap[static_cast<size_t>(metric)], aos);
-        cr.curves[static_cast<size_t>(metric)][static_cast<size_t>(difficulty)] = curves.precision;
-        if (aos) cr.curves[3][static_cast<size_t>(difficulty)] = curves.aos;
-        cr.num_gt[static_cast<size_t>(difficulty)] = curves.n_gt;
-      }
-      if (!cr.evaluated[0] && !cr.evaluated[1] && !cr.evaluated[2]) {
-        int n = 0;
-        for (const ClassView& v : views) n += v.n_gt;
-        cr.num_gt[static_cast<size_t>(difficulty)] = n;
-      }
-    }
-    result.classes.push_back(std::move(cr));
+    results.push_back(std::move(result));
   }
-  return result;
+  return results;
 }
 
 PerFrameIou per_frame_car_iou(const std::vector<EvalFrame>& frames) {
@@ -466,6 +489,10 @@ LoadedEval load_eval_frames(const std::vector<GroundTruthSet>& sets, const std::
     }
   }
   LoadedEval out;
+  struct Files {
+    std::string gt, det;  // det empty: no result file
+  };
+  std::vector<Files> files;
   std::map<std::string, std::string> chosen_from;  // frame id -> its label directory
   for (size_t k = 0; k < sets.size(); ++k) {
     const std::string& gt_dir = sets[k].gt_dir;
@@ -480,15 +507,28 @@ LoadedEval load_eval_frames(const std::vector<GroundTruthSet>& sets, const std::
                             "; one result file cannot score both");
       EvalFrame frame;
       frame.id = id;
-      frame.gt = read_labels((fs::path(gt_dir) / (id + ".txt")).string(), LabelFile::Labels);
-      if (det_ids.count(id)) {
-        frame.det = read_labels((fs::path(det_dir) / (id + ".txt")).string(), LabelFile::Results);
-      } else {
-        out.missing_results.push_back(id);
-      }
       out.frames.push_back(std::move(frame));
+      files.push_back({(fs::path(gt_dir) / (id + ".txt")).string(), ""});
+      if (det_ids.count(id))
+        files.back().det = (fs::path(det_dir) / (id + ".txt")).string();
+      else
+        out.missing_results.push_back(id);
     }
   }
+  // The files are read in parallel; the first error in frame order is the one reported.
+  std::vector<std::exception_ptr> errors(files.size());
+#pragma omp parallel for schedule(dynamic, 16)
+  for (long i = 0; i < static_cast<long>(files.size()); ++i) {
+    const auto k = static_cast<size_t>(i);
+    try {
+      out.frames[k].gt = read_labels(files[k].gt, LabelFile::Labels);
+      if (!files[k].det.empty()) out.frames[k].det = read_labels(files[k].det, LabelFile::Results);
+    } catch (...) {
+      errors[k] = std::current_exception();
+    }
+  }
+  for (const auto& e : errors)
+    if (e) std::rethrow_exception(e);
   return out;
 }
 

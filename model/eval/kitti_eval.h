@@ -69,6 +69,8 @@ struct EvalResult {
 };
 
 EvalResult evaluate(const std::vector<EvalFrame>& frames, const OverlapSet& overlaps);
+// Several overlap sets over one computation of the frames' overlaps (strict and lenient, as `voxeld eval`).
+std::vector<EvalResult> evaluate(const std::vector<EvalFrame>& frames, const std::vector<OverlapSet>& sets);
 
 // The seed's per-frame IoU view: for each frame, the best 3D IoU any Car detection reaches with each moderate
 // ground-truth car, and their mean.

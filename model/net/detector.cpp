@@ -11,6 +11,7 @@
 
 #include "common/error.h"
 #include "io/zip_archive.h"
+#include "net/inference.h"
 #include "net/stages.h"
 
 namespace voxeld {
@@ -250,6 +251,13 @@ MiddleSparseImpl::MiddleSparseImpl(const DetectorConfig& c, int in) : strides(c.
 }
 
 Backbone3dOutput MiddleSparseImpl::forward(const VfeOutput& vfe, const VoxelBatch& batch) {
+  return forward_with(vfe, batch, [&](size_t level, size_t index, const torch::Tensor& f, const Rulebook& rulebook) {
+    SparseConvBlockImpl* block = level < levels.size() ? levels[level][index]->as<SparseConvBlock>() : conv_out.get();
+    return block->forward(f, rulebook);
+  });
+}
+
+Backbone3dOutput MiddleSparseImpl::forward_with(const VfeOutput& vfe, const VoxelBatch& batch, const BlockFn& run_block) {
   const Int3 k3{3, 3, 3};
   Backbone3dOutput out;
   torch::Tensor sites = batch.coords.to(torch::kCPU, torch::kInt64);  // (V, 4) [b, z, y, x]
@@ -260,19 +268,19 @@ Backbone3dOutput MiddleSparseImpl::forward(const VfeOutput& vfe, const VoxelBatc
     if (k > 0) {
       const int64_t s = strides[k];
       const Rulebook down = strided_rulebook(sites, shape, k3, {2, s, s}, {1, 1, 1});
-      f = levels[k][0]->as<SparseConvBlock>()->forward(f, down);  // (V_k, m_k)
+      f = run_block(k, 0, f, down);  // (V_k, m_k)
       sites = down.out_indices, shape = down.out_shape;
       first_subm = 1;
     }
     if (first_subm < levels[k]->size()) {
       const Rulebook subm = submanifold_rulebook(sites, shape, k3);
-      for (size_t j = first_subm; j < levels[k]->size(); ++j) f = levels[k][j]->as<SparseConvBlock>()->forward(f, subm);
+      for (size_t j = first_subm; j < levels[k]->size(); ++j) f = run_block(k, j, f, subm);
     }
     out.levels.push_back({f, sites, shape, batch.batch_size});
   }
   if (conv_out) {
     const Rulebook r = strided_rulebook(sites, shape, {3, 1, 1}, {2, 1, 1}, {0, 0, 0});
-    out.volume = to_dense({conv_out(f, r), r.out_indices, r.out_shape, batch.batch_size});
+    out.volume = to_dense({run_block(levels.size(), 0, f, r), r.out_indices, r.out_shape, batch.batch_size});
   } else {
     out.volume = to_dense(out.levels.back());  // (B, m_last, D', ny / s, nx / s)
   }
@@ -887,7 +895,15 @@ std::vector<std::vector<Detection>> Detector::detect_batch(const std::vector<con
   const net::VoxelBatch batch = net::make_voxel_batch(voxels, impl_->config);
   const double voxelize_ms = net::ms_since(t);
   std::array<double, 4> stage{};
-  const net::FirstStageOutput out = impl_->network->forward(batch, &stage);
+  // The folded, fused inference plan unless a cloud asks for the reference modules (or the weights are not
+  // float32 on the CPU); built again whenever the weights have changed since it was built.
+  const bool reference =
+      std::any_of(options.begin(), options.end(), [](const DetectOptions& o) { return o.reference; }) ||
+      !net::InferencePlan::supports(*impl_->network);
+  if (!reference && (!impl_->plan || !impl_->plan->matches(*impl_->network)))
+    impl_->plan = std::make_shared<net::InferencePlan>(*impl_->network);
+  const net::FirstStageOutput out =
+      reference ? impl_->network->forward(batch, &stage) : impl_->plan->forward(batch, &stage);
   t = std::chrono::steady_clock::now();
   const DetectorConfig& model = impl_->config;
   std::vector<DetectorConfig> configs(clouds.size(), model);  // each cloud's post-processing settings
@@ -914,7 +930,9 @@ std::vector<std::vector<Detection>> Detector::detect_batch(const std::vector<con
       for (const Detection& d : proposals[i]) rois[i].push_back(d.box);
     const net::RoiBatch roi_batch = net::roi_batch_of(rois);
     net::RoiHeadOutput refinement;
-    if (roi_batch.rois.size(0) > 0) refinement = impl_->network->second_stage(out, roi_batch.rois, roi_batch.batch);
+    if (roi_batch.rois.size(0) > 0)
+      refinement = reference ? impl_->network->second_stage(out, roi_batch.rois, roi_batch.batch)
+                             : impl_->plan->second_stage(out, roi_batch.rois, roi_batch.batch);
     roi_ms = net::ms_since(t);
     t = std::chrono::steady_clock::now();
     int64_t row = 0;

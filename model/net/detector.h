@@ -35,6 +35,9 @@ struct DetectOptions {
   double score_threshold = -1;    // candidates scoring below this are dropped before NMS
   double nms_iou = -1;            // rotated BEV IoU above which the lower-scoring box is suppressed
   bool first_stage_only = false;  // a two-stage model: the dense head's own boxes, the RoI head skipped
+  // The autograd modules as training runs them, instead of the inference plan (BatchNorm folded, fused VFE and
+  // RoI pooling: net/inference.h). The same detections within float rounding; the baseline of that test.
+  bool reference = false;
 };
 
 // What a checkpoint says about itself besides its weights.

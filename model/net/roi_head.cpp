@@ -38,13 +38,7 @@ RoiHeadOutput RoiHeadImpl::forward(const std::vector<SparseVolume>& levels, cons
   const int64_t r = rois.size(0);
   std::vector<torch::Tensor> pooled;
   for (size_t l = 0; l < levels.size(); ++l) {
-    RoiPoolParams p;
-    p.grid = options.grid;
-    p.query_range = level_info[l].query_range;
-    p.max_neighbours = options.max_neighbours;
-    p.max_pool = options.max_pool;
-    p.voxel_size = level_info[l].voxel_size;
-    p.origin = level_info[l].origin;
+    const RoiPoolParams p = pool_params(l);
     const RoiPoolQuery q = roi_grid_query(levels[l], rois, roi_batch, p);
     auto mlp = mlps[l]->as<torch::nn::Sequential>();
     pooled.push_back(roi_pool(
@@ -53,6 +47,17 @@ RoiHeadOutput RoiHeadImpl::forward(const std::vector<SparseVolume>& levels, cons
   const auto features = torch::cat(pooled, 2).reshape({r, -1});  // (R, G^3 * mlp * levels)
   const auto h = shared->forward(features);
   return {confidence(h).squeeze(1), residual(h)};
+}
+
+RoiPoolParams RoiHeadImpl::pool_params(size_t l) const {
+  RoiPoolParams p;
+  p.grid = options.grid;
+  p.query_range = level_info.at(l).query_range;
+  p.max_neighbours = options.max_neighbours;
+  p.max_pool = options.max_pool;
+  p.voxel_size = level_info[l].voxel_size;
+  p.origin = level_info[l].origin;
+  return p;
 }
 
 torch::Tensor roi_tensor(const std::vector<RoiTarget>& targets) {

@@ -40,6 +40,7 @@ struct RoiHeadImpl : torch::nn::Module {
   // heading]; roi_batch (R,) int64.
   RoiHeadOutput forward(const std::vector<SparseVolume>& levels, const torch::Tensor& rois,
                         const torch::Tensor& roi_batch);
+  RoiPoolParams pool_params(size_t level) const;  // the pooling settings of one level
   std::vector<RoiLevel> level_info;
   RoiHeadOptions options;
   torch::nn::ModuleList mlps;

@@ -79,26 +79,27 @@ Rulebook submanifold_rulebook(const torch::Tensor& indices, const Int3& shape, c
   const int64_t* p = idx.data_ptr<int64_t>();
   const int64_t n = idx.size(0);
   const int64_t offsets = kernel[0] * kernel[1] * kernel[2];
-  std::vector<int64_t> table(static_cast<size_t>(n * offsets), -1);
-  int64_t k = 0;
-  for (int64_t dz = 0; dz < kernel[0]; ++dz) {
-    for (int64_t dy = 0; dy < kernel[1]; ++dy) {
-      for (int64_t dx = 0; dx < kernel[2]; ++dx, ++k) {
-        // Output o reads input o + (d - k/2): as a centred dense Conv3d with padding k/2.
-        const int64_t oz = dz - kernel[0] / 2, oy = dy - kernel[1] / 2, ox = dx - kernel[2] / 2;
-        for (int64_t o = 0; o < n; ++o) {
-          const int64_t z = p[4 * o + 1] + oz, y = p[4 * o + 2] + oy, x = p[4 * o + 3] + ox;
-          if (z < 0 || y < 0 || x < 0 || z >= shape[0] || y >= shape[1] || x >= shape[2]) continue;
-          table[static_cast<size_t>(o * offsets + k)] = sites.find(p[4 * o], z, y, x);
-        }
-      }
+  std::vector<Int3> delta;  // output o reads input o + (d - k/2): as a centred dense Conv3d with padding k/2
+  for (int64_t dz = 0; dz < kernel[0]; ++dz)
+    for (int64_t dy = 0; dy < kernel[1]; ++dy)
+      for (int64_t dx = 0; dx < kernel[2]; ++dx)
+        delta.push_back({dz - kernel[0] / 2, dy - kernel[1] / 2, dx - kernel[2] / 2});
+  auto neighbours = torch::empty({n, offsets}, torch::kInt64);
+  int64_t* table = neighbours.data_ptr<int64_t>();
+#pragma omp parallel for schedule(static)
+  for (int64_t o = 0; o < n; ++o) {
+    for (int64_t k = 0; k < offsets; ++k) {
+      const Int3& d = delta[static_cast<size_t>(k)];
+      const int64_t z = p[4 * o + 1] + d[0], y = p[4 * o + 2] + d[1], x = p[4 * o + 3] + d[2];
+      const bool inside = z >= 0 && y >= 0 && x >= 0 && z < shape[0] && y < shape[1] && x < shape[2];
+      table[o * offsets + k] = inside ? sites.find(p[4 * o], z, y, x) : -1;
     }
   }
   Rulebook rb;
   rb.out_indices = idx;
   rb.out_shape = shape;
   rb.num_out = n;
-  rb.neighbours = rows_tensor(table).reshape({n, offsets});
+  rb.neighbours = neighbours;
   return rb;
 }
 
@@ -195,58 +196,138 @@ torch::Tensor to_dense(const SparseVolume& v) {
   return dense.reshape({v.batch_size, v.shape[0], v.shape[1], v.shape[2], c}).permute({0, 4, 1, 2, 3});
 }
 
+namespace {
+
+// Neighbour offsets by increasing Manhattan distance, so the nearest are taken when there are too many.
+std::vector<Int3> query_offsets(int64_t range) {
+  std::vector<Int3> offsets;
+  for (int64_t dist = 0; dist <= range; ++dist)
+    for (int64_t dz = -dist; dz <= dist; ++dz)
+      for (int64_t dy = -dist; dy <= dist; ++dy)
+        for (int64_t dx = -dist; dx <= dist; ++dx)
+          if (std::abs(dz) + std::abs(dy) + std::abs(dx) == dist) offsets.push_back({dz, dy, dx});
+  return offsets;
+}
+
+// The grid points of RoIs and their neighbours, as both the autograd and the fused pooling read them. A grid
+// point's neighbours depend only on the voxel cell it lies in (the offsets are tried in a fixed order around that
+// cell); only the relative positions depend on the point itself.
+struct GridNeighbours {
+  const SparseVolume& volume;
+  const RoiPoolParams& params;
+  SiteIndex sites;
+  std::vector<Int3> offsets;
+  GridNeighbours(const SparseVolume& v, const RoiPoolParams& p)
+      : volume(v),
+        params(p),
+        sites(v.indices, SiteKey{v.shape}, std::max(v.batch_size, batch_size_of(v.indices))),
+        offsets(query_offsets(p.query_range)) {}
+
+  struct GridPoint {
+    double x, y, z;      // LiDAR frame
+    int64_t vz, vy, vx;  // the voxel cell it lies in (may be outside the grid)
+  };
+  // Grid point (gz, gy, gx) of box b (7 values): its centre in the box frame, rotated by the heading.
+  GridPoint point(const double* b, int64_t gz, int64_t gy, int64_t gx) const {
+    const int64_t g = params.grid;
+    const double c = std::cos(b[6]), s = std::sin(b[6]);
+    const double lx = ((gx + 0.5) / g - 0.5) * b[3], ly = ((gy + 0.5) / g - 0.5) * b[4];
+    const double lz = ((gz + 0.5) / g - 0.5) * b[5];
+    GridPoint p{b[0] + c * lx - s * ly, b[1] + s * lx + c * ly, b[2] + lz, 0, 0, 0};
+    const auto& vs = params.voxel_size;
+    const auto& origin = params.origin;
+    p.vx = static_cast<int64_t>(std::floor((p.x - origin[0]) / vs[0]));
+    p.vy = static_cast<int64_t>(std::floor((p.y - origin[1]) / vs[1]));
+    p.vz = static_cast<int64_t>(std::floor((p.z - origin[2]) / vs[2]));
+    return p;
+  }
+  // visit(k, row, offset) for the k-th non-empty voxel around cell (vz, vy, vx) of frame bi, offset indexing
+  // `offsets`, up to max_neighbours; returns how many were found.
+  template <class Visit>
+  int64_t search(int64_t bi, int64_t vz, int64_t vy, int64_t vx, Visit&& visit_neighbour) const {
+    if (bi < 0 || bi >= std::max(volume.batch_size, int64_t{1})) return 0;
+    int64_t found = 0;
+    for (size_t k = 0; k < offsets.size() && found < params.max_neighbours; ++k) {
+      const Int3& o = offsets[k];
+      const int64_t z = vz + o[0], y = vy + o[1], x = vx + o[2];
+      if (z < 0 || y < 0 || x < 0 || z >= volume.shape[0] || y >= volume.shape[1] || x >= volume.shape[2]) continue;
+      const int64_t row = sites.find(bi, z, y, x);
+      if (row < 0) continue;
+      visit_neighbour(found, row, k);
+      ++found;
+    }
+    return found;
+  }
+  // The centre of voxel (z, y, x) minus the point, metres.
+  void relative(const GridPoint& p, int64_t z, int64_t y, int64_t x, float* out) const {
+    const auto& vs = params.voxel_size;
+    const auto& origin = params.origin;
+    out[0] = static_cast<float>(origin[0] + (x + 0.5) * vs[0] - p.x);
+    out[1] = static_cast<float>(origin[1] + (y + 0.5) * vs[1] - p.y);
+    out[2] = static_cast<float>(origin[2] + (z + 0.5) * vs[2] - p.z);
+  }
+
+  // visit(k, row, relative) for each neighbour of the grid point (gz, gy, gx) of box b in frame bi.
+  template <class Visit>
+  int64_t visit(const double* b, int64_t bi, int64_t gz, int64_t gy, int64_t gx, Visit&& visit_neighbour) const {
+    const GridPoint p = point(b, gz, gy, gx);
+    return search(bi, p.vz, p.vy, p.vx, [&](int64_t k, int64_t row, size_t offset) {
+      const Int3& o = offsets[offset];
+      float rel[3];
+      relative(p, p.vz + o[0], p.vy + o[1], p.vx + o[2], rel);
+      visit_neighbour(k, row, static_cast<const float*>(rel));
+    });
+  }
+};
+
+// Distinct non-negative int64 keys numbered 0, 1, ... in order of first insertion (open addressing).
+class KeyNumbers {
+ public:
+  explicit KeyNumbers(size_t capacity) {
+    size_t size = 16;
+    while (size < 2 * capacity) size *= 2;
+    slots_.assign(size, {-1, -1});
+    mask_ = size - 1;
+  }
+  // The key's number, and whether it is new.
+  std::pair<int64_t, bool> insert(int64_t key) {
+    size_t i = static_cast<size_t>(static_cast<uint64_t>(key) * 0x9E3779B97F4A7C15ULL >> 20) & mask_;
+    while (slots_[i].first >= 0 && slots_[i].first != key) i = (i + 1) & mask_;
+    if (slots_[i].first == key) return {slots_[i].second, false};
+    slots_[i] = {key, count_};
+    return {count_++, true};
+  }
+  int64_t size() const { return count_; }
+
+ private:
+  std::vector<std::pair<int64_t, int64_t>> slots_;
+  size_t mask_ = 0;
+  int64_t count_ = 0;
+};
+
+}  // namespace
+
 RoiPoolQuery roi_grid_query(const SparseVolume& volume, const torch::Tensor& rois, const torch::Tensor& roi_batch,
                             const RoiPoolParams& params) {
-  const SiteKey key{volume.shape};
-  const SiteIndex sites(volume.indices, key, std::max(volume.batch_size, batch_size_of(volume.indices)));
+  const GridNeighbours neighbours(volume, params);
   const auto boxes = rois.to(torch::kCPU, torch::kDouble).contiguous();
   const auto batch = roi_batch.to(torch::kCPU, torch::kInt64).contiguous();
   const int64_t r = boxes.size(0), g = params.grid, per_roi = g * g * g, m = params.max_neighbours;
   std::vector<int64_t> rows(static_cast<size_t>(r * per_roi * m), -1);
   std::vector<float> rel(static_cast<size_t>(r * per_roi * m * 3), 0.0f);
-  // Neighbour offsets by increasing Manhattan distance, so the nearest are taken when there are too many.
-  std::vector<Int3> offsets;
-  const int64_t q = params.query_range;
-  for (int64_t dist = 0; dist <= q; ++dist)
-    for (int64_t dz = -dist; dz <= dist; ++dz)
-      for (int64_t dy = -dist; dy <= dist; ++dy)
-        for (int64_t dx = -dist; dx <= dist; ++dx)
-          if (std::abs(dz) + std::abs(dy) + std::abs(dx) == dist) offsets.push_back({dz, dy, dx});
   const double* bp = boxes.data_ptr<double>();
-  const auto& vs = params.voxel_size;
-  const auto& origin = params.origin;
+  const int64_t* bi = batch.data_ptr<int64_t>();
 #pragma omp parallel for schedule(dynamic, 4)
   for (int64_t i = 0; i < r; ++i) {
-    const double* b = bp + 7 * i;
-    const double c = std::cos(b[6]), s = std::sin(b[6]);
-    const int64_t bi = batch.data_ptr<int64_t>()[i];
     for (int64_t gz = 0; gz < g; ++gz) {
       for (int64_t gy = 0; gy < g; ++gy) {
         for (int64_t gx = 0; gx < g; ++gx) {
-          // Grid point centres in the box frame, rotated by the heading into the LiDAR frame.
-          const double lx = ((gx + 0.5) / g - 0.5) * b[3], ly = ((gy + 0.5) / g - 0.5) * b[4];
-          const double lz = ((gz + 0.5) / g - 0.5) * b[5];
-          const double px = b[0] + c * lx - s * ly, py = b[1] + s * lx + c * ly, pz = b[2] + lz;
-          const int64_t vx = static_cast<int64_t>(std::floor((px - origin[0]) / vs[0]));
-          const int64_t vy = static_cast<int64_t>(std::floor((py - origin[1]) / vs[1]));
-          const int64_t vz = static_cast<int64_t>(std::floor((pz - origin[2]) / vs[2]));
           const int64_t point = (i * g + gz) * g * g + gy * g + gx;
-          int64_t found = 0;
-          for (const Int3& o : offsets) {
-            if (found == m) break;
-            const int64_t z = vz + o[0], y = vy + o[1], x = vx + o[2];
-            if (z < 0 || y < 0 || x < 0 || z >= volume.shape[0] || y >= volume.shape[1] || x >= volume.shape[2])
-              continue;
-            if (bi < 0 || bi >= std::max(volume.batch_size, int64_t{1})) continue;
-            const int64_t row = sites.find(bi, z, y, x);
-            if (row < 0) continue;
-            const size_t slot = static_cast<size_t>(point * m + found);
+          neighbours.visit(bp + 7 * i, bi[i], gz, gy, gx, [&](int64_t k, int64_t row, const float* relative) {
+            const size_t slot = static_cast<size_t>(point * m + k);
             rows[slot] = row;
-            rel[3 * slot] = static_cast<float>(origin[0] + (x + 0.5) * vs[0] - px);
-            rel[3 * slot + 1] = static_cast<float>(origin[1] + (y + 0.5) * vs[1] - py);
-            rel[3 * slot + 2] = static_cast<float>(origin[2] + (z + 0.5) * vs[2] - pz);
-            ++found;
-          }
+            std::copy(relative, relative + 3, rel.begin() + static_cast<std::ptrdiff_t>(3 * slot));
+          });
         }
       }
     }
@@ -255,6 +336,233 @@ RoiPoolQuery roi_grid_query(const SparseVolume& volume, const torch::Tensor& roi
   out.neighbour_rows = rows_tensor(rows).reshape({r * per_roi, m});
   out.relative = torch::from_blob(rel.data(), {r * per_roi, m, 3}, torch::kFloat32).clone();
   return out;
+}
+
+namespace {
+
+// One grid point's pooling: its n neighbours (voxel rows, relative positions) through the point MLP, pooled into
+// out (c). Both layers end in ReLU, so every output is >= 0 and a max that starts from 0 is the max over the
+// neighbours (and 0 where there is none, as the autograd path gives). Neighbours go four at a time, so the
+// second layer's four accumulations are independent chains. Cloned for AVX-512 and AVX2 (picked when the
+// binary starts) with a portable default: this loop is the RoI head's time.
+#if defined(__GNUC__) && !defined(__clang__) && defined(__x86_64__)
+#define VOXELD_VECTOR_CLONES __attribute__((target_clones("arch=x86-64-v4", "arch=x86-64-v3", "default")))
+#else
+#define VOXELD_VECTOR_CLONES
+#endif
+constexpr int64_t kMaxMlpWidth = 128;
+// C > 0: the width known at compile time (the accumulators stay in registers); C == 0: any width up to 128.
+template <int64_t C>
+inline void pool_point_body(int64_t width, int64_t n, const int64_t* rows, const float* rel, const float* a,
+                            const float* w1, const float* w2, const float* b2, bool max_pool, float* out) {
+  const int64_t c = C > 0 ? C : width;
+  constexpr int64_t kSlots = C > 0 ? C : kMaxMlpWidth;
+  float h1[4][kSlots], h2[4][kSlots];
+  for (int64_t k = 0; k < c; ++k) out[k] = 0.0f;
+  for (int64_t first = 0; first < n; first += 4) {
+    const int64_t count = std::min<int64_t>(4, n - first);
+    for (int64_t q = 0; q < 4; ++q) {
+      // A short group repeats its last neighbour: the max is unchanged and the sum below skips it.
+      const int64_t e = first + std::min(q, count - 1);
+      const float* av = a + rows[e] * c;
+      const float* r = rel + 3 * e;
+      for (int64_t j = 0; j < c; ++j)
+        h1[q][j] = std::max(0.0f, av[j] + w1[j] * r[0] + w1[c + j] * r[1] + w1[2 * c + j] * r[2]);
+      for (int64_t k = 0; k < c; ++k) h2[q][k] = b2[k];
+    }
+    for (int64_t j = 0; j < c; ++j) {
+      const float* w = w2 + j * c;
+      for (int64_t q = 0; q < 4; ++q) {
+        const float x = h1[q][j];
+        for (int64_t k = 0; k < c; ++k) h2[q][k] += w[k] * x;
+      }
+    }
+    for (int64_t q = 0; q < count; ++q) {
+      if (max_pool) {
+        for (int64_t k = 0; k < c; ++k) out[k] = std::max(out[k], h2[q][k]);
+      } else {
+        for (int64_t k = 0; k < c; ++k) out[k] += std::max(0.0f, h2[q][k]);
+      }
+    }
+  }
+  if (!max_pool && n > 0)
+    for (int64_t k = 0; k < c; ++k) out[k] /= static_cast<float>(n);
+}
+
+VOXELD_VECTOR_CLONES
+void pool_point(int64_t c, int64_t n, const int64_t* rows, const float* rel, const float* a, const float* w1,
+                const float* w2, const float* b2, bool max_pool, float* out) {
+  if (c == 16) return pool_point_body<16>(c, n, rows, rel, a, w1, w2, b2, max_pool, out);
+  if (c == 32) return pool_point_body<32>(c, n, rows, rel, a, w1, w2, b2, max_pool, out);
+  pool_point_body<0>(c, n, rows, rel, a, w1, w2, b2, max_pool, out);
+}
+
+// One output site of a sparse convolution: out = relu(bias + sum over its k neighbours of W_k^T x). Four partial
+// sums over the input channels keep the FMA chains independent. C > 0: Cout known at compile time.
+template <int64_t C>
+inline void conv_site_body(int64_t cout, int64_t cin, int64_t kernel, const int64_t* neighbours, const float* x,
+                           const float* w, const float* bias, float* out) {
+  const int64_t co = C > 0 ? C : cout;
+  constexpr int64_t kSlots = C > 0 ? C : kMaxMlpWidth;
+  float acc[4][kSlots];
+  for (int64_t q = 0; q < 4; ++q)
+    for (int64_t j = 0; j < co; ++j) acc[q][j] = 0.0f;
+  for (int64_t k = 0; k < kernel; ++k) {
+    const int64_t row = neighbours[k];
+    if (row < 0) continue;
+    const float* xr = x + row * cin;
+    const float* wk = w + k * cin * co;
+    int64_t i = 0;
+    for (; i + 4 <= cin; i += 4) {
+      for (int64_t q = 0; q < 4; ++q) {
+        const float v = xr[i + q];
+        const float* wr = wk + (i + q) * co;
+        for (int64_t j = 0; j < co; ++j) acc[q][j] += wr[j] * v;
+      }
+    }
+    for (; i < cin; ++i) {
+      const float v = xr[i];
+      const float* wr = wk + i * co;
+      for (int64_t j = 0; j < co; ++j) acc[0][j] += wr[j] * v;
+    }
+  }
+  for (int64_t j = 0; j < co; ++j)
+    out[j] = std::max(0.0f, bias[j] + ((acc[0][j] + acc[1][j]) + (acc[2][j] + acc[3][j])));
+}
+
+VOXELD_VECTOR_CLONES
+void conv_sites(int64_t first, int64_t last, int64_t cout, int64_t cin, int64_t kernel, const int64_t* neighbours,
+                const float* x, const float* w, const float* bias, float* out) {
+  for (int64_t o = first; o < last; ++o) {
+    const int64_t* nb = neighbours + o * kernel;
+    float* y = out + o * cout;
+    if (cout == 16)
+      conv_site_body<16>(cout, cin, kernel, nb, x, w, bias, y);
+    else if (cout == 32)
+      conv_site_body<32>(cout, cin, kernel, nb, x, w, bias, y);
+    else if (cout == 64)
+      conv_site_body<64>(cout, cin, kernel, nb, x, w, bias, y);
+    else
+      conv_site_body<0>(cout, cin, kernel, nb, x, w, bias, y);
+  }
+}
+
+}  // namespace
+
+torch::Tensor sparse_conv_relu_fused(const torch::Tensor& features, const torch::Tensor& weight,
+                                     const torch::Tensor& bias, const Rulebook& rulebook) {
+  const int64_t kernel = rulebook.neighbours.size(1), cin = features.size(1), cout = weight.size(1);
+  if (weight.size(0) != kernel * cin || bias.numel() != cout)
+    throw invalid_input("sparse_conv_relu_fused: the weight does not fit (K * Cin, Cout) with the bias");
+  const auto x = features.contiguous();
+  const auto w = weight.contiguous();
+  const auto b = bias.contiguous();
+  const auto neighbours = rulebook.neighbours.contiguous();
+  auto out = torch::empty({rulebook.num_out, cout}, x.options());
+  if (cout > kMaxMlpWidth) {  // wide layers: the gather and one GEMM
+    const auto padded = torch::cat({x, torch::zeros({1, cin}, x.options())}, 0);
+    const auto rows = neighbours.masked_fill(neighbours.lt(0), x.size(0));
+    return torch::addmm(b, padded.index_select(0, rows.reshape({-1})).reshape({rulebook.num_out, kernel * cin}), w)
+        .relu_();
+  }
+  const int64_t m = rulebook.num_out;
+  const int64_t* nb = neighbours.data_ptr<int64_t>();
+  const float* xp = x.data_ptr<float>();
+  const float* wp = w.data_ptr<float>();
+  const float* bp = b.data_ptr<float>();
+  float* op = out.data_ptr<float>();
+  constexpr int64_t kSitesPerTask = 256;
+#pragma omp parallel for schedule(dynamic, 1)
+  for (int64_t first = 0; first < m; first += kSitesPerTask)
+    conv_sites(first, std::min(m, first + kSitesPerTask), cout, cin, kernel, nb, xp, wp, bp, op);
+  return out;
+}
+
+void roi_pool_fused(const SparseVolume& volume, const torch::Tensor& rois, const torch::Tensor& roi_batch,
+                    const RoiPoolParams& params, const RoiPointMlp& mlp, torch::Tensor& out, int64_t column) {
+  const GridNeighbours neighbours(volume, params);
+  const auto boxes = rois.to(torch::kCPU, torch::kDouble).contiguous();
+  const auto batch = roi_batch.to(torch::kCPU, torch::kInt64).contiguous();
+  const int64_t r = boxes.size(0), g = params.grid, per_roi = g * g * g, m = params.max_neighbours;
+  const int64_t c = mlp.voxel_part.size(1);
+  if (out.size(0) != r || out.size(1) != per_roi || column + c > out.size(2) || !out.is_contiguous())
+    throw invalid_input("roi_pool_fused: the output does not fit (R, grid^3, columns)");
+  if (c > kMaxMlpWidth) throw invalid_input("roi_pool_fused: point MLPs wider than 128 are not supported");
+  const auto voxel_part = mlp.voxel_part.contiguous();
+  const auto rel_weight = mlp.rel_weight.t().contiguous();  // (3, C)
+  const auto weight2 = mlp.weight2.t().contiguous();        // (C in, C out)
+  const auto bias2 = mlp.bias2.contiguous();
+  const float* a = voxel_part.data_ptr<float>();
+  const float* w1 = rel_weight.data_ptr<float>();
+  const float* w2 = weight2.data_ptr<float>();
+  const float* b2 = bias2.data_ptr<float>();
+  const double* bp = boxes.data_ptr<double>();
+  const int64_t* bi = batch.data_ptr<int64_t>();
+  float* o = out.data_ptr<float>();
+  const int64_t stride = out.size(2);
+
+  // 1. Each grid point and its cell, keyed over the grid padded by the query range (-1: no voxel in range).
+  using GridPoint = GridNeighbours::GridPoint;
+  const int64_t n = r * per_roi, q = params.query_range;
+  const Int3& shape = volume.shape;
+  const int64_t frames = std::max(volume.batch_size, int64_t{1});
+  std::vector<GridPoint> where(static_cast<size_t>(n));
+  std::vector<int64_t> key(static_cast<size_t>(n));
+#pragma omp parallel for schedule(static)
+  for (int64_t i = 0; i < r; ++i) {
+    for (int64_t j = 0; j < per_roi; ++j) {
+      const GridPoint p = neighbours.point(bp + 7 * i, j / (g * g), j / g % g, j % g);
+      const bool near = bi[i] >= 0 && bi[i] < frames && p.vz >= -q && p.vy >= -q && p.vx >= -q && p.vz < shape[0] + q &&
+                        p.vy < shape[1] + q && p.vx < shape[2] + q;
+      where[static_cast<size_t>(i * per_roi + j)] = p;
+      key[static_cast<size_t>(i * per_roi + j)] =
+          near ? ((bi[i] * (shape[0] + 2 * q) + p.vz + q) * (shape[1] + 2 * q) + p.vy + q) * (shape[2] + 2 * q) + p.vx +
+                     q
+               : -1;
+    }
+  }
+  // 2. The distinct cells: overlapping RoIs and coarse levels put many grid points in one cell.
+  KeyNumbers numbers(static_cast<size_t>(n));
+  std::vector<int64_t> cell_of(static_cast<size_t>(n), -1), first_point;
+  for (int64_t p = 0; p < n; ++p) {
+    if (key[static_cast<size_t>(p)] < 0) continue;
+    const auto [number, fresh] = numbers.insert(key[static_cast<size_t>(p)]);
+    cell_of[static_cast<size_t>(p)] = number;
+    if (fresh) first_point.push_back(p);
+  }
+  // 3. One neighbour search a cell: the voxel rows and their offsets.
+  const int64_t cells = numbers.size();
+  std::vector<int64_t> found(static_cast<size_t>(cells)), rows(static_cast<size_t>(cells * m));
+  std::vector<int32_t> offset(static_cast<size_t>(cells * m));
+#pragma omp parallel for schedule(dynamic, 32)
+  for (int64_t u = 0; u < cells; ++u) {
+    const int64_t p = first_point[static_cast<size_t>(u)];
+    const GridPoint& at = where[static_cast<size_t>(p)];
+    found[static_cast<size_t>(u)] =
+        neighbours.search(bi[p / per_roi], at.vz, at.vy, at.vx, [&](int64_t k, int64_t row, size_t off) {
+          rows[static_cast<size_t>(u * m + k)] = row;
+          offset[static_cast<size_t>(u * m + k)] = static_cast<int32_t>(off);
+        });
+  }
+  // 4. Each grid point: its cell's neighbours at their positions relative to the point, through the MLP.
+#pragma omp parallel
+  {
+    std::vector<float> rel(static_cast<size_t>(3 * m));
+#pragma omp for schedule(dynamic, 2)
+    for (int64_t i = 0; i < r; ++i) {
+      for (int64_t j = 0; j < per_roi; ++j) {
+        const int64_t p = i * per_roi + j, u = cell_of[static_cast<size_t>(p)];
+        const int64_t count = u < 0 ? 0 : found[static_cast<size_t>(u)];
+        const GridPoint& at = where[static_cast<size_t>(p)];
+        for (int64_t k = 0; k < count; ++k) {
+          const Int3& d = neighbours.offsets[static_cast<size_t>(offset[static_cast<size_t>(u * m + k)])];
+          neighbours.relative(at, at.vz + d[0], at.vy + d[1], at.vx + d[2], rel.data() + 3 * k);
+        }
+        const int64_t* neighbour_rows = u < 0 ? nullptr : rows.data() + u * m;
+        pool_point(c, count, neighbour_rows, rel.data(), a, w1, w2, b2, params.max_pool, o + p * stride + column);
+      }
+    }
+  }
 }
 
 torch::Tensor roi_pool(const SparseVolume& volume, const RoiPoolQuery& query, const RoiPoolParams& params,

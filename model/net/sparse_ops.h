@@ -42,6 +42,11 @@ Rulebook strided_rulebook(const torch::Tensor& indices, const Int3& shape, const
 // (N, Cin) features through weight (K, Cin, Cout) (K = kz * ky * kx) -> (M, Cout).
 torch::Tensor sparse_conv(const torch::Tensor& features, const torch::Tensor& weight, const Rulebook& rulebook);
 
+// relu(sparse_conv(features, weight) + bias) for inference on the CPU, without the (M, K * Cin) gather: each
+// output site sums W_k^T f over the neighbours that exist. weight (K * Cin, Cout) float, bias (Cout).
+torch::Tensor sparse_conv_relu_fused(const torch::Tensor& features, const torch::Tensor& weight,
+                                     const torch::Tensor& bias, const Rulebook& rulebook);
+
 // A dense Conv3d weight (Cout, Cin, kz, ky, kx) as sparse_conv's (K, Cin, Cout), offsets in the same order.
 torch::Tensor sparse_weight_from_dense(const torch::Tensor& dense);
 
@@ -67,6 +72,20 @@ struct RoiPoolQuery {
 // rois: (R, 7) [x, y, z, dx, dy, dz, heading] in the LiDAR frame; roi_batch: (R,) int64.
 RoiPoolQuery roi_grid_query(const SparseVolume& volume, const torch::Tensor& rois, const torch::Tensor& roi_batch,
                             const RoiPoolParams& params);
+// The per-neighbour MLP (Linear, ReLU, Linear, ReLU) of Voxel RoI pooling prepared for inference: its first layer
+// W1 [rel; f] + b1 split as (W1_f f + b1) + W1_rel rel, so the feature part is one GEMM over the level's voxels
+// rather than one a (grid point, neighbour) pair.
+struct RoiPointMlp {
+  torch::Tensor voxel_part;  // (N, Cmlp) float: W1_f f + b1 of each voxel of the level
+  torch::Tensor rel_weight;  // (Cmlp, 3): W1's columns of the relative position
+  torch::Tensor weight2;     // (Cmlp, Cmlp), as torch::nn::Linear holds it
+  torch::Tensor bias2;       // (Cmlp)
+};
+// roi_grid_query, the MLP and the pooling of roi_pool in one pass on the CPU, without autograd and without the
+// (G, M) tables: each grid point's neighbours go through the MLP as they are found. Writes the (R, grid^3, Cmlp)
+// result into out (R, grid^3, columns, contiguous float) at columns [column, column + Cmlp).
+void roi_pool_fused(const SparseVolume& volume, const torch::Tensor& rois, const torch::Tensor& roi_batch,
+                    const RoiPoolParams& params, const RoiPointMlp& mlp, torch::Tensor& out, int64_t column);
 // -> (R, grid^3, Cmlp); mlp maps (.., 3 + C) -> (.., Cmlp).
 torch::Tensor roi_pool(const SparseVolume& volume, const RoiPoolQuery& query, const RoiPoolParams& params,
                        const std::function<torch::Tensor(const torch::Tensor&)>& mlp, int64_t num_rois);

@@ -4,6 +4,9 @@
 
 #include <torch/torch.h>
 
+#include <functional>
+#include <memory>
+
 #include "detector/config.h"
 #include "detector/voxelizer.h"
 #include "net/detector.h"
@@ -11,6 +14,8 @@
 #include "net/sparse_ops.h"
 
 namespace voxeld::net {
+
+class InferencePlan;
 
 // A batch of voxelized clouds.
 struct VoxelBatch {
@@ -103,6 +108,10 @@ TORCH_MODULE(SparseConvBlock);
 struct MiddleSparseImpl : torch::nn::Module {
   MiddleSparseImpl(const DetectorConfig& c, int in_channels);
   Backbone3dOutput forward(const VfeOutput& vfe, const VoxelBatch& batch);
+  // The same with each block run by run_block(level, index in the level, features, rulebook); level ==
+  // levels.size() is conv_out. The inference plan runs its folded blocks through it.
+  using BlockFn = std::function<torch::Tensor(size_t, size_t, const torch::Tensor&, const Rulebook&)>;
+  Backbone3dOutput forward_with(const VfeOutput& vfe, const VoxelBatch& batch, const BlockFn& run_block);
   std::vector<torch::nn::ModuleList> levels;  // registered as conv1, conv2, ...: [strided,] submanifold...
   SparseConvBlock conv_out{nullptr};
   std::vector<int> strides;
@@ -211,6 +220,7 @@ namespace voxeld {
 
 struct Detector::Impl {
   DetectorConfig config;
+  std::shared_ptr<net::InferencePlan> plan;  // built on the first detection, again after the weights change
   AnchorSet anchors;
   Voxelizer voxelizer;
   net::VoxelNet network{nullptr};

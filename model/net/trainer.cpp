@@ -198,8 +198,9 @@ Validation validate_detector(Detector& detector, const std::vector<TrainData>& d
     if (c.name != "Van") names.push_back(c.name);
   }
   Validation v;
-  v.result = eval::evaluate(frames, eval::OverlapSet::strict(names));
-  v.lenient = eval::evaluate(frames, eval::OverlapSet::lenient(names));
+  auto results = eval::evaluate(frames, {eval::OverlapSet::strict(names), eval::OverlapSet::lenient(names)});
+  v.result = std::move(results[0]);
+  v.lenient = std::move(results[1]);
   v.iou = eval::per_frame_car_iou(frames);
   v.seconds_per_frame = frames.empty() ? 0 : seconds / static_cast<double>(frames.size());
   return v;

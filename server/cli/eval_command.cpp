@@ -34,9 +34,8 @@ int run_eval(const EvalArgs& args) {
     }
     std::printf("%s\n", loaded.missing_results.size() > 20 ? " ..." : "");
   }
-  const std::vector<eval::EvalResult> results = {
-      eval::evaluate(loaded.frames, eval::OverlapSet::strict(args.classes)),
-      eval::evaluate(loaded.frames, eval::OverlapSet::lenient(args.classes))};
+  const std::vector<eval::EvalResult> results =
+      eval::evaluate(loaded.frames, {eval::OverlapSet::strict(args.classes), eval::OverlapSet::lenient(args.classes)});
   const eval::PerFrameIou iou = eval::per_frame_car_iou(loaded.frames);
   for (const auto& r : results) std::printf("%s\n", eval::format_table(r).c_str());
   std::printf("%s", eval::format_per_frame_iou(iou).c_str());

@@ -3,6 +3,7 @@
 // network's work, so the efficiency is visible.
 #include <benchmark/benchmark.h>
 
+#include <algorithm>
 #include <chrono>
 #include <filesystem>
 #include <fstream>
@@ -160,6 +161,84 @@ BENCHMARK_CAPTURE(BM_Detect, kitti_voxel_rcnn, std::string("kitti_voxel_rcnn"))
     ->Unit(benchmark::kMillisecond)
     ->UseRealTime()
     ->Iterations(3);
+
+// The real mix (issue 13): the served model on the 18 real frames of ../shared/kitti/ImageSets/val.txt and
+// ../shared/kitti_extra/ImageSets/all.txt, cropped to the camera. One warm-up pass, then `passes` passes; each
+// stage's mean and p99 over the frames of those passes, the network's GFLOP a frame and its GFLOP/s against the
+// conv peak. threads: compute threads; reference: the autograd modules instead of the inference plan.
+void BM_RealMix(benchmark::State& state, const std::string& model, int threads, bool reference) {
+  std::vector<voxeld::PointCloud> clouds;
+  const std::pair<std::string, std::string> sets[] = {{kKitti, "val"},
+                                                      {std::string(VOXELD_SHARED_DIR) + "/kitti_extra", "all"}};
+  auto detector = voxeld::Detector::load(std::string(VOXELD_SOURCE_DIR) + "/model/zoo/" + model + ".ckpt");
+  for (const auto& [root, set] : sets) {
+    if (!std::filesystem::exists(root + "/ImageSets/" + set + ".txt")) {
+      state.SkipWithError(("no " + root + ": the real mix needs ../shared/kitti and ../shared/kitti_extra").c_str());
+      return;
+    }
+    const auto index = voxeld::KittiIndex::open(root);
+    for (const std::string& id : index.image_set(set)) {
+      const auto frame = index.load(id);
+      clouds.push_back(voxeld::crop_points(frame.points, frame.calib, frame.image_size, detector->config()));
+    }
+  }
+  voxeld::set_compute_threads(threads);
+  voxeld::DetectOptions options;
+  options.reference = reference;
+  constexpr int kPasses = 5;
+  std::vector<voxeld::StageTimes> times;
+  double gflop = 0;
+  for (auto _ : state) {
+    for (const auto& cloud : clouds) detector->detect(cloud, nullptr, options);  // warm-up
+    for (int pass = 0; pass < kPasses; ++pass) {
+      for (const auto& cloud : clouds) {
+        voxeld::StageTimes t;
+        benchmark::DoNotOptimize(detector->detect(cloud, &t, options));
+        times.push_back(t);
+        if (pass == 0) gflop += voxeld::network_gflops(detector->config(), detector->last_voxel_count());
+      }
+    }
+  }
+  gflop /= static_cast<double>(clouds.size());
+  auto stat = [&](const char* name, double voxeld::StageTimes::*field) {
+    std::vector<double> v;
+    for (const auto& t : times) v.push_back(field ? t.*field : t.total());
+    std::sort(v.begin(), v.end());
+    double sum = 0;
+    for (double x : v) sum += x;
+    state.counters[std::string(name) + "_ms"] = sum / static_cast<double>(v.size());
+    state.counters[std::string(name) + "_p99_ms"] = v[std::min(v.size() - 1, static_cast<size_t>(0.99 * v.size()))];
+  };
+  stat("frame", nullptr);
+  stat("voxelize", &voxeld::StageTimes::voxelize);
+  stat("vfe", &voxeld::StageTimes::vfe);
+  stat("backbone_3d", &voxeld::StageTimes::backbone_3d);
+  stat("backbone_2d", &voxeld::StageTimes::backbone_2d);
+  stat("head", &voxeld::StageTimes::dense_head);
+  stat("roi_head", &voxeld::StageTimes::roi_head);
+  stat("post", &voxeld::StageTimes::postprocess);
+  double network_ms = 0;
+  for (const auto& t : times) network_ms += t.vfe + t.backbone_3d + t.backbone_2d + t.dense_head + t.roi_head;
+  network_ms /= static_cast<double>(times.size());
+  state.counters["frames"] = static_cast<double>(clouds.size());
+  state.counters["GFLOP"] = gflop;
+  state.counters["GFLOP/s"] = gflop / (network_ms / 1000);
+  const double peak = voxeld::measure_conv_gflops();
+  state.counters["peak_share_%"] = 100 * gflop / (network_ms / 1000) / peak;
+}
+BENCHMARK_CAPTURE(BM_RealMix, cpu_real_roi_2threads, std::string("cpu_real_roi"), 2, false)
+    ->Unit(benchmark::kMillisecond)
+    ->UseRealTime()
+    ->Iterations(1);
+BENCHMARK_CAPTURE(BM_RealMix, cpu_real_roi_1thread, std::string("cpu_real_roi"), 1, false)
+    ->Unit(benchmark::kMillisecond)
+    ->UseRealTime()
+    ->Iterations(1);
+// The same model through the autograd modules (the path training runs), for the ratio.
+BENCHMARK_CAPTURE(BM_RealMix, cpu_real_roi_2threads_reference, std::string("cpu_real_roi"), 2, true)
+    ->Unit(benchmark::kMillisecond)
+    ->UseRealTime()
+    ->Iterations(1);
 
 }  // namespace
 

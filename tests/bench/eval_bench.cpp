@@ -3,6 +3,7 @@
 #include <benchmark/benchmark.h>
 
 #include <chrono>
+#include <cstdlib>
 #include <filesystem>
 #include <random>
 
@@ -60,6 +61,41 @@ void BM_EvaluateVal3769(benchmark::State& state) {
   state.counters["detections"] = static_cast<double>(dets);
 }
 BENCHMARK(BM_EvaluateVal3769)->Unit(benchmark::kSecond)->UseRealTime()->Iterations(3);
+
+// The whole `voxeld eval` command as a user runs it on the val-sized set: 3769 label and result files read,
+// both IoU sets, the per-frame IoU and the JSON report, timed from outside the process. Aim: 0.5 s (issue 13).
+void BM_EvalCommandVal3769(benchmark::State& state) {
+  const auto& frames = val_sized_frames();
+  if (frames.empty()) {
+    state.SkipWithError(("no eval vectors at " + kVectors).c_str());
+    return;
+  }
+  const std::filesystem::path root = std::filesystem::temp_directory_path() / "voxeld_eval_bench";
+  std::filesystem::remove_all(root);
+  std::filesystem::create_directories(root / "label_2");
+  std::filesystem::create_directories(root / "results");
+  for (const auto& f : frames) {
+    voxeld::write_labels((root / "label_2" / (f.id + ".txt")).string(), f.gt);
+    voxeld::write_results((root / "results" / (f.id + ".txt")).string(), f.det);
+  }
+  const std::string command = std::string(VOXELD_BINARY) + " eval --gt " + (root / "label_2").string() + " --det " +
+                              (root / "results").string() + " --json " + (root / "report.json").string() + " > " +
+                              (root / "stdout.txt").string();
+  double seconds = 0;
+  for (auto _ : state) {
+    const auto start = std::chrono::steady_clock::now();
+    if (std::system(command.c_str()) != 0) {
+      state.SkipWithError(("failed: " + command).c_str());
+      break;
+    }
+    seconds += std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
+  }
+  state.counters["seconds"] = seconds / static_cast<double>(state.iterations());
+  state.counters["time/aim(0.5s)"] = seconds / static_cast<double>(state.iterations()) / 0.5;
+  state.counters["frames"] = static_cast<double>(frames.size());
+  std::filesystem::remove_all(root);
+}
+BENCHMARK(BM_EvalCommandVal3769)->Unit(benchmark::kSecond)->UseRealTime()->Iterations(5);
 
 std::vector<voxeld::Box3D> random_boxes(int n, unsigned seed) {
   std::mt19937 rng(seed);

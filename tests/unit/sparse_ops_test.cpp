@@ -4,6 +4,7 @@
 // differentiates too.
 #include "net/sparse_ops.h"
 
+#include "common/error.h"
 #include "net/roi_head.h"
 
 #include <gtest/gtest.h>
@@ -78,6 +79,30 @@ TEST(SparseConv, StridedEqualsDenseStridedConv3dOnItsOutputSites) {
     // Every output site is reached by some input: none is spurious.
     EXPECT_GT(sparse.abs().sum(1).min().item<double>(), 0.0);
   }
+}
+
+// The inference kernel equals relu(sparse_conv + bias) for the widths it specialises (16, 32, 64), any other
+// width, input channels that are not a multiple of four, and the wide (> 128) GEMM fallback.
+TEST(SparseConv, FusedInferenceKernelEqualsTheReference) {
+  const SparseVolume base = random_volume({6, 9, 8}, 2, 1, 0.3, 17);
+  const Rulebook sub = submanifold_rulebook(base.indices, base.shape, {3, 3, 3});
+  const Rulebook strided = strided_rulebook(base.indices, base.shape, {3, 3, 3}, {2, 2, 2}, {1, 1, 1});
+  for (const auto& [cin, cout] :
+       std::vector<std::pair<int64_t, int64_t>>{{16, 16}, {32, 16}, {7, 32}, {16, 64}, {5, 24}, {16, 160}}) {
+    torch::manual_seed(cin * 1000 + cout);
+    const auto features = torch::randn({base.indices.size(0), cin});
+    const auto weight = torch::randn({27, cin, cout});
+    const auto bias = torch::randn({cout});
+    for (const Rulebook* rb : {&sub, &strided}) {
+      const auto expected = torch::relu(sparse_conv(features, weight, *rb) + bias);
+      const auto fused = sparse_conv_relu_fused(features, weight.reshape({27 * cin, cout}), bias, *rb);
+      ASSERT_EQ(fused.sizes(), expected.sizes());
+      EXPECT_LT((fused - expected).abs().max().item<double>(), 1e-4) << cin << " -> " << cout;
+      EXPECT_GT(expected.gt(0).sum().item<int64_t>(), 0);
+    }
+  }
+  const auto features = torch::randn({base.indices.size(0), 4});
+  EXPECT_THROW(sparse_conv_relu_fused(features, torch::randn({27 * 3, 8}), torch::randn({8}), sub), Error);
 }
 
 // Central differences of f at x against autograd's gradient, in double precision.
@@ -176,6 +201,38 @@ TEST(VoxelRoiPooling, MaxAndAveragePoolingDifferentiateAsCentralDifferencesInDou
     ASSERT_EQ(roi_pool(v, q, p, mlp, 2).sizes(), (std::vector<int64_t>{2, 27, 4}));
     expect_gradient_matches(loss, v.features, 1e-6);
     expect_gradient_matches(loss, w, 1e-6);
+  }
+}
+
+// The fused pooling (one neighbour search a voxel cell, the point MLP as it goes) equals the query, MLP and
+// pooling of roi_pool, for max and average pooling, RoIs partly outside the grid and in a frame with no voxels.
+TEST(VoxelRoiPooling, FusedPoolingEqualsQueryMlpAndPool) {
+  SparseVolume v = random_volume({6, 16, 16}, 3, 5, 0.2, 33);
+  v.indices = v.indices.index_select(0, v.indices.select(1, 0).ne(2).nonzero().squeeze(1));  // frame 2: empty
+  v.features = torch::randn({v.indices.size(0), 5});
+  const auto rois =
+      torch::tensor({4.0, 4.0, 1.5,  3.9, 1.6, 1.5, 0.4, 4.3, 3.8, 1.4, 4.2,  1.8,  1.6, 0.5, 0.2, 7.5, 1.0, 3.0,
+                     2.0, 1.5, -2.0, 4.0, 4.0, 1.5, 2.0, 2.0, 2.0, 1.0, 60.0, 60.0, 1.0, 2.0, 2.0, 2.0, 0.0},
+                    torch::kFloat64)
+          .reshape({5, 7});
+  const auto batch = torch::tensor({0, 0, 1, 2, 1}, torch::kInt64);
+  torch::manual_seed(5);
+  const int64_t c = 16;
+  const auto w1 = torch::randn({c, 3 + 5}), b1 = torch::randn({c}), w2 = torch::randn({c, c}) / 4,
+             b2 = torch::randn({c});
+  auto mlp = [&](const torch::Tensor& x) {
+    return torch::relu(torch::addmm(b2, torch::relu(torch::addmm(b1, x, w1.t())), w2.t()));
+  };
+  for (bool max_pool : {true, false}) {
+    const RoiPoolParams p = unit_params(4, 2, 8, max_pool);
+    const auto expected = roi_pool(v, roi_grid_query(v, rois, batch, p), p, mlp, 5);  // (5, 64, C)
+    auto out = torch::full({5, 64, 2 * c}, -7.0f);
+    const RoiPointMlp fused{torch::addmm(b1, v.features, w1.narrow(1, 3, 5).t()), w1.narrow(1, 0, 3), w2, b2};
+    roi_pool_fused(v, rois, batch, p, fused, out, c);
+    EXPECT_LT((out.narrow(2, c, c) - expected).abs().max().item<double>(), 1e-4) << "max pool " << max_pool;
+    EXPECT_EQ(out.narrow(2, 0, c).eq(-7.0f).all().item<bool>(), true);  // other columns untouched
+    EXPECT_GT(expected.gt(0).sum().item<int64_t>(), 100);
+    EXPECT_EQ(out.select(0, 3).narrow(1, c, c).abs().sum().item<double>(), 0.0);  // the empty frame
   }
 }
 

@@ -1,0 +1,105 @@
+// The inference plan (net/inference.h: BatchNorm folded, fused VFE and RoI pooling) detects what the autograd
+// modules detect: the committed models on the real frames of the real-mix benchmark, and a network whose weights
+// change between detections.
+#include <gtest/gtest.h>
+
+#include <filesystem>
+#include <string>
+#include <vector>
+
+#include "detector/sample.h"
+#include "kitti/dataset.h"
+#include "net/detector.h"
+#include "sim/synth_kitti.h"
+#include "support/test_support.h"
+
+namespace voxeld {
+namespace {
+
+std::string zoo_dir() {
+  return std::string(VOXELD_SOURCE_DIR) + "/model/zoo";
+}
+
+// The bar: the same boxes within 1e-4 m (and rad), the same scores within 1e-4.
+void expect_same_detections(const std::vector<Detection>& reference, const std::vector<Detection>& fused,
+                            const std::string& what) {
+  ASSERT_EQ(fused.size(), reference.size()) << what;
+  for (size_t i = 0; i < reference.size(); ++i) {
+    const auto a = reference[i].box.as_array(), b = fused[i].box.as_array();
+    for (size_t k = 0; k < a.size(); ++k) EXPECT_NEAR(b[k], a[k], 1e-4) << what << ", detection " << i << ", " << k;
+    EXPECT_NEAR(fused[i].score, reference[i].score, 1e-4) << what << ", detection " << i;
+    EXPECT_EQ(fused[i].class_index, reference[i].class_index) << what;
+  }
+}
+
+struct Frame {
+  std::string name;
+  KittiFrame frame;
+};
+
+// The 18 real frames of the real-mix benchmark (kitti val and every kitti_extra frame), where ../shared has them.
+std::vector<Frame> real_mix_frames() {
+  std::vector<Frame> frames;
+  const std::pair<std::string, std::string> sets[] = {{testing::shared_dir() + "/kitti", "val"},
+                                                      {testing::shared_dir() + "/kitti_extra", "all"}};
+  for (const auto& [root, set] : sets) {
+    if (!std::filesystem::is_directory(root + "/training/velodyne")) continue;
+    const KittiIndex index = KittiIndex::open(root);
+    for (const std::string& id : index.image_set(set)) frames.push_back({root + ":" + id, index.load(id)});
+  }
+  return frames;
+}
+
+TEST(Inference, FusedPlanDetectsWhatTheModulesDoOnRealFrames) {
+  set_compute_threads(2);
+  const std::vector<Frame> frames = real_mix_frames();
+  if (frames.empty()) GTEST_SKIP() << "no ../shared/kitti or ../shared/kitti_extra: the real frames are absent";
+  EXPECT_EQ(frames.size(), 18u);
+  DetectOptions reference;
+  reference.reference = true;
+  size_t compared = 0;
+  for (const std::string name : {"cpu_real_roi", "cpu_default_roi", "cpu_default"}) {
+    auto detector = Detector::load(zoo_dir() + "/" + name + ".ckpt");
+    for (const Frame& f : frames) {
+      const PointCloud points = crop_points(f.frame.points, f.frame.calib, f.frame.image_size, detector->config());
+      const auto want = detector->detect(points, nullptr, reference);
+      expect_same_detections(want, detector->detect(points), name + " on " + f.name);
+      compared += want.size();
+      if (detector->config().roi_head) {
+        DetectOptions first = reference;
+        first.first_stage_only = true;
+        const auto want_first = detector->detect(points, nullptr, first);
+        first.reference = false;
+        expect_same_detections(want_first, detector->detect(points, nullptr, first),
+                               name + " first stage on " + f.name);
+      }
+    }
+  }
+  EXPECT_GT(compared, 100u);  // the models find cars on these frames: the comparison is not of empty lists
+}
+
+// Validation during training detects with weights that change between calls: the plan follows them.
+TEST(Inference, ThePlanFollowsWeightsThatChange) {
+  set_compute_threads(2);
+  auto detector = Detector::load(zoo_dir() + "/cpu_default_roi.ckpt");
+  std::vector<PointCloud> clouds;
+  std::vector<std::vector<GroundTruth>> gt;
+  for (int i = 0; i < 2; ++i) {
+    const sim::SynthFrame frame = sim::generate_frame(60 + i, 0, false);
+    clouds.push_back(crop_points(frame.points, sim::kitti_calibration(), sim::kitti_image_size(), detector->config()));
+    gt.push_back(ground_truth_of(frame.labels, sim::kitti_calibration(), detector->config()));
+  }
+  DetectOptions reference;
+  reference.reference = true;
+  const auto before = detector->detect(clouds[0]);
+  expect_same_detections(detector->detect(clouds[0], nullptr, reference), before, "before the steps");
+  for (int step = 0; step < 3; ++step) detector->benchmark_train_step(clouds, gt);  // SGD steps, BN statistics too
+  const auto after = detector->detect(clouds[0]);
+  expect_same_detections(detector->detect(clouds[0], nullptr, reference), after, "after the steps");
+  bool changed = after.size() != before.size();
+  for (size_t i = 0; !changed && i < after.size(); ++i) changed = after[i].score != before[i].score;
+  EXPECT_TRUE(changed) << "the steps did not change the detections: the test would not see a stale plan";
+}
+
+}  // namespace
+}  // namespace voxeld
