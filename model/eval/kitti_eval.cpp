@@ -313,13 +313,27 @@ ClassCurves eval_class(const std::vector<FrameCache>& caches, const std::vector<
   const size_t nt = thresholds.size();
 
   // Per frame and threshold, summed in frame order afterwards so the result does not depend on the thread count.
+  // A frame's statistics depend on the threshold only through which of its detections that take part
+  // (ignored_det != -1) reach it; the thresholds descend, so each new count is one new computation.
   std::vector<Stats> per(caches.size() * nt);
 #pragma omp parallel for schedule(dynamic, 16)
   for (long i = 0; i < n_frames; ++i) {
     const auto k = static_cast<size_t>(i);
     if (!views[k].counts) continue;
-    for (size_t t = 0; t < nt; ++t)
-      per[k * nt + t] = compute_statistics(caches[k], views[k], metric, min_overlap, true, compute_aos, thresholds[t]);
+    std::vector<double> taking_part;
+    for (size_t j = 0; j < views[k].ignored_det.size(); ++j)
+      if (views[k].ignored_det[j] != -1) taking_part.push_back(*caches[k].frame->det[j].score);
+    long last_count = -1;
+    Stats last;
+    for (size_t t = 0; t < nt; ++t) {
+      const long count =
+          std::count_if(taking_part.begin(), taking_part.end(), [&](double score) { return !(score < thresholds[t]); });
+      if (count != last_count) {
+        last = compute_statistics(caches[k], views[k], metric, min_overlap, true, compute_aos, thresholds[t]);
+        last_count = count;
+      }
+      per[k * nt + t] = last;
+    }
   }
   std::vector<double> tp(nt, 0), fp(nt, 0), fn(nt, 0), similarity(nt, 0);
   for (size_t i = 0; i < caches.size(); ++i) {

@@ -26,6 +26,7 @@ int run_eval(const EvalArgs& args) {
     sets.push_back(std::move(set));
   }
   const eval::LoadedEval loaded = eval::load_eval_frames(sets, args.det_dir);
+  const auto read = std::chrono::steady_clock::now();
   if (!loaded.missing_results.empty()) {
     std::printf("note: %zu ground-truth frames have no result file and count as frames without detections:",
                 loaded.missing_results.size());
@@ -37,6 +38,7 @@ int run_eval(const EvalArgs& args) {
   const std::vector<eval::EvalResult> results =
       eval::evaluate(loaded.frames, {eval::OverlapSet::strict(args.classes), eval::OverlapSet::lenient(args.classes)});
   const eval::PerFrameIou iou = eval::per_frame_car_iou(loaded.frames);
+  const auto scored = std::chrono::steady_clock::now();
   for (const auto& r : results) std::printf("%s\n", eval::format_table(r).c_str());
   std::printf("%s", eval::format_per_frame_iou(iou).c_str());
 
@@ -48,8 +50,10 @@ int run_eval(const EvalArgs& args) {
     const auto written = eval::write_plots(args.plots_dir, results, iou);
     std::printf("plots: %zu PNGs in %s\n", written.size(), args.plots_dir.c_str());
   }
-  const double seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
-  std::printf("evaluated %zu frames in %.2f s\n", loaded.frames.size(), seconds);
+  auto seconds = [](auto from, auto to) { return std::chrono::duration<double>(to - from).count(); };
+  const auto end = std::chrono::steady_clock::now();
+  std::printf("evaluated %zu frames in %.2f s (reading %.2f s, scoring %.2f s, report %.2f s)\n", loaded.frames.size(),
+              seconds(start, end), seconds(start, read), seconds(read, scored), seconds(scored, end));
   return 0;
 }
 
