@@ -2,6 +2,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <cstring>
 #include <limits>
 #include <unordered_map>
 
@@ -350,15 +351,40 @@ namespace {
 #else
 #define VOXELD_VECTOR_CLONES
 #endif
+// The bodies are inlined into each clone, so each is compiled for that clone's instruction set.
+#if defined(__GNUC__)
+#define VOXELD_INLINE_BODY __attribute__((always_inline)) inline
+#else
+#define VOXELD_INLINE_BODY inline
+#endif
 constexpr int64_t kMaxMlpWidth = 128;
-// C > 0: the width known at compile time (the accumulators stay in registers); C == 0: any width up to 128.
-template <int64_t C>
-inline void pool_point_body(int64_t width, int64_t n, const int64_t* rows, const float* rel, const float* a,
-                            const float* w1, const float* w2, const float* b2, bool max_pool, float* out) {
-  const int64_t c = C > 0 ? C : width;
-  constexpr int64_t kSlots = C > 0 ? C : kMaxMlpWidth;
-  float h1[4][kSlots], h2[4][kSlots];
-  for (int64_t k = 0; k < c; ++k) out[k] = 0.0f;
+// 16 floats as one value: an AVX-512 register, two AVX2 or four SSE registers, as the clone compiles it. The
+// helpers taking and returning it are always inlined, so the vector ABI GCC warns about never applies.
+#if defined(__GNUC__) && !defined(__clang__)
+#pragma GCC diagnostic ignored "-Wpsabi"
+#endif
+typedef float Floats16 __attribute__((vector_size(64)));
+VOXELD_INLINE_BODY Floats16 load16(const float* p) {
+  Floats16 v;
+  std::memcpy(&v, p, sizeof(v));
+  return v;
+}
+VOXELD_INLINE_BODY void store16(float* p, Floats16 v) {
+  std::memcpy(p, &v, sizeof(v));
+}
+VOXELD_INLINE_BODY Floats16 max16(Floats16 a, Floats16 b) {
+  return a > b ? a : b;
+}
+
+// Width 16 * B, in blocks of 16.
+template <int B>
+VOXELD_INLINE_BODY void pool_point_blocks(int64_t n, const int64_t* rows, const float* rel, const float* a,
+                                          const float* w1, const float* w2, const float* b2, bool max_pool,
+                                          float* out) {
+  constexpr int64_t c = 16 * B;
+  const Floats16 zero = {};
+  Floats16 pooled[B], h1[4][B], h2[4][B];
+  for (int b = 0; b < B; ++b) pooled[b] = zero;
   for (int64_t first = 0; first < n; first += 4) {
     const int64_t count = std::min<int64_t>(4, n - first);
     for (int64_t q = 0; q < 4; ++q) {
@@ -366,24 +392,41 @@ inline void pool_point_body(int64_t width, int64_t n, const int64_t* rows, const
       const int64_t e = first + std::min(q, count - 1);
       const float* av = a + rows[e] * c;
       const float* r = rel + 3 * e;
-      for (int64_t j = 0; j < c; ++j)
-        h1[q][j] = std::max(0.0f, av[j] + w1[j] * r[0] + w1[c + j] * r[1] + w1[2 * c + j] * r[2]);
-      for (int64_t k = 0; k < c; ++k) h2[q][k] = b2[k];
+      for (int b = 0; b < B; ++b) {
+        h1[q][b] = max16(zero, load16(av + 16 * b) + load16(w1 + 16 * b) * r[0] + load16(w1 + c + 16 * b) * r[1] +
+                                   load16(w1 + 2 * c + 16 * b) * r[2]);
+        h2[q][b] = load16(b2 + 16 * b);
+      }
     }
     for (int64_t j = 0; j < c; ++j) {
-      const float* w = w2 + j * c;
+      Floats16 w[B];
+      for (int b = 0; b < B; ++b) w[b] = load16(w2 + j * c + 16 * b);
       for (int64_t q = 0; q < 4; ++q) {
-        const float x = h1[q][j];
-        for (int64_t k = 0; k < c; ++k) h2[q][k] += w[k] * x;
+        const float x = h1[q][j / 16][j % 16];
+        for (int b = 0; b < B; ++b) h2[q][b] += w[b] * x;
       }
     }
-    for (int64_t q = 0; q < count; ++q) {
-      if (max_pool) {
-        for (int64_t k = 0; k < c; ++k) out[k] = std::max(out[k], h2[q][k]);
-      } else {
-        for (int64_t k = 0; k < c; ++k) out[k] += std::max(0.0f, h2[q][k]);
-      }
-    }
+    for (int64_t q = 0; q < count; ++q)
+      for (int b = 0; b < B; ++b) pooled[b] = max_pool ? max16(pooled[b], h2[q][b]) : pooled[b] + max16(zero, h2[q][b]);
+  }
+  const float scale = !max_pool && n > 0 ? 1.0f / static_cast<float>(n) : 1.0f;
+  for (int b = 0; b < B; ++b) store16(out + 16 * b, max_pool ? pooled[b] : pooled[b] * scale);
+}
+
+// Any width up to 128.
+VOXELD_INLINE_BODY void pool_point_any(int64_t c, int64_t n, const int64_t* rows, const float* rel, const float* a,
+                                       const float* w1, const float* w2, const float* b2, bool max_pool, float* out) {
+  float h1[kMaxMlpWidth], h2[kMaxMlpWidth];
+  for (int64_t k = 0; k < c; ++k) out[k] = 0.0f;
+  for (int64_t e = 0; e < n; ++e) {
+    const float* av = a + rows[e] * c;
+    const float* r = rel + 3 * e;
+    for (int64_t j = 0; j < c; ++j)
+      h1[j] = std::max(0.0f, av[j] + w1[j] * r[0] + w1[c + j] * r[1] + w1[2 * c + j] * r[2]);
+    for (int64_t k = 0; k < c; ++k) h2[k] = b2[k];
+    for (int64_t j = 0; j < c; ++j)
+      for (int64_t k = 0; k < c; ++k) h2[k] += w2[j * c + k] * h1[j];
+    for (int64_t k = 0; k < c; ++k) out[k] = max_pool ? std::max(out[k], h2[k]) : out[k] + std::max(0.0f, h2[k]);
   }
   if (!max_pool && n > 0)
     for (int64_t k = 0; k < c; ++k) out[k] /= static_cast<float>(n);
@@ -392,42 +435,52 @@ inline void pool_point_body(int64_t width, int64_t n, const int64_t* rows, const
 VOXELD_VECTOR_CLONES
 void pool_point(int64_t c, int64_t n, const int64_t* rows, const float* rel, const float* a, const float* w1,
                 const float* w2, const float* b2, bool max_pool, float* out) {
-  if (c == 16) return pool_point_body<16>(c, n, rows, rel, a, w1, w2, b2, max_pool, out);
-  if (c == 32) return pool_point_body<32>(c, n, rows, rel, a, w1, w2, b2, max_pool, out);
-  pool_point_body<0>(c, n, rows, rel, a, w1, w2, b2, max_pool, out);
+  if (c == 16) return pool_point_blocks<1>(n, rows, rel, a, w1, w2, b2, max_pool, out);
+  if (c == 32) return pool_point_blocks<2>(n, rows, rel, a, w1, w2, b2, max_pool, out);
+  pool_point_any(c, n, rows, rel, a, w1, w2, b2, max_pool, out);
 }
 
-// One output site of a sparse convolution: out = relu(bias + sum over its k neighbours of W_k^T x). Four partial
-// sums over the input channels keep the FMA chains independent. C > 0: Cout known at compile time.
-template <int64_t C>
-inline void conv_site_body(int64_t cout, int64_t cin, int64_t kernel, const int64_t* neighbours, const float* x,
-                           const float* w, const float* bias, float* out) {
-  const int64_t co = C > 0 ? C : cout;
-  constexpr int64_t kSlots = C > 0 ? C : kMaxMlpWidth;
-  float acc[4][kSlots];
-  for (int64_t q = 0; q < 4; ++q)
-    for (int64_t j = 0; j < co; ++j) acc[q][j] = 0.0f;
+// One output site of a sparse convolution: out = relu(bias + sum over its neighbours k of W_k^T x), Cout = 16 * B.
+// Four partial sums over the input channels keep the FMA chains independent.
+template <int B>
+VOXELD_INLINE_BODY void conv_site_blocks(int64_t cin, int64_t kernel, const int64_t* neighbours, const float* x,
+                                         const float* w, const float* bias, float* out) {
+  constexpr int64_t co = 16 * B;
+  const Floats16 zero = {};
+  Floats16 acc[4][B];
+  for (int q = 0; q < 4; ++q)
+    for (int b = 0; b < B; ++b) acc[q][b] = zero;
   for (int64_t k = 0; k < kernel; ++k) {
     const int64_t row = neighbours[k];
     if (row < 0) continue;
     const float* xr = x + row * cin;
     const float* wk = w + k * cin * co;
     int64_t i = 0;
-    for (; i + 4 <= cin; i += 4) {
-      for (int64_t q = 0; q < 4; ++q) {
-        const float v = xr[i + q];
-        const float* wr = wk + (i + q) * co;
-        for (int64_t j = 0; j < co; ++j) acc[q][j] += wr[j] * v;
-      }
-    }
-    for (; i < cin; ++i) {
-      const float v = xr[i];
-      const float* wr = wk + i * co;
-      for (int64_t j = 0; j < co; ++j) acc[0][j] += wr[j] * v;
+    for (; i + 4 <= cin; i += 4)
+      for (int q = 0; q < 4; ++q)
+        for (int b = 0; b < B; ++b) acc[q][b] += load16(wk + (i + q) * co + 16 * b) * xr[i + q];
+    for (; i < cin; ++i)
+      for (int b = 0; b < B; ++b) acc[0][b] += load16(wk + i * co + 16 * b) * xr[i];
+  }
+  for (int b = 0; b < B; ++b)
+    store16(out + 16 * b, max16(zero, load16(bias + 16 * b) + ((acc[0][b] + acc[1][b]) + (acc[2][b] + acc[3][b]))));
+}
+
+// Any Cout up to 128.
+VOXELD_INLINE_BODY void conv_site_any(int64_t co, int64_t cin, int64_t kernel, const int64_t* neighbours,
+                                      const float* x, const float* w, const float* bias, float* out) {
+  float acc[kMaxMlpWidth];
+  for (int64_t j = 0; j < co; ++j) acc[j] = 0.0f;
+  for (int64_t k = 0; k < kernel; ++k) {
+    const int64_t row = neighbours[k];
+    if (row < 0) continue;
+    for (int64_t i = 0; i < cin; ++i) {
+      const float v = x[row * cin + i];
+      const float* wr = w + (k * cin + i) * co;
+      for (int64_t j = 0; j < co; ++j) acc[j] += wr[j] * v;
     }
   }
-  for (int64_t j = 0; j < co; ++j)
-    out[j] = std::max(0.0f, bias[j] + ((acc[0][j] + acc[1][j]) + (acc[2][j] + acc[3][j])));
+  for (int64_t j = 0; j < co; ++j) out[j] = std::max(0.0f, bias[j] + acc[j]);
 }
 
 VOXELD_VECTOR_CLONES
@@ -437,13 +490,13 @@ void conv_sites(int64_t first, int64_t last, int64_t cout, int64_t cin, int64_t 
     const int64_t* nb = neighbours + o * kernel;
     float* y = out + o * cout;
     if (cout == 16)
-      conv_site_body<16>(cout, cin, kernel, nb, x, w, bias, y);
+      conv_site_blocks<1>(cin, kernel, nb, x, w, bias, y);
     else if (cout == 32)
-      conv_site_body<32>(cout, cin, kernel, nb, x, w, bias, y);
+      conv_site_blocks<2>(cin, kernel, nb, x, w, bias, y);
     else if (cout == 64)
-      conv_site_body<64>(cout, cin, kernel, nb, x, w, bias, y);
+      conv_site_blocks<4>(cin, kernel, nb, x, w, bias, y);
     else
-      conv_site_body<0>(cout, cin, kernel, nb, x, w, bias, y);
+      conv_site_any(cout, cin, kernel, nb, x, w, bias, y);
   }
 }
 
