@@ -71,12 +71,15 @@ int main() {
   std::printf("offline, one process: p50 %.1f ms, p99 %.1f ms, %.2f frames/s\n", percentile(offline, 0.5),
               percentile(offline, 0.99), offline_rps);
 
+  // VOXELD_BENCH_SERVE_THREADS: the server's --threads (default 2, as offline).
+  const std::string serve_threads =
+      std::getenv("VOXELD_BENCH_SERVE_THREADS") != nullptr ? std::getenv("VOXELD_BENCH_SERVE_THREADS") : "2";
   for (int max_batch : {1, 4}) {
     voxeld::testing::TempDir state;
     voxeld::testing::ServerProcess server({"--model", kModel, "--data-root", kKitti, "--state-dir", state.file("s"),
-                                           "--threads", "2", "--http-threads", "16", "--queue", "32", "--max-batch",
-                                           std::to_string(max_batch)});
-    std::printf("served, --max-batch %d:\n", max_batch);
+                                           "--threads", serve_threads, "--http-threads", "16", "--queue", "32",
+                                           "--max-batch", std::to_string(max_batch)});
+    std::printf("served (--threads %s, --max-batch %d):\n", serve_threads.c_str(), max_batch);
     std::printf("%8s %10s %10s %12s %10s %8s %16s\n", "clients", "p50 ms", "p99 ms", "frames/s", "x offline", "errors",
                 "model p50/p99 ms");
     for (int clients : max_batch == 1 ? std::vector<int>{1, 4, 16} : std::vector<int>{4, 16}) {
