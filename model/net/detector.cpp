@@ -257,7 +257,8 @@ Backbone3dOutput MiddleSparseImpl::forward(const VfeOutput& vfe, const VoxelBatc
   });
 }
 
-Backbone3dOutput MiddleSparseImpl::forward_with(const VfeOutput& vfe, const VoxelBatch& batch, const BlockFn& run_block) {
+Backbone3dOutput MiddleSparseImpl::forward_with(const VfeOutput& vfe, const VoxelBatch& batch,
+                                                const BlockFn& run_block) {
   const Int3 k3{3, 3, 3};
   Backbone3dOutput out;
   torch::Tensor sites = batch.coords.to(torch::kCPU, torch::kInt64);  // (V, 4) [b, z, y, x]
