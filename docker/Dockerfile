@@ -14,14 +14,15 @@ COPY . .
 # without it the build simply compiles everything.
 ENV CCACHE_DIR=/ccache
 RUN rm -rf build && bash scripts/build.sh -DVOXELD_BUILD_TESTS=OFF -DVOXELD_BUILD_BENCH=OFF \
-    && strip build/release/server/voxeld build/release/client/voxeld-client
+    && strip build/release/server/voxeld build/release/server/voxeld-core build/release/client/voxeld-client
 
 FROM debian:bookworm AS runtime
 COPY scripts/install-deps.sh /tmp/install-deps.sh
 RUN bash /tmp/install-deps.sh --runtime && rm -rf /var/lib/apt/lists/* /tmp/install-deps.sh \
     && useradd --system --uid 10001 --home-dir /var/lib/voxeld --shell /usr/sbin/nologin voxeld \
     && mkdir -p /var/lib/voxeld && chown voxeld:voxeld /var/lib/voxeld
-COPY --from=build /src/build/release/server/voxeld /src/build/release/client/voxeld-client /usr/local/bin/
+COPY --from=build /src/build/release/server/voxeld /src/build/release/server/voxeld-core \
+     /src/build/release/client/voxeld-client /usr/local/bin/
 COPY model/zoo /opt/voxeld/model/zoo
 # The served model and the directory POST /v1/models/load names checkpoints from.
 ENV VOXELD_MODEL=/opt/voxeld/model/zoo/cpu_real_roi.ckpt

@@ -8,6 +8,7 @@ add_library(voxeld_model STATIC
   detector/sample.cpp
   detector/targets.cpp
   detector/voxelizer.cpp
+  eval/eval_plots.cpp
   eval/eval_report.cpp
   eval/kitti_eval.cpp
   geometry/box3d.cpp
@@ -18,6 +19,7 @@ add_library(voxeld_model STATIC
   kitti/calib.cpp
   kitti/camera_geometry.cpp
   kitti/dataset.cpp
+  kitti/image_set.cpp
   kitti/label.cpp
   render/plots.cpp
   render/render.cpp

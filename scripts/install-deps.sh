@@ -15,7 +15,8 @@ case "${1:-}" in
   *) echo "install-deps: unknown option '$1' (--with-test-tools, --with-container-tools, --runtime)" >&2; exit 2 ;;
 esac
 
-# What `readelf -d` lists as NEEDED by build/release/server/voxeld and client/voxeld-client, by Debian package.
+# What `readelf -d` lists as NEEDED by build/release/server/voxeld-core (voxeld, the front, needs a subset) and
+# client/voxeld-client, by Debian package.
 RUNTIME_PACKAGES=(
   libtorch1.13 libopenblas0-openmp libgomp1
   libcpp-httplib0.11 libsqlite3-0 libyaml-cpp0.7

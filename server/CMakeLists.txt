@@ -75,7 +75,9 @@ target_compile_definitions(voxeld_http PRIVATE VOXELD_SOURCE_DIR="${PROJECT_SOUR
 target_link_libraries(voxeld_http PUBLIC voxeld_format voxeld_net PkgConfig::HTTPLIB
                       PRIVATE voxeld_warnings SQLite::SQLite3 yaml-cpp voxeld_viewer_assets)
 
-add_executable(voxeld
+# voxeld-core: every subcommand. voxeld (front.cpp): what users run; it scores `voxeld eval` itself, linked
+# without LibTorch, PCL or OpenCV (0.8 s of process start), and execs voxeld-core for everything else.
+add_executable(voxeld-core
   main.cpp
   cli/job_progress.cpp
   cli/serve_command.cpp
@@ -87,5 +89,14 @@ add_executable(voxeld
   cli/simulate_command.cpp
   cli/train_command.cpp
 )
+target_include_directories(voxeld-core PRIVATE ${CMAKE_CURRENT_SOURCE_DIR})
+target_link_libraries(voxeld-core PRIVATE voxeld_model voxeld_net voxeld_format voxeld_http voxeld_warnings
+                      CLI11::CLI11)
+
+add_executable(voxeld front.cpp cli/eval_command.cpp)
 target_include_directories(voxeld PRIVATE ${CMAKE_CURRENT_SOURCE_DIR})
-target_link_libraries(voxeld PRIVATE voxeld_model voxeld_net voxeld_format voxeld_http voxeld_warnings CLI11::CLI11)
+# --as-needed: of voxeld_model's libraries only those the scoring objects use are loaded (tests/CMakeLists.txt
+# checks that LibTorch, PCL and OpenCV are not among them).
+target_link_options(voxeld PRIVATE -Wl,--as-needed)
+target_link_libraries(voxeld PRIVATE voxeld_model voxeld_format voxeld_warnings CLI11::CLI11)
+add_dependencies(voxeld voxeld-core)

@@ -1,4 +1,5 @@
-// voxeld: one binary, one subcommand per job, so offline and served paths run the same library code.
+// voxeld-core: every subcommand, one per job, so offline and served paths run the same library code. Users run
+// `voxeld` (server/front.cpp), which hands it every subcommand but the image-free `eval`.
 #include <CLI/CLI.hpp>
 #include <cstdio>
 #include <exception>
@@ -7,6 +8,7 @@
 #include "cli/commands.h"
 #include "common/error.h"
 #include "common/text.h"
+#include "eval/eval_plots.h"
 
 int main(int argc, char** argv) {
   CLI::App app{"voxeld: LiDAR 3D object detection (VoxelNet + Voxel RoI pooling) -- train, evaluate, serve"};
@@ -27,15 +29,7 @@ int main(int argc, char** argv) {
       ->capture_default_str();
 
   voxeld::cli::EvalArgs eval;
-  CLI::App* eval_cmd = app.add_subcommand("eval", "Score KITTI result files against labels as the official devkit");
-  eval_cmd->add_option("--gt", eval.gt_dirs, "Ground-truth label_2 directory (repeat to score several trees as one)")
-      ->required();
-  eval_cmd->add_option("--det", eval.det_dir, "Result directory (one NNNNNN.txt a frame, 16 fields)")->required();
-  eval_cmd->add_option("--frames", eval.frames,
-                       "ImageSets file of frame ids, or all, one a --gt in order (default: every ground-truth frame)");
-  eval_cmd->add_option("--classes", eval.classes, "Classes to evaluate")->delimiter(',')->capture_default_str();
-  eval_cmd->add_option("--json", eval.json_out, "Write the full report (AP11, AP40, curves) as JSON");
-  eval_cmd->add_option("--plots", eval.plots_dir, "Write precision-recall and per-frame IoU PNGs here");
+  CLI::App* eval_cmd = voxeld::cli::add_eval_command(app, eval);
 
   voxeld::cli::SimulateArgs simulate;
   CLI::App* simulate_cmd =
@@ -174,9 +168,9 @@ int main(int argc, char** argv) {
     return app.exit(e);
   }
 
-  try {
+  return voxeld::cli::run_reporting_errors([&]() -> int {
     if (render_cmd->parsed()) return voxeld::cli::run_render(render);
-    if (eval_cmd->parsed()) return voxeld::cli::run_eval(eval);
+    if (eval_cmd->parsed()) return voxeld::cli::run_eval(eval, voxeld::eval::write_plots);
     if (simulate_cmd->parsed()) return voxeld::cli::run_simulate(simulate);
     if (train_cmd->parsed()) {
       std::string command_line;
@@ -203,13 +197,6 @@ int main(int argc, char** argv) {
       if (ec) serve.binary = argv[0];
       return voxeld::cli::run_serve(serve);
     }
-  } catch (const voxeld::Error& e) {
-    std::fprintf(stderr, "voxeld: error: %s\n", e.what());
-    const auto kind = e.kind();
-    return kind == voxeld::Error::Kind::InvalidInput || kind == voxeld::Error::Kind::TooLarge ? 2 : 1;
-  } catch (const std::exception& e) {
-    std::fprintf(stderr, "voxeld: internal error: %s\n", e.what());
     return 1;
-  }
-  return 1;
+  });
 }

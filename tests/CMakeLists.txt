@@ -87,6 +87,12 @@ if(VOXELD_BUILD_BENCH)
                     USES_TERMINAL)
 endif()
 
+# The voxeld front loads none of LibTorch, PCL and OpenCV (their start is what it exists to avoid).
+add_test(NAME front.loads_no_network_or_image_libraries
+         COMMAND sh -c "readelf -d \"$1\" | grep NEEDED && ! readelf -d \"$1\" | grep -E 'libtorch|libc10|libpcl|libopencv'"
+                 front $<TARGET_FILE:voxeld>)
+set_tests_properties(front.loads_no_network_or_image_libraries PROPERTIES LABELS integration)
+
 # The contract (openapi/openapi.yaml valid; real responses of every route match it) and the docs page in a real
 # browser: Node.js tools from tests/contract/package.json, installed by scripts/install-deps.sh --with-test-tools.
 # Without them these tests are reported as skipped, with the reason.

@@ -296,12 +296,12 @@ struct ClassCurves {
   int n_gt = 0;
 };
 
+// One curve, on the calling thread (evaluate runs the curves in parallel).
 ClassCurves eval_class(const std::vector<FrameCache>& caches, const std::vector<ClassView>& views, int metric,
                        double min_overlap, bool compute_aos) {
   const auto n_frames = static_cast<long>(caches.size());
   ClassCurves out;
   std::vector<std::vector<double>> scores(caches.size());
-#pragma omp parallel for schedule(dynamic, 16)
   for (long i = 0; i < n_frames; ++i) {
     const auto k = static_cast<size_t>(i);
     if (views[k].counts) compute_statistics(caches[k], views[k], metric, min_overlap, false, false, 0, &scores[k]);
@@ -316,7 +316,6 @@ ClassCurves eval_class(const std::vector<FrameCache>& caches, const std::vector<
   // A frame's statistics depend on the threshold only through which of its detections that take part
   // (ignored_det != -1) reach it; the thresholds descend, so each new count is one new computation.
   std::vector<Stats> per(caches.size() * nt);
-#pragma omp parallel for schedule(dynamic, 16)
   for (long i = 0; i < n_frames; ++i) {
     const auto k = static_cast<size_t>(i);
     if (!views[k].counts) continue;
@@ -396,46 +395,83 @@ std::vector<EvalResult> evaluate(const std::vector<EvalFrame>& frames, const std
   for (const EvalFrame& f : frames)
     for (const KittiObject& d : f.det) compute_aos &= d.alpha != -10;
 
+  // A class's views (cleanData, by difficulty) and the metrics its detections provide do not depend on the
+  // overlap set: computed once a class name.
+  struct ClassData {
+    std::array<bool, 4> evaluated{};
+    std::array<std::vector<ClassView>, 3> views;  // by difficulty
+  };
+  std::map<std::string, ClassData> by_class;
+  for (const OverlapSet& overlaps : sets)
+    for (const ClassThresholds& cls : overlaps.classes) by_class[cls.name];
+  std::vector<std::pair<ClassData*, const std::string*>> class_list;
+  for (auto& [name, data] : by_class) {
+    // The devkit evaluates a metric of a class only where some detection of that class provides it.
+    for (const EvalFrame& f : frames) {
+      for (const KittiObject& d : f.det) {
+        if (!same_class(d.type, name)) continue;
+        data.evaluated[0] = data.evaluated[0] || d.bbox.x1 >= 0;
+        data.evaluated[1] = data.evaluated[1] || d.box.x != -1000;
+        data.evaluated[2] = data.evaluated[2] || d.box.y != -1000;
+      }
+    }
+    data.evaluated[3] = data.evaluated[0] && compute_aos;
+    for (auto& v : data.views) v.resize(frames.size());
+    class_list.emplace_back(&data, &name);
+  }
+  const long view_jobs = static_cast<long>(class_list.size()) * 3;
+#pragma omp parallel for schedule(dynamic, 1)
+  for (long k = 0; k < view_jobs; ++k) {
+    const auto [data, name] = class_list[static_cast<size_t>(k / 3)];
+    const int difficulty = static_cast<int>(k % 3);
+    for (size_t i = 0; i < frames.size(); ++i)
+      data->views[static_cast<size_t>(difficulty)][i] = clean_data(frames[i], *name, difficulty);
+  }
+
+  // One curve a (set, class, difficulty, metric), each computed on one thread, all in parallel.
   std::vector<EvalResult> results;
-  for (const OverlapSet& overlaps : sets) {
+  struct Curves {
+    size_t set, cls;
+    int difficulty, metric;
+    ClassCurves out;
+  };
+  std::vector<Curves> work;
+  for (size_t si = 0; si < sets.size(); ++si) {
     EvalResult result;
-    result.overlap_set = overlaps.name;
+    result.overlap_set = sets[si].name;
     result.num_frames = static_cast<int>(frames.size());
-    for (const ClassThresholds& cls : overlaps.classes) {
+    for (size_t ci = 0; ci < sets[si].classes.size(); ++ci) {
+      const ClassThresholds& cls = sets[si].classes[ci];
+      const ClassData& data = by_class.at(cls.name);
       ClassResult cr;
       cr.thresholds = cls;
-      // The devkit evaluates a metric of a class only where some detection of that class provides it.
-      for (const EvalFrame& f : frames) {
-        for (const KittiObject& d : f.det) {
-          if (!same_class(d.type, cls.name)) continue;
-          cr.evaluated[0] = cr.evaluated[0] || d.bbox.x1 >= 0;
-          cr.evaluated[1] = cr.evaluated[1] || d.box.x != -1000;
-          cr.evaluated[2] = cr.evaluated[2] || d.box.y != -1000;
-        }
-      }
-      cr.evaluated[3] = cr.evaluated[0] && compute_aos;
+      cr.evaluated = data.evaluated;
       for (int difficulty = 0; difficulty < 3; ++difficulty) {
-        std::vector<ClassView> views(frames.size());
-#pragma omp parallel for schedule(dynamic, 64)
-        for (long i = 0; i < static_cast<long>(frames.size()); ++i)
-          views[static_cast<size_t>(i)] = clean_data(frames[static_cast<size_t>(i)], cls.name, difficulty);
-        for (int metric = 0; metric < 3; ++metric) {
-          if (!cr.evaluated[static_cast<size_t>(metric)]) continue;
-          const bool aos = metric == 0 && cr.evaluated[3];
-          const ClassCurves curves = eval_class(caches, views, metric, cls.overlap[static_cast<size_t>(metric)], aos);
-          cr.curves[static_cast<size_t>(metric)][static_cast<size_t>(difficulty)] = curves.precision;
-          if (aos) cr.curves[3][static_cast<size_t>(difficulty)] = curves.aos;
-          cr.num_gt[static_cast<size_t>(difficulty)] = curves.n_gt;
-        }
+        for (int metric = 0; metric < 3; ++metric)
+          if (cr.evaluated[static_cast<size_t>(metric)]) work.push_back({si, ci, difficulty, metric, {}});
         if (!cr.evaluated[0] && !cr.evaluated[1] && !cr.evaluated[2]) {
           int n = 0;
-          for (const ClassView& v : views) n += v.n_gt;
+          for (const ClassView& v : data.views[static_cast<size_t>(difficulty)]) n += v.n_gt;
           cr.num_gt[static_cast<size_t>(difficulty)] = n;
         }
       }
       result.classes.push_back(std::move(cr));
     }
     results.push_back(std::move(result));
+  }
+#pragma omp parallel for schedule(dynamic, 1)
+  for (long k = 0; k < static_cast<long>(work.size()); ++k) {
+    Curves& w = work[static_cast<size_t>(k)];
+    const ClassResult& cr = results[w.set].classes[w.cls];
+    const bool aos = w.metric == 0 && cr.evaluated[3];
+    w.out = eval_class(caches, by_class.at(cr.thresholds.name).views[static_cast<size_t>(w.difficulty)], w.metric,
+                       cr.thresholds.overlap[static_cast<size_t>(w.metric)], aos);
+  }
+  for (const Curves& w : work) {
+    ClassResult& cr = results[w.set].classes[w.cls];
+    cr.curves[static_cast<size_t>(w.metric)][static_cast<size_t>(w.difficulty)] = w.out.precision;
+    if (w.metric == 0 && cr.evaluated[3]) cr.curves[3][static_cast<size_t>(w.difficulty)] = w.out.aos;
+    cr.num_gt[static_cast<size_t>(w.difficulty)] = w.out.n_gt;
   }
   return results;
 }

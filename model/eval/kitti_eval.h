@@ -1,7 +1,8 @@
 // KITTI object evaluation, scoring exactly as the official devkit (evaluate_object.cpp, 41 recall points):
 // 2D box, BEV, 3D and orientation (AOS) curves for easy / moderate / hard, AP40 (mean of points 1..40) and
 // AP11 (mean of points 0, 4, ..., 40). Boxes are compared in the camera frame from the label fields, as the
-// devkit does. Overlap matrices are computed once a frame and the threshold sweep runs in parallel over frames.
+// devkit does. Overlap matrices are computed once a frame and the curves (set, class, difficulty, metric) run in
+// parallel.
 #pragma once
 
 #include <array>

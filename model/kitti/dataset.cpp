@@ -44,24 +44,6 @@ ImageSize read_png_size(const std::string& path) {
   return {static_cast<int>(width), static_cast<int>(height)};
 }
 
-std::vector<std::string> read_image_set(const std::string& path) {
-  const std::string content = text::read_file(path);
-  std::vector<std::string> ids;
-  const auto lines = text::split_lines(content);
-  for (size_t i = 0; i < lines.size(); ++i) {
-    const auto tokens = text::split_whitespace(lines[i]);
-    if (tokens.empty()) continue;
-    const int line_no = static_cast<int>(i) + 1;
-    if (tokens.size() != 1) throw parse_error(path, line_no, "id", "expected one frame id a line");
-    const std::string id(tokens[0]);
-    if (!std::all_of(id.begin(), id.end(), [](unsigned char c) { return std::isdigit(c); })) {
-      throw parse_error(path, line_no, "id", "'" + id + "' is not a frame id (digits only)");
-    }
-    ids.push_back(id);
-  }
-  return ids;
-}
-
 namespace {
 
 std::vector<std::string> scan_ids(const fs::path& velodyne_dir) {

@@ -5,6 +5,7 @@
 #include <string>
 #include <vector>
 
+#include "cli/eval_command.h"
 #include "http/server.h"
 
 namespace voxeld::cli {
@@ -25,16 +26,7 @@ struct RenderArgs {
 
 int run_render(const RenderArgs& args);
 
-struct EvalArgs {
-  std::vector<std::string> gt_dirs;  // KITTI label_2 directories, scored as one set
-  std::string det_dir;               // KITTI result files (label format + score)
-  std::vector<std::string> frames;   // ImageSets files, one a --gt in order; none = every ground-truth frame
-  std::vector<std::string> classes = {"Car", "Pedestrian", "Cyclist"};
-  std::string json_out;   // write the JSON report here
-  std::string plots_dir;  // write precision-recall and per-frame IoU PNGs here
-};
-
-int run_eval(const EvalArgs& args);
+// EvalArgs, run_eval: cli/eval_command.h
 
 struct SimulateArgs {
   std::string out_dir;  // write a KITTI training tree here

@@ -1,7 +1,7 @@
 #include <chrono>
 #include <cstdio>
 
-#include "cli/commands.h"
+#include "cli/eval_command.h"
 #include "common/error.h"
 #include "common/text.h"
 #include "eval/eval_report.h"
@@ -10,8 +10,10 @@
 
 namespace voxeld::cli {
 
-int run_eval(const EvalArgs& args) {
+int run_eval(const EvalArgs& args, PlotWriter write_plots) {
   const auto start = std::chrono::steady_clock::now();
+  if (!args.plots_dir.empty() && write_plots == nullptr)
+    throw invalid_input("eval: --plots needs voxeld-core (this build has no image libraries)");
   if (!args.frames.empty() && args.frames.size() != args.gt_dirs.size())
     throw invalid_input("eval: " + std::to_string(args.gt_dirs.size()) +
                         " --gt directories need as many --frames files (" + std::to_string(args.frames.size()) +
@@ -47,7 +49,7 @@ int run_eval(const EvalArgs& args) {
     std::printf("JSON: %s\n", args.json_out.c_str());
   }
   if (!args.plots_dir.empty()) {
-    const auto written = eval::write_plots(args.plots_dir, results, iou);
+    const auto written = write_plots(args.plots_dir, results, iou);
     std::printf("plots: %zu PNGs in %s\n", written.size(), args.plots_dir.c_str());
   }
   auto seconds = [](auto from, auto to) { return std::chrono::duration<double>(to - from).count(); };

@@ -92,17 +92,23 @@ void BM_EvalCommandVal3769(benchmark::State& state) {
     }
     seconds += std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
   }
-  // The command's own account ("evaluated N frames in S s", from its first line of work) against the start of a
-  // process that does nothing (`voxeld --help`): the dynamic loader and the libraries' static initialisers.
+  // The command's own account ("evaluated N frames in S s", from its first line of work), and the start of a
+  // process that does nothing: the front (`voxeld eval --help`, no LibTorch, PCL or OpenCV) and voxeld-core
+  // (`voxeld --help`, handed on by exec): the dynamic loader and the libraries' static initialisers.
   double own = 0;
   {
     std::ifstream out(root / "stdout.txt");
     for (std::string line; std::getline(out, line);)
       if (line.rfind("evaluated ", 0) == 0) own = std::atof(line.substr(line.find(" in ") + 4).c_str());
   }
-  const auto start = std::chrono::steady_clock::now();
-  if (std::system((std::string(VOXELD_BINARY) + " --help > /dev/null").c_str()) != 0) state.SkipWithError("--help");
-  state.counters["process_start_s"] = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
+  auto start_seconds = [&](const std::string& args) {
+    const auto start = std::chrono::steady_clock::now();
+    if (std::system((std::string(VOXELD_BINARY) + " " + args + " > /dev/null").c_str()) != 0)
+      state.SkipWithError(args.c_str());
+    return std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
+  };
+  state.counters["front_start_s"] = start_seconds("eval --help");
+  state.counters["core_start_s"] = start_seconds("--help");
   state.counters["own_s"] = own;
   if (std::getenv("VOXELD_BENCH_KEEP")) return;  // the tree stays for profiling
   state.counters["seconds"] = seconds / static_cast<double>(state.iterations());

@@ -18,8 +18,8 @@ struct RunResult {
   std::string output;  // stdout and stderr together
 };
 
-RunResult run_voxeld(const std::string& args) {
-  const std::string command = std::string(VOXELD_BINARY) + " " + args + " 2>&1";
+RunResult run_binary(const std::string& binary, const std::string& args) {
+  const std::string command = binary + " " + args + " 2>&1";
   FILE* pipe = popen(command.c_str(), "r");
   if (pipe == nullptr) return {-1, "popen failed"};
   std::string output;
@@ -28,6 +28,10 @@ RunResult run_voxeld(const std::string& args) {
   while ((n = fread(buffer.data(), 1, buffer.size(), pipe)) > 0) output.append(buffer.data(), n);
   const int status = pclose(pipe);
   return {WIFEXITED(status) ? WEXITSTATUS(status) : -1, output};
+}
+
+RunResult run_voxeld(const std::string& args) {
+  return run_binary(VOXELD_BINARY, args);
 }
 
 TEST(Cli, RenderRealFrameFromATree) {
@@ -125,6 +129,30 @@ TEST(CliEval, ScoresVectorsWritesJsonAndPlots) {
   EXPECT_NE(json.find("\"AP40\": 33.29", car), std::string::npos);
   EXPECT_TRUE(std::filesystem::exists(out.file("plots/strict_Car_3d.png")));
   EXPECT_TRUE(std::filesystem::exists(out.file("plots/per_frame_iou.png")));
+}
+
+// `voxeld eval` without --plots runs in the front (server/front.cpp, no LibTorch loaded); with --plots, and as
+// `voxeld-core eval`, in the core. All three give the same report.
+TEST(CliEval, TheFrontScoresAsTheCoreDoes) {
+  const std::string vectors = testing::shared_dir() + "/kitti_eval_vectors";
+  if (!std::filesystem::exists(vectors + "/expected.json")) GTEST_SKIP() << "no eval vectors at " << vectors;
+  testing::TempDir out;
+  const std::string args = "eval --gt " + vectors + "/gt/label_2 --det " + vectors + "/perturb --json ";
+  const std::string core = (std::filesystem::path(VOXELD_BINARY).parent_path() / "voxeld-core").string();
+  const RunResult front = run_voxeld(args + out.file("front.json"));
+  const RunResult with_plots = run_voxeld(args + out.file("plots.json") + " --plots " + out.file("plots"));
+  const RunResult by_core = run_binary(core, args + out.file("core.json"));
+  ASSERT_EQ(front.exit_code, 0) << front.output;
+  ASSERT_EQ(with_plots.exit_code, 0) << with_plots.output;
+  ASSERT_EQ(by_core.exit_code, 0) << by_core.output;
+  const std::string report = text::read_file(out.file("front.json"));
+  EXPECT_GT(report.size(), 1000u);
+  EXPECT_EQ(report, text::read_file(out.file("plots.json")));
+  EXPECT_EQ(report, text::read_file(out.file("core.json")));
+  // Bad input is the same clear error from the front.
+  const RunResult bad = run_voxeld("eval --gt " + out.file("nowhere") + " --det " + vectors + "/perturb");
+  EXPECT_EQ(bad.exit_code, 1) << bad.output;
+  EXPECT_NE(bad.output.find("nowhere: no such ground-truth directory"), std::string::npos) << bad.output;
 }
 
 TEST(CliEval, MissingResultsAreCountedAndSaid) {

@@ -1,0 +1,59 @@
+// `voxeld eval`: its arguments, options and run, shared by voxeld-core (server/main.cpp) and the `voxeld` front
+// (server/front.cpp), which runs it without LibTorch, PCL or OpenCV loaded.
+#pragma once
+
+#include <CLI/CLI.hpp>
+#include <cstdio>
+#include <exception>
+#include <string>
+#include <vector>
+
+#include "common/error.h"
+#include "eval/kitti_eval.h"
+
+namespace voxeld::cli {
+
+struct EvalArgs {
+  std::vector<std::string> gt_dirs;  // KITTI label_2 directories, scored as one set
+  std::string det_dir;               // KITTI result files (label format + score)
+  std::vector<std::string> frames;   // ImageSets files, one a --gt in order; none = every ground-truth frame
+  std::vector<std::string> classes = {"Car", "Pedestrian", "Cyclist"};
+  std::string json_out;   // write the JSON report here
+  std::string plots_dir;  // write precision-recall and per-frame IoU PNGs here
+};
+
+// eval::write_plots (eval/eval_plots.h), or null where the image libraries are not linked: --plots is refused.
+using PlotWriter = std::vector<std::string> (*)(const std::string& dir, const std::vector<eval::EvalResult>& results,
+                                                const eval::PerFrameIou& iou);
+int run_eval(const EvalArgs& args, PlotWriter write_plots);
+
+inline CLI::App* add_eval_command(CLI::App& app, EvalArgs& eval) {
+  CLI::App* cmd = app.add_subcommand("eval", "Score KITTI result files against labels as the official devkit");
+  cmd->add_option("--gt", eval.gt_dirs, "Ground-truth label_2 directory (repeat to score several trees as one)")
+      ->required();
+  cmd->add_option("--det", eval.det_dir, "Result directory (one NNNNNN.txt a frame, 16 fields)")->required();
+  cmd->add_option("--frames", eval.frames,
+                  "ImageSets file of frame ids, or all, one a --gt in order (default: every ground-truth frame)");
+  cmd->add_option("--classes", eval.classes, "Classes to evaluate")->delimiter(',')->capture_default_str();
+  cmd->add_option("--json", eval.json_out, "Write the full report (AP11, AP40, curves) as JSON");
+  cmd->add_option("--plots", eval.plots_dir, "Write precision-recall and per-frame IoU PNGs here");
+  return cmd;
+}
+
+// Runs a subcommand: a voxeld::Error prints "voxeld: error: ..." and exits 2 for bad input (or too large), 1
+// otherwise; any other exception is an internal error (1).
+template <class Run>
+int run_reporting_errors(Run&& run) {
+  try {
+    return run();
+  } catch (const Error& e) {
+    std::fprintf(stderr, "voxeld: error: %s\n", e.what());
+    const auto kind = e.kind();
+    return kind == Error::Kind::InvalidInput || kind == Error::Kind::TooLarge ? 2 : 1;
+  } catch (const std::exception& e) {
+    std::fprintf(stderr, "voxeld: internal error: %s\n", e.what());
+    return 1;
+  }
+}
+
+}  // namespace voxeld::cli

@@ -1,0 +1,46 @@
+// voxeld: the command users run. It scores result files itself (`voxeld eval` without --plots): that needs
+// neither LibTorch nor PCL nor OpenCV, whose loading and static initialisers are 0.8 s of every process start,
+// most of an evaluation of KITTI's 3769 val frames. Every other subcommand (and --help) is voxeld-core's, the
+// binary beside this one, started in this process by exec: the same PID, arguments, environment and exit status.
+#include <unistd.h>
+
+#include <CLI/CLI.hpp>
+#include <cerrno>
+#include <cstdio>
+#include <cstring>
+#include <filesystem>
+#include <string>
+
+#include "cli/eval_command.h"
+
+namespace {
+
+bool asks_for_plots(int argc, char** argv) {
+  for (int i = 2; i < argc; ++i)
+    if (std::strcmp(argv[i], "--plots") == 0 || std::strncmp(argv[i], "--plots=", 8) == 0) return true;
+  return false;
+}
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  if (argc >= 2 && std::strcmp(argv[1], "eval") == 0 && !asks_for_plots(argc, argv)) {
+    CLI::App app{"voxeld: LiDAR 3D object detection (VoxelNet + Voxel RoI pooling) -- train, evaluate, serve"};
+    app.require_subcommand(1);
+    voxeld::cli::EvalArgs eval;
+    voxeld::cli::add_eval_command(app, eval);
+    try {
+      app.parse(argc, argv);
+    } catch (const CLI::ParseError& e) {
+      return app.exit(e);
+    }
+    return voxeld::cli::run_reporting_errors([&] { return voxeld::cli::run_eval(eval, nullptr); });
+  }
+  std::error_code ec;
+  const std::filesystem::path self = std::filesystem::read_symlink("/proc/self/exe", ec);
+  const std::string core = ((ec ? std::filesystem::path(argv[0]) : self).parent_path() / "voxeld-core").string();
+  execv(core.c_str(), argv);
+  std::fprintf(stderr, "voxeld: error: cannot start %s (%s); it is installed beside voxeld\n", core.c_str(),
+               std::strerror(errno));
+  return 1;
+}
