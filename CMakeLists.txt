@@ -14,6 +14,8 @@ option(VOXELD_SANITIZE "Build with AddressSanitizer and UndefinedBehaviorSanitiz
 option(VOXELD_WERROR "Treat warnings as errors" ON)
 option(VOXELD_BUILD_TESTS "Build the tests" ON)
 option(VOXELD_BUILD_BENCH "Build the benchmarks" ON)
+# libFuzzer targets of the parsers (tests/fuzz), under ASan + UBSan; needs clang (scripts/fuzz.sh configures it).
+option(VOXELD_FUZZ "Build the libFuzzer targets (clang only)" OFF)
 
 find_program(CCACHE_PROGRAM ccache)
 if(CCACHE_PROGRAM)
@@ -29,6 +31,15 @@ endif()
 
 if(VOXELD_SANITIZE)
   add_compile_options(-fsanitize=address,undefined -fno-omit-frame-pointer -fno-sanitize-recover=undefined)
+  add_link_options(-fsanitize=address,undefined)
+endif()
+if(VOXELD_FUZZ)
+  if(NOT CMAKE_CXX_COMPILER_ID STREQUAL "Clang")
+    message(FATAL_ERROR "VOXELD_FUZZ needs clang (libFuzzer): -DCMAKE_CXX_COMPILER=clang++-14")
+  endif()
+  # Every library the targets reach is built with coverage for the fuzzer and with both sanitizers.
+  add_compile_options(-fsanitize=fuzzer-no-link,address,undefined -fno-omit-frame-pointer
+                      -fno-sanitize-recover=undefined)
   add_link_options(-fsanitize=address,undefined)
 endif()
 
@@ -55,7 +66,9 @@ add_subdirectory(model)
 add_subdirectory(server)
 add_subdirectory(client)
 
-if(VOXELD_BUILD_TESTS)
+if(VOXELD_FUZZ)
+  add_subdirectory(tests/fuzz)
+elseif(VOXELD_BUILD_TESTS)
   enable_testing()
   add_subdirectory(tests)
 endif()

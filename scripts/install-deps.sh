@@ -2,7 +2,8 @@
 # The one place voxeld's system packages are named. Idempotent: installs only what is missing.
 # Used by README.md, .ci/run and docker/Dockerfile. Debian bookworm.
 set -euo pipefail
-# --with-test-tools adds what only the tests need: Debian's chromium (the docs page in a real browser), Node.js
+# --with-test-tools adds what only the tests need: Debian's chromium (the docs page in a real browser), clang 14
+# and libFuzzer (tests/fuzz), Node.js
 # if absent, and the npm packages of tests/contract (OpenAPI validator, JSON schema checks, playwright-core).
 # --runtime installs only the shared libraries the two binaries load (the container's runtime stage).
 # --with-container-tools adds podman, buildah and debootstrap (scripts/test-container.sh).
@@ -49,7 +50,8 @@ PACKAGES=(
 if [ "$RUNTIME_ONLY" = 1 ]; then PACKAGES=("${RUNTIME_PACKAGES[@]}"); fi
 if [ "$WITH_CONTAINER_TOOLS" = 1 ]; then PACKAGES=(podman buildah debootstrap crun uidmap git curl ccache); fi
 if [ "$WITH_TEST_TOOLS" = 1 ]; then
-  PACKAGES+=(chromium)
+  # clang 14 with libFuzzer (libclang-rt-14-dev) and its OpenMP runtime: the fuzz targets (scripts/fuzz.sh)
+  PACKAGES+=(chromium clang-14 libclang-rt-14-dev libomp-14-dev)
   if ! command -v node > /dev/null; then PACKAGES+=(nodejs npm); fi
 fi
 

@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # Every test of voxeld: formatting, the Release build's unit and integration tests (ctest), and the unit tests
-# again under AddressSanitizer + UndefinedBehaviorSanitizer. Installs and builds what is missing.
+# again under AddressSanitizer + UndefinedBehaviorSanitizer, then the libFuzzer targets (scripts/fuzz.sh) for a short
+# fixed time. Installs and builds what is missing.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -23,3 +24,6 @@ cmake --build build/asan -j "$(nproc)" --target voxeld_unit_tests
 export ASAN_OPTIONS=detect_leaks=1:abort_on_error=1:strict_string_checks=1
 export UBSAN_OPTIONS=print_stacktrace=1:halt_on_error=1
 ctest --test-dir build/asan --output-on-failure -j "$(nproc)" -L unit
+
+echo "== libFuzzer (clang 14, ASan + UBSan): every regression input, then 20 s a target"
+bash scripts/fuzz.sh 20

@@ -203,6 +203,7 @@ std::vector<int> to_ints(const std::vector<double>& v, const std::string& source
   std::vector<int> out;
   for (double d : v) {
     if (d != std::floor(d)) throw parse_error(source, line, key, "expected integers");
+    if (!(std::abs(d) <= 1e9)) throw parse_error(source, line, key, "out of range (at most 1e9 in size)");
     out.push_back(static_cast<int>(d));
   }
   return out;

@@ -7,6 +7,7 @@
 
 #include <algorithm>
 #include <charconv>
+#include <cstring>
 #include <fstream>
 #include <map>
 
@@ -24,15 +25,35 @@ void require_file(const std::string& path) {
   if (!S_ISREG(info.st_mode)) throw invalid_input(path + ": not a regular file");
 }
 
-// Copies x, y, z and, where present, intensity out of PCL's generic cloud, whatever the field types are.
+// Copies x, y, z and, where present, intensity out of PCL's generic cloud. PCL's conversion maps only float32
+// fields of count 1 and reads past its rows where the blob's sizes disagree (found by tests/fuzz/pcd_fuzz.cpp),
+// so both are checked first.
 PointCloud from_blob(const pcl::PCLPointCloud2& blob, const std::string& path) {
-  auto has_field = [&](const char* name) {
-    return std::any_of(blob.fields.begin(), blob.fields.end(),
-                       [&](const pcl::PCLPointField& f) { return f.name == name; });
+  auto field = [&](const char* name) -> const pcl::PCLPointField* {
+    const auto it = std::find_if(blob.fields.begin(), blob.fields.end(),
+                                 [&](const pcl::PCLPointField& f) { return f.name == name; });
+    return it == blob.fields.end() ? nullptr : &*it;
   };
+  auto has_field = [&](const char* name) { return field(name) != nullptr; };
   for (const char* axis : {"x", "y", "z"}) {
     if (!has_field(axis)) throw parse_error(path, 0, axis, "the point cloud has no such field");
   }
+  for (const char* name : {"x", "y", "z", "intensity"}) {
+    const pcl::PCLPointField* f = field(name);
+    if (f != nullptr && (f->datatype != pcl::PCLPointField::FLOAT32 || f->count != 1))
+      throw parse_error(path, 0, name,
+                        "voxeld reads x, y, z and intensity as single float32 values (this field: PCL type " +
+                            std::to_string(static_cast<int>(f->datatype)) + ", count " + std::to_string(f->count) +
+                            ")");
+  }
+  for (const pcl::PCLPointField& f : blob.fields)
+    if (static_cast<uint64_t>(f.offset) + 4ull * std::max<uint64_t>(f.count, 1) > blob.point_step &&
+        f.datatype == pcl::PCLPointField::FLOAT32)
+      throw parse_error(path, 0, f.name, "lies outside the point's record");
+  const uint64_t rows = static_cast<uint64_t>(blob.width) * blob.height;
+  if (rows * blob.point_step > blob.data.size() || (rows > 0 && blob.row_step < blob.width * blob.point_step))
+    throw parse_error(path, 0, "", "the points' data is shorter than its header says");
+  if (rows == 0) return PointCloud(0, 4);  // PCL's conversion indexes element 0 of an empty cloud
   PointCloud cloud;
   if (has_field("intensity")) {
     pcl::PointCloud<pcl::PointXYZI> points;
@@ -82,6 +103,29 @@ double file_size(const std::string& path) {
 // PCL 1.13's PCDReader dereferences garbage on a malformed header (it crashed on a text file in our tests), and
 // allocates whatever POINTS claims, so the header is checked here first: the keys PCL relies on, consistent field
 // counts, and a point count the file's bytes can hold. Returns the point count.
+// PCL's PCD reader goes on reading lines past DATA, into the data, and takes one that starts with a header
+// keyword for a header line: a "COLUMNS" line in binary data made it read freed memory (found by
+// tests/fuzz/pcd_fuzz.cpp; the input is in tests/fuzz/regressions/pcd). Such a file never reaches PCL.
+void check_no_header_lines_in_data(const std::string& path, size_t header_bytes) {
+  const std::string content = text::read_file(path);
+  static const char* kKeywords[] = {"VERSION", "FIELDS", "COLUMNS",   "SIZE",   "TYPE", "COUNT",
+                                    "WIDTH",   "HEIGHT", "VIEWPOINT", "POINTS", "DATA"};
+  for (size_t at = header_bytes; at < content.size(); ++at) {
+    if (at != header_bytes && content[at - 1] != '\n') {
+      const size_t next = content.find('\n', at);
+      if (next == std::string::npos) break;
+      at = next;  // the loop's ++at steps past it
+      continue;
+    }
+    for (const char* keyword : kKeywords) {
+      if (content.compare(at, std::strlen(keyword), keyword) == 0)
+        throw parse_error(path, 0, keyword,
+                          "the data holds a line that starts with this header keyword at byte " + std::to_string(at) +
+                              " (PCL would read it as the header)");
+    }
+  }
+}
+
 long check_pcd_header(const std::string& path) {
   std::ifstream in(path, std::ios::binary);
   std::map<std::string, std::vector<std::string>> keys;
@@ -103,11 +147,18 @@ long check_pcd_header(const std::string& path) {
     std::vector<std::string> values;
     for (size_t i = 1; i < tokens.size(); ++i) values.emplace_back(tokens[i]);
     if (values.empty()) throw parse_error(path, line_no, key, "no value");
+    // PCL and this check must read the same header: no keyword twice, one value where one is meant.
+    if (keys.count(key)) throw parse_error(path, line_no, key, "listed twice in the PCD header");
+    const bool single = key == "VERSION" || key == "WIDTH" || key == "HEIGHT" || key == "POINTS" || key == "DATA";
+    if (single && values.size() != 1) throw parse_error(path, line_no, key, "takes one value");
+    if (key == "VIEWPOINT" && values.size() != 7) throw parse_error(path, line_no, key, "takes seven values");
     keys[key] = values;
     key_line[key] = line_no;
     if (key == "DATA") break;
   }
-  const double header_bytes = in ? static_cast<double>(in.tellg()) : file_size(path);
+  // tellg is -1 where the DATA line ran to the end of the file (no data then).
+  const std::streamoff header_end = in ? static_cast<std::streamoff>(in.tellg()) : -1;
+  const double header_bytes = header_end >= 0 ? static_cast<double>(header_end) : file_size(path);
   for (const char* required : {"FIELDS", "SIZE", "TYPE", "WIDTH", "POINTS", "DATA"}) {
     if (!keys.count(required)) throw parse_error(path, 0, required, "missing from the PCD header");
   }
@@ -142,6 +193,7 @@ long check_pcd_header(const std::string& path) {
     values_per_point += static_cast<double>(count);
   }
   const double data_bytes = file_size(path) - header_bytes;
+  check_no_header_lines_in_data(path, static_cast<size_t>(header_bytes));
   const double n = static_cast<double>(points);
   if (data == "binary") check_claimed_size(path, "POINTS", points, n * bytes_per_point, data_bytes);
   if (data == "ascii") check_claimed_size(path, "POINTS", points, n * values_per_point * 2 - 1, data_bytes);

@@ -100,6 +100,10 @@ TEST(Config, BadValuesNameTheKey) {
   EXPECT_VOXELD_ERROR(parse_config(base + "learning_rate = 3\n", "cfg"), "cfg:", "field learning_rate", "unknown key");
   EXPECT_VOXELD_ERROR(parse_config(base + "lr = 0.1\n", "cfg"), "field lr", "set twice");
   EXPECT_VOXELD_ERROR(load_config("/nonexistent/config.cfg"), "neither a built-in");
+  // Found by tests/fuzz/config_fuzz.cpp: an integer past int's range was converted regardless (undefined).
+  EXPECT_VOXELD_ERROR(parse_config(with("max_voxels_test", "5994355555555555555555555555"), "cfg"),
+                      "field max_voxels_test", "out of range");
+  EXPECT_VOXELD_ERROR(parse_config(with("rpn_layers", "3, inf, 5"), "cfg"), "field rpn_layers");
 }
 
 // Brute force: bin every point, keep the first T in shuffled order by recomputing the same permutation.

@@ -165,6 +165,35 @@ TEST(PointCloud, ClaimedSizesAreCheckedBeforeAnythingIsRead) {
                       "VERSION 0.7\nFIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nWIDTH 3\nHEIGHT 1\nPOINTS 2\n"
                       "DATA ascii\n1 2 3\n4 5 6\n");
   EXPECT_VOXELD_ERROR(read_pcd(dir.file("mismatch.pcd")), "mismatch.pcd:7", "not WIDTH x HEIGHT");
+  // Found by tests/fuzz/pcd_fuzz.cpp and ply_fuzz.cpp (the inputs are in tests/fuzz/regressions): PCL's reader
+  // reads on past DATA and took a "COLUMNS" line in binary data for the header (freed memory read); a header
+  // keyword twice, a non-scalar coordinate, a DATA line running to the end, and no points at all.
+  const std::string header =
+      "VERSION 0.7\nFIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nCOUNT 1 1 1\nWIDTH 3\nHEIGHT 1\n"
+      "VIEWPOINT 0 0 0 1 0 0 0\nPOINTS 3\nDATA binary\n";
+  std::string columns = header + "COLUMNS x y z\n";
+  columns.append(36 - 14, '\0');
+  testing::write_text(dir.file("columns.pcd"), columns);
+  EXPECT_VOXELD_ERROR(read_pcd(dir.file("columns.pcd")), "columns.pcd", "field COLUMNS", "PCL would read it");
+  std::string twice = header;
+  twice.replace(twice.find("WIDTH 3"), 7, "WIDTH 0\nWIDTH 3");
+  twice.append(36, '\0');
+  testing::write_text(dir.file("twice.pcd"), twice);
+  EXPECT_VOXELD_ERROR(read_pcd(dir.file("twice.pcd")), "twice.pcd:7", "field WIDTH", "listed twice");
+  std::string vector_z = header;
+  vector_z.replace(vector_z.find("COUNT 1 1 1"), 11, "COUNT 1 1 3");
+  vector_z.append(3 * 20, '\0');
+  testing::write_text(dir.file("vector_z.pcd"), vector_z);
+  EXPECT_VOXELD_ERROR(read_pcd(dir.file("vector_z.pcd")), "vector_z.pcd", "field z", "single float32");
+  std::string to_end = header;
+  to_end.back() = '\t';
+  to_end.append(36, '\1');
+  testing::write_text(dir.file("to_end.pcd"), to_end);
+  EXPECT_THROW(read_pcd(dir.file("to_end.pcd")), Error);
+  testing::write_text(dir.file("empty.ply"),
+                      "ply\nformat binary_little_endian 1.0\nelement vertex 0\nproperty float x\n"
+                      "property float y\nproperty float z\nend_header\n");
+  EXPECT_EQ(read_ply(dir.file("empty.ply")).rows(), 0);
   // A binary PCD that holds what it claims still reads.
   std::string ok =
       "VERSION 0.7\nFIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nCOUNT 1 1 1\nWIDTH 2\nHEIGHT 1\n"

@@ -1,0 +1,19 @@
+# libFuzzer targets: one a parser of untrusted input, each linked with -fsanitize=fuzzer on top of the ASan + UBSan
+# build (VOXELD_FUZZ in the top-level CMakeLists.txt). scripts/fuzz.sh builds and runs them.
+set(VOXELD_FUZZERS kitti_bin labels results calib pcd ply config checkpoint)  # fuzz_job_request below
+add_custom_target(voxeld_fuzzers)
+foreach(name ${VOXELD_FUZZERS})
+  add_executable(fuzz_${name} ${name}_fuzz.cpp)
+  target_include_directories(fuzz_${name} PRIVATE ${CMAKE_CURRENT_SOURCE_DIR})
+  target_link_libraries(fuzz_${name} PRIVATE voxeld_model voxeld_warnings)
+  target_link_options(fuzz_${name} PRIVATE -fsanitize=fuzzer)
+  add_dependencies(voxeld_fuzzers fuzz_${name})
+endforeach()
+
+# The job request: the server's own parsing, compiled in (voxeld_http would bring the networks and LibTorch).
+add_executable(fuzz_job_request job_request_fuzz.cpp ${PROJECT_SOURCE_DIR}/server/jobs/job_spec.cpp
+               ${PROJECT_SOURCE_DIR}/server/http/data_roots.cpp ${PROJECT_SOURCE_DIR}/server/http/api_error.cpp)
+target_include_directories(fuzz_job_request PRIVATE ${CMAKE_CURRENT_SOURCE_DIR} ${PROJECT_SOURCE_DIR}/server)
+target_link_libraries(fuzz_job_request PRIVATE voxeld_model voxeld_warnings nlohmann_json::nlohmann_json)
+target_link_options(fuzz_job_request PRIVATE -fsanitize=fuzzer)
+add_dependencies(voxeld_fuzzers fuzz_job_request)
