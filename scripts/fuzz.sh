@@ -10,7 +10,7 @@ cd "$(dirname "$0")/.."
 SECONDS_EACH=${1:-20}
 shift || true
 TARGETS=("$@")
-if [ ${#TARGETS[@]} -eq 0 ]; then TARGETS=(kitti_bin labels results calib pcd ply config checkpoint job_request); fi
+if [ ${#TARGETS[@]} -eq 0 ]; then TARGETS=(kitti_bin labels results calib pcd ply config checkpoint job_request detect_request); fi
 SHARED=../shared
 
 if [ ! -f build/fuzz/build.ninja ]; then

@@ -60,6 +60,7 @@ add_library(voxeld_http STATIC
   http/data_roots.cpp
   http/job_routes.cpp
   http/openapi_json.cpp
+  http/requests.cpp
   http/server.cpp
   http/viewer_routes.cpp
   jobs/job_manager.cpp

@@ -7,6 +7,7 @@
 
 #include <algorithm>
 #include <charconv>
+#include <cstdio>
 #include <cstring>
 #include <fstream>
 #include <map>
@@ -82,15 +83,21 @@ long parse_count(const std::string& value, const std::string& path, int line, co
   return n;
 }
 
+// A byte count as digits; a claim past 2^63 bytes too (converting it to an integer type would be undefined).
+std::string whole_number(double bytes) {
+  char out[64];
+  std::snprintf(out, sizeof(out), "%.0f", bytes);
+  return out;
+}
+
 // The bytes a cloud's data section must hold at least for `points` points: binary data `bytes_per_point` a point;
 // ASCII at least one character and a separator a value.
 void check_claimed_size(const std::string& path, const std::string& field, long points, double min_bytes,
                         double data_bytes) {
   if (min_bytes > data_bytes) {
     throw parse_error(path, 0, field,
-                      "claims " + std::to_string(points) + " points, which need at least " +
-                          std::to_string(static_cast<long long>(min_bytes)) + " bytes, but the file holds " +
-                          std::to_string(static_cast<long long>(data_bytes)) + " after its header");
+                      "claims " + std::to_string(points) + " points, which need at least " + whole_number(min_bytes) +
+                          " bytes, but the file holds " + whole_number(data_bytes) + " after its header");
   }
 }
 

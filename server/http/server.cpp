@@ -16,6 +16,7 @@
 #include "detector/results.h"
 #include "format/detections_json.h"
 #include "http/openapi_json.h"
+#include "http/requests.h"
 #include "http/server_impl.h"
 #include "io/point_cloud.h"
 #include "kitti/calib.h"
@@ -61,58 +62,12 @@ void send_error(httplib::Response& res, ErrorType type, const std::string& messa
   send_json(res, status_of(type), error_body(type, message));
 }
 
-std::string string_field(const json& body, const char* key, bool required) {
-  if (!body.contains(key)) {
-    if (required) throw ApiError(ErrorType::InvalidRequest, std::string("missing field '") + key + "'");
-    return "";
-  }
-  if (!body[key].is_string())
-    throw ApiError(ErrorType::InvalidRequest, std::string("field '") + key + "' must be a string");
-  return body[key].get<std::string>();
-}
-
-double number_param(const httplib::Request& req, const json* body, const char* key, double lo, double hi) {
-  double v = -1;
-  if (body != nullptr && body->contains(key)) {
-    if (!(*body)[key].is_number()) throw ApiError(ErrorType::InvalidRequest, std::string(key) + " must be a number");
-    v = (*body)[key].get<double>();
-  } else if (req.has_param(key)) {
-    try {
-      size_t used = 0;
-      const std::string text = req.get_param_value(key);
-      v = std::stod(text, &used);
-      if (used != text.size()) throw std::invalid_argument(key);
-    } catch (const std::exception&) {
-      throw ApiError(ErrorType::InvalidRequest, std::string(key) + " must be a number");
-    }
-  } else {
-    return -1;
-  }
-  if (!(v >= lo && v <= hi)) {
-    throw ApiError(ErrorType::Unprocessable, std::string(key) + " = " + std::to_string(v) + " is outside [" +
-                                                 std::to_string(lo) + ", " + std::to_string(hi) + "]");
-  }
-  return v;
-}
-
 }  // namespace
 
 void send_json(httplib::Response& res, int status, const json& body) {
   res.status = status;
   // Strings may carry bytes a client sent that are not UTF-8 (echoed in an error): replaced by U+FFFD, never a throw.
   res.set_content(body.dump(2, ' ', false, json::error_handler_t::replace), "application/json");
-}
-
-json parse_json_body(const httplib::Request& req) {
-  const std::string type = req.get_header_value("Content-Type");
-  if (!req.body.empty() && type.rfind("application/json", 0) != 0) {
-    throw ApiError(ErrorType::UnsupportedMediaType, "Content-Type '" + type + "': send application/json");
-  }
-  try {
-    return json::parse(req.body);
-  } catch (const json::exception& e) {
-    throw ApiError(ErrorType::InvalidRequest, std::string("body is not valid JSON: ") + e.what());
-  }
 }
 
 Server::Impl::Impl(const ServeOptions& o)
@@ -206,100 +161,27 @@ json Server::Impl::model_json(const service::ModelInfo& m) const {
 }
 
 CloudRequest Server::Impl::read_cloud_request(const httplib::Request& req) const {
-  CloudRequest c;
-  const std::string type = req.get_header_value("Content-Type");
-  c.is_json = type.rfind("application/json", 0) == 0;
-  if (c.is_json) {
-    c.body = parse_json_body(req);
-    if (!c.body.is_object()) throw ApiError(ErrorType::InvalidRequest, "body must be a JSON object");
-  }
-  if (type.rfind("application/octet-stream", 0) == 0) {
-    if (req.body.empty()) throw ApiError(ErrorType::InvalidRequest, "empty body: expected a KITTI .bin point cloud");
-    // cloud_format: what the body is (bin by default; pcd and ply are read through PCL).
-    const std::string format = req.has_param("cloud_format") ? req.get_param_value("cloud_format") : "bin";
-    if (format != "bin" && format != "pcd" && format != "ply")
-      throw ApiError(ErrorType::InvalidRequest, "cloud_format must be bin, pcd or ply");
-    c.points = parse_point_cloud(req.body.data(), req.body.size(), format, "upload", options.max_points);
-    if (req.has_param("calib_path"))
-      c.calib = read_calibration(roots.file(req.get_param_value("calib_path"), "calib_path"));
-    if (req.has_param("image_path")) c.image_path = roots.file(req.get_param_value("image_path"), "image_path");
-  } else if (type.rfind("multipart/form-data", 0) == 0) {
-    if (!req.has_file("cloud"))
-      throw ApiError(ErrorType::InvalidRequest, "multipart upload needs a 'cloud' part (.bin, .pcd or .ply)");
-    const auto cloud = req.get_file_value("cloud");
-    if (cloud.content.empty()) throw ApiError(ErrorType::InvalidRequest, "the 'cloud' part is empty");
-    // The part's file name says its format; a name without .pcd or .ply is a KITTI .bin.
-    std::string format = cloud_format_of(cloud.filename);
-    if (format != "pcd" && format != "ply") format = "bin";
-    c.points = parse_point_cloud(cloud.content.data(), cloud.content.size(), format, "upload '" + cloud.filename + "'",
-                                 options.max_points);
-    if (req.has_file("calib")) c.calib = parse_calibration(req.get_file_value("calib").content, "upload 'calib'");
-    if (req.has_file("image")) c.image_bytes = req.get_file_value("image").content;
-  } else if (c.is_json) {
-    c.points = read_point_cloud(roots.file(string_field(c.body, "path", true), "path"), options.max_points);
-    const std::string calib = string_field(c.body, "calib_path", false);
-    if (!calib.empty()) c.calib = read_calibration(roots.file(calib, "calib_path"));
-    const std::string image = string_field(c.body, "image_path", false);
-    if (!image.empty()) c.image_path = roots.file(image, "image_path");
-  } else {
-    throw ApiError(
-        ErrorType::UnsupportedMediaType,
-        "Content-Type '" + type + "': send application/octet-stream, multipart/form-data or application/json");
-  }
-  return c;  // every reader above enforced --max-points (TooLarge, 413) before it allocated the points
+  return parse_cloud_request(req, {options.max_points, &roots});
 }
 
 void Server::Impl::detect(const httplib::Request& req, httplib::Response& res) {
-  CloudRequest cloud_request = read_cloud_request(req);
-  const bool is_json = cloud_request.is_json;
-  const json& body = cloud_request.body;
-  const std::string& image_path = cloud_request.image_path;  // a camera picture needs the frame's image
-  const std::optional<std::string>& image_bytes = cloud_request.image_bytes;
-  service::DetectJob job;
-  job.points = std::move(cloud_request.points);
-  job.calib = cloud_request.calib;
-  job.options.score_threshold = number_param(req, is_json ? &body : nullptr, "score_threshold", 0, 1);
-  job.options.nms_iou = number_param(req, is_json ? &body : nullptr, "nms_iou", 0, 1);
-  // first_stage_only: a two-stage model answers with its dense head's own boxes (true/false, or 1/0 in a query).
-  if (is_json && body.contains("first_stage_only")) {
-    if (!body["first_stage_only"].is_boolean())
-      throw ApiError(ErrorType::InvalidRequest, "first_stage_only must be true or false");
-    job.options.first_stage_only = body["first_stage_only"].get<bool>();
-  } else if (req.has_param("first_stage_only")) {
-    const std::string v = req.get_param_value("first_stage_only");
-    if (v != "true" && v != "false" && v != "1" && v != "0")
-      throw ApiError(ErrorType::InvalidRequest, "first_stage_only must be true or false, got '" + v + "'");
-    job.options.first_stage_only = v == "true" || v == "1";
-  }
+  DetectRequest request = parse_detect_request(req, {options.max_points, &roots});
+  const std::string& image_path = request.cloud.image_path;  // a camera picture needs the frame's image
+  const std::optional<std::string>& image_bytes = request.cloud.image_bytes;
+  const std::string& format = request.format;
+  const std::string& view = request.view;
   const auto info = models.info();
-  std::vector<std::string> classes;
-  if (is_json && body.contains("classes")) {
-    if (!body["classes"].is_array()) throw ApiError(ErrorType::InvalidRequest, "classes must be a list of names");
-    for (const json& c : body["classes"]) {
-      if (!c.is_string()) throw ApiError(ErrorType::InvalidRequest, "classes must be a list of names");
-      classes.push_back(c.get<std::string>());
-    }
-  } else if (req.has_param("classes")) {
-    std::stringstream list(req.get_param_value("classes"));
-    for (std::string c; std::getline(list, c, ',');) classes.push_back(c);
-  }
-  for (const std::string& c : classes) {
+  for (const std::string& c : request.classes) {
     if (info && std::find(info->classes.begin(), info->classes.end(), c) == info->classes.end())
       throw ApiError(ErrorType::Unprocessable, "class '" + c + "' is not one the model detects");
   }
-  job.classes = classes;
-  std::string format =
-      is_json && body.contains("format") ? string_field(body, "format", false) : req.get_param_value("format");
-  if (format.empty()) format = "json";
-  std::string view = is_json && body.contains("view") ? string_field(body, "view", false) : req.get_param_value("view");
-  if (view.empty()) view = "bev";
-  if (format != "json" && format != "kitti" && format != "png")
-    throw ApiError(ErrorType::InvalidRequest, "format must be json, kitti or png");
-  if (view != "bev" && view != "camera") throw ApiError(ErrorType::InvalidRequest, "view must be bev or camera");
-  if (format == "kitti" && !job.calib)
-    throw ApiError(ErrorType::InvalidRequest, "format=kitti needs a calibration (calib_path or a 'calib' part)");
-  if (format == "png" && view == "camera" && (!job.calib || (image_path.empty() && !image_bytes)))
-    throw ApiError(ErrorType::InvalidRequest, "view=camera needs a calibration and the camera image");
+  service::DetectJob job;
+  job.points = std::move(request.cloud.points);
+  job.calib = request.cloud.calib;
+  job.options.score_threshold = request.score_threshold;
+  job.options.nms_iou = request.nms_iou;
+  job.options.first_stage_only = request.first_stage_only;
+  job.classes = request.classes;
 
   const long num_points = static_cast<long>(job.points.rows());
   const std::optional<Calibration> calib = job.calib;

@@ -11,6 +11,7 @@
 
 #include "http/api_error.h"
 #include "http/data_roots.h"
+#include "http/requests.h"
 #include "http/server.h"
 #include "io/point_cloud.h"
 #include "jobs/job_manager.h"
@@ -26,18 +27,6 @@
 namespace voxeld::http {
 
 void send_json(httplib::Response& res, int status, const nlohmann::json& body);
-nlohmann::json parse_json_body(const httplib::Request& req);  // throws ApiError 400 / 415
-
-// The point cloud of a detection or points request, parsed from its body: an upload (octet-stream, or multipart
-// with 'cloud', 'calib' and 'image' parts) or JSON naming files under the data roots.
-struct CloudRequest {
-  PointCloud points;  // (N, 4), at most --max-points rows
-  std::optional<Calibration> calib;
-  std::string image_path;                  // a frame's camera image under a data root
-  std::optional<std::string> image_bytes;  // an uploaded camera image
-  bool is_json = false;
-  nlohmann::json body;  // the JSON body's other fields (options)
-};
 
 struct Server::Impl {
   ServeOptions options;

@@ -1,0 +1,152 @@
+#include "http/requests.h"
+
+#include <sstream>
+#include <stdexcept>
+
+#include "common/error.h"
+
+namespace voxeld::http {
+
+using json = nlohmann::json;
+
+namespace {
+
+// A number in [lo, hi] from the JSON body or the query; -1 when neither has it.
+double number_param(const httplib::Request& req, const json* body, const char* key, double lo, double hi) {
+  double v = -1;
+  if (body != nullptr && body->contains(key)) {
+    if (!(*body)[key].is_number()) throw ApiError(ErrorType::InvalidRequest, std::string(key) + " must be a number");
+    v = (*body)[key].get<double>();
+  } else if (req.has_param(key)) {
+    try {
+      size_t used = 0;
+      const std::string text = req.get_param_value(key);
+      v = std::stod(text, &used);
+      if (used != text.size()) throw std::invalid_argument(key);
+    } catch (const std::exception&) {
+      throw ApiError(ErrorType::InvalidRequest, std::string(key) + " must be a number");
+    }
+  } else {
+    return -1;
+  }
+  if (!(v >= lo && v <= hi)) {
+    throw ApiError(ErrorType::Unprocessable, std::string(key) + " = " + std::to_string(v) + " is outside [" +
+                                                 std::to_string(lo) + ", " + std::to_string(hi) + "]");
+  }
+  return v;
+}
+
+}  // namespace
+
+std::string string_field(const json& body, const char* key, bool required) {
+  if (!body.contains(key)) {
+    if (required) throw ApiError(ErrorType::InvalidRequest, std::string("missing field '") + key + "'");
+    return "";
+  }
+  if (!body[key].is_string())
+    throw ApiError(ErrorType::InvalidRequest, std::string("field '") + key + "' must be a string");
+  return body[key].get<std::string>();
+}
+
+json parse_json_body(const httplib::Request& req) {
+  const std::string type = req.get_header_value("Content-Type");
+  if (!req.body.empty() && type.rfind("application/json", 0) != 0) {
+    throw ApiError(ErrorType::UnsupportedMediaType, "Content-Type '" + type + "': send application/json");
+  }
+  try {
+    return json::parse(req.body);
+  } catch (const json::exception& e) {
+    throw ApiError(ErrorType::InvalidRequest, std::string("body is not valid JSON: ") + e.what());
+  }
+}
+
+CloudRequest parse_cloud_request(const httplib::Request& req, const RequestLimits& limits) {
+  if (limits.roots == nullptr) throw std::logic_error("parse_cloud_request: no data roots");
+  const DataRoots& roots = *limits.roots;
+  CloudRequest c;
+  const std::string type = req.get_header_value("Content-Type");
+  c.is_json = type.rfind("application/json", 0) == 0;
+  if (c.is_json) {
+    c.body = parse_json_body(req);
+    if (!c.body.is_object()) throw ApiError(ErrorType::InvalidRequest, "body must be a JSON object");
+  }
+  if (type.rfind("application/octet-stream", 0) == 0) {
+    if (req.body.empty()) throw ApiError(ErrorType::InvalidRequest, "empty body: expected a KITTI .bin point cloud");
+    // cloud_format: what the body is (bin by default; pcd and ply are read through PCL).
+    const std::string format = req.has_param("cloud_format") ? req.get_param_value("cloud_format") : "bin";
+    if (format != "bin" && format != "pcd" && format != "ply")
+      throw ApiError(ErrorType::InvalidRequest, "cloud_format must be bin, pcd or ply");
+    c.points = parse_point_cloud(req.body.data(), req.body.size(), format, "upload", limits.max_points);
+    if (req.has_param("calib_path"))
+      c.calib = read_calibration(roots.file(req.get_param_value("calib_path"), "calib_path"));
+    if (req.has_param("image_path")) c.image_path = roots.file(req.get_param_value("image_path"), "image_path");
+  } else if (type.rfind("multipart/form-data", 0) == 0) {
+    if (!req.has_file("cloud"))
+      throw ApiError(ErrorType::InvalidRequest, "multipart upload needs a 'cloud' part (.bin, .pcd or .ply)");
+    const auto cloud = req.get_file_value("cloud");
+    if (cloud.content.empty()) throw ApiError(ErrorType::InvalidRequest, "the 'cloud' part is empty");
+    // The part's file name says its format; a name without .pcd or .ply is a KITTI .bin.
+    std::string format = cloud_format_of(cloud.filename);
+    if (format != "pcd" && format != "ply") format = "bin";
+    c.points = parse_point_cloud(cloud.content.data(), cloud.content.size(), format, "upload '" + cloud.filename + "'",
+                                 limits.max_points);
+    if (req.has_file("calib")) c.calib = parse_calibration(req.get_file_value("calib").content, "upload 'calib'");
+    if (req.has_file("image")) c.image_bytes = req.get_file_value("image").content;
+  } else if (c.is_json) {
+    c.points = read_point_cloud(roots.file(string_field(c.body, "path", true), "path"), limits.max_points);
+    const std::string calib = string_field(c.body, "calib_path", false);
+    if (!calib.empty()) c.calib = read_calibration(roots.file(calib, "calib_path"));
+    const std::string image = string_field(c.body, "image_path", false);
+    if (!image.empty()) c.image_path = roots.file(image, "image_path");
+  } else {
+    throw ApiError(
+        ErrorType::UnsupportedMediaType,
+        "Content-Type '" + type + "': send application/octet-stream, multipart/form-data or application/json");
+  }
+  return c;  // every reader above enforced --max-points (TooLarge, 413) before it allocated the points
+}
+
+DetectRequest parse_detect_request(const httplib::Request& req, const RequestLimits& limits) {
+  DetectRequest r;
+  r.cloud = parse_cloud_request(req, limits);
+  const bool is_json = r.cloud.is_json;
+  const json& body = r.cloud.body;
+  r.score_threshold = number_param(req, is_json ? &body : nullptr, "score_threshold", 0, 1);
+  r.nms_iou = number_param(req, is_json ? &body : nullptr, "nms_iou", 0, 1);
+  // first_stage_only: a two-stage model answers with its dense head's own boxes (true/false, or 1/0 in a query).
+  if (is_json && body.contains("first_stage_only")) {
+    if (!body["first_stage_only"].is_boolean())
+      throw ApiError(ErrorType::InvalidRequest, "first_stage_only must be true or false");
+    r.first_stage_only = body["first_stage_only"].get<bool>();
+  } else if (req.has_param("first_stage_only")) {
+    const std::string v = req.get_param_value("first_stage_only");
+    if (v != "true" && v != "false" && v != "1" && v != "0")
+      throw ApiError(ErrorType::InvalidRequest, "first_stage_only must be true or false, got '" + v + "'");
+    r.first_stage_only = v == "true" || v == "1";
+  }
+  if (is_json && body.contains("classes")) {
+    if (!body["classes"].is_array()) throw ApiError(ErrorType::InvalidRequest, "classes must be a list of names");
+    for (const json& c : body["classes"]) {
+      if (!c.is_string()) throw ApiError(ErrorType::InvalidRequest, "classes must be a list of names");
+      r.classes.push_back(c.get<std::string>());
+    }
+  } else if (req.has_param("classes")) {
+    std::stringstream list(req.get_param_value("classes"));
+    for (std::string c; std::getline(list, c, ',');) r.classes.push_back(c);
+  }
+  r.format = is_json && body.contains("format") ? string_field(body, "format", false) : req.get_param_value("format");
+  if (r.format.empty()) r.format = "json";
+  r.view = is_json && body.contains("view") ? string_field(body, "view", false) : req.get_param_value("view");
+  if (r.view.empty()) r.view = "bev";
+  if (r.format != "json" && r.format != "kitti" && r.format != "png")
+    throw ApiError(ErrorType::InvalidRequest, "format must be json, kitti or png");
+  if (r.view != "bev" && r.view != "camera") throw ApiError(ErrorType::InvalidRequest, "view must be bev or camera");
+  if (r.format == "kitti" && !r.cloud.calib)
+    throw ApiError(ErrorType::InvalidRequest, "format=kitti needs a calibration (calib_path or a 'calib' part)");
+  if (r.format == "png" && r.view == "camera" &&
+      (!r.cloud.calib || (r.cloud.image_path.empty() && !r.cloud.image_bytes)))
+    throw ApiError(ErrorType::InvalidRequest, "view=camera needs a calibration and the camera image");
+  return r;
+}
+
+}  // namespace voxeld::http

@@ -1,0 +1,55 @@
+// The detection route's request, parsed into typed structs in one place (and the points route's cloud): the
+// body (a KITTI .bin, PCD or PLY upload, multipart parts, or JSON naming files under the data roots), the query
+// and the JSON options. No model and no LibTorch here: tests/fuzz/detect_request_fuzz.cpp drives it directly.
+#pragma once
+
+#include <nlohmann/json.hpp>
+#include <optional>
+#include <string>
+#include <vector>
+
+#include "http/api_error.h"
+#include "http/data_roots.h"
+#include "io/point_cloud.h"
+#include "kitti/calib.h"
+
+// After Eigen (pulled in above): httplib includes <resolv.h>, whose `_res` macro breaks Eigen's headers.
+#include <httplib.h>
+
+namespace voxeld::http {
+
+nlohmann::json parse_json_body(const httplib::Request& req);  // throws ApiError 400 / 415
+// A string field of a JSON body; "" when absent and not required. Throws ApiError 400.
+std::string string_field(const nlohmann::json& body, const char* key, bool required);
+
+struct RequestLimits {
+  long max_points = 0;               // --max-points (0: none)
+  const DataRoots* roots = nullptr;  // where {"path"}, calib_path and image_path may point
+};
+
+// The point cloud of a detection or points request, parsed from its body: an upload (octet-stream, or multipart
+// with 'cloud', 'calib' and 'image' parts) or JSON naming files under the data roots.
+struct CloudRequest {
+  PointCloud points;  // (N, 4), at most max_points rows
+  std::optional<Calibration> calib;
+  std::string image_path;                  // a frame's camera image under a data root
+  std::optional<std::string> image_bytes;  // an uploaded camera image
+  bool is_json = false;
+  nlohmann::json body;  // the JSON body's other fields (options)
+};
+// Throws ApiError 400/403/404/413/415 (and voxeld::Error for unreadable files, mapped the same way).
+CloudRequest parse_cloud_request(const httplib::Request& req, const RequestLimits& limits);
+
+// POST /v1/detect: the cloud and the options, from the JSON body or the query.
+struct DetectRequest {
+  CloudRequest cloud;
+  double score_threshold = -1;  // -1: the model's own
+  double nms_iou = -1;
+  bool first_stage_only = false;
+  std::vector<std::string> classes;  // empty: every class the model detects (checked against it by the route)
+  std::string format = "json";       // json | kitti | png
+  std::string view = "bev";          // bev | camera (png)
+};
+DetectRequest parse_detect_request(const httplib::Request& req, const RequestLimits& limits);
+
+}  // namespace voxeld::http
