@@ -52,6 +52,8 @@ std::string text(const json& object, const std::string& key, const std::string& 
 
 std::string split_name(const json& object, const std::string& where, const std::string& fallback) {
   const std::string split = text(object, "split", where, fallback);
+  // A file name: longer ones made the file system's checks throw (found by tests/fuzz/job_request_fuzz.cpp).
+  if (split.size() > 64) bad(where + ".split must be an ImageSets name of at most 64 characters");
   if (!std::regex_match(split, std::regex("[A-Za-z0-9_.-]+")) || split == "." || split == "..")
     bad(where + ".split '" + split + "' must be an ImageSets name such as train or val");
   return split;

@@ -364,6 +364,9 @@ TEST_F(Jobs, BadRequestsAreJsonErrorsNamingTheProblem) {
   testing::write_text(state_.file("tree/ImageSets/val.txt"), "");
   check(post({{"kind", "eval"}, {"data", {{"root", state_.file("tree")}, {"split", "val"}}}}), 422,
         "ImageSets/val.txt lists no frames");
+  // Found by tests/fuzz/job_request_fuzz.cpp: a split name past the file system's limit threw from its checks (500).
+  check(post({{"kind", "eval"}, {"data", {{"root", state_.file("tree")}, {"split", std::string(300, 'a')}}}}), 400,
+        "at most 64 characters");
 }
 
 // A server started with relative --state-dir and --model-dir: its job steps run inside their job directories, so
