@@ -189,7 +189,7 @@ components:
         and eval); without that file every frame is used.
       properties:
         root: {type: string}
-        split: {type: string, example: train}
+        split: {type: string, pattern: "^[A-Za-z0-9_.-]+$", maxLength: 64, example: train}
         synthkitti:
           type: object
           properties:

@@ -6,6 +6,7 @@
 #include <sys/stat.h>
 
 #include <algorithm>
+#include <cctype>
 #include <charconv>
 #include <cstdio>
 #include <cstring>
@@ -142,9 +143,12 @@ long check_pcd_header(const std::string& path) {
   while (std::getline(in, line) && line_no < 64) {
     ++line_no;
     if (!line.empty() && line.back() == '\r') line.pop_back();
-    if (line.empty() || line[0] == '#') continue;
+    if (!line.empty() && line[0] == '#') continue;
+    // PCL's reader crashed on a blank first line (found by tests/fuzz/pcd_fuzz.cpp): every header line is a
+    // keyword at its start.
+    if (line.empty() || std::isspace(static_cast<unsigned char>(line[0])))
+      throw parse_error(path, line_no, "", "a PCD header line starts with a keyword, not a blank");
     const auto tokens = text::split_whitespace(line);
-    if (tokens.empty()) continue;
     const std::string key(tokens[0]);
     static const char* kKnown[] = {"VERSION", "FIELDS", "SIZE",      "TYPE",   "COUNT",
                                    "WIDTH",   "HEIGHT", "VIEWPOINT", "POINTS", "DATA"};

@@ -185,6 +185,8 @@ TEST(PointCloud, ClaimedSizesAreCheckedBeforeAnythingIsRead) {
   vector_z.append(3 * 20, '\0');
   testing::write_text(dir.file("vector_z.pcd"), vector_z);
   EXPECT_VOXELD_ERROR(read_pcd(dir.file("vector_z.pcd")), "vector_z.pcd", "field z", "single float32");
+  testing::write_text(dir.file("blank.pcd"), "\t\n" + header + std::string(36, '\0'));
+  EXPECT_VOXELD_ERROR(read_pcd(dir.file("blank.pcd")), "blank.pcd:1", "starts with a keyword");
   std::string to_end = header;
   to_end.back() = '\t';
   to_end.append(36, '\1');
