@@ -108,11 +108,9 @@ double file_size(const std::string& path) {
   return static_cast<double>(info.st_size);
 }
 
-// PCL 1.13's PCDReader dereferences garbage on a malformed header (it crashed on a text file in our tests), and
-// allocates whatever POINTS claims, so the header is checked here first: the keys PCL relies on, consistent field
-// counts, and a point count the file's bytes can hold. Returns the point count.
 // PCL's PCD reader goes on reading lines past DATA, into the data, and takes one that starts with a header
-// keyword for a header line: a "COLUMNS" line in binary data made it read freed memory (found by
+// keyword (after blanks) for a header line: a "COLUMNS" line in binary data made it read freed memory, an ASCII
+// line " FIELDS.3" allocate 100 TB (found by
 // tests/fuzz/pcd_fuzz.cpp; the input is in tests/fuzz/regressions/pcd). Such a file never reaches PCL.
 void check_no_header_lines_in_data(const std::string& path, size_t header_bytes) {
   const std::string content = text::read_file(path);
@@ -125,8 +123,11 @@ void check_no_header_lines_in_data(const std::string& path, size_t header_bytes)
       at = next;  // the loop's ++at steps past it
       continue;
     }
+    // PCL splits the line on blanks and compares the first word's start with each keyword.
+    size_t word = at;
+    while (word < content.size() && (content[word] == ' ' || content[word] == '\t' || content[word] == '\r')) ++word;
     for (const char* keyword : kKeywords) {
-      if (content.compare(at, std::strlen(keyword), keyword) == 0)
+      if (content.compare(word, std::strlen(keyword), keyword) == 0)
         throw parse_error(path, 0, keyword,
                           "the data holds a line that starts with this header keyword at byte " + std::to_string(at) +
                               " (PCL would read it as the header)");
@@ -134,6 +135,9 @@ void check_no_header_lines_in_data(const std::string& path, size_t header_bytes)
   }
 }
 
+// PCL 1.13's PCDReader dereferences garbage on a malformed header (it crashed on a text file in our tests), and
+// allocates whatever POINTS claims, so the header is checked here first: the keys PCL relies on, consistent field
+// counts, and a point count the file's bytes can hold. Returns the point count.
 long check_pcd_header(const std::string& path) {
   std::ifstream in(path, std::ios::binary);
   std::map<std::string, std::vector<std::string>> keys;

@@ -187,6 +187,10 @@ TEST(PointCloud, ClaimedSizesAreCheckedBeforeAnythingIsRead) {
   EXPECT_VOXELD_ERROR(read_pcd(dir.file("vector_z.pcd")), "vector_z.pcd", "field z", "single float32");
   testing::write_text(dir.file("blank.pcd"), "\t\n" + header + std::string(36, '\0'));
   EXPECT_VOXELD_ERROR(read_pcd(dir.file("blank.pcd")), "blank.pcd:1", "starts with a keyword");
+  std::string indented = header;
+  indented.replace(indented.find("DATA binary"), 11, "DATA ascii");
+  testing::write_text(dir.file("indented.pcd"), indented + "1 2 3\n FIELDS.3\n4 5 6\n");
+  EXPECT_VOXELD_ERROR(read_pcd(dir.file("indented.pcd")), "indented.pcd", "field FIELDS", "PCL would read it");
   std::string to_end = header;
   to_end.back() = '\t';
   to_end.append(36, '\1');
