@@ -46,7 +46,9 @@ for t in "${TARGETS[@]}"; do
       { tail -40 build/fuzz/"$t"-regressions.log; exit 1; }
   fi
   echo "== fuzz $t: ${SECONDS_EACH} s"
-  (cd build/fuzz && "../../$bin" -max_total_time="$SECONDS_EACH" -max_len=65536 -timeout=10 -rss_limit_mb=2048 \
+  # A fixed seed (VOXELD_FUZZ_SEED, default 1): from the same corpus, a run makes the same inputs in the same order.
+  (cd build/fuzz && "../../$bin" -seed="${VOXELD_FUZZ_SEED:-1}" -max_total_time="$SECONDS_EACH" -max_len=65536 \
+    -timeout=10 -rss_limit_mb=2048 \
     -print_final_stats=1 corpus/"$t" > "$t".log 2>&1) || { tail -60 build/fuzz/"$t".log; exit 1; }
   grep -E "stat::number_of_executed_units|stat::new_units_added" build/fuzz/"$t".log | tr '\n' ' '
   echo "corpus $(ls build/fuzz/corpus/"$t" | wc -l) inputs"

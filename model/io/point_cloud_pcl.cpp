@@ -235,7 +235,13 @@ long check_ply_header(const std::string& path) {
   double min_bytes = 0, element_bytes = 0, element_count = 0, ascii_values = 0;
   long vertices = -1;
   bool ended = false;
+  std::string element_name;
+  int element_line = 0;
   auto close_element = [&] {
+    // PCL's parser reads a property-less element's entries one at a time from nothing: 10^17 of them hung it
+    // (found by tests/fuzz/ply_fuzz.cpp).
+    if (element_count > 0 && ascii_values == 0)
+      throw parse_error(path, element_line, "element", "'" + element_name + "' has entries but no properties");
     min_bytes += element_count * (format == "ascii" ? std::max(1.0, ascii_values) * 2 : element_bytes);
   };
   while (std::getline(in, line) && line_no < 4096) {
@@ -256,7 +262,9 @@ long check_ply_header(const std::string& path) {
         throw parse_error(path, line_no, "format", "'" + format + "' is not ascii or binary");
     } else if (key == "element") {
       if (tokens.size() != 3) throw parse_error(path, line_no, "element", "expected 'element NAME COUNT'");
-      close_element();
+      if (element_line > 0) close_element();
+      element_name = std::string(tokens[1]);
+      element_line = line_no;
       element_count = static_cast<double>(parse_count(std::string(tokens[2]), path, line_no, "element"));
       element_bytes = 0;
       ascii_values = 0;
@@ -276,7 +284,7 @@ long check_ply_header(const std::string& path) {
   if (!ended) throw parse_error(path, 0, "end_header", "missing from the PLY header");
   if (format.empty()) throw parse_error(path, 0, "format", "missing from the PLY header");
   if (vertices < 0) throw parse_error(path, 0, "vertex", "the PLY file has no vertex element");
-  close_element();
+  if (element_line > 0) close_element();
   const double data_bytes = file_size(path) - static_cast<double>(in.tellg());
   check_claimed_size(path, "element vertex", vertices, format == "ascii" ? min_bytes - 1 : min_bytes, data_bytes);
   return vertices;

@@ -200,6 +200,11 @@ TEST(PointCloud, ClaimedSizesAreCheckedBeforeAnythingIsRead) {
                       "ply\nformat binary_little_endian 1.0\nelement vertex 0\nproperty float x\n"
                       "property float y\nproperty float z\nend_header\n");
   EXPECT_EQ(read_ply(dir.file("empty.ply")).rows(), 0);
+  testing::write_text(dir.file("hang.ply"),
+                      "ply\nformat binary_little_endian 1.0\nelement nothing 388888888888888888\nelement vertex 1\n"
+                      "property float x\nproperty float y\nproperty float z\nend_header\n" +
+                          std::string(12, '\0'));
+  EXPECT_VOXELD_ERROR(read_ply(dir.file("hang.ply")), "hang.ply:3", "'nothing' has entries but no properties");
   // A binary PCD that holds what it claims still reads.
   std::string ok =
       "VERSION 0.7\nFIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nCOUNT 1 1 1\nWIDTH 2\nHEIGHT 1\n"
