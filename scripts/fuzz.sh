@@ -10,7 +10,6 @@ cd "$(dirname "$0")/.."
 SECONDS_EACH=${1:-20}
 shift || true
 TARGETS=("$@")
-if [ ${#TARGETS[@]} -eq 0 ]; then TARGETS=(kitti_bin labels results calib pcd ply config checkpoint job_request detect_request); fi
 SHARED=../shared
 
 if [ ! -f build/fuzz/build.ninja ]; then
@@ -18,6 +17,10 @@ if [ ! -f build/fuzz/build.ninja ]; then
     -DVOXELD_BUILD_BENCH=OFF > /dev/null
 fi
 cmake --build build/fuzz -j "$(nproc)" --target voxeld_fuzzers
+# Every target tests/fuzz/CMakeLists.txt builds, unless some are named.
+if [ ${#TARGETS[@]} -eq 0 ]; then
+  for bin in build/fuzz/tests/fuzz/fuzz_*; do TARGETS+=("${bin##*/fuzz_}"); done
+fi
 
 # Seeds from ../shared: a few of each kind of real file (a .bin cut to its first 4096 points).
 seed_from_shared() {

@@ -12,6 +12,7 @@
 #include <string>
 
 #include "cli/eval_command.h"
+#include "cli/exit_status.h"
 
 namespace {
 

@@ -6,6 +6,7 @@
 #include <filesystem>
 
 #include "cli/commands.h"
+#include "cli/exit_status.h"
 #include "common/error.h"
 #include "common/text.h"
 #include "eval/eval_plots.h"

@@ -108,29 +108,21 @@ double file_size(const std::string& path) {
   return static_cast<double>(info.st_size);
 }
 
-// PCL's PCD reader goes on reading lines past DATA, into the data, and takes one that starts with a header
-// keyword (after blanks) for a header line: a "COLUMNS" line in binary data made it read freed memory, an ASCII
-// line " FIELDS.3" allocate 100 TB (found by
-// tests/fuzz/pcd_fuzz.cpp; the input is in tests/fuzz/regressions/pcd). Such a file never reaches PCL.
-void check_no_header_lines_in_data(const std::string& path, size_t header_bytes) {
-  const std::string content = text::read_file(path);
+// PCL's PCD reader goes on reading lines past DATA, into the data, and takes one whose first word starts with a
+// header keyword for a header line: a "COLUMNS" line in binary data made it read freed memory, an ASCII line
+// " FIELDS.3" allocate 100 TB (found by tests/fuzz/pcd_fuzz.cpp; the inputs are in tests/fuzz/regressions/pcd).
+// Such a file never reaches PCL. `in` stands at the first byte of the data, `offset` bytes into the file.
+void check_no_header_lines_in_data(std::istream& in, const std::string& path, std::streamoff offset) {
   static const char* kKeywords[] = {"VERSION", "FIELDS", "COLUMNS",   "SIZE",   "TYPE", "COUNT",
                                     "WIDTH",   "HEIGHT", "VIEWPOINT", "POINTS", "DATA"};
-  for (size_t at = header_bytes; at < content.size(); ++at) {
-    if (at != header_bytes && content[at - 1] != '\n') {
-      const size_t next = content.find('\n', at);
-      if (next == std::string::npos) break;
-      at = next;  // the loop's ++at steps past it
-      continue;
-    }
-    // PCL splits the line on blanks and compares the first word's start with each keyword.
-    size_t word = at;
-    while (word < content.size() && (content[word] == ' ' || content[word] == '\t' || content[word] == '\r')) ++word;
+  for (std::string line; std::getline(in, line); offset += static_cast<std::streamoff>(line.size()) + 1) {
+    const size_t word = line.find_first_not_of(" \t\r");  // PCL splits the line on blanks
+    if (word == std::string::npos) continue;
     for (const char* keyword : kKeywords) {
-      if (content.compare(word, std::strlen(keyword), keyword) == 0)
+      if (line.compare(word, std::strlen(keyword), keyword) == 0)
         throw parse_error(path, 0, keyword,
-                          "the data holds a line that starts with this header keyword at byte " + std::to_string(at) +
-                              " (PCL would read it as the header)");
+                          "the data holds a line that starts with this header keyword at byte " +
+                              std::to_string(offset) + " (PCL would read it as the header)");
     }
   }
 }
@@ -208,7 +200,7 @@ long check_pcd_header(const std::string& path) {
     values_per_point += static_cast<double>(count);
   }
   const double data_bytes = file_size(path) - header_bytes;
-  check_no_header_lines_in_data(path, static_cast<size_t>(header_bytes));
+  if (header_end >= 0) check_no_header_lines_in_data(in, path, header_end);
   const double n = static_cast<double>(points);
   if (data == "binary") check_claimed_size(path, "POINTS", points, n * bytes_per_point, data_bytes);
   if (data == "ascii") check_claimed_size(path, "POINTS", points, n * values_per_point * 2 - 1, data_bytes);

@@ -411,6 +411,15 @@ RoiHeadOutput VoxelNetImpl::second_stage(const FirstStageOutput& first, const to
 }
 
 FirstStageOutput VoxelNetImpl::forward(const VoxelBatch& batch, std::array<double, 4>* ms) {
+  return forward_with(batch, ms,
+                      {[&](const VoxelBatch& b) { return vfe(b); },
+                       [&](const VfeOutput& f, const VoxelBatch& b) {
+                         return backbone_3d_sparse ? backbone_3d_sparse(f, b) : backbone_3d(f, b);
+                       },
+                       [&](const BevMap& bev) { return backbone_2d(bev); }});
+}
+
+FirstStageOutput VoxelNetImpl::forward_with(const VoxelBatch& batch, std::array<double, 4>* ms, const Stages& stages) {
   auto t = std::chrono::steady_clock::now();
   FirstStageOutput result;
   BevMap bev;
@@ -418,11 +427,10 @@ FirstStageOutput VoxelNetImpl::forward(const VoxelBatch& batch, std::array<doubl
     bev.map = batch.bev;
     if (ms) (*ms)[0] = 0, (*ms)[1] = ms_since(t);
   } else {
-    const VfeOutput features = vfe(batch);
+    const VfeOutput features = stages.vfe(batch);
     if (ms) (*ms)[0] = ms_since(t);
     t = std::chrono::steady_clock::now();
-    const Backbone3dOutput volume =
-        backbone_3d_sparse ? backbone_3d_sparse(features, batch) : backbone_3d(features, batch);
+    const Backbone3dOutput volume = stages.backbone_3d(features, batch);
     // map_to_bev: fold the height axis into channels.
     const auto& v = volume.volume;
     bev.map = v.reshape({v.size(0), v.size(1) * v.size(2), v.size(3), v.size(4)});
@@ -432,7 +440,7 @@ FirstStageOutput VoxelNetImpl::forward(const VoxelBatch& batch, std::array<doubl
     if (ms) (*ms)[1] = ms_since(t);
   }
   t = std::chrono::steady_clock::now();
-  const Backbone2dOutput features = backbone_2d(bev);
+  const Backbone2dOutput features = stages.backbone_2d(bev);
   if (ms) (*ms)[2] = ms_since(t);
   t = std::chrono::steady_clock::now();
   result.head = dense_head(features);

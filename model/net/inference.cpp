@@ -1,17 +1,12 @@
 #include "net/inference.h"
 
 #include <algorithm>
-#include <chrono>
 
 #include "common/error.h"
 
 namespace voxeld::net {
 
 namespace {
-
-double ms_since(std::chrono::steady_clock::time_point t) {
-  return std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t).count();
-}
 
 std::vector<std::pair<const void*, int64_t>> fingerprint_of(VoxelNetImpl& network) {
   std::vector<std::pair<const void*, int64_t>> f;
@@ -171,40 +166,18 @@ torch::Tensor InferencePlan::backbone_2d(const torch::Tensor& bev) const {
 FirstStageOutput InferencePlan::forward(const VoxelBatch& batch, std::array<double, 4>* ms) const {
   torch::NoGradGuard no_grad;
   VoxelNetImpl& n = *network_;
-  auto t = std::chrono::steady_clock::now();
-  FirstStageOutput result;
-  BevMap bev;
-  if (n.config.vfe == VfeKind::HandcraftedBev) {
-    bev.map = batch.bev;
-    if (ms) (*ms)[0] = 0, (*ms)[1] = ms_since(t);
-  } else {
-    const VfeOutput features = vfe(batch);
-    if (ms) (*ms)[0] = ms_since(t);
-    t = std::chrono::steady_clock::now();
-    Backbone3dOutput volume;
-    if (n.backbone_3d_sparse) {
-      volume = n.backbone_3d_sparse->forward_with(
-          features, batch, [&](size_t level, size_t index, const torch::Tensor& f, const Rulebook& rulebook) {
-            const Affine& block = sparse_blocks_[level][index];
-            return sparse_conv_relu_fused(f, block.weight, block.bias, rulebook);  // (M, Cout)
-          });
-    } else {
-      volume = n.backbone_3d->forward(features, batch);
-    }
-    const auto& v = volume.volume;  // map_to_bev: the height axis folded into channels
-    bev.map = v.reshape({v.size(0), v.size(1) * v.size(2), v.size(3), v.size(4)});
-    if (n.config.roi_head) {
-      for (int l : n.config.roi_levels) result.levels.push_back(volume.levels.at(static_cast<size_t>(l - 1)));
-    }
-    if (ms) (*ms)[1] = ms_since(t);
-  }
-  t = std::chrono::steady_clock::now();
-  const Backbone2dOutput features{backbone_2d(bev.map)};
-  if (ms) (*ms)[2] = ms_since(t);
-  t = std::chrono::steady_clock::now();
-  result.head = n.dense_head->forward(features);
-  if (ms) (*ms)[3] = ms_since(t);
-  return result;
+  return n.forward_with(batch, ms,
+                        {[&](const VoxelBatch& b) { return vfe(b); },
+                         [&](const VfeOutput& features, const VoxelBatch& b) {
+                           if (!n.backbone_3d_sparse) return n.backbone_3d->forward(features, b);
+                           return n.backbone_3d_sparse->forward_with(
+                               features, b,
+                               [&](size_t level, size_t index, const torch::Tensor& f, const Rulebook& rulebook) {
+                                 const Affine& block = sparse_blocks_[level][index];
+                                 return sparse_conv_relu_fused(f, block.weight, block.bias, rulebook);  // (M, Cout)
+                               });
+                         },
+                         [&](const BevMap& bev) { return Backbone2dOutput{backbone_2d(bev.map)}; }});
 }
 
 RoiHeadOutput InferencePlan::second_stage(const FirstStageOutput& first, const torch::Tensor& rois,

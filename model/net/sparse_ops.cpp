@@ -281,7 +281,9 @@ struct GridNeighbours {
   }
 };
 
-// Distinct non-negative int64 keys numbered 0, 1, ... in order of first insertion (open addressing).
+// Distinct non-negative int64 keys numbered 0, 1, ... in order of first insertion (open addressing). Not
+// std::unordered_map: with it the RoI head took 9.5-10.9 ms a real-mix frame against 8.0-8.2 (BM_RealMix, 2
+// threads): a node allocated for each of the ~65k grid points a frame.
 class KeyNumbers {
  public:
   explicit KeyNumbers(size_t capacity) {
@@ -511,13 +513,9 @@ torch::Tensor sparse_conv_relu_fused(const torch::Tensor& features, const torch:
   const auto w = weight.contiguous();
   const auto b = bias.contiguous();
   const auto neighbours = rulebook.neighbours.contiguous();
+  if (cout > kMaxMlpWidth)  // wide layers: sparse_conv's gather and one GEMM
+    return torch::relu(sparse_conv(x, w.reshape({kernel, cin, cout}), rulebook) + b);
   auto out = torch::empty({rulebook.num_out, cout}, x.options());
-  if (cout > kMaxMlpWidth) {  // wide layers: the gather and one GEMM
-    const auto padded = torch::cat({x, torch::zeros({1, cin}, x.options())}, 0);
-    const auto rows = neighbours.masked_fill(neighbours.lt(0), x.size(0));
-    return torch::addmm(b, padded.index_select(0, rows.reshape({-1})).reshape({rulebook.num_out, kernel * cin}), w)
-        .relu_();
-  }
   const int64_t m = rulebook.num_out;
   const int64_t* nb = neighbours.data_ptr<int64_t>();
   const float* xp = x.data_ptr<float>();

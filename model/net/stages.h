@@ -147,6 +147,14 @@ struct VoxelNetImpl : torch::nn::Module {
   VoxelNetImpl(const DetectorConfig& c, int anchors_per_location);
   // stage_ms: vfe, backbone_3d, backbone_2d, dense_head.
   FirstStageOutput forward(const VoxelBatch& batch, std::array<double, 4>* stage_ms = nullptr);
+  // The same with the vfe, backbone_3d and backbone_2d stages given (the inference plan's folded ones); map_to_bev,
+  // the kept levels, the dense head and the timing are forward's.
+  struct Stages {
+    std::function<VfeOutput(const VoxelBatch&)> vfe;
+    std::function<Backbone3dOutput(const VfeOutput&, const VoxelBatch&)> backbone_3d;
+    std::function<Backbone2dOutput(const BevMap&)> backbone_2d;
+  };
+  FirstStageOutput forward_with(const VoxelBatch& batch, std::array<double, 4>* stage_ms, const Stages& stages);
   // The RoI head on the kept levels: rois (R, 7), roi_batch (R,) int64.
   RoiHeadOutput second_stage(const FirstStageOutput& first, const torch::Tensor& rois, const torch::Tensor& roi_batch);
   DetectorConfig config;

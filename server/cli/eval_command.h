@@ -3,12 +3,9 @@
 #pragma once
 
 #include <CLI/CLI.hpp>
-#include <cstdio>
-#include <exception>
 #include <string>
 #include <vector>
 
-#include "common/error.h"
 #include "eval/kitti_eval.h"
 
 namespace voxeld::cli {
@@ -38,22 +35,6 @@ inline CLI::App* add_eval_command(CLI::App& app, EvalArgs& eval) {
   cmd->add_option("--json", eval.json_out, "Write the full report (AP11, AP40, curves) as JSON");
   cmd->add_option("--plots", eval.plots_dir, "Write precision-recall and per-frame IoU PNGs here");
   return cmd;
-}
-
-// Runs a subcommand: a voxeld::Error prints "voxeld: error: ..." and exits 2 for bad input (or too large), 1
-// otherwise; any other exception is an internal error (1).
-template <class Run>
-int run_reporting_errors(Run&& run) {
-  try {
-    return run();
-  } catch (const Error& e) {
-    std::fprintf(stderr, "voxeld: error: %s\n", e.what());
-    const auto kind = e.kind();
-    return kind == Error::Kind::InvalidInput || kind == Error::Kind::TooLarge ? 2 : 1;
-  } catch (const std::exception& e) {
-    std::fprintf(stderr, "voxeld: internal error: %s\n", e.what());
-    return 1;
-  }
 }
 
 }  // namespace voxeld::cli

@@ -160,12 +160,8 @@ json Server::Impl::model_json(const service::ModelInfo& m) const {
           {"metrics", recorded_metrics(m.path)}};
 }
 
-CloudRequest Server::Impl::read_cloud_request(const httplib::Request& req) const {
-  return parse_cloud_request(req, {options.max_points, &roots});
-}
-
 void Server::Impl::detect(const httplib::Request& req, httplib::Response& res) {
-  DetectRequest request = parse_detect_request(req, {options.max_points, &roots});
+  DetectRequest request = parse_detect_request(req, request_limits());
   const std::string& image_path = request.cloud.image_path;  // a camera picture needs the frame's image
   const std::optional<std::string>& image_bytes = request.cloud.image_bytes;
   const std::string& format = request.format;

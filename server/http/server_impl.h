@@ -51,7 +51,7 @@ struct Server::Impl {
   void routes();
   void job_routes();
   void viewer_routes();
-  CloudRequest read_cloud_request(const httplib::Request& req) const;  // throws ApiError 400/403/404/413/415
+  RequestLimits request_limits() const { return {options.max_points, &roots}; }
   void detect(const httplib::Request& req, httplib::Response& res);
   nlohmann::json model_json(const service::ModelInfo& m) const;
   jobs::SpecContext spec_context() const;

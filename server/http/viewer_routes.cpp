@@ -195,7 +195,7 @@ void Server::Impl::viewer_routes() {
   // The points of a cloud as the server reads it: KITTI .bin bytes (float32 x, y, z, reflectance a point).
   http.Post("/v1/points",
             wrap("/v1/points", false, Access::Read, [this](const httplib::Request& req, httplib::Response& res) {
-              const CloudRequest c = read_cloud_request(req);
+              const CloudRequest c = parse_cloud_request(req, request_limits());
               res.set_header("X-Voxeld-Points", std::to_string(c.points.rows()));
               res.set_content(reinterpret_cast<const char*>(c.points.data()),
                               static_cast<size_t>(c.points.size()) * sizeof(float), "application/octet-stream");

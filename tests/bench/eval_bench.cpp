@@ -110,11 +110,10 @@ void BM_EvalCommandVal3769(benchmark::State& state) {
   state.counters["front_start_s"] = start_seconds("eval --help");
   state.counters["core_start_s"] = start_seconds("--help");
   state.counters["own_s"] = own;
-  if (std::getenv("VOXELD_BENCH_KEEP")) return;  // the tree stays for profiling
   state.counters["seconds"] = seconds / static_cast<double>(state.iterations());
   state.counters["time/aim(0.5s)"] = seconds / static_cast<double>(state.iterations()) / 0.5;
   state.counters["frames"] = static_cast<double>(frames.size());
-  std::filesystem::remove_all(root);
+  if (!std::getenv("VOXELD_BENCH_KEEP")) std::filesystem::remove_all(root);  // kept: a tree to profile on
 }
 BENCHMARK(BM_EvalCommandVal3769)->Unit(benchmark::kSecond)->UseRealTime()->Iterations(5);
 

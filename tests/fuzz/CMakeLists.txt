@@ -1,7 +1,7 @@
 # libFuzzer targets: one a parser of untrusted input, each linked with -fsanitize=fuzzer on top of the ASan + UBSan
 # build (VOXELD_FUZZ in the top-level CMakeLists.txt). scripts/fuzz.sh builds and runs them.
 get_filename_component(VOXELD_SHARED_DIR "${PROJECT_SOURCE_DIR}/../shared" ABSOLUTE)
-set(VOXELD_FUZZERS kitti_bin labels results calib pcd ply config checkpoint)  # fuzz_job_request below
+set(VOXELD_FUZZERS kitti_bin labels results calib pcd ply config checkpoint)  # the two requests below
 add_custom_target(voxeld_fuzzers)
 foreach(name ${VOXELD_FUZZERS})
   add_executable(fuzz_${name} ${name}_fuzz.cpp)
@@ -11,20 +11,20 @@ foreach(name ${VOXELD_FUZZERS})
   add_dependencies(voxeld_fuzzers fuzz_${name})
 endforeach()
 
-# The job request: the server's own parsing, compiled in (voxeld_http would bring the networks and LibTorch).
-add_executable(fuzz_job_request job_request_fuzz.cpp ${PROJECT_SOURCE_DIR}/server/jobs/job_spec.cpp
-               ${PROJECT_SOURCE_DIR}/server/http/data_roots.cpp ${PROJECT_SOURCE_DIR}/server/http/api_error.cpp)
-target_include_directories(fuzz_job_request PRIVATE ${CMAKE_CURRENT_SOURCE_DIR} ${PROJECT_SOURCE_DIR}/server)
-target_link_libraries(fuzz_job_request PRIVATE voxeld_model voxeld_warnings nlohmann_json::nlohmann_json)
-target_link_options(fuzz_job_request PRIVATE -fsanitize=fuzzer)
-add_dependencies(voxeld_fuzzers fuzz_job_request)
-
-# The detection request: the route's parsing (http/requests.cpp) with the data roots, on httplib's Request.
-add_executable(fuzz_detect_request detect_request_fuzz.cpp ${PROJECT_SOURCE_DIR}/server/http/requests.cpp
-               ${PROJECT_SOURCE_DIR}/server/http/data_roots.cpp ${PROJECT_SOURCE_DIR}/server/http/api_error.cpp)
-target_include_directories(fuzz_detect_request PRIVATE ${CMAKE_CURRENT_SOURCE_DIR} ${PROJECT_SOURCE_DIR}/server)
-target_compile_definitions(fuzz_detect_request PRIVATE VOXELD_SHARED_DIR="${VOXELD_SHARED_DIR}")
-target_link_libraries(fuzz_detect_request PRIVATE voxeld_model voxeld_warnings nlohmann_json::nlohmann_json
-                      PkgConfig::HTTPLIB)
-target_link_options(fuzz_detect_request PRIVATE -fsanitize=fuzzer)
-add_dependencies(voxeld_fuzzers fuzz_detect_request)
+# The two requests: the server's own parsing compiled in (voxeld_http would bring the networks and LibTorch):
+# the job request (jobs/job_spec.cpp) and the detection request (http/requests.cpp, on httplib's Request).
+foreach(name job_request detect_request)
+  if(name STREQUAL job_request)
+    set(parser ${PROJECT_SOURCE_DIR}/server/jobs/job_spec.cpp)
+  else()
+    set(parser ${PROJECT_SOURCE_DIR}/server/http/requests.cpp)
+  endif()
+  add_executable(fuzz_${name} ${name}_fuzz.cpp ${parser} ${PROJECT_SOURCE_DIR}/server/http/data_roots.cpp
+                 ${PROJECT_SOURCE_DIR}/server/http/api_error.cpp)
+  target_include_directories(fuzz_${name} PRIVATE ${CMAKE_CURRENT_SOURCE_DIR} ${PROJECT_SOURCE_DIR}/server)
+  target_compile_definitions(fuzz_${name} PRIVATE VOXELD_SHARED_DIR="${VOXELD_SHARED_DIR}")
+  target_link_libraries(fuzz_${name} PRIVATE voxeld_model voxeld_warnings nlohmann_json::nlohmann_json
+                        PkgConfig::HTTPLIB)
+  target_link_options(fuzz_${name} PRIVATE -fsanitize=fuzzer)
+  add_dependencies(voxeld_fuzzers fuzz_${name})
+endforeach()
