@@ -32,6 +32,9 @@ PACKAGES=(
   # networks: LibTorch C++ API (CPU build in Debian), and OpenBLAS (OpenMP build, as LibTorch threads) as the
   # system BLAS: without it LibTorch's GEMMs run on the reference BLAS, 5-10x slower
   libtorch-dev libopenblas0-openmp
+  # data-parallel training: the Gloo headers LibTorch's c10d ProcessGroupGloo.hpp includes (libtorch1.13 already
+  # links the library, libgloo0)
+  libgloo-dev
   # HTTP server/client and JSON at the server edge; zlib also checks checkpoints' CRC-32 before they are loaded
   libcpp-httplib-dev nlohmann-json3-dev libssl-dev libbrotli-dev zlib1g-dev
   # command-line parsing (subcommands of the one voxeld binary)

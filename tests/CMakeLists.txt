@@ -81,6 +81,14 @@ if(VOXELD_BUILD_BENCH)
   target_link_libraries(voxeld_load_bench PRIVATE voxeld_net voxeld_warnings PkgConfig::HTTPLIB
                         nlohmann_json::nlohmann_json)
   add_dependencies(voxeld_load_bench voxeld)
+  # Not in the `bench` target: it runs for half an hour (VOXELD_SOAK_MINUTES).
+  add_executable(voxeld_soak_bench bench/soak_bench.cpp)
+  target_include_directories(voxeld_soak_bench PRIVATE ${CMAKE_CURRENT_SOURCE_DIR})
+  target_compile_definitions(voxeld_soak_bench PRIVATE VOXELD_SHARED_DIR="${VOXELD_SHARED_DIR}"
+                                                       VOXELD_SOURCE_DIR="${PROJECT_SOURCE_DIR}"
+                                                       VOXELD_BINARY="$<TARGET_FILE:voxeld>")
+  target_link_libraries(voxeld_soak_bench PRIVATE voxeld_warnings PkgConfig::HTTPLIB nlohmann_json::nlohmann_json)
+  add_dependencies(voxeld_soak_bench voxeld)
   add_custom_target(bench COMMAND voxeld_bench COMMAND voxeld_eval_bench COMMAND voxeld_sim_bench
                     COMMAND voxeld_detector_bench COMMAND voxeld_load_bench
                     DEPENDS voxeld_bench voxeld_eval_bench voxeld_sim_bench voxeld_detector_bench voxeld_load_bench

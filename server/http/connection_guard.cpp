@@ -110,7 +110,10 @@ void ConnectionGuard::enqueue(std::function<void()> fn) {
     return;
   }
   tasks_.emplace_back(std::move(fn), std::move(c));
-  if (idle_ == 0 && running_threads_ < options_.max_connections + 1) {
+  // More tasks waiting than threads idle: an idle thread that has not woken yet is already some task's, so counting
+  // it again left a burst of new connections queued behind kept-alive ones until their header deadline cut them
+  // (3 of 16 clients at a soak's start).
+  if (static_cast<int>(tasks_.size()) > idle_ && running_threads_ < options_.max_connections + 1) {
     ++running_threads_;
     std::thread([this] { worker(); }).detach();
   }

@@ -1,7 +1,8 @@
 // The HTTP server's connections kept from starving each other. httplib gives each connection a thread of a fixed
 // pool for as long as it lasts and only bounds each read (a byte every 2 s never trips it), so four slow clients
 // once held all four threads and /health stopped answering. ConnectionGuard is httplib's task queue instead:
-//   - a thread for every connection, started when none is idle (up to max_connections; idle ones above
+//   - a thread for every connection, started when more wait than threads are idle (up to max_connections; idle ones
+//   above
 //     min_threads leave after a while), so a held connection never delays another;
 //   - deadlines by phase, enforced by a watchdog that shuts the socket down: the request line and headers within
 //     header_seconds of the connection (or of the previous answer on a kept-alive one), the body at

@@ -382,6 +382,44 @@ TEST(ServerLifecycle, SlowClientsHoldTheirConnectionsNotTheServer) {
   EXPECT_EQ(after->status, 200);
 }
 
+// A burst of new kept-alive connections: each gets a thread of its own. The pool once counted a woken but not yet
+// running thread as idle, so of 16 clients connecting at once some waited behind kept-alive connections until the
+// header deadline cut them (found by the soak benchmark: 3 of 16 at its start).
+TEST(ServerLifecycle, ABurstOfKeptAliveConnectionsIsServedAtOnce) {
+  if (!std::filesystem::exists(kModel)) GTEST_SKIP() << "no model at " << kModel;
+  testing::TempDir dir;
+  testing::ServerProcess server(
+      {"--model", kModel, "--state-dir", dir.file("s"), "--http-threads", "2", "--header-timeout", "2"});
+  constexpr int kClients = 16;
+  std::atomic<int> ready{0}, answered{0};
+  std::vector<std::string> failures(kClients);
+  std::vector<std::thread> clients;
+  for (int i = 0; i < kClients; ++i) {
+    clients.emplace_back([&, i] {
+      httplib::Client c("127.0.0.1", server.port());
+      c.set_keep_alive(true);
+      c.set_read_timeout(10, 0);
+      ++ready;
+      while (ready < kClients) std::this_thread::yield();
+      // Three answers on the one connection, 1.2 s apart (within its own deadline), so that a connection queued
+      // behind it would pass its 2 s header deadline.
+      for (int k = 0; k < 3; ++k) {
+        auto r = c.Get("/health");
+        if (!r || r->status != 200) {
+          failures[static_cast<size_t>(i)] =
+              "request " + std::to_string(k) + ": " + (r ? std::to_string(r->status) : httplib::to_string(r.error()));
+          return;
+        }
+        ++answered;
+        std::this_thread::sleep_for(std::chrono::milliseconds(1200));
+      }
+    });
+  }
+  for (auto& t : clients) t.join();
+  for (int i = 0; i < kClients; ++i) EXPECT_EQ(failures[static_cast<size_t>(i)], "") << "client " << i;
+  EXPECT_EQ(answered.load(), 3 * kClients);
+}
+
 TEST(ServerLifecycle, SigtermStopsCleanly) {
   if (!std::filesystem::exists(kModel)) GTEST_SKIP() << "no model at " << kModel;
   ServerProcess server({});
