@@ -21,6 +21,7 @@ add_library(voxeld_model STATIC
   kitti/dataset.cpp
   kitti/image_set.cpp
   kitti/label.cpp
+  net/distributed.cpp
   render/plots.cpp
   render/render.cpp
   sim/ground_pcl.cpp
@@ -41,6 +42,7 @@ target_include_directories(voxeld_model SYSTEM PRIVATE ${OpenCV_INCLUDE_DIRS})
 
 # The networks: the only translation units that include LibTorch (its headers cost ~25 s a file to compile).
 add_library(voxeld_net STATIC
+  net/data_parallel.cpp
   net/detector.cpp
   net/inference.cpp
   net/trainer.cpp

@@ -210,6 +210,15 @@ components:
         seed: {type: integer, minimum: 0}
         max_frames: {type: integer, minimum: 0, description: "frames a dataset at most (0 = all)"}
         val_every: {type: integer, minimum: 1}
+        workers:
+          type: integer
+          minimum: 1
+          maximum: 16
+          default: 1
+          description: >
+            data-parallel ranks on the server's machine (voxeld train --local-ranks), each a child process of the
+            job with the server's --job-threads; each rank trains batch_size frames a step, so the global batch is
+            workers x batch_size. Rank 0 writes progress, checkpoints and losses; cancel and resume work as for one.
         checkpoint_minutes: {type: number, description: "checkpoint at least this often (default 2)"}
         resume_from:
           type: object

@@ -81,6 +81,7 @@ target_link_libraries(voxeld_http PUBLIC voxeld_format voxeld_net PkgConfig::HTT
 add_executable(voxeld-core
   main.cpp
   cli/job_progress.cpp
+  cli/local_ranks.cpp
   cli/serve_command.cpp
   cli/detect_command.cpp
   cli/pseudo_label_command.cpp

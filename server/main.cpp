@@ -76,6 +76,17 @@ int main(int argc, char** argv) {
                         "(repeatable)");
   train_cmd->add_option("--init", train.init,
                         "Start from this checkpoint's weights (fine-tuning; a new optimiser and schedule)");
+  train_cmd->add_option("--world-size", train.world_size,
+                        "Data-parallel ranks in all (or $WORLD_SIZE); each trains --batch-size frames a step");
+  train_cmd->add_option("--rank", train.rank, "This process's rank in [0, world size) (or $RANK)");
+  train_cmd->add_option("--master", train.master,
+                        "HOST:PORT where rank 0 serves the rendezvous (or $MASTER_ADDR and $MASTER_PORT)");
+  train_cmd->add_option("--dist-timeout", train.dist_timeout,
+                        "Seconds a rank waits for the others (rendezvous and each step) before it fails")
+      ->capture_default_str();
+  train_cmd->add_option("--local-ranks", train.local_ranks,
+                        "Start this many data-parallel ranks on this machine (child processes, --threads each)")
+      ->check(CLI::Range(1, 64));
 
   voxeld::cli::PseudoLabelArgs pseudo;
   CLI::App* pseudo_cmd =
@@ -176,6 +187,7 @@ int main(int argc, char** argv) {
     if (train_cmd->parsed()) {
       std::string command_line;
       for (int i = 0; i < argc; ++i) command_line += (i ? " " : "") + std::string(argv[i]);
+      train.argv.assign(argv, argv + argc);
       return voxeld::cli::run_train(train, command_line);
     }
     if (detect_cmd->parsed()) return voxeld::cli::run_detect(detect);

@@ -54,6 +54,10 @@ voxeld_integration_test(voxeld_cli_tests integration/cli_test.cpp)
 voxeld_integration_test(voxeld_server_tests integration/server_test.cpp)
 voxeld_integration_test(voxeld_jobs_tests integration/jobs_test.cpp)
 voxeld_integration_test(voxeld_client_tests integration/client_test.cpp)
+# Data-parallel training: the CLI's ranks as processes, their checkpoints compared with LibTorch.
+voxeld_integration_test(voxeld_distributed_tests integration/distributed_test.cpp)
+target_include_directories(voxeld_distributed_tests SYSTEM PRIVATE ${TORCH_INCLUDE_DIRS})
+target_link_libraries(voxeld_distributed_tests PRIVATE voxeld_net ${TORCH_LIBRARIES})
 
 if(VOXELD_BUILD_BENCH)
   find_package(benchmark REQUIRED)
@@ -81,6 +85,11 @@ if(VOXELD_BUILD_BENCH)
   target_link_libraries(voxeld_load_bench PRIVATE voxeld_net voxeld_warnings PkgConfig::HTTPLIB
                         nlohmann_json::nlohmann_json)
   add_dependencies(voxeld_load_bench voxeld)
+  add_executable(voxeld_train_bench bench/train_bench.cpp)
+  target_include_directories(voxeld_train_bench PRIVATE ${CMAKE_CURRENT_SOURCE_DIR})
+  target_compile_definitions(voxeld_train_bench PRIVATE VOXELD_BINARY="$<TARGET_FILE:voxeld>")
+  target_link_libraries(voxeld_train_bench PRIVATE voxeld_warnings)
+  add_dependencies(voxeld_train_bench voxeld)
   # Not in the `bench` target: it runs for half an hour (VOXELD_SOAK_MINUTES).
   add_executable(voxeld_soak_bench bench/soak_bench.cpp)
   target_include_directories(voxeld_soak_bench PRIVATE ${CMAKE_CURRENT_SOURCE_DIR})
@@ -90,8 +99,9 @@ if(VOXELD_BUILD_BENCH)
   target_link_libraries(voxeld_soak_bench PRIVATE voxeld_warnings PkgConfig::HTTPLIB nlohmann_json::nlohmann_json)
   add_dependencies(voxeld_soak_bench voxeld)
   add_custom_target(bench COMMAND voxeld_bench COMMAND voxeld_eval_bench COMMAND voxeld_sim_bench
-                    COMMAND voxeld_detector_bench COMMAND voxeld_load_bench
+                    COMMAND voxeld_detector_bench COMMAND voxeld_load_bench COMMAND voxeld_train_bench
                     DEPENDS voxeld_bench voxeld_eval_bench voxeld_sim_bench voxeld_detector_bench voxeld_load_bench
+                            voxeld_train_bench
                     USES_TERMINAL)
 endif()
 

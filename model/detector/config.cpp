@@ -553,6 +553,8 @@ DetectorConfig parse_config(const std::string& content, const std::string& sourc
       c.batch_size = integer();
     else if (key == "grad_clip")
       c.grad_clip = num();
+    else if (key == "freeze_batch_norm")
+      c.freeze_batch_norm = parse_bool(value, source, line_no, key);
     else if (key == "aug_object_rotation")
       c.aug_object_rotation = num();
     else if (key == "aug_object_translation")
@@ -702,6 +704,7 @@ std::string format_config(const DetectorConfig& c) {
   line("epochs", num(c.epochs));
   line("batch_size", num(c.batch_size));
   line("grad_clip", num(c.grad_clip));
+  line("freeze_batch_norm", c.freeze_batch_norm ? "true" : "false");
   line("aug_object_rotation", num(c.aug_object_rotation));
   line("aug_object_translation", num(c.aug_object_translation));
   line("aug_global_scale", join(as_doubles(c.aug_global_scale)));

@@ -67,6 +67,10 @@ struct DetectorConfig {
   double momentum = 0.9, weight_decay = 1e-4;
   int epochs = 30, batch_size = 2;
   double grad_clip = 10.0;
+  // BatchNorm layers normalise with their running statistics and keep them (eval mode while training): fine-tuning
+  // with small batches, and training whose result must not depend on how a batch is split (the data-parallel
+  // equality test). Default: each batch's own statistics (on each rank its own, see net/data_parallel.h).
+  bool freeze_batch_norm = false;
   // Augmentation.
   double aug_object_rotation = 0.3141592653589793;  // U[-a, a] per object
   double aug_object_translation = 1.0;              // N(0, s) per object, x and y

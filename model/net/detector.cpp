@@ -466,19 +466,31 @@ TargetBatch make_target_batch(const std::vector<AnchorTargets>& targets) {
   return t;
 }
 
-Losses compute_losses(const DetectorConfig& c, const HeadOutput& out, const TargetBatch& t) {
+Losses compute_losses(const DetectorConfig& c, const HeadOutput& out, const TargetBatch& t, const CountSum& sum) {
   Losses l;
   const auto pos = t.labels.eq(1), neg = t.labels.eq(0);
   const auto num_pos = pos.sum().item<int64_t>();
   const auto num_neg = neg.sum().item<int64_t>();
   l.positives = static_cast<int>(num_pos);
+  // What the means divide by: this batch's counts, or in data-parallel training the global batch's (every rank's
+  // loss its share of the global one, so the ranks' gradients sum to the global batch's).
+  double all_pos = static_cast<double>(num_pos), all_neg = static_cast<double>(num_neg);
+  if (sum) {
+    const std::vector<double> counts = sum({all_pos, all_neg});
+    all_pos = counts[0], all_neg = counts[1];
+  }
+  const double pos_divisor = std::max(1.0, all_pos), neg_divisor = std::max(1.0, all_neg);
   const auto logits_pos = out.cls.masked_select(pos), logits_neg = out.cls.masked_select(neg);
   torch::Tensor pos_cls, neg_cls;
   if (c.loss == LossKind::Paper) {
     // Means over positives and over negatives, weighted 1.5 and 1.0 (the seed's loss).
-    pos_cls = num_pos > 0 ? torch::binary_cross_entropy_with_logits(logits_pos, torch::ones_like(logits_pos))
+    pos_cls = num_pos > 0 ? torch::binary_cross_entropy_with_logits(logits_pos, torch::ones_like(logits_pos), {}, {},
+                                                                     torch::Reduction::Sum) /
+                                pos_divisor
                           : out.cls.sum() * 0;
-    neg_cls = num_neg > 0 ? torch::binary_cross_entropy_with_logits(logits_neg, torch::zeros_like(logits_neg))
+    neg_cls = num_neg > 0 ? torch::binary_cross_entropy_with_logits(logits_neg, torch::zeros_like(logits_neg), {}, {},
+                                                                     torch::Reduction::Sum) /
+                                neg_divisor
                           : out.cls.sum() * 0;
   } else {
     // Sigmoid focal loss, summed and normalised by the number of positives (RetinaNet, SECOND).
@@ -488,7 +500,7 @@ Losses compute_losses(const DetectorConfig& c, const HeadOutput& out, const Targ
       const double alpha = target > 0 ? c.focal_alpha : 1 - c.focal_alpha;
       const auto ce = torch::binary_cross_entropy_with_logits(logits, torch::full_like(logits, target), {}, {},
                                                               torch::Reduction::None);
-      return (alpha * torch::pow(1 - pt, c.focal_gamma) * ce).sum() / std::max<int64_t>(1, num_pos);
+      return (alpha * torch::pow(1 - pt, c.focal_gamma) * ce).sum() / pos_divisor;
     };
     pos_cls = focal(logits_pos, 1.0);
     neg_cls = focal(logits_neg, 0.0);
@@ -504,9 +516,12 @@ Losses compute_losses(const DetectorConfig& c, const HeadOutput& out, const Targ
       target = torch::cat({target.narrow(1, 0, 6), (torch::cos(a) * torch::sin(b)).unsqueeze(1)}, 1);
     }
     // SmoothL1 with beta 1/9 (sigma 3), summed over the 7 residuals, averaged over positives.
-    reg = torch::smooth_l1_loss(pred, target, torch::Reduction::None, 1.0 / 9.0).sum(1).mean();
+    reg = torch::smooth_l1_loss(pred, target, torch::Reduction::Sum, 1.0 / 9.0) / pos_divisor;
     if (c.direction_classifier && out.dir.defined()) {
-      dir = torch::cross_entropy_loss(out.dir.index({pos}), t.direction.index({pos}));
+      dir = torch::nn::functional::cross_entropy(
+                out.dir.index({pos}), t.direction.index({pos}),
+                torch::nn::functional::CrossEntropyFuncOptions().reduction(torch::kSum)) /
+            pos_divisor;
     }
   }
   l.total = c.weight_positive * pos_cls + c.weight_negative * neg_cls + c.weight_regression * reg +
@@ -569,7 +584,8 @@ void Detector::save(const std::string& path, const CheckpointMeta& meta, bool ha
   archive.write("voxeld_format_version", torch::tensor({static_cast<int64_t>(kCheckpointFormatVersion)}));
   archive.write("voxeld_config", string_tensor(format_config(impl_->config)));
   archive.write("voxeld_notes", string_tensor(meta.notes));
-  archive.write("voxeld_progress", torch::tensor({static_cast<int64_t>(meta.epoch), static_cast<int64_t>(meta.step)}));
+  archive.write("voxeld_progress", torch::tensor({static_cast<int64_t>(meta.epoch), static_cast<int64_t>(meta.step),
+                                                  static_cast<int64_t>(meta.world_size)}));
   for (const auto& p : impl_->network->named_parameters())
     archive.write("param." + p.key(), half_weights ? p.value().detach().to(torch::kHalf) : p.value());
   for (const auto& b : impl_->network->named_buffers()) archive.write("buffer." + b.key(), b.value());
@@ -644,6 +660,8 @@ std::unique_ptr<Detector> Detector::load_verified(const std::string& path, Check
       meta->notes = tensor_string(notes);
       meta->epoch = static_cast<int>(progress[0].item<int64_t>());
       meta->step = static_cast<long>(progress[1].item<int64_t>());
+      // Checkpoints from before data-parallel training hold two numbers: one rank.
+      meta->world_size = progress.numel() > 2 ? static_cast<int>(progress[2].item<int64_t>()) : 1;
     } catch (const c10::Error&) {
       throw invalid_input(path + ": checkpoint without its notes or progress");
     }
@@ -731,8 +749,10 @@ std::vector<Detection> net::refine_detections(const DetectorConfig& c, const std
 }
 
 net::RoiLosses net::second_stage_losses(VoxelNetImpl& network, const AnchorSet& anchors, const FirstStageOutput& first,
-                                        const std::vector<FrameBoxes>& gt_boxes, sim::Rng& rng) {
+                                        const std::vector<FrameBoxes>& gt_boxes, std::vector<sim::Rng>& frame_rngs,
+                                        const CountSum& sum) {
   const DetectorConfig& c = network.config;
+  if (frame_rngs.size() != gt_boxes.size()) throw invalid_input("second stage losses: one random stream a frame");
   RoiSampling sampling;
   sampling.rois_per_frame = c.roi_per_frame;
   sampling.fg_fraction = c.roi_fg_fraction;
@@ -746,11 +766,19 @@ net::RoiLosses net::second_stage_losses(VoxelNetImpl& network, const AnchorSet& 
     std::vector<Box3D> proposals;
     for (const Detection& d : proposals_of(c, anchors, first.head, static_cast<int64_t>(f), c.proposals_train))
       proposals.push_back(d.box);
-    auto sampled = sample_roi_targets(proposals, gt_boxes[f].objects, sampling, rng, gt_boxes[f].ignored);
+    // Each frame its own stream: the RoIs a frame samples do not depend on the frames batched with it.
+    auto sampled = sample_roi_targets(proposals, gt_boxes[f].objects, sampling, frame_rngs[f], gt_boxes[f].ignored);
     for (RoiTarget& t : sampled) {
       rois[f].push_back(t.roi);
       targets.push_back(std::move(t));
     }
+  }
+  RoiLossCounts counts;
+  counts.rois = static_cast<double>(targets.size());
+  for (const RoiTarget& t : targets) counts.foreground += t.regress ? 1 : 0;
+  if (sum) {  // on every rank, RoIs or none
+    const std::vector<double> all = sum({counts.rois, counts.foreground});
+    counts.rois = all[0], counts.foreground = all[1];
   }
   if (targets.empty()) {
     RoiLosses none;
@@ -759,14 +787,15 @@ net::RoiLosses net::second_stage_losses(VoxelNetImpl& network, const AnchorSet& 
   }
   const RoiBatch batch = roi_batch_of(rois);
   const RoiHeadOutput out = network.second_stage(first, batch.rois, batch.batch);
-  return roi_losses(out, targets, c.weight_roi_confidence, c.weight_roi_regression, c.weight_roi_corner);
+  return roi_losses(out, targets, c.weight_roi_confidence, c.weight_roi_regression, c.weight_roi_corner, &counts);
 }
 
 net::Losses net::detector_losses(VoxelNetImpl& network, const AnchorSet& anchors, const FirstStageOutput& out,
-                                 const TargetBatch& targets, const std::vector<FrameBoxes>& gt_boxes, sim::Rng& rng) {
-  Losses l = compute_losses(network.config, out.head, targets);
+                                 const TargetBatch& targets, const std::vector<FrameBoxes>& gt_boxes,
+                                 std::vector<sim::Rng>& frame_rngs, const CountSum& sum) {
+  Losses l = compute_losses(network.config, out.head, targets, sum);
   if (network.config.roi_head) {
-    const RoiLosses roi = second_stage_losses(network, anchors, out, gt_boxes, rng);
+    const RoiLosses roi = second_stage_losses(network, anchors, out, gt_boxes, frame_rngs, sum);
     l.total = l.total + roi.total;
     l.roi_confidence = roi.confidence, l.roi_regression = roi.regression;
   }
@@ -878,9 +907,10 @@ double Detector::benchmark_train_step(const std::vector<PointCloud>& points,
   torch::optim::SGD sgd(net->parameters(), torch::optim::SGDOptions(1e-4));
   sgd.zero_grad();
   const auto out = net->forward(net::make_voxel_batch(voxels, impl_->config));
-  sim::Rng rng(1);
+  std::vector<sim::Rng> rngs;
+  for (size_t i = 0; i < points.size(); ++i) rngs.push_back(sim::Rng::stream(1, i));
   const net::Losses l =
-      net::detector_losses(*net, impl_->anchors, out, net::make_target_batch(targets), net::class_boxes(gt), rng);
+      net::detector_losses(*net, impl_->anchors, out, net::make_target_batch(targets), net::class_boxes(gt), rngs);
   l.total.backward();
   sgd.step();
   return l.total.item<double>();

@@ -103,7 +103,7 @@ torch::Tensor decode_residuals(const torch::Tensor& rois, const torch::Tensor& r
 }  // namespace
 
 RoiLosses roi_losses(const RoiHeadOutput& out, const std::vector<RoiTarget>& targets, double weight_confidence,
-                     double weight_regression, double weight_corner) {
+                     double weight_regression, double weight_corner, const RoiLossCounts* counts) {
   const int64_t r = static_cast<int64_t>(targets.size());
   if (out.confidence.size(0) != r) throw invalid_input("RoI losses: one target a RoI");
   std::vector<float> confidence, residual;
@@ -119,7 +119,10 @@ RoiLosses roi_losses(const RoiHeadOutput& out, const std::vector<RoiTarget>& tar
   const auto options = out.confidence.options();
   const auto conf_target = torch::from_blob(confidence.data(), {r}, torch::kFloat32).clone().to(options);
   RoiLosses l;
-  const auto conf_loss = torch::binary_cross_entropy_with_logits(out.confidence, conf_target);
+  const double rois = std::max(1.0, counts ? counts->rois : static_cast<double>(r));
+  const double foreground = std::max(1.0, counts ? counts->foreground : static_cast<double>(fg.size()));
+  const auto conf_loss =
+      torch::binary_cross_entropy_with_logits(out.confidence, conf_target, {}, {}, torch::Reduction::Sum) / rois;
   torch::Tensor reg_loss = torch::zeros({}, options);
   if (!fg.empty()) {
     const auto rows =
@@ -127,7 +130,8 @@ RoiLosses roi_losses(const RoiHeadOutput& out, const std::vector<RoiTarget>& tar
     const auto target =
         torch::from_blob(residual.data(), {static_cast<int64_t>(fg.size()), 7}, torch::kFloat32).clone().to(options);
     const auto predicted = out.residual.index_select(0, rows);  // (F, 7)
-    reg_loss = weight_regression * torch::smooth_l1_loss(predicted, target, at::Reduction::Mean, 1.0 / 9.0) * 7;
+    // Mean over the foreground RoIs' 7 residuals, times 7: summed residuals, averaged over foreground RoIs.
+    reg_loss = weight_regression * torch::smooth_l1_loss(predicted, target, at::Reduction::Sum, 1.0 / 9.0) / foreground;
     if (weight_corner > 0) {
       // Voxel R-CNN's corner loss: the decoded box's 8 corners against the ground truth's, whichever way it faces
       // (the smaller distance to it or to it turned by pi), Huber with delta 1, averaged.
@@ -147,7 +151,7 @@ RoiLosses roi_losses(const RoiHeadOutput& out, const std::vector<RoiTarget>& tar
       const auto flipped = box_corners(gt);
       const auto distance = torch::min((corners - gt_corners).norm(2, 2), (corners - flipped).norm(2, 2));  // (F, 8)
       const auto huber = torch::where(distance < 1.0, 0.5 * distance.square(), distance - 0.5);
-      reg_loss = reg_loss + weight_corner * huber.mean();
+      reg_loss = reg_loss + weight_corner * huber.sum() / (8 * foreground);
     }
   }
   l.total = weight_confidence * conf_loss + reg_loss;

@@ -57,8 +57,12 @@ struct RoiLosses {
 // BCE of the confidence against the IoU-guided targets over every sampled RoI; SmoothL1 of the residuals over the
 // foreground ones (zero without foreground), plus with weight_corner > 0 the corner loss of their decoded boxes
 // (counted in `regression`).
+// The means divide by `counts` where given (the global batch's in data-parallel training), else by this batch's.
+struct RoiLossCounts {
+  double rois = 0, foreground = 0;
+};
 RoiLosses roi_losses(const RoiHeadOutput& out, const std::vector<RoiTarget>& targets, double weight_confidence = 1,
-                     double weight_regression = 1, double weight_corner = 0);
+                     double weight_regression = 1, double weight_corner = 0, const RoiLossCounts* counts = nullptr);
 
 // RoIs as a (R, 7) float tensor.
 torch::Tensor roi_tensor(const std::vector<RoiTarget>& targets);

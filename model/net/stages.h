@@ -184,9 +184,14 @@ struct Losses {
   double roi_confidence = 0, roi_regression = 0;  // the second stage's, added by add_second_stage
   int positives = 0;
 };
+// Sums a few counts over the ranks of a data-parallel run (net/data_parallel.h). Empty: one process, the batch's
+// own counts. Every rank calls it at the same points of a step, whatever its batch holds.
+using CountSum = std::function<std::vector<double>(const std::vector<double>&)>;
+
 // The seed's loss (1.5 x mean BCE over positives + 1.0 x mean BCE over negatives + mean SmoothL1 over positives),
-// or focal loss; plus the direction classifier's cross entropy where enabled.
-Losses compute_losses(const DetectorConfig& c, const HeadOutput& out, const TargetBatch& t);
+// or focal loss; plus the direction classifier's cross entropy where enabled. The means divide by the batch's
+// counts of positive and negative anchors (by the global batch's, summed by `sum`, in data-parallel training).
+Losses compute_losses(const DetectorConfig& c, const HeadOutput& out, const TargetBatch& t, const CountSum& sum = {});
 
 // Scores, the nms_pre best above the threshold, decoded, direction-resolved, rotated NMS.
 std::vector<Detection> decode_detections(const DetectorConfig& c, const AnchorSet& anchors, const HeadOutput& out,
@@ -214,11 +219,14 @@ struct FrameBoxes {
   std::vector<Box3D> objects, ignored;
 };
 // The second stage's training loss on a batch: RoIs sampled from each frame's proposals and ground truth.
+// frame_rngs: one random stream a frame (its RoI sampling).
 RoiLosses second_stage_losses(VoxelNetImpl& network, const AnchorSet& anchors, const FirstStageOutput& first,
-                              const std::vector<FrameBoxes>& gt_boxes, sim::Rng& rng);
+                              const std::vector<FrameBoxes>& gt_boxes, std::vector<sim::Rng>& frame_rngs,
+                              const CountSum& sum = {});
 // Both stages' loss of a batch: compute_losses, plus second_stage_losses where the config has a RoI head.
 Losses detector_losses(VoxelNetImpl& network, const AnchorSet& anchors, const FirstStageOutput& out,
-                       const TargetBatch& targets, const std::vector<FrameBoxes>& gt_boxes, sim::Rng& rng);
+                       const TargetBatch& targets, const std::vector<FrameBoxes>& gt_boxes,
+                       std::vector<sim::Rng>& frame_rngs, const CountSum& sum = {});
 // Each frame's ground truth split into the config's classes and ignored boxes.
 std::vector<FrameBoxes> class_boxes(const std::vector<std::vector<GroundTruth>>& gt);
 

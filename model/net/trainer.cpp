@@ -15,6 +15,7 @@
 #include "detector/results.h"
 #include "detector/sample.h"
 #include "io/zip_archive.h"
+#include "net/data_parallel.h"
 #include "net/stages.h"
 #include "render/plots.h"
 #include "render/render.h"
@@ -75,9 +76,35 @@ struct PreparedBatch {
   std::vector<Voxels> voxels;
   std::vector<AnchorTargets> targets;
   std::vector<std::vector<GroundTruth>> gt;  // after augmentation: the second stage samples its RoIs against these
+  std::vector<uint64_t> keys;  // each sample's place in the epoch's global order: the key of its random streams
   long step = 0;
   bool end = false;
 };
+
+// An epoch's frames for one rank, as torch's DistributedSampler deals them: one seeded shuffle on every rank,
+// padded with its first frames to a multiple of the world size, every world_size-th from the rank's own offset.
+// Entry j is the frame at global position j * world_size + rank; with one rank, the shuffle itself.
+std::vector<size_t> epoch_shard(size_t frames, uint64_t seed, int epoch, int world_size, int rank) {
+  std::vector<size_t> order(frames);
+  std::iota(order.begin(), order.end(), 0);
+  sim::Rng shuffle = sim::Rng::stream(seed, 1000003ULL + static_cast<uint64_t>(epoch));
+  for (size_t i = order.size() - 1; i > 0; --i) std::swap(order[i], order[shuffle.next() % (i + 1)]);
+  const size_t w = static_cast<size_t>(world_size);
+  const size_t per_rank = (frames + w - 1) / w;
+  std::vector<size_t> shard;
+  for (size_t j = 0; j < per_rank; ++j) shard.push_back(order[(j * w + static_cast<size_t>(rank)) % frames]);
+  return shard;
+}
+
+// Training mode, but BatchNorm on its running statistics where the config freezes it.
+void set_training_mode(net::VoxelNetImpl& network, const DetectorConfig& c) {
+  network.train();
+  if (!c.freeze_batch_norm) return;
+  for (const auto& m : network.modules(false)) {
+    if (m->as<torch::nn::BatchNorm1d>() || m->as<torch::nn::BatchNorm2d>() || m->as<torch::nn::BatchNorm3d>())
+      m->eval();
+  }
+}
 
 class BatchQueue {
  public:
@@ -124,14 +151,32 @@ void set_lr(torch::optim::Optimizer& optimizer, double lr) {
   for (auto& group : optimizer.param_groups()) group.options().set_lr(lr);
 }
 
+// A step's loss components (in data-parallel training summed over the ranks: the global batch's).
+struct StepLosses {
+  double total = 0, pos = 0, neg = 0, reg = 0, dir = 0, roi_conf = 0, roi_reg = 0;
+  explicit StepLosses(const net::Losses& l)
+      : total(l.total.item<double>()),
+        pos(l.positive_cls),
+        neg(l.negative_cls),
+        reg(l.regression),
+        dir(l.direction),
+        roi_conf(l.roi_confidence),
+        roi_reg(l.roi_regression) {}
+  std::vector<double> values() const { return {total, pos, neg, reg, dir, roi_conf, roi_reg}; }
+  void set(const std::vector<double>& v) {
+    total = v[0], pos = v[1], neg = v[2], reg = v[3], dir = v[4], roi_conf = v[5], roi_reg = v[6];
+  }
+};
+
 struct LossSums {
   double total = 0, pos = 0, neg = 0, reg = 0, dir = 0, roi_conf = 0, roi_reg = 0;
   int count = 0;
-  void add(const net::Losses& l) {
-    total += l.total.item<double>(), pos += l.positive_cls, neg += l.negative_cls, reg += l.regression,
-        dir += l.direction, roi_conf += l.roi_confidence, roi_reg += l.roi_regression;
+  void add(const StepLosses& l) {
+    total += l.total, pos += l.pos, neg += l.neg, reg += l.reg, dir += l.dir, roi_conf += l.roi_conf,
+        roi_reg += l.roi_reg;
     ++count;
   }
+  void add(const net::Losses& l) { add(StepLosses(l)); }
   double mean(double v) const { return count ? v / count : 0; }
 };
 
@@ -219,18 +264,34 @@ TrainResult train_detector(const TrainOptions& o) {
   fs::create_directories(o.out_dir, ec);
   if (ec || !fs::is_directory(o.out_dir)) throw io_error(o.out_dir + ": cannot create output directory");
   set_compute_threads(o.threads);
+  // First the rendezvous: a rank that never arrives is an error within the timeout, before any data loads.
+  std::unique_ptr<net::DataParallel> parallel;
+  if (o.distributed.enabled()) {
+    std::fprintf(stderr, "rank %d of %d: rendezvous at %s:%d...\n", o.distributed.rank, o.distributed.world_size,
+                 o.distributed.master_addr.c_str(), o.distributed.master_port);
+    parallel = std::make_unique<net::DataParallel>(o.distributed);
+  }
+  const int world = parallel ? parallel->world_size() : 1;
+  const int rank = parallel ? parallel->rank() : 0;
+  const bool lead = rank == 0;  // checkpoints, losses, validation, progress
 
   const std::string latest = (fs::path(o.out_dir) / "latest.ckpt").string();
   const std::string latest_optim = (fs::path(o.out_dir) / "latest.optim").string();
   std::unique_ptr<Detector> detector;
   CheckpointMeta meta;
-  if (o.resume && fs::exists(latest)) {
+  const bool resuming = o.resume && fs::exists(latest);
+  if (resuming) {
     detector = Detector::load(latest, &meta);
     if (format_config(detector->config()) != format_config(c)) {
       throw invalid_input(latest + ": was trained with another config ('" + detector->config().name +
                           "'); resume with the same --config or start a new --out");
     }
-    std::fprintf(stderr, "resuming from %s: %d epochs, %ld steps done\n", latest.c_str(), meta.epoch, meta.step);
+    if (meta.world_size != world) {
+      throw invalid_input(latest + ": was trained on " + std::to_string(meta.world_size) +
+                          " rank(s); resume it with --world-size " + std::to_string(meta.world_size) +
+                          " (its data order and step count depend on it) or start a new --out");
+    }
+    if (lead) std::fprintf(stderr, "resuming from %s: %d epochs, %ld steps done\n", latest.c_str(), meta.epoch, meta.step);
   } else {
     detector = std::make_unique<Detector>(c, o.seed);
     if (!o.init.empty()) {
@@ -257,8 +318,23 @@ TrainResult train_detector(const TrainOptions& o) {
   }
   auto& impl = detector->impl();
   auto& network = impl.network;
+  if (parallel) {
+    // Every rank resumes the same run (the same OUT, shared or copied) or none does; then rank 0's weights.
+    const std::vector<double> agreed = parallel->sum({resuming ? 1.0 : 0.0, static_cast<double>(meta.step)});
+    if (agreed[0] != (resuming ? world : 0) || agreed[1] != static_cast<double>(meta.step) * world) {
+      throw invalid_input("rank " + std::to_string(rank) + ": " +
+                          (resuming ? "resumes " + latest + " at step " + std::to_string(meta.step)
+                                    : "found no " + latest + " to resume") +
+                          ", and other ranks do otherwise: give every rank the same --out (a shared directory) and "
+                          "the same --resume");
+    }
+    std::vector<torch::Tensor> state;
+    for (const auto& p : network->parameters()) state.push_back(p.data());
+    for (const auto& b : network->buffers()) state.push_back(b);
+    parallel->broadcast(state);
+  }
 
-  std::fprintf(stderr, "loading training frames...\n");
+  if (lead) std::fprintf(stderr, "loading training frames...\n");
   LoadedFrames data = load_frames(o.train, c, false);
   if (data.samples.empty()) throw invalid_input("train: the training splits hold no frames");
   const GtDatabase database =
@@ -283,12 +359,20 @@ TrainResult train_detector(const TrainOptions& o) {
     }
     std::fprintf(stderr, "object bank: %zu real objects\n", bank.objects.size());
   }
-  const long steps_per_epoch = static_cast<long>((data.samples.size() + static_cast<size_t>(c.batch_size) - 1) /
-                                                 static_cast<size_t>(c.batch_size));
+  // A rank's frames an epoch, its steps (every rank the same number), the global batch.
+  const size_t shard_size = (data.samples.size() + static_cast<size_t>(world) - 1) / static_cast<size_t>(world);
+  const long steps_per_epoch =
+      static_cast<long>((shard_size + static_cast<size_t>(c.batch_size) - 1) / static_cast<size_t>(c.batch_size));
   const long total_steps = steps_per_epoch * c.epochs;
-  std::fprintf(stderr, "%zu training frames, %zu database objects, %ld steps an epoch, %d epochs, %lld parameters\n",
-               data.samples.size(), database.entries.size(), steps_per_epoch, c.epochs,
-               static_cast<long long>(detector->parameter_count()));
+  if (lead) {
+    std::fprintf(stderr, "%zu training frames, %zu database objects, %ld steps an epoch, %d epochs, %lld parameters",
+                 data.samples.size(), database.entries.size(), steps_per_epoch, c.epochs,
+                 static_cast<long long>(detector->parameter_count()));
+    if (parallel)
+      std::fprintf(stderr, "; %d ranks x %d frames a step (%zu frames a rank an epoch)", world, c.batch_size,
+                   shard_size);
+    std::fprintf(stderr, "\n");
+  }
 
   std::unique_ptr<torch::optim::Optimizer> optimizer;
   if (c.optimizer == OptimizerKind::Sgd) {
@@ -309,7 +393,8 @@ TrainResult train_detector(const TrainOptions& o) {
     }
   }
   auto save_all = [&](int epochs_done, long step) {
-    CheckpointMeta m{epochs_done, step, o.notes};
+    if (!lead) return;
+    CheckpointMeta m{epochs_done, step, o.notes, world};
     detector->save(latest, m);
     torch::serialize::OutputArchive archive;
     optimizer->save(archive);
@@ -325,23 +410,24 @@ TrainResult train_detector(const TrainOptions& o) {
   std::thread producer([&] {
     try {
       for (int epoch = static_cast<int>(start_step / steps_per_epoch); epoch < c.epochs && !stop_producer; ++epoch) {
-        std::vector<size_t> order(data.samples.size());
-        std::iota(order.begin(), order.end(), 0);
-        sim::Rng shuffle = sim::Rng::stream(o.seed, 1000003ULL + static_cast<uint64_t>(epoch));
-        for (size_t i = order.size() - 1; i > 0; --i) std::swap(order[i], order[shuffle.next() % (i + 1)]);
+        const std::vector<size_t> shard = epoch_shard(data.samples.size(), o.seed, epoch, world, rank);
         for (long b = 0; b < steps_per_epoch && !stop_producer; ++b) {
           const long step = epoch * steps_per_epoch + b;
           if (step < start_step) continue;
           PreparedBatch batch;
           batch.step = step;
-          for (long k = b * c.batch_size; k < std::min<long>((b + 1) * c.batch_size, static_cast<long>(order.size()));
-               ++k) {
-            Sample s = data.samples[order[static_cast<size_t>(k)]];
-            sim::Rng rng = sim::Rng::stream(o.seed, static_cast<uint64_t>(step) * 131 + static_cast<uint64_t>(k));
+          for (long j = b * c.batch_size; j < std::min<long>((b + 1) * c.batch_size, static_cast<long>(shard.size()));
+               ++j) {
+            // Random streams keyed by the global position: the same sample gets the same augmentation whichever
+            // rank and batch it lands in.
+            const uint64_t k = static_cast<uint64_t>(j) * static_cast<uint64_t>(world) + static_cast<uint64_t>(rank);
+            Sample s = data.samples[shard[static_cast<size_t>(j)]];
+            sim::Rng rng = sim::Rng::stream(o.seed, static_cast<uint64_t>(step) * 131 + k);
             augment(s, c, database.entries.empty() ? nullptr : &database, rng, bank.objects.empty() ? nullptr : &bank);
             batch.voxels.push_back(impl.voxelizer.voxelize(s.points, true, rng.next()));
             batch.targets.push_back(assign_targets(c, impl.anchors, s.gt));
             batch.gt.push_back(std::move(s.gt));
+            batch.keys.push_back(k);
           }
           queue.push(std::move(batch));
         }
@@ -382,9 +468,14 @@ TrainResult train_detector(const TrainOptions& o) {
     rec.epoch = epoch;
     rec.train_loss = epoch_sums.mean(epoch_sums.total);
     rec.seconds = std::chrono::duration<double>(Clock::now() - epoch_start).count();
+    if (!lead) {  // the other ranks go on to the next step's collectives and wait there for rank 0
+      epoch_sums = LossSums{};
+      epoch_start = Clock::now();
+      return;
+    }
     save_all(epoch, step);
     detector->save((fs::path(o.out_dir) / ("epoch_" + std::to_string(epoch) + ".ckpt")).string(),
-                   {epoch, step, o.notes});
+                   {epoch, step, o.notes, world});
     if (!o.val.empty() && (epoch % o.val_every == 0 || epoch == c.epochs)) {
       // Validation losses (no augmentation) and the KITTI AP.
       const LoadedFrames val = load_frames(o.val, c, false);
@@ -392,15 +483,16 @@ TrainResult train_detector(const TrainOptions& o) {
       {
         torch::NoGradGuard no_grad;
         network->eval();
-        sim::Rng rng = sim::Rng::stream(o.seed, 7);  // the same RoI samples every epoch
-        for (const Sample& s : val.samples) {
+        for (size_t i = 0; i < val.samples.size(); ++i) {
+          const Sample& s = val.samples[i];
+          std::vector<sim::Rng> rngs = {sim::Rng::stream(o.seed, 7 + i)};  // the same RoI samples every epoch
           const Voxels v = impl.voxelizer.voxelize(s.points, false, 0);
           const auto out = network->forward(net::make_voxel_batch({v}, c));
           sums.add(net::detector_losses(*network, impl.anchors, out,
                                         net::make_target_batch({assign_targets(c, impl.anchors, s.gt)}),
-                                        net::class_boxes({s.gt}), rng));
+                                        net::class_boxes({s.gt}), rngs));
         }
-        network->train();
+        set_training_mode(*network, c);
       }
       rec.validated = true;
       rec.val_loss = sums.mean(sums.total);
@@ -411,7 +503,7 @@ TrainResult train_detector(const TrainOptions& o) {
                     roi_columns(sums.mean(sums.roi_conf), sums.mean(sums.roi_reg)).c_str());
       csv += line;
       const Validation v = validate_detector(*detector, o.val);
-      network->train();
+      set_training_mode(*network, c);
       for (const auto& cls : v.result.classes) {
         if (cls.thresholds.name != "Car") continue;
         rec.car_3d_ap40_moderate = cls.curves[static_cast<size_t>(eval::Metric::ThreeD)][1].ap40;
@@ -445,10 +537,16 @@ TrainResult train_detector(const TrainOptions& o) {
     }
   } join_producer{stop_producer, queue, producer};
 
-  network->train();
+  set_training_mode(*network, c);
+  const std::vector<torch::Tensor> parameters = network->parameters();
+  net::CountSum count_sum;
+  if (parallel) count_sum = [&](const std::vector<double>& v) { return parallel->sum(v); };
+  double step_seconds = 0;
+  if (parallel) parallel->reset_stats();  // the step loop's collectives only
   while (true) {
     PreparedBatch batch = queue.pop();
     if (batch.end) break;
+    const auto step_start = Clock::now();
     const int epoch = static_cast<int>(batch.step / steps_per_epoch) + 1;
     if (epoch != current_epoch) {
       finish_epoch(current_epoch, batch.step);
@@ -460,18 +558,33 @@ TrainResult train_detector(const TrainOptions& o) {
     const net::TargetBatch targets = net::make_target_batch(batch.targets);
     optimizer->zero_grad();
     const net::FirstStageOutput out = network->forward(voxels);
-    sim::Rng roi_rng = sim::Rng::stream(o.seed, 2000003ULL + static_cast<uint64_t>(batch.step));
+    std::vector<sim::Rng> roi_rngs;
+    for (uint64_t key : batch.keys)
+      roi_rngs.push_back(sim::Rng::stream(o.seed, 2000003ULL + static_cast<uint64_t>(batch.step) * 131 + key));
     const net::Losses losses =
-        net::detector_losses(*network, impl.anchors, out, targets, net::class_boxes(batch.gt), roi_rng);
+        net::detector_losses(*network, impl.anchors, out, targets, net::class_boxes(batch.gt), roi_rngs, count_sum);
     losses.total.backward();
-    torch::nn::utils::clip_grad_norm_(network->parameters(), c.grad_clip);
+    StepLosses step_losses(losses);
+    bool stop_requested = o.cancel != nullptr && o.cancel->load();
+    if (parallel) {
+      // Gradients summed (the losses were each rank's share of the global batch's), then the global loss and
+      // whether any rank was asked to stop: every rank stops at the same step.
+      parallel->sum_gradients(parameters);
+      std::vector<double> v = step_losses.values();
+      v.push_back(stop_requested ? 1.0 : 0.0);
+      v = parallel->sum(v);
+      step_losses.set(v);
+      stop_requested = v.back() > 0;
+    }
+    torch::nn::utils::clip_grad_norm_(parameters, c.grad_clip);
     optimizer->step();
-    epoch_sums.add(losses);
-    interval.add(losses);
+    step_seconds += std::chrono::duration<double>(Clock::now() - step_start).count();
+    epoch_sums.add(step_losses);
+    interval.add(step_losses);
     ++steps_done_here;
     const long step = batch.step + 1;
 
-    if (step % 10 == 0 || step == total_steps || steps_done_here == 1) {
+    if (lead && (step % 10 == 0 || step == total_steps || steps_done_here == 1)) {
       const double elapsed = std::chrono::duration<double>(Clock::now() - loop_start).count();
       TrainProgress p;
       p.epoch = epoch, p.epochs = c.epochs, p.step = step, p.steps = total_steps;
@@ -480,7 +593,7 @@ TrainResult train_detector(const TrainOptions& o) {
       p.direction = interval.mean(interval.dir), p.lr = lr;
       p.two_stage = c.roi_head;
       p.roi_confidence = interval.mean(interval.roi_conf), p.roi_regression = interval.mean(interval.roi_reg);
-      p.samples_per_second = steps_done_here * c.batch_size / std::max(elapsed, 1e-9);
+      p.samples_per_second = static_cast<double>(steps_done_here * c.batch_size * world) / std::max(elapsed, 1e-9);
       p.eta_seconds = (total_steps - step) * elapsed / std::max<long>(1, steps_done_here);
       std::snprintf(line, sizeof(line), "%d,%ld,train,%.6f,%.6f,%.6f,%.6f,%.6f,%.6g,%s\n", epoch, step, p.loss,
                     p.positive_cls, p.negative_cls, p.regression, p.direction, lr,
@@ -500,14 +613,14 @@ TrainResult train_detector(const TrainOptions& o) {
       if (o.on_progress) o.on_progress(p);
       interval = LossSums{};
     }
-    if (std::chrono::duration<double>(Clock::now() - last_checkpoint).count() > o.checkpoint_minutes * 60) {
+    if (lead && std::chrono::duration<double>(Clock::now() - last_checkpoint).count() > o.checkpoint_minutes * 60) {
       save_all(epoch - 1, step);
       text::write_file_atomic(csv_path, csv);
       last_checkpoint = Clock::now();
     }
-    if (o.cancel != nullptr && o.cancel->load()) {
+    if (stop_requested) {
       save_all(epoch - 1, step);
-      text::write_file_atomic(csv_path, csv);
+      if (lead) text::write_file_atomic(csv_path, csv);
       result.cancelled = true;
       break;
     }
@@ -520,8 +633,16 @@ TrainResult train_detector(const TrainOptions& o) {
   queue.close();
   if (producer.joinable()) producer.join();
   if (producer_failure) std::rethrow_exception(producer_failure);
-  std::fprintf(stderr, "\n");
+  if (lead) std::fprintf(stderr, "\n");
   result.seconds = std::chrono::duration<double>(Clock::now() - run_start).count();
+  result.steps = steps_done_here;
+  result.step_seconds = step_seconds;
+  result.samples = static_cast<double>(steps_done_here) * c.batch_size * world;
+  result.world_size = world;
+  if (parallel) {
+    result.collective_seconds = parallel->stats().seconds;
+    result.allreduce_bytes_step = parallel->stats().gradient_bytes_step;
+  }
   return result;
 }
 

@@ -11,6 +11,7 @@
 
 #include "detector/config.h"
 #include "eval/kitti_eval.h"
+#include "net/distributed.h"
 
 namespace voxeld {
 
@@ -55,6 +56,10 @@ struct TrainOptions {
   std::function<void(const TrainProgress&)> on_progress;  // called every few steps
   std::function<void(const EpochRecord&)> on_epoch;       // called after each epoch's checkpoint and validation
   const std::atomic<bool>* cancel = nullptr;              // set to stop after the current step (checkpointed)
+  // Data-parallel training (net/data_parallel.h): each rank runs train_detector with its rank; each trains on its
+  // shard of every epoch's shuffle at config.batch_size frames a step (the global batch is world_size times it);
+  // rank 0 alone checkpoints, validates, writes losses and reports progress.
+  DistributedOptions distributed;
 };
 
 struct TrainResult {
@@ -62,6 +67,12 @@ struct TrainResult {
   std::vector<EpochRecord> epochs;
   bool cancelled = false;
   double seconds = 0;
+  // The training steps of this run: their time, samples (all ranks'), and the part of it in collectives.
+  long steps = 0;
+  double step_seconds = 0, samples = 0;
+  double collective_seconds = 0;
+  int64_t allreduce_bytes_step = 0;  // gradient bytes all-reduced a step
+  int world_size = 1;
 };
 
 TrainResult train_detector(const TrainOptions& options);

@@ -59,6 +59,14 @@ struct TrainArgs {
   std::string progress_file;      // JSON progress for the server's job manager
   std::vector<std::string> bank;  // ROOT[:SPLIT] of labelled real frames (default split train)
   std::string init;               // checkpoint whose weights start the run
+  // Data-parallel training (net/data_parallel.h): 0 / -1 / empty where not given (then torchrun's WORLD_SIZE,
+  // RANK, MASTER_ADDR, MASTER_PORT, else one process).
+  int world_size = 0;
+  int rank = -1;
+  std::string master;  // HOST:PORT of rank 0's rendezvous store
+  double dist_timeout = 600;
+  int local_ranks = 0;            // > 0: start this many ranks on this machine as child processes
+  std::vector<std::string> argv;  // the command line, for the ranks --local-ranks starts
 };
 int run_train(const TrainArgs& args, const std::string& command_line);
 

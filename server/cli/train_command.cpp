@@ -1,8 +1,10 @@
+#include <cstdlib>
 #include <cstdio>
 #include <filesystem>
 
 #include "cli/commands.h"
 #include "cli/job_progress.h"
+#include "cli/local_ranks.h"
 #include "common/error.h"
 #include "common/text.h"
 #include "kitti/dataset.h"
@@ -32,20 +34,39 @@ nlohmann::json epoch_json(const EpochRecord& e) {
   return j;
 }
 
+DetectorConfig train_config(const TrainArgs& args) {
+  DetectorConfig config = load_config(args.config);
+  config = with_overrides(config, args.set, "--config " + args.config + " with --set");
+  if (args.epochs > 0) config.epochs = args.epochs;
+  if (args.batch_size > 0) config.batch_size = args.batch_size;
+  config.validate();
+  return config;
+}
+
 }  // namespace
 
 int run_train(const TrainArgs& args, const std::string& command_line) {
   install_stop_handler();  // first: a SIGTERM while the data loads stops at the first step, checkpointed
   if (args.data.empty()) throw invalid_input("train needs --data ROOT[:SPLIT]");
   if (args.out_dir.empty()) throw invalid_input("train needs --out DIR");
-  DetectorConfig config = load_config(args.config);
-  config = with_overrides(config, args.set, "--config " + args.config + " with --set");
-  if (args.epochs > 0) config.epochs = args.epochs;
-  if (args.batch_size > 0) config.batch_size = args.batch_size;
-  config.validate();
-
+  if (!(args.dist_timeout > 0)) throw invalid_input("--dist-timeout: must be positive seconds");
+  if (args.local_ranks > 0) {
+    if (args.world_size > 0 || args.rank >= 0 || !args.master.empty())
+      throw invalid_input("--local-ranks starts its own ranks: give it without --world-size, --rank and --master");
+    train_config(args);  // checked here, once, so that a bad config is one error and not one a rank
+    return run_local_ranks(args.argv, args.local_ranks, args.dist_timeout);
+  }
+  DistributedOptions distributed;
+  read_distributed_environment(distributed, args.world_size > 0, args.rank >= 0, !args.master.empty());
+  if (args.world_size > 0) distributed.world_size = args.world_size;
+  if (args.rank >= 0) distributed.rank = args.rank;
+  if (!args.master.empty()) parse_master(args.master, distributed);
+  distributed.timeout_seconds = args.dist_timeout;
+  if (distributed.world_size > 1 && args.rank < 0 && std::getenv("RANK") == nullptr)
+    throw invalid_input("--world-size " + std::to_string(distributed.world_size) + " needs --rank R (or $RANK)");
+  validate(distributed);
   TrainOptions o;
-  o.config = config;
+  o.config = train_config(args);
   for (const auto& d : args.data) o.train.push_back(parse_root(d, "train", args.max_frames));
   for (const auto& d : args.val) o.val.push_back(parse_root(d, "val", 0));
   for (const auto& d : args.bank) o.bank.push_back(parse_root(d, "train", 0));
@@ -57,6 +78,7 @@ int run_train(const TrainArgs& args, const std::string& command_line) {
   o.seed = static_cast<uint64_t>(args.seed);
   o.threads = args.threads;
   o.notes = "command: " + command_line;
+  o.distributed = distributed;
 
   // Epoch records survive a resume in OUT/epochs.json; the progress file carries them with the live step.
   namespace fs = std::filesystem;
@@ -99,6 +121,20 @@ int run_train(const TrainArgs& args, const std::string& command_line) {
   };
   o.cancel = &stop_requested();
   const TrainResult r = train_detector(o);
+  // The step loop's throughput (all ranks' samples), and in data-parallel training what the collectives cost.
+  const double samples_per_second = r.step_seconds > 0 ? r.samples / r.step_seconds : 0;
+  if (distributed.rank != 0) {
+    std::printf("rank %d: %ld steps, %.1f%% of the step time in collectives\n", distributed.rank, r.steps,
+                r.step_seconds > 0 ? 100 * r.collective_seconds / r.step_seconds : 0.0);
+    return r.cancelled ? kExitCancelled : 0;
+  }
+  std::printf("%ld steps, %.3f samples/s", r.steps, samples_per_second);
+  if (r.world_size > 1) {
+    std::printf(" on %d ranks; %lld gradient bytes all-reduced a step; collectives %.1f%% of rank 0's step time",
+                r.world_size, static_cast<long long>(r.allreduce_bytes_step),
+                r.step_seconds > 0 ? 100 * r.collective_seconds / r.step_seconds : 0.0);
+  }
+  std::printf("\n");
   std::printf("%s after %zu epochs in %.1f s: %s\n", r.cancelled ? "cancelled" : "trained", r.epochs.size(), r.seconds,
               r.checkpoint.c_str());
   for (const EpochRecord& e : r.epochs) {

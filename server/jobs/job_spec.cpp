@@ -118,7 +118,7 @@ std::string model_checkpoint(const json& m, const SpecContext& context) {
 json normalise_train(const json& body, const SpecContext& context) {
   allow_only(body, "train job",
              {"kind", "config", "set", "data", "val", "epochs", "batch_size", "seed", "max_frames", "val_every",
-              "checkpoint_minutes", "resume_from", "bank", "init"});
+              "checkpoint_minutes", "resume_from", "bank", "init", "workers"});
   json out = {{"kind", "train"}};
   std::string config_name = text(body, "config", "train job", "cpu_default_roi");
   const auto builtins = builtin_config_names();
@@ -185,6 +185,8 @@ json normalise_train(const json& body, const SpecContext& context) {
   out["seed"] = integer(body, "seed", "train job", 0, 0, 1L << 40);
   out["max_frames"] = integer(body, "max_frames", "train job", 0, 0, 1000000);
   out["val_every"] = integer(body, "val_every", "train job", 1, 1, 1000);
+  // Data-parallel ranks on this machine (voxeld train --local-ranks), each with the server's --job-threads.
+  out["workers"] = integer(body, "workers", "train job", 1, 1, 16);
   double minutes = 2;
   if (body.contains("checkpoint_minutes")) {
     if (!body["checkpoint_minutes"].is_number()) bad("checkpoint_minutes must be a number");
@@ -334,6 +336,9 @@ std::vector<JobCommand> job_commands(const json& request, const std::string& job
                                          std::to_string(request["val_every"].get<long>()), "--checkpoint-minutes",
                                          minutes, "--threads", std::to_string(threads), "--progress-file", progress});
     if (resume) train.args.push_back("--resume");
+    // Requests stored before data-parallel jobs have no workers: one process.
+    const long workers = request.value("workers", 1L);
+    if (workers > 1) train.args.insert(train.args.end(), {"--local-ranks", std::to_string(workers)});
     steps.push_back(train);
     return steps;
   }

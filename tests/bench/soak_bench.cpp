@@ -4,6 +4,8 @@
 // requests, errors, p50 / p99 latency, the server's resident memory (VmRSS of the server and of its job processes)
 // and the job's progress; then the drift of p50 and RSS between the first and last minutes (aim: within 5%) and
 // the error count (aim: 0). Not part of the test run: it takes the whole half hour.
+#include <signal.h>
+
 #include <algorithm>
 #include <atomic>
 #include <chrono>
@@ -81,6 +83,13 @@ std::vector<pid_t> descendants_of(pid_t parent) {
   return out;
 }
 
+// Ctrl-C or SIGTERM ends the run at the next second, with the server stopped and the figures so far printed (the
+// default action would leave the server and its job running).
+std::atomic<bool> g_interrupted{false};
+void on_signal(int) {
+  g_interrupted = true;
+}
+
 struct Frame {
   std::string body;    // the .bin
   std::string target;  // /v1/detect?calib_path=...
@@ -106,6 +115,8 @@ int main() {
     }
   }
 
+  signal(SIGINT, on_signal);
+  signal(SIGTERM, on_signal);
   voxeld::testing::TempDir state;
   voxeld::testing::ServerProcess server({"--model", kModel, "--data-root", kShared, "--state-dir", state.file("s"),
                                          "--api-key", kKey, "--threads", "2", "--http-threads", "16", "--queue", "32",
@@ -175,7 +186,9 @@ int main() {
   const auto start = Clock::now();
   auto monitor = server.client();
   for (int m = 1; m <= static_cast<int>(minutes + 0.5); ++m) {
-    std::this_thread::sleep_until(start + std::chrono::seconds(60 * m));
+    while (Clock::now() < start + std::chrono::seconds(60 * m) && !g_interrupted)
+      std::this_thread::sleep_for(std::chrono::milliseconds(200));
+    if (g_interrupted) break;
     std::vector<double> latencies;
     long errors = 0;
     std::string error_text;

@@ -208,6 +208,51 @@ TEST_F(Jobs, TrainJobFinishesAndItsCheckpointIsServedAndEvaluated) {
   EXPECT_EQ(json::parse(det->body)["model"], current["checksum"]);
 }
 
+// "workers": 2 runs the train step as two data-parallel ranks (voxeld train --local-ranks 2); the job's checkpoint
+// (rank 0's) is then evaluated and served like any other.
+TEST_F(Jobs, ATwoWorkerTrainJobFinishesAndItsCheckpointIsServedAndEvaluated) {
+  auto server = start(state_.file("state"));
+  auto c = server->client();
+  json request = train_request(8, 1);
+  request["workers"] = 2;
+  request["batch_size"] = 1;
+  const json job = submit(c, request);
+  const long id = job["id"];
+  EXPECT_EQ(job["request"]["workers"], 2);
+  const json done = wait_for(
+      c, id, [](const json& j) { return j["finished_at"].is_number(); }, 240);
+  ASSERT_EQ(done["state"], "succeeded") << done.dump(2);
+  ASSERT_EQ(done["steps"].size(), 2u) << done["steps"].dump(2);
+  const std::string command = done["steps"][1]["command"];
+  EXPECT_NE(command.find("--local-ranks 2"), std::string::npos) << command;
+  EXPECT_DOUBLE_EQ(done["progress"]["fraction"].get<double>(), 1.0);
+  ASSERT_FALSE(done["loss_history"].empty());
+  const std::string log = c.Get("/v1/jobs/" + std::to_string(id) + "/log")->body;
+  EXPECT_NE(log.find("on 2 ranks"), std::string::npos) << log;
+  EXPECT_NE(log.find("rank 1: "), std::string::npos) << log;
+
+  json eval_req = {{"kind", "eval"},
+                   {"model", {{"job", id}}},
+                   {"data", {{"synthkitti", {{"frames", 8}, {"seed", 4}}}, {"split", "val"}}},
+                   {"classes", {"Car"}}};
+  const long eval_id = submit(c, eval_req)["id"];
+  const json ev = wait_for(
+      c, eval_id, [](const json& j) { return j["finished_at"].is_number(); }, 120);
+  ASSERT_EQ(ev["state"], "succeeded") << ev.dump(2);
+  EXPECT_TRUE(ev["report"]["strict"]["Car"]["3d"]["moderate"].contains("AP40"));
+  auto load = c.Post("/v1/models/load", kAuth, json{{"job", id}}.dump(), "application/json");
+  ASSERT_EQ(load->status, 200) << load->body;
+  EXPECT_EQ(json::parse(c.Get("/v1/models/current")->body)["path"], done["checkpoint"]);
+  auto det = c.Post("/v1/detect", std::string(64 * 16, '\0'), "application/octet-stream");
+  ASSERT_EQ(det->status, 200) << det->body;
+  // workers is bounded.
+  request["workers"] = 17;
+  auto bad = c.Post("/v1/jobs", kAuth, request.dump(), "application/json");
+  ASSERT_TRUE(bad);
+  EXPECT_EQ(bad->status, 422) << bad->body;
+  EXPECT_NE(bad->body.find("train job.workers = 17 is outside [1, 16]"), std::string::npos) << bad->body;
+}
+
 TEST_F(Jobs, CancelStopsARunningJobAtACheckpointAndTheQueueWaitsForTheLimit) {
   auto server = start(state_.file("state"), {"--max-jobs", "1"});
   auto c = server->client();
