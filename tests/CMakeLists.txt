@@ -20,6 +20,7 @@ add_executable(voxeld_unit_tests
   unit/job_store_test.cpp
   unit/roi_targets_test.cpp
   unit/sim_to_real_test.cpp
+  unit/distributed_options_test.cpp
   ${PROJECT_SOURCE_DIR}/server/jobs/job_store.cpp
 )
 target_include_directories(voxeld_unit_tests PRIVATE ${CMAKE_CURRENT_SOURCE_DIR} ${PROJECT_SOURCE_DIR}/server)
@@ -87,7 +88,8 @@ if(VOXELD_BUILD_BENCH)
   add_dependencies(voxeld_load_bench voxeld)
   add_executable(voxeld_train_bench bench/train_bench.cpp)
   target_include_directories(voxeld_train_bench PRIVATE ${CMAKE_CURRENT_SOURCE_DIR})
-  target_compile_definitions(voxeld_train_bench PRIVATE VOXELD_BINARY="$<TARGET_FILE:voxeld>")
+  target_compile_definitions(voxeld_train_bench PRIVATE VOXELD_SHARED_DIR="${VOXELD_SHARED_DIR}"
+                                                        VOXELD_BINARY="$<TARGET_FILE:voxeld>")
   target_link_libraries(voxeld_train_bench PRIVATE voxeld_warnings)
   add_dependencies(voxeld_train_bench voxeld)
   # Not in the `bench` target: it runs for half an hour (VOXELD_SOAK_MINUTES).

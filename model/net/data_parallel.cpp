@@ -45,8 +45,7 @@ struct DataParallel::Impl {
 DataParallel::DataParallel(const DistributedOptions& options) : impl_(std::make_unique<Impl>()) {
   validate(options);
   impl_->options = options;
-  const auto timeout =
-      std::chrono::milliseconds(static_cast<int64_t>(options.timeout_seconds * 1000.0 + 0.5));
+  const auto timeout = std::chrono::milliseconds(static_cast<int64_t>(options.timeout_seconds * 1000.0 + 0.5));
   try {
     c10d::TCPStoreOptions store_options;
     store_options.port = static_cast<std::uint16_t>(options.master_port);
@@ -64,8 +63,8 @@ DataParallel::DataParallel(const DistributedOptions& options) : impl_(std::make_
     // GLOO_SOCKET_IFNAME names the interface peers reach this rank on (as in torch.distributed); on one machine,
     // loopback; otherwise the address this host's name resolves to.
     const char* interface = std::getenv("GLOO_SOCKET_IFNAME");
-    const bool loopback = options.master_addr == "127.0.0.1" || options.master_addr == "localhost" ||
-                          options.master_addr == "::1";
+    const bool loopback =
+        options.master_addr == "127.0.0.1" || options.master_addr == "localhost" || options.master_addr == "::1";
     if (interface != nullptr && *interface != '\0')
       group_options->devices.push_back(c10d::ProcessGroupGloo::createDeviceForInterface(interface));
     else if (loopback)

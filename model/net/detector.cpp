@@ -485,11 +485,11 @@ Losses compute_losses(const DetectorConfig& c, const HeadOutput& out, const Targ
   if (c.loss == LossKind::Paper) {
     // Means over positives and over negatives, weighted 1.5 and 1.0 (the seed's loss).
     pos_cls = num_pos > 0 ? torch::binary_cross_entropy_with_logits(logits_pos, torch::ones_like(logits_pos), {}, {},
-                                                                     torch::Reduction::Sum) /
+                                                                    torch::Reduction::Sum) /
                                 pos_divisor
                           : out.cls.sum() * 0;
     neg_cls = num_neg > 0 ? torch::binary_cross_entropy_with_logits(logits_neg, torch::zeros_like(logits_neg), {}, {},
-                                                                     torch::Reduction::Sum) /
+                                                                    torch::Reduction::Sum) /
                                 neg_divisor
                           : out.cls.sum() * 0;
   } else {

@@ -42,9 +42,9 @@ struct DetectOptions {
 
 // What a checkpoint says about itself besides its weights.
 struct CheckpointMeta {
-  int epoch = 0;      // epochs completed
-  long step = 0;      // optimiser steps taken
-  std::string notes;  // free text: data, metrics, command (a model card's source)
+  int epoch = 0;       // epochs completed
+  long step = 0;       // optimiser steps taken
+  std::string notes;   // free text: data, metrics, command (a model card's source)
   int world_size = 1;  // ranks of the data-parallel run: its step count and data order depend on it
 };
 

@@ -14,7 +14,8 @@ long parse_integer(const std::string& text, const std::string& what) {
   char* end = nullptr;
   errno = 0;
   const long value = std::strtol(text.c_str(), &end, 10);
-  if (errno != 0 || end == text.c_str() || *end != '\0') throw invalid_input(what + ": '" + text + "' is not an integer");
+  if (errno != 0 || end == text.c_str() || *end != '\0')
+    throw invalid_input(what + ": '" + text + "' is not an integer");
   if (value < -1000000000L || value > 1000000000L) throw invalid_input(what + ": '" + text + "' is out of range");
   return value;
 }

@@ -291,7 +291,8 @@ TrainResult train_detector(const TrainOptions& o) {
                           " rank(s); resume it with --world-size " + std::to_string(meta.world_size) +
                           " (its data order and step count depend on it) or start a new --out");
     }
-    if (lead) std::fprintf(stderr, "resuming from %s: %d epochs, %ld steps done\n", latest.c_str(), meta.epoch, meta.step);
+    if (lead)
+      std::fprintf(stderr, "resuming from %s: %d epochs, %ld steps done\n", latest.c_str(), meta.epoch, meta.step);
   } else {
     detector = std::make_unique<Detector>(c, o.seed);
     if (!o.init.empty()) {
@@ -544,13 +545,17 @@ TrainResult train_detector(const TrainOptions& o) {
   double step_seconds = 0;
   if (parallel) parallel->reset_stats();  // the step loop's collectives only
   while (true) {
+    // A step's time: waiting for its batch, forward, backward, collectives, update; not the epoch's checkpoint
+    // and validation.
+    auto step_start = Clock::now();
     PreparedBatch batch = queue.pop();
     if (batch.end) break;
-    const auto step_start = Clock::now();
     const int epoch = static_cast<int>(batch.step / steps_per_epoch) + 1;
     if (epoch != current_epoch) {
+      const auto epoch_end = Clock::now();
       finish_epoch(current_epoch, batch.step);
       current_epoch = epoch;
+      step_start += Clock::now() - epoch_end;
     }
     const double lr = learning_rate(c, batch.step, total_steps, epoch);
     set_lr(*optimizer, lr);

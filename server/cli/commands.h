@@ -59,9 +59,9 @@ struct TrainArgs {
   std::string progress_file;      // JSON progress for the server's job manager
   std::vector<std::string> bank;  // ROOT[:SPLIT] of labelled real frames (default split train)
   std::string init;               // checkpoint whose weights start the run
-  // Data-parallel training (net/data_parallel.h): 0 / -1 / empty where not given (then torchrun's WORLD_SIZE,
-  // RANK, MASTER_ADDR, MASTER_PORT, else one process).
-  int world_size = 0;
+  // Data-parallel training (net/data_parallel.h): -1 / empty where not given (then torchrun's WORLD_SIZE, RANK,
+  // MASTER_ADDR, MASTER_PORT, else one process).
+  int world_size = -1;
   int rank = -1;
   std::string master;  // HOST:PORT of rank 0's rendezvous store
   double dist_timeout = 600;

@@ -1,5 +1,5 @@
-#include <cstdlib>
 #include <cstdio>
+#include <cstdlib>
 #include <filesystem>
 
 #include "cli/commands.h"
@@ -51,14 +51,14 @@ int run_train(const TrainArgs& args, const std::string& command_line) {
   if (args.out_dir.empty()) throw invalid_input("train needs --out DIR");
   if (!(args.dist_timeout > 0)) throw invalid_input("--dist-timeout: must be positive seconds");
   if (args.local_ranks > 0) {
-    if (args.world_size > 0 || args.rank >= 0 || !args.master.empty())
+    if (args.world_size >= 0 || args.rank >= 0 || !args.master.empty())
       throw invalid_input("--local-ranks starts its own ranks: give it without --world-size, --rank and --master");
     train_config(args);  // checked here, once, so that a bad config is one error and not one a rank
     return run_local_ranks(args.argv, args.local_ranks, args.dist_timeout);
   }
   DistributedOptions distributed;
-  read_distributed_environment(distributed, args.world_size > 0, args.rank >= 0, !args.master.empty());
-  if (args.world_size > 0) distributed.world_size = args.world_size;
+  read_distributed_environment(distributed, args.world_size >= 0, args.rank >= 0, !args.master.empty());
+  if (args.world_size >= 0) distributed.world_size = args.world_size;
   if (args.rank >= 0) distributed.rank = args.rank;
   if (!args.master.empty()) parse_master(args.master, distributed);
   distributed.timeout_seconds = args.dist_timeout;

@@ -40,7 +40,8 @@ double find(const std::string& text, const std::string& pattern) {
 }  // namespace
 
 int main() {
-  const int frames = std::getenv("VOXELD_BENCH_TRAIN_FRAMES") ? std::atoi(std::getenv("VOXELD_BENCH_TRAIN_FRAMES")) : 16;
+  const int frames =
+      std::getenv("VOXELD_BENCH_TRAIN_FRAMES") ? std::atoi(std::getenv("VOXELD_BENCH_TRAIN_FRAMES")) : 16;
   const int epochs = std::getenv("VOXELD_BENCH_TRAIN_EPOCHS") ? std::atoi(std::getenv("VOXELD_BENCH_TRAIN_EPOCHS")) : 2;
   voxeld::testing::TempDir dir;
   run("simulate --out " + dir.file("synth") + " --frames " + std::to_string(frames) + " --seed 1 --no-images");

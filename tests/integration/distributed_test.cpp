@@ -6,9 +6,12 @@
 // The checkpoints are compared in this process (LibTorch), the runs are the CLI's.
 #include <fcntl.h>
 #include <gtest/gtest.h>
+#include <netinet/in.h>
 #include <signal.h>
 #include <spawn.h>
+#include <sys/socket.h>
 #include <sys/wait.h>
+#include <unistd.h>
 
 #include <array>
 #include <chrono>
@@ -90,6 +93,19 @@ struct Background {
   }
 };
 
+// A loopback port free now (the kernel's pick), for a rank 0 started by hand.
+std::string free_port() {
+  const int fd = socket(AF_INET, SOCK_STREAM, 0);
+  sockaddr_in addr{};
+  addr.sin_family = AF_INET;
+  addr.sin_addr.s_addr = htonl(INADDR_LOOPBACK);
+  socklen_t length = sizeof(addr);
+  bind(fd, reinterpret_cast<sockaddr*>(&addr), sizeof(addr));
+  getsockname(fd, reinterpret_cast<sockaddr*>(&addr), &length);
+  close(fd);
+  return std::to_string(ntohs(addr.sin_port));
+}
+
 bool wait_until(const std::function<bool()>& pred, double seconds) {
   const auto end = Clock::now() + std::chrono::duration<double>(seconds);
   while (Clock::now() < end) {
@@ -118,8 +134,10 @@ WeightGap compare(const std::string& a, const std::string& b, const std::string&
 
 // The frame counts and settings every run below shares: 4 SynthKITTI frames, the two-stage CPU config with
 // nothing that depends on the batch's split (BatchNorm frozen, RoI dropout off), one thread a process.
-const std::string kExact = " --config cpu_default_roi --set freeze_batch_norm=true --set roi_dropout=0 --seed 3"
-                           " --threads 1 --checkpoint-minutes 60";
+const std::string kExact =
+    " --config cpu_default_roi --set freeze_batch_norm=true --set roi_dropout=0 --set optimizer=sgd"
+    " --seed 3"
+    " --threads 1 --checkpoint-minutes 60";
 
 class Distributed : public ::testing::Test {
  protected:
@@ -153,6 +171,8 @@ TEST_F(Distributed, TwoRanksAtBatchOneTrainAsOneProcessAtBatchTwo) {
 
   const WeightGap gap =
       compare(dir_.file("one/latest.ckpt"), dir_.file("two/latest.ckpt"), dir_.file("one/epoch_1.ckpt"));
+  std::printf("weights after 6 steps: largest difference %.3g, largest change since epoch 1 %.3g\n", gap.between,
+              gap.moved);
   EXPECT_GT(gap.moved, 1e-4) << "training did not move the weights: the comparison would prove nothing";
   EXPECT_LT(gap.between, 1e-5) << "2 ranks x batch 1 differ from 1 process x batch 2";
   // The logged loss is the global batch's.
@@ -164,10 +184,33 @@ TEST_F(Distributed, TwoRanksAtBatchOneTrainAsOneProcessAtBatchTwo) {
 
   // Two ranks cancelled part-way (SIGTERM to the launcher, passed on to both) and resumed: the same weights.
   {
-    Background three({"train", "--data", data_ + ":all", "--config", "cpu_default_roi", "--set",
-                      "freeze_batch_norm=true", "--set", "roi_dropout=0", "--seed", "3", "--threads", "1",
-                      "--checkpoint-minutes", "60", "--epochs", "3", "--batch-size", "1", "--local-ranks", "2",
-                      "--out", dir_.file("three"), "--progress-file", dir_.file("progress.json")},
+    Background three({"train",
+                      "--data",
+                      data_ + ":all",
+                      "--config",
+                      "cpu_default_roi",
+                      "--set",
+                      "freeze_batch_norm=true",
+                      "--set",
+                      "roi_dropout=0",
+                      "--set",
+                      "optimizer=sgd",
+                      "--seed",
+                      "3",
+                      "--threads",
+                      "1",
+                      "--checkpoint-minutes",
+                      "60",
+                      "--epochs",
+                      "3",
+                      "--batch-size",
+                      "1",
+                      "--local-ranks",
+                      "2",
+                      "--out",
+                      dir_.file("three"),
+                      "--progress-file",
+                      dir_.file("progress.json")},
                      dir_.file("three.log"));
     ASSERT_GT(three.pid, 0);
     // Progress is written from the first step on: stopped after it (and, at 6 steps, most likely before the end).
@@ -176,14 +219,16 @@ TEST_F(Distributed, TwoRanksAtBatchOneTrainAsOneProcessAtBatchTwo) {
     const int status = three.wait_for(120);
     const std::string out = three.output();
     ASSERT_TRUE(status == 3 || status == 0) << status << "\n" << out;  // 3: stopped on request, checkpointed
-    if (status == 3) EXPECT_NE(out.find("cancelled after"), std::string::npos) << out;
+    if (status == 3) {
+      EXPECT_NE(out.find("cancelled after"), std::string::npos) << out;
+    }
   }
   const RunResult resumed =
       run_voxeld("train" + common + " --batch-size 1 --local-ranks 2 --resume --out " + dir_.file("three"));
   ASSERT_EQ(resumed.exit_code, 0) << resumed.output;
-  EXPECT_LT(compare(dir_.file("one/latest.ckpt"), dir_.file("three/latest.ckpt"), dir_.file("one/epoch_1.ckpt"))
-                .between,
-            1e-5)
+  EXPECT_LT(
+      compare(dir_.file("one/latest.ckpt"), dir_.file("three/latest.ckpt"), dir_.file("one/epoch_1.ckpt")).between,
+      1e-5)
       << "a cancelled and resumed 2-rank run differs";
 
   // --resume needs the world size the run was trained on.
@@ -195,15 +240,29 @@ TEST_F(Distributed, TwoRanksAtBatchOneTrainAsOneProcessAtBatchTwo) {
 }
 
 TEST_F(Distributed, AKilledRankMakesTheSurvivorFailWithinTheTimeout) {
-  const std::string port = std::to_string(29000 + getpid() % 1000);
+  const std::string port = free_port();
   auto rank = [&](int r) {
-    return std::vector<std::string>{"train",  "--data",       data_ + ":all",
-                                    "--config", "cpu_default_roi", "--epochs",
-                                    "200",    "--threads",    "1",
-                                    "--out",  dir_.file("run"), "--world-size",
-                                    "2",      "--rank",       std::to_string(r),
-                                    "--master", "127.0.0.1:" + port, "--dist-timeout",
-                                    "20",     "--progress-file", dir_.file("p" + std::to_string(r) + ".json")};
+    return std::vector<std::string>{"train",
+                                    "--data",
+                                    data_ + ":all",
+                                    "--config",
+                                    "cpu_default_roi",
+                                    "--epochs",
+                                    "200",
+                                    "--threads",
+                                    "1",
+                                    "--out",
+                                    dir_.file("run"),
+                                    "--world-size",
+                                    "2",
+                                    "--rank",
+                                    std::to_string(r),
+                                    "--master",
+                                    "127.0.0.1:" + port,
+                                    "--dist-timeout",
+                                    "20",
+                                    "--progress-file",
+                                    dir_.file("p" + std::to_string(r) + ".json")};
   };
   Background r0(rank(0), dir_.file("r0.log")), r1(rank(1), dir_.file("r1.log"));
   ASSERT_TRUE(wait_until([&] { return fs::exists(dir_.file("p0.json")); }, 120)) << r0.output() << r1.output();
@@ -220,7 +279,7 @@ TEST_F(Distributed, AKilledRankMakesTheSurvivorFailWithinTheTimeout) {
 
 TEST_F(Distributed, ARankThatNeverArrivesIsAnErrorWithinTheTimeout) {
   const auto start = Clock::now();
-  const std::string port = std::to_string(30000 + getpid() % 1000);
+  const std::string port = free_port();
   RunResult r = run_voxeld("train --data " + data_ + ":all --out " + dir_.file("run") +
                            " --world-size 2 --rank 0 --master 127.0.0.1:" + port + " --dist-timeout 3");
   const double seconds = std::chrono::duration<double>(Clock::now() - start).count();
