@@ -647,6 +647,7 @@ TrainResult train_detector(const TrainOptions& o) {
   if (parallel) {
     result.collective_seconds = parallel->stats().seconds;
     result.allreduce_bytes_step = parallel->stats().gradient_bytes_step;
+    result.allreduce_buckets_step = parallel->stats().buckets_step;
   }
   return result;
 }

@@ -72,6 +72,7 @@ struct TrainResult {
   double step_seconds = 0, samples = 0;
   double collective_seconds = 0;
   int64_t allreduce_bytes_step = 0;  // gradient bytes all-reduced a step
+  int allreduce_buckets_step = 0;
   int world_size = 1;
 };
 

@@ -130,9 +130,11 @@ int run_train(const TrainArgs& args, const std::string& command_line) {
   }
   std::printf("%ld steps, %.3f samples/s", r.steps, samples_per_second);
   if (r.world_size > 1) {
-    std::printf(" on %d ranks; %lld gradient bytes all-reduced a step; collectives %.1f%% of rank 0's step time",
-                r.world_size, static_cast<long long>(r.allreduce_bytes_step),
-                r.step_seconds > 0 ? 100 * r.collective_seconds / r.step_seconds : 0.0);
+    std::printf(
+        " on %d ranks; %lld gradient bytes all-reduced a step (%d buckets); collectives %.1f%% of rank 0's "
+        "step time",
+        r.world_size, static_cast<long long>(r.allreduce_bytes_step), r.allreduce_buckets_step,
+        r.step_seconds > 0 ? 100 * r.collective_seconds / r.step_seconds : 0.0);
   }
   std::printf("\n");
   std::printf("%s after %zu epochs in %.1f s: %s\n", r.cancelled ? "cancelled" : "trained", r.epochs.size(), r.seconds,

@@ -49,9 +49,9 @@ int main() {
                              std::to_string(epochs) + " --seed 1 --checkpoint-minutes 600";
   std::printf("training cpu_default_roi on %d SynthKITTI frames, %d epochs, global batch 2\n", frames, epochs);
   const std::string one = run(common + " --batch-size 2 --threads 2 --out " + dir.file("one"));
-  const double one_rate = find(one, R"((\d+\.\d+) samples/s)");
+  const double one_rate = find(one, R"(\d+ steps, (\d+\.\d+) samples/s)");
   const std::string two = run(common + " --batch-size 1 --threads 1 --local-ranks 2 --out " + dir.file("two"));
-  const double two_rate = find(two, R"((\d+\.\d+) samples/s)");
+  const double two_rate = find(two, R"(\d+ steps, (\d+\.\d+) samples/s)");
   const double share = find(two, R"(collectives (\d+\.\d+)% of rank 0's step time)");
   const double bytes = find(two, R"((\d+) gradient bytes all-reduced a step)");
   std::printf("%-28s %12s\n", "run", "samples/s");
