@@ -81,11 +81,13 @@ int main(int argc, char** argv) {
   train_cmd->add_option("--rank", train.rank, "This process's rank in [0, world size) (or $RANK)");
   train_cmd->add_option("--master", train.master,
                         "HOST:PORT where rank 0 serves the rendezvous (or $MASTER_ADDR and $MASTER_PORT)");
-  train_cmd->add_option("--dist-timeout", train.dist_timeout,
-                        "Seconds a rank waits for the others (rendezvous and each step) before it fails")
+  train_cmd
+      ->add_option("--dist-timeout", train.dist_timeout,
+                   "Seconds a rank waits for the others (rendezvous and each step) before it fails")
       ->capture_default_str();
-  train_cmd->add_option("--local-ranks", train.local_ranks,
-                        "Start this many data-parallel ranks on this machine (child processes, --threads each)")
+  train_cmd
+      ->add_option("--local-ranks", train.local_ranks,
+                   "Start this many data-parallel ranks on this machine (child processes, --threads each)")
       ->check(CLI::Range(1, 64));
 
   voxeld::cli::PseudoLabelArgs pseudo;
