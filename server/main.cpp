@@ -69,6 +69,10 @@ int main(int argc, char** argv) {
       ->capture_default_str();
   train_cmd->add_option("--seed", train.seed, "Random seed")->capture_default_str();
   train_cmd->add_option("--threads", train.threads, "Compute threads")->capture_default_str();
+  train_cmd
+      ->add_option("--device", train.device,
+                   "cpu, cuda or cuda:N (with several ranks, cuda: rank R on GPU R mod the GPUs seen)")
+      ->capture_default_str();
   train_cmd->add_option("--set", train.set, "Override a config key: key=value (repeatable)");
   train_cmd->add_option("--progress-file", train.progress_file, "Keep JSON progress in this file (server jobs)");
   train_cmd->add_option("--bank", train.bank,
@@ -126,6 +130,7 @@ int main(int argc, char** argv) {
   detect_cmd->add_flag("--first-stage-only", detect.first_stage_only,
                        "Two-stage model: score the dense head's (RPN's) own boxes, skipping the RoI head");
   detect_cmd->add_option("--threads", detect.threads, "Compute threads")->capture_default_str();
+  detect_cmd->add_option("--device", detect.device, "cpu, cuda or cuda:N")->capture_default_str();
   detect_cmd->add_option("--progress-file", detect.progress_file, "Keep JSON progress in this file (server jobs)");
 
   voxeld::cli::ExportArgs export_args;
@@ -164,6 +169,8 @@ int main(int argc, char** argv) {
                    "Seconds a connection has for its request line and headers (bodies: 256 KiB/s after it)")
       ->capture_default_str()
       ->check(CLI::Range(0.1, 3600.0));
+  serve_cmd->add_option("--device", serve.device, "Where the served model runs: cpu, cuda or cuda:N")
+      ->capture_default_str();
   serve_cmd->add_option("--threads", serve.compute_threads, "LibTorch/OpenMP threads for detection")
       ->capture_default_str();
   serve_cmd->add_option("--queue", serve.queue_capacity, "Detection requests that may wait (503 above)")

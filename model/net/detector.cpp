@@ -87,6 +87,19 @@ VoxelBatch make_voxel_batch(const std::vector<Voxels>& voxels, const DetectorCon
   return b;
 }
 
+VoxelBatch VoxelBatch::to(const torch::Device& device) const {
+  if (device.is_cpu()) return *this;
+  VoxelBatch b = *this;
+  b.features = features.to(device), b.mask = mask.to(device);
+  if (bev.defined()) b.bev = bev.to(device);
+  return b;
+}
+
+TargetBatch TargetBatch::to(const torch::Device& device) const {
+  if (device.is_cpu()) return *this;
+  return {labels.to(device), regression.to(device), direction.to(device)};
+}
+
 VfeLayerImpl::VfeLayerImpl(int in, int out) {
   linear = register_module("linear", torch::nn::Linear(torch::nn::LinearOptions(in, out / 2).bias(false)));
   norm = register_module(
@@ -559,6 +572,52 @@ const AnchorSet& Detector::anchors() const {
   return impl_->anchors;
 }
 
+namespace {
+
+torch::Device parse_device(const std::string& name) {
+  torch::Device device = torch::kCPU;
+  if (name == "cuda" || name.rfind("cuda:", 0) == 0) {
+    long index = 0;
+    if (name.size() > 5) {
+      char* end = nullptr;
+      index = std::strtol(name.c_str() + 5, &end, 10);
+      if (*end != '\0' || index < 0 || index > 1023) throw invalid_input("--device '" + name + "': expected cuda:N");
+    } else if (name.size() == 5) {
+      throw invalid_input("--device '" + name + "': expected cuda:N");
+    }
+    if (!torch::cuda::is_available()) {
+      throw Error(Error::Kind::Unsupported, "--device " + name +
+                                                ": this voxeld's LibTorch has no CUDA or sees no GPU (Debian's "
+                                                "libtorch-dev is a CPU build); use --device cpu");
+    }
+    if (index >= static_cast<long>(torch::cuda::device_count())) {
+      throw Error(Error::Kind::Unsupported,
+                  "--device " + name + ": LibTorch sees " + std::to_string(torch::cuda::device_count()) + " GPU(s)");
+    }
+    device = torch::Device(torch::kCUDA, static_cast<c10::DeviceIndex>(index));
+  } else if (name != "cpu") {
+    throw invalid_input("--device '" + name + "': expected cpu, cuda or cuda:N");
+  }
+  return device;
+}
+
+}  // namespace
+
+void Detector::check_device(const std::string& name) {
+  parse_device(name);
+}
+
+void Detector::set_device(const std::string& name) {
+  const torch::Device device = parse_device(name);
+  impl_->device = device;
+  impl_->network->to(device);
+  impl_->plan.reset();  // the plan is the CPU's; it is built again (or skipped) on the next detection
+}
+
+std::string Detector::device() const {
+  return impl_->device.str();
+}
+
 int64_t Detector::parameter_count() const {
   int64_t n = 0;
   for (const auto& p : impl_->network->parameters()) n += p.numel();
@@ -586,9 +645,12 @@ void Detector::save(const std::string& path, const CheckpointMeta& meta, bool ha
   archive.write("voxeld_notes", string_tensor(meta.notes));
   archive.write("voxeld_progress", torch::tensor({static_cast<int64_t>(meta.epoch), static_cast<int64_t>(meta.step),
                                                   static_cast<int64_t>(meta.world_size)}));
-  for (const auto& p : impl_->network->named_parameters())
-    archive.write("param." + p.key(), half_weights ? p.value().detach().to(torch::kHalf) : p.value());
-  for (const auto& b : impl_->network->named_buffers()) archive.write("buffer." + b.key(), b.value());
+  // From the CPU whatever the device: a checkpoint loads on any machine.
+  for (const auto& p : impl_->network->named_parameters()) {
+    const torch::Tensor cpu = p.value().detach().to(torch::kCPU);
+    archive.write("param." + p.key(), half_weights ? cpu.to(torch::kHalf) : cpu);
+  }
+  for (const auto& b : impl_->network->named_buffers()) archive.write("buffer." + b.key(), b.value().to(torch::kCPU));
   const std::string tmp = path + ".tmp";
   try {
     archive.save_to(tmp);
@@ -671,7 +733,7 @@ std::unique_ptr<Detector> Detector::load_verified(const std::string& path, Check
 
 std::vector<Detection> net::decode_detections(const DetectorConfig& c, const AnchorSet& anchors, const HeadOutput& out,
                                               int64_t batch_index) {
-  const auto scores = torch::sigmoid(out.cls[batch_index]).contiguous();  // (N,)
+  const auto scores = torch::sigmoid(out.cls[batch_index]).to(torch::kCPU).contiguous();  // (N,)
   const auto n = scores.size(0);
   const float* s = scores.data_ptr<float>();
   std::vector<int64_t> candidates;
@@ -683,10 +745,10 @@ std::vector<Detection> net::decode_detections(const DetectorConfig& c, const Anc
                       [&](int64_t a, int64_t b) { return s[a] > s[b]; });
     candidates.resize(static_cast<size_t>(c.nms_pre));
   }
-  const auto reg = out.reg[batch_index].contiguous();
+  const auto reg = out.reg[batch_index].to(torch::kCPU).contiguous();
   const float* r = reg.data_ptr<float>();
   torch::Tensor dir;
-  if (out.dir.defined()) dir = out.dir[batch_index].argmax(1).contiguous();
+  if (out.dir.defined()) dir = out.dir[batch_index].argmax(1).to(torch::kCPU).contiguous();
   std::vector<ScoredBox> boxes;
   for (int64_t i : candidates) {
     std::array<float, 7> delta;
@@ -931,7 +993,7 @@ std::vector<std::vector<Detection>> Detector::detect_batch(const std::vector<con
   std::vector<Voxels> voxels;
   for (const PointCloud* cloud : clouds) voxels.push_back(impl_->voxelizer.voxelize(*cloud, false, 0));
   impl_->last_voxels = voxels.back().num_voxels;
-  const net::VoxelBatch batch = net::make_voxel_batch(voxels, impl_->config);
+  const net::VoxelBatch batch = net::make_voxel_batch(voxels, impl_->config).to(impl_->device);
   const double voxelize_ms = net::ms_since(t);
   std::array<double, 4> stage{};
   // The folded, fused inference plan unless a cloud asks for the reference modules (or the weights are not

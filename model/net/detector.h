@@ -81,6 +81,13 @@ class Detector {
   const AnchorSet& anchors() const;
   int64_t parameter_count() const;
 
+  // Where the network runs: "cpu" (the default), "cuda" or "cuda:N". Throws InvalidInput for another name and
+  // Unsupported where this build's LibTorch has no CUDA or sees no such GPU. On a GPU detection runs the reference
+  // modules (the inference plan's kernels are the CPU's); inputs are moved to the device, results read back.
+  void set_device(const std::string& device);
+  std::string device() const;
+  static void check_device(const std::string& device);  // set_device's checks, without a model
+
   // Points already cropped as the config wants (see crop_points in detector/sample.h).
   std::vector<Detection> detect(const PointCloud& points, StageTimes* times = nullptr,
                                 const DetectOptions& options = {});

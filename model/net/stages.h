@@ -24,6 +24,7 @@ struct VoxelBatch {
   torch::Tensor coords;    // (V, 4) int64: [batch, z, y, x]
   torch::Tensor bev;       // (B, nz + 2, ny, nx) hand-crafted maps, only for vfe = bev_handcrafted
   int batch_size = 0;
+  VoxelBatch to(const torch::Device& device) const;  // coords stay where they are read: the CPU
 };
 VoxelBatch make_voxel_batch(const std::vector<Voxels>& voxels, const DetectorConfig& config);
 
@@ -175,6 +176,7 @@ struct TargetBatch {
   torch::Tensor labels;      // (B, N) int64: 1 positive, 0 negative, -1 ignored
   torch::Tensor regression;  // (B, N, 7)
   torch::Tensor direction;   // (B, N) int64, -1 where not positive
+  TargetBatch to(const torch::Device& device) const;
 };
 TargetBatch make_target_batch(const std::vector<AnchorTargets>& targets);
 
@@ -236,6 +238,7 @@ namespace voxeld {
 
 struct Detector::Impl {
   DetectorConfig config;
+  torch::Device device = torch::kCPU;
   std::shared_ptr<net::InferencePlan> plan;  // built on the first detection, again after the weights change
   AnchorSet anchors;
   Voxelizer voxelizer;

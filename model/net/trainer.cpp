@@ -319,6 +319,11 @@ TrainResult train_detector(const TrainOptions& o) {
   }
   auto& impl = detector->impl();
   auto& network = impl.network;
+  // Several ranks on "cuda": one GPU a rank, round robin over the GPUs this process sees.
+  detector->set_device(o.device == "cuda" && world > 1 && torch::cuda::is_available()
+                           ? "cuda:" + std::to_string(rank % static_cast<int>(torch::cuda::device_count()))
+                           : o.device);
+  const torch::Device device = impl.device;
   if (parallel) {
     // Every rank resumes the same run (the same OUT, shared or copied) or none does; then rank 0's weights.
     const std::vector<double> agreed = parallel->sum({resuming ? 1.0 : 0.0, static_cast<double>(meta.step)});
@@ -389,6 +394,16 @@ TrainResult train_detector(const TrainOptions& o) {
       torch::serialize::InputArchive archive;
       archive.load_from(latest_optim);
       optimizer->load(archive);
+      // The state was read onto the CPU: beside its parameters again.
+      for (auto& item : optimizer->state()) {
+        if (auto* sgd = dynamic_cast<torch::optim::SGDParamState*>(item.second.get())) {
+          if (sgd->momentum_buffer().defined()) sgd->momentum_buffer(sgd->momentum_buffer().to(device));
+        } else if (auto* adam = dynamic_cast<torch::optim::AdamWParamState*>(item.second.get())) {
+          adam->exp_avg(adam->exp_avg().to(device));
+          adam->exp_avg_sq(adam->exp_avg_sq().to(device));
+          if (adam->max_exp_avg_sq().defined()) adam->max_exp_avg_sq(adam->max_exp_avg_sq().to(device));
+        }
+      }
     } catch (const std::exception& e) {
       throw invalid_input(latest_optim + ": damaged optimiser state (" + std::string(e.what()).substr(0, 160) + ")");
     }
@@ -488,9 +503,9 @@ TrainResult train_detector(const TrainOptions& o) {
           const Sample& s = val.samples[i];
           std::vector<sim::Rng> rngs = {sim::Rng::stream(o.seed, 7 + i)};  // the same RoI samples every epoch
           const Voxels v = impl.voxelizer.voxelize(s.points, false, 0);
-          const auto out = network->forward(net::make_voxel_batch({v}, c));
+          const auto out = network->forward(net::make_voxel_batch({v}, c).to(device));
           sums.add(net::detector_losses(*network, impl.anchors, out,
-                                        net::make_target_batch({assign_targets(c, impl.anchors, s.gt)}),
+                                        net::make_target_batch({assign_targets(c, impl.anchors, s.gt)}).to(device),
                                         net::class_boxes({s.gt}), rngs));
         }
         set_training_mode(*network, c);
@@ -559,8 +574,8 @@ TrainResult train_detector(const TrainOptions& o) {
     }
     const double lr = learning_rate(c, batch.step, total_steps, epoch);
     set_lr(*optimizer, lr);
-    const net::VoxelBatch voxels = net::make_voxel_batch(batch.voxels, c);
-    const net::TargetBatch targets = net::make_target_batch(batch.targets);
+    const net::VoxelBatch voxels = net::make_voxel_batch(batch.voxels, c).to(device);
+    const net::TargetBatch targets = net::make_target_batch(batch.targets).to(device);
     optimizer->zero_grad();
     const net::FirstStageOutput out = network->forward(voxels);
     std::vector<sim::Rng> roi_rngs;

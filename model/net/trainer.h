@@ -60,6 +60,7 @@ struct TrainOptions {
   // shard of every epoch's shuffle at config.batch_size frames a step (the global batch is world_size times it);
   // rank 0 alone checkpoints, validates, writes losses and reports progress.
   DistributedOptions distributed;
+  std::string device = "cpu";  // "cpu", "cuda" or "cuda:N" (Detector::set_device)
 };
 
 struct TrainResult {

@@ -67,6 +67,7 @@ struct TrainArgs {
   double dist_timeout = 600;
   int local_ranks = 0;            // > 0: start this many ranks on this machine as child processes
   std::vector<std::string> argv;  // the command line, for the ranks --local-ranks starts
+  std::string device = "cpu";     // cpu, cuda, cuda:N
 };
 int run_train(const TrainArgs& args, const std::string& command_line);
 
@@ -84,7 +85,8 @@ struct DetectArgs {
   double nms_iou = -1;            // < 0: the model's
   bool first_stage_only = false;  // a two-stage model scored on its dense head's boxes
   int threads = 2;
-  std::string progress_file;  // JSON progress for the server's job manager
+  std::string device = "cpu";  // cpu, cuda, cuda:N
+  std::string progress_file;   // JSON progress for the server's job manager
 };
 int run_detect(const DetectArgs& args);
 

@@ -7,6 +7,7 @@
 
 #include "cli/commands.h"
 #include "http/server.h"
+#include "net/detector.h"
 
 namespace voxeld::cli {
 
@@ -22,6 +23,7 @@ int run_serve(const http::ServeOptions& options) {
   sigaddset(&signals, SIGTERM);
   sigaddset(&signals, SIGINT);
   pthread_sigmask(SIG_BLOCK, &signals, nullptr);
+  Detector::check_device(options.device);  // a device this build cannot use is an error at start, not a 503 later
   http::Server server(options);
   std::thread waiter([&] {
     int sig = 0;

@@ -8,6 +8,7 @@
 #include "common/error.h"
 #include "common/text.h"
 #include "kitti/dataset.h"
+#include "net/detector.h"
 #include "net/trainer.h"
 
 namespace voxeld::cli {
@@ -50,6 +51,7 @@ int run_train(const TrainArgs& args, const std::string& command_line) {
   if (args.data.empty()) throw invalid_input("train needs --data ROOT[:SPLIT]");
   if (args.out_dir.empty()) throw invalid_input("train needs --out DIR");
   if (!(args.dist_timeout > 0)) throw invalid_input("--dist-timeout: must be positive seconds");
+  Detector::check_device(args.device);
   if (args.local_ranks > 0) {
     if (args.world_size >= 0 || args.rank >= 0 || !args.master.empty())
       throw invalid_input("--local-ranks starts its own ranks: give it without --world-size, --rank and --master");
@@ -79,6 +81,7 @@ int run_train(const TrainArgs& args, const std::string& command_line) {
   o.threads = args.threads;
   o.notes = "command: " + command_line;
   o.distributed = distributed;
+  o.device = args.device;
 
   // Epoch records survive a resume in OUT/epochs.json; the progress file carries them with the live step.
   namespace fs = std::filesystem;

@@ -71,12 +71,13 @@ void send_json(httplib::Response& res, int status, const json& body) {
 }
 
 Server::Impl::Impl(const ServeOptions& o)
-    : options(o), models(metrics, o.queue_capacity, o.max_batch), roots(o.data_roots) {
+    : options(o), models(metrics, o.queue_capacity, o.max_batch, o.device), roots(o.data_roots) {
   jobs::JobManagerOptions j;
   j.state_dir = o.state_dir.empty() ? default_state_dir() : o.state_dir;
   j.binary = o.binary;
   j.max_running = o.max_jobs;
   j.job_threads = o.job_threads;
+  j.device = o.device;
   jobs = std::make_unique<jobs::JobManager>(j);
 }
 

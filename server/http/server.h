@@ -22,6 +22,7 @@ struct ServeOptions {
   int max_connections = 256;     // open connections at most: one more gets a 503 and is closed
   double header_timeout_s = 10;  // request line and headers within this; bodies and answers at 256 KiB/s after it
   int compute_threads = 2;
+  std::string device = "cpu";  // where the served model runs: cpu, cuda, cuda:N
   int queue_capacity = 16;
   int max_batch = 1;      // queued detection requests taken into one forward pass
   std::string state_dir;  // jobs.sqlite and job directories; empty: default_state_dir()

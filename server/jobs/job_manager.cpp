@@ -369,8 +369,8 @@ void JobManager::start_job(JobRecord r) {
   if (request.contains("resume_from")) resume = fs::exists(train_checkpoint(dir));
   Running run;
   try {
-    run.steps =
-        job_commands(request, dir, (fs::path(options_.state_dir) / "datasets").string(), resume, options_.job_threads);
+    run.steps = job_commands(request, dir, (fs::path(options_.state_dir) / "datasets").string(), resume,
+                             options_.job_threads, options_.device);
   } catch (const Error& e) {
     if (e.kind() == Error::Kind::StorageFull) throw;  // the loop tries again once there is room
     finish(r.id, JobState::Failed, std::string("cannot set the job up: ") + e.what());  // a tree since removed, ...

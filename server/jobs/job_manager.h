@@ -22,12 +22,13 @@
 namespace voxeld::jobs {
 
 struct JobManagerOptions {
-  std::string state_dir;     // jobs.sqlite and jobs/ID/
-  std::string binary;        // the voxeld executable that runs the steps
-  int max_running = 1;       // jobs running at once; more wait queued
-  int job_threads = 1;       // compute threads of each job
-  int niceness = 10;         // CPU priority of job processes relative to the server
-  double stop_grace_s = 30;  // after SIGTERM, SIGKILL a step that has not stopped
+  std::string state_dir;       // jobs.sqlite and jobs/ID/
+  std::string binary;          // the voxeld executable that runs the steps
+  int max_running = 1;         // jobs running at once; more wait queued
+  int job_threads = 1;         // compute threads of each job
+  std::string device = "cpu";  // where train and detect steps run (the server's --device)
+  int niceness = 10;           // CPU priority of job processes relative to the server
+  double stop_grace_s = 30;    // after SIGTERM, SIGKILL a step that has not stopped
 };
 
 class JobManager {

@@ -303,7 +303,7 @@ std::string train_checkpoint(const std::string& job_dir) {
 }
 
 std::vector<JobCommand> job_commands(const json& request, const std::string& job_dir, const std::string& datasets_dir,
-                                     bool resume, int threads) {
+                                     bool resume, int threads, const std::string& device) {
   std::vector<JobCommand> steps;
   std::set<std::string> simulated;
   const std::string progress = (fs::path(job_dir) / "progress.json").string();
@@ -339,6 +339,7 @@ std::vector<JobCommand> job_commands(const json& request, const std::string& job
     // Requests stored before data-parallel jobs have no workers: one process.
     const long workers = request.value("workers", 1L);
     if (workers > 1) train.args.insert(train.args.end(), {"--local-ranks", std::to_string(workers)});
+    if (device != "cpu") train.args.insert(train.args.end(), {"--device", device});
     steps.push_back(train);
     return steps;
   }
@@ -361,6 +362,7 @@ std::vector<JobCommand> job_commands(const json& request, const std::string& job
                        has_image_set ? image_set : "all", "--out", results, "--threads", std::to_string(threads),
                        "--progress-file", progress}};
     if (request.value("first_stage_only", false)) detect.args.push_back("--first-stage-only");
+    if (device != "cpu") detect.args.insert(detect.args.end(), {"--device", device});
     steps.push_back(detect);
     eval.args.insert(eval.args.end(), {"--gt", (fs::path(root) / "training" / "label_2").string()});
     // --frames pairs with each --gt; "all" (as for detect): every ground-truth frame of a tree without the file.

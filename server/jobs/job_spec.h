@@ -36,9 +36,11 @@ struct JobCommand {
 };
 
 // The steps of a normalised request, run in order in job_dir; resume continues a train job from its checkpoint.
-// SynthKITTI sets are simulated into datasets_dir (shared by the jobs of one state directory).
+// SynthKITTI sets are simulated into datasets_dir (shared by the jobs of one state directory). device: the
+// server's --device, which the train and detect steps run on.
 std::vector<JobCommand> job_commands(const nlohmann::json& request, const std::string& job_dir,
-                                     const std::string& datasets_dir, bool resume, int threads);
+                                     const std::string& datasets_dir, bool resume, int threads,
+                                     const std::string& device = "cpu");
 
 // Where a train job leaves its checkpoint.
 std::string train_checkpoint(const std::string& job_dir);

@@ -23,8 +23,8 @@ std::string file_checksum(const std::string& path) {
   return hex;
 }
 
-ModelService::ModelService(Metrics& metrics, int capacity, int max_batch)
-    : metrics_(metrics), capacity_(capacity), max_batch_(std::max(1, max_batch)) {
+ModelService::ModelService(Metrics& metrics, int capacity, int max_batch, std::string device)
+    : metrics_(metrics), capacity_(capacity), max_batch_(std::max(1, max_batch)), device_(std::move(device)) {
   thread_ = std::thread([this] { worker(); });
 }
 
@@ -40,6 +40,7 @@ ModelService::~ModelService() {
 void ModelService::load(const std::string& path) {
   CheckpointMeta meta;
   std::shared_ptr<Detector> detector = Detector::load(path, &meta);
+  detector->set_device(device_);
   // Warm-up: oneDNN builds its kernels on the first pass; readiness waits for it.
   PointCloud warm(1000, 4);
   for (int i = 0; i < warm.rows(); ++i) warm.row(i) << 5.0f + i * 0.04f, (i % 40) * 0.2f - 4.0f, -1.0f, 0.3f;

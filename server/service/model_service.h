@@ -46,7 +46,8 @@ struct DetectOutcome {
 class ModelService {
  public:
   // max_batch: queued requests the worker takes into one forward pass (1: one at a time).
-  ModelService(Metrics& metrics, int queue_capacity, int max_batch = 1);
+  // device: where every loaded model runs ("cpu", "cuda[:N]", Detector::set_device).
+  ModelService(Metrics& metrics, int queue_capacity, int max_batch = 1, std::string device = "cpu");
   ~ModelService();
 
   // Loads and warms up a checkpoint, then swaps it in. Throws voxeld::Error; the old model keeps serving.
@@ -63,6 +64,7 @@ class ModelService {
   Metrics& metrics_;
   const int capacity_;
   const int max_batch_;
+  const std::string device_;
   mutable std::mutex mutex_;
   std::condition_variable wake_;
   std::deque<std::pair<DetectJob, std::promise<DetectOutcome>>> queue_;

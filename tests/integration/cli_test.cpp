@@ -250,6 +250,25 @@ TEST(CliDetect, OneCloudAsJsonWithStageTimes) {
   }
 }
 
+// --device on detect, train and serve: cpu runs; on this CPU build of LibTorch cuda is an error naming why, at
+// start (exit 1, as for another unsupported request); a device that does not exist is a usage error (exit 2).
+TEST(CliDevice, CpuRunsAndCudaIsAClearErrorOnACpuBuild) {
+  testing::TempDir out;
+  testing::write_text(out.file("cloud.bin"), std::string(64 * 16, '\0'));
+  RunResult r = run_voxeld("detect --model " + kZooModel + " " + out.file("cloud.bin") + " --device cpu --json");
+  EXPECT_EQ(r.exit_code, 0) << r.output;
+  r = run_voxeld("detect --model " + kZooModel + " " + out.file("cloud.bin") + " --device tpu");
+  EXPECT_EQ(r.exit_code, 2) << r.output;
+  EXPECT_NE(r.output.find("--device 'tpu': expected cpu, cuda or cuda:N"), std::string::npos) << r.output;
+  for (const std::string& command : {"detect --model " + kZooModel + " " + out.file("cloud.bin") + " --device cuda",
+                                     "train --data " + out.path() + " --out " + out.file("run") + " --device cuda:0",
+                                     "serve --port 0 --state-dir " + out.file("state") + " --device cuda"}) {
+    r = run_voxeld(command);
+    EXPECT_EQ(r.exit_code, 1) << command << "\n" << r.output;
+    EXPECT_NE(r.output.find("has no CUDA or sees no GPU"), std::string::npos) << command << "\n" << r.output;
+  }
+}
+
 TEST(CliDetect, FramesOfATreeToResultFilesThatEvaluate) {
   testing::TempDir out;
   RunResult r = run_voxeld("simulate --out " + out.file("synth") + " --frames 5 --seed 31 --no-images");

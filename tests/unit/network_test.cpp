@@ -414,6 +414,32 @@ std::string zoo_dir() {
 }
 
 // One forward pass over several clouds (the server's --max-batch) detects what each cloud alone does.
+// --device: cpu is the default and detects as before; other names are clear errors; cuda is one where this
+// LibTorch has no CUDA (Debian's CPU build: the only case this machine can test).
+TEST(Device, CpuDetectsAsTheDefaultAndOtherDevicesAreClearErrors) {
+  set_compute_threads(2);
+  auto detector = Detector::load(zoo_dir() + "/cpu_default_roi.ckpt");
+  EXPECT_EQ(detector->device(), "cpu");
+  const sim::SynthFrame frame = sim::generate_frame(41, 0, false);
+  const PointCloud cloud =
+      crop_points(frame.points, sim::kitti_calibration(), sim::kitti_image_size(), detector->config());
+  const auto before = detector->detect(cloud);
+  detector->set_device("cpu");
+  const auto after = detector->detect(cloud);
+  ASSERT_EQ(before.size(), after.size());
+  ASSERT_GT(before.size(), 0u);
+  for (size_t i = 0; i < before.size(); ++i) EXPECT_FLOAT_EQ(before[i].score, after[i].score);
+  EXPECT_VOXELD_ERROR(detector->set_device("gpu"), "--device 'gpu': expected cpu, cuda or cuda:N");
+  EXPECT_VOXELD_ERROR(detector->set_device("cuda:x"), "expected cuda:N");
+  EXPECT_VOXELD_ERROR(detector->set_device("cuda:"), "expected cuda:N");
+  if (!torch::cuda::is_available()) {
+    EXPECT_VOXELD_ERROR(detector->set_device("cuda"), "--device cuda: this voxeld's LibTorch has no CUDA");
+    EXPECT_VOXELD_ERROR(Detector::check_device("cuda:1"), "has no CUDA");
+    EXPECT_EQ(detector->device(), "cpu");  // a refused device changes nothing
+    EXPECT_EQ(detector->detect(cloud).size(), before.size());
+  }
+}
+
 TEST(Zoo, ABatchDetectsWhatEachCloudAloneDoes) {
   set_compute_threads(2);
   // One stage, and two (the RoI head pools each frame's proposals from its own frame's voxels; the middle cloud
