@@ -253,6 +253,34 @@ TEST_F(Jobs, ATwoWorkerTrainJobFinishesAndItsCheckpointIsServedAndEvaluated) {
   EXPECT_NE(bad->body.find("train job.workers = 17 is outside [1, 16]"), std::string::npos) << bad->body;
 }
 
+// A 2-worker job cancelled while it trains: both ranks stop at one step (rank 0 checkpointed), no process is left;
+// resumed, the ranks continue from that checkpoint and the job finishes with every epoch recorded.
+TEST_F(Jobs, ATwoWorkerTrainJobCancelsAndResumes) {
+  auto server = start(state_.file("state"));
+  auto c = server->client();
+  json request = train_request(8, 6);
+  request["workers"] = 2;
+  request["batch_size"] = 1;
+  const long id = submit(c, request)["id"];
+  wait_for(c, id, training, 120);
+  auto r = c.Delete("/v1/jobs/" + std::to_string(id), kAuth);
+  ASSERT_EQ(r->status, 202) << r->body;
+  const json cancelled = wait_for(
+      c, id, [](const json& j) { return state_is(j, "cancelled"); }, 60);
+  EXPECT_TRUE(wait_no_processes(job_dir(id), 10)) << "a rank outlived the cancel";
+  EXPECT_TRUE(fs::exists(job_dir(id) + "/train/latest.ckpt"));
+  r = c.Post("/v1/jobs/" + std::to_string(id) + "/resume", kAuth, "", "application/json");
+  ASSERT_EQ(r->status, 200) << r->body;
+  const json done = wait_for(
+      c, id, [](const json& j) { return j["finished_at"].is_number(); }, 240);
+  ASSERT_EQ(done["state"], "succeeded") << done.dump(2);
+  EXPECT_EQ(done["runs"], 2);
+  ASSERT_EQ(done["epochs"].size(), 6u) << done["epochs"].dump();
+  const std::string log = c.Get("/v1/jobs/" + std::to_string(id) + "/log")->body;
+  EXPECT_NE(log.find("resuming from"), std::string::npos) << log;
+  EXPECT_NE(log.find("--local-ranks 2"), std::string::npos) << log;
+}
+
 TEST_F(Jobs, CancelStopsARunningJobAtACheckpointAndTheQueueWaitsForTheLimit) {
   auto server = start(state_.file("state"), {"--max-jobs", "1"});
   auto c = server->client();
