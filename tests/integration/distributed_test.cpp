@@ -272,6 +272,7 @@ TEST_F(Distributed, AKilledRankMakesTheSurvivorFailWithinTheTimeout) {
   const int status = r0.wait_for(40);
   const double seconds = std::chrono::duration<double>(Clock::now() - killed).count();
   ASSERT_NE(status, -1) << "rank 0 still runs " << seconds << " s after its peer was killed";
+  std::printf("rank 0 exited %.2f s after rank 1 was killed, status %d\n", seconds, status);
   EXPECT_NE(status, 0) << r0.output();
   EXPECT_LT(seconds, 20 + 5);
   EXPECT_NE(r0.output().find("data-parallel training, rank 0 of 2"), std::string::npos) << r0.output();
