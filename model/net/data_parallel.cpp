@@ -33,6 +33,15 @@ struct DataParallel::Impl {
                    " s)");
   }
 
+  // A collective started (start() returns its Work), its failure to start or to finish as fail().
+  template <class Start>
+  c10::intrusive_ptr<c10d::Work> begin(const std::string& what, Start&& start) {
+    try {
+      return start();
+    } catch (const std::exception& e) {
+      fail(what, e);
+    }
+  }
   void wait(const c10::intrusive_ptr<c10d::Work>& work, const std::string& what) {
     try {
       work->wait();
@@ -100,13 +109,7 @@ void DataParallel::broadcast(const std::vector<torch::Tensor>& tensors) {
   for (const torch::Tensor& t : tensors) {
     // One tensor a call: a broadcast needs a contiguous buffer; copied back where it was not.
     std::vector<torch::Tensor> one = {t.is_contiguous() ? t : t.contiguous()};
-    c10::intrusive_ptr<c10d::Work> work;
-    try {
-      work = impl_->group->broadcast(one);
-    } catch (const std::exception& e) {
-      impl_->fail("broadcast", e);
-    }
-    impl_->wait(work, "broadcast");
+    impl_->wait(impl_->begin("broadcast", [&] { return impl_->group->broadcast(one); }), "broadcast");
     if (!one[0].is_same(t)) t.copy_(one[0]);
   }
   impl_->stats.seconds += std::chrono::duration<double>(Clock::now() - start).count();
@@ -116,23 +119,22 @@ std::vector<double> DataParallel::sum(const std::vector<double>& values) {
   if (values.empty()) return {};
   const auto start = Clock::now();
   std::vector<torch::Tensor> one = {torch::tensor(values, torch::kFloat64)};
-  c10::intrusive_ptr<c10d::Work> work;
-  try {
-    work = impl_->group->allreduce(one);
-  } catch (const std::exception& e) {
-    impl_->fail("all-reduce of " + std::to_string(values.size()) + " numbers", e);
-  }
-  impl_->wait(work, "all-reduce of " + std::to_string(values.size()) + " numbers");
+  const std::string what = "all-reduce of " + std::to_string(values.size()) + " numbers";
+  impl_->wait(impl_->begin(what, [&] { return impl_->group->allreduce(one); }), what);
   const double* p = one[0].data_ptr<double>();
   impl_->stats.seconds += std::chrono::duration<double>(Clock::now() - start).count();
   return std::vector<double>(p, p + values.size());
 }
 
-void DataParallel::sum_gradients(const std::vector<torch::Tensor>& parameters) {
-  // Which gradients exist anywhere: the same bucket layout on every rank, whatever this rank's batch reached.
-  std::vector<double> defined;
+std::vector<double> DataParallel::sum_gradients(const std::vector<torch::Tensor>& parameters,
+                                                const std::vector<double>& also) {
+  // Which gradients exist anywhere (the same bucket layout on every rank, whatever this rank's batch reached),
+  // with the caller's numbers in the same small all-reduce.
+  std::vector<double> defined = also;
   for (const torch::Tensor& p : parameters) defined.push_back(p.grad().defined() ? 1.0 : 0.0);
   defined = sum(defined);
+  const std::vector<double> also_summed(defined.begin(), defined.begin() + static_cast<std::ptrdiff_t>(also.size()));
+  defined.erase(defined.begin(), defined.begin() + static_cast<std::ptrdiff_t>(also.size()));
   const auto start = Clock::now();
   torch::NoGradGuard no_grad;
   std::vector<torch::Tensor> grads;
@@ -158,11 +160,7 @@ void DataParallel::sum_gradients(const std::vector<torch::Tensor>& parameters) {
     std::vector<torch::Tensor> pieces;
     for (const torch::Tensor& g : buckets[k]) pieces.push_back(g.reshape({-1}));
     flat[k] = {torch::cat(pieces)};
-    try {
-      works.push_back(impl_->group->allreduce(flat[k]));
-    } catch (const std::exception& e) {
-      impl_->fail("gradient all-reduce", e);
-    }
+    works.push_back(impl_->begin("gradient all-reduce", [&] { return impl_->group->allreduce(flat[k]); }));
   }
   for (size_t k = 0; k < buckets.size(); ++k) {
     impl_->wait(works[k], "gradient all-reduce");
@@ -175,6 +173,7 @@ void DataParallel::sum_gradients(const std::vector<torch::Tensor>& parameters) {
   impl_->stats.seconds += std::chrono::duration<double>(Clock::now() - start).count();
   impl_->stats.gradient_bytes_step = bytes;
   impl_->stats.buckets_step = static_cast<int>(buckets.size());
+  return also_summed;
 }
 
 }  // namespace voxeld::net

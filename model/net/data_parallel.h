@@ -41,7 +41,9 @@ class DataParallel {
   std::vector<double> sum(const std::vector<double>& values);
   // Each parameter's gradient replaced by its sum over the ranks. A gradient that is undefined on some ranks counts
   // as zeros there; one undefined on every rank stays undefined (the optimiser skips it, as in one process).
-  void sum_gradients(const std::vector<torch::Tensor>& parameters);
+  // `also` (the step's losses, a stop request) is summed in the same small all-reduce that finds which gradients
+  // exist, saving a round trip a step; returns its sums.
+  std::vector<double> sum_gradients(const std::vector<torch::Tensor>& parameters, const std::vector<double>& also = {});
 
   struct Stats {
     double seconds = 0;               // spent in collectives since the last reset (waiting for peers included)

@@ -75,4 +75,18 @@ bool read_distributed_environment(DistributedOptions& o, bool world_size_given, 
   return any;
 }
 
+DistributedOptions resolve_distributed(int world_size, int rank, const std::string& master, double timeout_seconds) {
+  DistributedOptions o;
+  read_distributed_environment(o, world_size >= 0, rank >= 0, !master.empty());
+  const bool rank_known = rank >= 0 || std::getenv("RANK") != nullptr;
+  if (world_size >= 0) o.world_size = world_size;
+  if (rank >= 0) o.rank = rank;
+  if (!master.empty()) parse_master(master, o);
+  o.timeout_seconds = timeout_seconds;
+  if (o.world_size > 1 && !rank_known)
+    throw invalid_input("--world-size " + std::to_string(o.world_size) + " needs --rank R (or $RANK)");
+  validate(o);
+  return o;
+}
+
 }  // namespace voxeld

@@ -30,4 +30,8 @@ void validate(const DistributedOptions& options);
 bool read_distributed_environment(DistributedOptions& options, bool world_size_given, bool rank_given,
                                   bool master_given);
 
+// The options of a rank from the command line (world_size / rank < 0 and master empty where not given), then
+// torchrun's variables, then the defaults; checked (validate), and a world of several ranks needs a rank.
+DistributedOptions resolve_distributed(int world_size, int rank, const std::string& master, double timeout_seconds);
+
 }  // namespace voxeld

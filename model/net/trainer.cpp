@@ -587,12 +587,11 @@ TrainResult train_detector(const TrainOptions& o) {
     StepLosses step_losses(losses);
     bool stop_requested = o.cancel != nullptr && o.cancel->load();
     if (parallel) {
-      // Gradients summed (the losses were each rank's share of the global batch's), then the global loss and
-      // whether any rank was asked to stop: every rank stops at the same step.
-      parallel->sum_gradients(parameters);
+      // Gradients summed (the losses were each rank's share of the global batch's), and with them the global loss
+      // and whether any rank was asked to stop: every rank stops at the same step.
       std::vector<double> v = step_losses.values();
       v.push_back(stop_requested ? 1.0 : 0.0);
-      v = parallel->sum(v);
+      v = parallel->sum_gradients(parameters, v);
       step_losses.set(v);
       stop_requested = v.back() > 0;
     }

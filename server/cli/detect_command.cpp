@@ -39,7 +39,6 @@ int run_detect(const DetectArgs& args) {
     throw invalid_input("give either one point cloud FILE or --data ROOT --frames LIST --out DIR");
   }
   set_compute_threads(args.threads);
-  Detector::check_device(args.device);  // before the model loads
   auto detector = Detector::load(args.model);
   detector->set_device(args.device);
   const DetectorConfig& config = detector->config();

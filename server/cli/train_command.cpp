@@ -1,5 +1,4 @@
 #include <cstdio>
-#include <cstdlib>
 #include <filesystem>
 
 #include "cli/commands.h"
@@ -58,15 +57,8 @@ int run_train(const TrainArgs& args, const std::string& command_line) {
     train_config(args);  // checked here, once, so that a bad config is one error and not one a rank
     return run_local_ranks(args.argv, args.local_ranks, args.dist_timeout);
   }
-  DistributedOptions distributed;
-  read_distributed_environment(distributed, args.world_size >= 0, args.rank >= 0, !args.master.empty());
-  if (args.world_size >= 0) distributed.world_size = args.world_size;
-  if (args.rank >= 0) distributed.rank = args.rank;
-  if (!args.master.empty()) parse_master(args.master, distributed);
-  distributed.timeout_seconds = args.dist_timeout;
-  if (distributed.world_size > 1 && args.rank < 0 && std::getenv("RANK") == nullptr)
-    throw invalid_input("--world-size " + std::to_string(distributed.world_size) + " needs --rank R (or $RANK)");
-  validate(distributed);
+  const DistributedOptions distributed =
+      resolve_distributed(args.world_size, args.rank, args.master, args.dist_timeout);
   TrainOptions o;
   o.config = train_config(args);
   for (const auto& d : args.data) o.train.push_back(parse_root(d, "train", args.max_frames));

@@ -29,17 +29,6 @@ const std::string kModel = std::getenv("VOXELD_BENCH_MODEL") != nullptr
                                ? std::string(std::getenv("VOXELD_BENCH_MODEL"))
                                : std::string(VOXELD_SOURCE_DIR) + "/model/zoo/cpu_real_roi.ckpt";
 
-double percentile(std::vector<double> v, double p) {
-  if (v.empty()) return 0;
-  std::sort(v.begin(), v.end());
-  return v[static_cast<size_t>(std::min<double>(v.size() - 1, p * (v.size() - 1) + 0.5))];
-}
-
-std::string read_binary(const std::string& path) {
-  std::ifstream in(path, std::ios::binary);
-  return std::string((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
-}
-
 }  // namespace
 
 int main() {
@@ -49,7 +38,7 @@ int main() {
   }
   const std::string cloud_path = kKitti + "/training/velodyne/000008.bin";
   const std::string calib_path = kKitti + "/training/calib/000008.txt";
-  const std::string body = read_binary(cloud_path);
+  const std::string body = voxeld::testing::read_text(cloud_path);
 
   // Offline: the model in this process, 2 compute threads, the same crop the server applies.
   voxeld::set_compute_threads(2);
@@ -68,8 +57,8 @@ int main() {
   }
   const double offline_rps = offline_n / std::chrono::duration<double>(Clock::now() - t0).count();
   detector.reset();
-  std::printf("offline, one process: p50 %.1f ms, p99 %.1f ms, %.2f frames/s\n", percentile(offline, 0.5),
-              percentile(offline, 0.99), offline_rps);
+  std::printf("offline, one process: p50 %.1f ms, p99 %.1f ms, %.2f frames/s\n",
+              voxeld::testing::percentile(offline, 0.5), voxeld::testing::percentile(offline, 0.99), offline_rps);
 
   // VOXELD_BENCH_SERVE_THREADS: the server's --threads (default 2, as offline).
   const std::string serve_threads =
@@ -116,9 +105,10 @@ int main() {
       for (auto& t : threads) t.join();
       const double seconds = std::chrono::duration<double>(Clock::now() - start).count();
       const double rps = latencies.size() / seconds;
-      std::printf("%8d %10.1f %10.1f %12.2f %10.2f %8d %9.1f/%.1f\n", clients, percentile(latencies, 0.5),
-                  percentile(latencies, 0.99), rps, rps / offline_rps, errors.load(), percentile(compute, 0.5),
-                  percentile(compute, 0.99));
+      std::printf("%8d %10.1f %10.1f %12.2f %10.2f %8d %9.1f/%.1f\n", clients,
+                  voxeld::testing::percentile(latencies, 0.5), voxeld::testing::percentile(latencies, 0.99), rps,
+                  rps / offline_rps, errors.load(), voxeld::testing::percentile(compute, 0.5),
+                  voxeld::testing::percentile(compute, 0.99));
     }
   }
   return 0;

@@ -33,17 +33,6 @@ const std::string kModel = std::string(VOXELD_SOURCE_DIR) + "/model/zoo/cpu_real
 const std::string kKey = "soak-key";
 const httplib::Headers kAuth = {{"Authorization", "Bearer " + kKey}};
 
-double percentile(std::vector<double> v, double p) {
-  if (v.empty()) return 0;
-  std::sort(v.begin(), v.end());
-  return v[static_cast<size_t>(std::min<double>(v.size() - 1, p * (v.size() - 1) + 0.5))];
-}
-
-std::string read_file(const std::string& path) {
-  std::ifstream in(path, std::ios::binary);
-  return std::string((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
-}
-
 std::vector<std::string> read_ids(const std::string& path) {
   std::vector<std::string> ids;
   std::ifstream in(path);
@@ -110,7 +99,7 @@ int main() {
   for (const auto& [root, list] :
        {std::pair{kitti, std::string("val.txt")}, std::pair{extra, std::string("all.txt")}}) {
     for (const auto& id : read_ids(root + "/ImageSets/" + list)) {
-      frames.push_back({read_file(root + "/training/velodyne/" + id + ".bin"),
+      frames.push_back({voxeld::testing::read_text(root + "/training/velodyne/" + id + ".bin"),
                         "/v1/detect?calib_path=" + root + "/training/calib/" + id + ".txt"});
     }
   }
@@ -215,7 +204,8 @@ int main() {
       const std::string job_state = j.value("state", std::string());
       if (job_state != "queued" && job_state != "running") submit_job(monitor);
     }
-    const Minute row{percentile(latencies, 0.5), percentile(latencies, 0.99), rss_mib(server_pid), jobs_rss};
+    const Minute row{voxeld::testing::percentile(latencies, 0.5), voxeld::testing::percentile(latencies, 0.99),
+                     rss_mib(server_pid), jobs_rss};
     rows.push_back(row);
     std::printf("%6d %9zu %7ld %9.1f %9.1f %12.1f %12.1f %s\n", m, latencies.size(), errors, row.p50, row.p99,
                 row.server_rss, row.jobs_rss, job_text.substr(0, 160).c_str());

@@ -14,18 +14,12 @@
 namespace {
 
 std::string run(const std::string& args) {
-  const std::string command = std::string(VOXELD_BINARY) + " " + args + " 2>&1";
-  FILE* pipe = popen(command.c_str(), "r");
-  if (pipe == nullptr) return "";
-  std::string output;
-  std::array<char, 4096> buffer{};
-  size_t n;
-  while ((n = fread(buffer.data(), 1, buffer.size(), pipe)) > 0) output.append(buffer.data(), n);
-  if (pclose(pipe) != 0) {
-    std::fprintf(stderr, "train bench: '%s' failed:\n%s\n", command.c_str(), output.c_str());
+  const voxeld::testing::RunResult r = voxeld::testing::run_command(VOXELD_BINARY, args);
+  if (r.exit_code != 0) {
+    std::fprintf(stderr, "train bench: 'voxeld %s' failed:\n%s\n", args.c_str(), r.output.c_str());
     std::exit(1);
   }
-  return output;
+  return r.output;
 }
 
 double find(const std::string& text, const std::string& pattern) {

@@ -13,25 +13,10 @@
 namespace voxeld {
 namespace {
 
-struct RunResult {
-  int exit_code;
-  std::string output;  // stdout and stderr together
-};
-
-RunResult run_binary(const std::string& binary, const std::string& args) {
-  const std::string command = binary + " " + args + " 2>&1";
-  FILE* pipe = popen(command.c_str(), "r");
-  if (pipe == nullptr) return {-1, "popen failed"};
-  std::string output;
-  std::array<char, 4096> buffer{};
-  size_t n;
-  while ((n = fread(buffer.data(), 1, buffer.size(), pipe)) > 0) output.append(buffer.data(), n);
-  const int status = pclose(pipe);
-  return {WIFEXITED(status) ? WEXITSTATUS(status) : -1, output};
-}
+using testing::RunResult;
 
 RunResult run_voxeld(const std::string& args) {
-  return run_binary(VOXELD_BINARY, args);
+  return testing::run_command(VOXELD_BINARY, args);
 }
 
 TEST(Cli, RenderRealFrameFromATree) {
@@ -141,7 +126,7 @@ TEST(CliEval, TheFrontScoresAsTheCoreDoes) {
   const std::string core = (std::filesystem::path(VOXELD_BINARY).parent_path() / "voxeld-core").string();
   const RunResult front = run_voxeld(args + out.file("front.json"));
   const RunResult with_plots = run_voxeld(args + out.file("plots.json") + " --plots " + out.file("plots"));
-  const RunResult by_core = run_binary(core, args + out.file("core.json"));
+  const RunResult by_core = testing::run_command(core, args + out.file("core.json"));
   ASSERT_EQ(front.exit_code, 0) << front.output;
   ASSERT_EQ(with_plots.exit_code, 0) << with_plots.output;
   ASSERT_EQ(by_core.exit_code, 0) << by_core.output;

@@ -42,6 +42,14 @@ json train_request(int frames, int epochs, bool with_val = false) {
   return r;
 }
 
+// A train request run as two data-parallel ranks at one frame each a step.
+json two_worker_request(int frames, int epochs) {
+  json r = train_request(frames, epochs);
+  r["workers"] = 2;
+  r["batch_size"] = 1;
+  return r;
+}
+
 json submit(httplib::Client& c, const json& request) {
   auto r = c.Post("/v1/jobs", kAuth, request.dump(), "application/json");
   if (!r || r->status != 201) throw std::runtime_error("submit failed: " + (r ? r->body : std::string("no answer")));
@@ -213,9 +221,7 @@ TEST_F(Jobs, TrainJobFinishesAndItsCheckpointIsServedAndEvaluated) {
 TEST_F(Jobs, ATwoWorkerTrainJobFinishesAndItsCheckpointIsServedAndEvaluated) {
   auto server = start(state_.file("state"));
   auto c = server->client();
-  json request = train_request(8, 1);
-  request["workers"] = 2;
-  request["batch_size"] = 1;
+  json request = two_worker_request(8, 1);
   const json job = submit(c, request);
   const long id = job["id"];
   EXPECT_EQ(job["request"]["workers"], 2);
@@ -258,10 +264,7 @@ TEST_F(Jobs, ATwoWorkerTrainJobFinishesAndItsCheckpointIsServedAndEvaluated) {
 TEST_F(Jobs, ATwoWorkerTrainJobCancelsAndResumes) {
   auto server = start(state_.file("state"));
   auto c = server->client();
-  json request = train_request(8, 6);
-  request["workers"] = 2;
-  request["batch_size"] = 1;
-  const long id = submit(c, request)["id"];
+  const long id = submit(c, two_worker_request(8, 6))["id"];
   wait_for(c, id, training, 120);
   auto r = c.Delete("/v1/jobs/" + std::to_string(id), kAuth);
   ASSERT_EQ(r->status, 202) << r->body;

@@ -2,12 +2,17 @@
 #pragma once
 
 #include <gtest/gtest.h>
+#include <sys/wait.h>
 #include <unistd.h>
 
+#include <algorithm>
+#include <array>
+#include <cstdio>
 #include <cstdlib>
 #include <filesystem>
 #include <fstream>
 #include <string>
+#include <vector>
 
 namespace voxeld::testing {
 
@@ -25,6 +30,24 @@ inline std::string eval_vectors_dir() {
 
 inline bool has_kitti() {
   return std::filesystem::is_directory(kitti_dir() + "/training/velodyne");
+}
+
+struct RunResult {
+  int exit_code;       // -1 when the command did not exit normally
+  std::string output;  // stdout and stderr together
+};
+
+// BINARY ARGS through the shell, as a user types it; env: "NAME=VALUE ..." set for the run.
+inline RunResult run_command(const std::string& binary, const std::string& args, const std::string& env = "") {
+  const std::string command = (env.empty() ? "" : "env " + env + " ") + binary + " " + args + " 2>&1";
+  FILE* pipe = popen(command.c_str(), "r");
+  if (pipe == nullptr) return {-1, "popen failed"};
+  std::string output;
+  std::array<char, 4096> buffer{};
+  size_t n;
+  while ((n = fread(buffer.data(), 1, buffer.size(), pipe)) > 0) output.append(buffer.data(), n);
+  const int status = pclose(pipe);
+  return {WIFEXITED(status) ? WEXITSTATUS(status) : -1, output};
 }
 
 // A fresh directory removed when the test ends.
@@ -57,6 +80,13 @@ inline void write_text(const std::string& path, const std::string& content) {
 inline std::string read_text(const std::string& path) {
   std::ifstream in(path, std::ios::binary);
   return std::string((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
+}
+
+// The p-quantile (0..1) of a sample by nearest rank; 0 for none (the benches' latency figures).
+inline double percentile(std::vector<double> v, double p) {
+  if (v.empty()) return 0;
+  std::sort(v.begin(), v.end());
+  return v[static_cast<size_t>(std::min<double>(static_cast<double>(v.size() - 1), p * (v.size() - 1) + 0.5))];
 }
 
 }  // namespace voxeld::testing
