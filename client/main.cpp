@@ -2,6 +2,7 @@
 // Exit codes: 0 done, 1 a job that ended without success (jobs wait), 2 usage, 3 no connection,
 // 4 client-side error (a 4xx answer, an unreadable local file), 5 server-side error (a 5xx answer).
 #include <CLI/CLI.hpp>
+#include <csignal>
 #include <cstdio>
 #include <cstdlib>
 #include <filesystem>
@@ -16,6 +17,9 @@ namespace fs = std::filesystem;
 using namespace voxeld::client;
 
 int main(int argc, char** argv) {
+  // The server may refuse an upload from its headers (413) and close before the body is sent: that write is an
+  // error the client reports, not a SIGPIPE that ends it without a word.
+  signal(SIGPIPE, SIG_IGN);
   CLI::App app{"voxeld-client: detect, train, evaluate and manage models on a voxeld server"};
   app.require_subcommand(1);
   Connection conn;

@@ -13,6 +13,7 @@ add_library(voxeld_model STATIC
   eval/kitti_eval.cpp
   geometry/box3d.cpp
   geometry/iou.cpp
+  io/image_header.cpp
   io/point_cloud.cpp
   io/point_cloud_pcl.cpp
   io/zip_archive.cpp

@@ -33,7 +33,8 @@ components:
             type:
               type: string
               enum: [invalid_request, authentication, forbidden, not_found, conflict, payload_too_large,
-                     unsupported_media_type, unprocessable, unavailable, insufficient_storage, internal]
+                     uri_too_long, unsupported_media_type, unprocessable, too_many_requests, unavailable,
+                     insufficient_storage, internal]
             message: {type: string}
     Box:
       type: array
@@ -881,7 +882,9 @@ paths:
             image/png:
               schema: {type: string, format: binary}
             application/json:
-              schema: {type: object}
+              schema:
+                description: "A JSON file as the job wrote it: an object (report.json) or a list (steps.json)"
+                oneOf: [{type: object}, {type: array}]
             text/plain:
               schema: {type: string}
             text/csv:

@@ -166,7 +166,7 @@ int main(int argc, char** argv) {
       ->check(CLI::Range(1, 65536));
   serve_cmd
       ->add_option("--header-timeout", serve.header_timeout_s,
-                   "Seconds a connection has for its request line and headers (bodies: 256 KiB/s after it)")
+                   "Seconds a connection has for its request line and headers (bodies: 256 KiB/s on average after it)")
       ->capture_default_str()
       ->check(CLI::Range(0.1, 3600.0));
   serve_cmd->add_option("--device", serve.device, "Where the served model runs: cpu, cuda or cuda:N")
@@ -180,6 +180,11 @@ int main(int argc, char** argv) {
   serve_cmd->add_option("--state-dir", serve.state_dir, "Job records (SQLite) and job directories")
       ->default_str(voxeld::http::default_state_dir());
   serve_cmd->add_option("--max-jobs", serve.max_jobs, "Jobs running at once (more wait queued)")->capture_default_str();
+  serve_cmd
+      ->add_option("--max-queued-jobs", serve.max_queued_jobs,
+                   "Jobs that may wait queued (one more: 429 with Retry-After)")
+      ->capture_default_str()
+      ->check(CLI::Range(1, 100000));
   serve_cmd->add_option("--job-threads", serve.job_threads, "Compute threads of each job (lower CPU priority)")
       ->capture_default_str();
 

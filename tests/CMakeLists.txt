@@ -21,10 +21,13 @@ add_executable(voxeld_unit_tests
   unit/roi_targets_test.cpp
   unit/sim_to_real_test.cpp
   unit/distributed_options_test.cpp
+  unit/zip_archive_test.cpp
+  unit/image_header_test.cpp
   ${PROJECT_SOURCE_DIR}/server/jobs/job_store.cpp
 )
 target_include_directories(voxeld_unit_tests PRIVATE ${CMAKE_CURRENT_SOURCE_DIR} ${PROJECT_SOURCE_DIR}/server)
-target_compile_definitions(voxeld_unit_tests PRIVATE VOXELD_SHARED_DIR="${VOXELD_SHARED_DIR}")
+target_compile_definitions(voxeld_unit_tests PRIVATE VOXELD_SHARED_DIR="${VOXELD_SHARED_DIR}"
+                                                     VOXELD_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
 target_link_libraries(voxeld_unit_tests PRIVATE voxeld_model voxeld_warnings GTest::gtest_main nlohmann_json::nlohmann_json
                       SQLite::SQLite3)
 gtest_discover_tests(voxeld_unit_tests PROPERTIES LABELS unit DISCOVERY_TIMEOUT 60)
@@ -55,6 +58,9 @@ voxeld_integration_test(voxeld_cli_tests integration/cli_test.cpp)
 voxeld_integration_test(voxeld_server_tests integration/server_test.cpp)
 voxeld_integration_test(voxeld_jobs_tests integration/jobs_test.cpp)
 voxeld_integration_test(voxeld_client_tests integration/client_test.cpp)
+# Hostile clients (issue 29): nesting, chunked bodies, slow bodies, image bombs, queue caps; a PNG bomb made with zlib.
+voxeld_integration_test(voxeld_hardening_tests integration/hardening_test.cpp)
+target_link_libraries(voxeld_hardening_tests PRIVATE ZLIB::ZLIB)
 # Data-parallel training: the CLI's ranks as processes, their checkpoints compared with LibTorch.
 voxeld_integration_test(voxeld_distributed_tests integration/distributed_test.cpp)
 target_include_directories(voxeld_distributed_tests SYSTEM PRIVATE ${TORCH_INCLUDE_DIRS})

@@ -29,6 +29,19 @@ std::string read_file(const std::string& path) {
   return buffer.str();
 }
 
+std::string read_file_head(const std::string& path, size_t max_bytes) {
+  std::ifstream in(path, std::ios::binary);
+  if (!in) {
+    if (errno == ENOENT) throw not_found(path + ": no such file");
+    throw io_error(path + ": cannot open: " + std::generic_category().message(errno));
+  }
+  std::string head(max_bytes, '\0');
+  in.read(head.data(), static_cast<std::streamsize>(max_bytes));
+  if (in.bad()) throw io_error(path + ": read failed");
+  head.resize(static_cast<size_t>(in.gcount()));
+  return head;
+}
+
 void write_file_atomic(const std::string& path, std::string_view content) {
   // A name of its own per process and call: two writers of the same file (jobs simulating one shared set) must
   // not truncate each other's temporary file; the rename makes either complete version the file.

@@ -9,6 +9,8 @@ namespace voxeld::text {
 
 // Whole file into memory; throws NotFound / Io naming the file.
 std::string read_file(const std::string& path);
+// The file's first max_bytes (all of a shorter one); throws as read_file.
+std::string read_file_head(const std::string& path, size_t max_bytes);
 
 // Writes to PATH.tmp then renames, so a reader never sees half a file.
 void write_file_atomic(const std::string& path, std::string_view content);

@@ -42,6 +42,46 @@ class Bytes {
   const std::string& data_;
 };
 
+// What the central directory says of a record, which its local header (and data descriptor) must repeat.
+struct CentralFields {
+  uint16_t needed, flags, method, time, date;
+  uint64_t compressed, size;
+};
+
+// The CRC-32 covers a record's data only: a byte changed in its local header (a flag, the method, the name's
+// length, a size) changes how a reader such as LibTorch's miniz takes the record without failing the CRC. Every
+// field of the local header, and of the data descriptor that follows the data when flag bit 3 is set, is checked
+// against the directory; the local extra field (LibTorch's alignment padding) must be whole sub-fields.
+void check_local_header(const Bytes& b, uint64_t local, const std::string& record, const ZipRecord& r,
+                        const CentralFields& c) {
+  const uint16_t name_length = b.u16(local + 26), extra_length = b.u16(local + 28);
+  if (b.u16(local + 4) != c.needed || b.u16(local + 6) != c.flags || b.u16(local + 8) != c.method ||
+      b.u16(local + 10) != c.time || b.u16(local + 12) != c.date)
+    b.fail(record + ": its local header disagrees with the central directory (version, flags, method or time)");
+  if (name_length != r.name.size() || std::memcmp(b.at(local + 30, name_length), r.name.data(), name_length) != 0)
+    b.fail(record + ": its local header names another record");
+  const uint64_t extra = local + 30 + name_length;
+  uint64_t e = extra;
+  while (e + 4 <= extra + extra_length) e += 4 + b.u16(e + 2);
+  if (e != extra + extra_length) b.fail(record + ": its local header's extra field is malformed");
+  const uint32_t crc = b.u32(local + 14), compressed = b.u32(local + 18), size = b.u32(local + 22);
+  const bool zip64 = compressed == 0xFFFFFFFFu && size == 0xFFFFFFFFu;
+  const bool descriptor = (c.flags & 0x8) != 0;
+  // With a data descriptor the local fields may be zero (the writer did not know them yet).
+  const bool zero = descriptor && crc == 0 && compressed == 0 && size == 0;
+  if (!zero && !zip64 && (crc != r.crc32 || compressed != c.compressed || size != c.size))
+    b.fail(record + ": its local header's CRC-32 or sizes disagree with the central directory");
+  if (zip64 && crc != r.crc32) b.fail(record + ": its local header's CRC-32 disagrees with the central directory");
+  if (!descriptor) return;
+  // The descriptor: an optional signature, the CRC-32, then both sizes in 4 bytes (8 in ZIP64 archives).
+  uint64_t d = r.offset + r.size;
+  if (b.u32(d) == 0x08074b50) d += 4;
+  if (b.u32(d) != r.crc32) b.fail(record + ": its data descriptor's CRC-32 disagrees with the central directory");
+  const bool narrow = b.u32(d + 4) == c.compressed && b.u32(d + 8) == c.size;
+  const bool wide = d + 20 <= b.size() && b.u64(d + 4) == c.compressed && b.u64(d + 12) == c.size;
+  if (!narrow && !wide) b.fail(record + ": its data descriptor's sizes disagree with the central directory");
+}
+
 }  // namespace
 
 std::vector<ZipRecord> verify_zip_archive(const std::string& path) {
@@ -75,7 +115,8 @@ std::vector<ZipRecord> verify_zip_archive(const std::string& path) {
   uint64_t p = directory;
   for (uint64_t i = 0; i < entries; ++i) {
     if (b.u32(p) != kCentralHeader) b.fail("central directory entry " + std::to_string(i) + " is malformed");
-    const uint16_t method = b.u16(p + 10);
+    const uint16_t needed = b.u16(p + 6), flags = b.u16(p + 8), method = b.u16(p + 10);
+    const uint16_t time = b.u16(p + 12), date = b.u16(p + 14);
     ZipRecord r;
     r.crc32 = b.u32(p + 16);
     uint64_t compressed = b.u32(p + 20), size = b.u32(p + 24), local = b.u32(p + 42);
@@ -103,6 +144,7 @@ std::vector<ZipRecord> verify_zip_archive(const std::string& path) {
     r.offset = local + 30 + b.u16(local + 26) + b.u16(local + 28);
     r.size = compressed;
     if (r.offset > directory || r.size > directory - r.offset) b.fail(record + " runs into the central directory");
+    check_local_header(b, local, record, r, {needed, flags, method, time, date, compressed, size});
     const char* bytes = b.at(r.offset, r.size);
     std::string inflated;
     if (method == 8) {

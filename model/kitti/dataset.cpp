@@ -8,6 +8,7 @@
 
 #include "common/error.h"
 #include "common/text.h"
+#include "io/image_header.h"
 
 namespace fs = std::filesystem;
 
@@ -21,22 +22,8 @@ RootSpec parse_root_spec(const std::string& spec, const std::string& default_spl
 }
 
 ImageSize read_png_size(const std::string& path) {
-  std::ifstream in(path, std::ios::binary);
-  if (!in) throw not_found(path + ": no such file");
-  unsigned char header[24] = {};
-  in.read(reinterpret_cast<char*>(header), sizeof(header));
-  static const unsigned char kSignature[8] = {0x89, 'P', 'N', 'G', '\r', '\n', 0x1a, '\n'};
-  if (in.gcount() < 24 || !std::equal(kSignature, kSignature + 8, header)) {
-    throw parse_error(path, 0, "", "not a PNG file (bad signature)");
-  }
-  if (!std::equal(header + 12, header + 16, reinterpret_cast<const unsigned char*>("IHDR"))) {
-    throw parse_error(path, 0, "IHDR", "the first chunk is not IHDR");
-  }
-  auto be32 = [&](int offset) {
-    return (uint32_t(header[offset]) << 24) | (uint32_t(header[offset + 1]) << 16) |
-           (uint32_t(header[offset + 2]) << 8) | uint32_t(header[offset + 3]);
-  };
-  const uint32_t width = be32(16), height = be32(20);
+  const ImageSize size = png_size_from_header(text::read_file_head(path, 24), path);
+  const uint32_t width = static_cast<uint32_t>(size.width), height = static_cast<uint32_t>(size.height);
   if (width == 0 || height == 0 || width > 1u << 16 || height > 1u << 16) {
     throw parse_error(path, 0, "IHDR",
                       "implausible image size " + std::to_string(width) + "x" + std::to_string(height));

@@ -12,6 +12,7 @@
 
 #include "common/error.h"
 #include "common/text.h"
+#include "io/image_header.h"
 
 namespace voxeld {
 
@@ -118,6 +119,7 @@ std::vector<unsigned char> render_camera_png(const std::string& image_path, cons
                                              const std::vector<DrawBox>& boxes, const Calibration& calib) {
   // Decode from bytes so a missing or broken file is our error, not an empty Mat.
   const std::string bytes = text::read_file(image_path);
+  check_image_header(bytes, image_path);  // its size from the header, before a decoder allocates it
   cv::Mat raw(1, static_cast<int>(bytes.size()), CV_8UC1, const_cast<char*>(bytes.data()));
   cv::Mat image = cv::imdecode(raw, cv::IMREAD_COLOR);
   if (image.empty()) throw parse_error(image_path, 0, "", "not a decodable image");

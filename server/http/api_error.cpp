@@ -10,8 +10,10 @@ int status_of(ErrorType type) {
     case ErrorType::NotFound: return 404;
     case ErrorType::Conflict: return 409;
     case ErrorType::PayloadTooLarge: return 413;
+    case ErrorType::UriTooLong: return 414;
     case ErrorType::UnsupportedMediaType: return 415;
     case ErrorType::Unprocessable: return 422;
+    case ErrorType::TooManyRequests: return 429;
     case ErrorType::Unavailable: return 503;
     case ErrorType::InsufficientStorage: return 507;
     case ErrorType::Internal: return 500;
@@ -27,8 +29,10 @@ const char* type_name(ErrorType type) {
     case ErrorType::NotFound: return "not_found";
     case ErrorType::Conflict: return "conflict";
     case ErrorType::PayloadTooLarge: return "payload_too_large";
+    case ErrorType::UriTooLong: return "uri_too_long";
     case ErrorType::UnsupportedMediaType: return "unsupported_media_type";
     case ErrorType::Unprocessable: return "unprocessable";
+    case ErrorType::TooManyRequests: return "too_many_requests";
     case ErrorType::Unavailable: return "unavailable";
     case ErrorType::InsufficientStorage: return "insufficient_storage";
     case ErrorType::Internal: return "internal";

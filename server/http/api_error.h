@@ -15,8 +15,10 @@ enum class ErrorType {
   NotFound,              // 404
   Conflict,              // 409: a state that forbids the request (a job already finished, ...)
   PayloadTooLarge,       // 413: body or point count over the limits
+  UriTooLong,            // 414: a request line past the HTTP library's limit
   UnsupportedMediaType,  // 415
   Unprocessable,         // 422: well-formed but invalid (a point cloud with NaN, a bad config value)
+  TooManyRequests,       // 429: the job queue is full (with Retry-After)
   Unavailable,           // 503: no model yet, or the detection queue is full
   InsufficientStorage,   // 507: the disk (or a quota) is full: nothing of the request was stored
   Internal,              // 500
@@ -24,11 +26,14 @@ enum class ErrorType {
 
 class ApiError : public std::runtime_error {
  public:
-  ApiError(ErrorType type, const std::string& message) : std::runtime_error(message), type_(type) {}
+  ApiError(ErrorType type, const std::string& message, int retry_after_s = 0)
+      : std::runtime_error(message), type_(type), retry_after_s_(retry_after_s) {}
   ErrorType type() const { return type_; }
+  int retry_after_s() const { return retry_after_s_; }  // > 0: sent as Retry-After
 
  private:
   ErrorType type_;
+  int retry_after_s_ = 0;
 };
 
 int status_of(ErrorType type);

@@ -2,10 +2,12 @@
 
 #include <dirent.h>
 #include <netinet/in.h>
+#include <poll.h>
 #include <sys/socket.h>
 #include <sys/stat.h>
 #include <unistd.h>
 
+#include <strings.h>
 #include <chrono>
 #include <cstdio>
 #include <cstring>
@@ -50,7 +52,7 @@ struct ConnectionGuard::Connection {
   std::mutex mutex;
   Phase phase = Phase::Headers;
   double since = 0;
-  double bytes = 0;  // of the body to come, or of the answer being written
+  double bytes = 0;  // of the body received so far, or of the answer being written
   bool cut = false;
 };
 
@@ -97,11 +99,15 @@ void ConnectionGuard::enqueue(std::function<void()> fn) {
   std::shared_ptr<Connection> c = track_new_socket();
   if (static_cast<int>(open_.size()) > options_.max_connections && c) {
     // Over the cap: a short 503 and the socket shut down, so httplib's task ends at once (it closes the socket).
-    static const char kBusy[] =
-        "HTTP/1.1 503 Service Unavailable\r\nContent-Type: application/json\r\nConnection: close\r\n"
-        "Content-Length: 97\r\n\r\n"
-        "{\"error\": {\"code\": 503, \"type\": \"unavailable\", \"message\": \"too many connections; try again\"}}\n";
-    ssize_t ignored = send(c->fd, kBusy, sizeof(kBusy) - 1, MSG_NOSIGNAL | MSG_DONTWAIT);
+    // The length is counted from the body itself (a hand-written 97 once announced 3 bytes more than were sent).
+    static const std::string kBusy = [] {
+      const std::string body =
+          "{\"error\": {\"code\": 503, \"type\": \"unavailable\", \"message\": \"too many connections; try again\"}}\n";
+      return "HTTP/1.1 503 Service Unavailable\r\nContent-Type: application/json\r\nConnection: close\r\n"
+             "Retry-After: 1\r\nContent-Length: " +
+             std::to_string(body.size()) + "\r\n\r\n" + body;
+    }();
+    ssize_t ignored = send(c->fd, kBusy.data(), kBusy.size(), MSG_NOSIGNAL | MSG_DONTWAIT);
     (void)ignored;
     ::shutdown(c->fd, SHUT_RDWR);
     open_.erase(c->inode);
@@ -153,17 +159,21 @@ void ConnectionGuard::watchdog() {
     for (auto& [inode, c] : open_) {
       std::lock_guard<std::mutex> phase_lock(c->mutex);
       if (c->cut) continue;
-      double limit = 0;
+      const double elapsed = now - c->since, grace = options_.header_seconds;
+      bool late = false;
       switch (c->phase) {
-        case Phase::Headers: limit = options_.header_seconds; break;
+        case Phase::Headers: late = elapsed > grace; break;
+        // What has arrived, not what was claimed: past the grace, the average rate since it must be kept.
         case Phase::Body:
-        case Phase::Writing: limit = options_.header_seconds + c->bytes / options_.min_body_bytes_per_second; break;
+          late = elapsed > grace && c->bytes < options_.min_body_bytes_per_second * (elapsed - grace);
+          break;
+        case Phase::Writing: late = elapsed > grace + c->bytes / options_.min_body_bytes_per_second; break;
         case Phase::Handling:
         case Phase::Streaming: continue;
       }
       // The fd still the same socket (not closed and reused), then shut down: httplib's read or write fails and
       // the thread goes back to the pool.
-      if (now - c->since > limit && inode_of(c->fd) == inode) {
+      if (late && inode_of(c->fd) == inode) {
         ::shutdown(c->fd, SHUT_RDWR);
         c->cut = true;
       }
@@ -193,8 +203,69 @@ void set_phase(Phase phase, size_t bytes = 0) {
 }
 }  // namespace
 
-void ConnectionGuard::headers_read(size_t content_length) {
-  set_phase(content_length > 0 ? Phase::Body : Phase::Handling, content_length);
+void ConnectionGuard::headers_read(bool body_follows) {
+  set_phase(body_follows ? Phase::Body : Phase::Handling);
+}
+void ConnectionGuard::body_received(size_t bytes_so_far) {
+  auto c = std::static_pointer_cast<ConnectionGuard::Connection>(current_connection);
+  if (!c) return;
+  std::lock_guard<std::mutex> lock(c->mutex);
+  c->bytes = static_cast<double>(bytes_so_far);  // the phase's start stays: the rate is over the whole body
+}
+namespace {
+const char* reason_phrase(int status) {
+  switch (status) {
+    case 400: return "Bad Request";
+    case 401: return "Unauthorized";
+    case 403: return "Forbidden";
+    case 404: return "Not Found";
+    case 409: return "Conflict";
+    case 413: return "Payload Too Large";
+    case 414: return "URI Too Long";
+    case 415: return "Unsupported Media Type";
+    case 422: return "Unprocessable Entity";
+    case 429: return "Too Many Requests";
+    case 500: return "Internal Server Error";
+    case 503: return "Service Unavailable";
+    case 507: return "Insufficient Storage";
+    default: return "Error";
+  }
+}
+}  // namespace
+
+void ConnectionGuard::answer_and_close(const httplib::Response& res) {
+  auto c = std::static_pointer_cast<ConnectionGuard::Connection>(current_connection);
+  if (!c) return;
+  std::string out = "HTTP/1.1 " + std::to_string(res.status) + " " + reason_phrase(res.status) + "\r\n";
+  for (const auto& [name, value] : res.headers) {
+    if (strcasecmp(name.c_str(), "Content-Length") != 0 && strcasecmp(name.c_str(), "Connection") != 0)
+      out += name + ": " + value + "\r\n";
+  }
+  out += "Content-Length: " + std::to_string(res.body.size()) + "\r\nConnection: close\r\n\r\n" + res.body;
+  {
+    std::lock_guard<std::mutex> lock(c->mutex);
+    c->phase = Phase::Handling;  // the drain below is bounded by itself
+    c->cut = true;
+  }
+  for (size_t sent = 0; sent < out.size();) {
+    const ssize_t n = send(c->fd, out.data() + sent, out.size() - sent, MSG_NOSIGNAL);
+    if (n <= 0) break;
+    sent += static_cast<size_t>(n);
+  }
+  // A lingering close: the answer is complete (FIN), then what the client still sends is read and dropped for a
+  // moment, so a client that writes its whole body before reading (httplib's, Python's) reads the answer instead of
+  // a reset. Bounded: 2 s or 16 MiB, whichever comes first; nothing is kept.
+  ::shutdown(c->fd, SHUT_WR);
+  const double until = now_seconds() + 2.0;
+  char sink[65536];
+  for (size_t dropped = 0; dropped < (16u << 20) && now_seconds() < until;) {
+    pollfd p{c->fd, POLLIN, 0};
+    if (poll(&p, 1, 100) <= 0) continue;
+    const ssize_t n = recv(c->fd, sink, sizeof(sink), 0);
+    if (n <= 0) break;  // the client closed: all it sent is read
+    dropped += static_cast<size_t>(n);
+  }
+  ::shutdown(c->fd, SHUT_RDWR);
 }
 void ConnectionGuard::handling() {
   set_phase(Phase::Handling);

@@ -5,9 +5,11 @@
 //   above
 //     min_threads leave after a while), so a held connection never delays another;
 //   - deadlines by phase, enforced by a watchdog that shuts the socket down: the request line and headers within
-//     header_seconds of the connection (or of the previous answer on a kept-alive one), the body at
-//     min_body_bytes_per_second after a grace of header_seconds, an answer written at that rate after the same grace;
-//     a handler that runs (a detection in the queue) or a response that streams (server-sent events) has none;
+//     header_seconds of the connection (or of the previous answer on a kept-alive one); a body, chunked or not, as
+//     it arrives: after a grace of header_seconds it must have come at min_body_bytes_per_second on average since
+//     the grace (what a client claims in Content-Length buys no time); an answer written at that rate after the
+//     same grace; a handler that runs (a detection in the queue) or a response that streams (server-sent events)
+//     has none;
 //   - beyond max_connections a new connection gets a 503 and is closed.
 // httplib hands the queue only a closure, not the socket, so the guard finds each new socket in /proc/self/fd (the
 // one connected socket on the server's port it has not seen) as the accept thread enqueues it.
@@ -42,12 +44,20 @@ class ConnectionGuard : public httplib::TaskQueue {
   void enqueue(std::function<void()> fn) override;
   void shutdown() override;
 
-  // Phases of the calling thread's connection, called by the routes: headers read (content_length bytes of body
-  // to come), the handler running, the answer being written, a response that streams for as long as it lasts.
-  static void headers_read(size_t content_length);
+  // Phases of the calling thread's connection, called by the routes: headers read (with a body to come or not),
+  // the body's bytes so far as the route reads it, the handler running, the answer being written, a response that
+  // streams for as long as it lasts.
+  static void headers_read(bool body_follows);
+  static void body_received(size_t bytes_so_far);
   static void handling();
   static void answered(size_t response_bytes);
   static void streaming();
+  // A request answered without reading its body (refused from its headers, or past the body limit): the answer is
+  // written here with 'Connection: close', what the client still sends is dropped for at most 2 s (16 MiB), and the
+  // connection is shut down, so the rest of the body is never taken for a next request (httplib would keep the
+  // connection alive; its own write of the answer then fails quietly, and it closes the socket). Without a tracked
+  // connection, httplib writes the answer as usual.
+  static void answer_and_close(const httplib::Response& res);
 
   struct Connection;  // one accepted socket and its phase
 

@@ -1,5 +1,7 @@
 #include "http/data_roots.h"
 
+#include <algorithm>
+
 #include "common/error.h"
 #include "http/api_error.h"
 
@@ -16,8 +18,25 @@ DataRoots::DataRoots(const std::vector<std::string>& roots) {
   }
 }
 
+void check_file_name(const std::string& name, const std::string& field) {
+  const auto allowed = [](char c) {
+    return (c >= 'A' && c <= 'Z') || (c >= 'a' && c <= 'z') || (c >= '0' && c <= '9') || c == '_' || c == '.' ||
+           c == '-';
+  };
+  if (name.empty() || name.size() > 64 || name[0] == '-' || name[0] == '.' ||
+      !std::all_of(name.begin(), name.end(), allowed)) {
+    throw ApiError(ErrorType::InvalidRequest,
+                   field +
+                       " must be a name of 1 to 64 letters, digits, '_', '.' or '-' that starts with a letter, "
+                       "digit or '_' (such as train or val)");
+  }
+}
+
 fs::path DataRoots::inside(const std::string& path, const std::string& field) const {
   if (path.empty()) throw ApiError(ErrorType::InvalidRequest, "field '" + field + "' is empty");
+  // The file system would see the path cut at the NUL: a different file than the one named.
+  if (path.find('\0') != std::string::npos)
+    throw ApiError(ErrorType::InvalidRequest, "field '" + field + "' holds a NUL byte");
   std::error_code ec;
   const fs::path canonical = fs::weakly_canonical(fs::path(path), ec);
   bool ok = false;

@@ -8,6 +8,10 @@
 
 namespace voxeld::http {
 
+// A file name a client gives (an ImageSets split or set): 1 to 64 of [A-Za-z0-9_.-], not starting with '-' or '.',
+// so it can be neither an option to a job step (--help) nor a path; throws ApiError 400 naming `field`.
+void check_file_name(const std::string& name, const std::string& field);
+
 class DataRoots {
  public:
   explicit DataRoots(const std::vector<std::string>& roots);  // throws voxeld::Error for a missing root

@@ -70,13 +70,12 @@ std::string Server::Impl::job_checkpoint(long id) const {
 }
 
 void Server::Impl::job_routes() {
-  http.Post("/v1/jobs",
-            wrap("/v1/jobs", false, Access::Write, [this](const httplib::Request& req, httplib::Response& res) {
-              const json request = jobs::normalise_job_request(parse_json_body(req), spec_context());
-              const jobs::JobRecord r = jobs->submit(request);
-              res.set_header("Location", "/v1/jobs/" + std::to_string(r.id));
-              send_json(res, 201, jobs->view(r, false));
-            }));
+  post("/v1/jobs", "/v1/jobs", false, Access::Write, [this](const httplib::Request& req, httplib::Response& res) {
+    const json request = jobs::normalise_job_request(parse_json_body(req), spec_context());
+    const jobs::JobRecord r = jobs->submit(request);
+    res.set_header("Location", "/v1/jobs/" + std::to_string(r.id));
+    send_json(res, 201, jobs->view(r, false));
+  });
   http.Get("/v1/jobs",
            wrap("/v1/jobs", false, Access::Read, [this](const httplib::Request& req, httplib::Response& res) {
              std::optional<jobs::JobState> state;
@@ -100,10 +99,10 @@ void Server::Impl::job_routes() {
                 // 202: a running job is stopping (it checkpoints first); 200: it is cancelled already.
                 send_json(res, r.state == jobs::JobState::Cancelled ? 200 : 202, jobs->view(r, false));
               }));
-  http.Post(R"(/v1/jobs/(\d+)/resume)", wrap("/v1/jobs/{id}/resume", false, Access::Write,
-                                             [this](const httplib::Request& req, httplib::Response& res) {
-                                               send_json(res, 200, jobs->view(jobs->resume(job_id(req)), false));
-                                             }));
+  post(R"(/v1/jobs/(\d+)/resume)", "/v1/jobs/{id}/resume", false, Access::Write,
+       [this](const httplib::Request& req, httplib::Response& res) {
+         send_json(res, 200, jobs->view(jobs->resume(job_id(req)), false));
+       });
   http.Get(R"(/v1/jobs/(\d+)/log)",
            wrap("/v1/jobs/{id}/log", false, Access::Read, [this](const httplib::Request& req, httplib::Response& res) {
              const fs::path log = fs::path(jobs->job_dir(job_id(req))) / "job.log";

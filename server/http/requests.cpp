@@ -1,9 +1,14 @@
 #include "http/requests.h"
 
+#include <strings.h>
+
+#include <algorithm>
 #include <sstream>
 #include <stdexcept>
 
 #include "common/error.h"
+#include "common/text.h"
+#include "io/image_header.h"
 
 namespace voxeld::http {
 
@@ -53,10 +58,129 @@ json parse_json_body(const httplib::Request& req) {
   if (!req.body.empty() && type.rfind("application/json", 0) != 0) {
     throw ApiError(ErrorType::UnsupportedMediaType, "Content-Type '" + type + "': send application/json");
   }
+  // nlohmann's parser is iterative; the callback sees each value's depth as it is read.
+  const auto depth_limit = [](int depth, json::parse_event_t, json&) {
+    if (depth > kMaxJsonDepth)
+      throw ApiError(ErrorType::InvalidRequest,
+                     "body nests JSON deeper than " + std::to_string(kMaxJsonDepth) + " levels");
+    return true;
+  };
   try {
-    return json::parse(req.body);
+    return json::parse(req.body, depth_limit);
   } catch (const json::exception& e) {
     throw ApiError(ErrorType::InvalidRequest, std::string("body is not valid JSON: ") + e.what());
+  }
+}
+
+namespace {
+
+std::string trim(std::string v) {
+  const size_t start = v.find_first_not_of(" \t");
+  const size_t end = v.find_last_not_of(" \t\r");
+  return start == std::string::npos ? "" : v.substr(start, end - start + 1);
+}
+
+// PARAM=VALUE or PARAM="VALUE" of a header value's ';'-separated parameters; "" when absent.
+std::string header_parameter(const std::string& value, const std::string& name) {
+  size_t p = value.find(';');
+  while (p != std::string::npos) {
+    const size_t next = value.find(';', p + 1);
+    const std::string item = trim(value.substr(p + 1, next == std::string::npos ? std::string::npos : next - p - 1));
+    const size_t eq = item.find('=');
+    if (eq != std::string::npos && strcasecmp(trim(item.substr(0, eq)).c_str(), name.c_str()) == 0) {
+      std::string v = trim(item.substr(eq + 1));
+      if (v.size() >= 2 && v.front() == '"' && v.back() == '"') v = v.substr(1, v.size() - 2);
+      return v;
+    }
+    p = next;
+  }
+  return "";
+}
+
+[[noreturn]] void bad_multipart(const std::string& what) {
+  throw ApiError(ErrorType::InvalidRequest, "multipart body: " + what);
+}
+
+}  // namespace
+
+httplib::MultipartFormDataMap parse_multipart(const std::string& body, const std::string& boundary) {
+  if (boundary.empty() || boundary.size() > 70) bad_multipart("Content-Type needs a boundary of 1 to 70 characters");
+  const std::string dash = "--" + boundary;
+  size_t p = body.rfind(dash, 0) == 0 ? 0 : body.find("\r\n" + dash);
+  if (p == std::string::npos) bad_multipart("no boundary '" + boundary + "' in it");
+  p += p == 0 ? dash.size() : dash.size() + 2;
+  httplib::MultipartFormDataMap parts;
+  while (body.compare(p, 2, "--") != 0) {  // "--" after a boundary closes the body
+    if (body.compare(p, 2, "\r\n") != 0) bad_multipart("a boundary not followed by a line end");
+    const size_t head_end = body.find("\r\n\r\n", p + 2);
+    if (head_end == std::string::npos) bad_multipart("a part without the blank line that ends its headers");
+    httplib::MultipartFormData part;
+    for (size_t line = p + 2; line < head_end;) {
+      const size_t end = std::min(body.find("\r\n", line), head_end);
+      const std::string header = body.substr(line, end - line);
+      const size_t colon = header.find(':');
+      const std::string name = trim(header.substr(0, colon));
+      const std::string value = colon == std::string::npos ? "" : trim(header.substr(colon + 1));
+      if (strcasecmp(name.c_str(), "Content-Disposition") == 0) {
+        part.name = header_parameter(value, "name");
+        part.filename = header_parameter(value, "filename");
+      } else if (strcasecmp(name.c_str(), "Content-Type") == 0) {
+        part.content_type = value;
+      }
+      line = end + 2;
+    }
+    if (part.name.empty()) bad_multipart("a part without a name (Content-Disposition: form-data; name=...)");
+    const size_t content = head_end + 4;
+    const size_t next = body.find("\r\n" + dash, content);
+    if (next == std::string::npos) bad_multipart("part '" + part.name + "' is not closed by the boundary");
+    part.content = body.substr(content, next - content);
+    parts.emplace(part.name, std::move(part));
+    p = next + 2 + dash.size();
+  }
+  return parts;
+}
+
+void read_body(httplib::Request& req, const httplib::ContentReader& reader, size_t max_bytes,
+               const std::function<void(size_t)>& progress) {
+  size_t total = 0;
+  bool over = false;
+  // Debian's httplib 0.11.4 parses multipart bodies as they stream in, and refuses a valid one whose first piece is
+  // shorter than its boundary (17 of 17 such chunkings: found by the chunking property test; a Content-Length
+  // upload whose first read ends just past the headers is the same). So every body is read as bytes, and a
+  // multipart one split here once it is whole: httplib reads as multipart what its Content-Type says, so the type
+  // is set aside while it reads (the request is httplib's own, mutable for the connection; routes see it const).
+  const bool multipart = req.is_multipart_form_data();
+  const std::string type = req.get_header_value("Content-Type");
+  if (multipart) {
+    req.headers.erase("Content-Type");
+    req.headers.emplace("Content-Type", "application/octet-stream");
+  }
+  req.body.clear();
+  const bool ok = reader([&](const char* data, size_t n) {
+    total += n;
+    if (total > max_bytes) {
+      over = true;
+      return false;  // httplib stops reading here
+    }
+    req.body.append(data, n);
+    progress(total);
+    return true;
+  });
+  if (multipart) {
+    req.headers.erase("Content-Type");
+    req.headers.emplace("Content-Type", type);
+  }
+  if (over) {
+    throw ApiError(ErrorType::PayloadTooLarge,
+                   "body over the server's limit of " + std::to_string(max_bytes) + " bytes (--max-body-mb)");
+  }
+  if (!ok) {
+    throw ApiError(ErrorType::InvalidRequest,
+                   "the body could not be read: a malformed chunk, or the client stopped sending");
+  }
+  if (multipart) {
+    req.files = parse_multipart(req.body, header_parameter(type, "boundary"));
+    req.body.clear();  // the parts hold it now
   }
 }
 
@@ -103,6 +227,8 @@ CloudRequest parse_cloud_request(const httplib::Request& req, const RequestLimit
         ErrorType::UnsupportedMediaType,
         "Content-Type '" + type + "': send application/octet-stream, multipart/form-data or application/json");
   }
+  // One rule for every source: an empty upload, an empty part and a 0-byte file by path alike.
+  if (c.points.rows() == 0) throw ApiError(ErrorType::InvalidRequest, "the point cloud holds no points");
   return c;  // every reader above enforced --max-points (TooLarge, 413) before it allocated the points
 }
 
@@ -146,6 +272,13 @@ DetectRequest parse_detect_request(const httplib::Request& req, const RequestLim
   if (r.format == "png" && r.view == "camera" &&
       (!r.cloud.calib || (r.cloud.image_path.empty() && !r.cloud.image_bytes)))
     throw ApiError(ErrorType::InvalidRequest, "view=camera needs a calibration and the camera image");
+  if (r.format == "png" && r.view == "camera") {
+    // Its size from the header, before anything decodes it (413 past kMaxImageSide).
+    if (r.cloud.image_bytes)
+      check_image_header(*r.cloud.image_bytes, "upload 'image'");
+    else
+      check_image_header(text::read_file_head(r.cloud.image_path, 1 << 16), "image_path");
+  }
   return r;
 }
 

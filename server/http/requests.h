@@ -3,6 +3,7 @@
 // and the JSON options. No model and no LibTorch here: tests/fuzz/detect_request_fuzz.cpp drives it directly.
 #pragma once
 
+#include <functional>
 #include <nlohmann/json.hpp>
 #include <optional>
 #include <string>
@@ -18,7 +19,19 @@
 
 namespace voxeld::http {
 
+// Request JSON nests at most this deep: deeper bodies are refused while they parse, before anything walks them
+// (a recursive copy of 100,000 nested objects overflowed the stack).
+constexpr int kMaxJsonDepth = 32;
 nlohmann::json parse_json_body(const httplib::Request& req);  // throws ApiError 400 / 415
+
+// A POST's body read through httplib's ContentReader into req.body (or req.files for multipart), chunked or not,
+// refused with ApiError 413 as soon as it passes max_bytes (nothing past it is buffered) and 400 when it cannot be
+// read; every piece is reported to `progress` (the connection's deadline follows what arrives). `req` is the
+// request the reader belongs to.
+void read_body(httplib::Request& req, const httplib::ContentReader& reader, size_t max_bytes,
+               const std::function<void(size_t bytes_so_far)>& progress);
+// A whole multipart/form-data body's parts by name (RFC 7578); throws ApiError 400 naming what is malformed.
+httplib::MultipartFormDataMap parse_multipart(const std::string& body, const std::string& boundary);
 // A string field of a JSON body; "" when absent and not required. Throws ApiError 400.
 std::string string_field(const nlohmann::json& body, const char* key, bool required);
 

@@ -1,5 +1,6 @@
 #include "http/server.h"
 
+#include <strings.h>
 #include <unistd.h>
 
 #include <algorithm>
@@ -8,6 +9,7 @@
 #include <cstdlib>
 #include <filesystem>
 #include <nlohmann/json.hpp>
+#include <optional>
 #include <sstream>
 #include <thread>
 
@@ -58,8 +60,15 @@ ErrorType error_type_of(const Error& e) {
   return ErrorType::Internal;
 }
 
-void send_error(httplib::Response& res, ErrorType type, const std::string& message) {
+void send_error(httplib::Response& res, ErrorType type, const std::string& message, int retry_after_s = 0) {
+  if (retry_after_s > 0) res.set_header("Retry-After", std::to_string(retry_after_s));
   send_json(res, status_of(type), error_body(type, message));
+}
+
+// Content-Length as digits only (httplib reads it with strtoull, which takes "-1" and " 12abc").
+std::optional<uint64_t> content_length(const std::string& text) {
+  if (text.empty() || text.size() > 19 || !std::all_of(text.begin(), text.end(), ::isdigit)) return std::nullopt;
+  return std::stoull(text);
 }
 
 }  // namespace
@@ -76,6 +85,7 @@ Server::Impl::Impl(const ServeOptions& o)
   j.state_dir = o.state_dir.empty() ? default_state_dir() : o.state_dir;
   j.binary = o.binary;
   j.max_running = o.max_jobs;
+  j.max_queued = o.max_queued_jobs;
   j.job_threads = o.job_threads;
   j.device = o.device;
   jobs = std::make_unique<jobs::JobManager>(j);
@@ -83,11 +93,14 @@ Server::Impl::Impl(const ServeOptions& o)
 
 void Server::Impl::require_key(const httplib::Request& req) const {
   if (options.api_key.empty()) return;
+  // (A header holding a NUL, which this string would end at, was refused before routing.)
   const std::string header = req.get_header_value("Authorization");
-  if (header.rfind("Bearer ", 0) != 0)
+  // The scheme is case-insensitive (RFC 9110 11.1): Bearer, bearer, BEARER; then one or more spaces.
+  if (header.size() < 7 || strncasecmp(header.c_str(), "bearer ", 7) != 0)
     throw ApiError(ErrorType::Authentication, "missing 'Authorization: Bearer <key>'");
   // Constant time: how long the comparison takes tells nothing about how much of the key matched.
-  const std::string given = header.substr(7);
+  const std::string given = header.substr(
+      header.find_first_not_of(' ', 7) == std::string::npos ? header.size() : header.find_first_not_of(' ', 7));
   const std::string& key = options.api_key;
   unsigned char diff = given.size() == key.size() ? 0 : 1;
   for (size_t i = 0; i < given.size(); ++i) diff |= static_cast<unsigned char>(given[i] ^ key[i % key.size()]);
@@ -96,24 +109,57 @@ void Server::Impl::require_key(const httplib::Request& req) const {
 
 Server::Impl::Handler Server::Impl::wrap(const std::string& route, bool needs_model, Access access, Handler handler) {
   return [this, route, needs_model, access, handler](const httplib::Request& req, httplib::Response& res) {
-    const auto start = std::chrono::steady_clock::now();
-    ConnectionGuard::handling();  // the body is read: no deadline while the handler runs
-    try {
-      if (access == Access::Write || (access == Access::Read && options.auth_all)) require_key(req);
-      if (needs_model && !models.ready()) throw ApiError(ErrorType::Unavailable, "loading: the model is not ready yet");
-      handler(req, res);
-    } catch (const ApiError& e) {
-      send_error(res, e.type(), e.what());
-    } catch (const Error& e) {
-      send_error(res, error_type_of(e), e.what());
-    } catch (const std::exception& e) {
-      send_error(res, ErrorType::Internal, std::string("internal error: ") + e.what());
-    } catch (...) {
-      send_error(res, ErrorType::Internal, "internal error");
-    }
-    metrics.count_request(route, res.status,
-                          std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count());
+    handle(route, needs_model, access, req, res, handler, nullptr);
   };
+}
+
+void Server::Impl::post(const std::string& pattern, const std::string& route, bool needs_model, Access access,
+                        Handler handler) {
+  // httplib takes the reading handler for a request with a body and the plain one without (Content-Length: 0).
+  http.Post(pattern, wrap(route, needs_model, access, handler));
+  http.Post(pattern, [this, route, needs_model, access, handler](const httplib::Request& req, httplib::Response& res,
+                                                                 const httplib::ContentReader& reader) {
+    handle(route, needs_model, access, req, res, handler, &reader);
+  });
+}
+
+void Server::Impl::handle(const std::string& route, bool needs_model, Access access, const httplib::Request& req,
+                          httplib::Response& res, const Handler& handler, const httplib::ContentReader* body) {
+  const auto start = std::chrono::steady_clock::now();
+  bool body_read = body == nullptr;
+  try {
+    if (access == Access::Write || (access == Access::Read && options.auth_all)) require_key(req);
+    if (needs_model && !models.ready()) throw ApiError(ErrorType::Unavailable, "loading: the model is not ready yet");
+    if (body != nullptr) {
+      // httplib's own request of the connection, which it hands on const: its body is the route's to fill.
+      httplib::Request& full = const_cast<httplib::Request&>(req);
+      read_body(full, *body, options.max_body_bytes, [](size_t bytes) { ConnectionGuard::body_received(bytes); });
+      body_read = true;
+      ConnectionGuard::handling();  // the body is read: no deadline while the handler runs
+      handler(full, res);
+    } else {
+      ConnectionGuard::handling();
+      handler(req, res);
+    }
+  } catch (const ApiError& e) {
+    send_error(res, e.type(), e.what(), e.retry_after_s());
+  } catch (const Error& e) {
+    send_error(res, error_type_of(e), e.what());
+  } catch (const fs::filesystem_error& e) {
+    // Its message holds the paths it was handed, which may be the server's own: only what failed is said.
+    if (e.code() == std::errc::filename_too_long)
+      send_error(res, ErrorType::InvalidRequest, "a name in the request is too long for the file system");
+    else
+      send_error(res, ErrorType::Internal, "file system error: " + e.code().message());
+  } catch (const std::exception& e) {
+    send_error(res, ErrorType::Internal, std::string("internal error: ") + e.what());
+  } catch (...) {
+    send_error(res, ErrorType::Internal, "internal error");
+  }
+  // Refused before (or while) its body was read: the rest of it must not be taken for a next request.
+  if (!body_read) ConnectionGuard::answer_and_close(res);
+  metrics.count_request(route, res.status,
+                        std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count());
 }
 
 // What was measured of a checkpoint, kept beside it: NAME.metrics (key = value lines, as model/zoo/) and, for a
@@ -276,49 +322,53 @@ void Server::Impl::routes() {
              const auto current = models.info();
              send_json(res, 200, {{"models", list}, {"current", current ? json(current->path) : json(nullptr)}});
            }));
-  http.Post("/v1/models/load",
-            wrap("/v1/models/load", false, Access::Write, [this](const httplib::Request& req, httplib::Response& res) {
-              const json body = parse_json_body(req);
-              if (!body.is_object()) throw ApiError(ErrorType::InvalidRequest, "body must be a JSON object");
-              const int given = body.contains("name") + body.contains("path") + body.contains("job");
-              if (given != 1) throw ApiError(ErrorType::InvalidRequest, "give exactly one of 'name', 'path' or 'job'");
-              std::string path;
-              if (body.contains("job")) {
-                if (!body["job"].is_number_integer())
-                  throw ApiError(ErrorType::InvalidRequest, "field 'job' must be a job id");
-                path = job_checkpoint(body["job"].get<long>());
-              } else if (body.contains("name")) {
-                const std::string name = string_field(body, "name", true);
-                if (options.model_dir.empty() || name.empty() || name.find('/') != std::string::npos ||
-                    !fs::is_regular_file(fs::path(options.model_dir) / name)) {
-                  throw ApiError(ErrorType::NotFound, "model '" + name + "' is not in the model directory");
-                }
-                path = (fs::path(options.model_dir) / name).string();
-              } else {
-                path = roots.file(string_field(body, "path", true), "path");
-              }
-              try {
-                models.load(path);  // the old model serves until this one is loaded and warm
-              } catch (const Error& e) {
-                throw ApiError(ErrorType::Unprocessable, e.what());
-              }
-              send_json(res, 200, model_json(*models.info()));
-            }));
-  http.Post("/v1/detect", wrap("/v1/detect", true, Access::Read,
-                               [this](const httplib::Request& req, httplib::Response& res) { detect(req, res); }));
+  post("/v1/models/load", "/v1/models/load", false, Access::Write,
+       [this](const httplib::Request& req, httplib::Response& res) {
+         const json body = parse_json_body(req);
+         if (!body.is_object()) throw ApiError(ErrorType::InvalidRequest, "body must be a JSON object");
+         const int given = body.contains("name") + body.contains("path") + body.contains("job");
+         if (given != 1) throw ApiError(ErrorType::InvalidRequest, "give exactly one of 'name', 'path' or 'job'");
+         std::string path;
+         if (body.contains("job")) {
+           if (!body["job"].is_number_integer())
+             throw ApiError(ErrorType::InvalidRequest, "field 'job' must be a job id");
+           path = job_checkpoint(body["job"].get<long>());
+         } else if (body.contains("name")) {
+           const std::string name = string_field(body, "name", true);
+           if (options.model_dir.empty() || name.empty() || name.find('/') != std::string::npos ||
+               !fs::is_regular_file(fs::path(options.model_dir) / name)) {
+             throw ApiError(ErrorType::NotFound, "model '" + name + "' is not in the model directory");
+           }
+           path = (fs::path(options.model_dir) / name).string();
+         } else {
+           path = roots.file(string_field(body, "path", true), "path");
+         }
+         try {
+           models.load(path);  // the old model serves until this one is loaded and warm
+         } catch (const Error& e) {
+           throw ApiError(ErrorType::Unprocessable, e.what());
+         }
+         send_json(res, 200, model_json(*models.info()));
+       });
+  post("/v1/detect", "/v1/detect", true, Access::Read,
+       [this](const httplib::Request& req, httplib::Response& res) { detect(req, res); });
   job_routes();
   viewer_routes();
+  // Last: a POST to no route is answered without reading its body (httplib would read a chunked one to its end).
+  http.Post(".*", [](const httplib::Request& req, httplib::Response& res, const httplib::ContentReader&) {
+    send_error(res, ErrorType::NotFound, "no route POST " + req.path);
+    ConnectionGuard::answer_and_close(res);
+  });
 
   // httplib's own answers (unknown route, body over the limit) get the same JSON error body.
   http.set_error_handler([](const httplib::Request& req, httplib::Response& res) {
     if (!res.body.empty()) return;
     if (res.status == 404)
       send_error(res, ErrorType::NotFound, "no route " + req.method + " " + req.path);
-    else if (res.status == 413 &&
-             req.get_header_value("Content-Type").rfind("application/x-www-form-urlencoded", 0) == 0)
-      send_error(res, ErrorType::PayloadTooLarge,
-                 "urlencoded bodies are limited to " + std::to_string(CPPHTTPLIB_FORM_URL_ENCODED_PAYLOAD_MAX_LENGTH) +
-                     " bytes by the HTTP library: send JSON, octet-stream or multipart");
+    else if (res.status == 414)
+      send_error(res, ErrorType::UriTooLong,
+                 "the request line is over the HTTP library's limit of " +
+                     std::to_string(CPPHTTPLIB_REQUEST_URI_MAX_LENGTH) + " bytes: send long values in a JSON body");
     else if (res.status == 413)
       send_error(res, ErrorType::PayloadTooLarge, "body over the server's limit (--max-body-mb)");
     else if (res.status == 405)
@@ -348,16 +398,43 @@ void Server::Impl::routes() {
   http.new_task_queue = [this, guard] { return new ConnectionGuard(guard, [this] { return bound_port; }); };
   http.set_keep_alive_timeout(5);
   http.set_keep_alive_max_count(100);
-  http.set_pre_routing_handler([](const httplib::Request& req, httplib::Response& res) {
+  http.set_pre_routing_handler([this](const httplib::Request& req, httplib::Response& res) {
+    // Everything decided from the headers alone, before any of a body is read; a refused request's body is never
+    // read, so its connection closes after the answer.
+    const auto refuse = [&res](ErrorType type, const std::string& message) {
+      send_error(res, type, message);
+      ConnectionGuard::answer_and_close(res);
+      return httplib::Server::HandlerResponse::Handled;
+    };
+    for (const auto& [name, value] : req.headers) {
+      // httplib hands values on as C strings, which end at a NUL: "Bearer KEY\0junk" would read as "Bearer KEY".
+      if (name.find('\0') != std::string::npos || value.find('\0') != std::string::npos)
+        return refuse(ErrorType::InvalidRequest, "header '" + name.substr(0, name.find('\0')) + "' holds a NUL byte");
+    }
+    const bool has_length = req.has_header("Content-Length"), has_encoding = req.has_header("Transfer-Encoding");
+    const std::string encoding = req.get_header_value("Transfer-Encoding");
+    // httplib decodes exactly "chunked"; any other coding it would read until the client closes.
+    if (has_encoding && strcasecmp(encoding.c_str(), "chunked") != 0)
+      return refuse(ErrorType::InvalidRequest, "Transfer-Encoding '" + encoding + "': only chunked is supported");
+    if (has_encoding && has_length)
+      return refuse(ErrorType::InvalidRequest, "give either Content-Length or Transfer-Encoding, not both");
+    std::optional<uint64_t> length = 0;
+    if (has_length) length = content_length(req.get_header_value("Content-Length"));
+    if (!length) return refuse(ErrorType::InvalidRequest, "Content-Length must be a number of bytes");
+    const bool body = has_encoding || *length > 0;
+    if (body && req.method != "POST")
+      return refuse(ErrorType::InvalidRequest, "a " + req.method + " request takes no body");
     // httplib reads a POST without Content-Length or chunking until the client closes or its read timeout (30 s)
     // ends; HTTP/1.1 gives such a request no body, so it is answered at once.
-    if ((req.method == "POST" || req.method == "PUT") && !req.has_header("Content-Length") &&
-        req.get_header_value("Transfer-Encoding").find("chunked") == std::string::npos) {
-      send_error(res, ErrorType::InvalidRequest,
-                 "a " + req.method + " needs 'Content-Length' (0 for no body) or 'Transfer-Encoding: chunked'");
-      return httplib::Server::HandlerResponse::Handled;
-    }
-    ConnectionGuard::headers_read(std::strtoull(req.get_header_value("Content-Length").c_str(), nullptr, 10));
+    if (req.method == "POST" && !has_length && !has_encoding)
+      return refuse(ErrorType::InvalidRequest,
+                    "a POST needs 'Content-Length' (0 for no body) or 'Transfer-Encoding: chunked'");
+    // A length the limit cannot take is refused now, not after reading it (httplib read and dropped it all).
+    if (*length > options.max_body_bytes)
+      return refuse(ErrorType::PayloadTooLarge, "a body of " + std::to_string(*length) +
+                                                    " bytes is over the server's limit of " +
+                                                    std::to_string(options.max_body_bytes) + " (--max-body-mb)");
+    ConnectionGuard::headers_read(body);
     return httplib::Server::HandlerResponse::Unhandled;
   });
   http.set_post_routing_handler(

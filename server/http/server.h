@@ -24,11 +24,12 @@ struct ServeOptions {
   int compute_threads = 2;
   std::string device = "cpu";  // where the served model runs: cpu, cuda, cuda:N
   int queue_capacity = 16;
-  int max_batch = 1;      // queued detection requests taken into one forward pass
-  std::string state_dir;  // jobs.sqlite and job directories; empty: default_state_dir()
-  std::string binary;     // the voxeld executable that runs job steps (this one)
-  int max_jobs = 1;       // jobs running at once
-  int job_threads = 1;    // compute threads of a job (at lower CPU priority), beside the detection threads
+  int max_batch = 1;         // queued detection requests taken into one forward pass
+  std::string state_dir;     // jobs.sqlite and job directories; empty: default_state_dir()
+  std::string binary;        // the voxeld executable that runs job steps (this one)
+  int max_jobs = 1;          // jobs running at once
+  int max_queued_jobs = 32;  // jobs waiting at most (429 with Retry-After above)
+  int job_threads = 1;       // compute threads of a job (at lower CPU priority), beside the detection threads
 };
 
 class Server {

@@ -46,6 +46,13 @@ struct Server::Impl {
   enum class Access { Public, Read, Write };
   // Every route goes through here: auth and readiness gates, and every exception becomes a JSON error.
   Handler wrap(const std::string& route, bool needs_model, Access access, Handler handler);
+  // A POST route: its body is read by the route itself (http/requests.h read_body: --max-body-mb as it arrives,
+  // chunked or not, and the connection's deadline following what arrives), after the auth and readiness gates, so
+  // a client without the key or a server still loading takes in nothing; a body left unread closes the connection.
+  void post(const std::string& pattern, const std::string& route, bool needs_model, Access access, Handler handler);
+  // wrap()'s and post()'s one body; body is null for a request without one (or whose body httplib has read).
+  void handle(const std::string& route, bool needs_model, Access access, const httplib::Request& req,
+              httplib::Response& res, const Handler& handler, const httplib::ContentReader* body);
   void require_key(const httplib::Request& req) const;
 
   void routes();

@@ -106,8 +106,7 @@ FrameTree open_tree(const std::string& dir, const std::string& split) {
 std::vector<std::string> tree_ids(const FrameTree& t, const std::string& set) {
   if (t.kitti) {
     if (set.empty()) return t.kitti->frame_ids(t.split);
-    if (set.find('/') != std::string::npos || set.find("..") != std::string::npos)
-      throw ApiError(ErrorType::InvalidRequest, "set must be the name of an ImageSets file, got '" + set + "'");
+    check_file_name(set, "set");  // a long one made the file system throw, with the server's path in its message
     return t.kitti->image_set(set);
   }
   if (!set.empty()) throw ApiError(ErrorType::InvalidRequest, "set needs a KITTI tree (ROOT/ImageSets)");
@@ -193,13 +192,12 @@ void Server::Impl::viewer_routes() {
       }));
 
   // The points of a cloud as the server reads it: KITTI .bin bytes (float32 x, y, z, reflectance a point).
-  http.Post("/v1/points",
-            wrap("/v1/points", false, Access::Read, [this](const httplib::Request& req, httplib::Response& res) {
-              const CloudRequest c = parse_cloud_request(req, request_limits());
-              res.set_header("X-Voxeld-Points", std::to_string(c.points.rows()));
-              res.set_content(reinterpret_cast<const char*>(c.points.data()),
-                              static_cast<size_t>(c.points.size()) * sizeof(float), "application/octet-stream");
-            }));
+  post("/v1/points", "/v1/points", false, Access::Read, [this](const httplib::Request& req, httplib::Response& res) {
+    const CloudRequest c = parse_cloud_request(req, request_limits());
+    res.set_header("X-Voxeld-Points", std::to_string(c.points.rows()));
+    res.set_content(reinterpret_cast<const char*>(c.points.data()),
+                    static_cast<size_t>(c.points.size()) * sizeof(float), "application/octet-stream");
+  });
 }
 
 }  // namespace voxeld::http

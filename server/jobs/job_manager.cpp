@@ -83,6 +83,29 @@ double unix_now() {
 }
 
 namespace {
+// A database that is missing or empty (0 bytes: truncated, or a disk that lost it) while job directories exist
+// means job records were lost: said on stderr at start, since SQLite opens either as a new, empty database. The
+// directories stay, and new ids are numbered past them (submit()).
+void warn_of_lost_records(const fs::path& db, const fs::path& jobs_dir) {
+  std::error_code ec;
+  const bool exists = fs::exists(db, ec);
+  const auto size = exists ? fs::file_size(db, ec) : 0;
+  if (exists && (ec || size > 0)) return;
+  long directories = 0;
+  for (const auto& e : fs::directory_iterator(jobs_dir, ec)) directories += e.is_directory(ec) ? 1 : 0;
+  if (exists) {
+    std::fprintf(stderr,
+                 "voxeld: warning: %s is empty (0 bytes): starting with no job records; %ld job directories in %s "
+                 "have no record now (kept; new jobs are numbered past them)\n",
+                 db.c_str(), directories, jobs_dir.c_str());
+  } else if (directories > 0) {
+    std::fprintf(stderr,
+                 "voxeld: warning: %s is missing: starting with no job records; %ld job directories in %s have no "
+                 "record now (kept; new jobs are numbered past them)\n",
+                 db.c_str(), directories, jobs_dir.c_str());
+  }
+}
+
 // Job steps run inside their job directory, so every path handed to them is absolute.
 JobManagerOptions absolute_paths(JobManagerOptions o) {
   std::error_code ec;
@@ -97,7 +120,9 @@ JobManager::JobManager(const JobManagerOptions& given)
         std::error_code ec;
         fs::create_directories(fs::path(options_.state_dir) / "jobs", ec);
         if (ec) throw io_error(options_.state_dir + ": cannot create the state directory: " + ec.message());
-        return (fs::path(options_.state_dir) / "jobs.sqlite").string();
+        const fs::path db = fs::path(options_.state_dir) / "jobs.sqlite";
+        warn_of_lost_records(db, fs::path(options_.state_dir) / "jobs");
+        return db.string();
       }()) {
   // Whatever was running when the last server stopped (or was killed) can only be resumed now.
   for (JobRecord r : store_.list(JobState::Running)) {
@@ -128,6 +153,7 @@ JobRecord JobManager::submit(const json& request) {
   }
   // Under the lock: the loop must not start the job before its directory exists (or its record is taken back).
   std::unique_lock<std::mutex> lock(mutex_);
+  check_queue_room();
   const long id = store_.insert(request.at("kind").get<std::string>(), request.dump(), unix_now(), past_dirs);
   fs::create_directories(job_dir(id), ec);
   if (ec) {
@@ -199,6 +225,7 @@ JobRecord JobManager::resume(long id) {
       throw ApiError(ErrorType::Conflict, "job " + std::to_string(id) + "'s previous process " +
                                               std::to_string(r->pid) + " is still stopping; try again shortly");
   }
+  check_queue_room();
   r->state = JobState::Queued;
   r->resume = r->kind == "train" && fs::exists(train_checkpoint(job_dir(id)));
   r->error.clear();
@@ -206,6 +233,17 @@ JobRecord JobManager::resume(long id) {
   store_.update(*r);
   wake_.notify_all();
   return *r;
+}
+
+void JobManager::check_queue_room() const {
+  const size_t queued = store_.list(JobState::Queued).size();
+  if (queued >= static_cast<size_t>(options_.max_queued)) {
+    // A job takes minutes: the client is told to come back in one (the queue moves no faster than that).
+    throw ApiError(ErrorType::TooManyRequests,
+                   std::to_string(queued) + " jobs are queued, the most this server takes (--max-queued-jobs " +
+                       std::to_string(options_.max_queued) + "); try again when one has started",
+                   60);
+  }
 }
 
 void JobManager::finish(long id, JobState state, const std::string& error) {

@@ -25,6 +25,7 @@ struct JobManagerOptions {
   std::string state_dir;       // jobs.sqlite and jobs/ID/
   std::string binary;          // the voxeld executable that runs the steps
   int max_running = 1;         // jobs running at once; more wait queued
+  int max_queued = 32;         // jobs waiting at most: one more is refused with 429 and Retry-After
   int job_threads = 1;         // compute threads of each job
   std::string device = "cpu";  // where train and detect steps run (the server's --device)
   int niceness = 10;           // CPU priority of job processes relative to the server
@@ -70,6 +71,7 @@ class JobManager {
   // Appends a step's start to steps.json, or (update_last) adds its end to the last entry.
   void record_step(long id, const nlohmann::json& entry, bool update_last) const;
   void finish(long id, JobState state, const std::string& error);
+  void check_queue_room() const;  // with mutex_ held; throws ApiError 429 when max_queued wait already
   std::string log_tail(long id) const;
 
   JobManagerOptions options_;

@@ -8,6 +8,7 @@
 #include "common/error.h"
 #include "detector/config.h"
 #include "http/api_error.h"
+#include "io/zip_archive.h"
 #include "kitti/dataset.h"
 
 namespace fs = std::filesystem;
@@ -52,10 +53,9 @@ std::string text(const json& object, const std::string& key, const std::string& 
 
 std::string split_name(const json& object, const std::string& where, const std::string& fallback) {
   const std::string split = text(object, "split", where, fallback);
-  // A file name: longer ones made the file system's checks throw (found by tests/fuzz/job_request_fuzz.cpp).
-  if (split.size() > 64) bad(where + ".split must be an ImageSets name of at most 64 characters");
-  if (!std::regex_match(split, std::regex("[A-Za-z0-9_.-]+")) || split == "." || split == "..")
-    bad(where + ".split '" + split + "' must be an ImageSets name such as train or val");
+  // A file name (longer ones made the file system's checks throw, found by tests/fuzz/job_request_fuzz.cpp), and
+  // never an option: job steps take it as an argument.
+  http::check_file_name(split, where + ".split");
   return split;
 }
 
@@ -108,11 +108,26 @@ std::string model_checkpoint(const json& m, const SpecContext& context) {
   if (m.contains("path")) return context.data_roots->file(text(m, "path", "model", ""), "model.path");
   const std::string name = text(m, "name", "model", "");
   if (context.model_dir.empty() || name.empty() || name.find('/') != std::string::npos ||
-      !fs::is_regular_file(fs::path(context.model_dir) / name)) {
+      name.find('\0') != std::string::npos || !fs::is_regular_file(fs::path(context.model_dir) / name)) {
     throw ApiError(ErrorType::NotFound, "model '" + name + "' is not in the model directory");
   }
   // Absolute: the job's steps run in the job's directory.
   return fs::absolute(fs::path(context.model_dir) / name).lexically_normal().string();
+}
+
+// A checkpoint a job will read, checked at submit (as POST /v1/models/load checks it) rather than when its step
+// runs: the archive's directory, local headers and CRC-32s (io/zip_archive.h).
+std::string verified_checkpoint(const json& m, const SpecContext& context, const std::string& where) {
+  const std::string path = model_checkpoint(m, context);
+  try {
+    verify_zip_archive(path);
+  } catch (const Error& e) {
+    std::string what = e.what();
+    // The message names the server's file; the client named the checkpoint, so it is told in those terms.
+    if (what.rfind(path, 0) == 0) what = what.substr(path.size());
+    invalid(where + ": the checkpoint is not usable" + what);
+  }
+  return path;
 }
 
 json normalise_train(const json& body, const SpecContext& context) {
@@ -165,7 +180,7 @@ json normalise_train(const json& body, const SpecContext& context) {
   if (bank_objects > 0 && out["bank"].empty())
     invalid("set.aug_bank_objects = " + std::to_string(bank_objects) + " needs 'bank': labelled real datasets");
   // Fine-tuning: the weights of a checkpoint by name, path or job.
-  if (body.contains("init")) out["init"] = model_checkpoint(body["init"], context);
+  if (body.contains("init")) out["init"] = verified_checkpoint(body["init"], context, "init");
   out["config"] = config_name;
   out["set"] = set;
   if (!body.contains("data") || !body["data"].is_array() || body["data"].empty())
@@ -207,7 +222,7 @@ json normalise_eval(const json& body, const SpecContext& context) {
   allow_only(body, "eval job", {"kind", "model", "data", "classes", "first_stage_only"});
   json out = {{"kind", "eval"}};
   if (body.contains("model")) {
-    out["model"] = model_checkpoint(body["model"], context);
+    out["model"] = verified_checkpoint(body["model"], context, "model");
   } else {
     if (context.current_model.empty())
       throw ApiError(ErrorType::Unavailable, "no model is served yet; name one with 'model'");
@@ -215,14 +230,16 @@ json normalise_eval(const json& body, const SpecContext& context) {
   }
   // One dataset, or several scored as one set (real frames of several trees): detection on each, one evaluation.
   if (!body.contains("data")) bad("eval job needs 'data': a dataset or a list of datasets");
-  const json entries = body["data"].is_array() ? body["data"] : json::array({body["data"]});
+  // Read in place: a copy of a client's JSON recurses as deep as it nests (the body's depth is limited as it parses).
+  const json single = body["data"].is_array() ? json::array() : json::array({json::object()});
+  const json& entries = body["data"].is_array() ? body["data"] : single;
   if (entries.empty()) bad("data must name at least one dataset");
   if (entries.size() > 16) bad("data lists " + std::to_string(entries.size()) + " datasets; at most 16");
   out["data"] = json::array();
   std::map<std::string, std::string> frame_owner;  // frame id -> the dataset it is scored from
   for (size_t i = 0; i < entries.size(); ++i) {
     const std::string where = body["data"].is_array() ? "data[" + std::to_string(i) + "]" : "data";
-    json d = normalise_data(entries[i], where, context, "val");
+    json d = normalise_data(body["data"].is_array() ? entries[i] : body["data"], where, context, "val");
     if (entries.size() > 1) {
       // Results of all datasets share one directory, so their frame ids must not collide.
       if (d.contains("synthkitti"))

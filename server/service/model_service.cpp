@@ -85,7 +85,7 @@ std::future<DetectOutcome> ModelService::submit(DetectJob job) {
     if (!detector_) throw http::ApiError(http::ErrorType::Unavailable, "no model loaded yet");
     if (static_cast<int>(queue_.size()) >= capacity_) {
       throw http::ApiError(http::ErrorType::Unavailable,
-                           "detection queue full (" + std::to_string(capacity_) + " waiting); retry later");
+                           "detection queue full (" + std::to_string(capacity_) + " waiting); retry later", 1);
     }
     queue_.emplace_back(std::move(job), std::move(promise));
     metrics_.set_queue_depth(static_cast<int>(queue_.size()));

@@ -18,6 +18,7 @@
 #include <thread>
 
 #include "common/text.h"
+#include "support/raw_connection.h"
 #include "support/server_process.h"
 #include "support/test_support.h"
 
@@ -196,8 +197,9 @@ TEST_F(Server, HostileInputGetsCleanErrors) {
   pcd.append(500000 * 12, '\0');
   expect_error(c.Post("/v1/points?cloud_format=pcd", pcd, "application/octet-stream"), 413,
                "500000 points, over the limit of 400000");
-  expect_error(c.Post("/v1/detect", std::string(1 << 20, 'a'), "application/x-www-form-urlencoded"), 413,
-               "urlencoded bodies are limited to 8192 bytes");
+  // A form body is bytes of the wrong type (the route reads bodies itself; httplib's 8 KB form parse never runs).
+  expect_error(c.Post("/v1/detect", std::string(1 << 20, 'a'), "application/x-www-form-urlencoded"), 415,
+               "Content-Type 'application/x-www-form-urlencoded'");
   const std::string huge = "/v1/jobs/99999999999999999999999";
   for (const std::string& p : {huge, huge + "/log", huge + "/artifacts", huge + "/events"})
     expect_error(c.Get(p), 404, "no job 99999999999999999999999");
@@ -279,37 +281,7 @@ TEST(ServerLifecycle, TheKeyCanComeFromAFile) {
   start_fails("--api-key K --api-key-file " + dir.file("key"), "give the key once", 2);
 }
 
-// A raw loopback connection to the server, for clients that misbehave on purpose.
-class RawConnection {
- public:
-  explicit RawConnection(int port) {
-    fd_ = socket(AF_INET, SOCK_STREAM, 0);
-    sockaddr_in addr{};
-    addr.sin_family = AF_INET;
-    addr.sin_port = htons(static_cast<uint16_t>(port));
-    addr.sin_addr.s_addr = htonl(INADDR_LOOPBACK);
-    if (connect(fd_, reinterpret_cast<sockaddr*>(&addr), sizeof(addr)) != 0) throw std::runtime_error("connect");
-  }
-  ~RawConnection() { close(fd_); }
-  bool send_text(const std::string& s) { return ::send(fd_, s.data(), s.size(), MSG_NOSIGNAL) == ssize_t(s.size()); }
-  // Whether the server closed the connection (recv sees the end or a reset) within `seconds`; what it sent first.
-  bool closed_within(double seconds, std::string* said = nullptr) {
-    const auto end = std::chrono::steady_clock::now() + std::chrono::duration<double>(seconds);
-    while (std::chrono::steady_clock::now() < end) {
-      pollfd p{fd_, POLLIN, 0};
-      if (poll(&p, 1, 50) > 0) {
-        char buffer[4096];
-        const ssize_t n = recv(fd_, buffer, sizeof(buffer), 0);
-        if (n <= 0) return true;
-        if (said) said->append(buffer, static_cast<size_t>(n));
-      }
-    }
-    return false;
-  }
-
- private:
-  int fd_ = -1;
-};
+using testing::RawConnection;
 
 // Slow and idle clients hold connections, not the server: with 4 ready HTTP threads, 4 clients sending their
 // headers a byte at a time and 4 claiming a body they never send, health, readiness and detection answer at once;

@@ -21,8 +21,12 @@ class ServerProcess {
  public:
   // cwd: the directory the server starts in (relative paths in args are relative to it); empty: the test's.
   // file_size_limit > 0: the server runs under that RLIMIT_FSIZE soft limit (a full disk, as files see it).
+  // stderr_path: the server's standard error goes to this file (empty: the test's own).
   explicit ServerProcess(const std::vector<std::string>& args, bool wait_ready = true, const std::string& cwd = "",
-                         long file_size_limit = 0) {
+                         long file_size_limit = 0, const std::string& stderr_path = "") {
+    // A server may answer before it has read a body (413 from the headers) and close: a write to it then must be
+    // an error for the test's client to report, not SIGPIPE killing the test.
+    signal(SIGPIPE, SIG_IGN);
     int out[2];
     if (pipe(out) != 0) throw std::runtime_error("pipe");
     pid_ = fork();
@@ -30,6 +34,11 @@ class ServerProcess {
     if (pid_ == 0) {
       dup2(out[1], STDOUT_FILENO);
       close(out[0]);
+      if (!stderr_path.empty()) {
+        FILE* err = std::fopen(stderr_path.c_str(), "w");
+        if (err == nullptr) _exit(126);
+        dup2(fileno(err), STDERR_FILENO);
+      }
       if (!cwd.empty() && chdir(cwd.c_str()) != 0) _exit(126);
       if (file_size_limit > 0) {
         rlimit limit{};
