@@ -427,6 +427,19 @@ components:
       content:
         application/json:
           schema: {$ref: '#/components/schemas/Error'}
+    UriTooLong:
+      description: The request line is over the HTTP library's 8 KiB (type uri_too_long); send long values in a body
+      content:
+        application/json:
+          schema: {$ref: '#/components/schemas/Error'}
+    QueueFull:
+      description: >
+        --max-queued-jobs jobs already wait (type too_many_requests); Retry-After says when to try again
+      headers:
+        Retry-After: {schema: {type: integer}, description: seconds}
+      content:
+        application/json:
+          schema: {$ref: '#/components/schemas/Error'}
     StorageFull:
       description: >
         The disk, a quota or a file-size limit refused a write the request needed (type insufficient_storage):
@@ -567,6 +580,7 @@ paths:
         '401': {$ref: '#/components/responses/Error'}
         '403': {$ref: '#/components/responses/Error'}
         '404': {$ref: '#/components/responses/Error'}
+        '414': {$ref: '#/components/responses/UriTooLong'}
         '422': {$ref: '#/components/responses/Error'}
   /v1/frames/{id}:
     get:
@@ -726,6 +740,7 @@ paths:
         '403': {$ref: '#/components/responses/Error'}
         '404': {$ref: '#/components/responses/Error'}
         '413': {$ref: '#/components/responses/Error'}
+        '414': {$ref: '#/components/responses/UriTooLong'}
         '415': {$ref: '#/components/responses/Error'}
         '422': {$ref: '#/components/responses/Error'}
         '503': {$ref: '#/components/responses/Error'}
@@ -758,6 +773,7 @@ paths:
         '409': {$ref: '#/components/responses/Error'}
         '415': {$ref: '#/components/responses/Error'}
         '422': {$ref: '#/components/responses/Error'}
+        '429': {$ref: '#/components/responses/QueueFull'}
         '503': {$ref: '#/components/responses/Error'}
         '507': {$ref: '#/components/responses/StorageFull'}
     get:
@@ -823,6 +839,7 @@ paths:
         '401': {$ref: '#/components/responses/Error'}
         '404': {$ref: '#/components/responses/Error'}
         '409': {$ref: '#/components/responses/Error'}
+        '429': {$ref: '#/components/responses/QueueFull'}
         '507': {$ref: '#/components/responses/StorageFull'}
   /v1/jobs/{id}/events:
     parameters: [{$ref: '#/components/parameters/JobId'}]

@@ -107,6 +107,7 @@ try {
   expect(await call(u, "GET", "/v1/frames" + q(path.join(data, "nope"))), 404, "frames of a missing directory");
   expect(await call(u, "GET", "/v1/frames" + q(data) + "&set=nope"), 404, "frames of a missing ImageSets file");
   expect(await call(u, "GET", "/v1/frames" + q(data) + "&limit=0"), 422, "frames with limit 0");
+  expect(await call(u, "GET", "/v1/frames" + q("x".repeat(9000))), 414, "frames with a request line past 8 KiB");
   const frame = expect(await call(u, "GET", "/v1/frames/000001" + q(data)), 200, "one frame");
   const labelled = fs.readFileSync(path.join(data, "training", "label_2", "000001.txt"), "utf8").trim().split("\n")
     .filter(l => !l.startsWith("DontCare")).length;
@@ -174,6 +175,8 @@ try {
   expect(await det("", JSON.stringify({ path: path.join(data, "missing.bin") }), json), 404, "detect a missing file");
   expect(await det("", Buffer.alloc(5 << 20), "application/octet-stream"), 413, "detect an oversized body");
   expect(await det("", "x", "text/plain"), 415, "detect text/plain");
+  expect(await det("?classes=" + "Car,".repeat(2500), cloud, "application/octet-stream"), 414,
+         "detect with a request line past 8 KiB");
   expect(await det("?score_threshold=2", cloud, "application/octet-stream"), 422, "detect a score threshold of 2");
   // jobs
   const post = (body, key = K, type = json) => call(u, "POST", "/v1/jobs", { body, type, key });
@@ -211,6 +214,8 @@ try {
   expect(await call(u, "GET", `/v1/jobs/999999/artifacts`), 404, "artifacts of an unknown job");
   expect(await call(u, "GET", `/v1/jobs/999999/events`), 404, "events of an unknown job");
   expect(await call(u, "GET", `/v1/jobs/${train.json.id}/artifacts/train/losses.csv`), 200, "artifact");
+  expect(await call(u, "GET", `/v1/jobs/${train.json.id}/artifacts/steps.json`), 200, "a JSON list artifact");
+  expect(await call(u, "GET", `/v1/jobs/${evalDone.json.id}/artifacts/report.json`), 200, "a JSON object artifact");
   expect(await call(u, "GET", `/v1/jobs/${train.json.id}/artifacts/nope.txt`), 404, "missing artifact");
   // URLs cannot climb out of a job (they are normalised), but a symlink inside the job directory could.
   fs.symlinkSync(path.join(tmp, "state", "jobs.sqlite"), path.join(tmp, "state", "jobs", String(train.json.id), "escape"));
@@ -232,7 +237,7 @@ try {
   // A server on a full disk (a 2 MB file-size limit: SQLite's log reaches it after a few hundred records): the
   // writes a request needs answer 507; what was stored stays.
   const full = await startServer(binary, ["--state-dir", path.join(tmp, "state3"), "--api-key", K, "--model",
-                                          path.join(models, "cpu_default.ckpt")],
+                                          path.join(models, "cpu_default.ckpt"), "--max-queued-jobs", "100000"],
                                  { wrap: ["prlimit", "--fsize=2097152", "--"] });
   try {
     const f = full.url;
@@ -263,6 +268,29 @@ try {
     expect(await call(f, "GET", `/v1/jobs/${kept.json.id}`), 200, "a stored job on a full disk");
   } finally {
     await full.stop();
+  }
+
+  // A queue of one (--max-queued-jobs 1, a job running): a second submit, and a resume, are 429 with Retry-After.
+  const capped = await startServer(binary, ["--state-dir", path.join(tmp, "state4"), "--api-key", K, "--model",
+                                            path.join(models, "cpu_default.ckpt"), "--max-queued-jobs", "1"]);
+  try {
+    const c = capped.url;
+    const job = JSON.stringify({ kind: "train", data: [{ synthkitti: { frames: 4, seed: 1 } }], epochs: 1 });
+    const post = () => call(c, "POST", "/v1/jobs", { key: K, type: json, body: job });
+    const first = expect(await post(), 201, "a job that runs");
+    for (let i = 0; i < 100 && first.json; ++i) {
+      const j = (await call(c, "GET", `/v1/jobs/${first.json.id}`)).json;
+      if (j && j.state !== "queued") break;
+      await new Promise(r => setTimeout(r, 100));
+    }
+    const second = expect(await post(), 201, "a job that waits");
+    expect(await post(), 429, "a job past --max-queued-jobs");
+    expect(await call(c, "DELETE", `/v1/jobs/${second.json.id}`, { key: K }), 200, "cancel the queued job");
+    expect(await post(), 201, "a job in its place");
+    expect(await call(c, "POST", `/v1/jobs/${second.json.id}/resume`, { key: K, body: "" }), 429,
+           "a resume past --max-queued-jobs");
+  } finally {
+    await capped.stop();
   }
 
   // A server whose model never loads, with --auth-all: 503 and 401 answers.

@@ -11,13 +11,16 @@ foreach(name ${VOXELD_FUZZERS})
   add_dependencies(voxeld_fuzzers fuzz_${name})
 endforeach()
 
-# The two requests: the server's own parsing compiled in (voxeld_http would bring the networks and LibTorch):
-# the job request (jobs/job_spec.cpp) and the detection request (http/requests.cpp, on httplib's Request).
-foreach(name job_request detect_request)
+# The requests: the server's own parsing compiled in (voxeld_http would bring the networks and LibTorch): the job
+# request (jobs/job_spec.cpp), the detection request (http/requests.cpp, on httplib's Request), and any JSON body
+# as the routes parse and walk it (both).
+foreach(name job_request detect_request json_body)
   if(name STREQUAL job_request)
     set(parser ${PROJECT_SOURCE_DIR}/server/jobs/job_spec.cpp)
-  else()
+  elseif(name STREQUAL detect_request)
     set(parser ${PROJECT_SOURCE_DIR}/server/http/requests.cpp)
+  else()
+    set(parser ${PROJECT_SOURCE_DIR}/server/http/requests.cpp ${PROJECT_SOURCE_DIR}/server/jobs/job_spec.cpp)
   endif()
   add_executable(fuzz_${name} ${name}_fuzz.cpp ${parser} ${PROJECT_SOURCE_DIR}/server/http/data_roots.cpp
                  ${PROJECT_SOURCE_DIR}/server/http/api_error.cpp)

@@ -475,8 +475,10 @@ TEST_F(Jobs, RelativeStateAndModelDirectoriesWork) {
 // records): requests that must store something answer 507 with a JSON body, nothing stored is lost, reads and
 // health go on, the outcome of a job that ends meanwhile is kept and written once there is room again.
 TEST_F(Jobs, AFullDiskFailsTheWriteNotTheServer) {
-  testing::ServerProcess server({"--model", kModel, "--api-key", kKey, "--state-dir", state_.file("state")}, true, "",
-                                2L << 20);
+  // (A queue that takes every job: the disk, not --max-queued-jobs, is what refuses here.)
+  testing::ServerProcess server(
+      {"--model", kModel, "--api-key", kKey, "--state-dir", state_.file("state"), "--max-queued-jobs", "100000"}, true,
+      "", 2L << 20);
   auto c = server.client();
   auto post = [&](const json& body) { return c.Post("/v1/jobs", kAuth, body.dump(), "application/json"); };
   // One job that runs (its simulate step under the same limit) and a cancelled one, then queued ones until full.
