@@ -442,7 +442,7 @@ TEST_F(Jobs, BadRequestsAreJsonErrorsNamingTheProblem) {
         "ImageSets/val.txt lists no frames");
   // Found by tests/fuzz/job_request_fuzz.cpp: a split name past the file system's limit threw from its checks (500).
   check(post({{"kind", "eval"}, {"data", {{"root", state_.file("tree")}, {"split", std::string(300, 'a')}}}}), 400,
-        "at most 64 characters");
+        "data.split must be a name of 1 to 64");
 }
 
 // A server started with relative --state-dir and --model-dir: its job steps run inside their job directories, so

@@ -41,8 +41,13 @@ TEST(Render, CameraViewNeedsADecodableImage) {
   for (auto& p : calib.P) p.setIdentity();
   calib.Tr_velo_to_cam.setIdentity();
   calib.finalize();
+  // Its header is read first (io/image_header.h): bytes that are no PNG or JPEG never reach the decoder.
   EXPECT_VOXELD_ERROR(render_camera_png(dir.file("broken.png"), nullptr, {}, calib), "broken.png",
-                      "not a decodable image");
+                      "not a PNG or JPEG image");
+  // A PNG header over truncated data: the decoder's refusal.
+  testing::write_text(dir.file("cut.png"),
+                      std::string("\x89PNG\r\n\x1a\n\0\0\0\x0dIHDR\0\0\0\x10\0\0\0\x10\x08\0\0\0\0", 29));
+  EXPECT_VOXELD_ERROR(render_camera_png(dir.file("cut.png"), nullptr, {}, calib), "cut.png", "not a decodable image");
   EXPECT_VOXELD_ERROR(render_camera_png(dir.file("missing.png"), nullptr, {}, calib), "missing.png", "no such file");
 }
 
