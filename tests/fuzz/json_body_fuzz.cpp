@@ -2,13 +2,11 @@
 // kMaxJsonDepth while it parses), then walked the way handlers walk bodies: copied, normalised as a job request,
 // dumped. A body nested 100,000 deep once overflowed the stack in such a copy (issue 29); anything but ApiError or
 // voxeld::Error escaping, and any crash, is a finding.
-#include <httplib.h>
-
 #include <nlohmann/json.hpp>
 
 #include "fuzz_support.h"
 #include "http/api_error.h"
-#include "http/requests.h"
+#include "http/requests.h"  // (httplib after Eigen: <resolv.h>'s `_res` macro breaks Eigen's headers)
 #include "jobs/job_spec.h"
 
 extern "C" int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {

@@ -84,6 +84,31 @@ std::string chunk(const std::string& data, const std::string& extension = "") {
   return size + extension + "\r\n" + data + "\r\n";
 }
 
+// `count` connections that send `head`, then `piece` each second: how many the server closed within `seconds`.
+int closed_while_trickling(int port, int count, const std::string& head, const std::string& piece, double seconds) {
+  std::vector<std::unique_ptr<RawConnection>> clients;
+  for (int i = 0; i < count; ++i) {
+    clients.push_back(std::make_unique<RawConnection>(port));
+    if (!clients.back()->send_text(head)) return 0;
+    std::this_thread::sleep_for(std::chrono::milliseconds(20));  // httplib's listen backlog is 5
+  }
+  std::atomic<bool> stop{false};
+  std::thread sender([&] {
+    while (!stop) {
+      for (auto& c : clients) c->send_text(piece);
+      std::this_thread::sleep_for(std::chrono::seconds(1));
+    }
+  });
+  const auto start = std::chrono::steady_clock::now();
+  int closed = 0;
+  for (auto& c : clients)
+    closed +=
+        c->closed_within(seconds - std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count());
+  stop = true;
+  sender.join();
+  return closed;
+}
+
 // 1. A body nested 100,000 deep killed the server (a recursive copy); every JSON body is now refused past 32 levels
 // while it parses, and the server goes on.
 TEST_F(Hardening, DeeplyNestedJsonIsRefusedAndTheServerLives) {
@@ -121,27 +146,10 @@ TEST_F(Hardening, DeeplyNestedJsonIsRefusedAndTheServerLives) {
 // 2. Chunked uploads sending 16 bytes a second held every connection for as long as they kept sending.
 TEST_F(Hardening, ChunkedUploadsHaveADeadline) {
   auto server = serve({"--header-timeout", "2", "--max-connections", "32"});
-  std::vector<std::unique_ptr<RawConnection>> uploads;
-  for (int i = 0; i < 32; ++i) {
-    uploads.push_back(std::make_unique<RawConnection>(server->port()));
-    ASSERT_TRUE(
-        uploads.back()->send_text("POST /v1/points HTTP/1.1\r\nHost: x\r\nContent-Type: application/octet-stream\r\n"
-                                  "Transfer-Encoding: chunked\r\n\r\n"));
-    std::this_thread::sleep_for(std::chrono::milliseconds(20));  // httplib's listen backlog is 5
-  }
-  std::atomic<bool> stop{false};
-  std::thread sender([&] {
-    while (!stop) {
-      for (auto& u : uploads) u->send_text(chunk(std::string(16, '\0')));
-      std::this_thread::sleep_for(std::chrono::seconds(1));
-    }
-  });
-  const auto start = std::chrono::steady_clock::now();
-  int closed = 0;
-  for (auto& u : uploads)
-    closed += u->closed_within(8.0 - std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count());
-  stop = true;
-  sender.join();
+  const int closed = closed_while_trickling(server->port(), 32,
+                                            "POST /v1/points HTTP/1.1\r\nHost: x\r\nContent-Type: "
+                                            "application/octet-stream\r\nTransfer-Encoding: chunked\r\n\r\n",
+                                            chunk(std::string(16, '\0')), 8.0);
   EXPECT_EQ(closed, 32) << "chunked uploads at 16 B/s still held after 8 s";
   httplib::Client c("127.0.0.1", server->port());
   c.set_read_timeout(2, 0);
@@ -180,27 +188,10 @@ TEST_F(Hardening, AChunkedBodyIsRefusedAsItPassesTheLimit) {
 // byte a second; the deadline now follows what arrives. A length past the limit is a 413 before any body is read.
 TEST_F(Hardening, TheBodyDeadlineFollowsWhatArrives) {
   auto server = serve({"--header-timeout", "2"});
-  std::vector<std::unique_ptr<RawConnection>> slow;
-  for (int i = 0; i < 16; ++i) {
-    slow.push_back(std::make_unique<RawConnection>(server->port()));
-    ASSERT_TRUE(
-        slow.back()->send_text("POST /v1/points HTTP/1.1\r\nHost: x\r\nContent-Type: application/octet-stream\r\n"
-                               "Content-Length: 60000000\r\n\r\n"));
-    std::this_thread::sleep_for(std::chrono::milliseconds(20));
-  }
-  std::atomic<bool> stop{false};
-  std::thread sender([&] {
-    while (!stop) {
-      for (auto& s : slow) s->send_text(std::string(1, '\0'));
-      std::this_thread::sleep_for(std::chrono::seconds(1));
-    }
-  });
-  const auto start = std::chrono::steady_clock::now();
-  int closed = 0;
-  for (auto& s : slow)
-    closed += s->closed_within(7.0 - std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count());
-  stop = true;
-  sender.join();
+  const int closed = closed_while_trickling(server->port(), 16,
+                                            "POST /v1/points HTTP/1.1\r\nHost: x\r\nContent-Type: "
+                                            "application/octet-stream\r\nContent-Length: 60000000\r\n\r\n",
+                                            std::string(1, '\0'), 7.0);
   EXPECT_EQ(closed, 16) << "uploads claiming 60 MB at a byte a second still held after 7 s";
 
   RawConnection huge(server->port());
