@@ -42,6 +42,12 @@ std::string read_file_head(const std::string& path, size_t max_bytes) {
   return head;
 }
 
+std::string_view trim(std::string_view v) {
+  const size_t start = v.find_first_not_of(" \t\r");
+  if (start == std::string_view::npos) return {};
+  return v.substr(start, v.find_last_not_of(" \t\r") - start + 1);
+}
+
 void write_file_atomic(const std::string& path, std::string_view content) {
   // A name of its own per process and call: two writers of the same file (jobs simulating one shared set) must
   // not truncate each other's temporary file; the rename makes either complete version the file.

@@ -16,6 +16,8 @@ std::string read_file_head(const std::string& path, size_t max_bytes);
 void write_file_atomic(const std::string& path, std::string_view content);
 
 std::vector<std::string_view> split_lines(std::string_view content);
+// Without its leading and trailing spaces, tabs and carriage returns.
+std::string_view trim(std::string_view v);
 std::vector<std::string_view> split_whitespace(std::string_view line);
 
 // Parses a whole token as a finite double; throws parse_error(file, line, field) otherwise.

@@ -24,7 +24,7 @@ RootSpec parse_root_spec(const std::string& spec, const std::string& default_spl
 ImageSize read_png_size(const std::string& path) {
   const ImageSize size = png_size_from_header(text::read_file_head(path, 24), path);
   const uint32_t width = static_cast<uint32_t>(size.width), height = static_cast<uint32_t>(size.height);
-  if (width == 0 || height == 0 || width > 1u << 16 || height > 1u << 16) {
+  if (width > 1u << 16 || height > 1u << 16) {  // (zero sizes are refused by the header's reader)
     throw parse_error(path, 0, "IHDR",
                       "implausible image size " + std::to_string(width) + "x" + std::to_string(height));
   }

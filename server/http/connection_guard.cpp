@@ -3,15 +3,17 @@
 #include <dirent.h>
 #include <netinet/in.h>
 #include <poll.h>
+#include <strings.h>
 #include <sys/socket.h>
 #include <sys/stat.h>
 #include <unistd.h>
 
-#include <strings.h>
 #include <chrono>
 #include <cstdio>
 #include <cstring>
 #include <string>
+
+#include "http/api_error.h"
 
 namespace voxeld::http {
 
@@ -34,6 +36,36 @@ bool connected(int fd) {
   sockaddr_storage addr{};
   socklen_t length = sizeof(addr);
   return getpeername(fd, reinterpret_cast<sockaddr*>(&addr), &length) == 0;
+}
+
+const char* reason_phrase(int status) {
+  switch (status) {
+    case 400: return "Bad Request";
+    case 401: return "Unauthorized";
+    case 403: return "Forbidden";
+    case 404: return "Not Found";
+    case 409: return "Conflict";
+    case 413: return "Payload Too Large";
+    case 414: return "URI Too Long";
+    case 415: return "Unsupported Media Type";
+    case 422: return "Unprocessable Entity";
+    case 429: return "Too Many Requests";
+    case 500: return "Internal Server Error";
+    case 503: return "Service Unavailable";
+    case 507: return "Insufficient Storage";
+    default: return "Error";
+  }
+}
+
+// An HTTP/1.1 answer as bytes on the wire, for the answers written past httplib (its Content-Length counted from
+// the body, 'Connection: close' always).
+std::string wire_response(int status, const httplib::Headers& headers, const std::string& body) {
+  std::string out = "HTTP/1.1 " + std::to_string(status) + " " + reason_phrase(status) + "\r\n";
+  for (const auto& [name, value] : headers) {
+    if (strcasecmp(name.c_str(), "Content-Length") != 0 && strcasecmp(name.c_str(), "Connection") != 0)
+      out += name + ": " + value + "\r\n";
+  }
+  return out + "Content-Length: " + std::to_string(body.size()) + "\r\nConnection: close\r\n\r\n" + body;
 }
 
 unsigned long inode_of(int fd) {
@@ -99,14 +131,9 @@ void ConnectionGuard::enqueue(std::function<void()> fn) {
   std::shared_ptr<Connection> c = track_new_socket();
   if (static_cast<int>(open_.size()) > options_.max_connections && c) {
     // Over the cap: a short 503 and the socket shut down, so httplib's task ends at once (it closes the socket).
-    // The length is counted from the body itself (a hand-written 97 once announced 3 bytes more than were sent).
-    static const std::string kBusy = [] {
-      const std::string body =
-          "{\"error\": {\"code\": 503, \"type\": \"unavailable\", \"message\": \"too many connections; try again\"}}\n";
-      return "HTTP/1.1 503 Service Unavailable\r\nContent-Type: application/json\r\nConnection: close\r\n"
-             "Retry-After: 1\r\nContent-Length: " +
-             std::to_string(body.size()) + "\r\n\r\n" + body;
-    }();
+    static const std::string kBusy =
+        wire_response(503, {{"Content-Type", "application/json"}, {"Retry-After", "1"}},
+                      error_body(ErrorType::Unavailable, "too many connections; try again").dump() + "\n");
     ssize_t ignored = send(c->fd, kBusy.data(), kBusy.size(), MSG_NOSIGNAL | MSG_DONTWAIT);
     (void)ignored;
     ::shutdown(c->fd, SHUT_RDWR);
@@ -212,36 +239,11 @@ void ConnectionGuard::body_received(size_t bytes_so_far) {
   std::lock_guard<std::mutex> lock(c->mutex);
   c->bytes = static_cast<double>(bytes_so_far);  // the phase's start stays: the rate is over the whole body
 }
-namespace {
-const char* reason_phrase(int status) {
-  switch (status) {
-    case 400: return "Bad Request";
-    case 401: return "Unauthorized";
-    case 403: return "Forbidden";
-    case 404: return "Not Found";
-    case 409: return "Conflict";
-    case 413: return "Payload Too Large";
-    case 414: return "URI Too Long";
-    case 415: return "Unsupported Media Type";
-    case 422: return "Unprocessable Entity";
-    case 429: return "Too Many Requests";
-    case 500: return "Internal Server Error";
-    case 503: return "Service Unavailable";
-    case 507: return "Insufficient Storage";
-    default: return "Error";
-  }
-}
-}  // namespace
 
 void ConnectionGuard::answer_and_close(const httplib::Response& res) {
   auto c = std::static_pointer_cast<ConnectionGuard::Connection>(current_connection);
   if (!c) return;
-  std::string out = "HTTP/1.1 " + std::to_string(res.status) + " " + reason_phrase(res.status) + "\r\n";
-  for (const auto& [name, value] : res.headers) {
-    if (strcasecmp(name.c_str(), "Content-Length") != 0 && strcasecmp(name.c_str(), "Connection") != 0)
-      out += name + ": " + value + "\r\n";
-  }
-  out += "Content-Length: " + std::to_string(res.body.size()) + "\r\nConnection: close\r\n\r\n" + res.body;
+  const std::string out = wire_response(res.status, res.headers, res.body);
   {
     std::lock_guard<std::mutex> lock(c->mutex);
     c->phase = Phase::Handling;  // the drain below is bounded by itself

@@ -32,6 +32,15 @@ void check_file_name(const std::string& name, const std::string& field) {
   }
 }
 
+std::string model_dir_file(const std::string& model_dir, const std::string& name) {
+  std::error_code ec;
+  if (model_dir.empty() || name.empty() || name.find('/') != std::string::npos ||
+      name.find('\0') != std::string::npos || !fs::is_regular_file(fs::path(model_dir) / name, ec)) {
+    throw ApiError(ErrorType::NotFound, "model '" + name + "' is not in the model directory");
+  }
+  return fs::absolute(fs::path(model_dir) / name).lexically_normal().string();
+}
+
 fs::path DataRoots::inside(const std::string& path, const std::string& field) const {
   if (path.empty()) throw ApiError(ErrorType::InvalidRequest, "field '" + field + "' is empty");
   // The file system would see the path cut at the NUL: a different file than the one named.

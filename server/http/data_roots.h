@@ -12,6 +12,10 @@ namespace voxeld::http {
 // so it can be neither an option to a job step (--help) nor a path; throws ApiError 400 naming `field`.
 void check_file_name(const std::string& name, const std::string& field);
 
+// A checkpoint in the model directory (--model-dir) by its file name, absolute (job steps run elsewhere); throws
+// ApiError 404 naming it for a name that is empty, holds '/' or a NUL, or is no file there.
+std::string model_dir_file(const std::string& model_dir, const std::string& name);
+
 class DataRoots {
  public:
   explicit DataRoots(const std::vector<std::string>& roots);  // throws voxeld::Error for a missing root

@@ -74,21 +74,17 @@ json parse_json_body(const httplib::Request& req) {
 
 namespace {
 
-std::string trim(std::string v) {
-  const size_t start = v.find_first_not_of(" \t");
-  const size_t end = v.find_last_not_of(" \t\r");
-  return start == std::string::npos ? "" : v.substr(start, end - start + 1);
-}
-
 // PARAM=VALUE or PARAM="VALUE" of a header value's ';'-separated parameters; "" when absent.
 std::string header_parameter(const std::string& value, const std::string& name) {
   size_t p = value.find(';');
   while (p != std::string::npos) {
     const size_t next = value.find(';', p + 1);
-    const std::string item = trim(value.substr(p + 1, next == std::string::npos ? std::string::npos : next - p - 1));
+    const std::string item(text::trim(
+        std::string_view(value).substr(p + 1, next == std::string::npos ? std::string::npos : next - p - 1)));
     const size_t eq = item.find('=');
-    if (eq != std::string::npos && strcasecmp(trim(item.substr(0, eq)).c_str(), name.c_str()) == 0) {
-      std::string v = trim(item.substr(eq + 1));
+    if (eq != std::string::npos &&
+        strcasecmp(std::string(text::trim(std::string_view(item).substr(0, eq))).c_str(), name.c_str()) == 0) {
+      std::string v(text::trim(std::string_view(item).substr(eq + 1)));
       if (v.size() >= 2 && v.front() == '"' && v.back() == '"') v = v.substr(1, v.size() - 2);
       return v;
     }
@@ -119,8 +115,8 @@ httplib::MultipartFormDataMap parse_multipart(const std::string& body, const std
       const size_t end = std::min(body.find("\r\n", line), head_end);
       const std::string header = body.substr(line, end - line);
       const size_t colon = header.find(':');
-      const std::string name = trim(header.substr(0, colon));
-      const std::string value = colon == std::string::npos ? "" : trim(header.substr(colon + 1));
+      const std::string name(text::trim(std::string_view(header).substr(0, colon)));
+      const std::string value(colon == std::string::npos ? "" : text::trim(std::string_view(header).substr(colon + 1)));
       if (strcasecmp(name.c_str(), "Content-Disposition") == 0) {
         part.name = header_parameter(value, "name");
         part.filename = header_parameter(value, "filename");

@@ -67,7 +67,8 @@ void send_error(httplib::Response& res, ErrorType type, const std::string& messa
 
 // Content-Length as digits only (httplib reads it with strtoull, which takes "-1" and " 12abc").
 std::optional<uint64_t> content_length(const std::string& text) {
-  if (text.empty() || text.size() > 19 || !std::all_of(text.begin(), text.end(), ::isdigit)) return std::nullopt;
+  const auto digit = [](char c) { return c >= '0' && c <= '9'; };
+  if (text.empty() || text.size() > 19 || !std::all_of(text.begin(), text.end(), digit)) return std::nullopt;
   return std::stoull(text);
 }
 
@@ -99,8 +100,7 @@ void Server::Impl::require_key(const httplib::Request& req) const {
   if (header.size() < 7 || strncasecmp(header.c_str(), "bearer ", 7) != 0)
     throw ApiError(ErrorType::Authentication, "missing 'Authorization: Bearer <key>'");
   // Constant time: how long the comparison takes tells nothing about how much of the key matched.
-  const std::string given = header.substr(
-      header.find_first_not_of(' ', 7) == std::string::npos ? header.size() : header.find_first_not_of(' ', 7));
+  const std::string given = header.substr(std::min(header.find_first_not_of(' ', 7), header.size()));
   const std::string& key = options.api_key;
   unsigned char diff = given.size() == key.size() ? 0 : 1;
   for (size_t i = 0; i < given.size(); ++i) diff |= static_cast<unsigned char>(given[i] ^ key[i % key.size()]);
@@ -173,12 +173,7 @@ json recorded_metrics(const std::string& checkpoint) {
     for (std::string_view line : text::split_lines(content)) {
       const size_t eq = line.find('=');
       if (line.empty() || line[0] == '#' || eq == std::string_view::npos) continue;
-      auto trim = [](std::string_view v) {
-        while (!v.empty() && v.front() == ' ') v.remove_prefix(1);
-        while (!v.empty() && (v.back() == ' ' || v.back() == '\r')) v.remove_suffix(1);
-        return std::string(v);
-      };
-      const std::string key = trim(line.substr(0, eq)), value = trim(line.substr(eq + 1));
+      const std::string key(text::trim(line.substr(0, eq))), value(text::trim(line.substr(eq + 1)));
       char* end = nullptr;
       const double number = std::strtod(value.c_str(), &end);
       out[key] = (!value.empty() && end == value.c_str() + value.size()) ? json(number) : json(value);
@@ -334,12 +329,7 @@ void Server::Impl::routes() {
              throw ApiError(ErrorType::InvalidRequest, "field 'job' must be a job id");
            path = job_checkpoint(body["job"].get<long>());
          } else if (body.contains("name")) {
-           const std::string name = string_field(body, "name", true);
-           if (options.model_dir.empty() || name.empty() || name.find('/') != std::string::npos ||
-               !fs::is_regular_file(fs::path(options.model_dir) / name)) {
-             throw ApiError(ErrorType::NotFound, "model '" + name + "' is not in the model directory");
-           }
-           path = (fs::path(options.model_dir) / name).string();
+           path = model_dir_file(options.model_dir, string_field(body, "name", true));
          } else {
            path = roots.file(string_field(body, "path", true), "path");
          }

@@ -93,17 +93,11 @@ void warn_of_lost_records(const fs::path& db, const fs::path& jobs_dir) {
   if (exists && (ec || size > 0)) return;
   long directories = 0;
   for (const auto& e : fs::directory_iterator(jobs_dir, ec)) directories += e.is_directory(ec) ? 1 : 0;
-  if (exists) {
-    std::fprintf(stderr,
-                 "voxeld: warning: %s is empty (0 bytes): starting with no job records; %ld job directories in %s "
-                 "have no record now (kept; new jobs are numbered past them)\n",
-                 db.c_str(), directories, jobs_dir.c_str());
-  } else if (directories > 0) {
-    std::fprintf(stderr,
-                 "voxeld: warning: %s is missing: starting with no job records; %ld job directories in %s have no "
-                 "record now (kept; new jobs are numbered past them)\n",
-                 db.c_str(), directories, jobs_dir.c_str());
-  }
+  if (!exists && directories == 0) return;  // a new state directory
+  std::fprintf(stderr,
+               "voxeld: warning: %s is %s: starting with no job records; %ld job directories in %s have no record "
+               "now (kept; new jobs are numbered past them)\n",
+               db.c_str(), exists ? "empty (0 bytes)" : "missing", directories, jobs_dir.c_str());
 }
 
 // Job steps run inside their job directory, so every path handed to them is absolute.

@@ -106,13 +106,7 @@ std::string model_checkpoint(const json& m, const SpecContext& context) {
     return context.job_checkpoint(m["job"].get<long>());
   }
   if (m.contains("path")) return context.data_roots->file(text(m, "path", "model", ""), "model.path");
-  const std::string name = text(m, "name", "model", "");
-  if (context.model_dir.empty() || name.empty() || name.find('/') != std::string::npos ||
-      name.find('\0') != std::string::npos || !fs::is_regular_file(fs::path(context.model_dir) / name)) {
-    throw ApiError(ErrorType::NotFound, "model '" + name + "' is not in the model directory");
-  }
-  // Absolute: the job's steps run in the job's directory.
-  return fs::absolute(fs::path(context.model_dir) / name).lexically_normal().string();
+  return http::model_dir_file(context.model_dir, text(m, "name", "model", ""));
 }
 
 // A checkpoint a job will read, checked at submit (as POST /v1/models/load checks it) rather than when its step
@@ -231,15 +225,19 @@ json normalise_eval(const json& body, const SpecContext& context) {
   // One dataset, or several scored as one set (real frames of several trees): detection on each, one evaluation.
   if (!body.contains("data")) bad("eval job needs 'data': a dataset or a list of datasets");
   // Read in place: a copy of a client's JSON recurses as deep as it nests (the body's depth is limited as it parses).
-  const json single = body["data"].is_array() ? json::array() : json::array({json::object()});
-  const json& entries = body["data"].is_array() ? body["data"] : single;
+  std::vector<const json*> entries;
+  if (body["data"].is_array()) {
+    for (const json& d : body["data"]) entries.push_back(&d);
+  } else {
+    entries.push_back(&body["data"]);
+  }
   if (entries.empty()) bad("data must name at least one dataset");
   if (entries.size() > 16) bad("data lists " + std::to_string(entries.size()) + " datasets; at most 16");
   out["data"] = json::array();
   std::map<std::string, std::string> frame_owner;  // frame id -> the dataset it is scored from
   for (size_t i = 0; i < entries.size(); ++i) {
     const std::string where = body["data"].is_array() ? "data[" + std::to_string(i) + "]" : "data";
-    json d = normalise_data(body["data"].is_array() ? entries[i] : body["data"], where, context, "val");
+    json d = normalise_data(*entries[i], where, context, "val");
     if (entries.size() > 1) {
       // Results of all datasets share one directory, so their frame ids must not collide.
       if (d.contains("synthkitti"))
