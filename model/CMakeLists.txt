@@ -48,6 +48,7 @@ add_library(voxeld_net STATIC
   net/inference.cpp
   net/trainer.cpp
   net/sparse_ops.cpp
+  net/train_kernels.cpp
   net/roi_head.cpp
 )
 target_include_directories(voxeld_net PUBLIC ${CMAKE_CURRENT_SOURCE_DIR})

@@ -73,6 +73,8 @@ int main(int argc, char** argv) {
       ->add_option("--device", train.device,
                    "cpu, cuda or cuda:N (with several ranks, cuda: rank R on GPU R mod the GPUs seen)")
       ->capture_default_str();
+  train_cmd->add_flag("--reference", train.reference,
+                      "Train through the autograd modules (the reference path), not the fused training kernels");
   train_cmd->add_option("--set", train.set, "Override a config key: key=value (repeatable)");
   train_cmd->add_option("--progress-file", train.progress_file, "Keep JSON progress in this file (server jobs)");
   train_cmd->add_option("--bank", train.bank,

@@ -33,7 +33,8 @@ target_link_libraries(voxeld_unit_tests PRIVATE voxeld_model voxeld_warnings GTe
 gtest_discover_tests(voxeld_unit_tests PROPERTIES LABELS unit DISCOVERY_TIMEOUT 60)
 
 # The networks (LibTorch): kept out of the sanitizer build, whose unit tests stay torch-free.
-add_executable(voxeld_net_tests unit/network_test.cpp unit/sparse_ops_test.cpp unit/inference_test.cpp)
+add_executable(voxeld_net_tests unit/network_test.cpp unit/sparse_ops_test.cpp unit/inference_test.cpp
+               unit/train_kernels_test.cpp)
 target_include_directories(voxeld_net_tests PRIVATE ${CMAKE_CURRENT_SOURCE_DIR})
 target_include_directories(voxeld_net_tests SYSTEM PRIVATE ${TORCH_INCLUDE_DIRS})
 target_compile_definitions(voxeld_net_tests PRIVATE VOXELD_SHARED_DIR="${VOXELD_SHARED_DIR}"
@@ -95,6 +96,7 @@ if(VOXELD_BUILD_BENCH)
   add_executable(voxeld_train_bench bench/train_bench.cpp)
   target_include_directories(voxeld_train_bench PRIVATE ${CMAKE_CURRENT_SOURCE_DIR})
   target_compile_definitions(voxeld_train_bench PRIVATE VOXELD_SHARED_DIR="${VOXELD_SHARED_DIR}"
+                                                        VOXELD_SOURCE_DIR="${PROJECT_SOURCE_DIR}"
                                                         VOXELD_BINARY="$<TARGET_FILE:voxeld>")
   target_link_libraries(voxeld_train_bench PRIVATE voxeld_warnings)
   add_dependencies(voxeld_train_bench voxeld)

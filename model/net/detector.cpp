@@ -13,6 +13,9 @@
 #include "io/zip_archive.h"
 #include "net/inference.h"
 #include "net/stages.h"
+#include "net/train_kernels.h"
+
+#include <ATen/record_function.h>
 
 namespace voxeld {
 
@@ -240,7 +243,9 @@ SparseConvBlockImpl::SparseConvBlockImpl(int in, int out, int kernel_volume) {
 }
 
 torch::Tensor SparseConvBlockImpl::forward(const torch::Tensor& features, const Rulebook& rulebook) {
-  return torch::relu(norm(sparse_conv(features, weight, rulebook)));
+  const bool fused = fused_training && torch::GradMode::is_enabled();
+  return torch::relu(
+      norm(fused ? sparse_conv_train(features, weight, rulebook) : sparse_conv(features, weight, rulebook)));
 }
 
 MiddleSparseImpl::MiddleSparseImpl(const DetectorConfig& c, int in) : strides(c.middle_strides), grid(c.grid()) {
@@ -417,6 +422,15 @@ VoxelNetImpl::VoxelNetImpl(const DetectorConfig& c, int a) : config(c) {
   }
 }
 
+void VoxelNetImpl::set_fused_training(bool on) {
+  if (roi_head) roi_head->fused_training = on;
+  if (backbone_3d_sparse) {
+    for (const auto& level : backbone_3d_sparse->levels)
+      for (const auto& block : *level) block->as<SparseConvBlock>()->fused_training = on;
+    if (backbone_3d_sparse->conv_out) backbone_3d_sparse->conv_out->fused_training = on;
+  }
+}
+
 RoiHeadOutput VoxelNetImpl::second_stage(const FirstStageOutput& first, const torch::Tensor& rois,
                                          const torch::Tensor& roi_batch) {
   if (!roi_head) throw invalid_input("second stage: the config has no roi_head");
@@ -440,10 +454,16 @@ FirstStageOutput VoxelNetImpl::forward_with(const VoxelBatch& batch, std::array<
     bev.map = batch.bev;
     if (ms) (*ms)[0] = 0, (*ms)[1] = ms_since(t);
   } else {
-    const VfeOutput features = stages.vfe(batch);
+    const VfeOutput features = [&] {
+      RECORD_FUNCTION("voxeld::vfe", c10::ArrayRef<c10::IValue>{});
+      return stages.vfe(batch);
+    }();
     if (ms) (*ms)[0] = ms_since(t);
     t = std::chrono::steady_clock::now();
-    const Backbone3dOutput volume = stages.backbone_3d(features, batch);
+    const Backbone3dOutput volume = [&] {
+      RECORD_FUNCTION("voxeld::backbone_3d", c10::ArrayRef<c10::IValue>{});
+      return stages.backbone_3d(features, batch);
+    }();
     // map_to_bev: fold the height axis into channels.
     const auto& v = volume.volume;
     bev.map = v.reshape({v.size(0), v.size(1) * v.size(2), v.size(3), v.size(4)});
@@ -453,7 +473,10 @@ FirstStageOutput VoxelNetImpl::forward_with(const VoxelBatch& batch, std::array<
     if (ms) (*ms)[1] = ms_since(t);
   }
   t = std::chrono::steady_clock::now();
-  const Backbone2dOutput features = stages.backbone_2d(bev);
+  const Backbone2dOutput features = [&] {
+    RECORD_FUNCTION("voxeld::backbone_2d", c10::ArrayRef<c10::IValue>{});
+    return stages.backbone_2d(bev);
+  }();
   if (ms) (*ms)[2] = ms_since(t);
   t = std::chrono::steady_clock::now();
   result.head = dense_head(features);
@@ -747,14 +770,15 @@ std::vector<Detection> net::decode_detections(const DetectorConfig& c, const Anc
   }
   const auto reg = out.reg[batch_index].to(torch::kCPU).contiguous();
   const float* r = reg.data_ptr<float>();
-  torch::Tensor dir;
+  torch::Tensor dir;  // (N,) int64
   if (out.dir.defined()) dir = out.dir[batch_index].argmax(1).to(torch::kCPU).contiguous();
+  const int64_t* d = dir.defined() ? dir.data_ptr<int64_t>() : nullptr;
   std::vector<ScoredBox> boxes;
   for (int64_t i : candidates) {
     std::array<float, 7> delta;
     std::copy(r + i * 7, r + i * 7 + 7, delta.begin());
     Box3D box = decode_box(delta, anchors.boxes[static_cast<size_t>(i)]);
-    if (dir.defined()) box.heading = resolve_heading(box.heading, static_cast<int>(dir[i].item<int64_t>()));
+    if (d != nullptr) box.heading = resolve_heading(box.heading, static_cast<int>(d[i]));
     boxes.push_back({box, s[i], anchors.class_of[static_cast<size_t>(i)]});
   }
   std::vector<Detection> detections;
@@ -825,6 +849,7 @@ net::RoiLosses net::second_stage_losses(VoxelNetImpl& network, const AnchorSet& 
   std::vector<RoiTarget> targets;
   std::vector<std::vector<Box3D>> rois(gt_boxes.size());
   for (size_t f = 0; f < gt_boxes.size(); ++f) {
+    RECORD_FUNCTION("voxeld::proposals_and_sampling", c10::ArrayRef<c10::IValue>{});
     std::vector<Box3D> proposals;
     for (const Detection& d : proposals_of(c, anchors, first.head, static_cast<int64_t>(f), c.proposals_train))
       proposals.push_back(d.box);
@@ -848,6 +873,7 @@ net::RoiLosses net::second_stage_losses(VoxelNetImpl& network, const AnchorSet& 
     return none;
   }
   const RoiBatch batch = roi_batch_of(rois);
+  RECORD_FUNCTION("voxeld::roi_head", c10::ArrayRef<c10::IValue>{});
   const RoiHeadOutput out = network.second_stage(first, batch.rois, batch.batch);
   return roi_losses(out, targets, c.weight_roi_confidence, c.weight_roi_regression, c.weight_roi_corner, &counts);
 }

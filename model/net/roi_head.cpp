@@ -2,7 +2,10 @@
 
 #include <cmath>
 
+#include <ATen/record_function.h>
+
 #include "common/error.h"
+#include "net/train_kernels.h"
 
 namespace voxeld::net {
 
@@ -39,12 +42,26 @@ RoiHeadOutput RoiHeadImpl::forward(const std::vector<SparseVolume>& levels, cons
   std::vector<torch::Tensor> pooled;
   for (size_t l = 0; l < levels.size(); ++l) {
     const RoiPoolParams p = pool_params(l);
+    RECORD_FUNCTION("voxeld::roi_pool_level", c10::ArrayRef<c10::IValue>{});
     const RoiPoolQuery q = roi_grid_query(levels[l], rois, roi_batch, p);
     auto mlp = mlps[l]->as<torch::nn::Sequential>();
+    const auto& features = levels[l].features;  // (N, C_l)
+    if (fused_training && torch::GradMode::is_enabled() && p.max_pool && train_kernels_support(features) &&
+        roi_pool_train_supports(options.mlp, p.max_neighbours)) {
+      // The first layer's voxel part once a voxel (W1_f f + b1), the rest in roi_pool_train's fused pass.
+      const auto& first = mlp->at<torch::nn::LinearImpl>(0);
+      const auto& second = mlp->at<torch::nn::LinearImpl>(2);
+      const int64_t c = features.size(1);
+      const auto voxel_part = torch::addmm(first.bias, features, first.weight.narrow(1, 3, c).t());  // (N, mlp)
+      pooled.push_back(roi_pool_train(voxel_part, first.weight.narrow(1, 0, 3), second.weight, second.bias, q)
+                           .reshape({r, -1, options.mlp}));  // (R, G^3, mlp)
+      continue;
+    }
     pooled.push_back(roi_pool(
         levels[l], q, p, [&](const torch::Tensor& x) { return mlp->forward(x); }, r));  // (R, G^3, mlp)
   }
   const auto features = torch::cat(pooled, 2).reshape({r, -1});  // (R, G^3 * mlp * levels)
+  RECORD_FUNCTION("voxeld::roi_shared", c10::ArrayRef<c10::IValue>{});
   const auto h = shared->forward(features);
   return {confidence(h).squeeze(1), residual(h)};
 }

@@ -46,6 +46,7 @@ struct RoiHeadImpl : torch::nn::Module {
   torch::nn::ModuleList mlps;
   torch::nn::Sequential shared{nullptr};
   torch::nn::Linear confidence{nullptr}, residual{nullptr};
+  bool fused_training = false;  // pooling through roi_pool_train while autograd records, where it applies
 };
 TORCH_MODULE(RoiHead);
 

@@ -7,6 +7,7 @@
 #include <unordered_map>
 
 #include "common/error.h"
+#include "net/simd.h"
 
 namespace voxeld::net {
 
@@ -348,35 +349,11 @@ namespace {
 // neighbours (and 0 where there is none, as the autograd path gives). Neighbours go four at a time, so the
 // second layer's four accumulations are independent chains. Cloned for AVX-512 and AVX2 (picked when the
 // binary starts) with a portable default: this loop is the RoI head's time.
-#if defined(__GNUC__) && !defined(__clang__) && defined(__x86_64__)
-#define VOXELD_VECTOR_CLONES __attribute__((target_clones("arch=x86-64-v4", "arch=x86-64-v3", "default")))
-#else
-#define VOXELD_VECTOR_CLONES
-#endif
-// The bodies are inlined into each clone, so each is compiled for that clone's instruction set.
-#if defined(__GNUC__)
-#define VOXELD_INLINE_BODY __attribute__((always_inline)) inline
-#else
-#define VOXELD_INLINE_BODY inline
-#endif
 constexpr int64_t kMaxMlpWidth = 128;
-// 16 floats as one value: an AVX-512 register, two AVX2 or four SSE registers, as the clone compiles it. The
-// helpers taking and returning it are always inlined, so the vector ABI GCC warns about never applies.
-#if defined(__GNUC__) && !defined(__clang__)
-#pragma GCC diagnostic ignored "-Wpsabi"
-#endif
-typedef float Floats16 __attribute__((vector_size(64)));
-VOXELD_INLINE_BODY Floats16 load16(const float* p) {
-  Floats16 v;
-  std::memcpy(&v, p, sizeof(v));
-  return v;
-}
-VOXELD_INLINE_BODY void store16(float* p, Floats16 v) {
-  std::memcpy(p, &v, sizeof(v));
-}
-VOXELD_INLINE_BODY Floats16 max16(Floats16 a, Floats16 b) {
-  return a > b ? a : b;
-}
+using simd::Floats16;
+using simd::load16;
+using simd::max16;
+using simd::store16;
 
 // Width 16 * B, in blocks of 16.
 template <int B>
@@ -442,11 +419,12 @@ void pool_point(int64_t c, int64_t n, const int64_t* rows, const float* rel, con
   pool_point_any(c, n, rows, rel, a, w1, w2, b2, max_pool, out);
 }
 
-// One output site of a sparse convolution: out = relu(bias + sum over its neighbours k of W_k^T x), Cout = 16 * B.
-// Four partial sums over the input channels keep the FMA chains independent.
+// One output site of a sparse convolution: out = relu(bias + sum over its neighbours k of W_k^T x), Cout = 16 * B;
+// without the bias where it is null, without the ReLU where relu is false. Four partial sums over the input
+// channels keep the FMA chains independent.
 template <int B>
 VOXELD_INLINE_BODY void conv_site_blocks(int64_t cin, int64_t kernel, const int64_t* neighbours, const float* x,
-                                         const float* w, const float* bias, float* out) {
+                                         const float* w, const float* bias, bool relu, float* out) {
   constexpr int64_t co = 16 * B;
   const Floats16 zero = {};
   Floats16 acc[4][B];
@@ -464,13 +442,16 @@ VOXELD_INLINE_BODY void conv_site_blocks(int64_t cin, int64_t kernel, const int6
     for (; i < cin; ++i)
       for (int b = 0; b < B; ++b) acc[0][b] += load16(wk + i * co + 16 * b) * xr[i];
   }
-  for (int b = 0; b < B; ++b)
-    store16(out + 16 * b, max16(zero, load16(bias + 16 * b) + ((acc[0][b] + acc[1][b]) + (acc[2][b] + acc[3][b]))));
+  for (int b = 0; b < B; ++b) {
+    const Floats16 sum = (acc[0][b] + acc[1][b]) + (acc[2][b] + acc[3][b]);
+    const Floats16 v = bias != nullptr ? load16(bias + 16 * b) + sum : sum;
+    store16(out + 16 * b, relu ? max16(zero, v) : v);
+  }
 }
 
 // Any Cout up to 128.
 VOXELD_INLINE_BODY void conv_site_any(int64_t co, int64_t cin, int64_t kernel, const int64_t* neighbours,
-                                      const float* x, const float* w, const float* bias, float* out) {
+                                      const float* x, const float* w, const float* bias, bool relu, float* out) {
   float acc[kMaxMlpWidth];
   for (int64_t j = 0; j < co; ++j) acc[j] = 0.0f;
   for (int64_t k = 0; k < kernel; ++k) {
@@ -482,51 +463,61 @@ VOXELD_INLINE_BODY void conv_site_any(int64_t co, int64_t cin, int64_t kernel, c
       for (int64_t j = 0; j < co; ++j) acc[j] += wr[j] * v;
     }
   }
-  for (int64_t j = 0; j < co; ++j) out[j] = std::max(0.0f, bias[j] + acc[j]);
+  for (int64_t j = 0; j < co; ++j) {
+    const float v = bias != nullptr ? bias[j] + acc[j] : acc[j];
+    out[j] = relu ? std::max(0.0f, v) : v;
+  }
 }
 
 VOXELD_VECTOR_CLONES
 void conv_sites(int64_t first, int64_t last, int64_t cout, int64_t cin, int64_t kernel, const int64_t* neighbours,
-                const float* x, const float* w, const float* bias, float* out) {
+                const float* x, const float* w, const float* bias, bool relu, float* out) {
   for (int64_t o = first; o < last; ++o) {
     const int64_t* nb = neighbours + o * kernel;
     float* y = out + o * cout;
     if (cout == 16)
-      conv_site_blocks<1>(cin, kernel, nb, x, w, bias, y);
+      conv_site_blocks<1>(cin, kernel, nb, x, w, bias, relu, y);
     else if (cout == 32)
-      conv_site_blocks<2>(cin, kernel, nb, x, w, bias, y);
+      conv_site_blocks<2>(cin, kernel, nb, x, w, bias, relu, y);
     else if (cout == 64)
-      conv_site_blocks<4>(cin, kernel, nb, x, w, bias, y);
+      conv_site_blocks<4>(cin, kernel, nb, x, w, bias, relu, y);
     else
-      conv_site_any(cout, cin, kernel, nb, x, w, bias, y);
+      conv_site_any(cout, cin, kernel, nb, x, w, bias, relu, y);
   }
 }
 
 }  // namespace
+
+torch::Tensor sparse_conv_gather_free(const torch::Tensor& features, const torch::Tensor& weight,
+                                      const torch::Tensor& bias, bool relu, const torch::Tensor& table) {
+  const int64_t kernel = table.size(1), cin = features.size(1), cout = weight.size(1), m = table.size(0);
+  if (weight.size(0) != kernel * cin || (bias.defined() && bias.numel() != cout) || cout > kMaxMlpWidth)
+    throw invalid_input("sparse_conv_gather_free: the weight does not fit (K * Cin, Cout <= 128) with the bias");
+  const auto x = features.contiguous();
+  const auto w = weight.contiguous();
+  const auto b = bias.defined() ? bias.contiguous() : bias;
+  const auto neighbours = table.contiguous();
+  auto out = torch::empty({m, cout}, x.options());
+  const int64_t* nb = neighbours.data_ptr<int64_t>();
+  const float* xp = x.data_ptr<float>();
+  const float* wp = w.data_ptr<float>();
+  const float* bp = b.defined() ? b.data_ptr<float>() : nullptr;
+  float* op = out.data_ptr<float>();
+  constexpr int64_t kSitesPerTask = 256;
+#pragma omp parallel for schedule(dynamic, 1)
+  for (int64_t first = 0; first < m; first += kSitesPerTask)
+    conv_sites(first, std::min(m, first + kSitesPerTask), cout, cin, kernel, nb, xp, wp, bp, relu, op);
+  return out;
+}
 
 torch::Tensor sparse_conv_relu_fused(const torch::Tensor& features, const torch::Tensor& weight,
                                      const torch::Tensor& bias, const Rulebook& rulebook) {
   const int64_t kernel = rulebook.neighbours.size(1), cin = features.size(1), cout = weight.size(1);
   if (weight.size(0) != kernel * cin || bias.numel() != cout)
     throw invalid_input("sparse_conv_relu_fused: the weight does not fit (K * Cin, Cout) with the bias");
-  const auto x = features.contiguous();
-  const auto w = weight.contiguous();
-  const auto b = bias.contiguous();
-  const auto neighbours = rulebook.neighbours.contiguous();
   if (cout > kMaxMlpWidth)  // wide layers: sparse_conv's gather and one GEMM
-    return torch::relu(sparse_conv(x, w.reshape({kernel, cin, cout}), rulebook) + b);
-  auto out = torch::empty({rulebook.num_out, cout}, x.options());
-  const int64_t m = rulebook.num_out;
-  const int64_t* nb = neighbours.data_ptr<int64_t>();
-  const float* xp = x.data_ptr<float>();
-  const float* wp = w.data_ptr<float>();
-  const float* bp = b.data_ptr<float>();
-  float* op = out.data_ptr<float>();
-  constexpr int64_t kSitesPerTask = 256;
-#pragma omp parallel for schedule(dynamic, 1)
-  for (int64_t first = 0; first < m; first += kSitesPerTask)
-    conv_sites(first, std::min(m, first + kSitesPerTask), cout, cin, kernel, nb, xp, wp, bp, op);
-  return out;
+    return torch::relu(sparse_conv(features, weight.reshape({kernel, cin, cout}), rulebook) + bias);
+  return sparse_conv_gather_free(features, weight, bias, true, rulebook.neighbours);
 }
 
 void roi_pool_fused(const SparseVolume& volume, const torch::Tensor& rois, const torch::Tensor& roi_batch,

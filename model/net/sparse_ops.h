@@ -47,6 +47,12 @@ torch::Tensor sparse_conv(const torch::Tensor& features, const torch::Tensor& we
 torch::Tensor sparse_conv_relu_fused(const torch::Tensor& features, const torch::Tensor& weight,
                                      const torch::Tensor& bias, const Rulebook& rulebook);
 
+// out (M, Cout) = sum over k of W_k^T x[table(o, k)] (rows < 0 read nothing), plus bias where defined, ReLU where
+// relu, one pass over the output sites (Cout <= 128): the sparse convolution's forward with table = neighbours, and
+// its input gradient with the inverse table and transposed weights (train_kernels.h). weight (K * Cin, Cout) float.
+torch::Tensor sparse_conv_gather_free(const torch::Tensor& features, const torch::Tensor& weight,
+                                      const torch::Tensor& bias, bool relu, const torch::Tensor& table);
+
 // A dense Conv3d weight (Cout, Cin, kz, ky, kx) as sparse_conv's (K, Cin, Cout), offsets in the same order.
 torch::Tensor sparse_weight_from_dense(const torch::Tensor& dense);
 

@@ -103,6 +103,7 @@ struct SparseConvBlockImpl : torch::nn::Module {
   torch::Tensor forward(const torch::Tensor& features, const Rulebook& rulebook);  // (N, in) -> (M, out)
   torch::Tensor weight;                                                            // (K, in, out)
   torch::nn::BatchNorm1d norm{nullptr};
+  bool fused_training = false;  // the convolution through sparse_conv_train while autograd records
 };
 TORCH_MODULE(SparseConvBlock);
 
@@ -158,6 +159,9 @@ struct VoxelNetImpl : torch::nn::Module {
   FirstStageOutput forward_with(const VoxelBatch& batch, std::array<double, 4>* stage_ms, const Stages& stages);
   // The RoI head on the kept levels: rois (R, 7), roi_batch (R,) int64.
   RoiHeadOutput second_stage(const FirstStageOutput& first, const torch::Tensor& rois, const torch::Tensor& roi_batch);
+  // Training through the fused kernels (train_kernels.h) where they apply, while autograd records; off, every
+  // stage is its autograd modules (the reference).
+  void set_fused_training(bool on);
   DetectorConfig config;
   VoxelFeatureEncoder vfe{nullptr};
   MiddleConv3d backbone_3d{nullptr};         // middle = conv3d or none

@@ -10,6 +10,7 @@
 #include <numeric>
 #include <thread>
 
+#include <torch/csrc/autograd/profiler_legacy.h>
 #include "common/error.h"
 #include "common/text.h"
 #include "detector/results.h"
@@ -554,17 +555,33 @@ TrainResult train_detector(const TrainOptions& o) {
   } join_producer{stop_producer, queue, producer};
 
   set_training_mode(*network, c);
+  network->set_fused_training(!o.reference);
   const std::vector<torch::Tensor> parameters = network->parameters();
   net::CountSum count_sum;
   if (parallel) count_sum = [&](const std::vector<double>& v) { return parallel->sum(v); };
   double step_seconds = 0;
+  StepPhases phases;
+  // VOXELD_TRAIN_TRACE=FILE: LibTorch's profiler on steps 3-6 of this run, as a Chrome trace (every op, forward and
+  // backward, with its time).
+  const char* trace_path = std::getenv("VOXELD_TRAIN_TRACE");
+  std::unique_ptr<torch::autograd::profiler::RecordProfile> trace;
   if (parallel) parallel->reset_stats();  // the step loop's collectives only
   while (true) {
+    if (trace_path != nullptr && lead && steps_done_here == 2)
+      trace = std::make_unique<torch::autograd::profiler::RecordProfile>(std::string(trace_path));
+    if (steps_done_here == 6) trace.reset();
     // A step's time: waiting for its batch, forward, backward, collectives, update; not the epoch's checkpoint
     // and validation.
     auto step_start = Clock::now();
     PreparedBatch batch = queue.pop();
     if (batch.end) break;
+    auto phase_start = Clock::now();
+    const auto phase = [&](double& seconds) {
+      const auto now = Clock::now();
+      seconds += std::chrono::duration<double>(now - phase_start).count();
+      phase_start = now;
+    };
+    phases.wait += std::chrono::duration<double>(phase_start - step_start).count();
     const int epoch = static_cast<int>(batch.step / steps_per_epoch) + 1;
     if (epoch != current_epoch) {
       const auto epoch_end = Clock::now();
@@ -577,13 +594,17 @@ TrainResult train_detector(const TrainOptions& o) {
     const net::VoxelBatch voxels = net::make_voxel_batch(batch.voxels, c).to(device);
     const net::TargetBatch targets = net::make_target_batch(batch.targets).to(device);
     optimizer->zero_grad();
+    phase(phases.batch);
     const net::FirstStageOutput out = network->forward(voxels);
+    phase(phases.forward);
     std::vector<sim::Rng> roi_rngs;
     for (uint64_t key : batch.keys)
       roi_rngs.push_back(sim::Rng::stream(o.seed, 2000003ULL + static_cast<uint64_t>(batch.step) * 131 + key));
     const net::Losses losses =
         net::detector_losses(*network, impl.anchors, out, targets, net::class_boxes(batch.gt), roi_rngs, count_sum);
+    phase(phases.losses);
     losses.total.backward();
+    phase(phases.backward);
     StepLosses step_losses(losses);
     bool stop_requested = o.cancel != nullptr && o.cancel->load();
     if (parallel) {
@@ -597,9 +618,11 @@ TrainResult train_detector(const TrainOptions& o) {
     }
     torch::nn::utils::clip_grad_norm_(parameters, c.grad_clip);
     optimizer->step();
+    phase(phases.update);
     step_seconds += std::chrono::duration<double>(Clock::now() - step_start).count();
     epoch_sums.add(step_losses);
     interval.add(step_losses);
+    result.step_losses.push_back(step_losses.total);
     ++steps_done_here;
     const long step = batch.step + 1;
 
@@ -656,6 +679,7 @@ TrainResult train_detector(const TrainOptions& o) {
   result.seconds = std::chrono::duration<double>(Clock::now() - run_start).count();
   result.steps = steps_done_here;
   result.step_seconds = step_seconds;
+  result.phases = phases;
   result.samples = static_cast<double>(steps_done_here) * c.batch_size * world;
   result.world_size = world;
   if (parallel) {

@@ -61,6 +61,15 @@ struct TrainOptions {
   // rank 0 alone checkpoints, validates, writes losses and reports progress.
   DistributedOptions distributed;
   std::string device = "cpu";  // "cpu", "cuda" or "cuda:N" (Detector::set_device)
+  // Train through the autograd modules alone (the reference path), not the fused kernels (net/train_kernels.h).
+  bool reference = false;
+};
+
+// Where the training steps' time went, in seconds summed over the steps: waiting for the producer's batch,
+// batching, the first stage's forward, the losses (the RoI head's forward with them), backward, and the update
+// (collectives, clipping, the optimiser).
+struct StepPhases {
+  double wait = 0, batch = 0, forward = 0, losses = 0, backward = 0, update = 0;
 };
 
 struct TrainResult {
@@ -75,6 +84,8 @@ struct TrainResult {
   int64_t allreduce_bytes_step = 0;  // gradient bytes all-reduced a step
   int allreduce_buckets_step = 0;
   int world_size = 1;
+  StepPhases phases;                // rank 0's
+  std::vector<double> step_losses;  // the (global) total loss of each step of this run
 };
 
 TrainResult train_detector(const TrainOptions& options);

@@ -68,6 +68,7 @@ struct TrainArgs {
   int local_ranks = 0;            // > 0: start this many ranks on this machine as child processes
   std::vector<std::string> argv;  // the command line, for the ranks --local-ranks starts
   std::string device = "cpu";     // cpu, cuda, cuda:N
+  bool reference = false;         // train through the autograd modules, not the fused kernels
 };
 int run_train(const TrainArgs& args, const std::string& command_line);
 

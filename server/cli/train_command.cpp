@@ -74,6 +74,7 @@ int run_train(const TrainArgs& args, const std::string& command_line) {
   o.notes = "command: " + command_line;
   o.distributed = distributed;
   o.device = args.device;
+  o.reference = args.reference;
 
   // Epoch records survive a resume in OUT/epochs.json; the progress file carries them with the live step.
   namespace fs = std::filesystem;
@@ -132,6 +133,14 @@ int run_train(const TrainArgs& args, const std::string& command_line) {
         r.step_seconds > 0 ? 100 * r.collective_seconds / r.step_seconds : 0.0);
   }
   std::printf("\n");
+  if (r.steps > 0) {
+    const StepPhases& f = r.phases;
+    const double per = 1000.0 / static_cast<double>(r.steps);
+    std::printf(
+        "step time (ms a step): batch wait %.1f, batching %.1f, forward %.1f, losses and RoI head %.1f, backward %.1f, "
+        "update %.1f\n",
+        f.wait * per, f.batch * per, f.forward * per, f.losses * per, f.backward * per, f.update * per);
+  }
   std::printf("%s after %zu epochs in %.1f s: %s\n", r.cancelled ? "cancelled" : "trained", r.epochs.size(), r.seconds,
               r.checkpoint.c_str());
   for (const EpochRecord& e : r.epochs) {

@@ -1,11 +1,14 @@
-// Data-parallel training on this machine: training samples a second of 1 process x 2 threads at batch 2 against
-// 2 ranks x 1 thread at batch 1 each (the same global batch, the same steps), through the real `voxeld train`
-// (cpu_default_roi on SynthKITTI frames). Prints each run's samples/s over its step loop, the ratio, the share of
-// rank 0's step time spent in collectives (all-reduces, waiting for the other rank included) and the gradient
-// bytes all-reduced a step. VOXELD_BENCH_TRAIN_FRAMES (default 16) and VOXELD_BENCH_TRAIN_EPOCHS (default 2).
-#include <array>
+// Training throughput on this machine, through the real `voxeld train`: the served network (cpu_real_roi,
+// fine-tuned from its committed weights as its recipe is) on the 18 real-val frames (kitti val and kitti_extra) and
+// SynthKITTI objects ray cast into real scans (hybrid frames), with the real object bank, batch 2 as the config
+// trains. In one run and on the same frames: the reference path (--reference, the autograd modules) and the fused
+// training kernels, in one process of 2 threads, then the fused kernels as 2 ranks of 1 thread (the same global
+// batch). Prints each run's samples/s over its step loop and where its step time goes, and ends with the line
+// `train: reference R samples/s, fast F samples/s, xK`. VOXELD_BENCH_TRAIN_HYBRID (hybrid frames, default 16) and
+// VOXELD_BENCH_TRAIN_EPOCHS (default 1).
 #include <cstdio>
 #include <cstdlib>
+#include <filesystem>
 #include <regex>
 #include <string>
 
@@ -22,37 +25,63 @@ std::string run(const std::string& args) {
   return r.output;
 }
 
-double find(const std::string& text, const std::string& pattern) {
+std::string find_text(const std::string& text, const std::string& pattern) {
   std::smatch m;
   if (!std::regex_search(text, m, std::regex(pattern))) {
     std::fprintf(stderr, "train bench: no '%s' in:\n%s\n", pattern.c_str(), text.c_str());
     std::exit(1);
   }
-  return std::stod(m[1]);
+  return m[1];
+}
+
+double find(const std::string& text, const std::string& pattern) {
+  return std::stod(find_text(text, pattern));
+}
+
+int env_int(const char* name, int fallback) {
+  return std::getenv(name) ? std::atoi(std::getenv(name)) : fallback;
 }
 
 }  // namespace
 
 int main() {
-  const int frames =
-      std::getenv("VOXELD_BENCH_TRAIN_FRAMES") ? std::atoi(std::getenv("VOXELD_BENCH_TRAIN_FRAMES")) : 16;
-  const int epochs = std::getenv("VOXELD_BENCH_TRAIN_EPOCHS") ? std::atoi(std::getenv("VOXELD_BENCH_TRAIN_EPOCHS")) : 2;
+  const std::string shared = voxeld::testing::shared_dir();
+  if (!std::filesystem::is_directory(shared + "/kitti/training/velodyne") ||
+      !std::filesystem::is_directory(shared + "/kitti_extra/training/velodyne")) {
+    std::printf("train bench: skipped, no real KITTI frames under %s (kitti, kitti_extra)\n", shared.c_str());
+    return 0;
+  }
+  const int hybrid = env_int("VOXELD_BENCH_TRAIN_HYBRID", 16);
+  const int epochs = env_int("VOXELD_BENCH_TRAIN_EPOCHS", 1);
   voxeld::testing::TempDir dir;
-  run("simulate --out " + dir.file("synth") + " --frames " + std::to_string(frames) + " --seed 1 --no-images");
-  const std::string common = "train --config cpu_default_roi --data " + dir.file("synth") + ":all --epochs " +
-                             std::to_string(epochs) + " --seed 1 --checkpoint-minutes 600";
-  std::printf("training cpu_default_roi on %d SynthKITTI frames, %d epochs, global batch 2\n", frames, epochs);
-  const std::string one = run(common + " --batch-size 2 --threads 2 --out " + dir.file("one"));
-  const double one_rate = find(one, R"(\d+ steps, (\d+\.\d+) samples/s)");
-  const std::string two = run(common + " --batch-size 1 --threads 1 --local-ranks 2 --out " + dir.file("two"));
-  const double two_rate = find(two, R"(\d+ steps, (\d+\.\d+) samples/s)");
-  const double share = find(two, R"(collectives (\d+\.\d+)% of rank 0's step time)");
-  const double bytes = find(two, R"((\d+) gradient bytes all-reduced a step)");
-  std::printf("%-28s %12s\n", "run", "samples/s");
-  std::printf("%-28s %12.3f\n", "1 process x 2 threads", one_rate);
-  std::printf("%-28s %12.3f\n", "2 ranks x 1 thread", two_rate);
-  std::printf("2 ranks / 1 process: x%.2f\n", two_rate / one_rate);
-  std::printf("collectives: %.1f%% of rank 0's step time; %.0f gradient bytes (%.2f MiB) all-reduced a step\n", share,
-              bytes, bytes / (1024.0 * 1024.0));
+  run("simulate --backgrounds " + shared + "/kitti:train --out " + dir.file("hybrid") + " --frames " +
+      std::to_string(hybrid) + " --seed 11 --no-images");
+  const std::string model = std::string(VOXELD_SOURCE_DIR) + "/model/zoo/cpu_real_roi.ckpt";
+  const std::string common = "train --config cpu_real_roi --init " + model + " --data " + shared + "/kitti:val " +
+                             shared + "/kitti_extra:all " + dir.file("hybrid") + ":all --bank " + shared +
+                             "/kitti:train --epochs " + std::to_string(epochs) + " --seed 1 --checkpoint-minutes 600";
+  std::printf(
+      "training cpu_real_roi from its committed weights on 18 real-val and %d hybrid frames, %d epoch(s), "
+      "global batch 2\n",
+      hybrid, epochs);
+  struct Run {
+    const char* name;
+    std::string args;
+    double rate = 0;
+    std::string phases;
+  } runs[] = {{"reference, 1 process x 2 threads", " --reference --batch-size 2 --threads 2", 0, ""},
+              {"fast, 1 process x 2 threads", " --batch-size 2 --threads 2", 0, ""},
+              {"fast, 2 ranks x 1 thread", " --batch-size 1 --threads 1 --local-ranks 2", 0, ""}};
+  int index = 0;
+  for (Run& r : runs) {
+    const std::string out = run(common + r.args + " --out " + dir.file("run" + std::to_string(index++)));
+    r.rate = find(out, R"(\d+ steps, (\d+\.\d+) samples/s)");
+    r.phases = find_text(out, R"(step time \(ms a step\): ([^\n]*))");
+    std::printf("%-34s %8.3f samples/s   %s\n", r.name, r.rate, r.phases.c_str());
+    std::fflush(stdout);
+  }
+  const double reference = runs[0].rate, fast = std::max(runs[1].rate, runs[2].rate);
+  std::printf("fast 2 ranks / fast 1 process: x%.2f\n", runs[2].rate / runs[1].rate);
+  std::printf("train: reference %.3f samples/s, fast %.3f samples/s, x%.2f\n", reference, fast, fast / reference);
   return 0;
 }

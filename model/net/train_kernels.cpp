@@ -1,0 +1,390 @@
+#include "net/train_kernels.h"
+
+#include <omp.h>
+
+#include <algorithm>
+#include <cstdint>
+#include <vector>
+
+#include "common/error.h"
+#include "net/simd.h"
+
+namespace voxeld::net {
+
+namespace {
+
+using torch::autograd::AutogradContext;
+using torch::autograd::variable_list;
+
+constexpr int64_t kMaxWidth = 128;
+constexpr uint8_t kNoNeighbour = 255;
+
+// Sums of many small terms: each thread adds into a float block over a chunk of rows, then the block into its
+// double total, so the rounding of a sum over tens of thousands of sites stays that of a few hundred.
+struct BlockedSum {
+  std::vector<float> block;
+  std::vector<double> total;
+  explicit BlockedSum(size_t n) : block(n, 0.0f), total(n, 0.0) {}
+  void flush() {
+    for (size_t i = 0; i < block.size(); ++i) total[i] += block[i], block[i] = 0.0f;
+  }
+};
+// Each thread's totals added into one float tensor of the given shape.
+torch::Tensor sum_of(const std::vector<BlockedSum>& parts, torch::IntArrayRef shape) {
+  auto out = torch::empty(shape, torch::kFloat32);
+  float* o = out.data_ptr<float>();
+  for (size_t i = 0; i < static_cast<size_t>(out.numel()); ++i) {
+    double s = 0;
+    for (const BlockedSum& p : parts) s += p.total[i];
+    o[i] = static_cast<float>(s);
+  }
+  return out;
+}
+
+// ---- sparse convolution: the weight gradient ----
+
+// For each output site o in [first, last) and kernel offset k reading input i: grad_W[k] += x_i (x) gy_o.
+// acc (K, Cin, Cout).
+template <int64_t Cout>
+VOXELD_INLINE_BODY void weight_grad_rows_fixed(int64_t first, int64_t last, int64_t kernel, int64_t cin,
+                                               const int64_t* nb, const float* x, const float* gy, float* acc) {
+  for (int64_t o = first; o < last; ++o) {
+    const float* g = gy + o * Cout;
+    for (int64_t k = 0; k < kernel; ++k) {
+      const int64_t row = nb[o * kernel + k];
+      if (row < 0) continue;
+      const float* xr = x + row * cin;
+      float* a = acc + k * cin * Cout;
+      for (int64_t i = 0; i < cin; ++i) {
+        const float v = xr[i];
+        for (int64_t j = 0; j < Cout; ++j) a[i * Cout + j] += v * g[j];
+      }
+    }
+  }
+}
+
+VOXELD_INLINE_BODY void weight_grad_rows_any(int64_t first, int64_t last, int64_t kernel, int64_t cin, int64_t cout,
+                                             const int64_t* nb, const float* x, const float* gy, float* acc) {
+  for (int64_t o = first; o < last; ++o) {
+    const float* g = gy + o * cout;
+    for (int64_t k = 0; k < kernel; ++k) {
+      const int64_t row = nb[o * kernel + k];
+      if (row < 0) continue;
+      const float* xr = x + row * cin;
+      float* a = acc + k * cin * cout;
+      for (int64_t i = 0; i < cin; ++i)
+        for (int64_t j = 0; j < cout; ++j) a[i * cout + j] += xr[i] * g[j];
+    }
+  }
+}
+
+VOXELD_VECTOR_CLONES
+void weight_grad_rows(int64_t first, int64_t last, int64_t kernel, int64_t cin, int64_t cout, const int64_t* nb,
+                      const float* x, const float* gy, float* acc) {
+  if (cout == 16) return weight_grad_rows_fixed<16>(first, last, kernel, cin, nb, x, gy, acc);
+  if (cout == 32) return weight_grad_rows_fixed<32>(first, last, kernel, cin, nb, x, gy, acc);
+  if (cout == 64) return weight_grad_rows_fixed<64>(first, last, kernel, cin, nb, x, gy, acc);
+  weight_grad_rows_any(first, last, kernel, cin, cout, nb, x, gy, acc);
+}
+
+// grad_W (K, Cin, Cout) of sparse_conv: sum over the rulebook's (input, output) pairs of x_i (x) gy_o.
+torch::Tensor sparse_conv_weight_grad(const torch::Tensor& x, const torch::Tensor& gy, const torch::Tensor& nb) {
+  const int64_t m = nb.size(0), kernel = nb.size(1), cin = x.size(1), cout = gy.size(1);
+  const int64_t* table = nb.data_ptr<int64_t>();
+  const float* xp = x.data_ptr<float>();
+  const float* gp = gy.data_ptr<float>();
+  constexpr int64_t kRowsPerChunk = 256;
+  std::vector<BlockedSum> parts(static_cast<size_t>(omp_get_max_threads()),
+                                BlockedSum(static_cast<size_t>(kernel * cin * cout)));
+#pragma omp parallel
+  {
+    BlockedSum& mine = parts[static_cast<size_t>(omp_get_thread_num())];
+#pragma omp for schedule(static)
+    for (int64_t first = 0; first < m; first += kRowsPerChunk) {
+      weight_grad_rows(first, std::min(m, first + kRowsPerChunk), kernel, cin, cout, table, xp, gp, mine.block.data());
+      mine.flush();
+    }
+  }
+  return sum_of(parts, {kernel, cin, cout});
+}
+
+struct SparseConvFunction : torch::autograd::Function<SparseConvFunction> {
+  // features (N, Cin), weight (K, Cin, Cout), neighbours (M, K) -> (M, Cout)
+  static torch::Tensor forward(AutogradContext* ctx, const torch::Tensor& features, const torch::Tensor& weight,
+                               const torch::Tensor& neighbours) {
+    const int64_t k = weight.size(0), cin = weight.size(1), cout = weight.size(2);
+    const auto x = features.contiguous();
+    const auto w = weight.contiguous();
+    ctx->save_for_backward({x, w, neighbours});
+    return sparse_conv_gather_free(x, w.reshape({k * cin, cout}), torch::Tensor(), false, neighbours);
+  }
+  static variable_list backward(AutogradContext* ctx, variable_list grads) {
+    const auto saved = ctx->get_saved_variables();
+    const torch::Tensor &x = saved[0], &w = saved[1], &nb = saved[2];
+    const int64_t k = w.size(0), cin = w.size(1), cout = w.size(2);
+    const auto gy = grads[0].contiguous();
+    torch::Tensor gx, gw;
+    if (ctx->needs_input_grad(0)) {
+      // grad_x_i = sum over k of W_k gy_o for the o reading i at k: the same pass over the inverse rulebook.
+      const auto wt = w.transpose(1, 2).contiguous().reshape({k * cout, cin});  // (K * Cout, Cin)
+      gx = sparse_conv_gather_free(gy, wt, torch::Tensor(), false, inverse_neighbours(nb, x.size(0)));
+    }
+    if (ctx->needs_input_grad(1)) gw = sparse_conv_weight_grad(x, gy, nb);
+    return {gx, gw, torch::Tensor()};
+  }
+};
+
+// ---- Voxel RoI pooling ----
+
+// The neighbours a grid point found: roi_grid_query fills its slots from the first.
+VOXELD_INLINE_BODY int64_t neighbours_found(const int64_t* rows, int64_t m) {
+  int64_t n = 0;
+  while (n < m && rows[n] >= 0) ++n;
+  return n;
+}
+
+using simd::Floats16;
+using simd::load16;
+using simd::max16;
+using simd::store16;
+typedef int32_t Ints16 __attribute__((vector_size(64)));
+
+// The point MLP of one neighbour, C = 16 * B: p1 = A_row + W_rel rel (the first layer before its ReLU) and
+// h2 = W2 relu(p1) + b2 (the second before its ReLU). Four partial sums keep the FMA chains independent.
+template <int B>
+VOXELD_INLINE_BODY void point_mlp(const float* a_row, const float* rel_t, const float* r, const float* w2t,
+                                  const float* b2, Floats16* p1, Floats16* h2) {
+  constexpr int64_t c = 16 * B;
+  const Floats16 zero = {};
+  for (int b = 0; b < B; ++b)
+    p1[b] = load16(a_row + 16 * b) + load16(rel_t + 16 * b) * r[0] + load16(rel_t + c + 16 * b) * r[1] +
+            load16(rel_t + 2 * c + 16 * b) * r[2];
+  Floats16 h1[B], acc[4][B];
+  for (int b = 0; b < B; ++b) {
+    h1[b] = max16(zero, p1[b]);
+    acc[0][b] = load16(b2 + 16 * b), acc[1][b] = zero, acc[2][b] = zero, acc[3][b] = zero;
+  }
+  for (int64_t j = 0; j < c; j += 4)
+    for (int q = 0; q < 4; ++q) {
+      const float x = h1[(j + q) / 16][(j + q) % 16];
+      for (int b = 0; b < B; ++b) acc[q][b] += load16(w2t + (j + q) * c + 16 * b) * x;
+    }
+  for (int b = 0; b < B; ++b) h2[b] = (acc[0][b] + acc[1][b]) + (acc[2][b] + acc[3][b]);
+}
+
+// Grid points [first, last): out (C) = max(0, max over neighbours of h2), and for each channel the neighbour that
+// set it (kNoNeighbour where the max is 0: no neighbour, or none with h2 > 0).
+template <int B>
+VOXELD_INLINE_BODY void pool_forward_blocks(int64_t first, int64_t last, int64_t m, const int64_t* rows,
+                                            const float* rel, const float* a, const float* rel_t, const float* w2t,
+                                            const float* b2, float* out, uint8_t* arg) {
+  constexpr int64_t c = 16 * B;
+  const Floats16 zero = {};
+  for (int64_t g = first; g < last; ++g) {
+    const int64_t n = neighbours_found(rows + g * m, m);
+    Floats16 best[B], p1[B], h2[B];
+    Ints16 won[B];
+    for (int b = 0; b < B; ++b) best[b] = zero, won[b] = Ints16{} + kNoNeighbour;
+    for (int64_t e = 0; e < n; ++e) {
+      point_mlp<B>(a + rows[g * m + e] * c, rel_t, rel + 3 * (g * m + e), w2t, b2, p1, h2);
+      const Ints16 index = Ints16{} + static_cast<int32_t>(e);
+      for (int b = 0; b < B; ++b) {
+        const Ints16 wins = h2[b] > best[b];
+        best[b] = wins ? h2[b] : best[b];
+        won[b] = wins ? index : won[b];
+      }
+    }
+    for (int b = 0; b < B; ++b) {
+      store16(out + g * c + 16 * b, best[b]);
+      for (int k = 0; k < 16; ++k) arg[g * c + 16 * b + k] = static_cast<uint8_t>(won[b][k]);
+    }
+  }
+}
+
+VOXELD_VECTOR_CLONES
+void pool_forward(int64_t c, int64_t first, int64_t last, int64_t m, const int64_t* rows, const float* rel,
+                  const float* a, const float* rel_t, const float* w2t, const float* b2, float* out, uint8_t* arg) {
+  if (c == 16) return pool_forward_blocks<1>(first, last, m, rows, rel, a, rel_t, w2t, b2, out, arg);
+  pool_forward_blocks<2>(first, last, m, rows, rel, a, rel_t, w2t, b2, out, arg);
+}
+
+// Accumulators of one thread's backward pass: grad_A (N, C) and the layers' gradients (W_rel's as (3, C)).
+struct PoolGrads {
+  std::vector<float> voxel_part;  // (N, C)
+  BlockedSum rel_weight_t, weight2, bias2;
+  PoolGrads(int64_t n, int64_t c)
+      : voxel_part(static_cast<size_t>(n * c), 0.0f),
+        rel_weight_t(static_cast<size_t>(3 * c)),
+        weight2(static_cast<size_t>(c * c)),
+        bias2(static_cast<size_t>(c)) {}
+  void flush() { rel_weight_t.flush(), weight2.flush(), bias2.flush(); }
+};
+
+// The backward pass of grid points [first, last): each output channel's gradient goes to the neighbour that won it
+// (the max's); each such neighbour's MLP is recomputed and its layers' gradients accumulated. w2 (C out, C in).
+template <int B>
+VOXELD_INLINE_BODY void pool_backward_blocks(int64_t first, int64_t last, int64_t m, const int64_t* rows,
+                                             const float* rel, const float* a, const float* rel_t, const float* w2t,
+                                             const float* w2, const float* b2, const uint8_t* arg, const float* go,
+                                             float* g_a, float* g_rel_t, float* g_w2, float* g_b2) {
+  constexpr int64_t c = 16 * B;
+  const Floats16 zero = {};
+  Floats16 p1[B], h2[B], gp1[B];
+  float gh2[c];
+  for (int64_t g = first; g < last; ++g) {
+    uint64_t used = 0;  // bit e: neighbour e won a channel with a gradient (m <= 64)
+    for (int64_t k = 0; k < c; ++k)
+      if (arg[g * c + k] != kNoNeighbour && go[g * c + k] != 0.0f) used |= uint64_t{1} << arg[g * c + k];
+    while (used != 0) {
+      const int e = __builtin_ctzll(used);
+      used &= used - 1;
+      const int64_t row = rows[g * m + e];
+      const float* r = rel + 3 * (g * m + e);
+      point_mlp<B>(a + row * c, rel_t, r, w2t, b2, p1, h2);
+      Floats16 h1[B];
+      for (int b = 0; b < B; ++b) h1[b] = max16(zero, p1[b]), gp1[b] = zero;
+      // The channels this neighbour won: their W2 rows and b2 entries, and the gradient back through W2.
+      for (int64_t k = 0; k < c; ++k) {
+        gh2[k] = arg[g * c + k] == e ? go[g * c + k] : 0.0f;
+        if (gh2[k] == 0.0f) continue;
+        g_b2[k] += gh2[k];
+        for (int b = 0; b < B; ++b) {
+          store16(g_w2 + k * c + 16 * b, load16(g_w2 + k * c + 16 * b) + h1[b] * gh2[k]);
+          gp1[b] += load16(w2 + k * c + 16 * b) * gh2[k];
+        }
+      }
+      for (int b = 0; b < B; ++b) {
+        gp1[b] = p1[b] > zero ? gp1[b] : zero;
+        store16(g_a + row * c + 16 * b, load16(g_a + row * c + 16 * b) + gp1[b]);
+        for (int q = 0; q < 3; ++q) store16(g_rel_t + q * c + 16 * b, load16(g_rel_t + q * c + 16 * b) + gp1[b] * r[q]);
+      }
+    }
+  }
+}
+
+VOXELD_VECTOR_CLONES
+void pool_backward(int64_t c, int64_t first, int64_t last, int64_t m, const int64_t* rows, const float* rel,
+                   const float* a, const float* rel_t, const float* w2t, const float* w2, const float* b2,
+                   const uint8_t* arg, const float* go, float* g_a, float* g_rel_t, float* g_w2, float* g_b2) {
+  if (c == 16)
+    return pool_backward_blocks<1>(first, last, m, rows, rel, a, rel_t, w2t, w2, b2, arg, go, g_a, g_rel_t, g_w2, g_b2);
+  pool_backward_blocks<2>(first, last, m, rows, rel, a, rel_t, w2t, w2, b2, arg, go, g_a, g_rel_t, g_w2, g_b2);
+}
+
+constexpr int64_t kPointsPerTask = 64;
+
+struct RoiPoolFunction : torch::autograd::Function<RoiPoolFunction> {
+  // voxel_part (N, C), rel_weight (C, 3), weight2 (C, C), bias2 (C), rows (G, M) int64, rel (G, M, 3) -> (G, C)
+  static torch::Tensor forward(AutogradContext* ctx, const torch::Tensor& voxel_part, const torch::Tensor& rel_weight,
+                               const torch::Tensor& weight2, const torch::Tensor& bias2, const torch::Tensor& rows,
+                               const torch::Tensor& rel) {
+    const int64_t c = voxel_part.size(1), g = rows.size(0), m = rows.size(1);
+    const auto a = voxel_part.contiguous();
+    const auto rel_t = rel_weight.t().contiguous();  // (3, C)
+    const auto w2t = weight2.t().contiguous();       // (C in, C out)
+    const auto b2 = bias2.contiguous();
+    const auto r = rows.contiguous();
+    const auto q = rel.contiguous();
+    auto out = torch::empty({g, c}, a.options());
+    auto arg = torch::empty({g, c}, torch::kUInt8);
+    const int64_t* rp = r.data_ptr<int64_t>();
+    const float* qp = q.data_ptr<float>();
+    const float *ap = a.data_ptr<float>(), *tp = rel_t.data_ptr<float>(), *wp = w2t.data_ptr<float>();
+    const float* bp = b2.data_ptr<float>();
+    float* op = out.data_ptr<float>();
+    uint8_t* argp = arg.data_ptr<uint8_t>();
+#pragma omp parallel for schedule(dynamic, 1)
+    for (int64_t first = 0; first < g; first += kPointsPerTask)
+      pool_forward(c, first, std::min(g, first + kPointsPerTask), m, rp, qp, ap, tp, wp, bp, op, argp);
+    ctx->save_for_backward({a, rel_t, w2t, weight2.contiguous(), b2, r, q, arg});
+    return out;
+  }
+  static variable_list backward(AutogradContext* ctx, variable_list grads) {
+    const auto saved = ctx->get_saved_variables();
+    const torch::Tensor &a = saved[0], &rel_t = saved[1], &w2t = saved[2], &w2 = saved[3], &b2 = saved[4],
+                        &rows = saved[5], &rel = saved[6], &arg = saved[7];
+    const int64_t n = a.size(0), c = a.size(1), g = rows.size(0), m = rows.size(1);
+    const auto go = grads[0].contiguous();
+    std::vector<PoolGrads> parts;
+    const int threads = omp_get_max_threads();
+    for (int t = 0; t < threads; ++t) parts.emplace_back(n, c);
+    const int64_t* rp = rows.data_ptr<int64_t>();
+    const float *qp = rel.data_ptr<float>(), *ap = a.data_ptr<float>(), *tp = rel_t.data_ptr<float>();
+    const float *w2tp = w2t.data_ptr<float>(), *wp = w2.data_ptr<float>(), *bp = b2.data_ptr<float>();
+    const float* gp = go.data_ptr<float>();
+    const uint8_t* argp = arg.data_ptr<uint8_t>();
+#pragma omp parallel
+    {
+      PoolGrads& mine = parts[static_cast<size_t>(omp_get_thread_num())];
+#pragma omp for schedule(dynamic, 1)
+      for (int64_t first = 0; first < g; first += kPointsPerTask) {
+        pool_backward(c, first, std::min(g, first + kPointsPerTask), m, rp, qp, ap, tp, w2tp, wp, bp, argp, gp,
+                      mine.voxel_part.data(), mine.rel_weight_t.block.data(), mine.weight2.block.data(),
+                      mine.bias2.block.data());
+        mine.flush();
+      }
+    }
+    auto g_a = torch::zeros({n, c}, torch::kFloat32);
+    float* gap = g_a.data_ptr<float>();
+    for (const PoolGrads& p : parts)
+      for (int64_t i = 0; i < n * c; ++i) gap[i] += p.voxel_part[static_cast<size_t>(i)];
+    std::vector<BlockedSum> rel_parts, w2_parts, b2_parts;
+    for (const PoolGrads& p : parts) {
+      rel_parts.push_back(p.rel_weight_t), w2_parts.push_back(p.weight2), b2_parts.push_back(p.bias2);
+    }
+    return {g_a,
+            sum_of(rel_parts, {3, c}).t().contiguous(),
+            sum_of(w2_parts, {c, c}),
+            sum_of(b2_parts, {c}),
+            torch::Tensor(),
+            torch::Tensor()};
+  }
+};
+
+}  // namespace
+
+bool train_kernels_support(const torch::Tensor& t) {
+  return t.defined() && t.device().is_cpu() && t.scalar_type() == torch::kFloat32;
+}
+
+torch::Tensor inverse_neighbours(const torch::Tensor& neighbours, int64_t num_inputs) {
+  const auto nb = neighbours.to(torch::kCPU, torch::kInt64).contiguous();
+  const int64_t m = nb.size(0), k = nb.size(1);
+  auto inverse = torch::full({num_inputs, k}, -1, torch::kInt64);
+  const int64_t* p = nb.data_ptr<int64_t>();
+  int64_t* q = inverse.data_ptr<int64_t>();
+  for (int64_t o = 0; o < m; ++o) {
+    for (int64_t j = 0; j < k; ++j) {
+      const int64_t i = p[o * k + j];
+      if (i < 0) continue;
+      if (i >= num_inputs || q[i * k + j] >= 0)
+        throw invalid_input("inverse_neighbours: an input row read twice at one kernel offset, or out of range");
+      q[i * k + j] = o;
+    }
+  }
+  return inverse;
+}
+
+torch::Tensor sparse_conv_train(const torch::Tensor& features, const torch::Tensor& weight, const Rulebook& rulebook) {
+  const bool fits = train_kernels_support(features) && train_kernels_support(weight) && weight.size(1) <= kMaxWidth &&
+                    weight.size(2) <= kMaxWidth && weight.size(0) == rulebook.neighbours.size(1) &&
+                    weight.size(1) == features.size(1);
+  if (!fits) return sparse_conv(features, weight, rulebook);
+  return SparseConvFunction::apply(features, weight, rulebook.neighbours.contiguous());
+}
+
+bool roi_pool_train_supports(int64_t mlp_width, int64_t max_neighbours) {
+  return (mlp_width == 16 || mlp_width == 32) && max_neighbours <= 64;
+}
+
+torch::Tensor roi_pool_train(const torch::Tensor& voxel_part, const torch::Tensor& rel_weight,
+                             const torch::Tensor& weight2, const torch::Tensor& bias2, const RoiPoolQuery& query) {
+  const int64_t c = voxel_part.size(1);
+  if (!roi_pool_train_supports(c, query.neighbour_rows.size(1)) || rel_weight.size(0) != c || rel_weight.size(1) != 3 ||
+      weight2.size(0) != c || weight2.size(1) != c || bias2.numel() != c)
+    throw invalid_input("roi_pool_train: the MLP's shapes are not (C, 3), (C, C), (C) with C 16 or 32");
+  return RoiPoolFunction::apply(voxel_part, rel_weight, weight2, bias2, query.neighbour_rows.contiguous(),
+                                query.relative.contiguous());
+}
+
+}  // namespace voxeld::net
