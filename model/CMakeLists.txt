@@ -43,8 +43,14 @@ target_include_directories(voxeld_model SYSTEM PRIVATE ${OpenCV_INCLUDE_DIRS})
 
 # The networks: the only translation units that include LibTorch (its headers cost ~25 s a file to compile).
 add_library(voxeld_net STATIC
+  net/backbone_2d.cpp
+  net/backbone_3d.cpp
+  net/checkpoint.cpp
   net/data_parallel.cpp
+  net/dense_head.cpp
   net/detector.cpp
+  net/losses.cpp
+  net/vfe.cpp
   net/inference.cpp
   net/trainer.cpp
   net/sparse_ops.cpp

@@ -17,6 +17,10 @@ namespace voxeld::net {
 
 class InferencePlan;
 
+// BatchNorm momentum: PyTorch's default; running statistics settle within a few dozen steps, which short CPU runs
+// need (OpenPCDet's 0.01 takes ~500 steps, and an eval-mode network is wrong until then).
+constexpr double kBatchNormMomentum = 0.1;
+
 // A batch of voxelized clouds.
 struct VoxelBatch {
   torch::Tensor features;  // (V, T, 7) float: [x, y, z, r, x - cx, y - cy, z - cz]
@@ -61,11 +65,16 @@ TORCH_MODULE(VfeLayer);
 struct VoxelFeatureEncoderImpl : torch::nn::Module {
   explicit VoxelFeatureEncoderImpl(const DetectorConfig& c);
   VfeOutput forward(const VoxelBatch& batch);
+  // The same layers on the real points alone, (P, C) instead of the (V, T, C) padded table, with each BatchNorm's
+  // statistics those of the table (the padding's rows are zeros after the bias-free linear layers). What training
+  // runs with fused_training while autograd records; the same values and gradients as forward.
+  VfeOutput forward_points(const VoxelBatch& batch);
   torch::nn::ModuleList layers;
   torch::nn::Linear final_linear{nullptr};
   torch::nn::BatchNorm1d final_norm{nullptr};
   int out_channels = 0;
   bool mean = false;
+  bool fused_training = false;
 };
 TORCH_MODULE(VoxelFeatureEncoder);
 

@@ -43,48 +43,85 @@ torch::Tensor sum_of(const std::vector<BlockedSum>& parts, torch::IntArrayRef sh
 
 // ---- sparse convolution: the weight gradient ----
 
-// For each output site o in [first, last) and kernel offset k reading input i: grad_W[k] += x_i (x) gy_o.
-// acc (K, Cin, Cout).
-template <int64_t Cout>
-VOXELD_INLINE_BODY void weight_grad_rows_fixed(int64_t first, int64_t last, int64_t kernel, int64_t cin,
-                                               const int64_t* nb, const float* x, const float* gy, float* acc) {
-  for (int64_t o = first; o < last; ++o) {
-    const float* g = gy + o * Cout;
-    for (int64_t k = 0; k < kernel; ++k) {
-      const int64_t row = nb[o * kernel + k];
-      if (row < 0) continue;
-      const float* xr = x + row * cin;
-      float* a = acc + k * cin * Cout;
-      for (int64_t i = 0; i < cin; ++i) {
-        const float v = xr[i];
-        for (int64_t j = 0; j < Cout; ++j) a[i * Cout + j] += v * g[j];
+using simd::Floats16;
+using simd::load16;
+using simd::max16;
+using simd::store16;
+
+constexpr int64_t kRowsPerChunk = 256;
+
+// One kernel offset's (input row, output site) pairs of a chunk of output sites: grad_W[k] (Cin, Cout) +=
+// sum over the pairs of x_row (x) gy_o. Cout = 16 * B; the accumulators of TI input channels stay in registers
+// over the pairs (TI * B vectors), so each pair costs loads and FMAs, not the stores of a product in memory.
+template <int B>
+VOXELD_INLINE_BODY void weight_grad_pairs(int64_t pairs, const int32_t* rows, const int32_t* outs, int64_t cin,
+                                          const float* x, const float* gy, float* acc) {
+  constexpr int64_t cout = 16 * B;
+  constexpr int64_t ti = B >= 4 ? 1 : 4 / B;
+  int64_t i = 0;
+  for (; i + ti <= cin; i += ti) {
+    Floats16 a[ti][B] = {};
+    for (int64_t p = 0; p < pairs; ++p) {
+      const float* xr = x + static_cast<int64_t>(rows[p]) * cin + i;
+      const float* g = gy + static_cast<int64_t>(outs[p]) * cout;
+      for (int b = 0; b < B; ++b) {
+        const Floats16 gv = load16(g + 16 * b);
+        for (int64_t q = 0; q < ti; ++q) a[q][b] += gv * xr[q];
       }
     }
+    for (int64_t q = 0; q < ti; ++q)
+      for (int b = 0; b < B; ++b)
+        store16(acc + (i + q) * cout + 16 * b, load16(acc + (i + q) * cout + 16 * b) + a[q][b]);
+  }
+  for (; i < cin; ++i) {
+    Floats16 a[B] = {};
+    for (int64_t p = 0; p < pairs; ++p) {
+      const float xv = x[static_cast<int64_t>(rows[p]) * cin + i];
+      const float* g = gy + static_cast<int64_t>(outs[p]) * cout;
+      for (int b = 0; b < B; ++b) a[b] += load16(g + 16 * b) * xv;
+    }
+    for (int b = 0; b < B; ++b) store16(acc + i * cout + 16 * b, load16(acc + i * cout + 16 * b) + a[b]);
   }
 }
 
-VOXELD_INLINE_BODY void weight_grad_rows_any(int64_t first, int64_t last, int64_t kernel, int64_t cin, int64_t cout,
-                                             const int64_t* nb, const float* x, const float* gy, float* acc) {
-  for (int64_t o = first; o < last; ++o) {
-    const float* g = gy + o * cout;
+VOXELD_INLINE_BODY void weight_grad_pairs_any(int64_t pairs, const int32_t* rows, const int32_t* outs, int64_t cin,
+                                              int64_t cout, const float* x, const float* gy, float* acc) {
+  for (int64_t p = 0; p < pairs; ++p) {
+    const float* xr = x + static_cast<int64_t>(rows[p]) * cin;
+    const float* g = gy + static_cast<int64_t>(outs[p]) * cout;
+    for (int64_t i = 0; i < cin; ++i)
+      for (int64_t j = 0; j < cout; ++j) acc[i * cout + j] += xr[i] * g[j];
+  }
+}
+
+// The weight gradient of output sites [first, last) (at most kRowsPerChunk) into acc (K, Cin, Cout): their pairs
+// listed by kernel offset, then each offset's pairs at once. pair_rows, pair_outs: K * kRowsPerChunk scratch each.
+VOXELD_VECTOR_CLONES
+void weight_grad_rows(int64_t first, int64_t last, int64_t kernel, int64_t cin, int64_t cout, const int64_t* nb,
+                      const float* x, const float* gy, float* acc, int32_t* pair_rows, int32_t* pair_outs,
+                      int64_t* counts) {
+  for (int64_t k = 0; k < kernel; ++k) counts[k] = 0;
+  for (int64_t o = first; o < last; ++o)
     for (int64_t k = 0; k < kernel; ++k) {
       const int64_t row = nb[o * kernel + k];
       if (row < 0) continue;
-      const float* xr = x + row * cin;
-      float* a = acc + k * cin * cout;
-      for (int64_t i = 0; i < cin; ++i)
-        for (int64_t j = 0; j < cout; ++j) a[i * cout + j] += xr[i] * g[j];
+      const int64_t slot = k * kRowsPerChunk + counts[k]++;
+      pair_rows[slot] = static_cast<int32_t>(row);
+      pair_outs[slot] = static_cast<int32_t>(o);
     }
+  for (int64_t k = 0; k < kernel; ++k) {
+    const int32_t* rows = pair_rows + k * kRowsPerChunk;
+    const int32_t* outs = pair_outs + k * kRowsPerChunk;
+    float* a = acc + k * cin * cout;
+    if (cout == 16)
+      weight_grad_pairs<1>(counts[k], rows, outs, cin, x, gy, a);
+    else if (cout == 32)
+      weight_grad_pairs<2>(counts[k], rows, outs, cin, x, gy, a);
+    else if (cout == 64)
+      weight_grad_pairs<4>(counts[k], rows, outs, cin, x, gy, a);
+    else
+      weight_grad_pairs_any(counts[k], rows, outs, cin, cout, x, gy, a);
   }
-}
-
-VOXELD_VECTOR_CLONES
-void weight_grad_rows(int64_t first, int64_t last, int64_t kernel, int64_t cin, int64_t cout, const int64_t* nb,
-                      const float* x, const float* gy, float* acc) {
-  if (cout == 16) return weight_grad_rows_fixed<16>(first, last, kernel, cin, nb, x, gy, acc);
-  if (cout == 32) return weight_grad_rows_fixed<32>(first, last, kernel, cin, nb, x, gy, acc);
-  if (cout == 64) return weight_grad_rows_fixed<64>(first, last, kernel, cin, nb, x, gy, acc);
-  weight_grad_rows_any(first, last, kernel, cin, cout, nb, x, gy, acc);
 }
 
 // grad_W (K, Cin, Cout) of sparse_conv: sum over the rulebook's (input, output) pairs of x_i (x) gy_o.
@@ -93,15 +130,17 @@ torch::Tensor sparse_conv_weight_grad(const torch::Tensor& x, const torch::Tenso
   const int64_t* table = nb.data_ptr<int64_t>();
   const float* xp = x.data_ptr<float>();
   const float* gp = gy.data_ptr<float>();
-  constexpr int64_t kRowsPerChunk = 256;
   std::vector<BlockedSum> parts(static_cast<size_t>(omp_get_max_threads()),
                                 BlockedSum(static_cast<size_t>(kernel * cin * cout)));
 #pragma omp parallel
   {
     BlockedSum& mine = parts[static_cast<size_t>(omp_get_thread_num())];
+    std::vector<int32_t> pair_rows(static_cast<size_t>(kernel * kRowsPerChunk)), pair_outs(pair_rows.size());
+    std::vector<int64_t> counts(static_cast<size_t>(kernel));
 #pragma omp for schedule(static)
     for (int64_t first = 0; first < m; first += kRowsPerChunk) {
-      weight_grad_rows(first, std::min(m, first + kRowsPerChunk), kernel, cin, cout, table, xp, gp, mine.block.data());
+      weight_grad_rows(first, std::min(m, first + kRowsPerChunk), kernel, cin, cout, table, xp, gp, mine.block.data(),
+                       pair_rows.data(), pair_outs.data(), counts.data());
       mine.flush();
     }
   }
@@ -143,37 +182,22 @@ VOXELD_INLINE_BODY int64_t neighbours_found(const int64_t* rows, int64_t m) {
   return n;
 }
 
-using simd::Floats16;
-using simd::load16;
-using simd::max16;
-using simd::store16;
 typedef int32_t Ints16 __attribute__((vector_size(64)));
 
-// The point MLP of one neighbour, C = 16 * B: p1 = A_row + W_rel rel (the first layer before its ReLU) and
-// h2 = W2 relu(p1) + b2 (the second before its ReLU). Four partial sums keep the FMA chains independent.
+// The point MLP's first layer of one neighbour before its ReLU, C = 16 * B: p1 = A_row + W_rel rel. The forward
+// and the backward pass both compute it here, so the backward's ReLU mask is the forward's.
 template <int B>
-VOXELD_INLINE_BODY void point_mlp(const float* a_row, const float* rel_t, const float* r, const float* w2t,
-                                  const float* b2, Floats16* p1, Floats16* h2) {
+VOXELD_INLINE_BODY void first_layer(const float* a_row, const float* rel_t, const float* r, Floats16* p1) {
   constexpr int64_t c = 16 * B;
-  const Floats16 zero = {};
   for (int b = 0; b < B; ++b)
     p1[b] = load16(a_row + 16 * b) + load16(rel_t + 16 * b) * r[0] + load16(rel_t + c + 16 * b) * r[1] +
             load16(rel_t + 2 * c + 16 * b) * r[2];
-  Floats16 h1[B], acc[4][B];
-  for (int b = 0; b < B; ++b) {
-    h1[b] = max16(zero, p1[b]);
-    acc[0][b] = load16(b2 + 16 * b), acc[1][b] = zero, acc[2][b] = zero, acc[3][b] = zero;
-  }
-  for (int64_t j = 0; j < c; j += 4)
-    for (int q = 0; q < 4; ++q) {
-      const float x = h1[(j + q) / 16][(j + q) % 16];
-      for (int b = 0; b < B; ++b) acc[q][b] += load16(w2t + (j + q) * c + 16 * b) * x;
-    }
-  for (int b = 0; b < B; ++b) h2[b] = (acc[0][b] + acc[1][b]) + (acc[2][b] + acc[3][b]);
 }
 
 // Grid points [first, last): out (C) = max(0, max over neighbours of h2), and for each channel the neighbour that
-// set it (kNoNeighbour where the max is 0: no neighbour, or none with h2 > 0).
+// set it first (kNoNeighbour where the max is 0: no neighbour, or none with h2 > 0). Neighbours go four at a time,
+// sharing each W2 row's loads, their four accumulations independent chains; a short group repeats its last
+// neighbour, which cannot beat itself.
 template <int B>
 VOXELD_INLINE_BODY void pool_forward_blocks(int64_t first, int64_t last, int64_t m, const int64_t* rows,
                                             const float* rel, const float* a, const float* rel_t, const float* w2t,
@@ -182,16 +206,31 @@ VOXELD_INLINE_BODY void pool_forward_blocks(int64_t first, int64_t last, int64_t
   const Floats16 zero = {};
   for (int64_t g = first; g < last; ++g) {
     const int64_t n = neighbours_found(rows + g * m, m);
-    Floats16 best[B], p1[B], h2[B];
+    Floats16 best[B], h1[4][B], h2[4][B];
     Ints16 won[B];
     for (int b = 0; b < B; ++b) best[b] = zero, won[b] = Ints16{} + kNoNeighbour;
-    for (int64_t e = 0; e < n; ++e) {
-      point_mlp<B>(a + rows[g * m + e] * c, rel_t, rel + 3 * (g * m + e), w2t, b2, p1, h2);
-      const Ints16 index = Ints16{} + static_cast<int32_t>(e);
-      for (int b = 0; b < B; ++b) {
-        const Ints16 wins = h2[b] > best[b];
-        best[b] = wins ? h2[b] : best[b];
-        won[b] = wins ? index : won[b];
+    for (int64_t group = 0; group < n; group += 4) {
+      const int64_t count = std::min<int64_t>(4, n - group);
+      for (int64_t q = 0; q < 4; ++q) {
+        const int64_t e = g * m + group + std::min(q, count - 1);
+        first_layer<B>(a + rows[e] * c, rel_t, rel + 3 * e, h1[q]);
+        for (int b = 0; b < B; ++b) h1[q][b] = max16(zero, h1[q][b]), h2[q][b] = load16(b2 + 16 * b);
+      }
+      for (int64_t j = 0; j < c; ++j) {
+        Floats16 w[B];
+        for (int b = 0; b < B; ++b) w[b] = load16(w2t + j * c + 16 * b);
+        for (int64_t q = 0; q < 4; ++q) {
+          const float x = h1[q][j / 16][j % 16];
+          for (int b = 0; b < B; ++b) h2[q][b] += w[b] * x;
+        }
+      }
+      for (int64_t q = 0; q < count; ++q) {
+        const Ints16 index = Ints16{} + static_cast<int32_t>(group + q);
+        for (int b = 0; b < B; ++b) {
+          const Ints16 wins = h2[q][b] > best[b];
+          best[b] = wins ? h2[q][b] : best[b];
+          won[b] = wins ? index : won[b];
+        }
       }
     }
     for (int b = 0; b < B; ++b) {
@@ -224,12 +263,12 @@ struct PoolGrads {
 // (the max's); each such neighbour's MLP is recomputed and its layers' gradients accumulated. w2 (C out, C in).
 template <int B>
 VOXELD_INLINE_BODY void pool_backward_blocks(int64_t first, int64_t last, int64_t m, const int64_t* rows,
-                                             const float* rel, const float* a, const float* rel_t, const float* w2t,
-                                             const float* w2, const float* b2, const uint8_t* arg, const float* go,
-                                             float* g_a, float* g_rel_t, float* g_w2, float* g_b2) {
+                                             const float* rel, const float* a, const float* rel_t, const float* w2,
+                                             const uint8_t* arg, const float* go, float* g_a, float* g_rel_t,
+                                             float* g_w2, float* g_b2) {
   constexpr int64_t c = 16 * B;
   const Floats16 zero = {};
-  Floats16 p1[B], h2[B], gp1[B];
+  Floats16 p1[B], gp1[B];
   float gh2[c];
   for (int64_t g = first; g < last; ++g) {
     uint64_t used = 0;  // bit e: neighbour e won a channel with a gradient (m <= 64)
@@ -240,7 +279,7 @@ VOXELD_INLINE_BODY void pool_backward_blocks(int64_t first, int64_t last, int64_
       used &= used - 1;
       const int64_t row = rows[g * m + e];
       const float* r = rel + 3 * (g * m + e);
-      point_mlp<B>(a + row * c, rel_t, r, w2t, b2, p1, h2);
+      first_layer<B>(a + row * c, rel_t, r, p1);
       Floats16 h1[B];
       for (int b = 0; b < B; ++b) h1[b] = max16(zero, p1[b]), gp1[b] = zero;
       // The channels this neighbour won: their W2 rows and b2 entries, and the gradient back through W2.
@@ -264,11 +303,11 @@ VOXELD_INLINE_BODY void pool_backward_blocks(int64_t first, int64_t last, int64_
 
 VOXELD_VECTOR_CLONES
 void pool_backward(int64_t c, int64_t first, int64_t last, int64_t m, const int64_t* rows, const float* rel,
-                   const float* a, const float* rel_t, const float* w2t, const float* w2, const float* b2,
-                   const uint8_t* arg, const float* go, float* g_a, float* g_rel_t, float* g_w2, float* g_b2) {
+                   const float* a, const float* rel_t, const float* w2, const uint8_t* arg, const float* go, float* g_a,
+                   float* g_rel_t, float* g_w2, float* g_b2) {
   if (c == 16)
-    return pool_backward_blocks<1>(first, last, m, rows, rel, a, rel_t, w2t, w2, b2, arg, go, g_a, g_rel_t, g_w2, g_b2);
-  pool_backward_blocks<2>(first, last, m, rows, rel, a, rel_t, w2t, w2, b2, arg, go, g_a, g_rel_t, g_w2, g_b2);
+    return pool_backward_blocks<1>(first, last, m, rows, rel, a, rel_t, w2, arg, go, g_a, g_rel_t, g_w2, g_b2);
+  pool_backward_blocks<2>(first, last, m, rows, rel, a, rel_t, w2, arg, go, g_a, g_rel_t, g_w2, g_b2);
 }
 
 constexpr int64_t kPointsPerTask = 64;
@@ -296,13 +335,13 @@ struct RoiPoolFunction : torch::autograd::Function<RoiPoolFunction> {
 #pragma omp parallel for schedule(dynamic, 1)
     for (int64_t first = 0; first < g; first += kPointsPerTask)
       pool_forward(c, first, std::min(g, first + kPointsPerTask), m, rp, qp, ap, tp, wp, bp, op, argp);
-    ctx->save_for_backward({a, rel_t, w2t, weight2.contiguous(), b2, r, q, arg});
+    ctx->save_for_backward({a, rel_t, weight2.contiguous(), r, q, arg});
     return out;
   }
   static variable_list backward(AutogradContext* ctx, variable_list grads) {
     const auto saved = ctx->get_saved_variables();
-    const torch::Tensor &a = saved[0], &rel_t = saved[1], &w2t = saved[2], &w2 = saved[3], &b2 = saved[4],
-                        &rows = saved[5], &rel = saved[6], &arg = saved[7];
+    const torch::Tensor &a = saved[0], &rel_t = saved[1], &w2 = saved[2], &rows = saved[3], &rel = saved[4],
+                        &arg = saved[5];
     const int64_t n = a.size(0), c = a.size(1), g = rows.size(0), m = rows.size(1);
     const auto go = grads[0].contiguous();
     std::vector<PoolGrads> parts;
@@ -310,7 +349,7 @@ struct RoiPoolFunction : torch::autograd::Function<RoiPoolFunction> {
     for (int t = 0; t < threads; ++t) parts.emplace_back(n, c);
     const int64_t* rp = rows.data_ptr<int64_t>();
     const float *qp = rel.data_ptr<float>(), *ap = a.data_ptr<float>(), *tp = rel_t.data_ptr<float>();
-    const float *w2tp = w2t.data_ptr<float>(), *wp = w2.data_ptr<float>(), *bp = b2.data_ptr<float>();
+    const float* wp = w2.data_ptr<float>();
     const float* gp = go.data_ptr<float>();
     const uint8_t* argp = arg.data_ptr<uint8_t>();
 #pragma omp parallel
@@ -318,7 +357,7 @@ struct RoiPoolFunction : torch::autograd::Function<RoiPoolFunction> {
       PoolGrads& mine = parts[static_cast<size_t>(omp_get_thread_num())];
 #pragma omp for schedule(dynamic, 1)
       for (int64_t first = 0; first < g; first += kPointsPerTask) {
-        pool_backward(c, first, std::min(g, first + kPointsPerTask), m, rp, qp, ap, tp, w2tp, wp, bp, argp, gp,
+        pool_backward(c, first, std::min(g, first + kPointsPerTask), m, rp, qp, ap, tp, wp, argp, gp,
                       mine.voxel_part.data(), mine.rel_weight_t.block.data(), mine.weight2.block.data(),
                       mine.bias2.block.data());
         mine.flush();

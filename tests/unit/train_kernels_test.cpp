@@ -195,6 +195,8 @@ StepGradients step_gradients(Detector& detector, const RealBatch& batch, bool fu
   auto& net = impl.network;
   net->train();
   net->set_fused_training(fused);
+  // The VFE's points path is checked against float64 above: the padded table's float32 BatchNorm is 2e-2 off.
+  if (net->vfe) net->vfe->fused_training = false;
   net->zero_grad();
   torch::manual_seed(17);  // the RoI head's dropout draws the same masks
   std::vector<Voxels> voxels;
@@ -234,6 +236,61 @@ void expect_same_gradients(Detector& detector, const RealBatch& batch, bool firs
               what.c_str(), reference.gradients.size(), worst_name.c_str(), worst);
 }
 
+// The VFE on the real points against the padded table, both against the padded table in float64 (the truth): the
+// points path is at least as close. Not against the float32 table alone: LibTorch 1.13's CPU BatchNorm normalises
+// the 109k-row table of two real frames 3e-3 away from float64 (its statistics are right), where the points path's
+// is 6e-7 away, so the two differ by the reference's own error.
+TEST(VfeTrain, RealPointsAreAtLeastAsCloseToFloat64AsThePaddedTable) {
+  VOXELD_REQUIRE_KITTI();
+  const DetectorConfig c = load_config("cpu_default_roi");
+  Detector detector(c, 3);
+  const RealBatch batch = real_batch(c);
+  auto& impl = detector.impl();
+  std::vector<Voxels> voxels;
+  for (size_t i = 0; i < batch.clouds.size(); ++i) voxels.push_back(impl.voxelizer.voxelize(batch.clouds[i], true, i));
+  VoxelBatch vb = make_voxel_batch(voxels, c);
+  auto& vfe = *impl.network->vfe;
+  vfe.train();
+  const auto buffers = [&] {
+    std::vector<torch::Tensor> b;
+    for (const auto& t : vfe.buffers()) b.push_back(t.clone());
+    return b;
+  }();
+  torch::manual_seed(1);
+  const auto upstream = torch::randn({vb.features.size(0), vfe.out_channels}, torch::kDouble);
+  // One pass: the output, every parameter's gradient, every buffer after it (running statistics); buffers reset.
+  const auto pass = [&](bool points) {
+    vfe.zero_grad();
+    for (size_t i = 0; i < buffers.size(); ++i) {
+      torch::NoGradGuard no_grad;
+      vfe.buffers()[i].copy_(buffers[i]);
+    }
+    const auto out = points ? vfe.forward_points(vb).voxel_features : vfe.forward(vb).voxel_features;
+    (out * upstream.to(out.scalar_type())).sum().backward();
+    std::vector<torch::Tensor> r{out.detach().to(torch::kDouble)};
+    for (const auto& p : vfe.parameters()) r.push_back(p.grad().to(torch::kDouble));
+    for (const auto& b : vfe.buffers()) r.push_back(b.to(torch::kDouble));
+    return r;
+  };
+  const auto table = pass(false), points = pass(true);
+  vfe.to(torch::kDouble);
+  vb.features = vb.features.to(torch::kDouble), vb.mask = vb.mask.to(torch::kDouble);
+  const auto truth = pass(false);
+  vfe.to(torch::kFloat32);
+  ASSERT_EQ(points.size(), truth.size());
+  for (size_t i = 0; i < truth.size(); ++i) {
+    const double scale = truth[i].abs().max().item<double>();
+    const double table_error = (table[i] - truth[i]).abs().max().item<double>();
+    const double points_error = (points[i] - truth[i]).abs().max().item<double>();
+    // Within the bar of float64, or no farther than the padded table's float32.
+    EXPECT_LE(points_error, std::max(1e-4 * scale + 1e-6, table_error))
+        << "VFE tensor " << i << ": points " << points_error << ", table " << table_error << ", scale " << scale;
+    if (i == 0)
+      std::printf("VFE output against float64: points %.2e, padded table %.2e (largest %.2f)\n", points_error,
+                  table_error, scale);
+  }
+}
+
 std::string zoo(const std::string& name) {
   return std::string(VOXELD_SOURCE_DIR) + "/model/zoo/" + name + ".ckpt";
 }
@@ -260,10 +317,12 @@ TEST(TrainKernels, DenseMiddleGradientsOnRealFramesEqualTheReference) {
 }
 
 // 50 steps of the training loop from the same start (the committed cpu_default_roi, as the served recipe starts)
-// and seed. The reference path does not repeat itself to 1e-3 over 50 steps either: run on 1 thread instead of 2
-// (other GEMM blockings) its loss moved 2.5e-4 at step 1 and 1.4e-3 by step 10 (voxeld train --reference on 4
-// SynthKITTI frames, losses.csv): a RoI sampled on one side of an IoU threshold or a proposal's rank flips, and
-// the runs part. So: every one of the first 5 steps within 1e-3, and the mean loss of the 50 within 2%.
+// and seed, every fused kernel on. The reference does not repeat itself to 1e-3 over 50 steps: run on 1 thread
+// instead of 2 (other GEMM blockings) its loss moved 2.5e-4 at step 1 and 1.4e-3 by step 10 (voxeld train
+// --reference on 4 SynthKITTI frames, losses.csv), as a RoI sampled on one side of an IoU threshold or a proposal's
+// rank flips. And its VFE's float32 BatchNorm is 2e-2 off float64 where the fused path's is 1e-5 (above): with the
+// kernels alone the first 5 steps agreed within 1.6e-4, with the VFE's points path as well within 3.9e-3. So: each of
+// the first 5 steps within 5e-3, and the mean loss of the 50 within 1%.
 TEST(TrainKernels, FiftyTrainingStepsGiveTheReferenceLosses) {
   set_compute_threads(2);
   testing::TempDir dir;
@@ -292,12 +351,12 @@ TEST(TrainKernels, FiftyTrainingStepsGiveTheReferenceLosses) {
   double worst = 0, mean_reference = 0, mean_fused = 0;
   for (size_t s = 0; s < 50; ++s) {
     if (s < 5) {
-      EXPECT_NEAR(losses[1][s], losses[0][s], 1e-3) << "step " << s + 1;
+      EXPECT_NEAR(losses[1][s], losses[0][s], 5e-3) << "step " << s + 1;
       worst = std::max(worst, std::abs(losses[1][s] - losses[0][s]));
     }
     mean_reference += losses[0][s] / 50, mean_fused += losses[1][s] / 50;
   }
-  EXPECT_NEAR(mean_fused, mean_reference, 0.02 * mean_reference);
+  EXPECT_NEAR(mean_fused, mean_reference, 0.01 * mean_reference);
   std::printf("50 steps: loss %.4f -> %.4f; steps 1-5 within %.2e of the reference; mean loss %.4f (reference %.4f)\n",
               losses[0][0], losses[0][49], worst, mean_fused, mean_reference);
 }

@@ -1,0 +1,166 @@
+// The training losses: the first stage's on its anchor targets, and the second stage's on sampled RoIs.
+#include <ATen/record_function.h>
+
+#include "common/error.h"
+#include "net/stages.h"
+
+namespace voxeld {
+
+namespace net {
+
+TargetBatch TargetBatch::to(const torch::Device& device) const {
+  if (device.is_cpu()) return *this;
+  return {labels.to(device), regression.to(device), direction.to(device)};
+}
+
+TargetBatch make_target_batch(const std::vector<AnchorTargets>& targets) {
+  const auto b = static_cast<int64_t>(targets.size());
+  const auto n = static_cast<int64_t>(targets.front().labels.size());
+  TargetBatch t;
+  t.labels = torch::empty({b, n}, torch::kInt64);
+  t.direction = torch::empty({b, n}, torch::kInt64);
+  t.regression = torch::empty({b, n, 7});
+  for (int64_t k = 0; k < b; ++k) {
+    const AnchorTargets& a = targets[static_cast<size_t>(k)];
+    int64_t* labels = t.labels.data_ptr<int64_t>() + k * n;
+    int64_t* dir = t.direction.data_ptr<int64_t>() + k * n;
+    for (int64_t i = 0; i < n; ++i)
+      labels[i] = a.labels[static_cast<size_t>(i)], dir[i] = a.direction[static_cast<size_t>(i)];
+    std::memcpy(t.regression.data_ptr<float>() + k * n * 7, a.regression.data(), a.regression.size() * sizeof(float));
+  }
+  return t;
+}
+
+Losses compute_losses(const DetectorConfig& c, const HeadOutput& out, const TargetBatch& t, const CountSum& sum) {
+  Losses l;
+  const auto pos = t.labels.eq(1), neg = t.labels.eq(0);
+  const auto num_pos = pos.sum().item<int64_t>();
+  const auto num_neg = neg.sum().item<int64_t>();
+  l.positives = static_cast<int>(num_pos);
+  // What the means divide by: this batch's counts, or in data-parallel training the global batch's (every rank's
+  // loss its share of the global one, so the ranks' gradients sum to the global batch's).
+  double all_pos = static_cast<double>(num_pos), all_neg = static_cast<double>(num_neg);
+  if (sum) {
+    const std::vector<double> counts = sum({all_pos, all_neg});
+    all_pos = counts[0], all_neg = counts[1];
+  }
+  const double pos_divisor = std::max(1.0, all_pos), neg_divisor = std::max(1.0, all_neg);
+  const auto logits_pos = out.cls.masked_select(pos), logits_neg = out.cls.masked_select(neg);
+  torch::Tensor pos_cls, neg_cls;
+  if (c.loss == LossKind::Paper) {
+    // Means over positives and over negatives, weighted 1.5 and 1.0 (the seed's loss).
+    pos_cls = num_pos > 0 ? torch::binary_cross_entropy_with_logits(logits_pos, torch::ones_like(logits_pos), {}, {},
+                                                                    torch::Reduction::Sum) /
+                                pos_divisor
+                          : out.cls.sum() * 0;
+    neg_cls = num_neg > 0 ? torch::binary_cross_entropy_with_logits(logits_neg, torch::zeros_like(logits_neg), {}, {},
+                                                                    torch::Reduction::Sum) /
+                                neg_divisor
+                          : out.cls.sum() * 0;
+  } else {
+    // Sigmoid focal loss, summed and normalised by the number of positives (RetinaNet, SECOND).
+    auto focal = [&](const torch::Tensor& logits, double target) {
+      const auto p = torch::sigmoid(logits);
+      const auto pt = target > 0 ? p : 1 - p;
+      const double alpha = target > 0 ? c.focal_alpha : 1 - c.focal_alpha;
+      const auto ce = torch::binary_cross_entropy_with_logits(logits, torch::full_like(logits, target), {}, {},
+                                                              torch::Reduction::None);
+      return (alpha * torch::pow(1 - pt, c.focal_gamma) * ce).sum() / pos_divisor;
+    };
+    pos_cls = focal(logits_pos, 1.0);
+    neg_cls = focal(logits_neg, 0.0);
+  }
+  torch::Tensor reg = out.reg.sum() * 0, dir = out.reg.sum() * 0;
+  if (num_pos > 0) {
+    auto pred = out.reg.index({pos});         // (P, 7)
+    auto target = t.regression.index({pos});  // (P, 7)
+    if (c.direction_classifier) {
+      // sin(a - b) = sin a cos b - cos a sin b: the angle residual without its pi ambiguity (SECOND).
+      const auto a = pred.select(1, 6), b = target.select(1, 6);
+      pred = torch::cat({pred.narrow(1, 0, 6), (torch::sin(a) * torch::cos(b)).unsqueeze(1)}, 1);
+      target = torch::cat({target.narrow(1, 0, 6), (torch::cos(a) * torch::sin(b)).unsqueeze(1)}, 1);
+    }
+    // SmoothL1 with beta 1/9 (sigma 3), summed over the 7 residuals, averaged over positives.
+    reg = torch::smooth_l1_loss(pred, target, torch::Reduction::Sum, 1.0 / 9.0) / pos_divisor;
+    if (c.direction_classifier && out.dir.defined()) {
+      dir = torch::nn::functional::cross_entropy(
+                out.dir.index({pos}), t.direction.index({pos}),
+                torch::nn::functional::CrossEntropyFuncOptions().reduction(torch::kSum)) /
+            pos_divisor;
+    }
+  }
+  l.total = c.weight_positive * pos_cls + c.weight_negative * neg_cls + c.weight_regression * reg +
+            (c.direction_classifier ? c.weight_direction * dir : dir * 0);
+  l.positive_cls = pos_cls.item<double>();
+  l.negative_cls = neg_cls.item<double>();
+  l.regression = reg.item<double>();
+  l.direction = dir.item<double>();
+  return l;
+}
+
+}  // namespace net
+
+net::RoiLosses net::second_stage_losses(VoxelNetImpl& network, const AnchorSet& anchors, const FirstStageOutput& first,
+                                        const std::vector<FrameBoxes>& gt_boxes, std::vector<sim::Rng>& frame_rngs,
+                                        const CountSum& sum) {
+  const DetectorConfig& c = network.config;
+  if (frame_rngs.size() != gt_boxes.size()) throw invalid_input("second stage losses: one random stream a frame");
+  RoiSampling sampling;
+  sampling.rois_per_frame = c.roi_per_frame;
+  sampling.fg_fraction = c.roi_fg_fraction;
+  sampling.reg_fg_iou = c.roi_fg_iou;
+  sampling.cls_bg_iou = c.roi_confidence_iou[0];
+  sampling.cls_fg_iou = c.roi_confidence_iou[1];
+  sampling.hard_bg_iou = c.roi_hard_bg_iou;
+  std::vector<RoiTarget> targets;
+  std::vector<std::vector<Box3D>> rois(gt_boxes.size());
+  for (size_t f = 0; f < gt_boxes.size(); ++f) {
+    RECORD_FUNCTION("voxeld::proposals_and_sampling", c10::ArrayRef<c10::IValue>{});
+    std::vector<Box3D> proposals;
+    for (const Detection& d : proposals_of(c, anchors, first.head, static_cast<int64_t>(f), c.proposals_train))
+      proposals.push_back(d.box);
+    // Each frame its own stream: the RoIs a frame samples do not depend on the frames batched with it.
+    auto sampled = sample_roi_targets(proposals, gt_boxes[f].objects, sampling, frame_rngs[f], gt_boxes[f].ignored);
+    for (RoiTarget& t : sampled) {
+      rois[f].push_back(t.roi);
+      targets.push_back(std::move(t));
+    }
+  }
+  RoiLossCounts counts;
+  counts.rois = static_cast<double>(targets.size());
+  for (const RoiTarget& t : targets) counts.foreground += t.regress ? 1 : 0;
+  if (sum) {  // on every rank, RoIs or none
+    const std::vector<double> all = sum({counts.rois, counts.foreground});
+    counts.rois = all[0], counts.foreground = all[1];
+  }
+  if (targets.empty()) {
+    RoiLosses none;
+    none.total = torch::zeros({});
+    return none;
+  }
+  const RoiBatch batch = roi_batch_of(rois);
+  RECORD_FUNCTION("voxeld::roi_head", c10::ArrayRef<c10::IValue>{});
+  const RoiHeadOutput out = network.second_stage(first, batch.rois, batch.batch);
+  return roi_losses(out, targets, c.weight_roi_confidence, c.weight_roi_regression, c.weight_roi_corner, &counts);
+}
+
+net::Losses net::detector_losses(VoxelNetImpl& network, const AnchorSet& anchors, const FirstStageOutput& out,
+                                 const TargetBatch& targets, const std::vector<FrameBoxes>& gt_boxes,
+                                 std::vector<sim::Rng>& frame_rngs, const CountSum& sum) {
+  Losses l = compute_losses(network.config, out.head, targets, sum);
+  if (network.config.roi_head) {
+    const RoiLosses roi = second_stage_losses(network, anchors, out, gt_boxes, frame_rngs, sum);
+    l.total = l.total + roi.total;
+    l.roi_confidence = roi.confidence, l.roi_regression = roi.regression;
+  }
+  return l;
+}
+
+std::vector<net::FrameBoxes> net::class_boxes(const std::vector<std::vector<GroundTruth>>& gt) {
+  std::vector<FrameBoxes> boxes(gt.size());
+  for (size_t i = 0; i < gt.size(); ++i)
+    for (const GroundTruth& g : gt[i]) (g.class_index >= 0 ? boxes[i].objects : boxes[i].ignored).push_back(g.box);
+  return boxes;
+}
+
+}  // namespace voxeld
