@@ -317,8 +317,12 @@ RoiPoolQuery roi_grid_query(const SparseVolume& volume, const torch::Tensor& roi
   const auto boxes = rois.to(torch::kCPU, torch::kDouble).contiguous();
   const auto batch = roi_batch.to(torch::kCPU, torch::kInt64).contiguous();
   const int64_t r = boxes.size(0), g = params.grid, per_roi = g * g * g, m = params.max_neighbours;
-  std::vector<int64_t> rows(static_cast<size_t>(r * per_roi * m), -1);
-  std::vector<float> rel(static_cast<size_t>(r * per_roi * m * 3), 0.0f);
+  // Written in place: the tensors are tens of MB in training (256 RoIs of 216 points), a copy of each a level.
+  RoiPoolQuery out;
+  out.neighbour_rows = torch::full({r * per_roi, m}, -1, torch::kInt64);
+  out.relative = torch::zeros({r * per_roi, m, 3}, torch::kFloat32);
+  int64_t* rows = out.neighbour_rows.data_ptr<int64_t>();
+  float* rel = out.relative.data_ptr<float>();
   const double* bp = boxes.data_ptr<double>();
   const int64_t* bi = batch.data_ptr<int64_t>();
 #pragma omp parallel for schedule(dynamic, 4)
@@ -328,17 +332,14 @@ RoiPoolQuery roi_grid_query(const SparseVolume& volume, const torch::Tensor& roi
         for (int64_t gx = 0; gx < g; ++gx) {
           const int64_t point = (i * g + gz) * g * g + gy * g + gx;
           neighbours.visit(bp + 7 * i, bi[i], gz, gy, gx, [&](int64_t k, int64_t row, const float* relative) {
-            const size_t slot = static_cast<size_t>(point * m + k);
+            const int64_t slot = point * m + k;
             rows[slot] = row;
-            std::copy(relative, relative + 3, rel.begin() + static_cast<std::ptrdiff_t>(3 * slot));
+            std::copy(relative, relative + 3, rel + 3 * slot);
           });
         }
       }
     }
   }
-  RoiPoolQuery out;
-  out.neighbour_rows = rows_tensor(rows).reshape({r * per_roi, m});
-  out.relative = torch::from_blob(rel.data(), {r * per_roi, m, 3}, torch::kFloat32).clone();
   return out;
 }
 

@@ -380,7 +380,49 @@ struct RoiPoolFunction : torch::autograd::Function<RoiPoolFunction> {
   }
 };
 
+struct VoxelMaxFunction : torch::autograd::Function<VoxelMaxFunction> {
+  static torch::Tensor forward(AutogradContext* ctx, const torch::Tensor& h, const torch::Tensor& voxel_of,
+                               int64_t voxels) {
+    const auto x = h.contiguous();
+    const auto index = voxel_of.contiguous();
+    const int64_t p = x.size(0), c = x.size(1);
+    auto out = torch::zeros({voxels, c}, x.options());
+    auto arg = torch::full({voxels, c}, -1, torch::kInt64);
+    const float* xp = x.data_ptr<float>();
+    const int64_t* vp = index.data_ptr<int64_t>();
+    float* op = out.data_ptr<float>();
+    int64_t* ap = arg.data_ptr<int64_t>();
+    for (int64_t i = 0; i < p; ++i) {
+      const int64_t v = vp[i];
+      if (v < 0 || v >= voxels) throw invalid_input("voxel_max_train: a point's voxel is out of range");
+      for (int64_t k = 0; k < c; ++k)
+        if (xp[i * c + k] > op[v * c + k]) op[v * c + k] = xp[i * c + k], ap[v * c + k] = i;
+    }
+    ctx->save_for_backward({arg});
+    ctx->saved_data["points"] = p;
+    return out;
+  }
+  static variable_list backward(AutogradContext* ctx, variable_list grads) {
+    const auto arg = ctx->get_saved_variables()[0];
+    const int64_t p = ctx->saved_data["points"].toInt(), v = arg.size(0), c = arg.size(1);
+    const auto go = grads[0].contiguous();
+    auto gh = torch::zeros({p, c}, go.options());
+    const int64_t* ap = arg.data_ptr<int64_t>();
+    const float* gp = go.data_ptr<float>();
+    float* hp = gh.data_ptr<float>();
+    for (int64_t i = 0; i < v * c; ++i)
+      if (ap[i] >= 0) hp[ap[i] * c + i % c] += gp[i];
+    return {gh, torch::Tensor(), torch::Tensor()};
+  }
+};
+
 }  // namespace
+
+torch::Tensor voxel_max_train(const torch::Tensor& h, const torch::Tensor& voxel_of, int64_t voxels) {
+  if (!train_kernels_support(h) || h.dim() != 2)
+    throw invalid_input("voxel_max_train: needs (P, C) float32 on the CPU");
+  return VoxelMaxFunction::apply(h, voxel_of, voxels);
+}
 
 bool train_kernels_support(const torch::Tensor& t) {
   return t.defined() && t.device().is_cpu() && t.scalar_type() == torch::kFloat32;

@@ -33,4 +33,8 @@ torch::Tensor roi_pool_train(const torch::Tensor& voxel_part, const torch::Tenso
                              const torch::Tensor& weight2, const torch::Tensor& bias2, const RoiPoolQuery& query);
 bool roi_pool_train_supports(int64_t mlp_width, int64_t max_neighbours);
 
+// The max over each voxel's points: h (P, C) >= 0, voxel_of (P,) int64 in [0, voxels) -> (V, C), zeros for a voxel
+// without points; backward sends each (voxel, channel)'s gradient to the first point holding its max.
+torch::Tensor voxel_max_train(const torch::Tensor& h, const torch::Tensor& voxel_of, int64_t voxels);
+
 }  // namespace voxeld::net

@@ -133,12 +133,6 @@ torch::Tensor padded_batch_norm(torch::nn::BatchNorm1dImpl& bn, const torch::Ten
   return centred * torch::rsqrt(var + o.eps()) * bn.weight + bn.bias;
 }
 
-// The max over each voxel's points of h (P, C) >= 0: (V, C), zeros for a voxel without points.
-torch::Tensor voxel_max(const torch::Tensor& h, const torch::Tensor& voxel_of, int64_t voxels) {
-  return torch::zeros({voxels, h.size(1)}, h.options())
-      .scatter_reduce(0, voxel_of.unsqueeze(1).expand({h.size(0), h.size(1)}), h, "amax", true);
-}
-
 }  // namespace
 
 VfeOutput VoxelFeatureEncoderImpl::forward_points(const VoxelBatch& batch) {
@@ -149,10 +143,10 @@ VfeOutput VoxelFeatureEncoderImpl::forward_points(const VoxelBatch& batch) {
   for (const auto& module : *layers) {
     auto* layer = module->as<VfeLayer>();
     const auto h = torch::relu(padded_batch_norm(*layer->norm, layer->linear(x), v * t));  // (P, C/2)
-    x = torch::cat({h, voxel_max(h, voxel_of, v).index_select(0, voxel_of)}, 1);           // (P, C)
+    x = torch::cat({h, voxel_max_train(h, voxel_of, v).index_select(0, voxel_of)}, 1);     // (P, C)
   }
   const auto h = torch::relu(padded_batch_norm(*final_norm, final_linear(x), v * t));  // (P, C_out)
-  return {voxel_max(h, voxel_of, v)};                                                  // (V, C_out)
+  return {voxel_max_train(h, voxel_of, v)};                                            // (V, C_out)
 }
 
 VfeOutput VoxelFeatureEncoderImpl::forward(const VoxelBatch& batch) {
