@@ -588,6 +588,7 @@ TrainResult train_detector(const TrainOptions& o) {
       finish_epoch(current_epoch, batch.step);
       current_epoch = epoch;
       step_start += Clock::now() - epoch_end;
+      phase_start = Clock::now();  // the epoch's checkpoint and validation are no step's phase
     }
     const double lr = learning_rate(c, batch.step, total_steps, epoch);
     set_lr(*optimizer, lr);

@@ -150,8 +150,9 @@ VfeOutput VoxelFeatureEncoderImpl::forward_points(const VoxelBatch& batch) {
 }
 
 VfeOutput VoxelFeatureEncoderImpl::forward(const VoxelBatch& batch) {
+  // A voxel holds at least one point: a batch with voxels has points for the points path.
   if (!mean && fused_training && torch::GradMode::is_enabled() && train_kernels_support(batch.features) &&
-      batch.mask.sum().item<double>() > 0)
+      batch.features.size(0) > 0)
     return forward_points(batch);
   if (mean) {
     const auto count = batch.mask.sum(1).clamp_min(1);                      // (V, 1)

@@ -16,6 +16,7 @@
 #include "net/train_kernels.h"
 #include "net/trainer.h"
 #include "sim/synth_kitti.h"
+#include "support/sparse_volume_support.h"
 #include "support/test_support.h"
 
 namespace voxeld::net {
@@ -35,25 +36,6 @@ double expect_close(const torch::Tensor& fast, const torch::Tensor& reference, c
   const double excess = diff / (atol + rtol * scale);
   EXPECT_LE(excess, 1.0) << what << ": max |diff| " << diff << " against max |reference| " << scale;
   return excess;
-}
-
-SparseVolume random_volume(const Int3& shape, int64_t batch, int64_t channels, double fill, uint64_t seed) {
-  std::mt19937_64 rng(seed);
-  std::bernoulli_distribution active(fill);
-  std::vector<int64_t> sites;
-  for (int64_t b = 0; b < batch; ++b)
-    for (int64_t z = 0; z < shape[0]; ++z)
-      for (int64_t y = 0; y < shape[1]; ++y)
-        for (int64_t x = 0; x < shape[2]; ++x)
-          if (active(rng)) sites.insert(sites.end(), {b, z, y, x});
-  SparseVolume v;
-  const int64_t n = static_cast<int64_t>(sites.size() / 4);
-  v.indices = torch::from_blob(sites.data(), {n, 4}, torch::kInt64).clone();
-  torch::manual_seed(seed);
-  v.features = torch::randn({n, channels});
-  v.shape = shape;
-  v.batch_size = batch;
-  return v;
 }
 
 TEST(SparseConvTrain, ForwardAndGradientsEqualTheReference) {
