@@ -6,6 +6,7 @@ add_library(voxeld_model STATIC
   detector/results.cpp
   detector/roi_targets.cpp
   detector/sample.cpp
+  detector/surround.cpp
   detector/targets.cpp
   detector/voxelizer.cpp
   eval/eval_plots.cpp
@@ -56,6 +57,7 @@ add_library(voxeld_net STATIC
   net/sparse_ops.cpp
   net/train_kernels.cpp
   net/roi_head.cpp
+  net/surround.cpp
 )
 target_include_directories(voxeld_net PUBLIC ${CMAKE_CURRENT_SOURCE_DIR})
 target_include_directories(voxeld_net SYSTEM PRIVATE ${TORCH_INCLUDE_DIRS})

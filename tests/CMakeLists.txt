@@ -23,6 +23,7 @@ add_executable(voxeld_unit_tests
   unit/distributed_options_test.cpp
   unit/zip_archive_test.cpp
   unit/image_header_test.cpp
+  unit/surround_geometry_test.cpp
   ${PROJECT_SOURCE_DIR}/server/jobs/job_store.cpp
 )
 target_include_directories(voxeld_unit_tests PRIVATE ${CMAKE_CURRENT_SOURCE_DIR} ${PROJECT_SOURCE_DIR}/server)
@@ -34,7 +35,7 @@ gtest_discover_tests(voxeld_unit_tests PROPERTIES LABELS unit DISCOVERY_TIMEOUT 
 
 # The networks (LibTorch): kept out of the sanitizer build, whose unit tests stay torch-free.
 add_executable(voxeld_net_tests unit/network_test.cpp unit/sparse_ops_test.cpp unit/inference_test.cpp
-               unit/train_kernels_test.cpp)
+               unit/train_kernels_test.cpp unit/surround_test.cpp)
 target_include_directories(voxeld_net_tests PRIVATE ${CMAKE_CURRENT_SOURCE_DIR})
 target_include_directories(voxeld_net_tests SYSTEM PRIVATE ${TORCH_INCLUDE_DIRS})
 target_compile_definitions(voxeld_net_tests PRIVATE VOXELD_SHARED_DIR="${VOXELD_SHARED_DIR}"

@@ -281,6 +281,20 @@ double measure_conv_gflops() {
   return 2.0 * 2 * 128 * 128 * 64 * 64 * 9 / seconds / 1e9;
 }
 
+std::unique_ptr<Detector> Detector::with_point_range(const std::array<double, 6>& point_range) const {
+  DetectorConfig c = impl_->config;
+  c.point_range = point_range;
+  auto copy = std::make_unique<Detector>(c);
+  torch::NoGradGuard no_grad;
+  // Parameters and buffers (BatchNorm's running statistics) by name: the two networks have the same modules.
+  const auto source = impl_->network->named_parameters(true);
+  for (auto& p : copy->impl_->network->named_parameters(true)) p.value().copy_(source[p.key()]);
+  const auto buffers = impl_->network->named_buffers(true);
+  for (auto& b : copy->impl_->network->named_buffers(true)) b.value().copy_(buffers[b.key()]);
+  copy->set_device(device());
+  return copy;
+}
+
 int Detector::last_voxel_count() const {
   return impl_->last_voxels;
 }

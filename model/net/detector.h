@@ -95,6 +95,10 @@ class Detector {
   std::vector<std::vector<Detection>> detect_batch(const std::vector<const PointCloud*>& clouds,
                                                    const std::vector<DetectOptions>& options,
                                                    StageTimes* times = nullptr);
+  // The same weights over another extent of the grid (every stage is convolutional, so they detect on a wider x-y
+  // range as they do on the trained one): surround detection's sectors (net/surround.h). Only the point range
+  // differs from config(); it must divide into the voxel size and the network's strides (InvalidInput otherwise).
+  std::unique_ptr<Detector> with_point_range(const std::array<double, 6>& point_range) const;
   // Non-empty voxels of the last detect() call.
   int last_voxel_count() const;
   // One optimiser step of plain SGD on a batch of the given samples' targets, both stages where the config has

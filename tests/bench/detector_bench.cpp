@@ -12,6 +12,7 @@
 #include "detector/sample.h"
 #include "kitti/dataset.h"
 #include "net/detector.h"
+#include "net/surround.h"
 #include "net/trainer.h"
 
 namespace {
@@ -239,6 +240,58 @@ BENCHMARK_CAPTURE(BM_RealMix, cpu_real_roi_2threads_reference, std::string("cpu_
     ->Unit(benchmark::kMillisecond)
     ->UseRealTime()
     ->Iterations(1);
+
+// Surround detection (issue 30): the served model on the full 360-degree scans of the 18 real-val frames (no crop
+// to a camera). fov=front runs the model on its own range ahead; fov=full runs the four quarter-turn sectors
+// (net/surround.h), as one batch of 4 or one by one. One warm-up pass, then 3 timed passes; the frame's mean and
+// the ratio full / front.
+void BM_Surround(benchmark::State& state, int threads) {
+  std::vector<voxeld::PointCloud> scans;
+  const std::pair<std::string, std::string> sets[] = {{kKitti, "val"},
+                                                      {std::string(VOXELD_SHARED_DIR) + "/kitti_extra", "all"}};
+  for (const auto& [root, set] : sets) {
+    if (!std::filesystem::exists(root + "/ImageSets/" + set + ".txt")) {
+      state.SkipWithError(
+          ("no " + root + ": the surround bench needs ../shared/kitti and ../shared/kitti_extra").c_str());
+      return;
+    }
+    const auto index = voxeld::KittiIndex::open(root);
+    for (const std::string& id : index.image_set(set)) scans.push_back(index.load(id).points);
+  }
+  auto detector = voxeld::Detector::load(std::string(VOXELD_SOURCE_DIR) + "/model/zoo/cpu_real_roi.ckpt");
+  voxeld::set_compute_threads(threads);
+  voxeld::SurroundOptions batched, one_by_one;
+  one_by_one.batched = false;
+  voxeld::SurroundDetector full_batched(*detector, batched), full_single(*detector, one_by_one);
+  constexpr int kPasses = 3;
+  double front_ms = 0, batched_ms = 0, single_ms = 0;
+  size_t front_boxes = 0, full_boxes = 0;
+  for (auto _ : state) {
+    for (const auto& scan : scans) detector->detect(scan), full_batched.detect(scan), full_single.detect(scan);
+    for (int pass = 0; pass < kPasses; ++pass) {
+      for (const auto& scan : scans) {
+        voxeld::StageTimes t;
+        front_boxes += detector->detect(scan, &t).size();
+        front_ms += t.total();
+        full_boxes += full_batched.detect(scan, &t).size();
+        batched_ms += t.total();
+        full_single.detect(scan, &t);
+        single_ms += t.total();
+      }
+    }
+  }
+  const double frames = static_cast<double>(scans.size() * kPasses);
+  state.counters["front_ms"] = front_ms / frames;
+  state.counters["full_batched_ms"] = batched_ms / frames;
+  state.counters["full_one_by_one_ms"] = single_ms / frames;
+  state.counters["full_over_front"] = std::min(batched_ms, single_ms) / front_ms;
+  state.counters["front_boxes"] = static_cast<double>(front_boxes) / frames;
+  state.counters["full_boxes"] = static_cast<double>(full_boxes) / frames;
+  std::printf("surround: front %.1f ms, full %.1f ms batched / %.1f ms one by one, x%.2f (%d threads)\n",
+              front_ms / frames, batched_ms / frames, single_ms / frames, std::min(batched_ms, single_ms) / front_ms,
+              threads);
+}
+BENCHMARK_CAPTURE(BM_Surround, cpu_real_roi_2threads, 2)->Unit(benchmark::kMillisecond)->UseRealTime()->Iterations(1);
 
 }  // namespace
 

@@ -1,0 +1,63 @@
+#include "net/surround.h"
+
+#include <chrono>
+
+namespace voxeld {
+
+namespace {
+
+int network_stride(const DetectorConfig& c) {
+  int s = c.bev_stride();
+  for (int k : c.rpn_strides) s *= k;
+  return s;
+}
+
+void add_times(StageTimes& sum, const StageTimes& t) {
+  sum.voxelize += t.voxelize, sum.vfe += t.vfe, sum.backbone_3d += t.backbone_3d, sum.backbone_2d += t.backbone_2d;
+  sum.dense_head += t.dense_head, sum.roi_head += t.roi_head, sum.postprocess += t.postprocess;
+}
+
+}  // namespace
+
+SurroundDetector::SurroundDetector(const Detector& model, const SurroundOptions& options)
+    : options_(options),
+      geometry_(surround_geometry(model.config(), options.margin, network_stride(model.config()))),
+      sectors_(model.with_point_range(geometry_.sector_range)) {}
+
+std::vector<Detection> SurroundDetector::detect(const PointCloud& scan, StageTimes* times,
+                                                const DetectOptions& options) {
+  const auto start = std::chrono::steady_clock::now();
+  std::vector<PointCloud> clouds;
+  for (int k = 0; k < kSurroundSectors; ++k) clouds.push_back(sector_points(scan, k, options_.margin));
+  const double split_ms = std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - start).count();
+  StageTimes sum;
+  sum.voxelize = split_ms;
+  std::vector<std::vector<Detection>> found;
+  if (options_.batched) {
+    std::vector<const PointCloud*> batch;
+    for (const PointCloud& c : clouds) batch.push_back(&c);
+    StageTimes t;
+    found = sectors_->detect_batch(batch, std::vector<DetectOptions>(clouds.size(), options), &t);
+    add_times(sum, t);
+  } else {
+    for (const PointCloud& c : clouds) {
+      StageTimes t;
+      found.push_back(sectors_->detect(c, &t, options));
+      add_times(sum, t);
+    }
+  }
+  const auto merge_start = std::chrono::steady_clock::now();
+  const DetectorConfig& c = sectors_->config();
+  std::vector<std::vector<ScoredBox>> boxes(found.size());
+  for (size_t k = 0; k < found.size(); ++k)
+    for (const Detection& d : found[k]) boxes[k].push_back({d.box, d.score, d.class_index});
+  const double nms_iou = options.nms_iou >= 0 ? options.nms_iou : c.nms_iou;
+  std::vector<Detection> merged;
+  for (const ScoredBox& b : merge_sector_boxes(boxes, options_.tolerance, nms_iou, kSurroundSectors * c.nms_post))
+    merged.push_back({b.box, b.class_index, c.classes[static_cast<size_t>(b.class_index)].name, b.score});
+  sum.postprocess += std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - merge_start).count();
+  if (times != nullptr) *times = sum;
+  return merged;
+}
+
+}  // namespace voxeld
