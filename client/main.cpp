@@ -32,7 +32,7 @@ int main(int argc, char** argv) {
 
   struct {
     std::vector<std::string> files;
-    std::string calib, image, out_dir, format = "json", view = "bev", classes;
+    std::string calib, image, out_dir, format = "json", view = "bev", classes, fov = "front";
     double score_threshold = -1, nms_iou = -1;
     bool first_stage_only = false;
   } det;
@@ -50,6 +50,9 @@ int main(int argc, char** argv) {
   detect->add_option("--classes", det.classes, "Keep only these classes (comma separated)");
   detect->add_flag("--first-stage-only", det.first_stage_only,
                    "A two-stage model answers with its dense head's (RPN's) own boxes");
+  detect->add_option("--fov", det.fov, "front (ahead; the camera's view with --calib) or full (all around the sensor)")
+      ->check(CLI::IsMember({"front", "full"}))
+      ->capture_default_str();
 
   CLI::App* models = app.add_subcommand("models", "Models the server can serve");
   models->require_subcommand(1);
@@ -184,6 +187,7 @@ int main(int argc, char** argv) {
       if (det.score_threshold >= 0) query += "&score_threshold=" + std::to_string(det.score_threshold);
       if (det.nms_iou >= 0) query += "&nms_iou=" + std::to_string(det.nms_iou);
       if (det.first_stage_only) query += "&first_stage_only=true";
+      if (det.fov != "front") query += "&fov=" + det.fov;
       if (!det.classes.empty()) query += "&classes=" + det.classes;
       json all = json::array();
       for (const std::string& file : det.files) {

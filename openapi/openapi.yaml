@@ -61,6 +61,11 @@ components:
           type: array
           items: {type: number}
         alpha: {type: number}
+        in_camera_view:
+          type: boolean
+          description: >
+            fov=full with a calibration: whether the box lies in the camera's view (in front of the camera and
+            projecting into the image); only such boxes carry camera_box, bbox and alpha
     Timings:
       type: object
       required: [voxelize, vfe, backbone_3d, backbone_2d, dense_head, roi_head, postprocess, total]
@@ -75,11 +80,18 @@ components:
         total: {type: number}
     DetectResponse:
       type: object
-      required: [detections, num_points, timings_ms, model]
+      required: [detections, fov, num_points, timings_ms, model]
       properties:
         detections:
           type: array
           items: {$ref: '#/components/schemas/Detection'}
+        fov:
+          type: string
+          enum: [front, full]
+          description: "front: the model's range ahead (the camera's view with a calibration); full: all around"
+        camera_view_note:
+          type: string
+          description: "fov=full with a calibration: says which boxes carry camera fields and how many are in view"
         num_points: {type: integer}
         timings_ms: {$ref: '#/components/schemas/Timings'}
         model: {type: string, description: "checksum of the checkpoint that answered"}
@@ -93,6 +105,7 @@ components:
         score_threshold: {type: number, minimum: 0, maximum: 1}
         nms_iou: {type: number, minimum: 0, maximum: 1}
         first_stage_only: {type: boolean, description: "a two-stage model answers with its dense head's own boxes"}
+        fov: {type: string, enum: [front, full], default: front, description: "see the fov query parameter"}
         classes: {type: array, items: {type: string}}
         format: {type: string, enum: [json, kitti, png]}
         view: {type: string, enum: [bev, camera]}
@@ -152,6 +165,15 @@ components:
         config: {type: string, description: "the checkpoint's full config (key = value lines)"}
         classes: {type: array, items: {type: string}}
         point_range: {type: array, items: {type: number}, minItems: 6, maxItems: 6}
+        surround:
+          type: object
+          required: [sectors, sector_point_range, margin_m, full_radius_m]
+          description: "fov=full: the scan's quarter-turn sectors, each detected on this wider grid"
+          properties:
+            sectors: {type: integer, example: 4}
+            sector_point_range: {type: array, items: {type: number}, minItems: 6, maxItems: 6}
+            margin_m: {type: number, description: "points kept beyond each side of a sector's 90-degree wedge"}
+            full_radius_m: {type: number, description: "every azimuth is covered out to this range"}
         epochs_trained: {type: integer}
         notes: {type: string}
         metrics:
@@ -695,14 +717,20 @@ paths:
         The body is a point cloud (application/octet-stream: a KITTI .bin, float32 x, y, z, reflectance, or a PCD /
         PLY file with cloud_format), a multipart upload with a 'cloud' part (its file name's .pcd or .ply says the
         format, anything else is a .bin; optional 'calib' and 'image' parts), or JSON naming a file under a data root. With a
-        calibration the cloud is cropped to the camera's view and camera-frame fields are added. format=kitti
-        answers KITTI result lines, format=png a picture (bird's-eye view, or the camera image with view=camera).
+        calibration the cloud is cropped to the camera's view and camera-frame fields are added. fov=full detects all
+        around the sensor instead: the whole scan as four quarter-turn sectors, each seen as the model sees the view
+        ahead, the boxes turned back into the sensor's frame and merged across the seams; with a calibration the
+        cloud is then not cropped, and only the boxes in the camera's view carry camera fields (in_camera_view,
+        camera_view_note). format=kitti answers KITTI result lines (the camera's view only, with either fov),
+        format=png a picture (bird's-eye view, all around with fov=full, or the camera image with view=camera).
         The parameters may also be JSON fields of a path request.
       parameters:
         - {name: score_threshold, in: query, schema: {type: number, minimum: 0, maximum: 1}}
         - {name: nms_iou, in: query, schema: {type: number, minimum: 0, maximum: 1}}
         - {name: first_stage_only, in: query, schema: {type: boolean},
            description: "a two-stage model answers with its dense head's (RPN's) own boxes, skipping the RoI head"}
+        - {name: fov, in: query, schema: {type: string, enum: [front, full], default: front},
+           description: "front: the model's range ahead (or the camera's view); full: all around the sensor"}
         - {name: classes, in: query, schema: {type: string}, description: "comma-separated labels to keep"}
         - {name: calib_path, in: query, schema: {type: string}, description: "with an octet-stream body"}
         - {name: image_path, in: query, schema: {type: string}, description: "with an octet-stream body"}

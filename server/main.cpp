@@ -131,6 +131,11 @@ int main(int argc, char** argv) {
   detect_cmd->add_option("--nms-iou", detect.nms_iou, "Rotated BEV IoU of the final NMS (default: the model's)");
   detect_cmd->add_flag("--first-stage-only", detect.first_stage_only,
                        "Two-stage model: score the dense head's (RPN's) own boxes, skipping the RoI head");
+  detect_cmd
+      ->add_option("--fov", detect.fov,
+                   "front (the model's range ahead; the camera's view with --calib) or full (all around the "
+                   "sensor: four quarter-turn sectors)")
+      ->capture_default_str();
   detect_cmd->add_option("--threads", detect.threads, "Compute threads")->capture_default_str();
   detect_cmd->add_option("--device", detect.device, "cpu, cuda or cuda:N")->capture_default_str();
   detect_cmd->add_option("--progress-file", detect.progress_file, "Keep JSON progress in this file (server jobs)");

@@ -92,12 +92,19 @@ bool centre_in_wedge(const Box3D& b, double tolerance) {
   return std::abs(b.y) - b.x <= tolerance * std::sqrt(2.0);
 }
 
+bool holds_sensor(const Box3D& b) {
+  // The origin in the box's own axes.
+  const double c = std::cos(b.heading), s = std::sin(b.heading);
+  const double u = -b.x * c - b.y * s, v = b.x * s - b.y * c;
+  return std::abs(u) <= b.dx / 2 && std::abs(v) <= b.dy / 2;
+}
+
 std::vector<ScoredBox> merge_sector_boxes(const std::vector<std::vector<ScoredBox>>& per_sector, double tolerance,
                                           double nms_iou, int max_keep) {
   std::vector<ScoredBox> all;
   for (size_t k = 0; k < per_sector.size(); ++k) {
     for (const ScoredBox& b : per_sector[k]) {
-      if (!centre_in_wedge(b.box, tolerance)) continue;
+      if (!centre_in_wedge(b.box, tolerance) || holds_sensor(b.box)) continue;
       all.push_back({turn_quarters(b.box, static_cast<int>(k)), b.score, b.class_index});
     }
   }

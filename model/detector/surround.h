@@ -46,11 +46,14 @@ PointCloud sector_points(const PointCloud& scan, int sector, double margin);
 // (|y| - x <= tolerance * sqrt(2)). With tolerance 0 the seams are half-open (-x <= y < x): each azimuth belongs
 // to exactly one sector.
 bool centre_in_wedge(const Box3D& box_in_sector, double tolerance = 0);
+// Whether the box's bird's-eye footprint contains the sensor (x = y = 0).
+bool holds_sensor(const Box3D& box);
 
 // The sectors' boxes (each in its sector's frame, per_sector[k] for sector k) as one set in the sensor's frame:
 // those with centres within `tolerance` of their own wedge (a car on a seam, placed just across it by both of
 // the sectors that see it, is kept by both and not lost by either), turned back, then rotated NMS per class at
-// `nms_iou` (the seams' duplicates), at most max_keep.
+// `nms_iou` (the seams' duplicates), at most max_keep. A box whose footprint holds the sensor itself is dropped: it
+// is the vehicle the sensor rides on, which the sector looking back sees in its own returns.
 std::vector<ScoredBox> merge_sector_boxes(const std::vector<std::vector<ScoredBox>>& per_sector, double tolerance,
                                           double nms_iou, int max_keep);
 

@@ -32,17 +32,22 @@ std::vector<Detection> SurroundDetector::detect(const PointCloud& scan, StageTim
   const double split_ms = std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - start).count();
   StageTimes sum;
   sum.voxelize = split_ms;
-  std::vector<std::vector<Detection>> found;
-  if (options_.batched) {
-    std::vector<const PointCloud*> batch;
-    for (const PointCloud& c : clouds) batch.push_back(&c);
+  // A sector without points (a cloud cropped to one camera, say) has nothing to detect and skips the network.
+  std::vector<std::vector<Detection>> found(clouds.size());
+  std::vector<const PointCloud*> batch;
+  std::vector<size_t> sector;
+  for (size_t k = 0; k < clouds.size(); ++k)
+    if (clouds[k].rows() > 0) batch.push_back(&clouds[k]), sector.push_back(k);
+  if (options_.batched && !batch.empty()) {
     StageTimes t;
-    found = sectors_->detect_batch(batch, std::vector<DetectOptions>(clouds.size(), options), &t);
+    std::vector<std::vector<Detection>> out =
+        sectors_->detect_batch(batch, std::vector<DetectOptions>(batch.size(), options), &t);
+    for (size_t j = 0; j < batch.size(); ++j) found[sector[j]] = std::move(out[j]);
     add_times(sum, t);
   } else {
-    for (const PointCloud& c : clouds) {
+    for (size_t j = 0; j < batch.size(); ++j) {
       StageTimes t;
-      found.push_back(sectors_->detect(c, &t, options));
+      found[sector[j]] = sectors_->detect(*batch[j], &t, options);
       add_times(sum, t);
     }
   }

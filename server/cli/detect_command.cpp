@@ -1,4 +1,5 @@
 #include <chrono>
+#include <cmath>
 #include <cstdio>
 #include <filesystem>
 
@@ -10,6 +11,7 @@
 #include "format/detections_json.h"
 #include "kitti/dataset.h"
 #include "net/detector.h"
+#include "net/surround.h"
 #include "render/render.h"
 
 namespace fs = std::filesystem;
@@ -38,6 +40,11 @@ int run_detect(const DetectArgs& args) {
   if (args.cloud_file.empty() == args.data_root.empty()) {
     throw invalid_input("give either one point cloud FILE or --data ROOT --frames LIST --out DIR");
   }
+  const FieldOfView fov = parse_field_of_view(args.fov, "--fov");
+  if (fov == FieldOfView::Full && args.cloud_file.empty())
+    throw invalid_input(
+        "--fov full: KITTI result files (--data) hold the camera's view only; detect one FILE, or "
+        "use --fov front");
   set_compute_threads(args.threads);
   auto detector = Detector::load(args.model);
   detector->set_device(args.device);
@@ -52,26 +59,35 @@ int run_detect(const DetectArgs& args) {
     const PointCloud cloud = read_point_cloud(args.cloud_file);
     std::optional<Calibration> calib;
     if (!args.calib_file.empty()) calib = read_calibration(args.calib_file);
-    const PointCloud points = crop_points(cloud, calib, std::nullopt, config);
     StageTimes times;
-    const auto dets = detector->detect(points, &times, options);
+    std::vector<Detection> dets;
+    BevOptions bev;
+    if (fov == FieldOfView::Full) {
+      SurroundDetector surround(*detector);
+      dets = surround.detect(cloud, &times, options);
+      const double r = std::ceil(surround.geometry().full_radius / 10) * 10;
+      bev.x_min = -r, bev.x_max = r, bev.y_min = -r, bev.y_max = r;
+    } else {
+      dets = detector->detect(crop_points(cloud, calib, std::nullopt, config), &times, options);
+    }
     if (args.json) {
-      std::printf("%s\n",
-                  format::detections_json(dets, static_cast<long>(cloud.rows()), times, calib ? &*calib : nullptr)
-                      .dump(2)
-                      .c_str());
+      std::printf("%s\n", format::detections_json(dets, static_cast<long>(cloud.rows()), times,
+                                                  calib ? &*calib : nullptr, std::nullopt, fov)
+                              .dump(2)
+                              .c_str());
     } else {
       for (const Detection& d : dets) {
         std::printf("%s %.3f  [%.2f, %.2f, %.2f, %.2f, %.2f, %.2f, %.3f]\n", d.label.c_str(), d.score, d.box.x, d.box.y,
                     d.box.z, d.box.dx, d.box.dy, d.box.dz, d.box.heading);
       }
     }
+    std::fflush(stdout);  // the answer whole before the stage times on stderr, where both go to one terminal
     print_times(times);
     if (!args.render_dir.empty()) {
       fs::create_directories(args.render_dir);
       const std::string out =
           (fs::path(args.render_dir) / (fs::path(args.cloud_file).stem().string() + "_bev.png")).string();
-      write_png(out, render_bev_png(cloud, draw_boxes(dets), BevOptions{}));
+      write_png(out, render_bev_png(cloud, draw_boxes(dets), bev));
       std::fprintf(stderr, "picture: %s\n", out.c_str());
     }
     return 0;

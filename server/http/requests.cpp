@@ -246,6 +246,14 @@ DetectRequest parse_detect_request(const httplib::Request& req, const RequestLim
       throw ApiError(ErrorType::InvalidRequest, "first_stage_only must be true or false, got '" + v + "'");
     r.first_stage_only = v == "true" || v == "1";
   }
+  // fov: front (the model's own range ahead, or the camera's view with a calibration) or full (all around).
+  const std::string fov =
+      is_json && body.contains("fov") ? string_field(body, "fov", false) : req.get_param_value("fov");
+  if (!fov.empty()) {
+    if (fov != "front" && fov != "full")
+      throw ApiError(ErrorType::InvalidRequest, "fov must be front or full, got '" + fov + "'");
+    r.fov = parse_field_of_view(fov);
+  }
   if (is_json && body.contains("classes")) {
     if (!body["classes"].is_array()) throw ApiError(ErrorType::InvalidRequest, "classes must be a list of names");
     for (const json& c : body["classes"]) {

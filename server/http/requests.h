@@ -9,6 +9,7 @@
 #include <string>
 #include <vector>
 
+#include "detector/surround.h"
 #include "http/api_error.h"
 #include "http/data_roots.h"
 #include "io/point_cloud.h"
@@ -59,9 +60,10 @@ struct DetectRequest {
   double score_threshold = -1;  // -1: the model's own
   double nms_iou = -1;
   bool first_stage_only = false;
-  std::vector<std::string> classes;  // empty: every class the model detects (checked against it by the route)
-  std::string format = "json";       // json | kitti | png
-  std::string view = "bev";          // bev | camera (png)
+  FieldOfView fov = FieldOfView::Front;  // full: all around the sensor (net/surround.h)
+  std::vector<std::string> classes;      // empty: every class the model detects (checked against it by the route)
+  std::string format = "json";           // json | kitti | png
+  std::string view = "bev";              // bev | camera (png)
 };
 DetectRequest parse_detect_request(const httplib::Request& req, const RequestLimits& limits);
 

@@ -5,6 +5,7 @@
 
 #include <algorithm>
 #include <chrono>
+#include <cmath>
 #include <cstdio>
 #include <cstdlib>
 #include <filesystem>
@@ -197,6 +198,11 @@ json Server::Impl::model_json(const service::ModelInfo& m) const {
           {"config", m.config_text},
           {"classes", m.classes},
           {"point_range", m.point_range},
+          {"surround",
+           {{"sectors", kSurroundSectors},
+            {"sector_point_range", m.surround.sector_range},
+            {"margin_m", m.surround.margin},
+            {"full_radius_m", m.surround.full_radius}}},
           {"epochs_trained", m.epoch},
           {"notes", m.notes},
           {"metrics", recorded_metrics(m.path)}};
@@ -219,6 +225,7 @@ void Server::Impl::detect(const httplib::Request& req, httplib::Response& res) {
   job.options.score_threshold = request.score_threshold;
   job.options.nms_iou = request.nms_iou;
   job.options.first_stage_only = request.first_stage_only;
+  job.fov = request.fov;
   job.classes = request.classes;
 
   const long num_points = static_cast<long>(job.points.rows());
@@ -236,7 +243,12 @@ void Server::Impl::detect(const httplib::Request& req, httplib::Response& res) {
     for (const Detection& d : out.detections) boxes.push_back({d.box, d.label, d.score, BoxStyle::Prediction});
     std::vector<unsigned char> png;
     if (view == "bev") {
-      png = render_bev_png(cloud, boxes, BevOptions{});
+      BevOptions bev;
+      if (request.fov == FieldOfView::Full) {  // all around the sensor, as far as the sectors reach
+        const double r = info ? std::ceil(info->surround.full_radius / 10) * 10 : 60;
+        bev.x_min = -r, bev.x_max = r, bev.y_min = -r, bev.y_max = r;
+      }
+      png = render_bev_png(cloud, boxes, bev);
     } else {
       if (image_bytes) {
         // The renderer reads images from files: an uploaded one goes through a private temporary file.
@@ -261,7 +273,8 @@ void Server::Impl::detect(const httplib::Request& req, httplib::Response& res) {
     res.set_content(std::string(png.begin(), png.end()), "image/png");
     return;
   }
-  json result = format::detections_json(out.detections, num_points, out.times, calib ? &*calib : nullptr);
+  json result = format::detections_json(out.detections, num_points, out.times, calib ? &*calib : nullptr, std::nullopt,
+                                        request.fov);
   result["model"] = out.model_checksum;
   result["batch_size"] = out.batch_size;
   send_json(res, 200, result);

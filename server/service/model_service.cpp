@@ -45,6 +45,8 @@ void ModelService::load(const std::string& path) {
   PointCloud warm(1000, 4);
   for (int i = 0; i < warm.rows(); ++i) warm.row(i) << 5.0f + i * 0.04f, (i % 40) * 0.2f - 4.0f, -1.0f, 0.3f;
   detector->detect(warm);
+  auto surround = std::make_shared<SurroundDetector>(*detector);
+  surround->detect(warm);
   ModelInfo info;
   info.path = path;
   info.checksum = file_checksum(path);
@@ -52,11 +54,13 @@ void ModelService::load(const std::string& path) {
   info.config_text = format_config(detector->config());
   for (const auto& c : detector->config().classes) info.classes.push_back(c.name);
   info.point_range = detector->config().point_range;
+  info.surround = surround->geometry();
   info.notes = meta.notes;
   info.epoch = meta.epoch;
   {
     std::lock_guard<std::mutex> lock(mutex_);
     detector_ = std::move(detector);
+    surround_ = std::move(surround);
     info_ = info;
   }
   metrics_.set_model(info.config_name, info.checksum);
@@ -98,6 +102,7 @@ void ModelService::worker() {
   while (true) {
     std::vector<std::pair<DetectJob, std::promise<DetectOutcome>>> items;
     std::shared_ptr<Detector> detector;
+    std::shared_ptr<SurroundDetector> surround;
     std::string checksum;
     {
       std::unique_lock<std::mutex> lock(mutex_);
@@ -109,27 +114,44 @@ void ModelService::worker() {
       }
       metrics_.set_queue_depth(static_cast<int>(queue_.size()));
       detector = detector_;
+      surround = surround_;
       checksum = info_ ? info_->checksum : "";
     }
     try {
+      // fov=front requests share one forward pass; a fov=full request is a batch of its own four sectors.
       std::vector<PointCloud> points;
       std::vector<const PointCloud*> clouds;
       std::vector<DetectOptions> options;
+      std::vector<size_t> front;
       points.reserve(items.size());
-      for (const auto& item : items) {
-        points.push_back(crop_points(item.first.points, item.first.calib, std::nullopt, detector->config()));
-        options.push_back(item.first.options);
+      for (size_t i = 0; i < items.size(); ++i) {
+        const DetectJob& job = items[i].first;
+        if (job.fov != FieldOfView::Front) continue;
+        points.push_back(crop_points(job.points, job.calib, std::nullopt, detector->config()));
+        options.push_back(job.options);
+        front.push_back(i);
       }
       for (const PointCloud& p : points) clouds.push_back(&p);
-      StageTimes times;
-      std::vector<std::vector<Detection>> results = detector->detect_batch(clouds, options, &times);
-      metrics_.observe_detection(times);
+      std::vector<std::vector<Detection>> results(items.size());
+      std::vector<StageTimes> times(items.size());
+      if (!clouds.empty()) {
+        StageTimes t;
+        std::vector<std::vector<Detection>> found = detector->detect_batch(clouds, options, &t);
+        metrics_.observe_detection(t);
+        for (size_t j = 0; j < front.size(); ++j) results[front[j]] = std::move(found[j]), times[front[j]] = t;
+      }
+      for (size_t i = 0; i < items.size(); ++i) {
+        const DetectJob& job = items[i].first;
+        if (job.fov != FieldOfView::Full) continue;
+        results[i] = surround->detect(job.points, &times[i], job.options);
+        metrics_.observe_detection(times[i]);
+      }
       for (size_t i = 0; i < items.size(); ++i) {
         const DetectJob& job = items[i].first;
         DetectOutcome outcome;
         outcome.detections = std::move(results[i]);
-        outcome.times = times;
-        outcome.batch_size = static_cast<int>(items.size());
+        outcome.times = times[i];
+        outcome.batch_size = job.fov == FieldOfView::Full ? 1 : static_cast<int>(front.size());
         if (!job.classes.empty()) {
           auto& d = outcome.detections;
           d.erase(std::remove_if(d.begin(), d.end(),

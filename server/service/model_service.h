@@ -14,6 +14,7 @@
 
 #include "kitti/calib.h"
 #include "net/detector.h"
+#include "net/surround.h"
 #include "service/metrics.h"
 
 namespace voxeld::service {
@@ -25,15 +26,17 @@ struct ModelInfo {
   std::string config_text;
   std::vector<std::string> classes;
   std::array<double, 6> point_range{};
+  SurroundGeometry surround;  // fov=full: each sector's grid and the range covered all around
   std::string notes;
   int epoch = 0;
 };
 
 struct DetectJob {
-  PointCloud points;                 // as uploaded
-  std::optional<Calibration> calib;  // crops to the camera and adds camera-frame fields
-  DetectOptions options;             // score threshold and NMS IoU; negative: the model's
-  std::vector<std::string> classes;  // keep only these labels; empty: all
+  PointCloud points;                     // as uploaded
+  std::optional<Calibration> calib;      // fov=front: crops to the camera; either: adds camera-frame fields
+  DetectOptions options;                 // score threshold and NMS IoU; negative: the model's
+  FieldOfView fov = FieldOfView::Front;  // full: the scan's four sectors (net/surround.h), one request a pass
+  std::vector<std::string> classes;      // keep only these labels; empty: all
 };
 
 struct DetectOutcome {
@@ -69,6 +72,7 @@ class ModelService {
   std::condition_variable wake_;
   std::deque<std::pair<DetectJob, std::promise<DetectOutcome>>> queue_;
   std::shared_ptr<Detector> detector_;
+  std::shared_ptr<SurroundDetector> surround_;  // the same weights on the sectors' grid, swapped with detector_
   std::optional<ModelInfo> info_;
   bool stopping_ = false;
   std::thread thread_;

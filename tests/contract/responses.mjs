@@ -165,6 +165,11 @@ try {
   form.append("calib", new Blob([calib]), "000000.txt");
   form.append("image", new Blob([image]), "000000.png");
   expect(await det("?format=kitti", form), 200, "detect multipart kitti");
+  const allAround = expect(await det("?fov=full", form), 200, "detect all around with a calibration (fov=full)");
+  if (allAround.json && (allAround.json.fov !== "full" || typeof allAround.json.camera_view_note !== "string" ||
+                         !allAround.json.detections.every(d => typeof d.in_camera_view === "boolean")))
+    failures.push("detect fov=full: no fov, camera_view_note or in_camera_view");
+  expect(await det("?fov=sideways", cloud, "application/octet-stream"), 400, "detect with an unknown fov");
   const png = expect(await det("?format=png&view=camera", form), 200, "detect camera picture");
   if (png.raw.subarray(1, 4).toString() !== "PNG") failures.push("detect png: not a PNG");
   expect(await det("", JSON.stringify({ path: path.join(data, "training", "velodyne", "000001.bin"),

@@ -123,6 +123,17 @@ try {
   await page.uncheck("#first-stage");
   await waitState(page, "ready");
 
+  // All around the sensor (fov=full): the boxes the API answers for the whole scan.
+  await page.check("#fov-full");
+  await page.waitForFunction(() => document.querySelector("#scene").dataset.fov === "full", null, { timeout: 60000 });
+  await waitState(page, "ready");
+  const all = await apiDetect(fs.readFileSync(upload), "?fov=full");
+  sameScores(await drawnScores(page), all.json.detections, "fov=full");
+  await page.screenshot({ path: path.join(shots, "viewer-fov-full.png") });
+  await page.uncheck("#fov-full");
+  await page.waitForFunction(() => document.querySelector("#scene").dataset.fov === "front", null, { timeout: 60000 });
+  await waitState(page, "ready");
+
   // A frame under a data root: its ground truth and the camera picture.
   await page.click("#root-box summary");
   await page.fill("#root-path", data);

@@ -5,6 +5,7 @@
 #include <array>
 #include <cstdio>
 #include <filesystem>
+#include <nlohmann/json.hpp>
 
 #include "common/text.h"
 #include "kitti/dataset.h"
@@ -233,6 +234,33 @@ TEST(CliDetect, OneCloudAsJsonWithStageTimes) {
        {"\"detections\"", "\"box\"", "\"camera_box\"", "\"timings_ms\"", "\"backbone_2d\"", "stages (ms): voxelize"}) {
     EXPECT_NE(r.output.find(field), std::string::npos) << field << "\n" << r.output;
   }
+}
+
+// --fov full: one cloud detected all around the sensor (boxes behind it too), its picture all around; a KITTI tree's
+// result files are the camera's view, so --fov full with --data is refused, as is a name that is no field of view.
+TEST(CliDetect, FullFieldOfViewAllAroundTheSensor) {
+  VOXELD_REQUIRE_KITTI();
+  const std::string t = testing::kitti_dir() + "/training/";
+  testing::TempDir dir;
+  RunResult r = run_voxeld("detect --model " + kZooModel + " " + t + "velodyne/000008.bin --fov full --json --render " +
+                           dir.file("bev"));
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  const size_t start = r.output.find('{'), end = r.output.find("\n}\n");
+  ASSERT_TRUE(start != std::string::npos && end != std::string::npos) << r.output;
+  const auto answer = nlohmann::json::parse(r.output.substr(start, end + 2 - start));
+  EXPECT_EQ(answer["fov"], "full");
+  int behind = 0;
+  for (const auto& d : answer["detections"]) behind += d["box"][0].get<double>() < 0 ? 1 : 0;
+  EXPECT_GT(behind, 0) << "no box behind the sensor:\n" << r.output;
+  EXPECT_TRUE(std::filesystem::exists(dir.file("bev/000008_bev.png")));
+  r = run_voxeld("detect --model " + kZooModel + " --data " + testing::kitti_dir() + " --frames all --out " +
+                 dir.file("out") + " --fov full");
+  EXPECT_EQ(r.exit_code, 2) << r.output;
+  EXPECT_NE(r.output.find("--fov full: KITTI result files (--data) hold the camera's view only"), std::string::npos)
+      << r.output;
+  r = run_voxeld("detect --model " + kZooModel + " " + t + "velodyne/000008.bin --fov behind");
+  EXPECT_EQ(r.exit_code, 2) << r.output;
+  EXPECT_NE(r.output.find("--fov must be front or full, got 'behind'"), std::string::npos) << r.output;
 }
 
 // --device on detect, train and serve: cpu runs; on this CPU build of LibTorch cuda is an error naming why, at

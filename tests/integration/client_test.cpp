@@ -78,6 +78,18 @@ TEST_F(Client, DetectsModelsAndHealth) {
   ASSERT_EQ(r.exit_code, 0) << r.err;
   EXPECT_EQ(json::parse(r.out).size(), 2u);  // one answer a file
 
+  // --fov full reaches the server: all around the sensor, camera fields only for the boxes in view.
+  r = run_client(url_ + " detect " + cloud + " --calib " + calib + " --fov full");
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  const json full = json::parse(r.out);
+  EXPECT_EQ(full["fov"], "full");
+  EXPECT_EQ(one["fov"], "front");
+  EXPECT_TRUE(full.contains("camera_view_note")) << r.out;
+  for (const json& d : full["detections"]) EXPECT_EQ(d.contains("camera_box"), d["in_camera_view"].get<bool>());
+  r = run_client(url_ + " detect " + cloud + " --fov sideways");
+  EXPECT_EQ(r.exit_code, 2) << r.err;  // usage, said before any request
+  EXPECT_NE(r.err.find("--fov"), std::string::npos) << r.err;
+
   r = run_client(url_ + " detect " + cloud + " --calib " + calib + " --format kitti");
   ASSERT_EQ(r.exit_code, 0) << r.err;
   EXPECT_EQ(r.out.rfind("Car ", 0), 0u) << r.out;

@@ -9,10 +9,13 @@
 #include <sys/wait.h>
 #include <unistd.h>
 
+#include <algorithm>
 #include <atomic>
 #include <chrono>
+#include <cmath>
 #include <cstdio>
 #include <cstdlib>
+#include <cstring>
 #include <filesystem>
 #include <nlohmann/json.hpp>
 #include <thread>
@@ -144,6 +147,88 @@ TEST_F(Server, DetectsARealFrameInEveryBodyForm) {
   EXPECT_EQ(first["detections"], a["detections"]);
   EXPECT_EQ(first["timings_ms"]["roi_head"], 0.0);
   EXPECT_EQ(a["timings_ms"]["roi_head"], 0.0);
+}
+
+// fov=full (issue 30): the scan turned half round puts the cars ahead behind the sensor; fov=full finds them there,
+// fov=front does not look. With a calibration only the boxes in the camera's view carry camera fields.
+TEST_F(Server, FullFieldOfViewFindsTheCarsBehind) {
+  VOXELD_REQUIRE_KITTI();
+  auto c = client();
+  const std::string t = testing::kitti_dir() + "/training/";
+  std::string bin = text::read_file(t + "velodyne/000008.bin");
+  std::string turned = bin;  // x, y -> -x, -y: a half turn about z
+  for (size_t i = 0; i + 16 <= turned.size(); i += 16) {
+    for (size_t k = 0; k < 2; ++k) {
+      float v;
+      std::memcpy(&v, turned.data() + i + 4 * k, 4);
+      v = -v;
+      std::memcpy(turned.data() + i + 4 * k, &v, 4);
+    }
+  }
+  auto r = c.Post("/v1/detect", bin, "application/octet-stream");
+  ASSERT_EQ(r->status, 200) << r->body;
+  const json front = json::parse(r->body);
+  EXPECT_EQ(front["fov"], "front");
+  r = c.Post("/v1/detect?fov=full", turned, "application/octet-stream");
+  ASSERT_EQ(r->status, 200) << r->body;
+  const json full = json::parse(r->body);
+  EXPECT_EQ(full["fov"], "full");
+  EXPECT_EQ(full["num_points"], static_cast<long>(bin.size() / 16));
+  r = c.Post("/v1/detect", turned, "application/octet-stream");
+  ASSERT_EQ(r->status, 200) << r->body;
+  const json front_of_turned = json::parse(r->body);
+  int ahead = 0, found_behind = 0;
+  for (const json& f : front["detections"]) {
+    const double x = f["box"][0], y = f["box"][1];
+    if (f["score"].get<double>() < 0.5 || !(std::abs(y) < x - 2)) continue;
+    ++ahead;
+    for (const json& d : full["detections"]) {
+      if (std::hypot(d["box"][0].get<double>() + x, d["box"][1].get<double>() + y) <= 0.3) {
+        ++found_behind;
+        break;
+      }
+    }
+  }
+  ASSERT_GE(ahead, 3) << front.dump();
+  EXPECT_GE(found_behind, ahead - 1) << full.dump();
+  for (const json& d : front_of_turned["detections"]) EXPECT_GE(d["box"][0].get<double>(), 0);  // front looks ahead
+  EXPECT_GT(full["timings_ms"]["total"].get<double>(), 0);
+
+  // A calibration with fov=full: nothing cropped; camera fields exactly for the boxes in view, and a note saying so.
+  r = c.Post("/v1/detect",
+             json{{"path", t + "velodyne/000008.bin"}, {"calib_path", t + "calib/000008.txt"}, {"fov", "full"}}.dump(),
+             "application/json");
+  ASSERT_EQ(r->status, 200) << r->body;
+  const json with_calib = json::parse(r->body);
+  int in_view = 0, out_of_view = 0;
+  for (const json& d : with_calib["detections"]) {
+    const bool seen = d.at("in_camera_view").get<bool>();
+    (seen ? in_view : out_of_view)++;
+    EXPECT_EQ(d.contains("camera_box"), seen) << d.dump();
+    EXPECT_EQ(d.contains("bbox"), seen) << d.dump();
+  }
+  EXPECT_GT(in_view, 0);
+  EXPECT_GT(out_of_view, 0);
+  EXPECT_NE(with_calib.at("camera_view_note").get<std::string>().find(std::to_string(in_view) + " of "),
+            std::string::npos)
+      << with_calib["camera_view_note"];
+  r = c.Post("/v1/detect?fov=full&format=kitti&calib_path=" + t + "calib/000008.txt", bin, "application/octet-stream");
+  ASSERT_EQ(r->status, 200) << r->body;
+  EXPECT_EQ(static_cast<int>(std::count(r->body.begin(), r->body.end(), '\n')), in_view);  // the camera's view only
+  r = c.Post("/v1/detect?fov=full&format=png", turned, "application/octet-stream");
+  ASSERT_EQ(r->status, 200);
+  EXPECT_EQ(r->get_header_value("Content-Type"), "image/png");
+
+  r = c.Get("/v1/models/current");
+  ASSERT_EQ(r->status, 200);
+  const json m = json::parse(r->body);
+  EXPECT_EQ(m["surround"]["sectors"], 4);
+  EXPECT_DOUBLE_EQ(m["surround"]["full_radius_m"].get<double>(), 51.2);
+
+  expect_error(c.Post("/v1/detect?fov=sideways", bin, "application/octet-stream"), 400,
+               "fov must be front or full, got 'sideways'");
+  expect_error(c.Post("/v1/detect", json{{"path", t + "velodyne/000008.bin"}, {"fov", 360}}.dump(), "application/json"),
+               400, "fov");
 }
 
 TEST_F(Server, BadUploadsAreJsonErrors) {

@@ -109,6 +109,11 @@ TEST(SurroundGeometry, MergeTurnsBoxesBackAndKeepsASeamCarOnce) {
   per_sector[0].push_back({seam, 0.8f, 0});
   Box3D seam_from_1 = turn_quarters(Box3D{20.4, 20, -1, 4, 1.7, 1.5, 0.8}, -1);  // just inside sector 0's wedge
   per_sector[1].push_back({seam_from_1, 0.7f, 0});
+  // The vehicle the sensor rides on, seen by the sector looking back: its box holds the sensor, dropped.
+  per_sector[2].push_back({Box3D{0.3, 0.4, -0.9, 4.1, 1.7, 1.6, 3.05}, 0.46f, 0});
+  EXPECT_TRUE(holds_sensor(Box3D{0.3, 0.4, -0.9, 4.1, 1.7, 1.6, 3.05}));
+  EXPECT_FALSE(holds_sensor(Box3D{0.3, 1.0, -0.9, 4.1, 1.7, 1.6, 0}));        // beside it, 0.15 m clear
+  EXPECT_TRUE(holds_sensor(Box3D{0.3, 1.0, -0.9, 4.1, 1.7, 1.6, M_PI / 2}));  // turned across it
   // A box outside its sector's wedge (it belongs to the sector beside): dropped.
   per_sector[3].push_back({Box3D{5, 30, -1, 4, 1.7, 1.5, 0}, 0.95f, 0});
 

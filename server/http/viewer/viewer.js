@@ -262,6 +262,7 @@ let lastSource = null;
 let detectionRun = 0;
 
 function firstStageOnly() { return $("first-stage").checked; }
+function fieldOfView() { return $("fov-full").checked ? "full" : "front"; }
 
 async function detect(source) {
   lastSource = source;
@@ -275,13 +276,16 @@ async function detect(source) {
     let detections, points, truth = [], camera = null;
     if (source.kind === "upload") {
       const form = () => { const f = new FormData(); f.append("cloud", source.file, source.file.name); return f; };
-      const query = firstStageOnly() ? "?first_stage_only=true" : "";
+      const params = new URLSearchParams();
+      if (firstStageOnly()) params.set("first_stage_only", "true");
+      if (fieldOfView() === "full") params.set("fov", "full");
+      const query = params.toString() ? "?" + params.toString() : "";
       [detections, points] = await Promise.all([
         api("POST", "/v1/detect" + query, { body: form() }),
         api("POST", "/v1/points", { body: form(), as: "arraybuffer" })]);
     } else {
       const f = source.frame;
-      const request = { path: f.cloud, first_stage_only: firstStageOnly() };
+      const request = { path: f.cloud, first_stage_only: firstStageOnly(), fov: fieldOfView() };
       if (f.calib) request.calib_path = f.calib;
       const jobs = [api("POST", "/v1/detect", { json: request }),
                     api("POST", "/v1/points", { json: { path: f.cloud }, as: "arraybuffer" }),
@@ -314,6 +318,8 @@ async function detect(source) {
     $("scene-hint").hidden = true;
     sceneEl.dataset.points = String(scene.cloud.length / 4);
     sceneEl.dataset.model = detections.model;
+    sceneEl.dataset.fov = detections.fov;
+    sceneEl.dataset.boxesBehind = String(detections.detections.filter(d => d.box[0] < 0).length);
     sceneEl.dataset.state = "ready";
   } catch (e) {
     if (run !== detectionRun) return;
@@ -689,6 +695,7 @@ function main() {
   });
   $("show-truth").addEventListener("change", drawBoxes);
   $("first-stage").addEventListener("change", () => { if (lastSource) detect(lastSource); });
+  $("fov-full").addEventListener("change", () => { if (lastSource) detect(lastSource); });
   $("bev-toggle").addEventListener("click", toggleBev);
   $("jobs-refresh").addEventListener("click", loadJobs);
   $("job-cancel").addEventListener("click", async () => {
