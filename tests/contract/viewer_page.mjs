@@ -129,7 +129,9 @@ try {
   await waitState(page, "ready");
   const all = await apiDetect(fs.readFileSync(upload), "?fov=full");
   sameScores(await drawnScores(page), all.json.detections, "fov=full");
+  await page.click("#bev-toggle");  // seen from above: the boxes all around
   await page.screenshot({ path: path.join(shots, "viewer-fov-full.png") });
+  await page.click("#bev-toggle");
   await page.uncheck("#fov-full");
   await page.waitForFunction(() => document.querySelector("#scene").dataset.fov === "front", null, { timeout: 60000 });
   await waitState(page, "ready");

@@ -313,6 +313,7 @@ async function detect(source) {
     } else {
       figure.hidden = true;
     }
+    aimCameras(detections.fov);
     drawPoints();
     drawBoxes();
     $("scene-hint").hidden = true;
@@ -359,6 +360,22 @@ async function listFrames() {
 function openFrame() {
   const f = listedFrames.find(x => x.id === $("frame-list").value);
   if (f) detect({ kind: "frame", frame: f, root: $("root-path").value.trim(), split: $("root-split").value });
+}
+
+// The cameras aimed at what a detection covers: ahead of the sensor (fov=front), or around it (fov=full).
+let aimedAt = "front";
+function aimCameras(fov) {
+  if (fov === aimedAt) return;
+  aimedAt = fov;
+  const around = fov === "full";
+  scene.perspective.position.set(around ? -30 : -12, around ? -30 : 0, around ? 40 : 9);
+  scene.orbit.target.set(around ? 0 : 14, 0, 0);
+  scene.orthographic.position.set(around ? 0 : 25, 0, 100);
+  scene.orthographic.zoom = around ? 0.6 : 1;  // the sectors reach 51.2 m every way
+  scene.orthographic.updateProjectionMatrix();
+  scene.pan.target.set(around ? 0 : 25, 0, 0);
+  scene.orbit.update();
+  scene.pan.update();
 }
 
 function toggleBev() {
