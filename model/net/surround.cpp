@@ -19,9 +19,13 @@ void add_times(StageTimes& sum, const StageTimes& t) {
 
 }  // namespace
 
+SurroundGeometry SurroundDetector::geometry_for(const DetectorConfig& model, const SurroundOptions& options) {
+  return surround_geometry(model, options.margin, network_stride(model));
+}
+
 SurroundDetector::SurroundDetector(const Detector& model, const SurroundOptions& options)
     : options_(options),
-      geometry_(surround_geometry(model.config(), options.margin, network_stride(model.config()))),
+      geometry_(geometry_for(model.config(), options)),
       sectors_(model.with_point_range(geometry_.sector_range)) {}
 
 std::vector<Detection> SurroundDetector::detect(const PointCloud& scan, StageTimes* times,

@@ -30,6 +30,8 @@ class SurroundDetector {
   std::vector<Detection> detect(const PointCloud& scan, StageTimes* times = nullptr, const DetectOptions& options = {});
 
   const SurroundGeometry& geometry() const { return geometry_; }
+  // The sectors' geometry a model would get, without copying its weights.
+  static SurroundGeometry geometry_for(const DetectorConfig& model, const SurroundOptions& options = {});
   const DetectorConfig& sector_config() const { return sectors_->config(); }
 
  private:

@@ -2,6 +2,7 @@
 
 #include <algorithm>
 #include <cstdio>
+#include <exception>
 #include <fstream>
 
 #include "common/error.h"
@@ -45,8 +46,6 @@ void ModelService::load(const std::string& path) {
   PointCloud warm(1000, 4);
   for (int i = 0; i < warm.rows(); ++i) warm.row(i) << 5.0f + i * 0.04f, (i % 40) * 0.2f - 4.0f, -1.0f, 0.3f;
   detector->detect(warm);
-  auto surround = std::make_shared<SurroundDetector>(*detector);
-  surround->detect(warm);
   ModelInfo info;
   info.path = path;
   info.checksum = file_checksum(path);
@@ -54,13 +53,13 @@ void ModelService::load(const std::string& path) {
   info.config_text = format_config(detector->config());
   for (const auto& c : detector->config().classes) info.classes.push_back(c.name);
   info.point_range = detector->config().point_range;
-  info.surround = surround->geometry();
+  info.surround = SurroundDetector::geometry_for(detector->config());
   info.notes = meta.notes;
   info.epoch = meta.epoch;
   {
     std::lock_guard<std::mutex> lock(mutex_);
     detector_ = std::move(detector);
-    surround_ = std::move(surround);
+    surround_.reset();  // built on the new model's first fov=full request
     info_ = info;
   }
   metrics_.set_model(info.config_name, info.checksum);
@@ -117,12 +116,16 @@ void ModelService::worker() {
       surround = surround_;
       checksum = info_ ? info_->checksum : "";
     }
+    // fov=front requests share one forward pass; a fov=full request is a batch of its own four sectors. A failure
+    // fails the requests it belongs to, not the others of the batch.
+    std::vector<std::vector<Detection>> results(items.size());
+    std::vector<StageTimes> times(items.size());
+    std::vector<std::exception_ptr> errors(items.size());
+    std::vector<size_t> front;
     try {
-      // fov=front requests share one forward pass; a fov=full request is a batch of its own four sectors.
       std::vector<PointCloud> points;
       std::vector<const PointCloud*> clouds;
       std::vector<DetectOptions> options;
-      std::vector<size_t> front;
       points.reserve(items.size());
       for (size_t i = 0; i < items.size(); ++i) {
         const DetectJob& job = items[i].first;
@@ -132,42 +135,61 @@ void ModelService::worker() {
         front.push_back(i);
       }
       for (const PointCloud& p : points) clouds.push_back(&p);
-      std::vector<std::vector<Detection>> results(items.size());
-      std::vector<StageTimes> times(items.size());
       if (!clouds.empty()) {
         StageTimes t;
         std::vector<std::vector<Detection>> found = detector->detect_batch(clouds, options, &t);
         metrics_.observe_detection(t);
         for (size_t j = 0; j < front.size(); ++j) results[front[j]] = std::move(found[j]), times[front[j]] = t;
       }
-      for (size_t i = 0; i < items.size(); ++i) {
-        const DetectJob& job = items[i].first;
-        if (job.fov != FieldOfView::Full) continue;
+    } catch (...) {
+      for (size_t i : front) errors[i] = std::current_exception();
+    }
+    for (size_t i = 0; i < items.size(); ++i) {
+      const DetectJob& job = items[i].first;
+      if (job.fov != FieldOfView::Full) continue;
+      try {
+        if (!surround) surround = surround_for(detector);
         results[i] = surround->detect(job.points, &times[i], job.options);
         metrics_.observe_detection(times[i]);
+      } catch (...) {
+        errors[i] = std::current_exception();
       }
-      for (size_t i = 0; i < items.size(); ++i) {
-        const DetectJob& job = items[i].first;
-        DetectOutcome outcome;
-        outcome.detections = std::move(results[i]);
-        outcome.times = times[i];
-        outcome.batch_size = job.fov == FieldOfView::Full ? 1 : static_cast<int>(front.size());
-        if (!job.classes.empty()) {
-          auto& d = outcome.detections;
-          d.erase(std::remove_if(d.begin(), d.end(),
-                                 [&](const Detection& x) {
-                                   return std::find(job.classes.begin(), job.classes.end(), x.label) ==
-                                          job.classes.end();
-                                 }),
-                  d.end());
-        }
-        outcome.model_checksum = checksum;
-        items[i].second.set_value(std::move(outcome));
+    }
+    for (size_t i = 0; i < items.size(); ++i) {
+      if (errors[i]) {
+        items[i].second.set_exception(errors[i]);
+        continue;
       }
-    } catch (...) {
-      for (auto& item : items) item.second.set_exception(std::current_exception());
+      const DetectJob& job = items[i].first;
+      DetectOutcome outcome;
+      outcome.detections = std::move(results[i]);
+      outcome.times = times[i];
+      outcome.batch_size = job.fov == FieldOfView::Full ? 1 : static_cast<int>(front.size());
+      if (!job.classes.empty()) {
+        auto& d = outcome.detections;
+        d.erase(std::remove_if(d.begin(), d.end(),
+                               [&](const Detection& x) {
+                                 return std::find(job.classes.begin(), job.classes.end(), x.label) == job.classes.end();
+                               }),
+                d.end());
+      }
+      outcome.model_checksum = checksum;
+      items[i].second.set_value(std::move(outcome));
     }
   }
+}
+
+std::shared_ptr<SurroundDetector> ModelService::surround_for(const std::shared_ptr<Detector>& detector) {
+  std::shared_ptr<SurroundDetector> built;
+  try {
+    built = std::make_shared<SurroundDetector>(*detector);
+  } catch (const std::exception& e) {
+    throw Error(Error::Kind::Unsupported,
+                std::string("fov=full: this model's sectors do not fit its network (") + e.what() + ")");
+  }
+  std::lock_guard<std::mutex> lock(mutex_);
+  if (detector_ == detector) surround_ = built;  // kept for the next request unless another model came in meanwhile
+  return built;
 }
 
 }  // namespace voxeld::service

@@ -72,7 +72,10 @@ class ModelService {
   std::condition_variable wake_;
   std::deque<std::pair<DetectJob, std::promise<DetectOutcome>>> queue_;
   std::shared_ptr<Detector> detector_;
-  std::shared_ptr<SurroundDetector> surround_;  // the same weights on the sectors' grid, swapped with detector_
+  // fov=full: the same weights on the sectors' wider grid, built on the first such request (its own copy of the
+  // weights and voxel grid: memory only where used); reset when another model is loaded.
+  std::shared_ptr<SurroundDetector> surround_;
+  std::shared_ptr<SurroundDetector> surround_for(const std::shared_ptr<Detector>& detector);
   std::optional<ModelInfo> info_;
   bool stopping_ = false;
   std::thread thread_;
