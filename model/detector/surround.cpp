@@ -60,7 +60,8 @@ SurroundGeometry surround_geometry(const DetectorConfig& model, double margin, i
   // The whole width (2 * half) a multiple of cells_multiple cells: steps of half that many.
   const double step = model.voxel_size[1] * std::max(1, cells_multiple) / 2;
   const double needed = x_max / std::sqrt(2.0) + margin;
-  const double half = std::ceil(needed / step - 1e-9) * step;
+  // Rounded to the micrometre: whole cells, printed as 38.4 and not 38.400000000000006.
+  const double half = std::round(std::ceil(needed / step - 1e-9) * step * 1e6) / 1e6;
   g.sector_range[1] = std::min(model.point_range[1], -half);
   g.sector_range[4] = std::max(model.point_range[4], half);
   // Along a sector's axis the range ends at x_max; along a seam at the wedge's corner, |y| = min(x_max, half_y).

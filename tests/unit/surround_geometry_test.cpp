@@ -86,8 +86,8 @@ TEST(SurroundGeometry, SectorGridCoversTheWedgeCorners) {
   DetectorConfig c = load_config("cpu_default");  // x 0 .. 51.2, y +/- 25.6, 0.4 m cells
   const SurroundGeometry g = surround_geometry(c, 2.0, 8);
   // 51.2 / sqrt(2) + 2 = 38.2 m, rounded up to whole steps of 4 cells (8 across the full width): 38.4 m.
-  EXPECT_DOUBLE_EQ(g.sector_range[1], -38.4);
-  EXPECT_DOUBLE_EQ(g.sector_range[4], 38.4);
+  EXPECT_EQ(g.sector_range[1], -38.4);
+  EXPECT_EQ(g.sector_range[4], 38.4);
   EXPECT_DOUBLE_EQ(g.sector_range[0], c.point_range[0]);
   EXPECT_DOUBLE_EQ(g.sector_range[3], c.point_range[3]);
   EXPECT_DOUBLE_EQ(g.full_radius, 51.2);
