@@ -34,7 +34,7 @@ int main(int argc, char** argv) {
     std::vector<std::string> files;
     std::string calib, image, out_dir, format = "json", view = "bev", classes, fov = "front";
     double score_threshold = -1, nms_iou = -1;
-    bool first_stage_only = false;
+    bool first_stage_only = false, test_time_flip = false;
   } det;
   CLI::App* detect = app.add_subcommand("detect", "Detect objects in KITTI .bin clouds (uploaded)");
   detect->add_option("files", det.files, "KITTI .bin point clouds")->required()->check(CLI::ExistingFile);
@@ -50,6 +50,8 @@ int main(int argc, char** argv) {
   detect->add_option("--classes", det.classes, "Keep only these classes (comma separated)");
   detect->add_flag("--first-stage-only", det.first_stage_only,
                    "A two-stage model answers with its dense head's (RPN's) own boxes");
+  detect->add_flag("--test-time-flip", det.test_time_flip,
+                   "Detect the cloud and its mirror image (y -> -y) and fuse the two views' boxes");
   detect->add_option("--fov", det.fov, "front (ahead; the camera's view with --calib) or full (all around the sensor)")
       ->check(CLI::IsMember({"front", "full"}))
       ->capture_default_str();
@@ -102,7 +104,7 @@ int main(int argc, char** argv) {
     std::string model_name, model_path, classes;
     std::vector<std::string> data;
     long model_job = 0;
-    bool wait = false, first_stage_only = false;
+    bool wait = false, first_stage_only = false, test_time_flip = false;
   } ev;
   CLI::App* eval = jobs->add_subcommand("eval", "Start an eval job (KITTI AP11 / AP40 of a model on a dataset)");
   eval->add_option("--data", ev.data,
@@ -115,6 +117,7 @@ int main(int argc, char** argv) {
   eval->add_option("--classes", ev.classes, "Classes to evaluate (comma separated)");
   eval->add_flag("--first-stage-only", ev.first_stage_only,
                  "Score a two-stage model's dense head (RPN) alone: the second stage's gain");
+  eval->add_flag("--test-time-flip", ev.test_time_flip, "Detect each frame and its mirror image, boxes fused");
   eval->add_flag("--wait", ev.wait, "Follow the job with a progress bar until it ends");
   std::string state_filter;
   CLI::App* list = jobs->add_subcommand("list", "All jobs, newest first");
@@ -188,6 +191,7 @@ int main(int argc, char** argv) {
       if (det.nms_iou >= 0) query += "&nms_iou=" + std::to_string(det.nms_iou);
       if (det.first_stage_only) query += "&first_stage_only=true";
       if (det.fov != "front") query += "&fov=" + det.fov;
+      if (det.test_time_flip) query += "&test_time_flip=true";
       if (!det.classes.empty()) query += "&classes=" + det.classes;
       json all = json::array();
       for (const std::string& file : det.files) {
@@ -261,6 +265,7 @@ int main(int argc, char** argv) {
       if (!ev.model_path.empty()) body["model"] = {{"path", fs::absolute(ev.model_path).string()}};
       if (ev.model_job > 0) body["model"] = {{"job", ev.model_job}};
       if (ev.first_stage_only) body["first_stage_only"] = true;
+      if (ev.test_time_flip) body["test_time_flip"] = true;
       if (!ev.classes.empty()) {
         body["classes"] = json::array();
         std::stringstream ss(ev.classes);

@@ -7,6 +7,7 @@ add_library(voxeld_model STATIC
   detector/roi_targets.cpp
   detector/sample.cpp
   detector/surround.cpp
+  detector/box_fusion.cpp
   detector/targets.cpp
   detector/voxelizer.cpp
   eval/eval_plots.cpp

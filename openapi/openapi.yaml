@@ -105,6 +105,7 @@ components:
         score_threshold: {type: number, minimum: 0, maximum: 1}
         nms_iou: {type: number, minimum: 0, maximum: 1}
         first_stage_only: {type: boolean, description: "a two-stage model answers with its dense head's own boxes"}
+        test_time_flip: {type: boolean, description: "see the test_time_flip query parameter"}
         fov: {type: string, enum: [front, full], default: front, description: "see the fov query parameter"}
         classes: {type: array, items: {type: string}}
         format: {type: string, enum: [json, kitti, png]}
@@ -288,6 +289,10 @@ components:
           type: boolean
           default: false
           description: "a two-stage model is scored on its dense head's (RPN's) own boxes: the second stage's gain"
+        test_time_flip:
+          type: boolean
+          default: false
+          description: "each frame detected with its mirror image, the boxes fused (voxeld detect --test-time-flip)"
     JobProgress:
       type: object
       description: >
@@ -727,6 +732,10 @@ paths:
       parameters:
         - {name: score_threshold, in: query, schema: {type: number, minimum: 0, maximum: 1}}
         - {name: nms_iou, in: query, schema: {type: number, minimum: 0, maximum: 1}}
+        - {name: test_time_flip, in: query, schema: {type: boolean},
+           description: >
+             the cloud and its mirror image (y -> -y) in one batch, their boxes fused: a box both views find keeps the
+             mean of the two, one found in one view only half its score (about twice the time)}
         - {name: first_stage_only, in: query, schema: {type: boolean},
            description: "a two-stage model answers with its dense head's (RPN's) own boxes, skipping the RoI head"}
         - {name: fov, in: query, schema: {type: string, enum: [front, full], default: front},

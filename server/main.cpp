@@ -129,6 +129,8 @@ int main(int argc, char** argv) {
   detect_cmd->add_option("--out", detect.out_dir, "Directory for KITTI result files");
   detect_cmd->add_option("--score-threshold", detect.score_threshold, "Drop detections scoring below this");
   detect_cmd->add_option("--nms-iou", detect.nms_iou, "Rotated BEV IoU of the final NMS (default: the model's)");
+  detect_cmd->add_flag("--test-time-flip", detect.test_time_flip,
+                       "Detect the cloud and its mirror image (y -> -y) in one batch and fuse the two views' boxes");
   detect_cmd->add_flag("--first-stage-only", detect.first_stage_only,
                        "Two-stage model: score the dense head's (RPN's) own boxes, skipping the RoI head");
   detect_cmd

@@ -24,6 +24,7 @@ add_executable(voxeld_unit_tests
   unit/zip_archive_test.cpp
   unit/image_header_test.cpp
   unit/surround_geometry_test.cpp
+  unit/box_fusion_test.cpp
   ${PROJECT_SOURCE_DIR}/server/jobs/job_store.cpp
 )
 target_include_directories(voxeld_unit_tests PRIVATE ${CMAKE_CURRENT_SOURCE_DIR} ${PROJECT_SOURCE_DIR}/server)

@@ -12,6 +12,7 @@
 #include <filesystem>
 
 #include "common/error.h"
+#include "detector/box_fusion.h"
 #include "io/zip_archive.h"
 #include "net/inference.h"
 #include "net/stages.h"
@@ -330,6 +331,47 @@ std::vector<std::vector<Detection>> Detector::detect_batch(const std::vector<con
                                                            StageTimes* times) {
   if (clouds.empty() || clouds.size() != options.size())
     throw invalid_input("detect_batch: one DetectOptions a cloud, at least one cloud");
+  std::vector<size_t> flipped;
+  for (size_t i = 0; i < clouds.size(); ++i)
+    if (options[i].test_time_flip) flipped.push_back(i);
+  if (flipped.empty()) return detect_views(clouds, options, times);
+  // The mirror images join the batch; each view at half the threshold, so that a car one view scores low still
+  // finds its partner.
+  std::vector<PointCloud> mirrors;
+  mirrors.reserve(flipped.size());
+  std::vector<const PointCloud*> views = clouds;
+  std::vector<DetectOptions> view_options = options;
+  for (size_t i : flipped) {
+    mirrors.push_back(mirror_y(*clouds[i]));
+    views.push_back(&mirrors.back());
+    view_options.push_back(options[i]);
+  }
+  const DetectorConfig& c = impl_->config;
+  for (DetectOptions& o : view_options) {
+    if (o.test_time_flip) o.score_threshold = (o.score_threshold >= 0 ? o.score_threshold : c.score_threshold) / 2;
+  }
+  std::vector<std::vector<Detection>> found = detect_views(views, view_options, times);
+  const auto t = std::chrono::steady_clock::now();
+  for (size_t k = 0; k < flipped.size(); ++k) {
+    const size_t i = flipped[k];
+    std::vector<ScoredBox> a, b;
+    for (const Detection& d : found[i]) a.push_back({d.box, d.score, d.class_index});
+    for (const Detection& d : found[clouds.size() + k]) b.push_back({mirror_y(d.box), d.score, d.class_index});
+    const double threshold = options[i].score_threshold >= 0 ? options[i].score_threshold : c.score_threshold;
+    found[i].clear();
+    for (const ScoredBox& f : fuse_two_views(a, b, 0.5)) {
+      if (f.score < threshold || static_cast<int>(found[i].size()) >= c.nms_post) continue;
+      found[i].push_back({f.box, f.class_index, c.classes[static_cast<size_t>(f.class_index)].name, f.score});
+    }
+  }
+  found.resize(clouds.size());
+  if (times != nullptr) times->postprocess += net::ms_since(t);
+  return found;
+}
+
+std::vector<std::vector<Detection>> Detector::detect_views(const std::vector<const PointCloud*>& clouds,
+                                                           const std::vector<DetectOptions>& options,
+                                                           StageTimes* times) {
   torch::NoGradGuard no_grad;
   impl_->network->eval();
   auto t = std::chrono::steady_clock::now();

@@ -38,6 +38,9 @@ struct DetectOptions {
   // The autograd modules as training runs them, instead of the inference plan (BatchNorm folded, fused VFE and
   // RoI pooling: net/inference.h). The same detections within float rounding; the baseline of that test.
   bool reference = false;
+  // Test-time flip: the cloud and its mirror image (y -> -y) in one batch, their boxes fused
+  // (detector/box_fusion.h); each view runs at half the score threshold, the threshold applies to the fused score.
+  bool test_time_flip = false;
 };
 
 // What a checkpoint says about itself besides its weights.
@@ -109,6 +112,9 @@ class Detector {
   Impl& impl() { return *impl_; }
 
  private:
+  // detect_batch without the test-time flip: every cloud one view.
+  std::vector<std::vector<Detection>> detect_views(const std::vector<const PointCloud*>& clouds,
+                                                   const std::vector<DetectOptions>& options, StageTimes* times);
   static std::unique_ptr<Detector> load_verified(const std::string& path, CheckpointMeta* meta);
   std::unique_ptr<Impl> impl_;
 };

@@ -85,6 +85,7 @@ struct DetectArgs {
   double score_threshold = -1;    // < 0: the model's
   double nms_iou = -1;            // < 0: the model's
   bool first_stage_only = false;  // a two-stage model scored on its dense head's boxes
+  bool test_time_flip = false;    // the cloud and its mirror image, boxes fused (DetectOptions::test_time_flip)
   std::string fov = "front";      // front | full (net/surround.h)
   int threads = 2;
   std::string device = "cpu";  // cpu, cuda, cuda:N

@@ -53,6 +53,7 @@ int run_detect(const DetectArgs& args) {
   options.score_threshold = args.score_threshold;
   options.nms_iou = args.nms_iou;
   options.first_stage_only = args.first_stage_only;
+  options.test_time_flip = args.test_time_flip;
   if (args.first_stage_only && !config.roi_head)
     std::fprintf(stderr, "note: %s has one stage; --first-stage-only changes nothing\n", args.model.c_str());
   if (!args.cloud_file.empty()) {

@@ -235,17 +235,21 @@ DetectRequest parse_detect_request(const httplib::Request& req, const RequestLim
   const json& body = r.cloud.body;
   r.score_threshold = number_param(req, is_json ? &body : nullptr, "score_threshold", 0, 1);
   r.nms_iou = number_param(req, is_json ? &body : nullptr, "nms_iou", 0, 1);
-  // first_stage_only: a two-stage model answers with its dense head's own boxes (true/false, or 1/0 in a query).
-  if (is_json && body.contains("first_stage_only")) {
-    if (!body["first_stage_only"].is_boolean())
-      throw ApiError(ErrorType::InvalidRequest, "first_stage_only must be true or false");
-    r.first_stage_only = body["first_stage_only"].get<bool>();
-  } else if (req.has_param("first_stage_only")) {
-    const std::string v = req.get_param_value("first_stage_only");
-    if (v != "true" && v != "false" && v != "1" && v != "0")
-      throw ApiError(ErrorType::InvalidRequest, "first_stage_only must be true or false, got '" + v + "'");
-    r.first_stage_only = v == "true" || v == "1";
-  }
+  // Boolean options: true/false in JSON, or true/false/1/0 in a query.
+  const auto flag = [&](const char* name, bool& out) {
+    if (is_json && body.contains(name)) {
+      if (!body[name].is_boolean())
+        throw ApiError(ErrorType::InvalidRequest, std::string(name) + " must be true or false");
+      out = body[name].get<bool>();
+    } else if (req.has_param(name)) {
+      const std::string v = req.get_param_value(name);
+      if (v != "true" && v != "false" && v != "1" && v != "0")
+        throw ApiError(ErrorType::InvalidRequest, std::string(name) + " must be true or false, got '" + v + "'");
+      out = v == "true" || v == "1";
+    }
+  };
+  flag("first_stage_only", r.first_stage_only);  // a two-stage model answers with its dense head's own boxes
+  flag("test_time_flip", r.test_time_flip);      // the cloud and its mirror image, boxes fused
   // fov: front (the model's own range ahead, or the camera's view with a calibration) or full (all around).
   const std::string fov =
       is_json && body.contains("fov") ? string_field(body, "fov", false) : req.get_param_value("fov");

@@ -61,6 +61,7 @@ struct DetectRequest {
   double nms_iou = -1;
   bool first_stage_only = false;
   FieldOfView fov = FieldOfView::Front;  // full: all around the sensor (net/surround.h)
+  bool test_time_flip = false;           // the cloud and its mirror image, boxes fused
   std::vector<std::string> classes;      // empty: every class the model detects (checked against it by the route)
   std::string format = "json";           // json | kitti | png
   std::string view = "bev";              // bev | camera (png)

@@ -225,6 +225,7 @@ void Server::Impl::detect(const httplib::Request& req, httplib::Response& res) {
   job.options.score_threshold = request.score_threshold;
   job.options.nms_iou = request.nms_iou;
   job.options.first_stage_only = request.first_stage_only;
+  job.options.test_time_flip = request.test_time_flip;
   job.fov = request.fov;
   job.classes = request.classes;
 

@@ -213,7 +213,7 @@ json normalise_train(const json& body, const SpecContext& context) {
 }
 
 json normalise_eval(const json& body, const SpecContext& context) {
-  allow_only(body, "eval job", {"kind", "model", "data", "classes", "first_stage_only"});
+  allow_only(body, "eval job", {"kind", "model", "data", "classes", "first_stage_only", "test_time_flip"});
   json out = {{"kind", "eval"}};
   if (body.contains("model")) {
     out["model"] = verified_checkpoint(body["model"], context, "model");
@@ -269,6 +269,11 @@ json normalise_eval(const json& body, const SpecContext& context) {
     out["classes"] = c;
   }
   out["first_stage_only"] = false;
+  out["test_time_flip"] = false;
+  if (body.contains("test_time_flip")) {
+    if (!body["test_time_flip"].is_boolean()) bad("test_time_flip must be true or false");
+    out["test_time_flip"] = body["test_time_flip"];
+  }
   if (body.contains("first_stage_only")) {
     if (!body["first_stage_only"].is_boolean()) bad("first_stage_only must be true or false");
     out["first_stage_only"] = body["first_stage_only"];
@@ -377,6 +382,7 @@ std::vector<JobCommand> job_commands(const json& request, const std::string& job
                        has_image_set ? image_set : "all", "--out", results, "--threads", std::to_string(threads),
                        "--progress-file", progress}};
     if (request.value("first_stage_only", false)) detect.args.push_back("--first-stage-only");
+    if (request.value("test_time_flip", false)) detect.args.push_back("--test-time-flip");
     if (device != "cpu") detect.args.insert(detect.args.end(), {"--device", device});
     steps.push_back(detect);
     eval.args.insert(eval.args.end(), {"--gt", (fs::path(root) / "training" / "label_2").string()});

@@ -167,7 +167,8 @@ BENCHMARK_CAPTURE(BM_Detect, kitti_voxel_rcnn, std::string("kitti_voxel_rcnn"))
 // ../shared/kitti_extra/ImageSets/all.txt, cropped to the camera. One warm-up pass, then `passes` passes; each
 // stage's mean and p99 over the frames of those passes, the network's GFLOP a frame and its GFLOP/s against the
 // conv peak. threads: compute threads; reference: the autograd modules instead of the inference plan.
-void BM_RealMix(benchmark::State& state, const std::string& model, int threads, bool reference) {
+void BM_RealMix(benchmark::State& state, const std::string& model, int threads, bool reference,
+                bool test_time_flip = false) {
   std::vector<voxeld::PointCloud> clouds;
   const std::pair<std::string, std::string> sets[] = {{kKitti, "val"},
                                                       {std::string(VOXELD_SHARED_DIR) + "/kitti_extra", "all"}};
@@ -186,6 +187,7 @@ void BM_RealMix(benchmark::State& state, const std::string& model, int threads, 
   voxeld::set_compute_threads(threads);
   voxeld::DetectOptions options;
   options.reference = reference;
+  options.test_time_flip = test_time_flip;
   constexpr int kPasses = 5;
   std::vector<voxeld::StageTimes> times;
   double gflop = 0;
@@ -232,6 +234,11 @@ BENCHMARK_CAPTURE(BM_RealMix, cpu_real_roi_2threads, std::string("cpu_real_roi")
     ->UseRealTime()
     ->Iterations(1);
 BENCHMARK_CAPTURE(BM_RealMix, cpu_real_roi_1thread, std::string("cpu_real_roi"), 1, false)
+    ->Unit(benchmark::kMillisecond)
+    ->UseRealTime()
+    ->Iterations(1);
+// With the test-time flip: each frame and its mirror image in one batch, the boxes fused (issue 26's row).
+BENCHMARK_CAPTURE(BM_RealMix, cpu_real_roi_2threads_test_time_flip, std::string("cpu_real_roi"), 2, false, true)
     ->Unit(benchmark::kMillisecond)
     ->UseRealTime()
     ->Iterations(1);

@@ -192,15 +192,18 @@ TEST_F(Jobs, TrainJobFinishesAndItsCheckpointIsServedAndEvaluated) {
   const long job_eval_id = submit(c, job_eval)["id"];
   EXPECT_EQ(get_job(c, job_eval_id)["request"]["model"], ckpt);
   EXPECT_EQ(get_job(c, job_eval_id)["request"]["first_stage_only"], false);
-  // first_stage_only reaches the detection step (a one-stage model: the same boxes).
+  // first_stage_only and test_time_flip reach the detection step (a one-stage model: the same boxes).
   json first_eval = eval_req;
   first_eval["first_stage_only"] = true;
+  first_eval["test_time_flip"] = true;
   const long first_id = submit(c, first_eval)["id"];
   const json first = wait_for(
       c, first_id, [](const json& j) { return j["finished_at"].is_number(); }, 120);
   ASSERT_EQ(first["state"], "succeeded") << first.dump(2);
   EXPECT_EQ(first["request"]["first_stage_only"], true);
   EXPECT_NE(c.Get("/v1/jobs/" + std::to_string(first_id) + "/log")->body.find("--first-stage-only"), std::string::npos);
+  EXPECT_EQ(first["request"]["test_time_flip"], true);
+  EXPECT_NE(c.Get("/v1/jobs/" + std::to_string(first_id) + "/log")->body.find("--test-time-flip"), std::string::npos);
 
   // Served: the job's checkpoint replaces the committed model.
   const std::string before = json::parse(c.Get("/v1/models/current")->body)["checksum"];
@@ -426,6 +429,8 @@ TEST_F(Jobs, BadRequestsAreJsonErrorsNamingTheProblem) {
         "no job 4242");
   check(post({{"kind", "eval"}, {"data", {{"synthkitti", {{"frames", 8}}}}}, {"first_stage_only", "yes"}}), 400,
         "first_stage_only must be true or false");
+  check(post({{"kind", "eval"}, {"data", {{"synthkitti", {{"frames", 8}}}}}, {"test_time_flip", 1}}), 400,
+        "test_time_flip must be true or false");
   check(c.Post("/v1/jobs/77/resume", kAuth, "", "application/json"), 404, "no job 77");
   // Bank pasting needs a bank of real trees; fine-tuning needs a checkpoint that exists.
   const json synth = {{{"synthkitti", {{"frames", 8}}}}};

@@ -231,6 +231,36 @@ TEST_F(Server, FullFieldOfViewFindsTheCarsBehind) {
                400, "fov");
 }
 
+// test_time_flip: the cloud and its mirror image in one batch, boxes fused; the clear cars stay where they were.
+TEST_F(Server, TestTimeFlipKeepsTheClearCars) {
+  VOXELD_REQUIRE_KITTI();
+  auto c = client();
+  const std::string bin = text::read_file(testing::kitti_dir() + "/training/velodyne/000008.bin");
+  auto r = c.Post("/v1/detect", bin, "application/octet-stream");
+  ASSERT_EQ(r->status, 200) << r->body;
+  const json plain = json::parse(r->body);
+  r = c.Post("/v1/detect?test_time_flip=true", bin, "application/octet-stream");
+  ASSERT_EQ(r->status, 200) << r->body;
+  const json flipped = json::parse(r->body);
+  int clear = 0, kept = 0;
+  for (const json& p : plain["detections"]) {
+    if (p["score"].get<double>() < 0.8) continue;
+    ++clear;
+    for (const json& f : flipped["detections"]) {
+      if (std::hypot(f["box"][0].get<double>() - p["box"][0].get<double>(),
+                     f["box"][1].get<double>() - p["box"][1].get<double>()) < 0.3) {
+        ++kept;
+        break;
+      }
+    }
+  }
+  ASSERT_GT(clear, 0);
+  EXPECT_EQ(kept, clear) << flipped.dump();
+  for (const json& f : flipped["detections"]) EXPECT_GE(f["score"].get<double>(), 0.3);  // the model's threshold
+  expect_error(c.Post("/v1/detect?test_time_flip=maybe", bin, "application/octet-stream"), 400,
+               "test_time_flip must be true or false, got 'maybe'");
+}
+
 TEST_F(Server, BadUploadsAreJsonErrors) {
   auto c = client();
   expect_error(c.Post("/v1/detect", "", "application/octet-stream"), 400, "empty body");
