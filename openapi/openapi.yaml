@@ -733,9 +733,8 @@ paths:
         - {name: score_threshold, in: query, schema: {type: number, minimum: 0, maximum: 1}}
         - {name: nms_iou, in: query, schema: {type: number, minimum: 0, maximum: 1}}
         - {name: test_time_flip, in: query, schema: {type: boolean},
-           description: >
-             the cloud and its mirror image (y -> -y) in one batch, their boxes fused: a box both views find keeps the
-             mean of the two, one found in one view only half its score (about twice the time)}
+           description: "the cloud and its mirror image (y -> -y) in one batch, their boxes fused: a box both views
+             find keeps the mean of the two, one found in one view only half its score (about twice the time)"}
         - {name: first_stage_only, in: query, schema: {type: boolean},
            description: "a two-stage model answers with its dense head's (RPN's) own boxes, skipping the RoI head"}
         - {name: fov, in: query, schema: {type: string, enum: [front, full], default: front},
