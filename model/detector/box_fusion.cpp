@@ -22,18 +22,17 @@ Box3D mirror_y(const Box3D& box) {
 
 std::vector<ScoredBox> fuse_two_views(const std::vector<ScoredBox>& a, const std::vector<ScoredBox>& b,
                                       double match_iou) {
-  std::vector<size_t> order_a(a.size()), order_b(b.size());
+  // a's boxes claim partners highest score first; among b's, the best IoU wins.
+  std::vector<size_t> order_a(a.size());
   for (size_t i = 0; i < a.size(); ++i) order_a[i] = i;
-  for (size_t j = 0; j < b.size(); ++j) order_b[j] = j;
   std::stable_sort(order_a.begin(), order_a.end(), [&](size_t x, size_t y) { return a[x].score > a[y].score; });
-  std::stable_sort(order_b.begin(), order_b.end(), [&](size_t x, size_t y) { return b[x].score > b[y].score; });
   std::vector<bool> b_used(b.size(), false);
   std::vector<ScoredBox> fused;
   for (size_t i : order_a) {
     const ScoredBox& p = a[i];
     double best = match_iou;
     size_t match = b.size();
-    for (size_t j : order_b) {
+    for (size_t j = 0; j < b.size(); ++j) {
       if (b_used[j] || b[j].class_index != p.class_index) continue;
       const double dx = b[j].box.x - p.box.x, dy = b[j].box.y - p.box.y;
       if (dx * dx + dy * dy > 25.0) continue;  // 5 m apart: no car overlaps

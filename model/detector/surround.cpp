@@ -3,6 +3,7 @@
 #include <cmath>
 
 #include "common/error.h"
+#include "geometry/box3d.h"
 
 namespace voxeld {
 
@@ -94,10 +95,7 @@ bool centre_in_wedge(const Box3D& b, double tolerance) {
 }
 
 bool holds_sensor(const Box3D& b) {
-  // The origin in the box's own axes.
-  const double c = std::cos(b.heading), s = std::sin(b.heading);
-  const double u = -b.x * c - b.y * s, v = b.x * s - b.y * c;
-  return std::abs(u) <= b.dx / 2 && std::abs(v) <= b.dy / 2;
+  return point_in_box(b, 0, 0, b.z);  // at the box's own height: the footprint only
 }
 
 std::vector<ScoredBox> merge_sector_boxes(const std::vector<std::vector<ScoredBox>>& per_sector, double tolerance,

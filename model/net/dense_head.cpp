@@ -59,7 +59,7 @@ std::vector<Detection> net::decode_detections(const DetectorConfig& c, const Anc
   }
   std::vector<Detection> detections;
   for (const ScoredBox& b : rotated_nms(std::move(boxes), c.nms_iou, c.nms_post)) {
-    detections.push_back({b.box, b.class_index, c.classes[static_cast<size_t>(b.class_index)].name, b.score});
+    detections.push_back(detection_of(b, c));
   }
   return detections;
 }

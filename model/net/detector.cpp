@@ -347,21 +347,27 @@ std::vector<std::vector<Detection>> Detector::detect_batch(const std::vector<con
     view_options.push_back(options[i]);
   }
   const DetectorConfig& c = impl_->config;
-  for (DetectOptions& o : view_options) {
-    if (o.test_time_flip) o.score_threshold = (o.score_threshold >= 0 ? o.score_threshold : c.score_threshold) / 2;
+  std::vector<double> threshold(clouds.size());  // of the fused boxes; each view runs at half of it
+  for (size_t i : flipped) {
+    threshold[i] = options[i].score_threshold >= 0 ? options[i].score_threshold : c.score_threshold;
+    view_options[i].score_threshold = threshold[i] / 2;
   }
+  for (size_t k = 0; k < flipped.size(); ++k)
+    view_options[clouds.size() + k].score_threshold = threshold[flipped[k]] / 2;
   std::vector<std::vector<Detection>> found = detect_views(views, view_options, times);
   const auto t = std::chrono::steady_clock::now();
   for (size_t k = 0; k < flipped.size(); ++k) {
     const size_t i = flipped[k];
     std::vector<ScoredBox> a, b;
-    for (const Detection& d : found[i]) a.push_back({d.box, d.score, d.class_index});
-    for (const Detection& d : found[clouds.size() + k]) b.push_back({mirror_y(d.box), d.score, d.class_index});
-    const double threshold = options[i].score_threshold >= 0 ? options[i].score_threshold : c.score_threshold;
+    for (const Detection& d : found[i]) a.push_back(scored_box_of(d));
+    for (const Detection& d : found[clouds.size() + k]) {
+      b.push_back(scored_box_of(d));
+      b.back().box = mirror_y(d.box);
+    }
     found[i].clear();
     for (const ScoredBox& f : fuse_two_views(a, b, 0.5)) {
-      if (f.score < threshold || static_cast<int>(found[i].size()) >= c.nms_post) continue;
-      found[i].push_back({f.box, f.class_index, c.classes[static_cast<size_t>(f.class_index)].name, f.score});
+      if (f.score < threshold[i] || static_cast<int>(found[i].size()) >= c.nms_post) continue;
+      found[i].push_back(detection_of(f, c));
     }
   }
   found.resize(clouds.size());
@@ -465,7 +471,7 @@ std::vector<Detection> net::refine_detections(const DetectorConfig& c, const std
   }
   std::vector<Detection> detections;
   for (const ScoredBox& b : rotated_nms(std::move(boxes), c.nms_iou, c.nms_post)) {
-    detections.push_back({b.box, b.class_index, c.classes[static_cast<size_t>(b.class_index)].name, b.score});
+    detections.push_back(detection_of(b, c));
   }
   return detections;
 }

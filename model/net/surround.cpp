@@ -59,11 +59,11 @@ std::vector<Detection> SurroundDetector::detect(const PointCloud& scan, StageTim
   const DetectorConfig& c = sectors_->config();
   std::vector<std::vector<ScoredBox>> boxes(found.size());
   for (size_t k = 0; k < found.size(); ++k)
-    for (const Detection& d : found[k]) boxes[k].push_back({d.box, d.score, d.class_index});
+    for (const Detection& d : found[k]) boxes[k].push_back(scored_box_of(d));
   const double nms_iou = options.nms_iou >= 0 ? options.nms_iou : c.nms_iou;
   std::vector<Detection> merged;
   for (const ScoredBox& b : merge_sector_boxes(boxes, options_.tolerance, nms_iou, kSurroundSectors * c.nms_post))
-    merged.push_back({b.box, b.class_index, c.classes[static_cast<size_t>(b.class_index)].name, b.score});
+    merged.push_back(detection_of(b, c));
   sum.postprocess += std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - merge_start).count();
   if (times != nullptr) *times = sum;
   return merged;

@@ -64,6 +64,13 @@ void BevOptions::validate() const {
   if (!(grid_step > 0)) throw invalid_input("bird's-eye view: grid_step must be positive");
 }
 
+BevOptions bev_all_around(double radius) {
+  BevOptions o;
+  const double r = std::ceil(radius / o.grid_step) * o.grid_step;
+  o.x_min = -r, o.x_max = r, o.y_min = -r, o.y_max = r;
+  return o;
+}
+
 std::vector<unsigned char> render_bev_png(const PointCloud& cloud, const std::vector<DrawBox>& boxes,
                                           const BevOptions& o) {
   o.validate();

@@ -33,6 +33,9 @@ struct BevOptions {
   void validate() const;
 };
 
+// A square view centred on the sensor reaching `radius` metres every way, rounded up to the grid step (fov=full).
+BevOptions bev_all_around(double radius);
+
 // PNG bytes of the bird's-eye view: x (forward) points up, y (left) to the left.
 std::vector<unsigned char> render_bev_png(const PointCloud& cloud, const std::vector<DrawBox>& boxes,
                                           const BevOptions& options);

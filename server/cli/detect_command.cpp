@@ -1,5 +1,4 @@
 #include <chrono>
-#include <cmath>
 #include <cstdio>
 #include <filesystem>
 
@@ -66,8 +65,7 @@ int run_detect(const DetectArgs& args) {
     if (fov == FieldOfView::Full) {
       SurroundDetector surround(*detector);
       dets = surround.detect(cloud, &times, options);
-      const double r = std::ceil(surround.geometry().full_radius / 10) * 10;
-      bev.x_min = -r, bev.x_max = r, bev.y_min = -r, bev.y_max = r;
+      bev = bev_all_around(surround.geometry().full_radius);
     } else {
       dets = detector->detect(crop_points(cloud, calib, std::nullopt, config), &times, options);
     }

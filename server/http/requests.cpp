@@ -253,11 +253,7 @@ DetectRequest parse_detect_request(const httplib::Request& req, const RequestLim
   // fov: front (the model's own range ahead, or the camera's view with a calibration) or full (all around).
   const std::string fov =
       is_json && body.contains("fov") ? string_field(body, "fov", false) : req.get_param_value("fov");
-  if (!fov.empty()) {
-    if (fov != "front" && fov != "full")
-      throw ApiError(ErrorType::InvalidRequest, "fov must be front or full, got '" + fov + "'");
-    r.fov = parse_field_of_view(fov);
-  }
+  if (!fov.empty()) r.fov = parse_field_of_view(fov);  // InvalidInput naming the value: a 400
   if (is_json && body.contains("classes")) {
     if (!body["classes"].is_array()) throw ApiError(ErrorType::InvalidRequest, "classes must be a list of names");
     for (const json& c : body["classes"]) {

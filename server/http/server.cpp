@@ -5,7 +5,6 @@
 
 #include <algorithm>
 #include <chrono>
-#include <cmath>
 #include <cstdio>
 #include <cstdlib>
 #include <filesystem>
@@ -244,11 +243,9 @@ void Server::Impl::detect(const httplib::Request& req, httplib::Response& res) {
     for (const Detection& d : out.detections) boxes.push_back({d.box, d.label, d.score, BoxStyle::Prediction});
     std::vector<unsigned char> png;
     if (view == "bev") {
-      BevOptions bev;
-      if (request.fov == FieldOfView::Full) {  // all around the sensor, as far as the sectors reach
-        const double r = info ? std::ceil(info->surround.full_radius / 10) * 10 : 60;
-        bev.x_min = -r, bev.x_max = r, bev.y_min = -r, bev.y_max = r;
-      }
+      // fov=full: all around the sensor, as far as the sectors reach.
+      const BevOptions bev =
+          request.fov == FieldOfView::Full && info ? bev_all_around(info->surround.full_radius) : BevOptions{};
       png = render_bev_png(cloud, boxes, bev);
     } else {
       if (image_bytes) {
