@@ -32,7 +32,7 @@ int main(int argc, char** argv) {
 
   struct {
     std::vector<std::string> files;
-    std::string calib, image, out_dir, format = "json", view = "bev", classes, fov = "front";
+    std::string calib, image, out_dir, format = "json", view = "bev", classes, fov = "front", model;
     double score_threshold = -1, nms_iou = -1;
     bool first_stage_only = false, test_time_flip = false;
   } det;
@@ -52,17 +52,26 @@ int main(int argc, char** argv) {
                    "A two-stage model answers with its dense head's (RPN's) own boxes");
   detect->add_flag("--test-time-flip", det.test_time_flip,
                    "Detect the cloud and its mirror image (y -> -y) and fuse the two views' boxes");
+  detect->add_option("--model", det.model, "A served model's name (default: the server's default model)");
   detect->add_option("--fov", det.fov, "front (ahead; the camera's view with --calib) or full (all around the sensor)")
       ->check(CLI::IsMember({"front", "full"}))
       ->capture_default_str();
 
   CLI::App* models = app.add_subcommand("models", "Models the server can serve");
   models->require_subcommand(1);
-  models->add_subcommand("list", "Checkpoints in the server's model directory");
-  models->add_subcommand("current", "The served model");
-  std::string load_name, load_path;
+  models->add_subcommand("list", "The served models, and the checkpoints of the server's model directory");
+  models->add_subcommand("current", "The default served model");
+  std::string show_name, unload_name, load_name, load_path, load_as;
   long load_job = 0;
-  CLI::App* load = models->add_subcommand("load", "Swap the served model (the old one serves until it is ready)");
+  bool load_default = false;
+  models->add_subcommand("show", "One served model")->add_option("name", show_name, "Its name")->required();
+  models->add_subcommand("unload", "Stop serving a model (requests already queued for it are answered)")
+      ->add_option("name", unload_name, "Its name")
+      ->required();
+  CLI::App* load = models->add_subcommand(
+      "load", "Load a checkpoint and serve it under a name (a name's old model serves until the new one is ready)");
+  load->add_option("--as", load_as, "The name to serve it as (default: replace the default model)");
+  load->add_flag("--default", load_default, "Make it the default model");
   auto* ln = load->add_option("--name", load_name, "A checkpoint in the model directory");
   auto* lp = load->add_option("--path", load_path, "A checkpoint under a data root");
   auto* lj = load->add_option("--job", load_job, "A succeeded train job's checkpoint");
@@ -101,7 +110,7 @@ int main(int argc, char** argv) {
   ip->excludes(ij);
   train->add_flag("--wait", tr.wait, "Follow the job with a progress bar until it ends");
   struct {
-    std::string model_name, model_path, classes;
+    std::string model_name, model_path, model_served, classes;
     std::vector<std::string> data;
     long model_job = 0;
     bool wait = false, first_stage_only = false, test_time_flip = false;
@@ -114,6 +123,7 @@ int main(int argc, char** argv) {
   eval->add_option("--model-name", ev.model_name, "A checkpoint in the model directory (default: the served one)");
   eval->add_option("--model-path", ev.model_path, "A checkpoint under a data root");
   eval->add_option("--model-job", ev.model_job, "A succeeded train job's checkpoint");
+  eval->add_option("--model-served", ev.model_served, "A served model, by its name");
   eval->add_option("--classes", ev.classes, "Classes to evaluate (comma separated)");
   eval->add_flag("--first-stage-only", ev.first_stage_only,
                  "Score a two-stage model's dense head (RPN) alone: the second stage's gain");
@@ -191,6 +201,7 @@ int main(int argc, char** argv) {
       if (det.nms_iou >= 0) query += "&nms_iou=" + std::to_string(det.nms_iou);
       if (det.first_stage_only) query += "&first_stage_only=true";
       if (det.fov != "front") query += "&fov=" + det.fov;
+      if (!det.model.empty()) query += "&model=" + det.model;
       if (det.test_time_flip) query += "&test_time_flip=true";
       if (!det.classes.empty()) query += "&classes=" + det.classes;
       json all = json::array();
@@ -223,13 +234,21 @@ int main(int argc, char** argv) {
         print_json(api.get_json("/v1/models"));
       } else if (models->got_subcommand("current")) {
         print_json(api.get_json("/v1/models/current"));
+      } else if (models->got_subcommand("show")) {
+        print_json(api.get_json("/v1/models/" + show_name));
+      } else if (models->got_subcommand("unload")) {
+        print_json(api.del("/v1/models/" + unload_name));
       } else {
         json body = !load_name.empty()   ? json{{"name", load_name}}
                     : !load_path.empty() ? json{{"path", fs::absolute(load_path).string()}}
                                          : json{{"job", load_job}};
+        if (!load_as.empty()) body["model"] = load_as;
+        if (load_default) body["default"] = true;
         const json m = api.post_json("/v1/models/load", body);
-        std::printf("serving %s (checksum %s, config %s)\n", m.value("path", "").c_str(),
-                    m.value("checksum", "").c_str(), m.value("config_name", "").c_str());
+        std::printf("serving %s as %s%s (checksum %s, config %s, classes %s)\n", m.value("path", "").c_str(),
+                    m.value("name", "").c_str(), m.value("default", false) ? ", the default" : "",
+                    m.value("checksum", "").c_str(), m.value("config_name", "").c_str(),
+                    m.contains("classes") ? m["classes"].dump().c_str() : "[]");
       }
       return 0;
     }
@@ -264,6 +283,7 @@ int main(int argc, char** argv) {
       if (!ev.model_name.empty()) body["model"] = {{"name", ev.model_name}};
       if (!ev.model_path.empty()) body["model"] = {{"path", fs::absolute(ev.model_path).string()}};
       if (ev.model_job > 0) body["model"] = {{"job", ev.model_job}};
+      if (!ev.model_served.empty()) body["model"] = {{"served", ev.model_served}};
       if (ev.first_stage_only) body["first_stage_only"] = true;
       if (ev.test_time_flip) body["test_time_flip"] = true;
       if (!ev.classes.empty()) {

@@ -80,7 +80,7 @@ components:
         total: {type: number}
     DetectResponse:
       type: object
-      required: [detections, fov, num_points, timings_ms, model]
+      required: [detections, fov, num_points, timings_ms, model, model_name]
       properties:
         detections:
           type: array
@@ -95,6 +95,7 @@ components:
         num_points: {type: integer}
         timings_ms: {$ref: '#/components/schemas/Timings'}
         model: {type: string, description: "checksum of the checkpoint that answered"}
+        model_name: {type: string, description: "the name of the served model that answered"}
     DetectPathRequest:
       type: object
       required: [path]
@@ -108,6 +109,7 @@ components:
         test_time_flip: {type: boolean, description: "see the test_time_flip query parameter"}
         fov: {type: string, enum: [front, full], default: front, description: "see the fov query parameter"}
         classes: {type: array, items: {type: string}}
+        model: {type: string, description: "see the model query parameter"}
         format: {type: string, enum: [json, kitti, png]}
         view: {type: string, enum: [bev, camera]}
     FrameFiles:
@@ -158,8 +160,11 @@ components:
               items: {$ref: '#/components/schemas/GroundTruthBox'}
     ModelInfo:
       type: object
-      required: [path, checksum, config_name, config, classes, point_range, epochs_trained, notes, metrics]
+      required: [name, default, path, checksum, config_name, config, classes, point_range, epochs_trained, notes,
+                 metrics, parameters, weight_bytes, surround_built]
       properties:
+        name: {type: string, description: "what detection names it by (POST /v1/detect?model=NAME)"}
+        default: {type: boolean, description: "detection without a model name runs on this one"}
         path: {type: string}
         checksum: {type: string}
         config_name: {type: string}
@@ -176,6 +181,11 @@ components:
             margin_m: {type: number, description: "points kept beyond each side of a sector's 90-degree wedge"}
             full_radius_m: {type: number, description: "every azimuth is covered out to this range"}
         epochs_trained: {type: integer}
+        parameters: {type: integer}
+        weight_bytes: {type: integer, description: "the float32 weights in memory"}
+        surround_built:
+          type: boolean
+          description: "the fov=full sector detector (its own copy of the weights) was built by a first fov=full request"
         notes: {type: string}
         metrics:
           type: object
@@ -186,10 +196,16 @@ components:
             recorded.
     ModelList:
       type: object
-      required: [models, current]
+      required: [models, default, available]
       properties:
         models:
           type: array
+          description: the served models, by name
+          items: {$ref: '#/components/schemas/ModelInfo'}
+        default: {type: string, nullable: true, description: "the model a detection naming none runs on"}
+        available:
+          type: array
+          description: the checkpoints of the model directory (--model-dir), loadable by file name
           items:
             type: object
             required: [name, path, bytes]
@@ -197,14 +213,18 @@ components:
               name: {type: string}
               path: {type: string}
               bytes: {type: integer}
-        current: {type: string, nullable: true}
     LoadRequest:
       type: object
-      description: exactly one of name, path or job
+      description: exactly one of name, path or job; optionally the name to serve it as
       properties:
         name: {type: string, description: "a checkpoint in the model directory"}
         path: {type: string, description: "a checkpoint under a data root"}
         job: {type: integer, description: "a succeeded train job, whose checkpoint is loaded"}
+        model:
+          type: string
+          pattern: '^[A-Za-z0-9._-]{1,64}$'
+          description: "the name to serve it as, replacing the model of that name if there is one; default: the default model's name (a server of one model swaps it)"
+        default: {type: boolean, default: false, description: "make it the default model"}
     Dataset:
       type: object
       description: >
@@ -271,11 +291,12 @@ components:
         kind: {type: string, enum: [eval]}
         model:
           type: object
-          description: "exactly one of name, path, job; default: the served model"
+          description: "exactly one of name (model directory), path, job or served (a served model's name); default: the default served model"
           properties:
             name: {type: string}
             path: {type: string}
             job: {type: integer}
+            served: {type: string}
         data:
           description: >
             one dataset, or a list of KITTI trees under data roots scored as one set (a detection step each, one
@@ -500,10 +521,11 @@ paths:
             application/json:
               schema:
                 type: object
-                required: [status, model]
+                required: [status, model, models]
                 properties:
                   status: {type: string, enum: [ready]}
-                  model: {type: string}
+                  model: {type: string, description: "the default model's checksum"}
+                  models: {type: array, items: {type: string}, description: "the served models' names"}
         '503': {$ref: '#/components/responses/Error'}
   /metrics:
     get:
@@ -671,7 +693,7 @@ paths:
   /v1/models:
     get:
       tags: [models]
-      summary: Checkpoints in the model directory and the one served
+      summary: The served models (classes, config, memory), the default one, and the model directory's checkpoints
       responses:
         '200':
           description: The list
@@ -682,7 +704,7 @@ paths:
   /v1/models/current:
     get:
       tags: [models]
-      summary: The served model
+      summary: The default model
       responses:
         '200':
           description: The model
@@ -694,7 +716,7 @@ paths:
   /v1/models/load:
     post:
       tags: [models]
-      summary: Load a checkpoint and swap it in atomically (the old model serves until then)
+      summary: Load a checkpoint and serve it under a name (that name's old model, and every other, serves until then)
       security: [{bearer: []}]
       requestBody:
         required: true
@@ -714,6 +736,40 @@ paths:
         '409': {$ref: '#/components/responses/Error'}
         '415': {$ref: '#/components/responses/Error'}
         '422': {$ref: '#/components/responses/Error'}
+  /v1/models/{name}:
+    parameters:
+      - {name: name, in: path, required: true, schema: {type: string, pattern: '^[A-Za-z0-9._-]{1,64}$'}}
+    get:
+      tags: [models]
+      summary: One served model
+      responses:
+        '200':
+          description: The model
+          content:
+            application/json:
+              schema: {$ref: '#/components/schemas/ModelInfo'}
+        '401': {$ref: '#/components/responses/Error'}
+        '404': {$ref: '#/components/responses/Error'}
+        '503': {$ref: '#/components/responses/Error'}
+    delete:
+      tags: [models]
+      summary: Stop serving a model (requests already queued for it are answered; the others serve on)
+      description: The default passes to the oldest other model. The last model loaded cannot be unloaded (409).
+      security: [{bearer: []}]
+      responses:
+        '200':
+          description: Unloaded
+          content:
+            application/json:
+              schema:
+                type: object
+                required: [unloaded, default]
+                properties:
+                  unloaded: {type: string}
+                  default: {type: string}
+        '401': {$ref: '#/components/responses/Error'}
+        '404': {$ref: '#/components/responses/Error'}
+        '409': {$ref: '#/components/responses/Error'}
   /v1/detect:
     post:
       tags: [detection]
@@ -740,6 +796,8 @@ paths:
         - {name: fov, in: query, schema: {type: string, enum: [front, full], default: front},
            description: "front: the model's range ahead (or the camera's view); full: all around the sensor"}
         - {name: classes, in: query, schema: {type: string}, description: "comma-separated labels to keep"}
+        - {name: model, in: query, schema: {type: string, pattern: '^[A-Za-z0-9._-]{1,64}$'},
+           description: "a served model's name (GET /v1/models); default: the default model; 404 naming the models there"}
         - {name: calib_path, in: query, schema: {type: string}, description: "with an octet-stream body"}
         - {name: image_path, in: query, schema: {type: string}, description: "with an octet-stream body"}
         - {name: cloud_format, in: query, schema: {type: string, enum: [bin, pcd, ply], default: bin},

@@ -153,9 +153,14 @@ int main(int argc, char** argv) {
   CLI::App* serve_cmd = app.add_subcommand("serve", "Serve the detector over HTTP (REST, JSON)");
   serve_cmd->add_option("--host", serve.host, "Address to bind")->capture_default_str();
   serve_cmd->add_option("--port", serve.port, "Port (0: any free port)")->capture_default_str();
-  serve_cmd->add_option("--model", serve.model,
-                        "Checkpoint to serve (default: model/zoo/cpu_real_roi.ckpt, the two-stage CPU default)");
-  serve_cmd->add_option("--model-dir", serve.model_dir, "Directory of checkpoints for /v1/models");
+  serve_cmd->add_option("--model", serve.models,
+                        "A model to serve, NAME=PATH or PATH (named by its file's stem); repeatable. None: every "
+                        "checkpoint of --model-dir, or model/zoo/cpu_real_roi.ckpt (the two-stage CPU default)");
+  serve_cmd->add_option("--default-model", serve.default_model,
+                        "The model detection uses where a request names none (default: the first --model)");
+  serve_cmd->add_option("--model-dir", serve.model_dir,
+                        "Directory of checkpoints: listed by /v1/models, loadable by file name, served at start "
+                        "without --model");
   serve_cmd->add_option("--data-root", serve.data_roots,
                         "Directory that {\"path\": ...} requests may read (repeatable)");
   serve_cmd->add_option("--api-key", serve.api_key, "Bearer key for state-changing routes (or $VOXELD_API_KEY)")

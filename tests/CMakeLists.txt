@@ -61,6 +61,7 @@ voxeld_integration_test(voxeld_cli_tests integration/cli_test.cpp)
 voxeld_integration_test(voxeld_server_tests integration/server_test.cpp)
 voxeld_integration_test(voxeld_jobs_tests integration/jobs_test.cpp)
 voxeld_integration_test(voxeld_client_tests integration/client_test.cpp)
+voxeld_integration_test(voxeld_models_tests integration/models_test.cpp)
 # Hostile clients (issue 29): nesting, chunked bodies, slow bodies, image bombs, queue caps; a PNG bomb made with zlib.
 voxeld_integration_test(voxeld_hardening_tests integration/hardening_test.cpp)
 target_link_libraries(voxeld_hardening_tests PRIVATE ZLIB::ZLIB)

@@ -172,15 +172,34 @@ epochs = 2
 aug_bank_objects = 6
 )";
 
+// Car, Pedestrian and Cyclist on the CPU default's grid, with the anchors and match thresholds of the field's KITTI
+// configs (OpenPCDet's: pedestrians and cyclists positive at BEV IoU 0.5, negative below 0.35). The 2D backbone's
+// blocks keep their strides; their upsampling reaches the 0.4 m grid itself (2, 4, 8), so a 0.6 m pedestrian has
+// an anchor within 0.2 m of its centre where the car model's 0.8 m head puts it up to 0.4 m away (BEV IoU < 0.35).
+// The RoI head refines all three classes (class-agnostic, as PV-RCNN's). Overrides of cpu_default_roi.
+const char* kCpuThreeClassRoi = R"(name = cpu_three_class_roi
+classes = Car, Pedestrian, Cyclist
+anchor.Car = 3.9, 1.6, 1.56, -1.0
+match.Car = 0.6, 0.45
+anchor.Pedestrian = 0.8, 0.6, 1.73, -0.9
+match.Pedestrian = 0.5, 0.35
+anchor.Cyclist = 1.76, 0.6, 1.73, -0.9
+match.Cyclist = 0.5, 0.35
+rpn_upsample_strides = 2, 4, 8
+)";
+
 struct Builtin {
   const char* name;
   const char* text;
   const char* base;  // text holds overrides of this built-in; null: text is the whole config
 };
-const Builtin kBuiltins[] = {
-    {"kitti_voxelnet", kKittiVoxelnet, nullptr},        {"kitti_voxelnet_roi", kKittiVoxelnetRoi, "kitti_voxelnet"},
-    {"kitti_voxel_rcnn", kKittiVoxelRcnn, nullptr},     {"cpu_default", kCpuDefault, nullptr},
-    {"cpu_default_roi", kCpuDefaultRoi, "cpu_default"}, {"cpu_real_roi", kCpuRealRoi, "cpu_default_roi"}};
+const Builtin kBuiltins[] = {{"kitti_voxelnet", kKittiVoxelnet, nullptr},
+                             {"kitti_voxelnet_roi", kKittiVoxelnetRoi, "kitti_voxelnet"},
+                             {"kitti_voxel_rcnn", kKittiVoxelRcnn, nullptr},
+                             {"cpu_default", kCpuDefault, nullptr},
+                             {"cpu_default_roi", kCpuDefaultRoi, "cpu_default"},
+                             {"cpu_real_roi", kCpuRealRoi, "cpu_default_roi"},
+                             {"cpu_three_class_roi", kCpuThreeClassRoi, "cpu_default_roi"}};
 
 std::vector<double> parse_numbers(const std::string& value, const std::string& source, int line,
                                   const std::string& key) {
@@ -730,8 +749,15 @@ DetectorConfig with_overrides(const DetectorConfig& config, const std::vector<st
       throw invalid_input(source + ": override needs key=value, got '" + kv + "'");
     const std::string key = kv.substr(0, eq);
     const size_t at = text.find("\n" + key + " = ");
-    if (at == std::string::npos && text.rfind(key + " = ", 0) != 0)
+    if (at == std::string::npos && text.rfind(key + " = ", 0) != 0) {
+      // A class's anchor or match for a class the base config lacks (one the overrides add to 'classes'):
+      // appended, and parse_config checks the class is listed.
+      if (key.rfind("anchor.", 0) == 0 || key.rfind("match.", 0) == 0) {
+        text += key + " = " + kv.substr(eq + 1) + "\n";
+        continue;
+      }
       throw invalid_input(source + ": unknown config key '" + key + "'");
+    }
     const size_t start = at == std::string::npos ? 0 : at + 1;
     const size_t end = text.find('\n', start);
     text.replace(start, end - start, key + " = " + kv.substr(eq + 1));

@@ -63,6 +63,13 @@ GtDatabase build_gt_database(const std::vector<Sample>& samples, int min_points)
       db.entries.push_back({g.box, g.class_index, std::move(pts)});
     }
   }
+  for (size_t i = 0; i < db.entries.size(); ++i) {
+    const auto k = static_cast<size_t>(db.entries[i].class_index);
+    if (db.by_class.size() <= k) db.by_class.resize(k + 1);
+    db.by_class[k].push_back(i);
+  }
+  db.by_class.erase(std::remove_if(db.by_class.begin(), db.by_class.end(), [](const auto& v) { return v.empty(); }),
+                    db.by_class.end());
   return db;
 }
 
@@ -93,7 +100,10 @@ void augment(Sample& s, const DetectorConfig& c, const GtDatabase* db, sim::Rng&
     std::vector<const GtDatabase::Entry*> pasted;
     for (int attempt = 0; attempt < c.aug_gt_sampling * 3 && static_cast<int>(pasted.size()) < c.aug_gt_sampling;
          ++attempt) {
-      const auto& e = db->entries[static_cast<size_t>(rng.next() % db->entries.size())];
+      // (One class: no draw, so a car model's augmentation stream is what it was.)
+      const size_t k = db->by_class.size() > 1 ? static_cast<size_t>(rng.next() % db->by_class.size()) : 0;
+      const std::vector<size_t>& of_class = db->by_class[k];
+      const auto& e = db->entries[of_class[static_cast<size_t>(rng.next() % of_class.size())]];
       if (collides(e.box, s.gt, s.gt.size())) continue;
       s.gt.push_back({e.box, e.class_index});
       pasted.push_back(&e);

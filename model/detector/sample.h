@@ -36,15 +36,17 @@ struct GtDatabase {
     PointCloud points;  // (M, 4), LiDAR frame, where the object was
   };
   std::vector<Entry> entries;
+  std::vector<std::vector<size_t>> by_class;  // entries' indices of each class index present (classes alike)
 };
 
 // Every labelled object of the samples with at least min_points points inside its box.
 GtDatabase build_gt_database(const std::vector<Sample>& samples, int min_points);
 
 // The seed's augmentations in order: ground-truth sampling (paste up to aug_gt_sampling boxes that collide with
-// nothing), real objects from the bank (up to aug_bank_objects, where the sample has a ground estimate: turned
-// about the sensor, on the ground, merged along the rays), per-object rotation and translation (skipped for an
-// object whose new box would collide), then global flip, rotation and scaling.
+// nothing; each paste draws a class uniformly, then one of its objects, so a frame's rare pedestrians and cyclists
+// are pasted as often as its cars), real objects from the bank (up to aug_bank_objects, where the sample has a ground
+// estimate: turned about the sensor, on the ground, merged along the rays), per-object rotation and translation
+// (skipped for an object whose new box would collide), then global flip, rotation and scaling.
 void augment(Sample& sample, const DetectorConfig& config, const GtDatabase* database, sim::Rng& rng,
              const sim::ObjectBank* bank = nullptr);
 

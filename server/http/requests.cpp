@@ -264,6 +264,8 @@ DetectRequest parse_detect_request(const httplib::Request& req, const RequestLim
     std::stringstream list(req.get_param_value("classes"));
     for (std::string c; std::getline(list, c, ',');) r.classes.push_back(c);
   }
+  r.model = is_json && body.contains("model") ? string_field(body, "model", false) : req.get_param_value("model");
+  if (req.has_param("model") && r.model.empty()) throw ApiError(ErrorType::InvalidRequest, "model= names no model");
   r.format = is_json && body.contains("format") ? string_field(body, "format", false) : req.get_param_value("format");
   if (r.format.empty()) r.format = "json";
   r.view = is_json && body.contains("view") ? string_field(body, "view", false) : req.get_param_value("view");

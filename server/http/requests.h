@@ -57,6 +57,7 @@ CloudRequest parse_cloud_request(const httplib::Request& req, const RequestLimit
 // POST /v1/detect: the cloud and the options, from the JSON body or the query.
 struct DetectRequest {
   CloudRequest cloud;
+  std::string model;            // a served model's name; empty: the default (checked against them by the route)
   double score_threshold = -1;  // -1: the model's own
   double nms_iou = -1;
   bool first_stage_only = false;

@@ -129,7 +129,7 @@ void Server::Impl::handle(const std::string& route, bool needs_model, Access acc
   bool body_read = body == nullptr;
   try {
     if (access == Access::Write || (access == Access::Read && options.auth_all)) require_key(req);
-    if (needs_model && !models.ready()) throw ApiError(ErrorType::Unavailable, "loading: the model is not ready yet");
+    if (needs_model && !ready()) throw ApiError(ErrorType::Unavailable, "loading: the models are not ready yet");
     if (body != nullptr) {
       // httplib's own request of the connection, which it hands on const: its body is the route's to fill.
       httplib::Request& full = const_cast<httplib::Request&>(req);
@@ -191,7 +191,9 @@ json recorded_metrics(const std::string& checkpoint) {
 }
 
 json Server::Impl::model_json(const service::ModelInfo& m) const {
-  return {{"path", m.path},
+  return {{"name", m.name},
+          {"default", m.is_default},
+          {"path", m.path},
           {"checksum", m.checksum},
           {"config_name", m.config_name},
           {"config", m.config_text},
@@ -203,6 +205,9 @@ json Server::Impl::model_json(const service::ModelInfo& m) const {
             {"margin_m", m.surround.margin},
             {"full_radius_m", m.surround.full_radius}}},
           {"epochs_trained", m.epoch},
+          {"parameters", m.parameters},
+          {"weight_bytes", m.weight_bytes},
+          {"surround_built", m.surround_built},
           {"notes", m.notes},
           {"metrics", recorded_metrics(m.path)}};
 }
@@ -213,12 +218,18 @@ void Server::Impl::detect(const httplib::Request& req, httplib::Response& res) {
   const std::optional<std::string>& image_bytes = request.cloud.image_bytes;
   const std::string& format = request.format;
   const std::string& view = request.view;
-  const auto info = models.info();
+  models.require(request.model);  // 404 naming the loaded models
+  const auto info = models.info(request.model);
   for (const std::string& c : request.classes) {
-    if (info && std::find(info->classes.begin(), info->classes.end(), c) == info->classes.end())
-      throw ApiError(ErrorType::Unprocessable, "class '" + c + "' is not one the model detects");
+    if (info && std::find(info->classes.begin(), info->classes.end(), c) == info->classes.end()) {
+      std::string detected;
+      for (const std::string& k : info->classes) detected += (detected.empty() ? "" : ", ") + k;
+      throw ApiError(ErrorType::Unprocessable,
+                     "class '" + c + "' is not one model '" + info->name + "' detects (" + detected + ")");
+    }
   }
   service::DetectJob job;
+  job.model = request.model;
   job.points = std::move(request.cloud.points);
   job.calib = request.cloud.calib;
   job.options.score_threshold = request.score_threshold;
@@ -234,6 +245,7 @@ void Server::Impl::detect(const httplib::Request& req, httplib::Response& res) {
   if (format == "png") cloud = job.points;
   service::DetectOutcome out = models.submit(std::move(job)).get();
   res.set_header("X-Voxeld-Model", out.model_checksum);
+  res.set_header("X-Voxeld-Model-Name", out.model_name);
   if (format == "kitti") {
     res.set_content(format_results(detections_to_kitti(out.detections, *calib, kKittiImageSize)), "text/plain");
     return;
@@ -274,6 +286,7 @@ void Server::Impl::detect(const httplib::Request& req, httplib::Response& res) {
   json result = format::detections_json(out.detections, num_points, out.times, calib ? &*calib : nullptr, std::nullopt,
                                         request.fov);
   result["model"] = out.model_checksum;
+  result["model_name"] = out.model_name;
   result["batch_size"] = out.batch_size;
   send_json(res, 200, result);
 }
@@ -284,8 +297,10 @@ void Server::Impl::routes() {
              send_json(res, 200, {{"status", "ok"}});  // public: liveness
            }));
   http.Get("/ready", wrap("/ready", false, Access::Public, [this](const httplib::Request&, httplib::Response& res) {
-             if (!models.ready()) throw ApiError(ErrorType::Unavailable, "loading: the model is not ready yet");
-             send_json(res, 200, {{"status", "ready"}, {"model", models.info()->checksum}});
+             if (!ready()) throw ApiError(ErrorType::Unavailable, "loading: the models are not ready yet");
+             json names = json::array();
+             for (const service::ModelInfo& m : models.list()) names.push_back(m.name);
+             send_json(res, 200, {{"status", "ready"}, {"model", models.info()->checksum}, {"models", names}});
            }));
   http.Get("/metrics", wrap("/metrics", false, Access::Read, [this](const httplib::Request&, httplib::Response& res) {
              std::string text = metrics.prometheus_text();
@@ -307,11 +322,13 @@ void Server::Impl::routes() {
            }));
   http.Get("/v1/models/current",
            wrap("/v1/models/current", true, Access::Read, [this](const httplib::Request&, httplib::Response& res) {
-             send_json(res, 200, model_json(*models.info()));
+             send_json(res, 200, model_json(*models.info()));  // the default model
            }));
   http.Get("/v1/models",
            wrap("/v1/models", false, Access::Read, [this](const httplib::Request&, httplib::Response& res) {
-             json list = json::array();
+             json served = json::array();
+             for (const service::ModelInfo& m : models.list()) served.push_back(model_json(m));
+             json available = json::array();
              if (!options.model_dir.empty()) {
                std::error_code ec;
                std::vector<fs::path> files;
@@ -320,36 +337,70 @@ void Server::Impl::routes() {
                }
                std::sort(files.begin(), files.end());
                for (const fs::path& p : files) {
-                 list.push_back({{"name", p.filename().string()},
-                                 {"path", p.string()},
-                                 {"bytes", static_cast<long>(fs::file_size(p, ec))}});
+                 available.push_back({{"name", p.filename().string()},
+                                      {"path", p.string()},
+                                      {"bytes", static_cast<long>(fs::file_size(p, ec))}});
                }
              }
-             const auto current = models.info();
-             send_json(res, 200, {{"models", list}, {"current", current ? json(current->path) : json(nullptr)}});
+             const std::string default_name = models.default_name();
+             send_json(res, 200,
+                       {{"models", served},
+                        {"default", default_name.empty() ? json(nullptr) : json(default_name)},
+                        {"available", available}});
            }));
+  http.Get(R"(/v1/models/([A-Za-z0-9._-]+))",
+           wrap("/v1/models/{name}", false, Access::Read, [this](const httplib::Request& req, httplib::Response& res) {
+             const std::string name = req.matches[1];
+             models.require(name);
+             send_json(res, 200, model_json(*models.info(name)));
+           }));
+  http.Delete(
+      R"(/v1/models/([A-Za-z0-9._-]+))",
+      wrap("/v1/models/{name}", false, Access::Write, [this](const httplib::Request& req, httplib::Response& res) {
+        const std::string name = req.matches[1];
+        models.unload(name);  // requests already queued for it are still answered
+        send_json(res, 200, {{"unloaded", name}, {"default", models.default_name()}});
+      }));
   post("/v1/models/load", "/v1/models/load", false, Access::Write,
        [this](const httplib::Request& req, httplib::Response& res) {
          const json body = parse_json_body(req);
          if (!body.is_object()) throw ApiError(ErrorType::InvalidRequest, "body must be a JSON object");
+         for (const auto& [key, value] : body.items()) {
+           if (key != "name" && key != "path" && key != "job" && key != "model" && key != "default")
+             throw ApiError(ErrorType::InvalidRequest,
+                            "unknown field '" + key + "' (known: name, path, job, model, default)");
+         }
          const int given = body.contains("name") + body.contains("path") + body.contains("job");
          if (given != 1) throw ApiError(ErrorType::InvalidRequest, "give exactly one of 'name', 'path' or 'job'");
-         std::string path;
+         std::string path, stem;
          if (body.contains("job")) {
            if (!body["job"].is_number_integer())
              throw ApiError(ErrorType::InvalidRequest, "field 'job' must be a job id");
            path = job_checkpoint(body["job"].get<long>());
+           stem = "job-" + std::to_string(body["job"].get<long>());
          } else if (body.contains("name")) {
            path = model_dir_file(options.model_dir, string_field(body, "name", true));
+           stem = fs::path(path).stem().string();
          } else {
            path = roots.file(string_field(body, "path", true), "path");
+           stem = fs::path(path).stem().string();
          }
+         bool make_default = false;
+         if (body.contains("default")) {
+           if (!body["default"].is_boolean())
+             throw ApiError(ErrorType::InvalidRequest, "field 'default' must be true or false");
+           make_default = body["default"].get<bool>();
+         }
+         // Served under 'model'; without it the default model is replaced (a server of one model swaps it).
+         std::string name = body.contains("model") ? string_field(body, "model", true) : models.default_name();
+         if (name.empty()) name = stem;  // nothing loaded yet
+         service::check_model_name(name);
          try {
-           models.load(path);  // the old model serves until this one is loaded and warm
+           // Requests to this name and the others are answered meanwhile; this one serves once loaded and warm.
+           send_json(res, 200, model_json(models.load(name, path, make_default)));
          } catch (const Error& e) {
            throw ApiError(ErrorType::Unprocessable, e.what());
          }
-         send_json(res, 200, model_json(*models.info()));
        });
   post("/v1/detect", "/v1/detect", true, Access::Read,
        [this](const httplib::Request& req, httplib::Response& res) { detect(req, res); });
@@ -459,9 +510,51 @@ void Server::stop() {
   impl_->http.stop();
 }
 
+std::vector<std::pair<std::string, std::string>> Server::Impl::startup_models(std::string* default_name) const {
+  std::vector<std::pair<std::string, std::string>> out;
+  for (const std::string& spec : options.models) {
+    auto named = service::parse_model_spec(spec);
+    for (const auto& [name, path] : out)
+      if (name == named.first) throw invalid_input("--model: two models named '" + name + "'");
+    out.push_back(std::move(named));
+  }
+  if (out.empty() && !options.model_dir.empty()) {
+    std::error_code ec;
+    std::vector<fs::path> files;
+    for (const auto& e : fs::directory_iterator(options.model_dir, ec))
+      if (e.path().extension() == ".ckpt") files.push_back(e.path());
+    if (ec) throw io_error("--model-dir " + options.model_dir + ": " + ec.message());
+    std::sort(files.begin(), files.end());
+    for (const fs::path& p : files) {
+      const std::string name = p.stem().string();
+      try {
+        service::check_model_name(name);
+      } catch (const Error& e) {
+        std::fprintf(stderr, "voxeld: --model-dir: %s left out (%s)\n", p.filename().c_str(), e.what());
+        continue;
+      }
+      out.emplace_back(name, p.string());
+    }
+  }
+  if (out.empty()) out.emplace_back(fs::path(default_model_path()).stem().string(), default_model_path());
+  *default_name = options.default_model;
+  if (default_name->empty()) {
+    // The first named; from a model directory, the built-in default's name where it is there.
+    *default_name = out.front().first;
+    const std::string builtin = fs::path(default_model_path()).stem().string();
+    if (options.models.empty())
+      for (const auto& [name, path] : out)
+        if (name == builtin) *default_name = name;
+  }
+  if (std::none_of(out.begin(), out.end(), [&](const auto& m) { return m.first == *default_name; }))
+    throw invalid_input("--default-model '" + *default_name + "' is none of the models served");
+  return out;
+}
+
 void Server::run() {
   set_compute_threads(impl_->options.compute_threads);
-  const std::string model = impl_->options.model.empty() ? default_model_path() : impl_->options.model;
+  std::string default_name;
+  const auto startup = impl_->startup_models(&default_name);  // a bad --model is an error before binding
   impl_->bound_port =
       impl_->options.port == 0
           ? impl_->http.bind_to_any_port(impl_->options.host)
@@ -469,16 +562,23 @@ void Server::run() {
   if (impl_->bound_port < 0) {
     throw io_error("cannot listen on " + impl_->options.host + ":" + std::to_string(impl_->options.port));
   }
+  std::string loading;
+  for (const auto& [name, path] : startup) loading += (loading.empty() ? "" : ", ") + name + "=" + path;
   std::printf("voxeld: listening on http://%s:%d (loading %s)\n", impl_->options.host.c_str(), impl_->bound_port,
-              model.c_str());
+              loading.c_str());
   std::fflush(stdout);
-  impl_->loader = std::thread([this, model] {
-    try {
-      impl_->models.load(model);
-      std::printf("voxeld: ready, serving %s\n", model.c_str());
-    } catch (const std::exception& e) {
-      std::fprintf(stderr, "voxeld: cannot load model: %s\n", e.what());
+  impl_->loader = std::thread([this, startup, default_name] {
+    for (const auto& [name, path] : startup) {
+      try {
+        impl_->models.load(name, path, name == default_name);
+        std::printf("voxeld: loaded %s (%s)\n", name.c_str(), path.c_str());
+      } catch (const std::exception& e) {
+        std::fprintf(stderr, "voxeld: cannot load model %s: %s\n", name.c_str(), e.what());
+      }
+      std::fflush(stdout);
     }
+    impl_->started = true;
+    if (impl_->models.ready()) std::printf("voxeld: ready, default model %s\n", impl_->models.default_name().c_str());
     std::fflush(stdout);
   });
   impl_->http.listen_after_bind();

@@ -11,8 +11,11 @@ namespace voxeld::http {
 struct ServeOptions {
   std::string host = "127.0.0.1";
   int port = 8080;
-  std::string model;                    // checkpoint to serve; empty: model/zoo/cpu_real_roi.ckpt
-  std::string model_dir;                // checkpoints listed by /v1/models and loadable by name
+  // Served at start, each NAME=PATH or PATH (named by its stem). None: every checkpoint of model_dir, or
+  // model/zoo/cpu_real_roi.ckpt without one.
+  std::vector<std::string> models;
+  std::string default_model;            // the name requests without ?model= get; empty: the first of `models`
+  std::string model_dir;                // checkpoints listed by /v1/models and loadable by file name
   std::vector<std::string> data_roots;  // where {"path": ...} may point
   std::string api_key;                  // Bearer key for state-changing routes; empty: none needed
   bool auth_all = false;                // the key for every route but /health and /ready

@@ -2,6 +2,7 @@
 // job_routes.cpp (training and evaluation jobs). Internal to server/http.
 #pragma once
 
+#include <atomic>
 #include <functional>
 #include <memory>
 #include <nlohmann/json.hpp>
@@ -36,6 +37,7 @@ struct Server::Impl {
   DataRoots roots;
   std::unique_ptr<jobs::JobManager> jobs;
   std::thread loader;
+  std::atomic<bool> started{false};  // every model named at start has been loaded (or failed)
   int bound_port = 0;
 
   explicit Impl(const ServeOptions& o);
@@ -61,6 +63,9 @@ struct Server::Impl {
   RequestLimits request_limits() const { return {options.max_points, &roots}; }
   void detect(const httplib::Request& req, httplib::Response& res);
   nlohmann::json model_json(const service::ModelInfo& m) const;
+  bool ready() const { return started && models.ready(); }
+  // The models to load at start, (name, path), and which is the default (ServeOptions::models).
+  std::vector<std::pair<std::string, std::string>> startup_models(std::string* default_name) const;
   jobs::SpecContext spec_context() const;
   long job_id(const httplib::Request& req) const;  // from the route's (\d+), 404 when unknown
   std::string job_checkpoint(long id) const;       // a succeeded train job's checkpoint (404 / 409 otherwise)

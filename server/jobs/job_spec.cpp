@@ -98,9 +98,13 @@ json normalise_data(const json& d, const std::string& where, const SpecContext& 
 }
 
 std::string model_checkpoint(const json& m, const SpecContext& context) {
-  if (!m.is_object()) bad("model must be an object: {\"name\"}, {\"path\"} or {\"job\"}");
-  allow_only(m, "model", {"name", "path", "job"});
-  if (m.size() != 1) bad("model needs exactly one of 'name', 'path' or 'job'");
+  if (!m.is_object()) bad("model must be an object: {\"name\"}, {\"path\"}, {\"job\"} or {\"served\"}");
+  allow_only(m, "model", {"name", "path", "job", "served"});
+  if (m.size() != 1) bad("model needs exactly one of 'name', 'path', 'job' or 'served'");
+  if (m.contains("served")) {
+    if (!context.served_checkpoint) bad("model.served: no models are served here");
+    return context.served_checkpoint(text(m, "served", "model", ""));
+  }
   if (m.contains("job")) {
     if (!m["job"].is_number_integer()) bad("model.job must be a job id");
     return context.job_checkpoint(m["job"].get<long>());

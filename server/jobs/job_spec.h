@@ -3,7 +3,8 @@
 //
 // train: {"kind": "train", "config": NAME_OR_PATH, "set": {KEY: VALUE}, "data": [DATA...], "val": [DATA...],
 //         "epochs", "batch_size", "seed", "max_frames", "val_every", "checkpoint_minutes", "resume_from": {"job": ID}}
-// eval:  {"kind": "eval", "model": {"name" | "path" | "job"} (default: the served model), "data": DATA or [DATA...]
+// eval:  {"kind": "eval", "model": {"name" | "path" | "job" | "served"} (default: the default served model), "data":
+// DATA or [DATA...]
 //         (several KITTI trees with distinct frame ids, scored as one set), "classes": [...]}
 // DATA:  {"root": DIR (inside a data root), "split": IMAGESET, "max_frames": N} or {"synthkitti": {"frames", "seed"}}
 #pragma once
@@ -22,7 +23,9 @@ namespace voxeld::jobs {
 struct SpecContext {
   const http::DataRoots* data_roots = nullptr;
   std::string model_dir;      // {"model": {"name"}} resolves here
-  std::string current_model;  // the served checkpoint (eval default)
+  std::string current_model;  // the default served model's checkpoint (eval default)
+  // A served model's checkpoint, for {"model": {"served": NAME}}; throws ApiError (404) when none is served so.
+  std::function<std::string(const std::string& name)> served_checkpoint;
   // A finished train job's checkpoint, for resume_from and {"model": {"job"}}; throws ApiError when there is none.
   std::function<std::string(long job_id)> job_checkpoint;
 };

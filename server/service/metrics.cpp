@@ -4,6 +4,22 @@
 
 namespace voxeld::service {
 
+namespace {
+// A label value as the text format wants it: backslash, double quote and newline escaped.
+std::string label_value(const std::string& v) {
+  std::string out;
+  for (char c : v) {
+    if (c == '\\' || c == '"') out += '\\';
+    if (c == '\n') {
+      out += "\\n";
+      continue;
+    }
+    out += c;
+  }
+  return out;
+}
+}  // namespace
+
 void Metrics::Histogram::observe(double seconds) {
   for (size_t i = 0; i < kBuckets.size(); ++i)
     if (seconds <= kBuckets[i]) ++counts[i];
@@ -17,8 +33,9 @@ void Metrics::count_request(const std::string& route, int status, double seconds
   request_seconds_[route].observe(seconds);
 }
 
-void Metrics::observe_detection(const StageTimes& t) {
+void Metrics::observe_detection(const std::string& model, const StageTimes& t, int requests) {
   std::lock_guard<std::mutex> lock(mutex_);
+  for (int i = 0; i < requests; ++i) model_seconds_[model].observe(t.total() / 1000);
   stage_seconds_["voxelize"].observe(t.voxelize / 1000);
   stage_seconds_["vfe"].observe(t.vfe / 1000);
   stage_seconds_["backbone_3d"].observe(t.backbone_3d / 1000);
@@ -34,10 +51,14 @@ void Metrics::set_queue_depth(int depth) {
   queue_depth_ = depth;
 }
 
-void Metrics::set_model(const std::string& name, const std::string& checksum) {
+void Metrics::set_model(const std::string& name, const std::string& config, const std::string& checksum) {
   std::lock_guard<std::mutex> lock(mutex_);
-  model_name_ = name;
-  model_checksum_ = checksum;
+  models_[name] = {config, checksum};
+}
+
+void Metrics::remove_model(const std::string& name) {
+  std::lock_guard<std::mutex> lock(mutex_);
+  models_.erase(name);
 }
 
 std::string Metrics::prometheus_text() const {
@@ -70,16 +91,18 @@ std::string Metrics::prometheus_text() const {
   };
   histogram("voxeld_http_request_seconds", "HTTP request latency by route.", "route", request_seconds_);
   histogram("voxeld_detect_stage_seconds", "Detection time by pipeline stage.", "stage", stage_seconds_);
+  histogram("voxeld_model_detect_seconds",
+            "Detection requests by served model and the time of the forward pass that answered each.", "model",
+            model_seconds_);
   std::snprintf(line, sizeof(line),
                 "# HELP voxeld_detect_queue_depth Detection requests waiting.\n# TYPE voxeld_detect_queue_depth gauge\n"
                 "voxeld_detect_queue_depth %d\n",
                 queue_depth_);
   out += line;
-  out += "# HELP voxeld_model_info The served model.\n# TYPE voxeld_model_info gauge\n";
-  if (!model_name_.empty()) {
-    std::snprintf(line, sizeof(line), "voxeld_model_info{config=\"%s\",checksum=\"%s\"} 1\n", model_name_.c_str(),
-                  model_checksum_.c_str());
-    out += line;
+  out += "# HELP voxeld_model_info The served models by name.\n# TYPE voxeld_model_info gauge\n";
+  for (const auto& [name, model] : models_) {
+    out += "voxeld_model_info{model=\"" + label_value(name) + "\",config=\"" + label_value(model.first) +
+           "\",checksum=\"" + model.second + "\"} 1\n";
   }
   return out;
 }

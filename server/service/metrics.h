@@ -1,5 +1,5 @@
-// Prometheus text metrics: request counts by route and status, per-stage detection latency histograms, the
-// detection queue's depth, and the served model.
+// Prometheus text metrics: request counts by route and status, per-stage detection latency histograms, detections
+// and their latency by served model, the detection queue's depth, and the served models.
 #pragma once
 
 #include <array>
@@ -14,9 +14,11 @@ namespace voxeld::service {
 class Metrics {
  public:
   void count_request(const std::string& route, int status, double seconds);
-  void observe_detection(const StageTimes& times);
+  // One forward pass of `model` that answered `requests` requests (each counted, each with the pass's time).
+  void observe_detection(const std::string& model, const StageTimes& times, int requests);
   void set_queue_depth(int depth);
-  void set_model(const std::string& name, const std::string& checksum);
+  void set_model(const std::string& name, const std::string& config, const std::string& checksum);
+  void remove_model(const std::string& name);
   std::string prometheus_text() const;
 
  private:
@@ -32,8 +34,9 @@ class Metrics {
   std::map<std::pair<std::string, int>, long> requests_;
   std::map<std::string, Histogram> request_seconds_;
   std::map<std::string, Histogram> stage_seconds_;
+  std::map<std::string, Histogram> model_seconds_;  // by served name; kept after an unload (counters never go back)
   int queue_depth_ = 0;
-  std::string model_name_, model_checksum_;
+  std::map<std::string, std::pair<std::string, std::string>> models_;  // name -> (config, checksum)
 };
 
 }  // namespace voxeld::service

@@ -1,8 +1,10 @@
 #include "service/model_service.h"
 
 #include <algorithm>
+#include <cctype>
 #include <cstdio>
 #include <exception>
+#include <filesystem>
 #include <fstream>
 
 #include "common/error.h"
@@ -24,6 +26,28 @@ std::string file_checksum(const std::string& path) {
   return hex;
 }
 
+void check_model_name(const std::string& name) {
+  const auto allowed = [](char c) {
+    return std::isalnum(static_cast<unsigned char>(c)) || c == '.' || c == '_' || c == '-';
+  };
+  if (name.empty() || name.size() > 64 || !std::all_of(name.begin(), name.end(), allowed))
+    throw invalid_input("model name '" + name + "': use 1 to 64 of A-Z a-z 0-9 . _ -");
+  if (name == "current" || name == "load") throw invalid_input("model name '" + name + "' is reserved (a route)");
+}
+
+std::pair<std::string, std::string> parse_model_spec(const std::string& spec) {
+  const size_t eq = spec.find('=');
+  std::pair<std::string, std::string> out;
+  if (eq == std::string::npos || spec.substr(0, eq).find('/') != std::string::npos) {  // a path holding an =
+    out = {std::filesystem::path(spec).stem().string(), spec};
+  } else {
+    out = {spec.substr(0, eq), spec.substr(eq + 1)};
+  }
+  if (out.second.empty()) throw invalid_input("--model '" + spec + "': no checkpoint path");
+  check_model_name(out.first);
+  return out;
+}
+
 ModelService::ModelService(Metrics& metrics, int capacity, int max_batch, std::string device)
     : metrics_(metrics), capacity_(capacity), max_batch_(std::max(1, max_batch)), device_(std::move(device)) {
   thread_ = std::thread([this] { worker(); });
@@ -38,15 +62,17 @@ ModelService::~ModelService() {
   thread_.join();
 }
 
-void ModelService::load(const std::string& path) {
+ModelInfo ModelService::load(const std::string& name, const std::string& path, bool make_default) {
   CheckpointMeta meta;
   std::shared_ptr<Detector> detector = Detector::load(path, &meta);
   detector->set_device(device_);
-  // Warm-up: oneDNN builds its kernels on the first pass; readiness waits for it.
+  // Warm-up: oneDNN builds its kernels on the first pass; the model is served only after it.
   PointCloud warm(1000, 4);
   for (int i = 0; i < warm.rows(); ++i) warm.row(i) << 5.0f + i * 0.04f, (i % 40) * 0.2f - 4.0f, -1.0f, 0.3f;
   detector->detect(warm);
-  ModelInfo info;
+  auto served = std::make_shared<Served>();
+  ModelInfo& info = served->info;
+  info.name = name;
   info.path = path;
   info.checksum = file_checksum(path);
   info.config_name = detector->config().name;
@@ -56,23 +82,90 @@ void ModelService::load(const std::string& path) {
   info.surround = SurroundDetector::geometry_for(detector->config());
   info.notes = meta.notes;
   info.epoch = meta.epoch;
+  info.parameters = detector->parameter_count();
+  info.weight_bytes = info.parameters * static_cast<int64_t>(sizeof(float));
+  served->detector = std::move(detector);
   {
     std::lock_guard<std::mutex> lock(mutex_);
-    detector_ = std::move(detector);
-    surround_.reset();  // built on the new model's first fov=full request
-    info_ = info;
+    served->sequence = ++loads_;
+    const auto old = models_.find(name);
+    if (old != models_.end()) served->sequence = old->second->sequence;  // a replacement keeps its place
+    models_[name] = served;
+    if (default_.empty() || make_default) default_ = name;
+    info.is_default = default_ == name;
   }
-  metrics_.set_model(info.config_name, info.checksum);
+  metrics_.set_model(name, info.config_name, info.checksum);
+  return info;
+}
+
+void ModelService::unload(const std::string& name) {
+  {
+    std::lock_guard<std::mutex> lock(mutex_);
+    if (models_.count(name) == 0)
+      throw http::ApiError(http::ErrorType::NotFound,
+                           "no model '" + name + "' is loaded (loaded: " + names_locked() + ")");
+    if (models_.size() == 1)
+      throw http::ApiError(http::ErrorType::Conflict,
+                           "'" + name + "' is the only model loaded: load another before unloading it");
+    models_.erase(name);
+    if (default_ == name) {
+      const auto oldest = std::min_element(models_.begin(), models_.end(), [](const auto& a, const auto& b) {
+        return a.second->sequence < b.second->sequence;
+      });
+      default_ = oldest->first;
+    }
+  }
+  metrics_.remove_model(name);
+}
+
+std::shared_ptr<ModelService::Served> ModelService::find_locked(const std::string& name) const {
+  const auto it = models_.find(name.empty() ? default_ : name);
+  return it == models_.end() ? nullptr : it->second;
+}
+
+std::string ModelService::names_locked() const {
+  std::string names;
+  for (const auto& [n, m] : models_) names += (names.empty() ? "" : ", ") + n;
+  return names.empty() ? "none" : names;
 }
 
 bool ModelService::ready() const {
   std::lock_guard<std::mutex> lock(mutex_);
-  return detector_ != nullptr;
+  return !models_.empty();
 }
 
-std::optional<ModelInfo> ModelService::info() const {
+std::optional<ModelInfo> ModelService::info(const std::string& name) const {
   std::lock_guard<std::mutex> lock(mutex_);
-  return info_;
+  const auto m = find_locked(name);
+  if (!m) return std::nullopt;
+  ModelInfo info = m->info;
+  info.is_default = info.name == default_;
+  info.surround_built = m->surround != nullptr;
+  return info;
+}
+
+std::vector<ModelInfo> ModelService::list() const {
+  std::vector<ModelInfo> out;
+  std::lock_guard<std::mutex> lock(mutex_);
+  for (const auto& [name, m] : models_) {
+    out.push_back(m->info);
+    out.back().is_default = name == default_;
+    out.back().surround_built = m->surround != nullptr;
+  }
+  return out;
+}
+
+std::string ModelService::default_name() const {
+  std::lock_guard<std::mutex> lock(mutex_);
+  return default_;
+}
+
+void ModelService::require(const std::string& name) const {
+  std::lock_guard<std::mutex> lock(mutex_);
+  if (models_.empty()) throw http::ApiError(http::ErrorType::Unavailable, "no model loaded yet");
+  if (!find_locked(name))
+    throw http::ApiError(http::ErrorType::NotFound,
+                         "no model '" + name + "' is loaded (loaded: " + names_locked() + ")");
 }
 
 int ModelService::queue_depth() const {
@@ -85,12 +178,17 @@ std::future<DetectOutcome> ModelService::submit(DetectJob job) {
   auto future = promise.get_future();
   {
     std::lock_guard<std::mutex> lock(mutex_);
-    if (!detector_) throw http::ApiError(http::ErrorType::Unavailable, "no model loaded yet");
+    if (models_.empty()) throw http::ApiError(http::ErrorType::Unavailable, "no model loaded yet");
+    std::shared_ptr<Served> model = find_locked(job.model);
+    if (!model) {
+      throw http::ApiError(http::ErrorType::NotFound,
+                           "no model '" + job.model + "' is loaded (loaded: " + names_locked() + ")");
+    }
     if (static_cast<int>(queue_.size()) >= capacity_) {
       throw http::ApiError(http::ErrorType::Unavailable,
                            "detection queue full (" + std::to_string(capacity_) + " waiting); retry later", 1);
     }
-    queue_.emplace_back(std::move(job), std::move(promise));
+    queue_.push_back({std::move(job), std::move(model), std::move(promise)});
     metrics_.set_queue_depth(static_cast<int>(queue_.size()));
   }
   wake_.notify_one();
@@ -99,96 +197,108 @@ std::future<DetectOutcome> ModelService::submit(DetectJob job) {
 
 void ModelService::worker() {
   while (true) {
-    std::vector<std::pair<DetectJob, std::promise<DetectOutcome>>> items;
-    std::shared_ptr<Detector> detector;
-    std::shared_ptr<SurroundDetector> surround;
-    std::string checksum;
+    std::vector<Queued> items;
+    std::shared_ptr<Served> model;
     {
       std::unique_lock<std::mutex> lock(mutex_);
       wake_.wait(lock, [&] { return stopping_ || !queue_.empty(); });
       if (queue_.empty()) return;  // stopping and drained
-      while (!queue_.empty() && static_cast<int>(items.size()) < max_batch_) {
-        items.push_back(std::move(queue_.front()));
-        queue_.pop_front();
+      // The oldest request, and the queued requests to the same model behind it up to max_batch: the oldest
+      // always goes first, so no model's requests wait behind another's batch for long.
+      model = queue_.front().model;
+      for (auto it = queue_.begin(); it != queue_.end() && static_cast<int>(items.size()) < max_batch_;) {
+        if (it->model == model) {
+          items.push_back(std::move(*it));
+          it = queue_.erase(it);
+        } else {
+          ++it;
+        }
       }
       metrics_.set_queue_depth(static_cast<int>(queue_.size()));
-      detector = detector_;
-      surround = surround_;
-      checksum = info_ ? info_->checksum : "";
     }
-    // fov=front requests share one forward pass; a fov=full request is a batch of its own four sectors. A failure
-    // fails the requests it belongs to, not the others of the batch.
-    std::vector<std::vector<Detection>> results(items.size());
-    std::vector<StageTimes> times(items.size());
-    std::vector<std::exception_ptr> errors(items.size());
-    std::vector<size_t> front;
-    try {
-      std::vector<PointCloud> points;
-      std::vector<const PointCloud*> clouds;
-      std::vector<DetectOptions> options;
-      points.reserve(items.size());
-      for (size_t i = 0; i < items.size(); ++i) {
-        const DetectJob& job = items[i].first;
-        if (job.fov != FieldOfView::Front) continue;
-        points.push_back(crop_points(job.points, job.calib, std::nullopt, detector->config()));
-        options.push_back(job.options);
-        front.push_back(i);
-      }
-      for (const PointCloud& p : points) clouds.push_back(&p);
-      if (!clouds.empty()) {
-        StageTimes t;
-        std::vector<std::vector<Detection>> found = detector->detect_batch(clouds, options, &t);
-        metrics_.observe_detection(t);
-        for (size_t j = 0; j < front.size(); ++j) results[front[j]] = std::move(found[j]), times[front[j]] = t;
-      }
-    } catch (...) {
-      for (size_t i : front) errors[i] = std::current_exception();
-    }
-    for (size_t i = 0; i < items.size(); ++i) {
-      const DetectJob& job = items[i].first;
-      if (job.fov != FieldOfView::Full) continue;
-      try {
-        if (!surround) surround = surround_for(detector);
-        results[i] = surround->detect(job.points, &times[i], job.options);
-        metrics_.observe_detection(times[i]);
-      } catch (...) {
-        errors[i] = std::current_exception();
-      }
-    }
-    for (size_t i = 0; i < items.size(); ++i) {
-      if (errors[i]) {
-        items[i].second.set_exception(errors[i]);
-        continue;
-      }
-      const DetectJob& job = items[i].first;
-      DetectOutcome outcome;
-      outcome.detections = std::move(results[i]);
-      outcome.times = times[i];
-      outcome.batch_size = job.fov == FieldOfView::Full ? 1 : static_cast<int>(front.size());
-      if (!job.classes.empty()) {
-        auto& d = outcome.detections;
-        d.erase(std::remove_if(d.begin(), d.end(),
-                               [&](const Detection& x) {
-                                 return std::find(job.classes.begin(), job.classes.end(), x.label) == job.classes.end();
-                               }),
-                d.end());
-      }
-      outcome.model_checksum = checksum;
-      items[i].second.set_value(std::move(outcome));
-    }
+    run_batch(model, items);
   }
 }
 
-std::shared_ptr<SurroundDetector> ModelService::surround_for(const std::shared_ptr<Detector>& detector) {
+void ModelService::run_batch(const std::shared_ptr<Served>& model, std::vector<Queued>& items) {
+  Detector& detector = *model->detector;
+  const std::string& name = model->info.name;
+  // fov=front requests share one forward pass; a fov=full request is a batch of its own four sectors. A failure
+  // fails the requests it belongs to, not the others of the batch.
+  std::vector<std::vector<Detection>> results(items.size());
+  std::vector<StageTimes> times(items.size());
+  std::vector<std::exception_ptr> errors(items.size());
+  std::vector<size_t> front;
+  try {
+    std::vector<PointCloud> points;
+    std::vector<const PointCloud*> clouds;
+    std::vector<DetectOptions> options;
+    points.reserve(items.size());
+    for (size_t i = 0; i < items.size(); ++i) {
+      const DetectJob& job = items[i].job;
+      if (job.fov != FieldOfView::Front) continue;
+      points.push_back(crop_points(job.points, job.calib, std::nullopt, detector.config()));
+      options.push_back(job.options);
+      front.push_back(i);
+    }
+    for (const PointCloud& p : points) clouds.push_back(&p);
+    if (!clouds.empty()) {
+      StageTimes t;
+      std::vector<std::vector<Detection>> found = detector.detect_batch(clouds, options, &t);
+      metrics_.observe_detection(name, t, static_cast<int>(clouds.size()));
+      for (size_t j = 0; j < front.size(); ++j) results[front[j]] = std::move(found[j]), times[front[j]] = t;
+    }
+  } catch (...) {
+    for (size_t i : front) errors[i] = std::current_exception();
+  }
+  for (size_t i = 0; i < items.size(); ++i) {
+    const DetectJob& job = items[i].job;
+    if (job.fov != FieldOfView::Full) continue;
+    try {
+      results[i] = surround_for(model)->detect(job.points, &times[i], job.options);
+      metrics_.observe_detection(name, times[i], 1);
+    } catch (...) {
+      errors[i] = std::current_exception();
+    }
+  }
+  for (size_t i = 0; i < items.size(); ++i) {
+    if (errors[i]) {
+      items[i].promise.set_exception(errors[i]);
+      continue;
+    }
+    const DetectJob& job = items[i].job;
+    DetectOutcome outcome;
+    outcome.detections = std::move(results[i]);
+    outcome.times = times[i];
+    outcome.batch_size = job.fov == FieldOfView::Full ? 1 : static_cast<int>(front.size());
+    if (!job.classes.empty()) {
+      auto& d = outcome.detections;
+      d.erase(std::remove_if(d.begin(), d.end(),
+                             [&](const Detection& x) {
+                               return std::find(job.classes.begin(), job.classes.end(), x.label) == job.classes.end();
+                             }),
+              d.end());
+    }
+    outcome.model_name = name;
+    outcome.model_checksum = model->info.checksum;
+    items[i].promise.set_value(std::move(outcome));
+  }
+}
+
+std::shared_ptr<SurroundDetector> ModelService::surround_for(const std::shared_ptr<Served>& model) {
+  {
+    std::lock_guard<std::mutex> lock(mutex_);
+    if (model->surround) return model->surround;
+  }
   std::shared_ptr<SurroundDetector> built;
   try {
-    built = std::make_shared<SurroundDetector>(*detector);
+    built = std::make_shared<SurroundDetector>(*model->detector);
   } catch (const std::exception& e) {
     throw Error(Error::Kind::Unsupported,
                 std::string("fov=full: this model's sectors do not fit its network (") + e.what() + ")");
   }
   std::lock_guard<std::mutex> lock(mutex_);
-  if (detector_ == detector) surround_ = built;  // kept for the next request unless another model came in meanwhile
+  model->surround = built;  // only the worker builds: kept with its model for the next request
   return built;
 }
 

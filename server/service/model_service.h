@@ -1,16 +1,20 @@
-// The served model: loaded, warmed up, swapped atomically (the old model serves until the new one is ready), and
-// owned by one worker thread fed through a bounded queue, so HTTP threads parse, enqueue, wait and format.
+// The served models, each under a name: loaded and warmed up beside the others, swapped atomically (a name's old
+// model serves until the new one is ready), unloaded while requests to the others go on. One worker thread owns the
+// forward passes, fed through one bounded queue, so the compute threads are never split between models and HTTP
+// threads only parse, enqueue, wait and format. A pass batches queued requests to the same model.
 #pragma once
 
 #include <condition_variable>
 #include <deque>
 #include <functional>
 #include <future>
+#include <map>
 #include <memory>
 #include <mutex>
 #include <optional>
 #include <string>
 #include <thread>
+#include <vector>
 
 #include "kitti/calib.h"
 #include "net/detector.h"
@@ -20,6 +24,8 @@
 namespace voxeld::service {
 
 struct ModelInfo {
+  std::string name;  // what requests name it by (?model=NAME)
+  bool is_default = false;
   std::string path;
   std::string checksum;  // FNV-1a 64 of the checkpoint file, hex
   std::string config_name;
@@ -29,9 +35,13 @@ struct ModelInfo {
   SurroundGeometry surround;  // fov=full: each sector's grid and the range covered all around
   std::string notes;
   int epoch = 0;
+  int64_t parameters = 0;
+  int64_t weight_bytes = 0;  // the float32 weights in memory (the sector detector, once built, holds a copy)
+  bool surround_built = false;
 };
 
 struct DetectJob {
+  std::string model;                     // the served model's name; empty: the default model
   PointCloud points;                     // as uploaded
   std::optional<Calibration> calib;      // fov=front: crops to the camera; either: adds camera-frame fields
   DetectOptions options;                 // score threshold and NMS IoU; negative: the model's
@@ -43,7 +53,7 @@ struct DetectOutcome {
   std::vector<Detection> detections;
   StageTimes times;    // of the forward pass that held this request
   int batch_size = 1;  // requests in that pass
-  std::string model_checksum;
+  std::string model_name, model_checksum;
 };
 
 class ModelService {
@@ -53,34 +63,65 @@ class ModelService {
   ModelService(Metrics& metrics, int queue_capacity, int max_batch = 1, std::string device = "cpu");
   ~ModelService();
 
-  // Loads and warms up a checkpoint, then swaps it in. Throws voxeld::Error; the old model keeps serving.
-  void load(const std::string& path);
-  bool ready() const;
-  std::optional<ModelInfo> info() const;
+  // Loads and warms up a checkpoint, then serves it as `name`, replacing the model of that name if there is one;
+  // the first model loaded, or one loaded with make_default, becomes the default. Throws voxeld::Error; whatever
+  // was served keeps serving. Returns the model's info.
+  ModelInfo load(const std::string& name, const std::string& path, bool make_default = false);
+  // Requests already queued for it are still answered by it; the default passes to the oldest other model.
+  // Throws NotFound for a name not loaded and Conflict (ApiError) for the last model.
+  void unload(const std::string& name);
+  bool ready() const;  // a model is loaded
+  // The model of that name, the default one for an empty name; nullopt when there is none.
+  std::optional<ModelInfo> info(const std::string& name = "") const;
+  std::vector<ModelInfo> list() const;  // by name
+  std::string default_name() const;
+  // ApiError(NotFound) naming the loaded models, unless a model of that name (or a default, for "") is loaded.
+  void require(const std::string& name) const;
 
-  // Queues a detection; throws ApiError(Unavailable) when no model is loaded or the queue is full.
+  // Queues a detection; throws ApiError: Unavailable when no model is loaded or the queue is full, NotFound for a
+  // model name not loaded.
   std::future<DetectOutcome> submit(DetectJob job);
   int queue_depth() const;
 
  private:
+  struct Served {
+    ModelInfo info;
+    std::shared_ptr<Detector> detector;
+    // fov=full: the same weights on the sectors' wider grid, built on the first such request (its own copy of
+    // the weights and voxel grid: memory only where used). Guarded by the service's mutex.
+    std::shared_ptr<SurroundDetector> surround;
+    long sequence = 0;  // load order: the default passes to the oldest
+  };
+  struct Queued {
+    DetectJob job;
+    std::shared_ptr<Served> model;  // resolved at submit: a request is answered by the model it was queued for
+    std::promise<DetectOutcome> promise;
+  };
   void worker();
+  void run_batch(const std::shared_ptr<Served>& model, std::vector<Queued>& items);
+  std::shared_ptr<SurroundDetector> surround_for(const std::shared_ptr<Served>& model);
+  std::shared_ptr<Served> find_locked(const std::string& name) const;
+  std::string names_locked() const;
   Metrics& metrics_;
   const int capacity_;
   const int max_batch_;
   const std::string device_;
   mutable std::mutex mutex_;
   std::condition_variable wake_;
-  std::deque<std::pair<DetectJob, std::promise<DetectOutcome>>> queue_;
-  std::shared_ptr<Detector> detector_;
-  // fov=full: the same weights on the sectors' wider grid, built on the first such request (its own copy of the
-  // weights and voxel grid: memory only where used); reset when another model is loaded.
-  std::shared_ptr<SurroundDetector> surround_;
-  std::shared_ptr<SurroundDetector> surround_for(const std::shared_ptr<Detector>& detector);
-  std::optional<ModelInfo> info_;
+  std::deque<Queued> queue_;
+  std::map<std::string, std::shared_ptr<Served>> models_;
+  std::string default_;
+  long loads_ = 0;
   bool stopping_ = false;
   std::thread thread_;
 };
 
 std::string file_checksum(const std::string& path);
+
+// A served model's name: 1 to 64 of A-Z a-z 0-9 . _ -, not "current" or "load" (routes of their own). Throws
+// InvalidInput naming what is wrong.
+void check_model_name(const std::string& name);
+// "NAME=PATH", or a bare PATH named by its file's stem (model/zoo/cpu_real_roi.ckpt -> cpu_real_roi).
+std::pair<std::string, std::string> parse_model_spec(const std::string& spec);
 
 }  // namespace voxeld::service

@@ -80,6 +80,7 @@ const image = fs.readFileSync(path.join(data, "training", "image_2", "000000.png
 const json = "application/json";
 
 const server = await startServer(binary, ["--state-dir", path.join(tmp, "state"), "--data-root", data,
+                                          "--model", path.join(source, "model", "zoo", "cpu_real_roi.ckpt"),
                                           "--model-dir", models, "--api-key", K, "--max-body-mb", "4"]);
 const bare = await startServer(binary, ["--state-dir", path.join(tmp, "state2"), "--data-root", data, "--api-key", K,
                                         "--auth-all", "--model", path.join(tmp, "no-such.ckpt")],
@@ -156,6 +157,25 @@ try {
   expect(await load("name=x", K, "text/plain"), 415, "load with text/plain");
   expect(await load(JSON.stringify({ path: path.join(data, "training", "calib", "000000.txt") })), 422,
          "load a file that is no checkpoint");
+  // several models: a second under a name, detection by name, one model's info, unloading
+  const second = expect(await load(JSON.stringify({ name: "cpu_default.ckpt", model: "second" })), 200,
+                        "load a second model under a name");
+  if (second.json && (second.json.name !== "second" || second.json.default !== false))
+    failures.push("load under a name: not served as 'second', or made the default");
+  const listed = expect(await call(u, "GET", "/v1/models"), 200, "models with two served");
+  if (listed.json && listed.json.models.length !== 2) failures.push("models: two served models not listed");
+  expect(await call(u, "GET", "/v1/models/second"), 200, "one served model");
+  expect(await call(u, "GET", "/v1/models/nope"), 404, "an unknown served model");
+  const byName = expect(await call(u, "POST", "/v1/detect?model=second", { body: cloud, type: "application/octet-stream" }),
+                        200, "detect with a model named");
+  if (byName.json && byName.json.model_name !== "second") failures.push("detect ?model=second: another model answered");
+  expect(await call(u, "POST", "/v1/detect?model=nope", { body: cloud, type: "application/octet-stream" }), 404,
+         "detect with an unknown model");
+  expect(await call(u, "DELETE", "/v1/models/second"), 401, "unload without the key");
+  expect(await call(u, "DELETE", "/v1/models/nope", { key: K }), 404, "unload an unknown model");
+  expect(await call(u, "DELETE", "/v1/models/second", { key: K }), 200, "unload a model");
+  const onlyOne = (await call(u, "GET", "/v1/models")).json;
+  expect(await call(u, "DELETE", "/v1/models/" + onlyOne.default, { key: K }), 409, "unload the last model");
   // detection
   const det = (q, body, type) => call(u, "POST", "/v1/detect" + q, { body, type });
   const ok = expect(await det("", cloud, "application/octet-stream"), 200, "detect octet-stream");
@@ -303,12 +323,14 @@ try {
   expect(await call(b, "GET", "/health"), 200, "health without a model");
   expect(await call(b, "GET", "/ready"), 503, "ready without a model");
   expect(await call(b, "GET", "/v1/models/current", { key: K }), 503, "current without a model");
+  expect(await call(b, "GET", "/v1/models/any", { key: K }), 503, "a named model without a model");
   expect(await call(b, "POST", "/v1/detect", { key: K, body: cloud, type: "application/octet-stream" }), 503,
          "detect without a model");
   expect(await call(b, "POST", "/v1/jobs", { key: K, type: json,
                                             body: JSON.stringify({ kind: "eval", data: { root: data } }) }), 503,
          "eval of the served model without one");
   for (const p of ["/metrics", "/openapi.yaml", "/openapi.json", "/docs", "/v1/models", "/v1/models/current",
+                   "/v1/models/any",
                    "/v1/jobs", "/v1/jobs/1", "/v1/jobs/1/log", "/v1/jobs/1/artifacts", "/v1/jobs/1/events",
                    "/v1/jobs/1/artifacts/job.log"])
     expect(await call(b, "GET", p), 401, `${p} without a key (--auth-all)`);

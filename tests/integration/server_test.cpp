@@ -364,7 +364,7 @@ TEST_F(Server, MetricsCountRequestsAndStages) {
   ASSERT_EQ(r->status, 200);
   EXPECT_NE(r->body.find("voxeld_http_requests_total{route=\"/health\",status=\"200\"}"), std::string::npos) << r->body;
   EXPECT_NE(r->body.find("voxeld_detect_stage_seconds_bucket{stage=\"backbone_2d\""), std::string::npos);
-  EXPECT_NE(r->body.find("voxeld_model_info{config=\"cpu_default\""), std::string::npos);
+  EXPECT_NE(r->body.find("voxeld_model_info{model=\"cpu_default\",config=\"cpu_default\""), std::string::npos);
   EXPECT_NE(r->body.find("voxeld_detect_queue_depth"), std::string::npos);
 }
 

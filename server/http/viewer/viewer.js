@@ -263,6 +263,7 @@ let detectionRun = 0;
 
 function firstStageOnly() { return $("first-stage").checked; }
 function fieldOfView() { return $("fov-full").checked ? "full" : "front"; }
+function pickedModel() { return $("model-pick").value; }  // "" until the models are listed: the default
 
 async function detect(source) {
   lastSource = source;
@@ -279,6 +280,7 @@ async function detect(source) {
       const params = new URLSearchParams();
       if (firstStageOnly()) params.set("first_stage_only", "true");
       if (fieldOfView() === "full") params.set("fov", "full");
+      if (pickedModel()) params.set("model", pickedModel());
       const query = params.toString() ? "?" + params.toString() : "";
       [detections, points] = await Promise.all([
         api("POST", "/v1/detect" + query, { body: form() }),
@@ -286,6 +288,7 @@ async function detect(source) {
     } else {
       const f = source.frame;
       const request = { path: f.cloud, first_stage_only: firstStageOnly(), fov: fieldOfView() };
+      if (pickedModel()) request.model = pickedModel();
       if (f.calib) request.calib_path = f.calib;
       const jobs = [api("POST", "/v1/detect", { json: request }),
                     api("POST", "/v1/points", { json: { path: f.cloud }, as: "arraybuffer" }),
@@ -319,6 +322,8 @@ async function detect(source) {
     $("scene-hint").hidden = true;
     sceneEl.dataset.points = String(scene.cloud.length / 4);
     sceneEl.dataset.model = detections.model;
+    sceneEl.dataset.modelName = detections.model_name;
+    sceneEl.dataset.labels = [...new Set(detections.detections.map(d => d.label))].sort().join(",");
     sceneEl.dataset.fov = detections.fov;
     sceneEl.dataset.boxesBehind = String(detections.detections.filter(d => d.box[0] < 0).length);
     sceneEl.dataset.state = "ready";
@@ -661,6 +666,7 @@ function evalRequest(form) {
   const ref = String(f.get("model_ref") || "").trim();
   if (f.get("model_kind") === "job") request.model = { job: Number(ref) };
   if (f.get("model_kind") === "name") request.model = { name: ref };
+  if (f.get("model_kind") === "served_name") request.model = { served: ref };
   return request;
 }
 
@@ -675,10 +681,42 @@ function showView(name) {
   else resize();
 }
 
+// The served models in the picker (the default first chosen); the line beside it names the picked one's config,
+// checksum and classes, each in the colour its boxes are drawn in.
+let servedModels = [];
+
+function describeModel() {
+  const line = $("model-line");
+  line.textContent = "";
+  const m = servedModels.find(x => x.name === pickedModel());
+  if (!m) return;
+  line.append(`${m.config_name} (${m.checksum.slice(0, 12)}): `);
+  m.classes.forEach((c, i) => {
+    const span = document.createElement("span");
+    span.className = "class-key";
+    span.dataset.class = c;
+    span.style.color = "#" + (CLASS_COLOURS[c] || 0xffffff).toString(16).padStart(6, "0");
+    span.textContent = c;
+    if (i) line.append(", ");
+    line.append(span);
+  });
+}
+
 async function showModel() {
+  const pick = $("model-pick");
   try {
-    const m = await api("GET", "/v1/models/current");
-    $("model-line").textContent = `model ${m.config_name} (${m.checksum.slice(0, 12)})`;
+    const answer = await api("GET", "/v1/models");
+    servedModels = answer.models;
+    const keep = pickedModel();
+    pick.textContent = "";
+    for (const m of servedModels) {
+      const option = document.createElement("option");
+      option.value = m.name;
+      option.textContent = m.name + (m.default ? " (default)" : "");
+      pick.append(option);
+    }
+    pick.value = servedModels.some(m => m.name === keep) ? keep : (answer.default || "");
+    describeModel();
   } catch (e) {
     $("model-line").textContent = e.status === 401 ? "the server needs an API key" : "model: " + e.message;
   }
@@ -713,6 +751,7 @@ function main() {
   $("show-truth").addEventListener("change", drawBoxes);
   $("first-stage").addEventListener("change", () => { if (lastSource) detect(lastSource); });
   $("fov-full").addEventListener("change", () => { if (lastSource) detect(lastSource); });
+  $("model-pick").addEventListener("change", () => { describeModel(); if (lastSource) detect(lastSource); });
   $("bev-toggle").addEventListener("click", toggleBev);
   $("jobs-refresh").addEventListener("click", loadJobs);
   $("job-cancel").addEventListener("click", async () => {
