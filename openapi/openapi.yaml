@@ -357,6 +357,16 @@ components:
             3d_ap40: {type: number}
             bev_ap40: {type: number}
             3d_ap11: {type: number}
+        moderate:
+          type: object
+          description: "every class the model detects (Car, Pedestrian, Cyclist), moderate difficulty, the official IoU set"
+          additionalProperties:
+            type: object
+            required: [3d_ap40, bev_ap40, 3d_ap11]
+            properties:
+              3d_ap40: {type: number}
+              bev_ap40: {type: number}
+              3d_ap11: {type: number}
     LossPoint:
       type: object
       required: [epoch, step, split, total, positive_cls, negative_cls, regression, direction]

@@ -521,18 +521,30 @@ TrainResult train_detector(const TrainOptions& o) {
       csv += line;
       const Validation v = validate_detector(*detector, o.val);
       set_training_mode(*network, c);
+      std::string others;
       for (const auto& cls : v.result.classes) {
-        if (cls.thresholds.name != "Car") continue;
-        rec.car_3d_ap40_moderate = cls.curves[static_cast<size_t>(eval::Metric::ThreeD)][1].ap40;
-        rec.car_3d_ap11_moderate = cls.curves[static_cast<size_t>(eval::Metric::ThreeD)][1].ap11;
-        rec.car_bev_ap40_moderate = cls.curves[static_cast<size_t>(eval::Metric::Bev)][1].ap40;
+        EpochRecord::ClassFigures f;
+        f.name = cls.thresholds.name;
+        f.ap40_3d = cls.curves[static_cast<size_t>(eval::Metric::ThreeD)][1].ap40;
+        f.ap11_3d = cls.curves[static_cast<size_t>(eval::Metric::ThreeD)][1].ap11;
+        f.ap40_bev = cls.curves[static_cast<size_t>(eval::Metric::Bev)][1].ap40;
+        rec.moderate.push_back(f);
+        if (f.name == "Car") {
+          rec.car_3d_ap40_moderate = f.ap40_3d, rec.car_3d_ap11_moderate = f.ap11_3d;
+          rec.car_bev_ap40_moderate = f.ap40_bev;
+        } else {
+          char figure[96];
+          std::snprintf(figure, sizeof(figure), "; %s moderate AP40 3d %.2f bev %.2f", f.name.c_str(), f.ap40_3d,
+                        f.ap40_bev);
+          others += figure;
+        }
       }
       rec.mean_frame_iou = v.iou.mean_over_frames;
       std::fprintf(stderr,
-                   "\nepoch %d validation: loss %.4f; Car moderate AP40 3d %.2f bev %.2f, AP11 3d %.2f; mean frame IoU "
-                   "%.3f; %.0f ms a frame\n",
+                   "\nepoch %d validation: loss %.4f; Car moderate AP40 3d %.2f bev %.2f, AP11 3d %.2f%s; mean frame "
+                   "IoU %.3f; %.0f ms a frame\n",
                    epoch, rec.val_loss, rec.car_3d_ap40_moderate, rec.car_bev_ap40_moderate, rec.car_3d_ap11_moderate,
-                   rec.mean_frame_iou, v.seconds_per_frame * 1000);
+                   others.c_str(), rec.mean_frame_iou, v.seconds_per_frame * 1000);
     }
     result.epochs.push_back(rec);
     text::write_file_atomic(csv_path, csv);

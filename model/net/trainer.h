@@ -36,6 +36,12 @@ struct EpochRecord {
   double val_positive_cls = 0, val_negative_cls = 0, val_regression = 0, val_direction = 0;
   bool validated = false;
   double car_3d_ap40_moderate = 0, car_bev_ap40_moderate = 0, car_3d_ap11_moderate = 0;
+  // Every class the config detects (Car too), moderate difficulty, in the config's order.
+  struct ClassFigures {
+    std::string name;
+    double ap40_3d = 0, ap40_bev = 0, ap11_3d = 0;
+  };
+  std::vector<ClassFigures> moderate;
   double mean_frame_iou = 0;
   double seconds = 0;
 };

@@ -29,6 +29,9 @@ nlohmann::json epoch_json(const EpochRecord& e) {
     j["car_moderate"] = {{"3d_ap40", e.car_3d_ap40_moderate},
                          {"bev_ap40", e.car_bev_ap40_moderate},
                          {"3d_ap11", e.car_3d_ap11_moderate}};
+    j["moderate"] = nlohmann::json::object();  // every class the model detects
+    for (const EpochRecord::ClassFigures& f : e.moderate)
+      j["moderate"][f.name] = {{"3d_ap40", f.ap40_3d}, {"bev_ap40", f.ap40_bev}, {"3d_ap11", f.ap11_3d}};
     j["mean_frame_iou"] = e.mean_frame_iou;
   }
   return j;

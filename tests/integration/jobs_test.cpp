@@ -219,6 +219,60 @@ TEST_F(Jobs, TrainJobFinishesAndItsCheckpointIsServedAndEvaluated) {
   EXPECT_EQ(json::parse(det->body)["model"], current["checksum"]);
 }
 
+// A three-class train job: its validations carry every class's figures, an eval job scores all three, and its
+// checkpoint is served under a name beside the default model, which eval jobs can name as a served model.
+TEST_F(Jobs, AThreeClassJobIsScoredForEveryClassAndServedUnderAName) {
+  auto server = start(state_.file("state"));
+  auto c = server->client();
+  json request = train_request(10, 1, true);
+  request["config"] = "cpu_three_class_roi";
+  const long id = submit(c, request)["id"];
+  const json done = wait_for(
+      c, id, [](const json& j) { return j["finished_at"].is_number(); }, 240);
+  ASSERT_EQ(done["state"], "succeeded") << done.dump(2);
+
+  const json& moderate = done["epochs"][0]["moderate"];
+  for (const char* cls : {"Car", "Pedestrian", "Cyclist"})
+    EXPECT_TRUE(moderate.contains(cls) && moderate[cls].contains("3d_ap40")) << cls << ": " << moderate.dump();
+
+  const json eval_req = {{"kind", "eval"},
+                         {"model", {{"job", id}}},
+                         {"data", {{"synthkitti", {{"frames", 10}, {"seed", 4}}}, {"split", "trainval"}}}};
+  const long eval_id = submit(c, eval_req)["id"];
+  const json ev = wait_for(
+      c, eval_id, [](const json& j) { return j["finished_at"].is_number(); }, 120);
+  ASSERT_EQ(ev["state"], "succeeded") << ev.dump(2);
+  // Every class is in the report with its ground-truth counts. The devkit scores a class only where the model
+  // detected some of it (a one-epoch model finds no pedestrians): otherwise it is marked not evaluated.
+  for (const char* cls : {"Car", "Pedestrian", "Cyclist"}) {
+    ASSERT_TRUE(ev["report"]["strict"].contains(cls)) << cls;
+    const json& table = ev["report"]["strict"][cls];
+    ASSERT_TRUE(table["num_gt"].contains("moderate")) << cls;
+    if (table.contains("3d")) {
+      EXPECT_TRUE(table["3d"]["moderate"].contains("AP40") && table["3d"]["moderate"].contains("AP11")) << cls;
+    } else {
+      EXPECT_NE(table["not_evaluated"].dump().find("3d"), std::string::npos) << cls;
+    }
+  }
+  EXPECT_GT(ev["report"]["strict"]["Pedestrian"]["num_gt"]["moderate"].get<int>(), 0);  // these 10 frames hold people
+  EXPECT_TRUE(ev["report"]["strict"]["Car"].contains("3d"));
+
+  auto load = c.Post("/v1/models/load", kAuth, json{{"job", id}, {"model", "three"}}.dump(), "application/json");
+  ASSERT_EQ(load->status, 200) << load->body;
+  const json three = json::parse(load->body);
+  EXPECT_EQ(three["name"], "three");
+  EXPECT_FALSE(three["default"].get<bool>());
+  EXPECT_EQ(three["classes"], json({"Car", "Pedestrian", "Cyclist"}));
+  EXPECT_EQ(json::parse(c.Get("/v1/models/current")->body)["classes"], json({"Car"}));  // the default serves on
+  auto det = c.Post("/v1/detect?model=three", std::string(64 * 16, '\0'), "application/octet-stream");
+  ASSERT_EQ(det->status, 200) << det->body;
+  EXPECT_EQ(json::parse(det->body)["model_name"], "three");
+  json served_eval = eval_req;
+  served_eval["model"] = {{"served", "three"}};
+  const json queued = submit(c, served_eval);
+  EXPECT_EQ(queued["request"]["model"], done["checkpoint"]);
+}
+
 // "workers": 2 runs the train step as two data-parallel ranks (voxeld train --local-ranks 2); the job's checkpoint
 // (rank 0's) is then evaluated and served like any other.
 TEST_F(Jobs, ATwoWorkerTrainJobFinishesAndItsCheckpointIsServedAndEvaluated) {
