@@ -237,6 +237,11 @@ BENCHMARK_CAPTURE(BM_RealMix, cpu_real_roi_1thread, std::string("cpu_real_roi"),
     ->Unit(benchmark::kMillisecond)
     ->UseRealTime()
     ->Iterations(1);
+// The three-class model (issue 28): Car, Pedestrian and Cyclist, its head on the 0.4 m grid.
+BENCHMARK_CAPTURE(BM_RealMix, cpu_three_class_roi_2threads, std::string("cpu_three_class_roi"), 2, false)
+    ->Unit(benchmark::kMillisecond)
+    ->UseRealTime()
+    ->Iterations(1);
 // With the test-time flip: each frame and its mirror image in one batch, the boxes fused (issue 26's row).
 BENCHMARK_CAPTURE(BM_RealMix, cpu_real_roi_2threads_test_time_flip, std::string("cpu_real_roi"), 2, false, true)
     ->Unit(benchmark::kMillisecond)

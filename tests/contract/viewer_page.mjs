@@ -27,7 +27,12 @@ if (upload !== realScan) console.log(`note: ${realScan} absent (see ../shared); 
 const K = "viewer-key";
 const roots = ["--data-root", data];
 if (fs.existsSync(shared)) roots.push("--data-root", shared);
-const server = await startServer(binary, ["--state-dir", path.join(tmp, "state"), "--api-key", K, ...roots]);
+// Two models: the car model (the default) and the three-class one, picked in the page's header.
+const zoo = path.join(source, "model", "zoo");
+const models = ["--model", path.join(zoo, "cpu_real_roi.ckpt"),
+                "--model", "three_class=" + path.join(zoo, "cpu_three_class_roi.ckpt")];
+const server = await startServer(binary, ["--state-dir", path.join(tmp, "state"), "--api-key", K, ...roots,
+                                          ...models]);
 const browser = await chromium.launch({ executablePath: browserPath,
                                         args: ["--no-sandbox", "--enable-unsafe-swiftshader"] });
 const failures = [];
@@ -134,6 +139,27 @@ try {
   await page.click("#bev-toggle");
   await page.uncheck("#fov-full");
   await page.waitForFunction(() => document.querySelector("#scene").dataset.fov === "front", null, { timeout: 60000 });
+  await waitState(page, "ready");
+
+  // The model picker: both served models, the default picked; the three-class model's boxes are the API's for it,
+  // and the header names its classes in their box colours.
+  const picks = await page.$$eval("#model-pick option", os => os.map(o => o.value));
+  check(picks.join(",") === "cpu_real_roi,three_class", `the model picker lists ${picks.join(",")}`);
+  check(await page.inputValue("#model-pick") === "cpu_real_roi", "the default model is not the one picked");
+  await page.selectOption("#model-pick", "three_class");
+  await page.waitForFunction(() => document.querySelector("#scene").dataset.modelName === "three_class", null,
+                             { timeout: 60000 });
+  await waitState(page, "ready");
+  const three = await apiDetect(fs.readFileSync(upload), "?model=three_class");
+  check(three.json.model_name === "three_class", "the API's ?model=three_class answered another model");
+  sameScores(await drawnScores(page), three.json.detections, "the three-class model");
+  const keys = await page.$$eval("#model-line .class-key", ks => ks.map(k => k.dataset.class + "=" + k.style.color));
+  check(keys.length === 3 && keys[1].startsWith("Pedestrian=") && keys[2].startsWith("Cyclist="),
+        `the header's class key is ${keys.join(" ")}`);
+  await page.screenshot({ path: path.join(shots, "viewer-three-class.png") });
+  await page.selectOption("#model-pick", "cpu_real_roi");
+  await page.waitForFunction(() => document.querySelector("#scene").dataset.modelName === "cpu_real_roi", null,
+                             { timeout: 60000 });
   await waitState(page, "ready");
 
   // A frame under a data root: its ground truth and the camera picture.
