@@ -176,7 +176,8 @@ aug_bank_objects = 6
 // configs (OpenPCDet's: pedestrians and cyclists positive at BEV IoU 0.5, negative below 0.35). The 2D backbone's
 // blocks keep their strides; their upsampling reaches the 0.4 m grid itself (2, 4, 8), so a 0.6 m pedestrian has
 // an anchor within 0.2 m of its centre where the car model's 0.8 m head puts it up to 0.4 m away (BEV IoU < 0.35).
-// The RoI head refines all three classes (class-agnostic, as PV-RCNN's). Overrides of cpu_default_roi.
+// The RoI head refines all three classes (class-agnostic, as PV-RCNN's). Six epochs: the three classes share the
+// budget the car model had in four. Overrides of cpu_default_roi.
 const char* kCpuThreeClassRoi = R"(name = cpu_three_class_roi
 classes = Car, Pedestrian, Cyclist
 anchor.Car = 3.9, 1.6, 1.56, -1.0
@@ -186,6 +187,7 @@ match.Pedestrian = 0.5, 0.35
 anchor.Cyclist = 1.76, 0.6, 1.73, -0.9
 match.Cyclist = 0.5, 0.35
 rpn_upsample_strides = 2, 4, 8
+epochs = 6
 )";
 
 struct Builtin {

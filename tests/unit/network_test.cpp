@@ -2,6 +2,8 @@
 // and learning itself (overfitting one real frame; an end-to-end run on SynthKITTI).
 #include <gtest/gtest.h>
 
+#include <cctype>
+
 #include <random>
 
 #include <algorithm>
@@ -496,16 +498,17 @@ TEST(Zoo, CloudsWithoutVoxelsDetectNothing) {
 
 // The built-in configs are the committed models' own (cpu_default_roi is written as overrides of cpu_default).
 TEST(Zoo, CommittedModelsCarryTheirBuiltinConfig) {
-  for (const std::string name : {"cpu_default", "cpu_default_roi", "cpu_real_roi"}) {
+  for (const std::string name : {"cpu_default", "cpu_default_roi", "cpu_real_roi", "cpu_three_class_roi"}) {
     EXPECT_EQ(format_config(Detector::load(zoo_dir() + "/" + name + ".ckpt")->config()),
               format_config(load_config(name)))
         << name;
   }
 }
 
-// The committed models still score what their cards say on the cards' fixed SynthKITTI set.
+// The committed models still score what their cards say on the cards' fixed SynthKITTI set: Car, and each other
+// class the card has a figure for (pedestrian_3d_ap40_moderate, ...).
 TEST(Zoo, CommittedModelsMatchTheirCards) {
-  for (const std::string name : {"cpu_default", "cpu_default_roi", "cpu_real_roi"}) {
+  for (const std::string name : {"cpu_default", "cpu_default_roi", "cpu_real_roi", "cpu_three_class_roi"}) {
     const std::string card = zoo_dir() + "/" + name + ".metrics";
     ASSERT_TRUE(std::filesystem::exists(card)) << card;
     std::map<std::string, double> expected;
@@ -531,6 +534,14 @@ TEST(Zoo, CommittedModelsMatchTheirCards) {
     RecordProperty(name + "_car_3d_ap40_moderate", std::to_string(ap3d));
     EXPECT_NEAR(ap3d, expected.at("car_3d_ap40_moderate"), 1.0) << name;
     EXPECT_NEAR(apbev, expected.at("car_bev_ap40_moderate"), 1.0) << name;
+    for (const auto& cls : v.result.classes) {
+      std::string key = cls.thresholds.name + "_3d_ap40_moderate";
+      key[0] = static_cast<char>(std::tolower(key[0]));
+      if (cls.thresholds.name == "Car" || !expected.count(key)) continue;
+      const double ap = cls.curves[static_cast<size_t>(eval::Metric::ThreeD)][1].ap40;
+      RecordProperty(name + "_" + key, std::to_string(ap));
+      EXPECT_NEAR(ap, expected.at(key), 1.0) << name << " " << cls.thresholds.name;
+    }
   }
 }
 
