@@ -77,12 +77,13 @@ RoiHeadOutput VoxelNetImpl::second_stage(const FirstStageOutput& first, const to
 }
 
 FirstStageOutput VoxelNetImpl::forward(const VoxelBatch& batch, std::array<double, 4>* ms) {
-  return forward_with(batch, ms,
-                      {[&](const VoxelBatch& b) { return vfe(b); },
-                       [&](const VfeOutput& f, const VoxelBatch& b) {
-                         return backbone_3d_sparse ? backbone_3d_sparse(f, b) : backbone_3d(f, b);
-                       },
-                       [&](const BevMap& bev) { return backbone_2d(bev); }});
+  return forward_with(
+      batch, ms,
+      {[&](const VoxelBatch& b) { return vfe(b); },
+       [&](const VfeOutput& f, const VoxelBatch& b) {
+         return backbone_3d_sparse ? backbone_3d_sparse(f, b) : backbone_3d(f, b);
+       },
+       [&](const BevMap& bev) { return backbone_2d(bev); }, [&](const Backbone2dOutput& f) { return dense_head(f); }});
 }
 
 FirstStageOutput VoxelNetImpl::forward_with(const VoxelBatch& batch, std::array<double, 4>* ms, const Stages& stages) {
@@ -118,7 +119,7 @@ FirstStageOutput VoxelNetImpl::forward_with(const VoxelBatch& batch, std::array<
   }();
   if (ms) (*ms)[2] = ms_since(t);
   t = std::chrono::steady_clock::now();
-  result.head = dense_head(features);
+  result.head = stages.dense_head(features);
   if (ms) (*ms)[3] = ms_since(t);
   return result;
 }

@@ -177,7 +177,8 @@ FirstStageOutput InferencePlan::forward(const VoxelBatch& batch, std::array<doub
                                  return sparse_conv_relu_fused(f, block.weight, block.bias, rulebook);  // (M, Cout)
                                });
                          },
-                         [&](const BevMap& bev) { return Backbone2dOutput{backbone_2d(bev.map)}; }});
+                         [&](const BevMap& bev) { return Backbone2dOutput{backbone_2d(bev.map)}; },
+                         [&](const Backbone2dOutput& f) { return n.dense_head->classify(f); }});
 }
 
 RoiHeadOutput InferencePlan::second_stage(const FirstStageOutput& first, const torch::Tensor& rois,

@@ -45,10 +45,16 @@ struct BevMap {
 struct Backbone2dOutput {
   torch::Tensor features;  // (B, sum of rpn_upsample_filters, H', W')
 };
+struct DenseHeadImpl;
 struct HeadOutput {
   torch::Tensor cls;  // (B, N) logits, N = H' * W' * A in anchor order
-  torch::Tensor reg;  // (B, N, 7) residuals
-  torch::Tensor dir;  // (B, N, 2) direction logits; undefined without a direction classifier
+  torch::Tensor reg;  // (B, N, 7) residuals; undefined where `lazy` gives them
+  torch::Tensor dir;  // (B, N, 2) direction logits; undefined without a direction classifier or with `lazy`
+  // The inference plan's head (DenseHeadImpl::classify): the residuals and direction logits are computed only for
+  // the anchors that decoding reads, from these features and the head's weights (most anchors never pass the
+  // score cut: 98,304 of them on the three-class model's 0.4 m grid).
+  torch::Tensor features;  // (B, C, H', W'), with lazy
+  const DenseHeadImpl* lazy = nullptr;
 };
 
 // One VFE layer: a shared linear + BN + ReLU to C/2 a point, the max over the voxel concatenated back -> C.
@@ -143,6 +149,12 @@ TORCH_MODULE(Backbone2d);
 struct DenseHeadImpl : torch::nn::Module {
   DenseHeadImpl(const DetectorConfig& c, int in_channels, int anchors_per_location);
   HeadOutput forward(const Backbone2dOutput& features);
+  // The classification alone, the rest left to regress_at (HeadOutput::lazy); inference only.
+  HeadOutput classify(const Backbone2dOutput& features) const;
+  // The residuals (n, 7) and direction bins (n; 0 or 1, where dir is given and the head has a direction classifier)
+  // of anchors[0..n) of frame b, as forward's reg and dir would hold them.
+  void regress_at(const HeadOutput& out, int64_t b, const std::vector<int64_t>& anchors, float* reg7,
+                  int64_t* dir_bin) const;
   torch::nn::Conv2d cls{nullptr}, reg{nullptr}, dir{nullptr};
   int per_location;
 };
@@ -158,12 +170,13 @@ struct VoxelNetImpl : torch::nn::Module {
   VoxelNetImpl(const DetectorConfig& c, int anchors_per_location);
   // stage_ms: vfe, backbone_3d, backbone_2d, dense_head.
   FirstStageOutput forward(const VoxelBatch& batch, std::array<double, 4>* stage_ms = nullptr);
-  // The same with the vfe, backbone_3d and backbone_2d stages given (the inference plan's folded ones); map_to_bev,
-  // the kept levels, the dense head and the timing are forward's.
+  // The same with the vfe, backbone_3d, backbone_2d and dense_head stages given (the inference plan's folded ones;
+  // its head classifies only, HeadOutput::lazy); map_to_bev, the kept levels and the timing are forward's.
   struct Stages {
     std::function<VfeOutput(const VoxelBatch&)> vfe;
     std::function<Backbone3dOutput(const VfeOutput&, const VoxelBatch&)> backbone_3d;
     std::function<Backbone2dOutput(const BevMap&)> backbone_2d;
+    std::function<HeadOutput(const Backbone2dOutput&)> dense_head;
   };
   FirstStageOutput forward_with(const VoxelBatch& batch, std::array<double, 4>* stage_ms, const Stages& stages);
   // The RoI head on the kept levels: rois (R, 7), roi_batch (R,) int64.

@@ -76,7 +76,8 @@ TEST(Inference, FusedPlanDetectsWhatTheModulesDoOnRealFrames) {
   reference.reference = true;
   size_t compared = 0;
   int edge = 0;
-  for (const std::string name : {"cpu_real_roi", "cpu_default_roi", "cpu_default"}) {
+  // cpu_three_class_roi: the plan's head computes the residuals at the decoded anchors only (HeadOutput::lazy).
+  for (const std::string name : {"cpu_real_roi", "cpu_default_roi", "cpu_default", "cpu_three_class_roi"}) {
     auto detector = Detector::load(zoo_dir() + "/" + name + ".ckpt");
     for (const Frame& f : frames) {
       const PointCloud points = crop_points(f.frame.points, f.frame.calib, f.frame.image_size, detector->config());
