@@ -77,7 +77,6 @@ int main(int argc, char** argv) {
   auto* lj = load->add_option("--job", load_job, "A succeeded train job's checkpoint");
   ln->excludes(lp)->excludes(lj);
   lp->excludes(lj);
-  load->require_option(1);
 
   CLI::App* jobs = app.add_subcommand("jobs", "Training and evaluation jobs");
   jobs->require_subcommand(1);
@@ -239,6 +238,8 @@ int main(int argc, char** argv) {
       } else if (models->got_subcommand("unload")) {
         print_json(api.del("/v1/models/" + unload_name));
       } else {
+        if (load_name.empty() && load_path.empty() && load_job == 0)
+          throw Failure{kUsage, "models load needs one of --name, --path or --job"};
         json body = !load_name.empty()   ? json{{"name", load_name}}
                     : !load_path.empty() ? json{{"path", fs::absolute(load_path).string()}}
                                          : json{{"job", load_job}};

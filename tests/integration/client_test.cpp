@@ -107,6 +107,22 @@ TEST_F(Client, DetectsModelsAndHealth) {
   r = run_client(url_ + " models load --name cpu_default.ckpt", "VOXELD_API_KEY=ck");
   EXPECT_EQ(r.exit_code, 0) << r.err;
   EXPECT_NE(r.out.find("serving"), std::string::npos);
+
+  // A second model under a name: detection by its name, shown, unloaded; an unknown name is a client-side error.
+  r = run_client(url_ + " models load --name cpu_default_roi.ckpt --as second", "VOXELD_API_KEY=ck");
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  EXPECT_NE(r.out.find(" as second "), std::string::npos) << r.out;
+  r = run_client(url_ + " detect " + cloud + " --model second");
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  EXPECT_EQ(json::parse(r.out)["model_name"], "second");
+  r = run_client(url_ + " models show second");
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  EXPECT_EQ(json::parse(r.out)["config_name"], "cpu_default_roi");
+  r = run_client(url_ + " models unload second", "VOXELD_API_KEY=ck");
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  r = run_client(url_ + " detect " + cloud + " --model second");
+  EXPECT_EQ(r.exit_code, 4) << r.out;  // HTTP 404
+  EXPECT_NE(r.err.find("no model 'second'"), std::string::npos) << r.err;
 }
 
 TEST_F(Client, TrainsWithAProgressBarAndListsTheJob) {
