@@ -9,6 +9,7 @@
 #include "cli/exit_status.h"
 #include "common/error.h"
 #include "common/text.h"
+#include "detector/config.h"
 #include "eval/eval_plots.h"
 
 int main(int argc, char** argv) {
@@ -50,12 +51,12 @@ int main(int argc, char** argv) {
   simulate_cmd->add_option("--bank-objects", simulate.bank_objects, "Real objects pasted a hybrid frame (with --bank)")
       ->capture_default_str();
 
+  std::string builtin_list;  // every built-in config, as load_config knows them
+  for (const std::string& name : voxeld::builtin_config_names())
+    builtin_list += (builtin_list.empty() ? "" : ", ") + name;
   voxeld::cli::TrainArgs train;
   CLI::App* train_cmd = app.add_subcommand("train", "Train the detector on KITTI trees (SynthKITTI or real)");
-  train_cmd
-      ->add_option("--config", train.config,
-                   "a built-in config (kitti_voxelnet, kitti_voxelnet_roi, kitti_voxel_rcnn, cpu_default, "
-                   "cpu_default_roi, cpu_real_roi) or a config file")
+  train_cmd->add_option("--config", train.config, "a built-in config (" + builtin_list + ") or a config file")
       ->capture_default_str();
   train_cmd->add_option("--data", train.data, "Training KITTI root, ROOT or ROOT:SPLIT (repeatable)")->required();
   train_cmd->add_option("--val", train.val, "Validation KITTI root, ROOT or ROOT:SPLIT (repeatable)");
