@@ -44,8 +44,7 @@ jobs::SpecContext Server::Impl::spec_context() const {
   c.current_model = current ? fs::absolute(current->path).lexically_normal().string() : "";  // steps run elsewhere
   c.job_checkpoint = [this](long id) { return job_checkpoint(id); };
   c.served_checkpoint = [this](const std::string& name) {
-    models.require(name);
-    return fs::absolute(models.info(name)->path).lexically_normal().string();
+    return fs::absolute(models.require(name).path).lexically_normal().string();
   };
   return c;
 }

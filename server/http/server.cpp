@@ -65,6 +65,16 @@ void send_error(httplib::Response& res, ErrorType type, const std::string& messa
   send_json(res, status_of(type), error_body(type, message));
 }
 
+// The .ckpt files of a model directory, by name (none for an empty dir or one that cannot be read: ec says).
+std::vector<fs::path> checkpoints_in(const std::string& dir, std::error_code& ec) {
+  std::vector<fs::path> files;
+  if (dir.empty()) return files;
+  for (const auto& e : fs::directory_iterator(dir, ec))
+    if (e.path().extension() == ".ckpt") files.push_back(e.path());
+  std::sort(files.begin(), files.end());
+  return files;
+}
+
 // Content-Length as digits only (httplib reads it with strtoull, which takes "-1" and " 12abc").
 std::optional<uint64_t> content_length(const std::string& text) {
   const auto digit = [](char c) { return c >= '0' && c <= '9'; };
@@ -218,14 +228,13 @@ void Server::Impl::detect(const httplib::Request& req, httplib::Response& res) {
   const std::optional<std::string>& image_bytes = request.cloud.image_bytes;
   const std::string& format = request.format;
   const std::string& view = request.view;
-  models.require(request.model);  // 404 naming the loaded models
-  const auto info = models.info(request.model);
+  const service::ModelInfo info = models.require(request.model);  // 404 naming the loaded models
   for (const std::string& c : request.classes) {
-    if (info && std::find(info->classes.begin(), info->classes.end(), c) == info->classes.end()) {
+    if (std::find(info.classes.begin(), info.classes.end(), c) == info.classes.end()) {
       std::string detected;
-      for (const std::string& k : info->classes) detected += (detected.empty() ? "" : ", ") + k;
+      for (const std::string& k : info.classes) detected += (detected.empty() ? "" : ", ") + k;
       throw ApiError(ErrorType::Unprocessable,
-                     "class '" + c + "' is not one model '" + info->name + "' detects (" + detected + ")");
+                     "class '" + c + "' is not one model '" + info.name + "' detects (" + detected + ")");
     }
   }
   service::DetectJob job;
@@ -257,7 +266,7 @@ void Server::Impl::detect(const httplib::Request& req, httplib::Response& res) {
     if (view == "bev") {
       // fov=full: all around the sensor, as far as the sectors reach.
       const BevOptions bev =
-          request.fov == FieldOfView::Full && info ? bev_all_around(info->surround.full_radius) : BevOptions{};
+          request.fov == FieldOfView::Full ? bev_all_around(info.surround.full_radius) : BevOptions{};
       png = render_bev_png(cloud, boxes, bev);
     } else {
       if (image_bytes) {
@@ -329,18 +338,11 @@ void Server::Impl::routes() {
              json served = json::array();
              for (const service::ModelInfo& m : models.list()) served.push_back(model_json(m));
              json available = json::array();
-             if (!options.model_dir.empty()) {
-               std::error_code ec;
-               std::vector<fs::path> files;
-               for (const auto& e : fs::directory_iterator(options.model_dir, ec)) {
-                 if (e.path().extension() == ".ckpt") files.push_back(e.path());
-               }
-               std::sort(files.begin(), files.end());
-               for (const fs::path& p : files) {
-                 available.push_back({{"name", p.filename().string()},
-                                      {"path", p.string()},
-                                      {"bytes", static_cast<long>(fs::file_size(p, ec))}});
-               }
+             std::error_code ec;
+             for (const fs::path& p : checkpoints_in(options.model_dir, ec)) {
+               available.push_back({{"name", p.filename().string()},
+                                    {"path", p.string()},
+                                    {"bytes", static_cast<long>(fs::file_size(p, ec))}});
              }
              const std::string default_name = models.default_name();
              send_json(res, 200,
@@ -350,9 +352,7 @@ void Server::Impl::routes() {
            }));
   http.Get(R"(/v1/models/([A-Za-z0-9._-]+))",
            wrap("/v1/models/{name}", false, Access::Read, [this](const httplib::Request& req, httplib::Response& res) {
-             const std::string name = req.matches[1];
-             models.require(name);
-             send_json(res, 200, model_json(*models.info(name)));
+             send_json(res, 200, model_json(models.require(req.matches[1])));
            }));
   http.Delete(
       R"(/v1/models/([A-Za-z0-9._-]+))",
@@ -520,11 +520,8 @@ std::vector<std::pair<std::string, std::string>> Server::Impl::startup_models(st
   }
   if (out.empty() && !options.model_dir.empty()) {
     std::error_code ec;
-    std::vector<fs::path> files;
-    for (const auto& e : fs::directory_iterator(options.model_dir, ec))
-      if (e.path().extension() == ".ckpt") files.push_back(e.path());
+    const std::vector<fs::path> files = checkpoints_in(options.model_dir, ec);
     if (ec) throw io_error("--model-dir " + options.model_dir + ": " + ec.message());
-    std::sort(files.begin(), files.end());
     for (const fs::path& p : files) {
       const std::string name = p.stem().string();
       try {

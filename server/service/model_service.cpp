@@ -101,9 +101,7 @@ ModelInfo ModelService::load(const std::string& name, const std::string& path, b
 void ModelService::unload(const std::string& name) {
   {
     std::lock_guard<std::mutex> lock(mutex_);
-    if (models_.count(name) == 0)
-      throw http::ApiError(http::ErrorType::NotFound,
-                           "no model '" + name + "' is loaded (loaded: " + names_locked() + ")");
+    if (models_.count(name) == 0) throw not_loaded_locked(name);
     if (models_.size() == 1)
       throw http::ApiError(http::ErrorType::Conflict,
                            "'" + name + "' is the only model loaded: load another before unloading it");
@@ -123,10 +121,18 @@ std::shared_ptr<ModelService::Served> ModelService::find_locked(const std::strin
   return it == models_.end() ? nullptr : it->second;
 }
 
-std::string ModelService::names_locked() const {
+http::ApiError ModelService::not_loaded_locked(const std::string& name) const {
   std::string names;
   for (const auto& [n, m] : models_) names += (names.empty() ? "" : ", ") + n;
-  return names.empty() ? "none" : names;
+  return http::ApiError(http::ErrorType::NotFound,
+                        "no model '" + name + "' is loaded (loaded: " + (names.empty() ? "none" : names) + ")");
+}
+
+ModelInfo ModelService::info_locked(const Served& model) const {
+  ModelInfo info = model.info;
+  info.is_default = info.name == default_;
+  info.surround_built = model.surround != nullptr;
+  return info;
 }
 
 bool ModelService::ready() const {
@@ -138,20 +144,13 @@ std::optional<ModelInfo> ModelService::info(const std::string& name) const {
   std::lock_guard<std::mutex> lock(mutex_);
   const auto m = find_locked(name);
   if (!m) return std::nullopt;
-  ModelInfo info = m->info;
-  info.is_default = info.name == default_;
-  info.surround_built = m->surround != nullptr;
-  return info;
+  return info_locked(*m);
 }
 
 std::vector<ModelInfo> ModelService::list() const {
   std::vector<ModelInfo> out;
   std::lock_guard<std::mutex> lock(mutex_);
-  for (const auto& [name, m] : models_) {
-    out.push_back(m->info);
-    out.back().is_default = name == default_;
-    out.back().surround_built = m->surround != nullptr;
-  }
+  for (const auto& [name, m] : models_) out.push_back(info_locked(*m));
   return out;
 }
 
@@ -160,12 +159,12 @@ std::string ModelService::default_name() const {
   return default_;
 }
 
-void ModelService::require(const std::string& name) const {
+ModelInfo ModelService::require(const std::string& name) const {
   std::lock_guard<std::mutex> lock(mutex_);
   if (models_.empty()) throw http::ApiError(http::ErrorType::Unavailable, "no model loaded yet");
-  if (!find_locked(name))
-    throw http::ApiError(http::ErrorType::NotFound,
-                         "no model '" + name + "' is loaded (loaded: " + names_locked() + ")");
+  const auto m = find_locked(name);
+  if (!m) throw not_loaded_locked(name);
+  return info_locked(*m);
 }
 
 int ModelService::queue_depth() const {
@@ -180,10 +179,7 @@ std::future<DetectOutcome> ModelService::submit(DetectJob job) {
     std::lock_guard<std::mutex> lock(mutex_);
     if (models_.empty()) throw http::ApiError(http::ErrorType::Unavailable, "no model loaded yet");
     std::shared_ptr<Served> model = find_locked(job.model);
-    if (!model) {
-      throw http::ApiError(http::ErrorType::NotFound,
-                           "no model '" + job.model + "' is loaded (loaded: " + names_locked() + ")");
-    }
+    if (!model) throw not_loaded_locked(job.model);
     if (static_cast<int>(queue_.size()) >= capacity_) {
       throw http::ApiError(http::ErrorType::Unavailable,
                            "detection queue full (" + std::to_string(capacity_) + " waiting); retry later", 1);

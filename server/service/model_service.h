@@ -16,6 +16,7 @@
 #include <thread>
 #include <vector>
 
+#include "http/api_error.h"
 #include "kitti/calib.h"
 #include "net/detector.h"
 #include "net/surround.h"
@@ -75,8 +76,9 @@ class ModelService {
   std::optional<ModelInfo> info(const std::string& name = "") const;
   std::vector<ModelInfo> list() const;  // by name
   std::string default_name() const;
-  // ApiError(NotFound) naming the loaded models, unless a model of that name (or a default, for "") is loaded.
-  void require(const std::string& name) const;
+  // The model of that name (the default for ""); ApiError NotFound naming the loaded models when there is none,
+  // Unavailable when none is loaded at all.
+  ModelInfo require(const std::string& name) const;
 
   // Queues a detection; throws ApiError: Unavailable when no model is loaded or the queue is full, NotFound for a
   // model name not loaded.
@@ -101,7 +103,8 @@ class ModelService {
   void run_batch(const std::shared_ptr<Served>& model, std::vector<Queued>& items);
   std::shared_ptr<SurroundDetector> surround_for(const std::shared_ptr<Served>& model);
   std::shared_ptr<Served> find_locked(const std::string& name) const;
-  std::string names_locked() const;
+  http::ApiError not_loaded_locked(const std::string& name) const;  // the 404 that names the loaded models
+  ModelInfo info_locked(const Served& model) const;                 // its info with the service's own state
   Metrics& metrics_;
   const int capacity_;
   const int max_batch_;

@@ -9,6 +9,7 @@
 #include <atomic>
 #include <cstdlib>
 #include <filesystem>
+#include <memory>
 #include <nlohmann/json.hpp>
 #include <set>
 #include <string>
@@ -16,6 +17,7 @@
 #include <vector>
 
 #include "common/text.h"
+#include "support/api_expect.h"
 #include "support/server_process.h"
 #include "support/test_support.h"
 
@@ -31,13 +33,7 @@ const std::string kThreeClassModel = kZoo + "cpu_three_class_roi.ckpt";
 const std::string kKey = "models-key";
 const httplib::Headers kAuth = {{"Authorization", "Bearer " + kKey}};
 
-void expect_error(const httplib::Result& r, int status, const std::string& fragment) {
-  ASSERT_TRUE(r) << "no response";
-  EXPECT_EQ(r->status, status) << r->body;
-  const json body = json::parse(r->body, nullptr, false);
-  ASSERT_TRUE(body.is_object() && body.contains("error")) << r->body;
-  EXPECT_NE(body["error"]["message"].get<std::string>().find(fragment), std::string::npos) << r->body;
-}
+using testing::expect_error;
 
 std::set<std::string> labels_of(const json& answer) {
   std::set<std::string> labels;
@@ -51,7 +47,7 @@ class Models : public ::testing::Test {
  protected:
   static void SetUpTestSuite() {
     if (!fs::exists(kCarModel) || !fs::exists(kThreeClassModel)) return;
-    dir_ = new testing::TempDir();
+    dir_ = std::make_unique<testing::TempDir>();
     fs::create_directories(dir_->file("models"));
     fs::copy_file(kZoo + "cpu_default.ckpt", dir_->file("models/cpu_default.ckpt"));
     testing::write_text(dir_->file("models/broken.ckpt"), "not a checkpoint");
@@ -69,15 +65,13 @@ class Models : public ::testing::Test {
         people += line.rfind("Pedestrian", 0) == 0 || line.rfind("Cyclist", 0) == 0;
       if (people >= most) most = people, frame_ = dir_->file("synth/training/velodyne/") + id + ".bin";
     }
-    server_ = new testing::ServerProcess(std::vector<std::string>{
+    server_ = std::make_unique<testing::ServerProcess>(std::vector<std::string>{
         "--model", "car=" + kCarModel, "--model", "three=" + kThreeClassModel, "--model-dir", dir_->file("models"),
         "--data-root", dir_->file("synth"), "--api-key", kKey, "--queue", "32", "--state-dir", dir_->file("state")});
   }
   static void TearDownTestSuite() {
-    delete server_;
-    delete dir_;
-    server_ = nullptr;
-    dir_ = nullptr;
+    server_.reset();  // stopped before its directory goes
+    dir_.reset();
   }
   void SetUp() override {
     if (server_ == nullptr) GTEST_SKIP() << "no " << kCarModel << " or " << kThreeClassModel;
@@ -88,13 +82,10 @@ class Models : public ::testing::Test {
     if (!extra.empty()) query += (query.empty() ? "?" : "&") + extra;
     return c.Post("/v1/detect" + query, text::read_file(frame_), "application/octet-stream");
   }
-  static testing::TempDir* dir_;
-  static testing::ServerProcess* server_;
-  static std::string frame_;
+  static inline std::unique_ptr<testing::TempDir> dir_;
+  static inline std::unique_ptr<testing::ServerProcess> server_;
+  static inline std::string frame_;
 };
-testing::TempDir* Models::dir_ = nullptr;
-testing::ServerProcess* Models::server_ = nullptr;
-std::string Models::frame_;
 
 TEST_F(Models, ListsTheServedModelsWithTheirClassesConfigAndMemory) {
   auto c = client();

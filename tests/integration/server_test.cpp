@@ -21,6 +21,7 @@
 #include <thread>
 
 #include "common/text.h"
+#include "support/api_expect.h"
 #include "support/raw_connection.h"
 #include "support/server_process.h"
 #include "support/test_support.h"
@@ -48,14 +49,7 @@ class ServerProcess : public testing::ServerProcess {
   }
 };
 
-void expect_error(const httplib::Result& r, int status, const std::string& fragment) {
-  ASSERT_TRUE(r) << "no response";
-  EXPECT_EQ(r->status, status) << r->body;
-  const json body = json::parse(r->body, nullptr, false);
-  ASSERT_TRUE(body.is_object() && body.contains("error")) << r->body;
-  EXPECT_EQ(body["error"]["code"], status);
-  EXPECT_NE(body["error"]["message"].get<std::string>().find(fragment), std::string::npos) << r->body;
-}
+using testing::expect_error;
 
 class Server : public ::testing::Test {
  protected:

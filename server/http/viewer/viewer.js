@@ -323,7 +323,6 @@ async function detect(source) {
     sceneEl.dataset.points = String(scene.cloud.length / 4);
     sceneEl.dataset.model = detections.model;
     sceneEl.dataset.modelName = detections.model_name;
-    sceneEl.dataset.labels = [...new Set(detections.detections.map(d => d.label))].sort().join(",");
     sceneEl.dataset.fov = detections.fov;
     sceneEl.dataset.boxesBehind = String(detections.detections.filter(d => d.box[0] < 0).length);
     sceneEl.dataset.state = "ready";

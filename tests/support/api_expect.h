@@ -1,0 +1,21 @@
+// The server's JSON error body, checked: the status, the body's own code, and a fragment of its message.
+#pragma once
+
+#include <gtest/gtest.h>
+#include <httplib.h>
+
+#include <nlohmann/json.hpp>
+#include <string>
+
+namespace voxeld::testing {
+
+inline void expect_error(const httplib::Result& r, int status, const std::string& fragment) {
+  ASSERT_TRUE(r) << "no response";
+  EXPECT_EQ(r->status, status) << r->body;
+  const nlohmann::json body = nlohmann::json::parse(r->body, nullptr, false);
+  ASSERT_TRUE(body.is_object() && body.contains("error")) << r->body;
+  EXPECT_EQ(body["error"]["code"], status);
+  EXPECT_NE(body["error"]["message"].get<std::string>().find(fragment), std::string::npos) << r->body;
+}
+
+}  // namespace voxeld::testing
