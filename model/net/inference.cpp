@@ -57,6 +57,32 @@ torch::Tensor segment_max(const torch::Tensor& h, const std::vector<int64_t>& fi
   return out;
 }
 
+// relu(ConvTranspose2d(x) + bias) for a kernel equal to its stride s, written into channels offset.. of out
+// (B, C_total, H s, W s). Each input pixel then feeds its own s x s output pixels: one GEMM (Cout s s, Cin) x
+// (Cin, H W), then a pass that interleaves its rows into the output with bias and ReLU. It saves LibTorch's
+// transposed convolution, the separate ReLU and the concatenation's copy.
+void upsample_relu_into(const torch::Tensor& x, const InferencePlan::Affine& up, int64_t s, torch::Tensor& out,
+                        int64_t offset) {
+  const int64_t batch = x.size(0), cin = x.size(1), h = x.size(2), w = x.size(3), cout = up.bias.size(0);
+  const int64_t rows = h * s, cols = w * s, total = out.size(1);
+  const float* bias = up.bias.data_ptr<float>();
+  for (int64_t b = 0; b < batch; ++b) {
+    const auto y = torch::mm(up.weight, x[b].reshape({cin, h * w}));  // (Cout s s, H W)
+    const float* in = y.data_ptr<float>();
+    float* o = out.data_ptr<float>() + (b * total + offset) * rows * cols;
+#pragma omp parallel for collapse(2) schedule(static)
+    for (int64_t c = 0; c < cout; ++c)
+      for (int64_t r = 0; r < rows; ++r) {
+        float* row = o + (c * rows + r) * cols;
+        const int64_t dy = r % s;
+        for (int64_t dx = 0; dx < s; ++dx) {
+          const float* src = in + ((c * s + dy) * s + dx) * h * w + (r / s) * w;
+          for (int64_t i = 0; i < w; ++i) row[i * s + dx] = std::max(src[i] + bias[c], 0.0F);
+        }
+      }
+  }
+}
+
 }  // namespace
 
 bool InferencePlan::supports(VoxelNetImpl& network) {
@@ -101,7 +127,14 @@ InferencePlan::InferencePlan(VoxelNetImpl& network) : network_(&network), finger
     const auto& deblock = *network.backbone_2d->deblocks[b]->as<torch::nn::Sequential>();
     const auto* deconv = deblock[0]->as<torch::nn::ConvTranspose2d>();
     const auto* norm = deblock[1]->as<torch::nn::BatchNorm2d>();
-    rpn_deblocks_.push_back({fold_conv(deconv->weight, norm, 1), (*deconv->options.stride())[0]});
+    const int64_t up = (*deconv->options.stride())[0];
+    if ((*deconv->options.kernel_size())[0] != up || (*deconv->options.kernel_size())[1] != up ||
+        (*deconv->options.stride())[1] != up)
+      throw invalid_input("backbone_2d: the inference plan needs each deconvolution's kernel equal to its stride");
+    // (Cin, Cout, s, s) -> (Cout * s * s, Cin): one GEMM row an output channel and offset (upsample_relu_into).
+    Affine folded = fold_conv(deconv->weight, norm, 1);
+    folded.weight = folded.weight.permute({1, 2, 3, 0}).reshape({-1, folded.weight.size(0)}).contiguous();
+    rpn_deblocks_.push_back({folded, up});
   }
   if (network.roi_head) {
     const auto& head = *network.roi_head;
@@ -152,15 +185,21 @@ VfeOutput InferencePlan::vfe(const VoxelBatch& batch) const {
 }
 
 torch::Tensor InferencePlan::backbone_2d(const torch::Tensor& bev) const {
-  std::vector<torch::Tensor> ups;
+  int64_t channels = 0;
+  for (const Conv& up : rpn_deblocks_) channels += up.affine.bias.size(0);
+  torch::Tensor out;  // (B, sum of rpn_upsample_filters, H', W')
   torch::Tensor x = bev;
+  int64_t offset = 0;
   for (size_t b = 0; b < rpn_blocks_.size(); ++b) {
     for (const Conv& conv : rpn_blocks_[b])
       x = torch::conv2d(x, conv.affine.weight, conv.affine.bias, conv.stride, 1).relu_();
+    x = x.contiguous();
     const Conv& up = rpn_deblocks_[b];
-    ups.push_back(torch::conv_transpose2d(x, up.affine.weight, up.affine.bias, up.stride).relu_());
+    if (!out.defined()) out = torch::empty({x.size(0), channels, x.size(2) * up.stride, x.size(3) * up.stride});
+    upsample_relu_into(x, up.affine, up.stride, out, offset);
+    offset += up.affine.bias.size(0);
   }
-  return torch::cat(ups, 1);  // (B, sum of rpn_upsample_filters, H', W')
+  return out;
 }
 
 FirstStageOutput InferencePlan::forward(const VoxelBatch& batch, std::array<double, 4>* ms) const {

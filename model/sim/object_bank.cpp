@@ -200,12 +200,20 @@ int above_ground_points_in(const PointCloud& scene, const GroundEstimate& ground
 
 std::vector<PlacedObject> paste_from_bank(PointCloud& scene, std::vector<Box3D>& occupied, const ObjectBank& bank,
                                           const GroundEstimate& ground, const PasteOptions& options, Rng& rng) {
-  std::vector<const BankObject*> candidates;
-  for (const BankObject& o : bank.objects)
-    if (std::find(options.types.begin(), options.types.end(), o.type) != options.types.end()) candidates.push_back(&o);
+  // The candidates by class, in the order of options.types: a class is drawn first, then one object of it, so a
+  // bank of 374 cars and 41 pedestrians pastes each class as often (as the ground-truth database samples).
+  std::vector<std::vector<const BankObject*>> by_type;
+  for (const std::string& type : options.types) {
+    std::vector<const BankObject*> of_type;
+    for (const BankObject& o : bank.objects)
+      if (o.type == type) of_type.push_back(&o);
+    if (!of_type.empty()) by_type.push_back(std::move(of_type));
+  }
   std::vector<PlacedObject> placed;
-  if (candidates.empty() || options.count <= 0) return placed;
+  if (by_type.empty() || options.count <= 0) return placed;
   for (int attempt = 0; attempt < options.count * 4 && static_cast<int>(placed.size()) < options.count; ++attempt) {
+    // (One class: no draw, so a car model's augmentation stream is what it was.)
+    const auto& candidates = by_type[by_type.size() > 1 ? static_cast<size_t>(rng.next() % by_type.size()) : 0];
     const BankObject& source = *candidates[static_cast<size_t>(rng.next() % candidates.size())];
     const double azimuth = rng.uniform(-options.max_azimuth, options.max_azimuth);
     // Where the turn puts the box: ground seen there, and within reach of its recorded height.

@@ -3,6 +3,7 @@
 #include <gtest/gtest.h>
 
 #include <cmath>
+#include <map>
 
 #include "common/error.h"
 #include "detector/results.h"
@@ -176,6 +177,46 @@ TEST(ObjectBank, PastedObjectsStandOnTheGroundHideWhatIsBehindAndNeverCollide) {
       }
   }
   EXPECT_LT(scene.rows(), before + 6 * 2000);  // the road and wall points behind the objects went
+}
+
+TEST(ObjectBank, EachClassIsPastedAsOftenHoweverFewItsObjects) {
+  VOXELD_REQUIRE_KITTI();
+  // kitti 000000's pedestrian and 000007's cyclist beside the cars of four frames.
+  const KittiIndex index = KittiIndex::open(testing::kitti_dir());
+  sim::ObjectBank bank;
+  for (const char* id : {"000000", "000007", "000003", "000008", "000045"}) {
+    const KittiFrame f = index.load(id);
+    sim::add_to_bank(bank, f.points, f.labels, *f.calib, id, {"Car", "Pedestrian", "Cyclist"}, 5);
+  }
+  ASSERT_GE(bank.count("Car"), 6 * (bank.count("Pedestrian") + bank.count("Cyclist")));
+  ASSERT_GE(bank.count("Pedestrian"), 1);
+  ASSERT_GE(bank.count("Cyclist"), 1);
+  std::map<std::string, int> pasted;
+  sim::Rng rng(7);
+  sim::PasteOptions options;
+  options.count = 3;
+  options.types = {"Car", "Pedestrian", "Cyclist"};
+  for (int trial = 0; trial < 60; ++trial) {
+    PointCloud scene = flat_road_with_wall();
+    const sim::GroundEstimate ground = sim::GroundEstimate::fit(scene);
+    std::vector<Box3D> occupied;
+    for (const sim::PlacedObject& p : sim::paste_from_bank(scene, occupied, bank, ground, options, rng))
+      ++pasted[p.type];
+  }
+  const int total = pasted["Car"] + pasted["Pedestrian"] + pasted["Cyclist"];
+  ASSERT_GE(total, 60);
+  // A draw by object would paste cars 6 times in 7 or more; a draw by class a third each (binomial spread).
+  for (const char* type : {"Car", "Pedestrian", "Cyclist"}) {
+    EXPECT_GT(pasted[type], total / 5) << type << ": " << pasted[type] << " of " << total;
+    EXPECT_LT(pasted[type], total / 2) << type << ": " << pasted[type] << " of " << total;
+  }
+  // One class asked for: only that class.
+  options.types = {"Pedestrian"};
+  PointCloud scene = flat_road_with_wall();
+  std::vector<Box3D> occupied;
+  for (const sim::PlacedObject& p :
+       sim::paste_from_bank(scene, occupied, bank, sim::GroundEstimate::fit(scene), options, rng))
+    EXPECT_EQ(p.type, "Pedestrian");
 }
 
 TEST(ObjectBank, PasteAlongRaysHidesTheFarSideAndRemovesWhatIsBehind) {
