@@ -79,11 +79,14 @@ TEST(Inference, FusedPlanDetectsWhatTheModulesDoOnRealFrames) {
   // cpu_three_class_roi: the plan's head computes the residuals at the decoded anchors only (HeadOutput::lazy).
   for (const std::string name : {"cpu_real_roi", "cpu_default_roi", "cpu_default", "cpu_three_class_roi"}) {
     auto detector = Detector::load(zoo_dir() + "/" + name + ".ckpt");
+    std::vector<PointCloud> batch;  // the first three frames again, as one batch through the plan
+    std::vector<std::vector<Detection>> batch_want;
     for (const Frame& f : frames) {
       const PointCloud points = crop_points(f.frame.points, f.frame.calib, f.frame.image_size, detector->config());
       const auto want = detector->detect(points, nullptr, reference);
       edge += expect_same_detections(want, detector->detect(points), name + " on " + f.name);
       compared += want.size();
+      if (batch.size() < 3) batch.push_back(points), batch_want.push_back(want);
       if (detector->config().roi_head) {
         DetectOptions first = reference;
         first.first_stage_only = true;
@@ -96,6 +99,10 @@ TEST(Inference, FusedPlanDetectsWhatTheModulesDoOnRealFrames) {
             << name + " first stage on " + f.name;
       }
     }
+    const std::vector<const PointCloud*> clouds = {&batch[0], &batch[1], &batch[2]};
+    const auto got = detector->detect_batch(clouds, std::vector<DetectOptions>(3));
+    for (size_t i = 0; i < 3; ++i)
+      edge += expect_same_detections(batch_want[i], got[i], name + " batch of 3, " + std::to_string(i));
   }
   EXPECT_GT(compared, 100u);  // the models find cars on these frames: the comparison is not of empty lists
   EXPECT_LE(edge * 100, static_cast<int>(compared)) << edge << " refined boxes of " << compared << " moved past 1e-4";
