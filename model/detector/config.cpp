@@ -176,8 +176,11 @@ aug_bank_objects = 6
 // configs (OpenPCDet's: pedestrians and cyclists positive at BEV IoU 0.5, negative below 0.35). The 2D backbone's
 // blocks keep their strides; their upsampling reaches the 0.4 m grid itself (2, 4, 8), so a 0.6 m pedestrian has
 // an anchor within 0.2 m of its centre where the car model's 0.8 m head puts it up to 0.4 m away (BEV IoU < 0.35).
-// The RoI head refines all three classes (class-agnostic, as PV-RCNN's). Six epochs: the three classes share the
-// budget the car model had in four. Overrides of cpu_default_roi.
+// 32 upsampling filters a block: at 0.4 m the three upsampled maps are 128 x 128, and 64 filters put the model over
+// its 80 ms budget. Real objects from a bank (--bank) are pasted along the rays, a class drawn first, so the few
+// real pedestrians and cyclists are pasted as often as cars. The RoI head refines all three classes
+// (class-agnostic, as PV-RCNN's). Six epochs: the three classes share the budget the car model had in four.
+// Overrides of cpu_default_roi (model/zoo/cpu_three_class_roi.md).
 const char* kCpuThreeClassRoi = R"(name = cpu_three_class_roi
 classes = Car, Pedestrian, Cyclist
 anchor.Car = 3.9, 1.6, 1.56, -1.0
@@ -187,7 +190,9 @@ match.Pedestrian = 0.5, 0.35
 anchor.Cyclist = 1.76, 0.6, 1.73, -0.9
 match.Cyclist = 0.5, 0.35
 rpn_upsample_strides = 2, 4, 8
+rpn_upsample_filters = 32, 32, 32
 epochs = 6
+aug_bank_objects = 4
 )";
 
 struct Builtin {

@@ -176,7 +176,8 @@ json normalise_train(const json& body, const SpecContext& context) {
     }
   }
   if (bank_objects > 0 && out["bank"].empty())
-    invalid("set.aug_bank_objects = " + std::to_string(bank_objects) + " needs 'bank': labelled real datasets");
+    invalid("aug_bank_objects = " + std::to_string(bank_objects) + " (config " + config_name +
+            " with its set) needs 'bank': labelled real datasets, or set aug_bank_objects to 0");
   // Fine-tuning: the weights of a checkpoint by name, path or job.
   if (body.contains("init")) out["init"] = verified_checkpoint(body["init"], context, "init");
   out["config"] = config_name;

@@ -226,6 +226,7 @@ TEST_F(Jobs, AThreeClassJobIsScoredForEveryClassAndServedUnderAName) {
   auto c = server->client();
   json request = train_request(10, 1, true);
   request["config"] = "cpu_three_class_roi";
+  request["set"] = {{"aug_bank_objects", 0}};  // the recipe's bank of real objects is not what this test is about
   const long id = submit(c, request)["id"];
   const json done = wait_for(
       c, id, [](const json& j) { return j["finished_at"].is_number(); }, 240);
@@ -489,6 +490,8 @@ TEST_F(Jobs, BadRequestsAreJsonErrorsNamingTheProblem) {
   // Bank pasting needs a bank of real trees; fine-tuning needs a checkpoint that exists.
   const json synth = {{{"synthkitti", {{"frames", 8}}}}};
   check(post({{"kind", "train"}, {"data", synth}, {"set", {{"aug_bank_objects", 4}}}}), 422, "needs 'bank'");
+  check(post({{"kind", "train"}, {"config", "cpu_three_class_roi"}, {"data", synth}}), 422,
+        "config cpu_three_class_roi with its set) needs 'bank'");
   check(post({{"kind", "train"}, {"data", synth}, {"bank", synth}}), 400, "bank[0] must be a real KITTI tree");
   check(post({{"kind", "train"}, {"data", synth}, {"bank", {{{"root", "/etc"}}}}}), 403, "outside");
   check(post({{"kind", "train"}, {"data", synth}, {"init", {{"name", "nothing.ckpt"}}}}), 404, "nothing.ckpt");

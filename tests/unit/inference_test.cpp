@@ -28,10 +28,26 @@ std::string zoo_dir() {
 // differently, and differently again on each instruction set). On an AVX2-only CPU one box of the 18 frames
 // (cpu_default_roi, kitti 000008) moved 7 mm and its RoI score 0.017, with every first-stage box and score equal
 // within 1e-4. The callers bound how many such boxes there are.
-int expect_same_detections(const std::vector<Detection>& reference, const std::vector<Detection>& fused,
+// Two detections whose scores tie within 1e-4 may come in either order: such a pair is put in the reference's.
+bool same_detection(const Detection& a, const Detection& b) {
+  const auto x = a.box.as_array(), y = b.box.as_array();
+  for (size_t k = 0; k < x.size(); ++k)
+    if (std::abs(x[k] - y[k]) > 1e-4) return false;
+  return std::abs(a.score - b.score) <= 1e-4 && a.class_index == b.class_index;
+}
+
+int expect_same_detections(const std::vector<Detection>& reference, std::vector<Detection> fused,
                            const std::string& what) {
   EXPECT_EQ(fused.size(), reference.size()) << what;
   if (fused.size() != reference.size()) return 0;
+  for (size_t i = 0; i < reference.size(); ++i) {
+    if (same_detection(reference[i], fused[i])) continue;
+    for (size_t j = i + 1; j < fused.size() && std::abs(fused[j].score - reference[i].score) <= 1e-4; ++j)
+      if (same_detection(reference[i], fused[j])) {
+        std::swap(fused[i], fused[j]);
+        break;
+      }
+  }
   int edge = 0;
   for (size_t i = 0; i < reference.size(); ++i) {
     const auto a = reference[i].box.as_array(), b = fused[i].box.as_array();
