@@ -134,6 +134,7 @@ json normalise_train(const json& body, const SpecContext& context) {
               "checkpoint_minutes", "resume_from", "bank", "init", "workers"});
   json out = {{"kind", "train"}};
   std::string config_name = text(body, "config", "train job", "cpu_default_roi");
+  const std::string config_asked = config_name;  // as the request named it, for messages (never a resolved path)
   const auto builtins = builtin_config_names();
   if (std::find(builtins.begin(), builtins.end(), config_name) == builtins.end())
     config_name = context.data_roots->file(config_name, "config");
@@ -176,7 +177,7 @@ json normalise_train(const json& body, const SpecContext& context) {
     }
   }
   if (bank_objects > 0 && out["bank"].empty())
-    invalid("aug_bank_objects = " + std::to_string(bank_objects) + " (config " + config_name +
+    invalid("aug_bank_objects = " + std::to_string(bank_objects) + " (config " + config_asked +
             " with its set) needs 'bank': labelled real datasets, or set aug_bank_objects to 0");
   // Fine-tuning: the weights of a checkpoint by name, path or job.
   if (body.contains("init")) out["init"] = verified_checkpoint(body["init"], context, "init");
