@@ -51,9 +51,7 @@ int main(int argc, char** argv) {
   simulate_cmd->add_option("--bank-objects", simulate.bank_objects, "Real objects pasted a hybrid frame (with --bank)")
       ->capture_default_str();
 
-  std::string builtin_list;  // every built-in config, as load_config knows them
-  for (const std::string& name : voxeld::builtin_config_names())
-    builtin_list += (builtin_list.empty() ? "" : ", ") + name;
+  const std::string builtin_list = voxeld::text::join(voxeld::builtin_config_names());  // as load_config knows them
   voxeld::cli::TrainArgs train;
   CLI::App* train_cmd = app.add_subcommand("train", "Train the detector on KITTI trees (SynthKITTI or real)");
   train_cmd->add_option("--config", train.config, "a built-in config (" + builtin_list + ") or a config file")

@@ -48,6 +48,15 @@ std::string_view trim(std::string_view v) {
   return v.substr(start, v.find_last_not_of(" \t\r") - start + 1);
 }
 
+std::string join(const std::vector<std::string>& items, std::string_view separator) {
+  std::string out;
+  for (const std::string& item : items) {
+    if (!out.empty()) out += separator;
+    out += item;
+  }
+  return out;
+}
+
 void write_file_atomic(const std::string& path, std::string_view content) {
   // A name of its own per process and call: two writers of the same file (jobs simulating one shared set) must
   // not truncate each other's temporary file; the rename makes either complete version the file.

@@ -19,6 +19,8 @@ std::vector<std::string_view> split_lines(std::string_view content);
 // Without its leading and trailing spaces, tabs and carriage returns.
 std::string_view trim(std::string_view v);
 std::vector<std::string_view> split_whitespace(std::string_view line);
+// The items with the separator between them: the lists messages name (classes, models, configs).
+std::string join(const std::vector<std::string>& items, std::string_view separator = ", ");
 
 // Parses a whole token as a finite double; throws parse_error(file, line, field) otherwise.
 double parse_double(std::string_view token, const std::string& file, int line, const std::string& field);

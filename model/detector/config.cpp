@@ -455,9 +455,7 @@ DetectorConfig parse_config(const std::string& content, const std::string& sourc
     auto choice = [&](const std::vector<std::string>& allowed) {
       for (size_t k = 0; k < allowed.size(); ++k)
         if (value == allowed[k]) return static_cast<int>(k);
-      std::string list;
-      for (const auto& a : allowed) list += (list.empty() ? "" : ", ") + a;
-      throw parse_error(source, line_no, key, "'" + value + "' is not one of " + list);
+      throw parse_error(source, line_no, key, "'" + value + "' is not one of " + text::join(allowed));
     };
     if (key == "name")
       c.name = value;

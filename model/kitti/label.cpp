@@ -43,9 +43,8 @@ std::vector<KittiObject> parse_labels(std::string_view content, const std::strin
     KittiObject o;
     o.type = std::string(t[0]);
     if (std::find(classes.begin(), classes.end(), o.type) == classes.end()) {
-      std::string allowed;
-      for (const auto& c : classes) allowed += (allowed.empty() ? "" : ", ") + c;
-      throw parse_error(name, line_no, "type", "unknown class '" + o.type + "' (expected one of " + allowed + ")");
+      throw parse_error(name, line_no, "type",
+                        "unknown class '" + o.type + "' (expected one of " + text::join(classes) + ")");
     }
     auto num = [&](int k) { return text::parse_double(t[static_cast<size_t>(k)], name, line_no, kFields[k]); };
     o.truncated = num(1);

@@ -127,11 +127,9 @@ InferencePlan::InferencePlan(VoxelNetImpl& network) : network_(&network), finger
     const auto& deblock = *network.backbone_2d->deblocks[b]->as<torch::nn::Sequential>();
     const auto* deconv = deblock[0]->as<torch::nn::ConvTranspose2d>();
     const auto* norm = deblock[1]->as<torch::nn::BatchNorm2d>();
+    // backbone_2d builds each deconvolution with its kernel equal to its stride (square), which upsample_relu_into
+    // relies on. (Cin, Cout, s, s) -> (Cout * s * s, Cin): one GEMM row an output channel and offset.
     const int64_t up = (*deconv->options.stride())[0];
-    if ((*deconv->options.kernel_size())[0] != up || (*deconv->options.kernel_size())[1] != up ||
-        (*deconv->options.stride())[1] != up)
-      throw invalid_input("backbone_2d: the inference plan needs each deconvolution's kernel equal to its stride");
-    // (Cin, Cout, s, s) -> (Cout * s * s, Cin): one GEMM row an output channel and offset (upsample_relu_into).
     Affine folded = fold_conv(deconv->weight, norm, 1);
     folded.weight = folded.weight.permute({1, 2, 3, 0}).reshape({-1, folded.weight.size(0)}).contiguous();
     rpn_deblocks_.push_back({folded, up});

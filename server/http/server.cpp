@@ -231,10 +231,8 @@ void Server::Impl::detect(const httplib::Request& req, httplib::Response& res) {
   const service::ModelInfo info = models.require(request.model);  // 404 naming the loaded models
   for (const std::string& c : request.classes) {
     if (std::find(info.classes.begin(), info.classes.end(), c) == info.classes.end()) {
-      std::string detected;
-      for (const std::string& k : info.classes) detected += (detected.empty() ? "" : ", ") + k;
-      throw ApiError(ErrorType::Unprocessable,
-                     "class '" + c + "' is not one model '" + info.name + "' detects (" + detected + ")");
+      throw ApiError(ErrorType::Unprocessable, "class '" + c + "' is not one model '" + info.name + "' detects (" +
+                                                   text::join(info.classes) + ")");
     }
   }
   service::DetectJob job;

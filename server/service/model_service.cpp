@@ -8,6 +8,7 @@
 #include <fstream>
 
 #include "common/error.h"
+#include "common/text.h"
 #include "detector/sample.h"
 #include "http/api_error.h"
 
@@ -122,10 +123,10 @@ std::shared_ptr<ModelService::Served> ModelService::find_locked(const std::strin
 }
 
 http::ApiError ModelService::not_loaded_locked(const std::string& name) const {
-  std::string names;
-  for (const auto& [n, m] : models_) names += (names.empty() ? "" : ", ") + n;
-  return http::ApiError(http::ErrorType::NotFound,
-                        "no model '" + name + "' is loaded (loaded: " + (names.empty() ? "none" : names) + ")");
+  std::vector<std::string> names;
+  for (const auto& [n, m] : models_) names.push_back(n);
+  return http::ApiError(http::ErrorType::NotFound, "no model '" + name + "' is loaded (loaded: " +
+                                                       (names.empty() ? "none" : text::join(names)) + ")");
 }
 
 ModelInfo ModelService::info_locked(const Served& model) const {

@@ -21,6 +21,13 @@ TEST(Text, SplitsLinesAndTokens) {
   EXPECT_EQ(tokens[1], "d");
 }
 
+TEST(Text, JoinsWithTheSeparatorBetweenItems) {
+  EXPECT_EQ(text::join({"Car", "Pedestrian", "Cyclist"}), "Car, Pedestrian, Cyclist");
+  EXPECT_EQ(text::join({"one"}), "one");
+  EXPECT_EQ(text::join({}), "");
+  EXPECT_EQ(text::join({"a", "b"}, "|"), "a|b");
+}
+
 TEST(Text, ParsesNumbersStrictly) {
   EXPECT_DOUBLE_EQ(text::parse_double("1.5e-3", "f", 1, "x"), 1.5e-3);
   EXPECT_EQ(text::parse_int("-1", "f", 1, "x"), -1);
