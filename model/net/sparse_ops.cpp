@@ -1,5 +1,7 @@
 #include "net/sparse_ops.h"
 
+#include <ATen/record_function.h>
+
 #include <algorithm>
 #include <cmath>
 #include <cstring>
@@ -73,6 +75,7 @@ torch::Tensor rows_tensor(const std::vector<int64_t>& v) {
 }  // namespace
 
 Rulebook submanifold_rulebook(const torch::Tensor& indices, const Int3& shape, const Int3& kernel) {
+  RECORD_FUNCTION("voxeld::submanifold_rulebook", c10::ArrayRef<c10::IValue>{});
   for (int64_t k : kernel)
     if (k % 2 == 0) throw invalid_input("submanifold convolution needs odd kernel sides");
   const SiteKey key{shape};
@@ -107,6 +110,7 @@ Rulebook submanifold_rulebook(const torch::Tensor& indices, const Int3& shape, c
 
 Rulebook strided_rulebook(const torch::Tensor& indices, const Int3& shape, const Int3& kernel, const Int3& stride,
                           const Int3& padding) {
+  RECORD_FUNCTION("voxeld::strided_rulebook", c10::ArrayRef<c10::IValue>{});
   Int3 out_shape;
   for (int a = 0; a < 3; ++a) {
     out_shape[a] = (shape[a] + 2 * padding[a] - kernel[a]) / stride[a] + 1;
@@ -313,6 +317,7 @@ class KeyNumbers {
 
 RoiPoolQuery roi_grid_query(const SparseVolume& volume, const torch::Tensor& rois, const torch::Tensor& roi_batch,
                             const RoiPoolParams& params) {
+  RECORD_FUNCTION("voxeld::roi_grid_query", c10::ArrayRef<c10::IValue>{});
   const GridNeighbours neighbours(volume, params);
   const auto boxes = rois.to(torch::kCPU, torch::kDouble).contiguous();
   const auto batch = roi_batch.to(torch::kCPU, torch::kInt64).contiguous();
@@ -491,6 +496,7 @@ void conv_sites(int64_t first, int64_t last, int64_t cout, int64_t cin, int64_t 
 
 torch::Tensor sparse_conv_gather_free(const torch::Tensor& features, const torch::Tensor& weight,
                                       const torch::Tensor& bias, bool relu, const torch::Tensor& table) {
+  RECORD_FUNCTION("voxeld::sparse_conv_gather_free", c10::ArrayRef<c10::IValue>{});
   const int64_t kernel = table.size(1), cin = features.size(1), cout = weight.size(1), m = table.size(0);
   if (weight.size(0) != kernel * cin || (bias.defined() && bias.numel() != cout) || cout > kMaxMlpWidth)
     throw invalid_input("sparse_conv_gather_free: the weight does not fit (K * Cin, Cout <= 128) with the bias");

@@ -1,5 +1,6 @@
 #include "net/train_kernels.h"
 
+#include <ATen/record_function.h>
 #include <omp.h>
 
 #include <algorithm>
@@ -44,8 +45,11 @@ torch::Tensor sum_of(const std::vector<BlockedSum>& parts, torch::IntArrayRef sh
 // ---- sparse convolution: the weight gradient ----
 
 using simd::Floats16;
+using simd::Ints16;
 using simd::load16;
 using simd::max16;
+using simd::select16;
+using simd::splat16;
 using simd::store16;
 
 constexpr int64_t kRowsPerChunk = 256;
@@ -126,6 +130,7 @@ void weight_grad_rows(int64_t first, int64_t last, int64_t kernel, int64_t cin, 
 
 // grad_W (K, Cin, Cout) of sparse_conv: sum over the rulebook's (input, output) pairs of x_i (x) gy_o.
 torch::Tensor sparse_conv_weight_grad(const torch::Tensor& x, const torch::Tensor& gy, const torch::Tensor& nb) {
+  RECORD_FUNCTION("voxeld::sparse_conv_weight_grad", c10::ArrayRef<c10::IValue>{});
   const int64_t m = nb.size(0), kernel = nb.size(1), cin = x.size(1), cout = gy.size(1);
   const int64_t* table = nb.data_ptr<int64_t>();
   const float* xp = x.data_ptr<float>();
@@ -182,8 +187,6 @@ VOXELD_INLINE_BODY int64_t neighbours_found(const int64_t* rows, int64_t m) {
   return n;
 }
 
-typedef int32_t Ints16 __attribute__((vector_size(64)));
-
 // The point MLP's first layer of one neighbour before its ReLU, C = 16 * B: p1 = A_row + W_rel rel. The forward
 // and the backward pass both compute it here, so the backward's ReLU mask is the forward's.
 template <int B>
@@ -208,7 +211,7 @@ VOXELD_INLINE_BODY void pool_forward_blocks(int64_t first, int64_t last, int64_t
     const int64_t n = neighbours_found(rows + g * m, m);
     Floats16 best[B], h1[4][B], h2[4][B];
     Ints16 won[B];
-    for (int b = 0; b < B; ++b) best[b] = zero, won[b] = Ints16{} + kNoNeighbour;
+    for (int b = 0; b < B; ++b) best[b] = zero, won[b] = splat16(kNoNeighbour);
     for (int64_t group = 0; group < n; group += 4) {
       const int64_t count = std::min<int64_t>(4, n - group);
       for (int64_t q = 0; q < 4; ++q) {
@@ -225,11 +228,11 @@ VOXELD_INLINE_BODY void pool_forward_blocks(int64_t first, int64_t last, int64_t
         }
       }
       for (int64_t q = 0; q < count; ++q) {
-        const Ints16 index = Ints16{} + static_cast<int32_t>(group + q);
+        const Ints16 index = splat16(static_cast<int32_t>(group + q));
         for (int b = 0; b < B; ++b) {
           const Ints16 wins = h2[q][b] > best[b];
-          best[b] = wins ? h2[q][b] : best[b];
-          won[b] = wins ? index : won[b];
+          best[b] = select16(wins, h2[q][b], best[b]);
+          won[b] = select16(wins, index, won[b]);
         }
       }
     }
@@ -293,7 +296,7 @@ VOXELD_INLINE_BODY void pool_backward_blocks(int64_t first, int64_t last, int64_
         }
       }
       for (int b = 0; b < B; ++b) {
-        gp1[b] = p1[b] > zero ? gp1[b] : zero;
+        gp1[b] = select16(p1[b] > zero, gp1[b], zero);
         store16(g_a + row * c + 16 * b, load16(g_a + row * c + 16 * b) + gp1[b]);
         for (int q = 0; q < 3; ++q) store16(g_rel_t + q * c + 16 * b, load16(g_rel_t + q * c + 16 * b) + gp1[b] * r[q]);
       }
@@ -317,6 +320,7 @@ struct RoiPoolFunction : torch::autograd::Function<RoiPoolFunction> {
   static torch::Tensor forward(AutogradContext* ctx, const torch::Tensor& voxel_part, const torch::Tensor& rel_weight,
                                const torch::Tensor& weight2, const torch::Tensor& bias2, const torch::Tensor& rows,
                                const torch::Tensor& rel) {
+    RECORD_FUNCTION("voxeld::roi_pool_train_forward", c10::ArrayRef<c10::IValue>{});
     const int64_t c = voxel_part.size(1), g = rows.size(0), m = rows.size(1);
     const auto a = voxel_part.contiguous();
     const auto rel_t = rel_weight.t().contiguous();  // (3, C)
@@ -429,6 +433,7 @@ bool train_kernels_support(const torch::Tensor& t) {
 }
 
 torch::Tensor inverse_neighbours(const torch::Tensor& neighbours, int64_t num_inputs) {
+  RECORD_FUNCTION("voxeld::inverse_neighbours", c10::ArrayRef<c10::IValue>{});
   const auto nb = neighbours.to(torch::kCPU, torch::kInt64).contiguous();
   const int64_t m = nb.size(0), k = nb.size(1);
   auto inverse = torch::full({num_inputs, k}, -1, torch::kInt64);
