@@ -313,6 +313,80 @@ class KeyNumbers {
   int64_t count_ = 0;
 };
 
+// The neighbours of every grid point of R RoIs, searched once a distinct voxel cell: overlapping RoIs and coarse
+// levels put many grid points in one cell, and a point's neighbours depend only on its cell.
+struct CellSearch {
+  using GridPoint = GridNeighbours::GridPoint;
+  int64_t per_roi = 0, max_neighbours = 0;
+  std::vector<GridPoint> where;  // (G) each grid point
+  std::vector<int64_t> cell_of;  // (G) its cell's number, -1 beyond the query range of the grid
+  std::vector<int64_t> found;    // (cells) neighbours found
+  std::vector<int64_t> rows;     // (cells, M) their voxel rows
+  std::vector<int32_t> offset;   // (cells, M) their indices in GridNeighbours::offsets
+
+  CellSearch(const GridNeighbours& neighbours, const double* boxes, const int64_t* batch, int64_t r) {
+    const RoiPoolParams& params = neighbours.params;
+    const int64_t g = params.grid, q = params.query_range;
+    per_roi = g * g * g, max_neighbours = params.max_neighbours;
+    const int64_t n = r * per_roi, m = max_neighbours;
+    const Int3& shape = neighbours.volume.shape;
+    const int64_t frames = std::max(neighbours.volume.batch_size, int64_t{1});
+    // 1. Each grid point and its cell, keyed over the grid padded by the query range (-1: no voxel in range).
+    where.resize(static_cast<size_t>(n));
+    std::vector<int64_t> key(static_cast<size_t>(n));
+#pragma omp parallel for schedule(static)
+    for (int64_t i = 0; i < r; ++i) {
+      for (int64_t j = 0; j < per_roi; ++j) {
+        const GridPoint p = neighbours.point(boxes + 7 * i, j / (g * g), j / g % g, j % g);
+        const bool near = batch[i] >= 0 && batch[i] < frames && p.vz >= -q && p.vy >= -q && p.vx >= -q &&
+                          p.vz < shape[0] + q && p.vy < shape[1] + q && p.vx < shape[2] + q;
+        where[static_cast<size_t>(i * per_roi + j)] = p;
+        key[static_cast<size_t>(i * per_roi + j)] =
+            near ? ((batch[i] * (shape[0] + 2 * q) + p.vz + q) * (shape[1] + 2 * q) + p.vy + q) * (shape[2] + 2 * q) +
+                       p.vx + q
+                 : -1;
+      }
+    }
+    // 2. The distinct cells.
+    KeyNumbers numbers(static_cast<size_t>(n));
+    cell_of.assign(static_cast<size_t>(n), -1);
+    std::vector<int64_t> first_point;
+    for (int64_t p = 0; p < n; ++p) {
+      if (key[static_cast<size_t>(p)] < 0) continue;
+      const auto [number, fresh] = numbers.insert(key[static_cast<size_t>(p)]);
+      cell_of[static_cast<size_t>(p)] = number;
+      if (fresh) first_point.push_back(p);
+    }
+    // 3. One neighbour search a cell: the voxel rows and their offsets.
+    const int64_t cells = numbers.size();
+    found.resize(static_cast<size_t>(cells)), rows.resize(static_cast<size_t>(cells * m));
+    offset.resize(static_cast<size_t>(cells * m));
+#pragma omp parallel for schedule(dynamic, 32)
+    for (int64_t u = 0; u < cells; ++u) {
+      const int64_t p = first_point[static_cast<size_t>(u)];
+      const GridPoint& at = where[static_cast<size_t>(p)];
+      found[static_cast<size_t>(u)] =
+          neighbours.search(batch[p / per_roi], at.vz, at.vy, at.vx, [&](int64_t k, int64_t row, size_t off) {
+            rows[static_cast<size_t>(u * m + k)] = row;
+            offset[static_cast<size_t>(u * m + k)] = static_cast<int32_t>(off);
+          });
+    }
+  }
+  // Grid point p's neighbours: how many, their rows (null where none) and their positions relative to the point
+  // written to rel (3 a neighbour).
+  int64_t neighbours_of(const GridNeighbours& neighbours, int64_t p, const int64_t*& neighbour_rows, float* rel) const {
+    const int64_t u = cell_of[static_cast<size_t>(p)];
+    const int64_t count = u < 0 ? 0 : found[static_cast<size_t>(u)];
+    const GridPoint& at = where[static_cast<size_t>(p)];
+    for (int64_t k = 0; k < count; ++k) {
+      const Int3& d = neighbours.offsets[static_cast<size_t>(offset[static_cast<size_t>(u * max_neighbours + k)])];
+      neighbours.relative(at, at.vz + d[0], at.vy + d[1], at.vx + d[2], rel + 3 * k);
+    }
+    neighbour_rows = u < 0 ? nullptr : rows.data() + u * max_neighbours;
+    return count;
+  }
+};
+
 }  // namespace
 
 RoiPoolQuery roi_grid_query(const SparseVolume& volume, const torch::Tensor& rois, const torch::Tensor& roi_batch,
@@ -321,29 +395,21 @@ RoiPoolQuery roi_grid_query(const SparseVolume& volume, const torch::Tensor& roi
   const GridNeighbours neighbours(volume, params);
   const auto boxes = rois.to(torch::kCPU, torch::kDouble).contiguous();
   const auto batch = roi_batch.to(torch::kCPU, torch::kInt64).contiguous();
-  const int64_t r = boxes.size(0), g = params.grid, per_roi = g * g * g, m = params.max_neighbours;
-  // Written in place: the tensors are tens of MB in training (256 RoIs of 216 points), a copy of each a level.
+  const int64_t r = boxes.size(0), per_roi = params.grid * params.grid * params.grid, m = params.max_neighbours;
+  const CellSearch search(neighbours, boxes.data_ptr<double>(), batch.data_ptr<int64_t>(), r);
+  // Every slot written here, in parallel: the tensors are tens of MB in training (256 RoIs of 216 points a level).
   RoiPoolQuery out;
-  out.neighbour_rows = torch::full({r * per_roi, m}, -1, torch::kInt64);
-  out.relative = torch::zeros({r * per_roi, m, 3}, torch::kFloat32);
+  out.neighbour_rows = torch::empty({r * per_roi, m}, torch::kInt64);
+  out.relative = torch::empty({r * per_roi, m, 3}, torch::kFloat32);
   int64_t* rows = out.neighbour_rows.data_ptr<int64_t>();
   float* rel = out.relative.data_ptr<float>();
-  const double* bp = boxes.data_ptr<double>();
-  const int64_t* bi = batch.data_ptr<int64_t>();
-#pragma omp parallel for schedule(dynamic, 4)
-  for (int64_t i = 0; i < r; ++i) {
-    for (int64_t gz = 0; gz < g; ++gz) {
-      for (int64_t gy = 0; gy < g; ++gy) {
-        for (int64_t gx = 0; gx < g; ++gx) {
-          const int64_t point = (i * g + gz) * g * g + gy * g + gx;
-          neighbours.visit(bp + 7 * i, bi[i], gz, gy, gx, [&](int64_t k, int64_t row, const float* relative) {
-            const int64_t slot = point * m + k;
-            rows[slot] = row;
-            std::copy(relative, relative + 3, rel + 3 * slot);
-          });
-        }
-      }
-    }
+#pragma omp parallel for schedule(static)
+  for (int64_t p = 0; p < r * per_roi; ++p) {
+    const int64_t* found_rows = nullptr;
+    const int64_t count = search.neighbours_of(neighbours, p, found_rows, rel + 3 * p * m);
+    if (count > 0) std::copy(found_rows, found_rows + count, rows + p * m);
+    std::fill(rows + p * m + count, rows + (p + 1) * m, int64_t{-1});
+    std::fill(rel + 3 * (p * m + count), rel + 3 * (p + 1) * m, 0.0f);
   }
   return out;
 }
@@ -550,64 +616,17 @@ void roi_pool_fused(const SparseVolume& volume, const torch::Tensor& rois, const
   float* o = out.data_ptr<float>();
   const int64_t stride = out.size(2);
 
-  // 1. Each grid point and its cell, keyed over the grid padded by the query range (-1: no voxel in range).
-  using GridPoint = GridNeighbours::GridPoint;
-  const int64_t n = r * per_roi, q = params.query_range;
-  const Int3& shape = volume.shape;
-  const int64_t frames = std::max(volume.batch_size, int64_t{1});
-  std::vector<GridPoint> where(static_cast<size_t>(n));
-  std::vector<int64_t> key(static_cast<size_t>(n));
-#pragma omp parallel for schedule(static)
-  for (int64_t i = 0; i < r; ++i) {
-    for (int64_t j = 0; j < per_roi; ++j) {
-      const GridPoint p = neighbours.point(bp + 7 * i, j / (g * g), j / g % g, j % g);
-      const bool near = bi[i] >= 0 && bi[i] < frames && p.vz >= -q && p.vy >= -q && p.vx >= -q && p.vz < shape[0] + q &&
-                        p.vy < shape[1] + q && p.vx < shape[2] + q;
-      where[static_cast<size_t>(i * per_roi + j)] = p;
-      key[static_cast<size_t>(i * per_roi + j)] =
-          near ? ((bi[i] * (shape[0] + 2 * q) + p.vz + q) * (shape[1] + 2 * q) + p.vy + q) * (shape[2] + 2 * q) + p.vx +
-                     q
-               : -1;
-    }
-  }
-  // 2. The distinct cells: overlapping RoIs and coarse levels put many grid points in one cell.
-  KeyNumbers numbers(static_cast<size_t>(n));
-  std::vector<int64_t> cell_of(static_cast<size_t>(n), -1), first_point;
-  for (int64_t p = 0; p < n; ++p) {
-    if (key[static_cast<size_t>(p)] < 0) continue;
-    const auto [number, fresh] = numbers.insert(key[static_cast<size_t>(p)]);
-    cell_of[static_cast<size_t>(p)] = number;
-    if (fresh) first_point.push_back(p);
-  }
-  // 3. One neighbour search a cell: the voxel rows and their offsets.
-  const int64_t cells = numbers.size();
-  std::vector<int64_t> found(static_cast<size_t>(cells)), rows(static_cast<size_t>(cells * m));
-  std::vector<int32_t> offset(static_cast<size_t>(cells * m));
-#pragma omp parallel for schedule(dynamic, 32)
-  for (int64_t u = 0; u < cells; ++u) {
-    const int64_t p = first_point[static_cast<size_t>(u)];
-    const GridPoint& at = where[static_cast<size_t>(p)];
-    found[static_cast<size_t>(u)] =
-        neighbours.search(bi[p / per_roi], at.vz, at.vy, at.vx, [&](int64_t k, int64_t row, size_t off) {
-          rows[static_cast<size_t>(u * m + k)] = row;
-          offset[static_cast<size_t>(u * m + k)] = static_cast<int32_t>(off);
-        });
-  }
-  // 4. Each grid point: its cell's neighbours at their positions relative to the point, through the MLP.
+  const CellSearch search(neighbours, bp, bi, r);
+  // Each grid point: its cell's neighbours at their positions relative to the point, through the MLP.
 #pragma omp parallel
   {
     std::vector<float> rel(static_cast<size_t>(3 * m));
 #pragma omp for schedule(dynamic, 2)
     for (int64_t i = 0; i < r; ++i) {
       for (int64_t j = 0; j < per_roi; ++j) {
-        const int64_t p = i * per_roi + j, u = cell_of[static_cast<size_t>(p)];
-        const int64_t count = u < 0 ? 0 : found[static_cast<size_t>(u)];
-        const GridPoint& at = where[static_cast<size_t>(p)];
-        for (int64_t k = 0; k < count; ++k) {
-          const Int3& d = neighbours.offsets[static_cast<size_t>(offset[static_cast<size_t>(u * m + k)])];
-          neighbours.relative(at, at.vz + d[0], at.vy + d[1], at.vx + d[2], rel.data() + 3 * k);
-        }
-        const int64_t* neighbour_rows = u < 0 ? nullptr : rows.data() + u * m;
+        const int64_t p = i * per_roi + j;
+        const int64_t* neighbour_rows = nullptr;
+        const int64_t count = search.neighbours_of(neighbours, p, neighbour_rows, rel.data());
         pool_point(c, count, neighbour_rows, rel.data(), a, w1, w2, b2, params.max_pool, o + p * stride + column);
       }
     }

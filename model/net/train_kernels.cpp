@@ -439,15 +439,21 @@ torch::Tensor inverse_neighbours(const torch::Tensor& neighbours, int64_t num_in
   auto inverse = torch::full({num_inputs, k}, -1, torch::kInt64);
   const int64_t* p = nb.data_ptr<int64_t>();
   int64_t* q = inverse.data_ptr<int64_t>();
-  for (int64_t o = 0; o < m; ++o) {
-    for (int64_t j = 0; j < k; ++j) {
+  // A kernel offset a task: each writes its own column, so the check for a row read twice stays exact.
+  bool valid = true;
+#pragma omp parallel for schedule(dynamic, 1) reduction(&& : valid)
+  for (int64_t j = 0; j < k; ++j) {
+    for (int64_t o = 0; o < m; ++o) {
       const int64_t i = p[o * k + j];
       if (i < 0) continue;
-      if (i >= num_inputs || q[i * k + j] >= 0)
-        throw invalid_input("inverse_neighbours: an input row read twice at one kernel offset, or out of range");
+      if (i >= num_inputs || q[i * k + j] >= 0) {
+        valid = false;
+        break;
+      }
       q[i * k + j] = o;
     }
   }
+  if (!valid) throw invalid_input("inverse_neighbours: an input row read twice at one kernel offset, or out of range");
   return inverse;
 }
 
