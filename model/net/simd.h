@@ -44,9 +44,6 @@ struct Ints16 {
 VOXELD_INLINE_BODY Floats16 operator+(Floats16 a, Floats16 b) {
   return {a.lo + b.lo, a.hi + b.hi};
 }
-VOXELD_INLINE_BODY Floats16 operator*(Floats16 a, Floats16 b) {
-  return {a.lo * b.lo, a.hi * b.hi};
-}
 VOXELD_INLINE_BODY Floats16 operator*(Floats16 a, float s) {
   return {a.lo * s, a.hi * s};
 }

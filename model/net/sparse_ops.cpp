@@ -272,18 +272,6 @@ struct GridNeighbours {
     out[1] = static_cast<float>(origin[1] + (y + 0.5) * vs[1] - p.y);
     out[2] = static_cast<float>(origin[2] + (z + 0.5) * vs[2] - p.z);
   }
-
-  // visit(k, row, relative) for each neighbour of the grid point (gz, gy, gx) of box b in frame bi.
-  template <class Visit>
-  int64_t visit(const double* b, int64_t bi, int64_t gz, int64_t gy, int64_t gx, Visit&& visit_neighbour) const {
-    const GridPoint p = point(b, gz, gy, gx);
-    return search(bi, p.vz, p.vy, p.vx, [&](int64_t k, int64_t row, size_t offset) {
-      const Int3& o = offsets[offset];
-      float rel[3];
-      relative(p, p.vz + o[0], p.vy + o[1], p.vx + o[2], rel);
-      visit_neighbour(k, row, static_cast<const float*>(rel));
-    });
-  }
 };
 
 // Distinct non-negative int64 keys numbered 0, 1, ... in order of first insertion (open addressing). Not
@@ -317,17 +305,18 @@ class KeyNumbers {
 // levels put many grid points in one cell, and a point's neighbours depend only on its cell.
 struct CellSearch {
   using GridPoint = GridNeighbours::GridPoint;
-  int64_t per_roi = 0, max_neighbours = 0;
+  const GridNeighbours& neighbours;
+  int64_t max_neighbours = 0;
   std::vector<GridPoint> where;  // (G) each grid point
   std::vector<int64_t> cell_of;  // (G) its cell's number, -1 beyond the query range of the grid
   std::vector<int64_t> found;    // (cells) neighbours found
   std::vector<int64_t> rows;     // (cells, M) their voxel rows
   std::vector<int32_t> offset;   // (cells, M) their indices in GridNeighbours::offsets
 
-  CellSearch(const GridNeighbours& neighbours, const double* boxes, const int64_t* batch, int64_t r) {
+  CellSearch(const GridNeighbours& grid_neighbours, const double* boxes, const int64_t* batch, int64_t r)
+      : neighbours(grid_neighbours), max_neighbours(grid_neighbours.params.max_neighbours) {
     const RoiPoolParams& params = neighbours.params;
-    const int64_t g = params.grid, q = params.query_range;
-    per_roi = g * g * g, max_neighbours = params.max_neighbours;
+    const int64_t g = params.grid, q = params.query_range, per_roi = g * g * g;
     const int64_t n = r * per_roi, m = max_neighbours;
     const Int3& shape = neighbours.volume.shape;
     const int64_t frames = std::max(neighbours.volume.batch_size, int64_t{1});
@@ -374,7 +363,7 @@ struct CellSearch {
   }
   // Grid point p's neighbours: how many, their rows (null where none) and their positions relative to the point
   // written to rel (3 a neighbour).
-  int64_t neighbours_of(const GridNeighbours& neighbours, int64_t p, const int64_t*& neighbour_rows, float* rel) const {
+  int64_t neighbours_of(int64_t p, const int64_t*& neighbour_rows, float* rel) const {
     const int64_t u = cell_of[static_cast<size_t>(p)];
     const int64_t count = u < 0 ? 0 : found[static_cast<size_t>(u)];
     const GridPoint& at = where[static_cast<size_t>(p)];
@@ -406,7 +395,7 @@ RoiPoolQuery roi_grid_query(const SparseVolume& volume, const torch::Tensor& roi
 #pragma omp parallel for schedule(static)
   for (int64_t p = 0; p < r * per_roi; ++p) {
     const int64_t* found_rows = nullptr;
-    const int64_t count = search.neighbours_of(neighbours, p, found_rows, rel + 3 * p * m);
+    const int64_t count = search.neighbours_of(p, found_rows, rel + 3 * p * m);
     if (count > 0) std::copy(found_rows, found_rows + count, rows + p * m);
     std::fill(rows + p * m + count, rows + (p + 1) * m, int64_t{-1});
     std::fill(rel + 3 * (p * m + count), rel + 3 * (p + 1) * m, 0.0f);
@@ -626,7 +615,7 @@ void roi_pool_fused(const SparseVolume& volume, const torch::Tensor& rois, const
       for (int64_t j = 0; j < per_roi; ++j) {
         const int64_t p = i * per_roi + j;
         const int64_t* neighbour_rows = nullptr;
-        const int64_t count = search.neighbours_of(neighbours, p, neighbour_rows, rel.data());
+        const int64_t count = search.neighbours_of(p, neighbour_rows, rel.data());
         pool_point(c, count, neighbour_rows, rel.data(), a, w1, w2, b2, params.max_pool, o + p * stride + column);
       }
     }
