@@ -82,7 +82,7 @@ int main(int argc, char** argv) {
   jobs->require_subcommand(1);
   struct {
     std::string config = "cpu_default_roi";
-    std::vector<std::string> data, val, set, bank;
+    std::vector<std::string> data, val, set, bank, negatives;
     std::string init_name, init_path;
     int epochs = 0, batch_size = 0, max_frames = 0;
     long seed = 0, init_job = 0;
@@ -102,6 +102,9 @@ int main(int argc, char** argv) {
   train->add_option("--bank", tr.bank,
                     "ROOT[:SPLIT] on the server: labelled real frames whose objects aug_bank_objects pastes "
                     "(repeatable)");
+  train->add_option("--negatives", tr.negatives,
+                    "ROOT[:SPLIT] on the server: a tree of voxeld mine-negatives, whose hard negatives "
+                    "aug_negative_objects pastes (repeatable)");
   auto* in = train->add_option("--init-name", tr.init_name, "Fine-tune from a checkpoint in the model directory");
   auto* ip = train->add_option("--init-path", tr.init_path, "Fine-tune from a checkpoint under a data root");
   auto* ij = train->add_option("--init-job", tr.init_job, "Fine-tune from a succeeded train job's checkpoint");
@@ -258,6 +261,7 @@ int main(int argc, char** argv) {
       for (const auto& d : tr.data) body["data"].push_back(dataset(d, "train"));
       for (const auto& d : tr.val) body["val"].push_back(dataset(d, "val"));
       for (const auto& d : tr.bank) body["bank"].push_back(dataset(d, "train"));
+      for (const auto& d : tr.negatives) body["negatives"].push_back(dataset(d, "train"));
       if (!tr.init_name.empty()) body["init"] = {{"name", tr.init_name}};
       if (!tr.init_path.empty()) body["init"] = {{"path", fs::absolute(tr.init_path).string()}};
       if (tr.init_job > 0) body["init"] = {{"job", tr.init_job}};

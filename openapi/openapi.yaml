@@ -277,6 +277,14 @@ components:
             labelled real KITTI trees under a data root ({"root", "split"}) whose objects the config's
             aug_bank_objects pastes into training frames (turned about the sensor, on the ground, merged along the
             rays); required when aug_bank_objects > 0 (422 otherwise)
+        negatives:
+          type: array
+          items: {$ref: '#/components/schemas/Dataset'}
+          description: >
+            trees of `voxeld mine-negatives` under a data root ({"root", "split"}): a model's confident detections
+            far from every label of real frames, which the config's aug_negative_objects pastes into training frames
+            as unlabelled background (placed as the bank's objects); required when aug_negative_objects > 0 (422
+            otherwise)
         init:
           type: object
           description: "fine-tuning: start from this checkpoint's weights (exactly one of name, path, job); 422 when they do not fit the config"

@@ -85,6 +85,7 @@ add_executable(voxeld-core
   cli/serve_command.cpp
   cli/detect_command.cpp
   cli/pseudo_label_command.cpp
+  cli/mine_negatives_command.cpp
   cli/eval_command.cpp
   cli/export_command.cpp
   cli/render_command.cpp

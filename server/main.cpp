@@ -79,6 +79,9 @@ int main(int argc, char** argv) {
   train_cmd->add_option("--bank", train.bank,
                         "Real KITTI root, ROOT or ROOT:SPLIT: bank of real objects pasted by aug_bank_objects "
                         "(repeatable)");
+  train_cmd->add_option("--negatives", train.negatives,
+                        "KITTI root, ROOT or ROOT:SPLIT, of voxeld mine-negatives: hard negatives pasted, unlabelled, "
+                        "by aug_negative_objects (repeatable)");
   train_cmd->add_option("--init", train.init,
                         "Start from this checkpoint's weights (fine-tuning; a new optimiser and schedule)");
   train_cmd->add_option("--world-size", train.world_size,
@@ -114,6 +117,22 @@ int main(int argc, char** argv) {
                    "Score at or above which a box (below --positive) becomes an ignored region")
       ->capture_default_str();
   pseudo_cmd->add_option("--threads", pseudo.threads, "Compute threads")->capture_default_str();
+
+  voxeld::cli::MineNegativesArgs mine;
+  CLI::App* mine_cmd =
+      app.add_subcommand("mine-negatives",
+                         "Hard negatives: a model's confident detections far from every label of a KITTI tree, as a "
+                         "KITTI tree that train --negatives pastes into training frames as background");
+  mine_cmd->add_option("--model", mine.model, "Checkpoint")->required();
+  mine_cmd->add_option("--data", mine.data, "Labelled KITTI tree, ROOT or ROOT:SPLIT")->required();
+  mine_cmd->add_option("--out", mine.out_dir, "Output KITTI root")->required();
+  mine_cmd->add_option("--score", mine.score, "Score at or above which a detection may be a negative")
+      ->capture_default_str();
+  mine_cmd
+      ->add_option("--clearance", mine.clearance,
+                   "Metres (bird's eye view) a negative's centre keeps from every labelled object")
+      ->capture_default_str();
+  mine_cmd->add_option("--threads", mine.threads, "Compute threads")->capture_default_str();
 
   voxeld::cli::DetectArgs detect;
   CLI::App* detect_cmd = app.add_subcommand("detect", "Detect objects in one cloud or in frames of a KITTI tree");
@@ -219,6 +238,7 @@ int main(int argc, char** argv) {
     }
     if (detect_cmd->parsed()) return voxeld::cli::run_detect(detect);
     if (pseudo_cmd->parsed()) return voxeld::cli::run_pseudo_label(pseudo);
+    if (mine_cmd->parsed()) return voxeld::cli::run_mine_negatives(mine);
     if (export_cmd->parsed()) return voxeld::cli::run_export(export_args);
     if (serve_cmd->parsed()) {
       serve.max_body_bytes = static_cast<size_t>(max_body_mb * 1024 * 1024);

@@ -408,6 +408,7 @@ void DetectorConfig::validate() const {
           "must be 0 < low <= high");
   require(aug_gt_sampling >= 0 && aug_gt_sampling <= 50, "aug_gt_sampling", "must be in [0, 50]");
   require(aug_bank_objects >= 0 && aug_bank_objects <= 50, "aug_bank_objects", "must be in [0, 50]");
+  require(aug_negative_objects >= 0 && aug_negative_objects <= 50, "aug_negative_objects", "must be in [0, 50]");
   require(score_threshold >= 0 && score_threshold < 1, "score_threshold", "must be in [0, 1)");
   require(nms_iou > 0 && nms_iou <= 1, "nms_iou", "must be in (0, 1]");
   require(nms_pre >= 1 && nms_post >= 1, "nms_pre/nms_post", "must be positive");
@@ -596,6 +597,8 @@ DetectorConfig parse_config(const std::string& content, const std::string& sourc
       c.aug_gt_min_points = integer();
     else if (key == "aug_bank_objects")
       c.aug_bank_objects = integer();
+    else if (key == "aug_negative_objects")
+      c.aug_negative_objects = integer();
     else if (key == "score_threshold")
       c.score_threshold = num();
     else if (key == "nms_iou")
@@ -737,6 +740,7 @@ std::string format_config(const DetectorConfig& c) {
   line("aug_gt_sampling", num(c.aug_gt_sampling));
   line("aug_gt_min_points", num(c.aug_gt_min_points));
   line("aug_bank_objects", num(c.aug_bank_objects));
+  line("aug_negative_objects", num(c.aug_negative_objects));
   line("score_threshold", num(c.score_threshold));
   line("nms_iou", num(c.nms_iou));
   line("nms_pre", num(c.nms_pre));

@@ -82,6 +82,10 @@ struct DetectorConfig {
   // Real objects pasted a frame from the object bank (voxeld train --bank): turned about the sensor, stood on the
   // scene's ground, merged along the rays (sim/object_bank.h). 0 = off.
   int aug_bank_objects = 0;
+  // Hard negatives pasted a frame from the negative bank (voxeld train --negatives, trees of voxeld mine-negatives):
+  // real background a model read as an object, placed as the bank's objects are but with no label, so the anchors
+  // over it train as background. 0 = off.
+  int aug_negative_objects = 0;
   // roi_head: the second stage (Voxel R-CNN), on the sparse middle layers' levels.
   bool roi_head = false;
   std::vector<int> roi_levels = {1, 2, 3};        // 1-based sparse levels pooled

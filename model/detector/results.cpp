@@ -1,5 +1,7 @@
 #include "detector/results.h"
 
+#include <cmath>
+
 #include "common/error.h"
 
 namespace voxeld {
@@ -46,6 +48,32 @@ std::vector<KittiObject> pseudo_labels(const std::vector<Detection>& detections,
     l.score.reset();
   }
   return labels;
+}
+
+std::vector<KittiObject> false_positives(const std::vector<Detection>& detections,
+                                         const std::vector<KittiObject>& labels, const Calibration& calib,
+                                         ImageSize image, double min_score, double clearance) {
+  if (!(min_score >= 0 && min_score <= 1 && clearance >= 0)) {
+    throw invalid_input("false positives: need a score in [0, 1] and a clearance >= 0, got " +
+                        std::to_string(min_score) + " and " + std::to_string(clearance));
+  }
+  std::vector<Detection> confident;
+  for (const Detection& d : detections)
+    if (d.score >= min_score) confident.push_back(d);
+  std::vector<KittiObject> out;
+  for (const KittiObject& o : detections_to_kitti(confident, calib, image)) {
+    bool clear = true;
+    const double u = (o.bbox.x1 + o.bbox.x2) / 2, v = (o.bbox.y1 + o.bbox.y2) / 2;
+    for (const KittiObject& l : labels) {
+      // Camera frame: x right, z forward, so the bird's eye view is (x, z).
+      if (l.is_dontcare())
+        clear = clear && !(u >= l.bbox.x1 && u <= l.bbox.x2 && v >= l.bbox.y1 && v <= l.bbox.y2);
+      else
+        clear = clear && std::hypot(o.box.x - l.box.x, o.box.z - l.box.z) > clearance;
+    }
+    if (clear) out.push_back(o);
+  }
+  return out;
 }
 
 }  // namespace voxeld

@@ -20,4 +20,13 @@ std::vector<KittiObject> detections_to_kitti(const std::vector<Detection>& detec
 std::vector<KittiObject> pseudo_labels(const std::vector<Detection>& detections, const Calibration& calib,
                                        ImageSize image, double positive, double ignore);
 
+// Hard negatives for training (voxeld mine-negatives): the detections scoring at least `min_score` whose box centre
+// lies farther than `clearance` metres in bird's eye view from every labelled object of the frame, of any type, and
+// whose 2D box centre lies in no DontCare region (which may hide an unlabelled object). Real background that the
+// detector reads as an object, as KITTI result lines: what it claimed, with the score. Throws unless min_score is in
+// [0, 1] and clearance >= 0.
+std::vector<KittiObject> false_positives(const std::vector<Detection>& detections,
+                                         const std::vector<KittiObject>& labels, const Calibration& calib,
+                                         ImageSize image, double min_score, double clearance);
+
 }  // namespace voxeld

@@ -94,7 +94,8 @@ PointCloud remove_inside(const PointCloud& points, const std::vector<Box3D>& box
 
 }  // namespace
 
-void augment(Sample& s, const DetectorConfig& c, const GtDatabase* db, sim::Rng& rng, const sim::ObjectBank* bank) {
+void augment(Sample& s, const DetectorConfig& c, const GtDatabase* db, sim::Rng& rng, const sim::ObjectBank* bank,
+             const sim::ObjectBank* negatives) {
   // Ground-truth sampling: paste objects from other frames where they were, if they collide with nothing.
   if (db != nullptr && !db->entries.empty() && c.aug_gt_sampling > 0) {
     std::vector<const GtDatabase::Entry*> pasted;
@@ -162,6 +163,18 @@ void augment(Sample& s, const DetectorConfig& c, const GtDatabase* db, sim::Rng&
       }
       s.gt[g].box = moved;
     }
+  }
+
+  // Hard negatives, once every object has its place: real clutter a model read as an object, placed as the bank's
+  // objects are (clear of every box and of the scene's above-ground points) but given no label.
+  if (negatives != nullptr && c.aug_negative_objects > 0 && s.ground) {
+    std::vector<Box3D> occupied;
+    for (const GroundTruth& g : s.gt) occupied.push_back(g.box);
+    sim::PasteOptions paste;
+    paste.count = c.aug_negative_objects;
+    paste.types.clear();
+    for (const AnchorClass& k : c.classes) paste.types.push_back(k.name);
+    sim::paste_from_bank(s.points, occupied, *negatives, *s.ground, paste, rng);
   }
 
   // Global flip (mirror y), rotation about z and scaling.

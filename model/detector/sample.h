@@ -46,8 +46,9 @@ GtDatabase build_gt_database(const std::vector<Sample>& samples, int min_points)
 // nothing; each paste draws a class uniformly, then one of its objects, so a frame's rare pedestrians and cyclists
 // are pasted as often as its cars), real objects from the bank (up to aug_bank_objects, where the sample has a ground
 // estimate: turned about the sensor, on the ground, merged along the rays), per-object rotation and translation
-// (skipped for an object whose new box would collide), then global flip, rotation and scaling.
+// (skipped for an object whose new box would collide), hard negatives from the negative bank (up to
+// aug_negative_objects, placed as the bank's objects but unlabelled), then global flip, rotation and scaling.
 void augment(Sample& sample, const DetectorConfig& config, const GtDatabase* database, sim::Rng& rng,
-             const sim::ObjectBank* bank = nullptr);
+             const sim::ObjectBank* bank = nullptr, const sim::ObjectBank* negatives = nullptr);
 
 }  // namespace voxeld

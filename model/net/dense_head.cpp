@@ -70,7 +70,8 @@ void DenseHeadImpl::regress_at(const HeadOutput& out, int64_t b, const std::vect
 
 std::vector<Detection> net::decode_detections(const DetectorConfig& c, const AnchorSet& anchors, const HeadOutput& out,
                                               int64_t batch_index) {
-  const auto scores = torch::sigmoid(out.cls[batch_index]).to(torch::kCPU).contiguous();  // (N,)
+  // Read as float32 whatever the network's type (a float64 run's proposals are float32 boxes, as the served ones).
+  const auto scores = torch::sigmoid(out.cls[batch_index]).to(torch::kCPU, torch::kFloat32).contiguous();  // (N,)
   const auto n = scores.size(0);
   const float* s = scores.data_ptr<float>();
   std::vector<int64_t> candidates;
@@ -90,7 +91,7 @@ std::vector<Detection> net::decode_detections(const DetectorConfig& c, const Anc
     if (c.direction_classifier) bins.resize(candidates.size());
     out.lazy->regress_at(out, batch_index, candidates, residuals.data(), bins.empty() ? nullptr : bins.data());
   } else {
-    const auto reg = out.reg[batch_index].to(torch::kCPU).contiguous();
+    const auto reg = out.reg[batch_index].to(torch::kCPU, torch::kFloat32).contiguous();
     const float* r = reg.data_ptr<float>();
     torch::Tensor dir;  // (N,) int64
     if (out.dir.defined()) dir = out.dir[batch_index].argmax(1).to(torch::kCPU).contiguous();

@@ -8,9 +8,9 @@ namespace voxeld {
 
 namespace net {
 
-TargetBatch TargetBatch::to(const torch::Device& device) const {
-  if (device.is_cpu()) return *this;
-  return {labels.to(device), regression.to(device), direction.to(device)};
+TargetBatch TargetBatch::to(const torch::Device& device, torch::ScalarType type) const {
+  if (device.is_cpu() && type == regression.scalar_type()) return *this;
+  return {labels.to(device), regression.to(device, type), direction.to(device)};
 }
 
 TargetBatch make_target_batch(const std::vector<AnchorTargets>& targets) {

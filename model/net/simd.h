@@ -1,5 +1,5 @@
-// Vector helpers of the CPU kernels (sparse_ops.cpp, train_kernels.cpp): 16 floats as one value, and function
-// clones for AVX-512 and AVX2 picked when the binary starts. Internal to model/net.
+// Vector helpers of the CPU kernels (sparse_ops.cpp, train_kernels.cpp): 16 floats (or doubles) as one value, and
+// function clones for AVX-512 and AVX2 picked when the binary starts. Internal to model/net.
 #pragma once
 
 #include <cstdint>
@@ -61,7 +61,10 @@ VOXELD_INLINE_BODY Floats16 select16(Ints16 mask, Floats16 a, Floats16 b) {
 VOXELD_INLINE_BODY Ints16 select16(Ints16 mask, Ints16 a, Ints16 b) {
   return {mask.lo ? a.lo : b.lo, mask.hi ? a.hi : b.hi};
 }
-VOXELD_INLINE_BODY Ints16 splat16(int32_t v) {
+template <typename Mask>
+Mask splat16(int32_t v);
+template <>
+VOXELD_INLINE_BODY Ints16 splat16<Ints16>(int32_t v) {
   return {Ints8{} + v, Ints8{} + v};
 }
 VOXELD_INLINE_BODY Floats16 load16(const float* p) {
@@ -77,5 +80,76 @@ VOXELD_INLINE_BODY void store16(float* p, Floats16 v) {
 VOXELD_INLINE_BODY Floats16 max16(Floats16 a, Floats16 b) {
   return select16(a > b, a, b);
 }
+
+// 16 doubles, as four 4-double quarters, with their comparison masks (int64 lanes): the kernels' float64
+// instances, which check the training path against the reference without float32's rounding (train_kernels.h).
+typedef double Doubles4 __attribute__((vector_size(32)));
+typedef int64_t Longs4 __attribute__((vector_size(32)));
+
+struct Doubles16 {
+  Doubles4 q[4];
+  VOXELD_INLINE_BODY double operator[](int i) const { return q[i / 4][i % 4]; }
+};
+struct Longs16 {
+  Longs4 q[4];
+  VOXELD_INLINE_BODY int64_t operator[](int i) const { return q[i / 4][i % 4]; }
+};
+
+VOXELD_INLINE_BODY Doubles16 operator+(Doubles16 a, Doubles16 b) {
+  for (int i = 0; i < 4; ++i) a.q[i] += b.q[i];
+  return a;
+}
+VOXELD_INLINE_BODY Doubles16 operator*(Doubles16 a, double s) {
+  for (int i = 0; i < 4; ++i) a.q[i] *= s;
+  return a;
+}
+VOXELD_INLINE_BODY Doubles16& operator+=(Doubles16& a, Doubles16 b) {
+  for (int i = 0; i < 4; ++i) a.q[i] += b.q[i];
+  return a;
+}
+VOXELD_INLINE_BODY Longs16 operator>(Doubles16 a, Doubles16 b) {
+  Longs16 m;
+  for (int i = 0; i < 4; ++i) m.q[i] = a.q[i] > b.q[i];
+  return m;
+}
+VOXELD_INLINE_BODY Doubles16 select16(Longs16 mask, Doubles16 a, Doubles16 b) {
+  for (int i = 0; i < 4; ++i) a.q[i] = mask.q[i] ? a.q[i] : b.q[i];
+  return a;
+}
+VOXELD_INLINE_BODY Longs16 select16(Longs16 mask, Longs16 a, Longs16 b) {
+  for (int i = 0; i < 4; ++i) a.q[i] = mask.q[i] ? a.q[i] : b.q[i];
+  return a;
+}
+template <>
+VOXELD_INLINE_BODY Longs16 splat16<Longs16>(int32_t v) {
+  Longs16 m;
+  for (int i = 0; i < 4; ++i) m.q[i] = Longs4{} + static_cast<int64_t>(v);
+  return m;
+}
+VOXELD_INLINE_BODY Doubles16 load16(const double* p) {
+  Doubles16 v;
+  std::memcpy(&v.q[0], p, sizeof(v.q));
+  return v;
+}
+VOXELD_INLINE_BODY void store16(double* p, Doubles16 v) {
+  std::memcpy(p, &v.q[0], sizeof(v.q));
+}
+VOXELD_INLINE_BODY Doubles16 max16(Doubles16 a, Doubles16 b) {
+  return select16(a > b, a, b);
+}
+
+// The vector and mask types of a kernel's scalar type.
+template <typename T>
+struct Lanes;
+template <>
+struct Lanes<float> {
+  using Values = Floats16;
+  using Mask = Ints16;
+};
+template <>
+struct Lanes<double> {
+  using Values = Doubles16;
+  using Mask = Longs16;
+};
 
 }  // namespace voxeld::net::simd

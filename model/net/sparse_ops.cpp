@@ -483,19 +483,20 @@ void pool_point(int64_t c, int64_t n, const int64_t* rows, const float* rel, con
 // One output site of a sparse convolution: out = relu(bias + sum over its neighbours k of W_k^T x), Cout = 16 * B;
 // without the bias where it is null, without the ReLU where relu is false. Four partial sums over the input
 // channels keep the FMA chains independent.
-template <int B>
-VOXELD_INLINE_BODY void conv_site_blocks(int64_t cin, int64_t kernel, const int64_t* neighbours, const float* x,
-                                         const float* w, const float* bias, bool relu, float* out) {
+template <typename T, int B>
+VOXELD_INLINE_BODY void conv_site_blocks(int64_t cin, int64_t kernel, const int64_t* neighbours, const T* x, const T* w,
+                                         const T* bias, bool relu, T* out) {
+  using Values = typename simd::Lanes<T>::Values;
   constexpr int64_t co = 16 * B;
-  const Floats16 zero = {};
-  Floats16 acc[4][B];
+  const Values zero = {};
+  Values acc[4][B];
   for (int q = 0; q < 4; ++q)
     for (int b = 0; b < B; ++b) acc[q][b] = zero;
   for (int64_t k = 0; k < kernel; ++k) {
     const int64_t row = neighbours[k];
     if (row < 0) continue;
-    const float* xr = x + row * cin;
-    const float* wk = w + k * cin * co;
+    const T* xr = x + row * cin;
+    const T* wk = w + k * cin * co;
     int64_t i = 0;
     for (; i + 4 <= cin; i += 4)
       for (int q = 0; q < 4; ++q)
@@ -504,47 +505,75 @@ VOXELD_INLINE_BODY void conv_site_blocks(int64_t cin, int64_t kernel, const int6
       for (int b = 0; b < B; ++b) acc[0][b] += load16(wk + i * co + 16 * b) * xr[i];
   }
   for (int b = 0; b < B; ++b) {
-    const Floats16 sum = (acc[0][b] + acc[1][b]) + (acc[2][b] + acc[3][b]);
-    const Floats16 v = bias != nullptr ? load16(bias + 16 * b) + sum : sum;
+    const Values sum = (acc[0][b] + acc[1][b]) + (acc[2][b] + acc[3][b]);
+    const Values v = bias != nullptr ? load16(bias + 16 * b) + sum : sum;
     store16(out + 16 * b, relu ? max16(zero, v) : v);
   }
 }
 
 // Any Cout up to 128.
-VOXELD_INLINE_BODY void conv_site_any(int64_t co, int64_t cin, int64_t kernel, const int64_t* neighbours,
-                                      const float* x, const float* w, const float* bias, bool relu, float* out) {
-  float acc[kMaxMlpWidth];
-  for (int64_t j = 0; j < co; ++j) acc[j] = 0.0f;
+template <typename T>
+VOXELD_INLINE_BODY void conv_site_any(int64_t co, int64_t cin, int64_t kernel, const int64_t* neighbours, const T* x,
+                                      const T* w, const T* bias, bool relu, T* out) {
+  T acc[kMaxMlpWidth];
+  for (int64_t j = 0; j < co; ++j) acc[j] = 0;
   for (int64_t k = 0; k < kernel; ++k) {
     const int64_t row = neighbours[k];
     if (row < 0) continue;
     for (int64_t i = 0; i < cin; ++i) {
-      const float v = x[row * cin + i];
-      const float* wr = w + (k * cin + i) * co;
+      const T v = x[row * cin + i];
+      const T* wr = w + (k * cin + i) * co;
       for (int64_t j = 0; j < co; ++j) acc[j] += wr[j] * v;
     }
   }
   for (int64_t j = 0; j < co; ++j) {
-    const float v = bias != nullptr ? bias[j] + acc[j] : acc[j];
-    out[j] = relu ? std::max(0.0f, v) : v;
+    const T v = bias != nullptr ? bias[j] + acc[j] : acc[j];
+    out[j] = relu ? std::max(T{0}, v) : v;
+  }
+}
+
+template <typename T>
+VOXELD_INLINE_BODY void conv_sites_of(int64_t first, int64_t last, int64_t cout, int64_t cin, int64_t kernel,
+                                      const int64_t* neighbours, const T* x, const T* w, const T* bias, bool relu,
+                                      T* out) {
+  for (int64_t o = first; o < last; ++o) {
+    const int64_t* nb = neighbours + o * kernel;
+    T* y = out + o * cout;
+    if (cout == 16)
+      conv_site_blocks<T, 1>(cin, kernel, nb, x, w, bias, relu, y);
+    else if (cout == 32)
+      conv_site_blocks<T, 2>(cin, kernel, nb, x, w, bias, relu, y);
+    else if (cout == 64)
+      conv_site_blocks<T, 4>(cin, kernel, nb, x, w, bias, relu, y);
+    else
+      conv_site_any<T>(cout, cin, kernel, nb, x, w, bias, relu, y);
   }
 }
 
 VOXELD_VECTOR_CLONES
 void conv_sites(int64_t first, int64_t last, int64_t cout, int64_t cin, int64_t kernel, const int64_t* neighbours,
                 const float* x, const float* w, const float* bias, bool relu, float* out) {
-  for (int64_t o = first; o < last; ++o) {
-    const int64_t* nb = neighbours + o * kernel;
-    float* y = out + o * cout;
-    if (cout == 16)
-      conv_site_blocks<1>(cin, kernel, nb, x, w, bias, relu, y);
-    else if (cout == 32)
-      conv_site_blocks<2>(cin, kernel, nb, x, w, bias, relu, y);
-    else if (cout == 64)
-      conv_site_blocks<4>(cin, kernel, nb, x, w, bias, relu, y);
-    else
-      conv_site_any(cout, cin, kernel, nb, x, w, bias, relu, y);
-  }
+  conv_sites_of<float>(first, last, cout, cin, kernel, neighbours, x, w, bias, relu, out);
+}
+// Float64 only checks the training path against the reference (train_kernels.h): not cloned.
+void conv_sites(int64_t first, int64_t last, int64_t cout, int64_t cin, int64_t kernel, const int64_t* neighbours,
+                const double* x, const double* w, const double* bias, bool relu, double* out) {
+  conv_sites_of<double>(first, last, cout, cin, kernel, neighbours, x, w, bias, relu, out);
+}
+
+template <typename T>
+void gather_free_sites(const torch::Tensor& x, const torch::Tensor& w, const torch::Tensor& b, bool relu,
+                       const torch::Tensor& neighbours, torch::Tensor& out) {
+  const int64_t kernel = neighbours.size(1), cin = x.size(1), cout = w.size(1), m = neighbours.size(0);
+  const int64_t* nb = neighbours.data_ptr<int64_t>();
+  const T* xp = x.data_ptr<T>();
+  const T* wp = w.data_ptr<T>();
+  const T* bp = b.defined() ? b.data_ptr<T>() : nullptr;
+  T* op = out.data_ptr<T>();
+  constexpr int64_t kSitesPerTask = 256;
+#pragma omp parallel for schedule(dynamic, 1)
+  for (int64_t first = 0; first < m; first += kSitesPerTask)
+    conv_sites(first, std::min(m, first + kSitesPerTask), cout, cin, kernel, nb, xp, wp, bp, relu, op);
 }
 
 }  // namespace
@@ -558,17 +587,14 @@ torch::Tensor sparse_conv_gather_free(const torch::Tensor& features, const torch
   const auto x = features.contiguous();
   const auto w = weight.contiguous();
   const auto b = bias.defined() ? bias.contiguous() : bias;
+  if (w.scalar_type() != x.scalar_type() || (b.defined() && b.scalar_type() != x.scalar_type()))
+    throw invalid_input("sparse_conv_gather_free: the features, weight and bias differ in type");
   const auto neighbours = table.contiguous();
   auto out = torch::empty({m, cout}, x.options());
-  const int64_t* nb = neighbours.data_ptr<int64_t>();
-  const float* xp = x.data_ptr<float>();
-  const float* wp = w.data_ptr<float>();
-  const float* bp = b.defined() ? b.data_ptr<float>() : nullptr;
-  float* op = out.data_ptr<float>();
-  constexpr int64_t kSitesPerTask = 256;
-#pragma omp parallel for schedule(dynamic, 1)
-  for (int64_t first = 0; first < m; first += kSitesPerTask)
-    conv_sites(first, std::min(m, first + kSitesPerTask), cout, cin, kernel, nb, xp, wp, bp, relu, op);
+  if (x.scalar_type() == torch::kFloat64)
+    gather_free_sites<double>(x, w, b, relu, neighbours, out);
+  else
+    gather_free_sites<float>(x, w, b, relu, neighbours, out);
   return out;
 }
 

@@ -28,7 +28,8 @@ struct VoxelBatch {
   torch::Tensor coords;    // (V, 4) int64: [batch, z, y, x]
   torch::Tensor bev;       // (B, nz + 2, ny, nx) hand-crafted maps, only for vfe = bev_handcrafted
   int batch_size = 0;
-  VoxelBatch to(const torch::Device& device) const;  // coords stay where they are read: the CPU
+  // Features, mask and maps onto the device as the type; coords stay where they are read: the CPU.
+  VoxelBatch to(const torch::Device& device, torch::ScalarType type = torch::kFloat32) const;
 };
 VoxelBatch make_voxel_batch(const std::vector<Voxels>& voxels, const DetectorConfig& config);
 
@@ -202,7 +203,8 @@ struct TargetBatch {
   torch::Tensor labels;      // (B, N) int64: 1 positive, 0 negative, -1 ignored
   torch::Tensor regression;  // (B, N, 7)
   torch::Tensor direction;   // (B, N) int64, -1 where not positive
-  TargetBatch to(const torch::Device& device) const;
+  TargetBatch to(const torch::Device& device,
+                 torch::ScalarType type = torch::kFloat32) const;  // regression as the type
 };
 TargetBatch make_target_batch(const std::vector<AnchorTargets>& targets);
 

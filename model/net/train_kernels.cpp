@@ -5,6 +5,7 @@
 
 #include <algorithm>
 #include <cstdint>
+#include <type_traits>
 #include <vector>
 
 #include "common/error.h"
@@ -18,34 +19,43 @@ using torch::autograd::AutogradContext;
 using torch::autograd::variable_list;
 
 constexpr int64_t kMaxWidth = 128;
+
+// Calls f with a zero of the tensor's element type, float64 or float32.
+template <typename F>
+void with_element_type(const torch::Tensor& t, F&& f) {
+  if (t.scalar_type() == torch::kFloat64)
+    f(0.0);
+  else
+    f(0.0f);
+}
 constexpr uint8_t kNoNeighbour = 255;
 
-// Sums of many small terms: each thread adds into a float block over a chunk of rows, then the block into its
-// double total, so the rounding of a sum over tens of thousands of sites stays that of a few hundred.
+// Sums of many small terms: each thread adds into a block (of the kernel's type) over a chunk of rows, then the
+// block into its double total, so the rounding of a sum over tens of thousands of sites stays that of a few hundred.
+template <typename T>
 struct BlockedSum {
-  std::vector<float> block;
+  std::vector<T> block;
   std::vector<double> total;
-  explicit BlockedSum(size_t n) : block(n, 0.0f), total(n, 0.0) {}
+  explicit BlockedSum(size_t n) : block(n, T{0}), total(n, 0.0) {}
   void flush() {
-    for (size_t i = 0; i < block.size(); ++i) total[i] += block[i], block[i] = 0.0f;
+    for (size_t i = 0; i < block.size(); ++i) total[i] += block[i], block[i] = T{0};
   }
 };
-// Each thread's totals added into one float tensor of the given shape.
-torch::Tensor sum_of(const std::vector<BlockedSum>& parts, torch::IntArrayRef shape) {
-  auto out = torch::empty(shape, torch::kFloat32);
-  float* o = out.data_ptr<float>();
+// Each thread's totals added into one tensor of the kernel's type and the given shape.
+template <typename T>
+torch::Tensor sum_of(const std::vector<BlockedSum<T>>& parts, torch::IntArrayRef shape) {
+  torch::Tensor out = torch::empty(shape, std::is_same_v<T, double> ? torch::kFloat64 : torch::kFloat32);
+  T* o = out.data_ptr<T>();
   for (size_t i = 0; i < static_cast<size_t>(out.numel()); ++i) {
     double s = 0;
-    for (const BlockedSum& p : parts) s += p.total[i];
-    o[i] = static_cast<float>(s);
+    for (const BlockedSum<T>& p : parts) s += p.total[i];
+    o[i] = static_cast<T>(s);
   }
   return out;
 }
 
 // ---- sparse convolution: the weight gradient ----
 
-using simd::Floats16;
-using simd::Ints16;
 using simd::load16;
 using simd::max16;
 using simd::select16;
@@ -57,19 +67,20 @@ constexpr int64_t kRowsPerChunk = 256;
 // One kernel offset's (input row, output site) pairs of a chunk of output sites: grad_W[k] (Cin, Cout) +=
 // sum over the pairs of x_row (x) gy_o. Cout = 16 * B; the accumulators of TI input channels stay in registers
 // over the pairs (TI * B vectors), so each pair costs loads and FMAs, not the stores of a product in memory.
-template <int B>
+template <typename T, int B>
 VOXELD_INLINE_BODY void weight_grad_pairs(int64_t pairs, const int32_t* rows, const int32_t* outs, int64_t cin,
-                                          const float* x, const float* gy, float* acc) {
+                                          const T* x, const T* gy, T* acc) {
+  using Values = typename simd::Lanes<T>::Values;
   constexpr int64_t cout = 16 * B;
   constexpr int64_t ti = B >= 4 ? 1 : 4 / B;
   int64_t i = 0;
   for (; i + ti <= cin; i += ti) {
-    Floats16 a[ti][B] = {};
+    Values a[ti][B] = {};
     for (int64_t p = 0; p < pairs; ++p) {
-      const float* xr = x + static_cast<int64_t>(rows[p]) * cin + i;
-      const float* g = gy + static_cast<int64_t>(outs[p]) * cout;
+      const T* xr = x + static_cast<int64_t>(rows[p]) * cin + i;
+      const T* g = gy + static_cast<int64_t>(outs[p]) * cout;
       for (int b = 0; b < B; ++b) {
-        const Floats16 gv = load16(g + 16 * b);
+        const Values gv = load16(g + 16 * b);
         for (int64_t q = 0; q < ti; ++q) a[q][b] += gv * xr[q];
       }
     }
@@ -78,21 +89,22 @@ VOXELD_INLINE_BODY void weight_grad_pairs(int64_t pairs, const int32_t* rows, co
         store16(acc + (i + q) * cout + 16 * b, load16(acc + (i + q) * cout + 16 * b) + a[q][b]);
   }
   for (; i < cin; ++i) {
-    Floats16 a[B] = {};
+    Values a[B] = {};
     for (int64_t p = 0; p < pairs; ++p) {
-      const float xv = x[static_cast<int64_t>(rows[p]) * cin + i];
-      const float* g = gy + static_cast<int64_t>(outs[p]) * cout;
+      const T xv = x[static_cast<int64_t>(rows[p]) * cin + i];
+      const T* g = gy + static_cast<int64_t>(outs[p]) * cout;
       for (int b = 0; b < B; ++b) a[b] += load16(g + 16 * b) * xv;
     }
     for (int b = 0; b < B; ++b) store16(acc + i * cout + 16 * b, load16(acc + i * cout + 16 * b) + a[b]);
   }
 }
 
+template <typename T>
 VOXELD_INLINE_BODY void weight_grad_pairs_any(int64_t pairs, const int32_t* rows, const int32_t* outs, int64_t cin,
-                                              int64_t cout, const float* x, const float* gy, float* acc) {
+                                              int64_t cout, const T* x, const T* gy, T* acc) {
   for (int64_t p = 0; p < pairs; ++p) {
-    const float* xr = x + static_cast<int64_t>(rows[p]) * cin;
-    const float* g = gy + static_cast<int64_t>(outs[p]) * cout;
+    const T* xr = x + static_cast<int64_t>(rows[p]) * cin;
+    const T* g = gy + static_cast<int64_t>(outs[p]) * cout;
     for (int64_t i = 0; i < cin; ++i)
       for (int64_t j = 0; j < cout; ++j) acc[i * cout + j] += xr[i] * g[j];
   }
@@ -100,10 +112,10 @@ VOXELD_INLINE_BODY void weight_grad_pairs_any(int64_t pairs, const int32_t* rows
 
 // The weight gradient of output sites [first, last) (at most kRowsPerChunk) into acc (K, Cin, Cout): their pairs
 // listed by kernel offset, then each offset's pairs at once. pair_rows, pair_outs: K * kRowsPerChunk scratch each.
-VOXELD_VECTOR_CLONES
-void weight_grad_rows(int64_t first, int64_t last, int64_t kernel, int64_t cin, int64_t cout, const int64_t* nb,
-                      const float* x, const float* gy, float* acc, int32_t* pair_rows, int32_t* pair_outs,
-                      int64_t* counts) {
+template <typename T>
+VOXELD_INLINE_BODY void weight_grad_rows_of(int64_t first, int64_t last, int64_t kernel, int64_t cin, int64_t cout,
+                                            const int64_t* nb, const T* x, const T* gy, T* acc, int32_t* pair_rows,
+                                            int32_t* pair_outs, int64_t* counts) {
   for (int64_t k = 0; k < kernel; ++k) counts[k] = 0;
   for (int64_t o = first; o < last; ++o)
     for (int64_t k = 0; k < kernel; ++k) {
@@ -116,30 +128,44 @@ void weight_grad_rows(int64_t first, int64_t last, int64_t kernel, int64_t cin, 
   for (int64_t k = 0; k < kernel; ++k) {
     const int32_t* rows = pair_rows + k * kRowsPerChunk;
     const int32_t* outs = pair_outs + k * kRowsPerChunk;
-    float* a = acc + k * cin * cout;
+    T* a = acc + k * cin * cout;
     if (cout == 16)
-      weight_grad_pairs<1>(counts[k], rows, outs, cin, x, gy, a);
+      weight_grad_pairs<T, 1>(counts[k], rows, outs, cin, x, gy, a);
     else if (cout == 32)
-      weight_grad_pairs<2>(counts[k], rows, outs, cin, x, gy, a);
+      weight_grad_pairs<T, 2>(counts[k], rows, outs, cin, x, gy, a);
     else if (cout == 64)
-      weight_grad_pairs<4>(counts[k], rows, outs, cin, x, gy, a);
+      weight_grad_pairs<T, 4>(counts[k], rows, outs, cin, x, gy, a);
     else
-      weight_grad_pairs_any(counts[k], rows, outs, cin, cout, x, gy, a);
+      weight_grad_pairs_any<T>(counts[k], rows, outs, cin, cout, x, gy, a);
   }
 }
 
+VOXELD_VECTOR_CLONES
+void weight_grad_rows(int64_t first, int64_t last, int64_t kernel, int64_t cin, int64_t cout, const int64_t* nb,
+                      const float* x, const float* gy, float* acc, int32_t* pair_rows, int32_t* pair_outs,
+                      int64_t* counts) {
+  weight_grad_rows_of<float>(first, last, kernel, cin, cout, nb, x, gy, acc, pair_rows, pair_outs, counts);
+}
+// Float64 only checks the training path against the reference: not cloned.
+void weight_grad_rows(int64_t first, int64_t last, int64_t kernel, int64_t cin, int64_t cout, const int64_t* nb,
+                      const double* x, const double* gy, double* acc, int32_t* pair_rows, int32_t* pair_outs,
+                      int64_t* counts) {
+  weight_grad_rows_of<double>(first, last, kernel, cin, cout, nb, x, gy, acc, pair_rows, pair_outs, counts);
+}
+
 // grad_W (K, Cin, Cout) of sparse_conv: sum over the rulebook's (input, output) pairs of x_i (x) gy_o.
+template <typename T>
 torch::Tensor sparse_conv_weight_grad(const torch::Tensor& x, const torch::Tensor& gy, const torch::Tensor& nb) {
   RECORD_FUNCTION("voxeld::sparse_conv_weight_grad", c10::ArrayRef<c10::IValue>{});
   const int64_t m = nb.size(0), kernel = nb.size(1), cin = x.size(1), cout = gy.size(1);
   const int64_t* table = nb.data_ptr<int64_t>();
-  const float* xp = x.data_ptr<float>();
-  const float* gp = gy.data_ptr<float>();
-  std::vector<BlockedSum> parts(static_cast<size_t>(omp_get_max_threads()),
-                                BlockedSum(static_cast<size_t>(kernel * cin * cout)));
+  const T* xp = x.data_ptr<T>();
+  const T* gp = gy.data_ptr<T>();
+  std::vector<BlockedSum<T>> parts(static_cast<size_t>(omp_get_max_threads()),
+                                   BlockedSum<T>(static_cast<size_t>(kernel * cin * cout)));
 #pragma omp parallel
   {
-    BlockedSum& mine = parts[static_cast<size_t>(omp_get_thread_num())];
+    BlockedSum<T>& mine = parts[static_cast<size_t>(omp_get_thread_num())];
     std::vector<int32_t> pair_rows(static_cast<size_t>(kernel * kRowsPerChunk)), pair_outs(pair_rows.size());
     std::vector<int64_t> counts(static_cast<size_t>(kernel));
 #pragma omp for schedule(static)
@@ -173,7 +199,9 @@ struct SparseConvFunction : torch::autograd::Function<SparseConvFunction> {
       const auto wt = w.transpose(1, 2).contiguous().reshape({k * cout, cin});  // (K * Cout, Cin)
       gx = sparse_conv_gather_free(gy, wt, torch::Tensor(), false, inverse_neighbours(nb, x.size(0)));
     }
-    if (ctx->needs_input_grad(1)) gw = sparse_conv_weight_grad(x, gy, nb);
+    if (ctx->needs_input_grad(1))
+      gw = x.scalar_type() == torch::kFloat64 ? sparse_conv_weight_grad<double>(x, gy, nb)
+                                              : sparse_conv_weight_grad<float>(x, gy, nb);
     return {gx, gw, torch::Tensor()};
   }
 };
@@ -189,8 +217,8 @@ VOXELD_INLINE_BODY int64_t neighbours_found(const int64_t* rows, int64_t m) {
 
 // The point MLP's first layer of one neighbour before its ReLU, C = 16 * B: p1 = A_row + W_rel rel. The forward
 // and the backward pass both compute it here, so the backward's ReLU mask is the forward's.
-template <int B>
-VOXELD_INLINE_BODY void first_layer(const float* a_row, const float* rel_t, const float* r, Floats16* p1) {
+template <typename T, int B>
+VOXELD_INLINE_BODY void first_layer(const T* a_row, const T* rel_t, const T* r, typename simd::Lanes<T>::Values* p1) {
   constexpr int64_t c = 16 * B;
   for (int b = 0; b < B; ++b)
     p1[b] = load16(a_row + 16 * b) + load16(rel_t + 16 * b) * r[0] + load16(rel_t + c + 16 * b) * r[1] +
@@ -201,36 +229,38 @@ VOXELD_INLINE_BODY void first_layer(const float* a_row, const float* rel_t, cons
 // set it first (kNoNeighbour where the max is 0: no neighbour, or none with h2 > 0). Neighbours go four at a time,
 // sharing each W2 row's loads, their four accumulations independent chains; a short group repeats its last
 // neighbour, which cannot beat itself.
-template <int B>
-VOXELD_INLINE_BODY void pool_forward_blocks(int64_t first, int64_t last, int64_t m, const int64_t* rows,
-                                            const float* rel, const float* a, const float* rel_t, const float* w2t,
-                                            const float* b2, float* out, uint8_t* arg) {
+template <typename T, int B>
+VOXELD_INLINE_BODY void pool_forward_blocks(int64_t first, int64_t last, int64_t m, const int64_t* rows, const T* rel,
+                                            const T* a, const T* rel_t, const T* w2t, const T* b2, T* out,
+                                            uint8_t* arg) {
+  using Values = typename simd::Lanes<T>::Values;
+  using Mask = typename simd::Lanes<T>::Mask;
   constexpr int64_t c = 16 * B;
-  const Floats16 zero = {};
+  const Values zero = {};
   for (int64_t g = first; g < last; ++g) {
     const int64_t n = neighbours_found(rows + g * m, m);
-    Floats16 best[B], h1[4][B], h2[4][B];
-    Ints16 won[B];
-    for (int b = 0; b < B; ++b) best[b] = zero, won[b] = splat16(kNoNeighbour);
+    Values best[B], h1[4][B], h2[4][B];
+    Mask won[B];
+    for (int b = 0; b < B; ++b) best[b] = zero, won[b] = splat16<Mask>(kNoNeighbour);
     for (int64_t group = 0; group < n; group += 4) {
       const int64_t count = std::min<int64_t>(4, n - group);
       for (int64_t q = 0; q < 4; ++q) {
         const int64_t e = g * m + group + std::min(q, count - 1);
-        first_layer<B>(a + rows[e] * c, rel_t, rel + 3 * e, h1[q]);
+        first_layer<T, B>(a + rows[e] * c, rel_t, rel + 3 * e, h1[q]);
         for (int b = 0; b < B; ++b) h1[q][b] = max16(zero, h1[q][b]), h2[q][b] = load16(b2 + 16 * b);
       }
       for (int64_t j = 0; j < c; ++j) {
-        Floats16 w[B];
+        Values w[B];
         for (int b = 0; b < B; ++b) w[b] = load16(w2t + j * c + 16 * b);
         for (int64_t q = 0; q < 4; ++q) {
-          const float x = h1[q][j / 16][j % 16];
+          const T x = h1[q][j / 16][j % 16];
           for (int b = 0; b < B; ++b) h2[q][b] += w[b] * x;
         }
       }
       for (int64_t q = 0; q < count; ++q) {
-        const Ints16 index = splat16(static_cast<int32_t>(group + q));
+        const Mask index = splat16<Mask>(static_cast<int32_t>(group + q));
         for (int b = 0; b < B; ++b) {
-          const Ints16 wins = h2[q][b] > best[b];
+          const Mask wins = h2[q][b] > best[b];
           best[b] = select16(wins, h2[q][b], best[b]);
           won[b] = select16(wins, index, won[b]);
         }
@@ -246,16 +276,24 @@ VOXELD_INLINE_BODY void pool_forward_blocks(int64_t first, int64_t last, int64_t
 VOXELD_VECTOR_CLONES
 void pool_forward(int64_t c, int64_t first, int64_t last, int64_t m, const int64_t* rows, const float* rel,
                   const float* a, const float* rel_t, const float* w2t, const float* b2, float* out, uint8_t* arg) {
-  if (c == 16) return pool_forward_blocks<1>(first, last, m, rows, rel, a, rel_t, w2t, b2, out, arg);
-  pool_forward_blocks<2>(first, last, m, rows, rel, a, rel_t, w2t, b2, out, arg);
+  if (c == 16) return pool_forward_blocks<float, 1>(first, last, m, rows, rel, a, rel_t, w2t, b2, out, arg);
+  pool_forward_blocks<float, 2>(first, last, m, rows, rel, a, rel_t, w2t, b2, out, arg);
+}
+// Float64 only checks the training path against the reference: not cloned.
+void pool_forward(int64_t c, int64_t first, int64_t last, int64_t m, const int64_t* rows, const double* rel,
+                  const double* a, const double* rel_t, const double* w2t, const double* b2, double* out,
+                  uint8_t* arg) {
+  if (c == 16) return pool_forward_blocks<double, 1>(first, last, m, rows, rel, a, rel_t, w2t, b2, out, arg);
+  pool_forward_blocks<double, 2>(first, last, m, rows, rel, a, rel_t, w2t, b2, out, arg);
 }
 
 // Accumulators of one thread's backward pass: grad_A (N, C) and the layers' gradients (W_rel's as (3, C)).
+template <typename T>
 struct PoolGrads {
-  std::vector<float> voxel_part;  // (N, C)
-  BlockedSum rel_weight_t, weight2, bias2;
+  std::vector<T> voxel_part;  // (N, C)
+  BlockedSum<T> rel_weight_t, weight2, bias2;
   PoolGrads(int64_t n, int64_t c)
-      : voxel_part(static_cast<size_t>(n * c), 0.0f),
+      : voxel_part(static_cast<size_t>(n * c), T{0}),
         rel_weight_t(static_cast<size_t>(3 * c)),
         weight2(static_cast<size_t>(c * c)),
         bias2(static_cast<size_t>(c)) {}
@@ -264,31 +302,31 @@ struct PoolGrads {
 
 // The backward pass of grid points [first, last): each output channel's gradient goes to the neighbour that won it
 // (the max's); each such neighbour's MLP is recomputed and its layers' gradients accumulated. w2 (C out, C in).
-template <int B>
-VOXELD_INLINE_BODY void pool_backward_blocks(int64_t first, int64_t last, int64_t m, const int64_t* rows,
-                                             const float* rel, const float* a, const float* rel_t, const float* w2,
-                                             const uint8_t* arg, const float* go, float* g_a, float* g_rel_t,
-                                             float* g_w2, float* g_b2) {
+template <typename T, int B>
+VOXELD_INLINE_BODY void pool_backward_blocks(int64_t first, int64_t last, int64_t m, const int64_t* rows, const T* rel,
+                                             const T* a, const T* rel_t, const T* w2, const uint8_t* arg, const T* go,
+                                             T* g_a, T* g_rel_t, T* g_w2, T* g_b2) {
+  using Values = typename simd::Lanes<T>::Values;
   constexpr int64_t c = 16 * B;
-  const Floats16 zero = {};
-  Floats16 p1[B], gp1[B];
-  float gh2[c];
+  const Values zero = {};
+  Values p1[B], gp1[B];
+  T gh2[c];
   for (int64_t g = first; g < last; ++g) {
     uint64_t used = 0;  // bit e: neighbour e won a channel with a gradient (m <= 64)
     for (int64_t k = 0; k < c; ++k)
-      if (arg[g * c + k] != kNoNeighbour && go[g * c + k] != 0.0f) used |= uint64_t{1} << arg[g * c + k];
+      if (arg[g * c + k] != kNoNeighbour && go[g * c + k] != T{0}) used |= uint64_t{1} << arg[g * c + k];
     while (used != 0) {
       const int e = __builtin_ctzll(used);
       used &= used - 1;
       const int64_t row = rows[g * m + e];
-      const float* r = rel + 3 * (g * m + e);
-      first_layer<B>(a + row * c, rel_t, r, p1);
-      Floats16 h1[B];
+      const T* r = rel + 3 * (g * m + e);
+      first_layer<T, B>(a + row * c, rel_t, r, p1);
+      Values h1[B];
       for (int b = 0; b < B; ++b) h1[b] = max16(zero, p1[b]), gp1[b] = zero;
       // The channels this neighbour won: their W2 rows and b2 entries, and the gradient back through W2.
       for (int64_t k = 0; k < c; ++k) {
-        gh2[k] = arg[g * c + k] == e ? go[g * c + k] : 0.0f;
-        if (gh2[k] == 0.0f) continue;
+        gh2[k] = arg[g * c + k] == e ? go[g * c + k] : T{0};
+        if (gh2[k] == T{0}) continue;
         g_b2[k] += gh2[k];
         for (int b = 0; b < B; ++b) {
           store16(g_w2 + k * c + 16 * b, load16(g_w2 + k * c + 16 * b) + h1[b] * gh2[k]);
@@ -309,8 +347,16 @@ void pool_backward(int64_t c, int64_t first, int64_t last, int64_t m, const int6
                    const float* a, const float* rel_t, const float* w2, const uint8_t* arg, const float* go, float* g_a,
                    float* g_rel_t, float* g_w2, float* g_b2) {
   if (c == 16)
-    return pool_backward_blocks<1>(first, last, m, rows, rel, a, rel_t, w2, arg, go, g_a, g_rel_t, g_w2, g_b2);
-  pool_backward_blocks<2>(first, last, m, rows, rel, a, rel_t, w2, arg, go, g_a, g_rel_t, g_w2, g_b2);
+    return pool_backward_blocks<float, 1>(first, last, m, rows, rel, a, rel_t, w2, arg, go, g_a, g_rel_t, g_w2, g_b2);
+  pool_backward_blocks<float, 2>(first, last, m, rows, rel, a, rel_t, w2, arg, go, g_a, g_rel_t, g_w2, g_b2);
+}
+// Float64 only checks the training path against the reference: not cloned.
+void pool_backward(int64_t c, int64_t first, int64_t last, int64_t m, const int64_t* rows, const double* rel,
+                   const double* a, const double* rel_t, const double* w2, const uint8_t* arg, const double* go,
+                   double* g_a, double* g_rel_t, double* g_w2, double* g_b2) {
+  if (c == 16)
+    return pool_backward_blocks<double, 1>(first, last, m, rows, rel, a, rel_t, w2, arg, go, g_a, g_rel_t, g_w2, g_b2);
+  pool_backward_blocks<double, 2>(first, last, m, rows, rel, a, rel_t, w2, arg, go, g_a, g_rel_t, g_w2, g_b2);
 }
 
 constexpr int64_t kPointsPerTask = 64;
@@ -330,15 +376,18 @@ struct RoiPoolFunction : torch::autograd::Function<RoiPoolFunction> {
     const auto q = rel.contiguous();
     auto out = torch::empty({g, c}, a.options());
     auto arg = torch::empty({g, c}, torch::kUInt8);
-    const int64_t* rp = r.data_ptr<int64_t>();
-    const float* qp = q.data_ptr<float>();
-    const float *ap = a.data_ptr<float>(), *tp = rel_t.data_ptr<float>(), *wp = w2t.data_ptr<float>();
-    const float* bp = b2.data_ptr<float>();
-    float* op = out.data_ptr<float>();
-    uint8_t* argp = arg.data_ptr<uint8_t>();
+    with_element_type(a, [&](auto zero) {
+      using scalar_t = decltype(zero);
+      const int64_t* rp = r.data_ptr<int64_t>();
+      const scalar_t* qp = q.data_ptr<scalar_t>();
+      const scalar_t *ap = a.data_ptr<scalar_t>(), *tp = rel_t.data_ptr<scalar_t>(), *wp = w2t.data_ptr<scalar_t>();
+      const scalar_t* bp = b2.data_ptr<scalar_t>();
+      scalar_t* op = out.data_ptr<scalar_t>();
+      uint8_t* argp = arg.data_ptr<uint8_t>();
 #pragma omp parallel for schedule(dynamic, 1)
-    for (int64_t first = 0; first < g; first += kPointsPerTask)
-      pool_forward(c, first, std::min(g, first + kPointsPerTask), m, rp, qp, ap, tp, wp, bp, op, argp);
+      for (int64_t first = 0; first < g; first += kPointsPerTask)
+        pool_forward(c, first, std::min(g, first + kPointsPerTask), m, rp, qp, ap, tp, wp, bp, op, argp);
+    });
     ctx->save_for_backward({a, rel_t, weight2.contiguous(), r, q, arg});
     return out;
   }
@@ -348,39 +397,44 @@ struct RoiPoolFunction : torch::autograd::Function<RoiPoolFunction> {
                         &arg = saved[5];
     const int64_t n = a.size(0), c = a.size(1), g = rows.size(0), m = rows.size(1);
     const auto go = grads[0].contiguous();
-    std::vector<PoolGrads> parts;
-    const int threads = omp_get_max_threads();
-    for (int t = 0; t < threads; ++t) parts.emplace_back(n, c);
-    const int64_t* rp = rows.data_ptr<int64_t>();
-    const float *qp = rel.data_ptr<float>(), *ap = a.data_ptr<float>(), *tp = rel_t.data_ptr<float>();
-    const float* wp = w2.data_ptr<float>();
-    const float* gp = go.data_ptr<float>();
-    const uint8_t* argp = arg.data_ptr<uint8_t>();
+    variable_list result;
+    with_element_type(a, [&](auto zero) {
+      using scalar_t = decltype(zero);
+      std::vector<PoolGrads<scalar_t>> parts;
+      const int threads = omp_get_max_threads();
+      for (int t = 0; t < threads; ++t) parts.emplace_back(n, c);
+      const int64_t* rp = rows.data_ptr<int64_t>();
+      const scalar_t *qp = rel.data_ptr<scalar_t>(), *ap = a.data_ptr<scalar_t>(), *tp = rel_t.data_ptr<scalar_t>();
+      const scalar_t* wp = w2.data_ptr<scalar_t>();
+      const scalar_t* gp = go.data_ptr<scalar_t>();
+      const uint8_t* argp = arg.data_ptr<uint8_t>();
 #pragma omp parallel
-    {
-      PoolGrads& mine = parts[static_cast<size_t>(omp_get_thread_num())];
+      {
+        PoolGrads<scalar_t>& mine = parts[static_cast<size_t>(omp_get_thread_num())];
 #pragma omp for schedule(dynamic, 1)
-      for (int64_t first = 0; first < g; first += kPointsPerTask) {
-        pool_backward(c, first, std::min(g, first + kPointsPerTask), m, rp, qp, ap, tp, wp, argp, gp,
-                      mine.voxel_part.data(), mine.rel_weight_t.block.data(), mine.weight2.block.data(),
-                      mine.bias2.block.data());
-        mine.flush();
+        for (int64_t first = 0; first < g; first += kPointsPerTask) {
+          pool_backward(c, first, std::min(g, first + kPointsPerTask), m, rp, qp, ap, tp, wp, argp, gp,
+                        mine.voxel_part.data(), mine.rel_weight_t.block.data(), mine.weight2.block.data(),
+                        mine.bias2.block.data());
+          mine.flush();
+        }
       }
-    }
-    auto g_a = torch::zeros({n, c}, torch::kFloat32);
-    float* gap = g_a.data_ptr<float>();
-    for (const PoolGrads& p : parts)
-      for (int64_t i = 0; i < n * c; ++i) gap[i] += p.voxel_part[static_cast<size_t>(i)];
-    std::vector<BlockedSum> rel_parts, w2_parts, b2_parts;
-    for (const PoolGrads& p : parts) {
-      rel_parts.push_back(p.rel_weight_t), w2_parts.push_back(p.weight2), b2_parts.push_back(p.bias2);
-    }
-    return {g_a,
-            sum_of(rel_parts, {3, c}).t().contiguous(),
-            sum_of(w2_parts, {c, c}),
-            sum_of(b2_parts, {c}),
-            torch::Tensor(),
-            torch::Tensor()};
+      auto g_a = torch::zeros({n, c}, a.options());
+      scalar_t* gap = g_a.data_ptr<scalar_t>();
+      for (const PoolGrads<scalar_t>& p : parts)
+        for (int64_t i = 0; i < n * c; ++i) gap[i] += p.voxel_part[static_cast<size_t>(i)];
+      std::vector<BlockedSum<scalar_t>> rel_parts, w2_parts, b2_parts;
+      for (const PoolGrads<scalar_t>& p : parts) {
+        rel_parts.push_back(p.rel_weight_t), w2_parts.push_back(p.weight2), b2_parts.push_back(p.bias2);
+      }
+      result = {g_a,
+                sum_of(rel_parts, {3, c}).t().contiguous(),
+                sum_of(w2_parts, {c, c}),
+                sum_of(b2_parts, {c}),
+                torch::Tensor(),
+                torch::Tensor()};
+    });
+    return result;
   }
 };
 
@@ -392,16 +446,19 @@ struct VoxelMaxFunction : torch::autograd::Function<VoxelMaxFunction> {
     const int64_t p = x.size(0), c = x.size(1);
     auto out = torch::zeros({voxels, c}, x.options());
     auto arg = torch::full({voxels, c}, -1, torch::kInt64);
-    const float* xp = x.data_ptr<float>();
-    const int64_t* vp = index.data_ptr<int64_t>();
-    float* op = out.data_ptr<float>();
-    int64_t* ap = arg.data_ptr<int64_t>();
-    for (int64_t i = 0; i < p; ++i) {
-      const int64_t v = vp[i];
-      if (v < 0 || v >= voxels) throw invalid_input("voxel_max_train: a point's voxel is out of range");
-      for (int64_t k = 0; k < c; ++k)
-        if (xp[i * c + k] > op[v * c + k]) op[v * c + k] = xp[i * c + k], ap[v * c + k] = i;
-    }
+    with_element_type(x, [&](auto zero) {
+      using scalar_t = decltype(zero);
+      const scalar_t* xp = x.data_ptr<scalar_t>();
+      const int64_t* vp = index.data_ptr<int64_t>();
+      scalar_t* op = out.data_ptr<scalar_t>();
+      int64_t* ap = arg.data_ptr<int64_t>();
+      for (int64_t i = 0; i < p; ++i) {
+        const int64_t v = vp[i];
+        if (v < 0 || v >= voxels) throw invalid_input("voxel_max_train: a point's voxel is out of range");
+        for (int64_t k = 0; k < c; ++k)
+          if (xp[i * c + k] > op[v * c + k]) op[v * c + k] = xp[i * c + k], ap[v * c + k] = i;
+      }
+    });
     ctx->save_for_backward({arg});
     ctx->saved_data["points"] = p;
     return out;
@@ -411,11 +468,14 @@ struct VoxelMaxFunction : torch::autograd::Function<VoxelMaxFunction> {
     const int64_t p = ctx->saved_data["points"].toInt(), v = arg.size(0), c = arg.size(1);
     const auto go = grads[0].contiguous();
     auto gh = torch::zeros({p, c}, go.options());
-    const int64_t* ap = arg.data_ptr<int64_t>();
-    const float* gp = go.data_ptr<float>();
-    float* hp = gh.data_ptr<float>();
-    for (int64_t i = 0; i < v * c; ++i)
-      if (ap[i] >= 0) hp[ap[i] * c + i % c] += gp[i];
+    with_element_type(go, [&](auto zero) {
+      using scalar_t = decltype(zero);
+      const int64_t* ap = arg.data_ptr<int64_t>();
+      const scalar_t* gp = go.data_ptr<scalar_t>();
+      scalar_t* hp = gh.data_ptr<scalar_t>();
+      for (int64_t i = 0; i < v * c; ++i)
+        if (ap[i] >= 0) hp[ap[i] * c + i % c] += gp[i];
+    });
     return {gh, torch::Tensor(), torch::Tensor()};
   }
 };
@@ -424,12 +484,13 @@ struct VoxelMaxFunction : torch::autograd::Function<VoxelMaxFunction> {
 
 torch::Tensor voxel_max_train(const torch::Tensor& h, const torch::Tensor& voxel_of, int64_t voxels) {
   if (!train_kernels_support(h) || h.dim() != 2)
-    throw invalid_input("voxel_max_train: needs (P, C) float32 on the CPU");
+    throw invalid_input("voxel_max_train: needs (P, C) float32 or float64 on the CPU");
   return VoxelMaxFunction::apply(h, voxel_of, voxels);
 }
 
 bool train_kernels_support(const torch::Tensor& t) {
-  return t.defined() && t.device().is_cpu() && t.scalar_type() == torch::kFloat32;
+  return t.defined() && t.device().is_cpu() &&
+         (t.scalar_type() == torch::kFloat32 || t.scalar_type() == torch::kFloat64);
 }
 
 torch::Tensor inverse_neighbours(const torch::Tensor& neighbours, int64_t num_inputs) {
@@ -458,9 +519,9 @@ torch::Tensor inverse_neighbours(const torch::Tensor& neighbours, int64_t num_in
 }
 
 torch::Tensor sparse_conv_train(const torch::Tensor& features, const torch::Tensor& weight, const Rulebook& rulebook) {
-  const bool fits = train_kernels_support(features) && train_kernels_support(weight) && weight.size(1) <= kMaxWidth &&
-                    weight.size(2) <= kMaxWidth && weight.size(0) == rulebook.neighbours.size(1) &&
-                    weight.size(1) == features.size(1);
+  const bool fits = train_kernels_support(features) && weight.scalar_type() == features.scalar_type() &&
+                    weight.device().is_cpu() && weight.size(1) <= kMaxWidth && weight.size(2) <= kMaxWidth &&
+                    weight.size(0) == rulebook.neighbours.size(1) && weight.size(1) == features.size(1);
   if (!fits) return sparse_conv(features, weight, rulebook);
   return SparseConvFunction::apply(features, weight, rulebook.neighbours.contiguous());
 }
@@ -476,7 +537,7 @@ torch::Tensor roi_pool_train(const torch::Tensor& voxel_part, const torch::Tenso
       weight2.size(0) != c || weight2.size(1) != c || bias2.numel() != c)
     throw invalid_input("roi_pool_train: the MLP's shapes are not (C, 3), (C, C), (C) with C 16 or 32");
   return RoiPoolFunction::apply(voxel_part, rel_weight, weight2, bias2, query.neighbour_rows.contiguous(),
-                                query.relative.contiguous());
+                                query.relative.to(voxel_part.scalar_type()).contiguous());
 }
 
 }  // namespace voxeld::net

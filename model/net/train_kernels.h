@@ -1,7 +1,9 @@
 // The training path's fused kernels (issue 25): the sparse convolution and Voxel RoI pooling's point MLP and max-pool
 // as LibTorch autograd functions with their own backward passes, so a training step never builds the (M, K * Cin)
 // neighbourhood gathers or the (pairs, 3 + C) MLP inputs that the autograd modules (the reference) differentiate
-// through. Float32 on the CPU; the callers keep the reference ops elsewhere. Internal to model/net.
+// through. Float32 on the CPU, and float64 (the same kernels, uncloned) so that training can be checked against the
+// reference over many steps without float32's rounding; the callers keep the reference ops elsewhere. Internal to
+// model/net.
 #pragma once
 
 #include <torch/torch.h>
@@ -10,7 +12,7 @@
 
 namespace voxeld::net {
 
-// Whether the fused training kernels take tensors of this kind (float32 on the CPU).
+// Whether the fused training kernels take tensors of this kind (float32 or float64 on the CPU).
 bool train_kernels_support(const torch::Tensor& t);
 
 // sparse_conv (features (N, Cin), weight (K, Cin, Cout) -> (M, Cout)) with its own backward: the input gradient is

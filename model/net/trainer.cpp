@@ -261,6 +261,10 @@ TrainResult train_detector(const TrainOptions& o) {
     throw invalid_input("train: aug_bank_objects = " + std::to_string(c.aug_bank_objects) +
                         " needs --bank ROOT[:SPLIT] (labelled real frames)");
   }
+  if (c.aug_negative_objects > 0 && o.negatives.empty()) {
+    throw invalid_input("train: aug_negative_objects = " + std::to_string(c.aug_negative_objects) +
+                        " needs --negatives ROOT[:SPLIT] (a tree of voxeld mine-negatives)");
+  }
   std::error_code ec;
   fs::create_directories(o.out_dir, ec);
   if (ec || !fs::is_directory(o.out_dir)) throw io_error(o.out_dir + ": cannot create output directory");
@@ -325,6 +329,11 @@ TrainResult train_detector(const TrainOptions& o) {
                            ? "cuda:" + std::to_string(rank % static_cast<int>(torch::cuda::device_count()))
                            : o.device);
   const torch::Device device = impl.device;
+  if (o.float64) {
+    if (!device.is_cpu()) throw invalid_input("train: float64 is for the CPU");
+    network->to(torch::kFloat64);
+  }
+  const torch::ScalarType type = o.float64 ? torch::kFloat64 : torch::kFloat32;
   if (parallel) {
     // Every rank resumes the same run (the same OUT, shared or copied) or none does; then rank 0's weights.
     const std::vector<double> agreed = parallel->sum({resuming ? 1.0 : 0.0, static_cast<double>(meta.step)});
@@ -346,15 +355,31 @@ TrainResult train_detector(const TrainOptions& o) {
   if (data.samples.empty()) throw invalid_input("train: the training splits hold no frames");
   const GtDatabase database =
       c.aug_gt_sampling > 0 ? build_gt_database(data.samples, c.aug_gt_min_points) : GtDatabase{};
-  sim::ObjectBank bank;
-  if (c.aug_bank_objects > 0) {
+  // Real objects to paste (--bank) and hard negatives (--negatives: mine-negatives' false positives, its trees'
+  // labels), each of the config's classes.
+  const auto load_bank = [&](const std::vector<TrainData>& trees) {
     std::vector<std::string> types;
     for (const AnchorClass& k : c.classes) types.push_back(k.name);
-    for (const TrainData& d : o.bank) {
+    sim::ObjectBank all;
+    for (const TrainData& d : trees) {
       sim::ObjectBank part = sim::build_object_bank(d.root, d.split, types, c.aug_gt_min_points);
-      for (auto& object : part.objects) bank.objects.push_back(std::move(object));
+      for (auto& object : part.objects) all.objects.push_back(std::move(object));
     }
+    return all;
+  };
+  sim::ObjectBank bank, negatives;
+  if (c.aug_bank_objects > 0) {
+    bank = load_bank(o.bank);
     if (bank.objects.empty()) throw invalid_input("train: the --bank frames hold no object of the config's classes");
+    std::fprintf(stderr, "object bank: %zu real objects\n", bank.objects.size());
+  }
+  if (c.aug_negative_objects > 0) {
+    negatives = load_bank(o.negatives);
+    if (negatives.objects.empty())
+      throw invalid_input("train: the --negatives trees hold no negative of the config's classes");
+    std::fprintf(stderr, "negative bank: %zu hard negatives\n", negatives.objects.size());
+  }
+  if (!bank.objects.empty() || !negatives.objects.empty()) {
     // The ground of every sample, where pasted objects stand (a scene without a plane gets none pasted).
     std::vector<Sample>& samples = data.samples;
 #pragma omp parallel for schedule(dynamic, 16)
@@ -364,7 +389,6 @@ TrainResult train_detector(const TrainOptions& o) {
       } catch (const Error&) {
       }
     }
-    std::fprintf(stderr, "object bank: %zu real objects\n", bank.objects.size());
   }
   // A rank's frames an epoch, its steps (every rank the same number), the global batch.
   const size_t shard_size = (data.samples.size() + static_cast<size_t>(world) - 1) / static_cast<size_t>(world);
@@ -440,7 +464,8 @@ TrainResult train_detector(const TrainOptions& o) {
             const uint64_t k = static_cast<uint64_t>(j) * static_cast<uint64_t>(world) + static_cast<uint64_t>(rank);
             Sample s = data.samples[shard[static_cast<size_t>(j)]];
             sim::Rng rng = sim::Rng::stream(o.seed, static_cast<uint64_t>(step) * 131 + k);
-            augment(s, c, database.entries.empty() ? nullptr : &database, rng, bank.objects.empty() ? nullptr : &bank);
+            augment(s, c, database.entries.empty() ? nullptr : &database, rng, bank.objects.empty() ? nullptr : &bank,
+                    negatives.objects.empty() ? nullptr : &negatives);
             batch.voxels.push_back(impl.voxelizer.voxelize(s.points, true, rng.next()));
             batch.targets.push_back(assign_targets(c, impl.anchors, s.gt));
             batch.gt.push_back(std::move(s.gt));
@@ -604,8 +629,8 @@ TrainResult train_detector(const TrainOptions& o) {
     }
     const double lr = learning_rate(c, batch.step, total_steps, epoch);
     set_lr(*optimizer, lr);
-    const net::VoxelBatch voxels = net::make_voxel_batch(batch.voxels, c).to(device);
-    const net::TargetBatch targets = net::make_target_batch(batch.targets).to(device);
+    const net::VoxelBatch voxels = net::make_voxel_batch(batch.voxels, c).to(device, type);
+    const net::TargetBatch targets = net::make_target_batch(batch.targets).to(device, type);
     optimizer->zero_grad();
     phase(phases.batch);
     const net::FirstStageOutput out = network->forward(voxels);

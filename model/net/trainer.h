@@ -49,9 +49,10 @@ struct EpochRecord {
 struct TrainOptions {
   DetectorConfig config;
   std::vector<TrainData> train;
-  std::vector<TrainData> val;   // empty: no validation
-  std::vector<TrainData> bank;  // labelled real frames whose objects aug_bank_objects pastes
-  std::string init;             // a checkpoint whose weights start the run (same network shape); empty: random
+  std::vector<TrainData> val;        // empty: no validation
+  std::vector<TrainData> bank;       // labelled real frames whose objects aug_bank_objects pastes
+  std::vector<TrainData> negatives;  // trees of voxeld mine-negatives, whose labels aug_negative_objects pastes
+  std::string init;                  // a checkpoint whose weights start the run (same network shape); empty: random
   std::string out_dir;
   int val_every = 1;               // validate every K epochs (and after the last)
   bool resume = false;             // continue from out_dir/latest.ckpt
@@ -69,6 +70,9 @@ struct TrainOptions {
   std::string device = "cpu";  // "cpu", "cuda" or "cuda:N" (Detector::set_device)
   // Train through the autograd modules alone (the reference path), not the fused kernels (net/train_kernels.h).
   bool reference = false;
+  // The network, its batches and the optimiser's state in float64 (CPU only): for checking the fused path against
+  // the reference over many steps, where float32's rounding grows past any tight bar. Not for models to serve.
+  bool float64 = false;
 };
 
 // Where the training steps' time went, in seconds summed over the steps: waiting for the producer's batch,

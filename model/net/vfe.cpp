@@ -69,11 +69,11 @@ VoxelBatch make_voxel_batch(const std::vector<Voxels>& voxels, const DetectorCon
   return b;
 }
 
-VoxelBatch VoxelBatch::to(const torch::Device& device) const {
-  if (device.is_cpu()) return *this;
+VoxelBatch VoxelBatch::to(const torch::Device& device, torch::ScalarType type) const {
+  if (device.is_cpu() && type == features.scalar_type()) return *this;
   VoxelBatch b = *this;
-  b.features = features.to(device), b.mask = mask.to(device);
-  if (bev.defined()) b.bev = bev.to(device);
+  b.features = features.to(device, type), b.mask = mask.to(device, type);
+  if (bev.defined()) b.bev = bev.to(device, type);
   return b;
 }
 

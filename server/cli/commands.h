@@ -55,10 +55,11 @@ struct TrainArgs {
   double checkpoint_minutes = 10;
   long long seed = 0;
   int threads = 2;
-  std::vector<std::string> set;   // config overrides, key=value
-  std::string progress_file;      // JSON progress for the server's job manager
-  std::vector<std::string> bank;  // ROOT[:SPLIT] of labelled real frames (default split train)
-  std::string init;               // checkpoint whose weights start the run
+  std::vector<std::string> set;        // config overrides, key=value
+  std::string progress_file;           // JSON progress for the server's job manager
+  std::vector<std::string> bank;       // ROOT[:SPLIT] of labelled real frames (default split train)
+  std::vector<std::string> negatives;  // ROOT[:SPLIT] of mine-negatives trees (default split train)
+  std::string init;                    // checkpoint whose weights start the run
   // Data-parallel training (net/data_parallel.h): -1 / empty where not given (then torchrun's WORLD_SIZE, RANK,
   // MASTER_ADDR, MASTER_PORT, else one process).
   int world_size = -1;
@@ -104,6 +105,19 @@ struct PseudoLabelArgs {
   int threads = 2;
 };
 int run_pseudo_label(const PseudoLabelArgs& args);
+
+// `voxeld mine-negatives`: hard negatives for training. A model detects every frame of a labelled KITTI tree; each
+// detection scoring at least `score` and farther than `clearance` metres from every labelled object (false_positives
+// in detector/results.h) is kept. The output is a KITTI tree of those frames whose labels are the false positives,
+// which `voxeld train --negatives` pastes, unlabelled, into training frames (aug_negative_objects).
+struct MineNegativesArgs {
+  std::string model;
+  std::string data;  // KITTI ROOT[:SPLIT] with labels
+  std::string out_dir;
+  double score = 0.3, clearance = 2.0;
+  int threads = 2;
+};
+int run_mine_negatives(const MineNegativesArgs& args);
 
 // `voxeld export`: a checkpoint rewritten with float16 weights (half the size: the model zoo's files), its config,
 // notes and progress kept.

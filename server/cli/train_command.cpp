@@ -67,6 +67,7 @@ int run_train(const TrainArgs& args, const std::string& command_line) {
   for (const auto& d : args.data) o.train.push_back(parse_root(d, "train", args.max_frames));
   for (const auto& d : args.val) o.val.push_back(parse_root(d, "val", 0));
   for (const auto& d : args.bank) o.bank.push_back(parse_root(d, "train", 0));
+  for (const auto& d : args.negatives) o.negatives.push_back(parse_root(d, "train", 0));
   o.init = args.init;
   o.out_dir = args.out_dir;
   o.val_every = args.val_every;

@@ -131,7 +131,7 @@ std::string verified_checkpoint(const json& m, const SpecContext& context, const
 json normalise_train(const json& body, const SpecContext& context) {
   allow_only(body, "train job",
              {"kind", "config", "set", "data", "val", "epochs", "batch_size", "seed", "max_frames", "val_every",
-              "checkpoint_minutes", "resume_from", "bank", "init", "workers"});
+              "checkpoint_minutes", "resume_from", "bank", "negatives", "init", "workers"});
   json out = {{"kind", "train"}};
   std::string config_name = text(body, "config", "train job", "cpu_default_roi");
   const std::string config_asked = config_name;  // as the request named it, for messages (never a resolved path)
@@ -154,7 +154,7 @@ json normalise_train(const json& body, const SpecContext& context) {
       set[key] = v;
     }
   }
-  int bank_objects = 0;
+  int bank_objects = 0, negative_objects = 0;
   try {
     DetectorConfig config = with_overrides(load_config(config_name), overrides, "config " + config_name);
     if (body.contains("epochs")) config.epochs = static_cast<int>(integer(body, "epochs", "train job", 1, 1, 1000));
@@ -162,23 +162,29 @@ json normalise_train(const json& body, const SpecContext& context) {
       config.batch_size = static_cast<int>(integer(body, "batch_size", "train job", 1, 1, 64));
     config.validate();
     bank_objects = config.aug_bank_objects;
+    negative_objects = config.aug_negative_objects;
   } catch (const Error& e) {
     invalid(e.what());
   }
-  // The bank of real objects that aug_bank_objects pastes: labelled real trees under a data root.
-  out["bank"] = json::array();
-  if (body.contains("bank")) {
-    if (!body["bank"].is_array()) bad("bank must be a list of datasets {\"root\", \"split\"}");
-    for (size_t i = 0; i < body["bank"].size(); ++i) {
-      const std::string where = "bank[" + std::to_string(i) + "]";
-      if (body["bank"][i].is_object() && body["bank"][i].contains("synthkitti"))
+  // The bank of real objects that aug_bank_objects pastes (labelled real trees under a data root), and the hard
+  // negatives that aug_negative_objects pastes (trees of voxeld mine-negatives).
+  for (const char* field : {"bank", "negatives"}) {
+    out[field] = json::array();
+    if (!body.contains(field)) continue;
+    if (!body[field].is_array()) bad(std::string(field) + " must be a list of datasets {\"root\", \"split\"}");
+    for (size_t i = 0; i < body[field].size(); ++i) {
+      const std::string where = std::string(field) + "[" + std::to_string(i) + "]";
+      if (body[field][i].is_object() && body[field][i].contains("synthkitti"))
         bad(where + " must be a real KITTI tree {\"root\", \"split\"}, not SynthKITTI");
-      out["bank"].push_back(normalise_data(body["bank"][i], where, context, "train"));
+      out[field].push_back(normalise_data(body[field][i], where, context, "train"));
     }
   }
   if (bank_objects > 0 && out["bank"].empty())
     invalid("aug_bank_objects = " + std::to_string(bank_objects) + " (config " + config_asked +
             " with its set) needs 'bank': labelled real datasets, or set aug_bank_objects to 0");
+  if (negative_objects > 0 && out["negatives"].empty())
+    invalid("aug_negative_objects = " + std::to_string(negative_objects) + " (config " + config_asked +
+            " with its set) needs 'negatives': trees of voxeld mine-negatives, or set aug_negative_objects to 0");
   // Fine-tuning: the weights of a checkpoint by name, path or job.
   if (body.contains("init")) out["init"] = verified_checkpoint(body["init"], context, "init");
   out["config"] = config_name;
@@ -346,9 +352,10 @@ std::vector<JobCommand> job_commands(const json& request, const std::string& job
       const std::string root = dataset_root(d, datasets_dir, steps, simulated);
       train.args.insert(train.args.end(), {"--val", root + ":" + d["split"].get<std::string>()});
     }
-    for (const json& d : request.value("bank", json::array()))
-      train.args.insert(train.args.end(),
-                        {"--bank", d["root"].get<std::string>() + ":" + d["split"].get<std::string>()});
+    for (const auto& [field, flag] :
+         {std::pair<const char*, const char*>{"bank", "--bank"}, {"negatives", "--negatives"}})
+      for (const json& d : request.value(field, json::array()))
+        train.args.insert(train.args.end(), {flag, d["root"].get<std::string>() + ":" + d["split"].get<std::string>()});
     if (request.contains("init")) train.args.insert(train.args.end(), {"--init", request["init"].get<std::string>()});
     train.args.insert(train.args.end(), {"--out", (fs::path(job_dir) / "train").string()});
     for (const auto& [key, flag] :

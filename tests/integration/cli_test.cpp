@@ -3,6 +3,7 @@
 #include <sys/wait.h>
 
 #include <array>
+#include <cmath>
 #include <cstdio>
 #include <filesystem>
 #include <nlohmann/json.hpp>
@@ -395,6 +396,49 @@ TEST(CliSimToReal, HybridFramesBankPastingAndPseudoLabelsTrain) {
   EXPECT_NE(r.output.find("initialised from"), std::string::npos) << r.output;
   EXPECT_NE(r.output.find("object bank: "), std::string::npos) << r.output;
   EXPECT_TRUE(std::filesystem::exists(out.file("run/latest.ckpt")));
+}
+
+// Hard negatives end to end: a model's false positives on labelled real frames mined into a tree, which a
+// fine-tuning run pastes as background.
+TEST(CliSimToReal, MinedNegativesTrainAsBackground) {
+  VOXELD_REQUIRE_KITTI();
+  testing::TempDir out;
+  const std::string kitti = testing::kitti_dir();
+  RunResult r = run_voxeld("mine-negatives --model " + kTwoStageZooModel + " --data " + kitti + ":val --out " +
+                           out.file("negatives") + " --score 0.3 --clearance 2");
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  EXPECT_NE(r.output.find(" of 9 frames"), std::string::npos) << r.output;
+  // Every negative is a result line 2 m or more from each labelled object of its frame.
+  const KittiIndex mined = KittiIndex::open(out.file("negatives"));
+  const KittiIndex source = KittiIndex::open(kitti);
+  size_t negatives = 0;
+  for (const std::string& id : mined.image_set("train")) {
+    const auto found = read_labels(mined.paths(id).label);
+    negatives += found.size();
+    for (const KittiObject& n : found) {
+      EXPECT_GE(n.score.value_or(0), 0.3);
+      for (const KittiObject& l : source.load(id).labels)
+        if (!l.is_dontcare()) {
+          EXPECT_GT(std::hypot(n.box.x - l.box.x, n.box.z - l.box.z), 2.0) << id;
+        }
+    }
+  }
+  ASSERT_GT(negatives, 0u) << "the served model has false positives on real frames";
+  r = run_voxeld("train --config cpu_default_roi --init " + kTwoStageZooModel + " --data " + kitti +
+                 ":val --negatives " + out.file("negatives") + " --set aug_negative_objects=3 --epochs 1 " +
+                 "--max-frames 2 --out " + out.file("run"));
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  EXPECT_NE(r.output.find("negative bank: "), std::string::npos) << r.output;
+  EXPECT_TRUE(std::filesystem::exists(out.file("run/latest.ckpt")));
+  // The key without the trees is a clear error, as is a bad threshold.
+  r = run_voxeld("train --config cpu_default_roi --set aug_negative_objects=3 --data " + kitti + " --out " +
+                 out.file("run2"));
+  EXPECT_EQ(r.exit_code, 2);
+  EXPECT_NE(r.output.find("needs --negatives ROOT[:SPLIT]"), std::string::npos) << r.output;
+  r = run_voxeld("mine-negatives --model " + kTwoStageZooModel + " --data " + kitti + " --out " + out.file("n2") +
+                 " --score 1.5");
+  EXPECT_EQ(r.exit_code, 2);
+  EXPECT_NE(r.output.find("--score must be in [0, 1]"), std::string::npos) << r.output;
 }
 
 TEST(CliSimToReal, BadArgumentsAreClearErrors) {

@@ -490,6 +490,8 @@ TEST_F(Jobs, BadRequestsAreJsonErrorsNamingTheProblem) {
   // Bank pasting needs a bank of real trees; fine-tuning needs a checkpoint that exists.
   const json synth = {{{"synthkitti", {{"frames", 8}}}}};
   check(post({{"kind", "train"}, {"data", synth}, {"set", {{"aug_bank_objects", 4}}}}), 422, "needs 'bank'");
+  check(post({{"kind", "train"}, {"data", synth}, {"set", {{"aug_negative_objects", 2}}}}), 422, "needs 'negatives'");
+  check(post({{"kind", "train"}, {"data", synth}, {"negatives", 3}}), 400, "negatives must be a list");
   check(post({{"kind", "train"}, {"config", "cpu_three_class_roi"}, {"data", synth}}), 422,
         "config cpu_three_class_roi with its set) needs 'bank'");
   check(post({{"kind", "train"}, {"data", synth}, {"bank", synth}}), 400, "bank[0] must be a real KITTI tree");

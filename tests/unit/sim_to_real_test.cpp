@@ -312,5 +312,91 @@ TEST(PseudoLabels, ConfidentBoxesAreLabelsUncertainOnesIgnoredRegions) {
   EXPECT_THROW(pseudo_labels(dets, calib, kKittiImageSize, 1.5, 0.3), Error);
 }
 
+// voxeld mine-negatives' choice: confident detections far from every label (of any type), not in a DontCare
+// region, as result lines of what the detector claimed.
+TEST(HardNegatives, ConfidentDetectionsFarFromEveryLabelAreNegatives) {
+  const Calibration& calib = sim::kitti_calibration();
+  const auto label_at = [&](const std::string& type, const Box3D& b) {
+    KittiObject o;
+    o.type = type;
+    o.box = lidar_to_camera_box(b, calib);
+    return o;
+  };
+  const Box3D car{15, 0, -0.98, 3.9, 1.6, 1.5, 0}, walker{25, 3, -0.9, 0.8, 0.6, 1.7, 0};
+  std::vector<KittiObject> labels = {label_at("Car", car), label_at("Pedestrian", walker)};
+  // A DontCare region around where a detection at (40, -12) projects.
+  const Detection hidden{Box3D{40, -12, -0.98, 3.9, 1.6, 1.5, 0}, 0, "Car", 0.8f};
+  const auto projected = detections_to_kitti({hidden}, calib, kKittiImageSize);
+  ASSERT_EQ(projected.size(), 1u);
+  KittiObject dontcare;
+  dontcare.type = "DontCare";
+  dontcare.bbox = projected[0].bbox;
+  dontcare.box = CameraBox{-1, -1, -1, -1000, -1000, -1000, -10};
+  labels.push_back(dontcare);
+  const std::vector<Detection> dets = {
+      {Box3D{15.4, 0.3, -0.98, 3.9, 1.6, 1.5, 0.1}, 0, "Car", 0.9f},  // the car
+      {Box3D{26, 4, -0.98, 3.9, 1.6, 1.5, 0}, 0, "Car", 0.7f},        // 1.4 m from the pedestrian
+      {Box3D{35, -3, -0.98, 3.9, 1.6, 1.5, 0}, 0, "Car", 0.75f},      // clutter
+      {Box3D{30, 8, -0.98, 3.9, 1.6, 1.5, 0}, 0, "Car", 0.2f},        // too unsure
+      hidden,
+      {Box3D{-20, 0, -0.98, 3.9, 1.6, 1.5, 0}, 0, "Car", 0.9f}};  // behind the camera: not in the image
+  const auto negatives = false_positives(dets, labels, calib, kKittiImageSize, 0.3, 2.0);
+  ASSERT_EQ(negatives.size(), 1u);
+  EXPECT_EQ(negatives[0].type, "Car");
+  EXPECT_NEAR(negatives[0].score.value_or(0), 0.75, 1e-6);
+  EXPECT_NEAR(negatives[0].box.z, 35, 0.5);  // camera z: ahead
+  // A smaller clearance lets the one beside the pedestrian through; a higher score keeps only the car-like one.
+  EXPECT_EQ(false_positives(dets, labels, calib, kKittiImageSize, 0.3, 1.0).size(), 2u);
+  EXPECT_TRUE(false_positives(dets, labels, calib, kKittiImageSize, 0.8, 2.0).empty());
+  EXPECT_THROW(false_positives(dets, labels, calib, kKittiImageSize, 1.5, 2.0), Error);
+  EXPECT_THROW(false_positives(dets, labels, calib, kKittiImageSize, 0.3, -1.0), Error);
+}
+
+// aug_negative_objects: the negative bank's clutter is pasted into the frame, points and all, and labelled nothing.
+TEST(HardNegatives, PastedNegativesAddPointsAndNoLabel) {
+  // A negative: a 2 x 1 m patch of a hedge, 0.2 m off a flat road, recorded at (20, -4).
+  sim::BankObject hedge;
+  hedge.type = "Car";
+  hedge.box = Box3D{20, -4, -1.0, 3.6, 1.2, 1.4, 0.3};
+  std::vector<float> v;
+  for (double x = -1.2; x <= 1.2; x += 0.1)
+    for (double z = -1.4; z <= -0.4; z += 0.1) v.insert(v.end(), {float(20 + x), -4.0f, float(z), 0.3f});
+  hedge.points = Eigen::Map<const PointCloud>(v.data(), static_cast<Eigen::Index>(v.size() / 4), 4);
+  sim::ObjectBank negatives;
+  negatives.objects.push_back(hedge);
+  DetectorConfig c = load_config("cpu_default");
+  c.aug_negative_objects = 1;
+  c.aug_gt_sampling = 0, c.aug_object_rotation = 0, c.aug_object_translation = 0;
+  c.aug_flip = false, c.aug_global_rotation = 0, c.aug_global_scale = {1, 1};
+  // The road and the wall hold no point above the ground short of the wall: the hedge's are the only ones.
+  const auto hedge_points = [](const PointCloud& p) {
+    int n = 0;
+    for (Eigen::Index i = 0; i < p.rows(); ++i) n += p(i, 0) < 50 && p(i, 2) > kGroundZ + 0.2 ? 1 : 0;
+    return n;
+  };
+  int pasted = 0;
+  for (uint64_t seed = 1; seed <= 10; ++seed) {
+    Sample s;
+    s.points = flat_road_with_wall();
+    s.ground = sim::GroundEstimate::fit(s.points);
+    s.gt = {{Box3D{12, 2, -0.98, 3.9, 1.6, 1.5, 0}, 0}};
+    ASSERT_EQ(hedge_points(s.points), 0);
+    sim::Rng rng(seed);
+    augment(s, c, nullptr, rng, nullptr, &negatives);
+    ASSERT_EQ(s.gt.size(), 1u) << "a negative is never a label";
+    EXPECT_NEAR(s.gt[0].box.x, 12, 1e-9);
+    pasted += hedge_points(s.points) > 100 ? 1 : 0;
+  }
+  EXPECT_GE(pasted, 5);  // most frames have room for it
+  // With the key at 0, nothing is pasted.
+  Sample s;
+  s.points = flat_road_with_wall();
+  s.ground = sim::GroundEstimate::fit(s.points);
+  c.aug_negative_objects = 0;
+  sim::Rng rng(1);
+  augment(s, c, nullptr, rng, nullptr, &negatives);
+  EXPECT_EQ(hedge_points(s.points), 0);
+}
+
 }  // namespace
 }  // namespace voxeld
