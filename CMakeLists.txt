@@ -49,10 +49,12 @@ find_package(nlohmann_json 3.2 REQUIRED)
 find_package(Eigen3 3.3 REQUIRED NO_MODULE)
 find_package(OpenCV REQUIRED COMPONENTS core imgproc imgcodecs)
 # PCL through pkg-config: its CMake package drags in all of VTK (and breaks on Debian's VTK/MPI targets), while
-# voxeld only needs pcl_io's PCD and PLY readers and pcl_sample_consensus's RANSAC (the ground of a real scan).
+# voxeld only needs pcl_io's PCD and PLY readers, pcl_sample_consensus's RANSAC (the ground of a real scan) and
+# pcl_registration's ICP with pcl_filters' voxel grid (the ego-motion between scans of a drive).
 find_package(PkgConfig REQUIRED)
 pkg_check_modules(PCL_IO REQUIRED IMPORTED_TARGET pcl_io)
 pkg_check_modules(PCL_SAC REQUIRED IMPORTED_TARGET pcl_sample_consensus)
+pkg_check_modules(PCL_REGISTRATION REQUIRED IMPORTED_TARGET pcl_registration pcl_filters)
 # cpp-httplib: Debian ships it compiled (libcpp-httplib.so), so its header is declarations only.
 pkg_check_modules(HTTPLIB REQUIRED IMPORTED_TARGET GLOBAL cpp-httplib)
 find_package(CLI11 REQUIRED)

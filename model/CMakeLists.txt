@@ -15,6 +15,7 @@ add_library(voxeld_model STATIC
   eval/kitti_eval.cpp
   geometry/box3d.cpp
   geometry/iou.cpp
+  geometry/registration_pcl.cpp
   io/image_header.cpp
   io/point_cloud.cpp
   io/point_cloud_pcl.cpp
@@ -40,7 +41,7 @@ add_library(voxeld_model STATIC
 target_include_directories(voxeld_model PUBLIC ${CMAKE_CURRENT_SOURCE_DIR})
 target_link_libraries(voxeld_model
   PUBLIC Eigen3::Eigen Threads::Threads OpenMP::OpenMP_CXX
-  PRIVATE voxeld_warnings ${OpenCV_LIBS} PkgConfig::PCL_IO PkgConfig::PCL_SAC ZLIB::ZLIB)
+  PRIVATE voxeld_warnings ${OpenCV_LIBS} PkgConfig::PCL_IO PkgConfig::PCL_SAC PkgConfig::PCL_REGISTRATION ZLIB::ZLIB)
 target_include_directories(voxeld_model SYSTEM PRIVATE ${OpenCV_INCLUDE_DIRS})
 
 # The networks: the only translation units that include LibTorch (its headers cost ~25 s a file to compile).

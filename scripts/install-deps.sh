@@ -21,7 +21,7 @@ esac
 RUNTIME_PACKAGES=(
   libtorch1.13 libopenblas0-openmp libgomp1
   libcpp-httplib0.11 libsqlite3-0 libyaml-cpp0.7
-  libpcl-common1.13 libpcl-io1.13 libpcl-sample-consensus1.13
+  libpcl-common1.13 libpcl-io1.13 libpcl-sample-consensus1.13 libpcl-registration1.13 libpcl-filters1.13
   libopencv-core406 libopencv-imgproc406 libopencv-imgcodecs406
   ca-certificates
 )

@@ -116,6 +116,15 @@ int main(int argc, char** argv) {
       ->add_option("--ignore", pseudo.ignore,
                    "Score at or above which a box (below --positive) becomes an ignored region")
       ->capture_default_str();
+  pseudo_cmd
+      ->add_option("--temporal-window", pseudo.temporal_window,
+                   "Raw drive: keep a confident box as a label only where every scan this many either side agrees "
+                   "after the ego-motion (ICP); a flickering one becomes an ignored region (0: off)")
+      ->capture_default_str();
+  pseudo_cmd
+      ->add_option("--match-distance", pseudo.match_distance,
+                   "Metres (bird's eye view) within which a neighbouring scan's box agrees, with --temporal-window")
+      ->capture_default_str();
   pseudo_cmd->add_option("--threads", pseudo.threads, "Compute threads")->capture_default_str();
 
   voxeld::cli::MineNegativesArgs mine;

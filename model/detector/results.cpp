@@ -1,5 +1,6 @@
 #include "detector/results.h"
 
+#include <algorithm>
 #include <cmath>
 
 #include "common/error.h"
@@ -48,6 +49,56 @@ std::vector<KittiObject> pseudo_labels(const std::vector<Detection>& detections,
     l.score.reset();
   }
   return labels;
+}
+
+std::vector<std::vector<KittiObject>> temporal_pseudo_labels(const std::vector<std::vector<Detection>>& per_scan,
+                                                             const std::vector<Eigen::Isometry3d>& poses,
+                                                             const Calibration& calib, ImageSize image, double positive,
+                                                             double ignore, const TemporalCheck& check,
+                                                             int* flickering) {
+  if (per_scan.size() != poses.size()) {
+    throw invalid_input("temporal pseudo labels: " + std::to_string(per_scan.size()) + " scans of detections but " +
+                        std::to_string(poses.size()) + " poses");
+  }
+  if (check.window < 1 || !(check.match_distance > 0))
+    throw invalid_input("temporal pseudo labels: need a window >= 1 scan and a match distance > 0");
+  const int n = static_cast<int>(per_scan.size());
+  int flickered = 0;
+  std::vector<std::vector<KittiObject>> out;
+  for (int i = 0; i < n; ++i) {
+    std::vector<Detection> kept;
+    for (const Detection& d : per_scan[static_cast<size_t>(i)]) {
+      if (d.score < positive) {
+        kept.push_back(d);
+        continue;
+      }
+      bool agreed = true;
+      for (int j = std::max(0, i - check.window); j <= std::min(n - 1, i + check.window) && agreed; ++j) {
+        if (j == i) continue;
+        const Eigen::Isometry3d to_i = poses[static_cast<size_t>(i)].inverse() * poses[static_cast<size_t>(j)];
+        bool seen = false;
+        for (const Detection& e : per_scan[static_cast<size_t>(j)]) {
+          if (e.class_index != d.class_index || e.score < ignore) continue;
+          const Eigen::Vector3d c = to_i * Eigen::Vector3d(e.box.x, e.box.y, e.box.z);
+          seen = seen || std::hypot(c.x() - d.box.x, c.y() - d.box.y) <= check.match_distance;
+        }
+        agreed = seen;
+      }
+      if (agreed) {
+        kept.push_back(d);
+        continue;
+      }
+      ++flickered;
+      if (ignore < positive) {
+        Detection uncertain = d;
+        uncertain.score = static_cast<float>((ignore + positive) / 2);  // in [ignore, positive): an ignored region
+        kept.push_back(uncertain);
+      }
+    }
+    out.push_back(pseudo_labels(kept, calib, image, positive, ignore));
+  }
+  if (flickering != nullptr) *flickering = flickered;
+  return out;
 }
 
 std::vector<KittiObject> false_positives(const std::vector<Detection>& detections,

@@ -102,6 +102,10 @@ struct PseudoLabelArgs {
   std::string data;  // KITTI ROOT[:SPLIT], or a raw drive directory with velodyne_points/data/*.bin and calib.txt
   std::string out_dir;
   double positive = 0.6, ignore = 0.3;
+  // > 0 (a raw drive only): a confident box stays a label only where every scan this many either side holds a box
+  // of its class within match_distance metres once the ego-motion (ICP) is taken out; else an ignored region.
+  int temporal_window = 0;
+  double match_distance = 2.0;
   int threads = 2;
 };
 int run_pseudo_label(const PseudoLabelArgs& args);

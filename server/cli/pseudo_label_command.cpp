@@ -6,6 +6,7 @@
 #include "common/text.h"
 #include "detector/results.h"
 #include "detector/sample.h"
+#include "geometry/registration.h"
 #include "kitti/dataset.h"
 #include "net/detector.h"
 
@@ -60,7 +61,16 @@ int run_pseudo_label(const PseudoLabelArgs& args) {
     throw invalid_input("pseudo-label: need 0 <= --ignore <= --positive <= 1, got --ignore " +
                         std::to_string(args.ignore) + " --positive " + std::to_string(args.positive));
   }
+  if (args.temporal_window < 0)
+    throw invalid_input("pseudo-label: --temporal-window must be >= 0, got " + std::to_string(args.temporal_window));
   if (args.out_dir.empty()) throw invalid_input("pseudo-label needs --out DIR");
+  const bool temporal = args.temporal_window > 0;
+  if (temporal && !fs::is_directory(fs::path(args.data) / "velodyne_points" / "data")) {
+    throw invalid_input(
+        "pseudo-label: --temporal-window needs a raw drive (velodyne_points/data/ of consecutive "
+        "scans); " +
+        args.data + " is not one");
+  }
   const std::vector<Scan> scans = scans_of(args.data);
   set_compute_threads(args.threads);
   auto detector = Detector::load(args.model);
@@ -73,30 +83,61 @@ int run_pseudo_label(const PseudoLabelArgs& args) {
     if (ec) throw io_error((training / sub).string() + ": cannot create directory: " + ec.message());
   }
   fs::create_directories(fs::path(args.out_dir) / "ImageSets", ec);
+  // Every scan's detections first: the temporal check reads a scan's neighbours.
+  std::vector<std::vector<Detection>> detections;
+  std::vector<PointCloud> clouds;
+  for (size_t i = 0; i < scans.size(); ++i) {
+    const Scan& s = scans[i];
+    const PointCloud cloud = read_kitti_bin(s.velodyne);
+    detections.push_back(detector->detect(crop_points(cloud, s.calib, s.image, detector->config()), nullptr, options));
+    if (temporal) clouds.push_back(cloud);
+    std::fprintf(stderr, "\rpseudo-label: detected %zu/%zu scans   ", i + 1, scans.size());
+  }
+  std::fprintf(stderr, "\n");
+  std::vector<std::vector<KittiObject>> objects;
+  int flickering = 0;
+  if (temporal) {
+    // The ego-motion between consecutive scans (PCL's ICP), then each confident box checked against its
+    // neighbours' boxes moved into its scan's frame.
+    const std::vector<Eigen::Isometry3d> poses =
+        sequence_poses(clouds, RegistrationOptions{}, [&](size_t i, const Eigen::Isometry3d& pose) {
+          std::fprintf(stderr, "\rpseudo-label: registered %zu/%zu scans, %.1f m from the first   ", i + 1,
+                       clouds.size(), pose.translation().norm());
+        });
+    std::fprintf(stderr, "\n");
+    TemporalCheck check;
+    check.window = args.temporal_window;
+    check.match_distance = args.match_distance;
+    // A raw drive's scans share one calibration, and the object benchmark's image size.
+    objects = temporal_pseudo_labels(detections, poses, scans.front().calib, kKittiImageSize, args.positive,
+                                     args.ignore, check, &flickering);
+  } else {
+    for (size_t i = 0; i < scans.size(); ++i) {
+      objects.push_back(pseudo_labels(detections[i], scans[i].calib, scans[i].image.value_or(kKittiImageSize),
+                                      args.positive, args.ignore));
+    }
+  }
   std::string list, sources;
   int labels = 0, ignored = 0;
   for (size_t i = 0; i < scans.size(); ++i) {
     const Scan& s = scans[i];
-    const PointCloud cloud = read_kitti_bin(s.velodyne);
-    const PointCloud points = crop_points(cloud, s.calib, s.image, detector->config());
-    const auto dets = detector->detect(points, nullptr, options);
-    const auto objects = pseudo_labels(dets, s.calib, s.image.value_or(kKittiImageSize), args.positive, args.ignore);
-    for (const KittiObject& o : objects) (o.is_dontcare() ? ignored : labels) += 1;
+    for (const KittiObject& o : objects[i]) (o.is_dontcare() ? ignored : labels) += 1;
     char id[32];
     std::snprintf(id, sizeof(id), "%06zu", i);
     fs::copy_file(s.velodyne, training / "velodyne" / (std::string(id) + ".bin"), fs::copy_options::overwrite_existing);
-    write_labels((training / "label_2" / (std::string(id) + ".txt")).string(), objects);
+    write_labels((training / "label_2" / (std::string(id) + ".txt")).string(), objects[i]);
     text::write_file_atomic((training / "calib" / (std::string(id) + ".txt")).string(), format_calibration(s.calib));
     list += std::string(id) + "\n";
     sources += std::string(id) + " " + s.source + "\n";
-    std::fprintf(stderr, "\rpseudo-label: %zu/%zu scans, %d labels, %d ignored regions   ", i + 1, scans.size(), labels,
-                 ignored);
   }
-  std::fprintf(stderr, "\n");
   text::write_file_atomic((fs::path(args.out_dir) / "ImageSets" / "train.txt").string(), list);
   text::write_file_atomic((fs::path(args.out_dir) / "sources.txt").string(), sources);
-  std::printf("pseudo-labelled %zu scans into %s: %d labels (score >= %.2f), %d ignored regions (>= %.2f)\n",
+  std::printf("pseudo-labelled %zu scans into %s: %d labels (score >= %.2f), %d ignored regions (>= %.2f)",
               scans.size(), args.out_dir.c_str(), labels, args.positive, ignored, args.ignore);
+  if (temporal)
+    std::printf("; %d confident boxes flickered (not seen within %.1f m in every scan %d either side)", flickering,
+                args.match_distance, args.temporal_window);
+  std::printf("\n");
   return 0;
 }
 

@@ -3,6 +3,7 @@
 #include <gtest/gtest.h>
 
 #include <cmath>
+#include <filesystem>
 #include <map>
 
 #include "common/error.h"
@@ -11,7 +12,9 @@
 #include "detector/sample.h"
 #include "detector/targets.h"
 #include "geometry/iou.h"
+#include "geometry/registration.h"
 #include "kitti/camera_geometry.h"
+#include "kitti/dataset.h"
 #include "sim/ground.h"
 #include "sim/hybrid.h"
 #include "sim/object_bank.h"
@@ -310,6 +313,116 @@ TEST(PseudoLabels, ConfidentBoxesAreLabelsUncertainOnesIgnoredRegions) {
   EXPECT_NEAR(gt[1].box.x, 25, 0.02);
   EXPECT_THROW(pseudo_labels(dets, calib, kKittiImageSize, 0.3, 0.6), Error);
   EXPECT_THROW(pseudo_labels(dets, calib, kKittiImageSize, 1.5, 0.3), Error);
+}
+
+// Ego-motion by ICP: a real scan moved by a known motion (1.2 m ahead, 0.4 m aside, 1.5 degrees of yaw: a car's
+// 0.1 s between scans) and registered back from the identity.
+TEST(ScanRegistration, RecoversAKnownMotionOfARealScan) {
+  VOXELD_REQUIRE_KITTI();
+  const PointCloud scan = KittiIndex::open(testing::kitti_dir()).load("000003").points;
+  Eigen::Isometry3d truth = Eigen::Isometry3d::Identity();
+  truth.rotate(Eigen::AngleAxisd(1.5 * M_PI / 180, Eigen::Vector3d::UnitZ()));
+  truth.pretranslate(Eigen::Vector3d(1.2, 0.4, 0.0));
+  // moving = truth^-1 applied to the scan, so that truth takes moving's points back onto the scan.
+  PointCloud moving = scan;
+  const Eigen::Isometry3d inverse = truth.inverse();
+  for (Eigen::Index i = 0; i < moving.rows(); ++i) {
+    const Eigen::Vector3d p = inverse * Eigen::Vector3d(scan(i, 0), scan(i, 1), scan(i, 2));
+    moving(i, 0) = static_cast<float>(p.x()), moving(i, 1) = static_cast<float>(p.y());
+    moving(i, 2) = static_cast<float>(p.z());
+  }
+  const ScanRegistration r = register_scans(scan, moving);
+  EXPECT_TRUE(r.converged);
+  EXPECT_LT((r.motion.translation() - truth.translation()).norm(), 0.05);
+  const double yaw = std::atan2(r.motion.rotation()(1, 0), r.motion.rotation()(0, 0));
+  EXPECT_NEAR(yaw * 180 / M_PI, 1.5, 0.1);
+  // A sequence of the two: the second scan's pose in the first's frame is that motion.
+  const auto poses = sequence_poses({scan, moving});
+  ASSERT_EQ(poses.size(), 2u);
+  EXPECT_LT((poses[1].translation() - truth.translation()).norm(), 0.05);
+  EXPECT_THROW(register_scans(scan, PointCloud(10, 4)), Error);
+}
+
+// Ego-motion over a real drive: drive 0052's raw scans 7 to 14 are the labelled frames 001497 and 004587. Their
+// parked cars, moved by the sequence's pose, land on where they were labelled 0.7 s before; without it they are
+// about 1.6 m off.
+TEST(ScanRegistration, SequencePosesLayADrivesParkedCarsOntoTheirEarlierLabels) {
+  const std::string extra = testing::shared_dir() + "/kitti_extra";
+  const std::string raw = extra + "/raw/2011_09_26_drive_0052_sync/velodyne_points/data/";
+  if (!std::filesystem::is_directory(raw)) GTEST_SKIP() << "no " << raw << ": the raw drive is absent";
+  std::vector<PointCloud> scans;
+  for (int i = 7; i <= 14; ++i) {
+    char name[32];
+    std::snprintf(name, sizeof(name), "%010d.bin", i);
+    scans.push_back(read_kitti_bin(raw + name));
+  }
+  const auto poses = sequence_poses(scans);
+  ASSERT_EQ(poses.size(), 8u);
+  const KittiIndex index = KittiIndex::open(extra);
+  const KittiFrame first = index.load("001497"), last = index.load("004587");
+  const auto centres = [](const KittiFrame& f) {
+    std::vector<Eigen::Vector3d> c;
+    for (const KittiObject& o : f.labels)
+      if (!o.is_dontcare()) {
+        const Box3D b = camera_to_lidar_box(o.box, *f.calib);
+        c.emplace_back(b.x, b.y, b.z);
+      }
+    return c;
+  };
+  const auto before = centres(first), after = centres(last);
+  const auto landed = [&](const Eigen::Isometry3d& motion, double within) {
+    int n = 0;
+    for (const Eigen::Vector3d& p : after) {
+      const Eigen::Vector3d q = motion * p;
+      bool hit = false;
+      for (const Eigen::Vector3d& b : before) hit = hit || std::hypot(q.x() - b.x(), q.y() - b.y()) < within;
+      n += hit ? 1 : 0;
+    }
+    return n;
+  };
+  // Most of the eight labelled vehicles are parked; the lead car and the truck beside move.
+  EXPECT_GE(landed(poses.back(), 0.3), 5) << "travelled " << poses.back().translation().norm() << " m";
+  EXPECT_LE(landed(Eigen::Isometry3d::Identity(), 0.3), 1);
+  EXPECT_NEAR(poses.back().translation().norm(), 1.6, 0.2);
+}
+
+// Temporal self-training labels: a car seen in every scan (where the ego-motion puts it) stays a label; one seen in
+// a single scan flickers and becomes an ignored region; an uncertain one is an ignored region as before.
+TEST(PseudoLabels, AConfidentBoxThatFlickersIsIgnoredAndASteadyOneIsALabel) {
+  const Calibration& calib = sim::kitti_calibration();
+  // The sensor drives 1 m ahead a scan: a parked car at x = 20 in scan 0 is at 19 in scan 1 and 18 in scan 2.
+  std::vector<Eigen::Isometry3d> poses;
+  for (int i = 0; i < 3; ++i) poses.push_back(Eigen::Isometry3d(Eigen::Translation3d(i * 1.0, 0, 0)));
+  const auto car = [](double x, double y, float score) {
+    return Detection{Box3D{x, y, -0.98, 3.9, 1.6, 1.5, 0}, 0, "Car", score};
+  };
+  std::vector<std::vector<Detection>> scans = {
+      {car(20, 2, 0.9f), car(30, -4, 0.4f)},
+      {car(19.1, 2, 0.8f), car(25, 6, 0.95f)},  // a flicker at (25, 6) in scan 1 alone
+      {car(18, 2.1, 0.5f)}};                    // the parked car less sure, still seen
+  int flickering = -1;
+  const auto labels =
+      temporal_pseudo_labels(scans, poses, calib, kKittiImageSize, 0.6, 0.3, TemporalCheck{}, &flickering);
+  ASSERT_EQ(labels.size(), 3u);
+  EXPECT_EQ(flickering, 1);
+  const auto types = [](const std::vector<KittiObject>& l) {
+    std::vector<std::string> t;
+    for (const KittiObject& o : l) t.push_back(o.type);
+    return t;
+  };
+  EXPECT_EQ(types(labels[0]), (std::vector<std::string>{"Car", "DontCare"}));
+  EXPECT_EQ(types(labels[1]), (std::vector<std::string>{"Car", "DontCare"}));
+  EXPECT_GT(labels[1][1].box.l, 0);  // the flicker keeps its 3D box: an ignored region, not KITTI's 2D DontCare
+  EXPECT_EQ(types(labels[2]), (std::vector<std::string>{"DontCare"}));
+  // Without the ego-motion the parked car moves 1 m a scan and still agrees at 2 m, not at 0.5 m.
+  const std::vector<Eigen::Isometry3d> still(3, Eigen::Isometry3d::Identity());
+  TemporalCheck tight;
+  tight.match_distance = 0.5;
+  temporal_pseudo_labels(scans, still, calib, kKittiImageSize, 0.6, 0.3, tight, &flickering);
+  EXPECT_EQ(flickering, 3);
+  temporal_pseudo_labels(scans, poses, calib, kKittiImageSize, 0.6, 0.3, tight, &flickering);
+  EXPECT_EQ(flickering, 1);
+  EXPECT_THROW(temporal_pseudo_labels(scans, {poses[0]}, calib, kKittiImageSize, 0.6, 0.3, TemporalCheck{}), Error);
 }
 
 // voxeld mine-negatives' choice: confident detections far from every label (of any type), not in a DontCare
