@@ -7,6 +7,7 @@
 #include <cstdio>
 #include <filesystem>
 #include <nlohmann/json.hpp>
+#include <regex>
 
 #include "common/text.h"
 #include "kitti/dataset.h"
@@ -441,6 +442,51 @@ TEST(CliSimToReal, MinedNegativesTrainAsBackground) {
   EXPECT_NE(r.output.find("--score must be in [0, 1]"), std::string::npos) << r.output;
 }
 
+// Temporal self-training on ten consecutive scans of a real raw drive: the temporal check only demotes confident
+// boxes to ignored regions, so the plain run's labels and ignored regions add up to the temporal run's, and no
+// more labels go than the flickering count it reports.
+TEST(CliSimToReal, TemporalPseudoLabelsDemoteFlickeringBoxesOnARawDrive) {
+  const std::string raw = testing::shared_dir() + "/kitti_extra/raw/2011_09_26_drive_0052_sync";
+  if (!std::filesystem::is_directory(raw + "/velodyne_points/data"))
+    GTEST_SKIP() << "no " << raw << "/velodyne_points/data: the raw drive is absent";
+  testing::TempDir out;
+  const std::string drive = out.file("drive");
+  std::filesystem::create_directories(drive + "/velodyne_points/data");
+  std::filesystem::copy_file(raw + "/calib.txt", drive + "/calib.txt");
+  for (int i = 7; i < 17; ++i) {
+    char name[32];
+    std::snprintf(name, sizeof(name), "/%010d.bin", i);
+    std::filesystem::copy_file(raw + "/velodyne_points/data" + name, drive + "/velodyne_points/data" + name);
+  }
+  const auto counts = [](const std::string& output) {
+    std::smatch m;
+    EXPECT_TRUE(std::regex_search(output, m, std::regex(R"(: (\d+) labels \(score[^,]*, (\d+) ignored regions)")))
+        << output;
+    return m.size() == 3 ? std::pair<int, int>{std::stoi(m[1]), std::stoi(m[2])} : std::pair<int, int>{-1, -1};
+  };
+  RunResult plain = run_voxeld("pseudo-label --model " + kTwoStageZooModel + " --data " + drive + " --out " +
+                               out.file("plain") + " --positive 0.7 --ignore 0.3");
+  ASSERT_EQ(plain.exit_code, 0) << plain.output;
+  RunResult temporal = run_voxeld("pseudo-label --model " + kTwoStageZooModel + " --data " + drive + " --out " +
+                                  out.file("temporal") + " --positive 0.7 --ignore 0.3 --temporal-window 1");
+  ASSERT_EQ(temporal.exit_code, 0) << temporal.output;
+  EXPECT_NE(temporal.output.find("registered 10/10 scans"), std::string::npos) << temporal.output;
+  const auto [plain_labels, plain_ignored] = counts(plain.output);
+  const auto [labels, ignored] = counts(temporal.output);
+  std::smatch m;
+  ASSERT_TRUE(std::regex_search(temporal.output, m, std::regex(R"((\d+) confident boxes flickered)")))
+      << temporal.output;
+  const int flickering = std::stoi(m[1]);
+  EXPECT_GT(plain_labels, 10) << plain.output;  // parked cars along the drive
+  EXPECT_LT(flickering, plain_labels / 2);      // most cars are seen in every neighbour
+  EXPECT_EQ(labels + ignored, plain_labels + plain_ignored);
+  // A demoted box that projects outside the image is dropped by both runs, hence not an equality.
+  EXPECT_LE(labels, plain_labels);
+  EXPECT_GE(labels, plain_labels - flickering);
+  // The two trees hold the same scans; only label files differ.
+  EXPECT_EQ(text::read_file(out.file("plain/sources.txt")), text::read_file(out.file("temporal/sources.txt")));
+}
+
 TEST(CliSimToReal, BadArgumentsAreClearErrors) {
   testing::TempDir out;
   const std::string kitti = testing::kitti_dir();
@@ -485,6 +531,10 @@ TEST(CliSimToReal, BadArgumentsAreClearErrors) {
                  " --positive 0.5 --ignore 0.8");
   EXPECT_EQ(r.exit_code, 2);
   EXPECT_NE(r.output.find("need 0 <= --ignore <= --positive <= 1"), std::string::npos) << r.output;
+  r = run_voxeld("pseudo-label --model " + kTwoStageZooModel + " --data " + kitti + " --out " + out.file("p") +
+                 " --temporal-window 1");
+  EXPECT_EQ(r.exit_code, 2);
+  EXPECT_NE(r.output.find("--temporal-window needs a raw drive"), std::string::npos) << r.output;
   r = run_voxeld("pseudo-label --model " + kTwoStageZooModel + " --data /nonexistent/drive --out " + out.file("p"));
   EXPECT_NE(r.exit_code, 0);
   EXPECT_NE(r.output.find("/nonexistent/drive"), std::string::npos) << r.output;
