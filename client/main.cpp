@@ -164,9 +164,16 @@ int main(int argc, char** argv) {
   table1->add_option("--frames", t1.frames, "SynthKITTI frames (80% train, 20% val)")->capture_default_str();
   table1->add_option("--data-seed", t1.data_seed, "SynthKITTI seed")->capture_default_str();
   table1->add_option("--epochs", t1.epochs, "Epochs of every row")->capture_default_str();
-  table1->add_option("--seeds", t1.seeds, "Training seeds: rows (e) and (f) run with each, the others the first")
+  table1->add_option("--seeds", t1.seeds, "Training seeds: the --seed-rows run with each, the others the first")
       ->delimiter(',')
       ->capture_default_str();
+  table1->add_option("--seed-rows", t1.seed_rows, "Rows trained with every seed, of abcdef")->capture_default_str();
+  table1
+      ->add_option("--patience", t1.patience,
+                   "Train every row to its plateau: validate each epoch, stop once 3D AP40 has not gained "
+                   "--min-delta over this many validations (--epochs is then the cap; 0: a fixed budget)")
+      ->capture_default_str();
+  table1->add_option("--min-delta", t1.min_delta, "AP points a --patience gain needs")->capture_default_str();
   table1
       ->add_option("--real", t1.real,
                    "Real labelled KITTI trees ROOT:SPLIT on the server, scored as one set (repeatable; 'none' "
@@ -176,7 +183,8 @@ int main(int argc, char** argv) {
   table1->add_option("--notes", t1.notes, "A Markdown file of notes on the results, put under the verdicts")
       ->check(CLI::ExistingFile);
   table1->add_flag("--resume", t1.resume,
-                   "Continue a run cut short: reuse the succeeded jobs listed in OUT's .jobs.json beside it");
+                   "Continue a run cut short: reuse the succeeded jobs listed in OUT's .jobs.json beside it and resume "
+                   "the interrupted, failed or cancelled ones where they stopped");
   table1->add_flag("--allow-existing-jobs", t1.allow_existing_jobs,
                    "Run on a server that already holds jobs (the report is then not from a clean state)");
 

@@ -33,7 +33,6 @@ struct Row {
   std::string title;
   std::string seed_ap;  // the seed's Table I figure (moderate car AP, KITTI val)
   json set;             // config overrides on top of the base config
-  bool every_seed;      // run with every training seed (the rows whose noise the table sizes)
 };
 
 std::vector<Row> table_rows() {
@@ -46,17 +45,16 @@ std::vector<Row> table_rows() {
   };
   return {
       {'a', "Hand-crafted BEV baseline", "77.32",
-       with({{"vfe", "bev_handcrafted"}, {"middle", "none"}}, kNoAugmentation), false},
-      {'b', "Single-layer VFE", "81.12", with({{"vfe", "single"}, {"middle", "none"}}, kNoAugmentation), false},
-      {'c', "Stacked VFE layers", "84.62", with({{"vfe", "stacked"}, {"middle", "none"}}, kNoAugmentation), false},
+       with({{"vfe", "bev_handcrafted"}, {"middle", "none"}}, kNoAugmentation)},
+      {'b', "Single-layer VFE", "81.12", with({{"vfe", "single"}, {"middle", "none"}}, kNoAugmentation)},
+      {'c', "Stacked VFE layers", "84.62", with({{"vfe", "stacked"}, {"middle", "none"}}, kNoAugmentation)},
       {'d', "+ 3D convolutional middle layers", "87.45",
-       with({{"vfe", "stacked"}, {"middle", "conv3d"}}, kNoAugmentation), false},
+       with({{"vfe", "stacked"}, {"middle", "conv3d"}}, kNoAugmentation)},
       {'e', "VoxelNet (+ the seed's augmentation)", "89.60",
-       with({{"vfe", "stacked"}, {"middle", "conv3d"}}, kSeedAugmentation), true},
+       with({{"vfe", "stacked"}, {"middle", "conv3d"}}, kSeedAugmentation)},
       {'f', "(e) + Voxel RoI pooling (the seed's model)", "-",
        with({{"vfe", "stacked"}, {"middle", "conv3d"}, {"roi_head", "true"}, {"roi_mlp", "16"}, {"roi_fc", "128, 128"}},
-            kSeedAugmentation),
-       true},
+            kSeedAugmentation)},
   };
 }
 
@@ -64,7 +62,8 @@ struct Measured {
   long train_job = 0, synth_job = 0, real_job = 0;
   long seed = 0;
   double train_seconds = 0;
-  json synth, real;  // eval reports (null when not run)
+  json epochs = json::array();  // the train job's epoch records (validations with --patience)
+  json synth, real;             // eval reports (null when not run)
   std::vector<std::string> commands;
 };
 
@@ -142,23 +141,37 @@ Span run_span;
 
 // Submits a job, follows it to its end over SSE; throws Failure unless it succeeded. A step the manifest holds a
 // succeeded job for is not run again.
+// A step whose job was interrupted, failed or was cancelled is resumed (a train job from its last checkpoint); one
+// still queued or running is followed.
 json run_job(Api& api, Manifest& manifest, const json& body, const std::string& what) {
+  std::optional<long> id;
   if (const auto previous = manifest.get(what)) {
     const json job = api.get_json("/v1/jobs/" + std::to_string(*previous));
-    if (job.value("state", "") == "succeeded") {
+    const std::string state = job.value("state", "");
+    if (state == "succeeded") {
       std::fprintf(stderr, "%s: job %ld (done before)\n", what.c_str(), *previous);
       run_span.add(job);
       return job;
     }
+    if (state == "queued" || state == "running") {
+      std::fprintf(stderr, "%s: job %ld (%s, followed)\n", what.c_str(), *previous, state.c_str());
+      id = previous;
+    } else if (state == "interrupted" || state == "failed" || state == "cancelled") {
+      api.post_json("/v1/jobs/" + std::to_string(*previous) + "/resume", json::object());
+      std::fprintf(stderr, "%s: job %ld (%s, resumed)\n", what.c_str(), *previous, state.c_str());
+      id = previous;
+    }
   }
-  const json accepted = api.post_json("/v1/jobs", body);
-  const long id = accepted.value("id", 0L);
-  manifest.put(what, id);
-  std::fprintf(stderr, "%s: job %ld\n", what.c_str(), id);
-  const json job = follow_job(api, id, false);
+  if (!id) {
+    const json accepted = api.post_json("/v1/jobs", body);
+    id = accepted.value("id", 0L);
+    manifest.put(what, *id);
+    std::fprintf(stderr, "%s: job %ld\n", what.c_str(), *id);
+  }
+  const json job = follow_job(api, *id, false);
   run_span.add(job);
   if (job.value("state", "") != "succeeded") {
-    throw Failure{kJobNotSucceeded, what + ": job " + std::to_string(id) + " " + job.value("state", "") + ": " +
+    throw Failure{kJobNotSucceeded, what + ": job " + std::to_string(*id) + " " + job.value("state", "") + ": " +
                                         (job["error"].is_string() ? job["error"].get<std::string>() : "")};
   }
   return job;
@@ -220,6 +233,24 @@ std::pair<double, double> mean_spread(const std::vector<double>& v) {
   return {sum / static_cast<double>(v.size()), (hi - lo) / 2};
 }
 
+// A row's learning curve as text: "samples: 3D AP40" at each validation, and where it stopped.
+std::string curve_text(const json& epochs, int cap) {
+  std::string out;
+  int last = 0;
+  double best = -1;
+  int best_epoch = 0;
+  for (const json& e : epochs) {
+    last = e.value("epoch", 0);
+    if (!e.contains("car_moderate")) continue;
+    const double ap = e["car_moderate"].value("3d_ap40", 0.0);
+    if (ap > best) best = ap, best_epoch = last;
+    out += (out.empty() ? "" : ", ") + std::to_string(e.value("samples", 0L)) + ": " + fixed(ap);
+  }
+  if (out.empty()) return "-";
+  return out + " (" + std::to_string(last) + (last < cap ? " epochs, stopped at the plateau" : " epochs, the cap") +
+         "; best " + fixed(best) + " at epoch " + std::to_string(best_epoch) + ")";
+}
+
 }  // namespace
 
 int reproduce_table1(Api& api, const Table1Options& o) {
@@ -244,7 +275,7 @@ int reproduce_table1(Api& api, const Table1Options& o) {
   const std::string stem = out_path.stem().string();
   for (const Row& row : rows) {
     if (o.rows.find(row.id) == std::string::npos) continue;
-    const size_t seeds = row.every_seed ? o.seeds.size() : 1;
+    const size_t seeds = o.seed_rows.find(row.id) != std::string::npos ? o.seeds.size() : 1;
     for (size_t k = 0; k < seeds; ++k) {
       Measured m;
       m.seed = o.seeds[k];
@@ -256,10 +287,20 @@ int reproduce_table1(Api& api, const Table1Options& o) {
                     {"epochs", o.epochs},
                     {"seed", m.seed},
                     {"checkpoint_minutes", 5}};
+      if (o.patience > 0) {
+        train["val"] = json::array({json{{"synthkitti", synth["synthkitti"]}, {"split", "val"}}});
+        train["val_every"] = 1;
+        train["early_stop"] = {{"patience", o.patience}, {"min_delta", o.min_delta}};
+      }
       const json trained = run_job(api, manifest, train, name + " train");
       m.train_job = trained.value("id", 0L);
       m.train_seconds = step_seconds(trained, "train");
       m.commands = commands_of(trained);
+      m.epochs = trained.value("epochs", json::array());
+      if (o.patience > 0) {
+        const std::string suffix = k == 0 ? "" : "_" + std::to_string(m.seed);
+        fetch_artifact(api, m.train_job, "validation.png", figures / (stem + "_" + row.id + suffix + "_curve.png"));
+      }
       const json model = {{"job", m.train_job}};
       const json synth_eval = run_job(api, manifest,
                                       {{"kind", "eval"},
@@ -306,10 +347,23 @@ int reproduce_table1(Api& api, const Table1Options& o) {
     md << " scored as one set (" << (any ? moderate_cars(any->real) : 0) << " moderate cars)";
   }
   md << ".\n- Every row: the built-in config `" << o.config << "` (the grid sized for 2 cores) with the row's "
-     << "overrides, " << o.epochs << (o.epochs == 1 ? " epoch" : " epochs")
-     << " at the config's batch size, the same data, training seed " << o.seeds[0] << " (rows (e) and (f) also seed";
-  for (size_t i = 1; i < o.seeds.size(); ++i) md << " " << o.seeds[i];
-  md << "), no flip and no ground-truth sampling (the seed names neither). Rows (a)-(d) train without augmentation; "
+     << "overrides, ";
+  if (o.patience > 0) {
+    md << "trained to its plateau: validated on SynthKITTI val after every epoch and stopped once its Car moderate "
+       << "3D AP40 had not gained " << fixed(o.min_delta) << " points over the last " << o.patience
+       << " validations, at most " << o.epochs << " epochs (the one-cycle schedule spans the cap)";
+  } else {
+    md << o.epochs << (o.epochs == 1 ? " epoch" : " epochs");
+  }
+  md << " at the config's batch size, the same data, training seed " << o.seeds[0];
+  if (o.seeds.size() > 1 && !o.seed_rows.empty()) {
+    md << " (rows";
+    for (char id : o.seed_rows) md << " (" << id << ")";
+    md << " also seed";
+    for (size_t i = 1; i < o.seeds.size(); ++i) md << " " << o.seeds[i];
+    md << ")";
+  }
+  md << ", no flip and no ground-truth sampling (the seed names neither). Rows (a)-(d) train without augmentation; "
      << "(e) and (f) with the seed's (object rotation U[-pi/10, pi/10], translation N(0, 1) m in x and y, global "
      << "scaling U[0.95, 1.05], global rotation U[-pi/4, pi/4]).\n";
   md << "- Scores: Car, moderate, KITTI's strict IoU (0.7), AP40 and AP11, by the server's eval jobs (`voxeld eval`: "
@@ -321,14 +375,28 @@ int reproduce_table1(Api& api, const Table1Options& o) {
 
   auto cell_pair = [](double ap40, double ap11) { return fixed(ap40) + " / " + fixed(ap11); };
   md << "## SynthKITTI val\n\n| row | description | seed AP | 3D AP40 / AP11 | BEV AP40 / AP11 | AOS AP40 / AP11 | "
-        "mean IoU | train time | seed |\n| --- | --- | --- | --- | --- | --- | --- | --- | --- |\n";
+        "mean IoU (seed 0.644) | epochs | train time | seed |\n| --- | --- | --- | --- | --- | --- | --- | --- | --- | "
+        "--- |\n";
   for (const Row& row : rows) {
     for (const Measured& m : measured[row.id]) {
       md << "| (" << row.id << ") | " << row.title << " | " << row.seed_ap << " | "
          << cell_pair(figure(m.synth, "3d", "AP40"), figure(m.synth, "3d", "AP11")) << " | "
          << cell_pair(figure(m.synth, "bev", "AP40"), figure(m.synth, "bev", "AP11")) << " | "
          << cell_pair(figure(m.synth, "aos", "AP40"), figure(m.synth, "aos", "AP11")) << " | "
-         << fixed(mean_iou(m.synth), 3) << " | " << duration(m.train_seconds) << " | " << m.seed << " |\n";
+         << fixed(mean_iou(m.synth), 3) << " | " << (m.epochs.empty() ? o.epochs : static_cast<int>(m.epochs.size()))
+         << " | " << duration(m.train_seconds) << " | " << m.seed << " |\n";
+    }
+  }
+  if (o.patience > 0) {
+    md << "\n## Learning curves\n\nCar moderate 3D AP40 on SynthKITTI val after each epoch, by training samples "
+          "seen (the row's final figure above is its last checkpoint's, scored by the eval job):\n\n";
+    for (const Row& row : rows) {
+      for (size_t k = 0; k < measured[row.id].size(); ++k) {
+        const Measured& m = measured[row.id][k];
+        const std::string suffix = k == 0 ? "" : "_" + std::to_string(m.seed);
+        md << "- (" << row.id << ") seed " << m.seed << ": " << curve_text(m.epochs, o.epochs) << " (" << stem << "_"
+           << row.id << suffix << "_curve.png)\n";
+      }
     }
   }
   if (!o.real.empty()) {
@@ -383,6 +451,16 @@ int reproduce_table1(Api& api, const Table1Options& o) {
 
   if (!o.notes.empty()) md << "\n" << read_local(o.notes) << "\n";
   md << "\n## Figures\n\n";
+  if (o.patience > 0) {
+    for (const Row& row : rows) {
+      for (size_t k = 0; k < measured[row.id].size(); ++k) {
+        const std::string suffix = k == 0 ? "" : "_" + std::to_string(measured[row.id][k].seed);
+        md << "![row " << row.id << " seed " << measured[row.id][k].seed << " learning curve](" << stem << "_" << row.id
+           << suffix << "_curve.png)\n";
+      }
+    }
+    md << "\n";
+  }
   for (char id : {'e', 'f'}) {
     if (measured[id].empty()) continue;
     md << "Row (" << id << "), seed " << measured[id].front().seed << ": losses (train job "

@@ -254,6 +254,16 @@ components:
         seed: {type: integer, minimum: 0}
         max_frames: {type: integer, minimum: 0, description: "frames a dataset at most (0 = all)"}
         val_every: {type: integer, minimum: 1}
+        early_stop:
+          type: object
+          additionalProperties: false
+          description: >
+            stop at the end of an epoch once the validation's Car moderate 3D AP40 has not gained min_delta points
+            over the last `patience` validations (voxeld train --early-stop); epochs stays the cap and sets the
+            schedule. Needs val (422 otherwise). The train directory's validation.png is the learning curve.
+          properties:
+            patience: {type: integer, minimum: 1, maximum: 1000, default: 3}
+            min_delta: {type: number, minimum: 0, maximum: 100, default: 1}
         workers:
           type: integer
           minimum: 1
@@ -357,6 +367,7 @@ components:
         epoch: {type: integer}
         train_loss: {type: number}
         seconds: {type: number}
+        samples: {type: integer, description: "training samples seen by the end of the epoch (all ranks)"}
         val_loss: {type: number}
         mean_frame_iou: {type: number}
         car_moderate:

@@ -63,6 +63,11 @@ int main(int argc, char** argv) {
   train_cmd->add_option("--batch-size", train.batch_size, "Override the config's batch size");
   train_cmd->add_option("--max-frames", train.max_frames, "Use at most this many frames of each root");
   train_cmd->add_option("--val-every", train.val_every, "Validate every K epochs")->capture_default_str();
+  train_cmd->add_option("--early-stop", train.early_stop,
+                        "Stop once Car moderate 3D AP40 on --val has not gained --early-stop-delta over this many "
+                        "validations (the epochs stay the cap)");
+  train_cmd->add_option("--early-stop-delta", train.early_stop_delta, "AP points an --early-stop gain needs")
+      ->capture_default_str();
   train_cmd->add_flag("--resume", train.resume, "Continue from OUT/latest.ckpt");
   train_cmd->add_option("--checkpoint-minutes", train.checkpoint_minutes, "Also checkpoint this often")
       ->capture_default_str();

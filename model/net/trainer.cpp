@@ -220,7 +220,54 @@ void write_loss_plot(const std::string& path, const std::vector<EpochRecord>& ep
   write_png(path, render_line_plot_png(axes, series));
 }
 
+// The learning curve: each validation's moderate 3D and BEV AP40 against the training samples seen, Car and every
+// other class the model detects.
+void write_validation_plot(const std::string& path, const std::vector<EpochRecord>& epochs) {
+  std::vector<PlotSeries> series;
+  auto curve = [&](const std::string& name) -> PlotSeries& {
+    for (PlotSeries& s : series)
+      if (s.label == name) return s;
+    series.push_back({name, {}, {}});
+    return series.back();
+  };
+  double x_max = 1;
+  for (const EpochRecord& e : epochs) {
+    if (!e.validated) continue;
+    const double x = static_cast<double>(e.samples);
+    x_max = std::max(x_max, x);
+    for (const EpochRecord::ClassFigures& f : e.moderate) {
+      PlotSeries& d3 = curve(f.name + " 3D AP40");
+      d3.x.push_back(x), d3.y.push_back(f.ap40_3d);
+      PlotSeries& bev = curve(f.name + " BEV AP40");
+      bev.x.push_back(x), bev.y.push_back(f.ap40_bev);
+    }
+  }
+  if (series.empty()) return;
+  PlotAxes axes{"validation (moderate, strict IoU) against samples seen",
+                "training samples",
+                "AP40 (%)",
+                0,
+                x_max,
+                0,
+                100,
+                false};
+  write_png(path, render_line_plot_png(axes, series));
+}
+
 }  // namespace
+
+bool plateaued(const std::vector<EpochRecord>& epochs, const EarlyStop& rule) {
+  if (rule.patience <= 0) return false;
+  std::vector<double> ap;
+  for (const EpochRecord& e : epochs)
+    if (e.validated) ap.push_back(e.car_3d_ap40_moderate);
+  const size_t recent = static_cast<size_t>(rule.patience);
+  if (ap.size() <= recent) return false;
+  const double best_before = *std::max_element(ap.begin(), ap.end() - static_cast<long>(recent));
+  const double best_recent = *std::max_element(ap.end() - static_cast<long>(recent), ap.end());
+  if (std::max(best_before, best_recent) <= 0) return false;  // nothing learnt yet
+  return best_recent < best_before + rule.min_delta;
+}
 
 Validation validate_detector(Detector& detector, const std::vector<TrainData>& data) {
   const DetectorConfig& config = detector.config();
@@ -505,15 +552,23 @@ TrainResult train_detector(const TrainOptions& o) {
     return std::string(cells);
   };
 
+  const bool early_stopping = o.early_stop.patience > 0 && !o.val.empty();
+  // Whether the run stops here (early stopping); every rank learns rank 0's verdict in one collective.
+  auto agreed_stop = [&](bool stop) {
+    if (!early_stopping || !parallel) return stop;
+    return parallel->sum({stop ? 1.0 : 0.0})[0] > 0;
+  };
+  // Ends an epoch: checkpoints, validation, records; returns whether early stopping ends the run here.
   auto finish_epoch = [&](int epoch, long step) {
     EpochRecord rec;
     rec.epoch = epoch;
     rec.train_loss = epoch_sums.mean(epoch_sums.total);
     rec.seconds = std::chrono::duration<double>(Clock::now() - epoch_start).count();
+    rec.samples = step * c.batch_size * world;
     if (!lead) {  // the other ranks go on to the next step's collectives and wait there for rank 0
       epoch_sums = LossSums{};
       epoch_start = Clock::now();
-      return;
+      return agreed_stop(false);
     }
     save_all(epoch, step);
     detector->save((fs::path(o.out_dir) / ("epoch_" + std::to_string(epoch) + ".ckpt")).string(),
@@ -575,8 +630,19 @@ TrainResult train_detector(const TrainOptions& o) {
     text::write_file_atomic(csv_path, csv);
     if (o.on_epoch) o.on_epoch(rec);
     write_loss_plot((fs::path(o.out_dir) / "losses.png").string(), result.epochs, train_points);
+    std::vector<EpochRecord> history = o.earlier_epochs;
+    history.insert(history.end(), result.epochs.begin(), result.epochs.end());
+    if (rec.validated) write_validation_plot((fs::path(o.out_dir) / "validation.png").string(), history);
     epoch_sums = LossSums{};
     epoch_start = Clock::now();
+    const bool stop = early_stopping && rec.validated && plateaued(history, o.early_stop);
+    if (stop && epoch < c.epochs) {
+      std::fprintf(
+          stderr,
+          "early stop after epoch %d of %d: Car moderate 3D AP40 gained less than %.2f over the last %d validations\n",
+          epoch, c.epochs, o.early_stop.min_delta, o.early_stop.patience);
+    }
+    return agreed_stop(stop);
   };
 
   // Whatever leaves this loop, the producer is stopped and joined first.
@@ -603,7 +669,9 @@ TrainResult train_detector(const TrainOptions& o) {
   const char* trace_path = std::getenv("VOXELD_TRAIN_TRACE");
   std::unique_ptr<torch::autograd::profiler::RecordProfile> trace;
   if (parallel) parallel->reset_stats();  // the step loop's collectives only
-  while (true) {
+  // A resumed run that had already plateaued (stopped early, then resumed) has nothing left to train.
+  result.stopped_early = early_stopping && plateaued(o.earlier_epochs, o.early_stop);
+  while (!result.stopped_early) {
     if (trace_path != nullptr && lead && steps_done_here == 2)
       trace = std::make_unique<torch::autograd::profiler::RecordProfile>(std::string(trace_path));
     if (steps_done_here == 6) trace.reset();
@@ -622,7 +690,10 @@ TrainResult train_detector(const TrainOptions& o) {
     const int epoch = static_cast<int>(batch.step / steps_per_epoch) + 1;
     if (epoch != current_epoch) {
       const auto epoch_end = Clock::now();
-      finish_epoch(current_epoch, batch.step);
+      if (finish_epoch(current_epoch, batch.step)) {
+        result.stopped_early = true;
+        break;
+      }
       current_epoch = epoch;
       step_start += Clock::now() - epoch_end;
       phase_start = Clock::now();  // the epoch's checkpoint and validation are no step's phase

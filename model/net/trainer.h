@@ -44,7 +44,19 @@ struct EpochRecord {
   std::vector<ClassFigures> moderate;
   double mean_frame_iou = 0;
   double seconds = 0;
+  long samples = 0;  // training samples seen by the end of this epoch, all ranks (the learning curve's x)
 };
+
+// Early stopping on the validation: the run stops at the end of an epoch once the best Car moderate 3D AP40 has not
+// risen by min_delta over the last `patience` validations. The config's epochs stay the cap (and set the schedule).
+// A run whose validations are all 0 has learnt nothing yet (warm-up) and goes on.
+struct EarlyStop {
+  int patience = 0;        // validations; 0 = off
+  double min_delta = 1.0;  // AP points
+};
+
+// Whether the validated epochs among `epochs` (in order) have reached the plateau `rule` describes.
+bool plateaued(const std::vector<EpochRecord>& epochs, const EarlyStop& rule);
 
 struct TrainOptions {
   DetectorConfig config;
@@ -54,7 +66,10 @@ struct TrainOptions {
   std::vector<TrainData> negatives;  // trees of voxeld mine-negatives, whose labels aug_negative_objects pastes
   std::string init;                  // a checkpoint whose weights start the run (same network shape); empty: random
   std::string out_dir;
-  int val_every = 1;               // validate every K epochs (and after the last)
+  int val_every = 1;     // validate every K epochs (and after the last)
+  EarlyStop early_stop;  // needs val
+  // A resumed run's epochs before this run (OUT/epochs.json): early stopping and the validation curve read them.
+  std::vector<EpochRecord> earlier_epochs;
   bool resume = false;             // continue from out_dir/latest.ckpt
   double checkpoint_minutes = 10;  // also checkpoint on this interval within an epoch
   uint64_t seed = 0;
@@ -86,6 +101,7 @@ struct TrainResult {
   std::string checkpoint;  // out_dir/latest.ckpt
   std::vector<EpochRecord> epochs;
   bool cancelled = false;
+  bool stopped_early = false;  // the validation plateaued (TrainOptions::early_stop) before the last epoch
   double seconds = 0;
   // The training steps of this run: their time, samples (all ranks'), and the part of it in collectives.
   long steps = 0;

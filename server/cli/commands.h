@@ -51,6 +51,8 @@ struct TrainArgs {
   int batch_size = 0;  // 0: the config's
   int max_frames = 0;  // cap on frames a root (0 = all)
   int val_every = 1;
+  int early_stop = 0;             // patience in validations (0: off); needs val
+  double early_stop_delta = 1.0;  // AP points
   bool resume = false;
   double checkpoint_minutes = 10;
   long long seed = 0;

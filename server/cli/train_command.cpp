@@ -34,7 +34,30 @@ nlohmann::json epoch_json(const EpochRecord& e) {
       j["moderate"][f.name] = {{"3d_ap40", f.ap40_3d}, {"bev_ap40", f.ap40_bev}, {"3d_ap11", f.ap11_3d}};
     j["mean_frame_iou"] = e.mean_frame_iou;
   }
+  j["samples"] = e.samples;
   return j;
+}
+
+// The record epoch_json wrote (a resumed run's earlier epochs); missing fields stay 0.
+EpochRecord epoch_record(const nlohmann::json& j) {
+  EpochRecord e;
+  e.epoch = j.value("epoch", 0);
+  e.train_loss = j.value("train_loss", 0.0);
+  e.seconds = j.value("seconds", 0.0);
+  e.samples = j.value("samples", 0L);
+  if (j.contains("car_moderate") && j["car_moderate"].is_object()) {
+    e.validated = true;
+    e.val_loss = j.value("val_loss", 0.0);
+    e.car_3d_ap40_moderate = j["car_moderate"].value("3d_ap40", 0.0);
+    e.car_bev_ap40_moderate = j["car_moderate"].value("bev_ap40", 0.0);
+    e.car_3d_ap11_moderate = j["car_moderate"].value("3d_ap11", 0.0);
+    e.mean_frame_iou = j.value("mean_frame_iou", 0.0);
+    if (j.contains("moderate") && j["moderate"].is_object()) {
+      for (const auto& [name, f] : j["moderate"].items())
+        e.moderate.push_back({name, f.value("3d_ap40", 0.0), f.value("bev_ap40", 0.0), f.value("3d_ap11", 0.0)});
+    }
+  }
+  return e;
 }
 
 DetectorConfig train_config(const TrainArgs& args) {
@@ -53,6 +76,10 @@ int run_train(const TrainArgs& args, const std::string& command_line) {
   if (args.data.empty()) throw invalid_input("train needs --data ROOT[:SPLIT]");
   if (args.out_dir.empty()) throw invalid_input("train needs --out DIR");
   if (!(args.dist_timeout > 0)) throw invalid_input("--dist-timeout: must be positive seconds");
+  if (args.early_stop < 0) throw invalid_input("--early-stop: must be a number of validations >= 0");
+  if (args.early_stop > 0 && args.val.empty())
+    throw invalid_input("--early-stop needs --val ROOT[:SPLIT]: it stops on the validation's AP");
+  if (!(args.early_stop_delta >= 0)) throw invalid_input("--early-stop-delta: must be AP points >= 0");
   Detector::check_device(args.device);
   if (args.local_ranks > 0) {
     if (args.world_size >= 0 || args.rank >= 0 || !args.master.empty())
@@ -71,6 +98,7 @@ int run_train(const TrainArgs& args, const std::string& command_line) {
   o.init = args.init;
   o.out_dir = args.out_dir;
   o.val_every = args.val_every;
+  o.early_stop = {args.early_stop, args.early_stop_delta};
   o.resume = args.resume;
   o.checkpoint_minutes = args.checkpoint_minutes;
   o.seed = static_cast<uint64_t>(args.seed);
@@ -91,6 +119,7 @@ int run_train(const TrainArgs& args, const std::string& command_line) {
       std::fprintf(stderr, "warning: %s is not valid JSON; starting a new epoch list\n", epochs_path.c_str());
     }
   }
+  for (const nlohmann::json& e : epochs) o.earlier_epochs.push_back(epoch_record(e));
   nlohmann::json progress = {{"step_name", "train"}, {"epochs_done", epochs}};
   o.on_progress = [&](const TrainProgress& p) {
     progress.update({{"epoch", p.epoch},
@@ -147,6 +176,18 @@ int run_train(const TrainArgs& args, const std::string& command_line) {
   }
   std::printf("%s after %zu epochs in %.1f s: %s\n", r.cancelled ? "cancelled" : "trained", r.epochs.size(), r.seconds,
               r.checkpoint.c_str());
+  if (r.stopped_early) {
+    std::vector<EpochRecord> all = o.earlier_epochs;
+    all.insert(all.end(), r.epochs.begin(), r.epochs.end());
+    const EpochRecord* best = nullptr;
+    for (const EpochRecord& e : all)
+      if (e.validated && (best == nullptr || e.car_3d_ap40_moderate > best->car_3d_ap40_moderate)) best = &e;
+    std::printf(
+        "stopped early at epoch %d of %d: Car moderate 3D AP40 best %.2f at epoch %d, no gain of %.2f over "
+        "the last %d validations\n",
+        all.empty() ? 0 : all.back().epoch, o.config.epochs, best ? best->car_3d_ap40_moderate : 0.0,
+        best ? best->epoch : 0, o.early_stop.min_delta, o.early_stop.patience);
+  }
   for (const EpochRecord& e : r.epochs) {
     std::printf("epoch %d: train loss %.4f", e.epoch, e.train_loss);
     if (e.validated) {

@@ -131,7 +131,7 @@ std::string verified_checkpoint(const json& m, const SpecContext& context, const
 json normalise_train(const json& body, const SpecContext& context) {
   allow_only(body, "train job",
              {"kind", "config", "set", "data", "val", "epochs", "batch_size", "seed", "max_frames", "val_every",
-              "checkpoint_minutes", "resume_from", "bank", "negatives", "init", "workers"});
+              "checkpoint_minutes", "resume_from", "bank", "negatives", "init", "workers", "early_stop"});
   json out = {{"kind", "train"}};
   std::string config_name = text(body, "config", "train job", "cpu_default_roi");
   const std::string config_asked = config_name;  // as the request named it, for messages (never a resolved path)
@@ -206,6 +206,21 @@ json normalise_train(const json& body, const SpecContext& context) {
   out["seed"] = integer(body, "seed", "train job", 0, 0, 1L << 40);
   out["max_frames"] = integer(body, "max_frames", "train job", 0, 0, 1000000);
   out["val_every"] = integer(body, "val_every", "train job", 1, 1, 1000);
+  // Early stopping on the validation (voxeld train --early-stop): {"patience": validations, "min_delta": AP points}.
+  if (body.contains("early_stop")) {
+    const json& e = body["early_stop"];
+    if (!e.is_object()) bad("early_stop must be {\"patience\": N, \"min_delta\": AP points}");
+    allow_only(e, "early_stop", {"patience", "min_delta"});
+    if (out["val"].empty()) invalid("early_stop needs 'val': it stops on the validation's Car moderate 3D AP40");
+    const long patience = integer(e, "patience", "early_stop", 3, 1, 1000);
+    double min_delta = 1.0;
+    if (e.contains("min_delta")) {
+      if (!e["min_delta"].is_number()) bad("early_stop.min_delta must be a number of AP points");
+      min_delta = e["min_delta"].get<double>();
+      if (!(min_delta >= 0 && min_delta <= 100)) invalid("early_stop.min_delta must be in [0, 100] AP points");
+    }
+    out["early_stop"] = {{"patience", patience}, {"min_delta", min_delta}};
+  }
   // Data-parallel ranks on this machine (voxeld train --local-ranks), each with the server's --job-threads.
   out["workers"] = integer(body, "workers", "train job", 1, 1, 16);
   double minutes = 2;
@@ -368,6 +383,13 @@ std::vector<JobCommand> job_commands(const json& request, const std::string& job
                                          std::to_string(request["max_frames"].get<long>()), "--val-every",
                                          std::to_string(request["val_every"].get<long>()), "--checkpoint-minutes",
                                          minutes, "--threads", std::to_string(threads), "--progress-file", progress});
+    if (request.contains("early_stop")) {
+      char delta[32];
+      std::snprintf(delta, sizeof(delta), "%g", request["early_stop"]["min_delta"].get<double>());
+      train.args.insert(
+          train.args.end(),
+          {"--early-stop", std::to_string(request["early_stop"]["patience"].get<long>()), "--early-stop-delta", delta});
+    }
     if (resume) train.args.push_back("--resume");
     // Requests stored before data-parallel jobs have no workers: one process.
     const long workers = request.value("workers", 1L);

@@ -3,8 +3,11 @@
 #include <gtest/gtest.h>
 
 #include <array>
+#include <atomic>
+#include <chrono>
 #include <filesystem>
 #include <nlohmann/json.hpp>
+#include <thread>
 
 #include "support/server_process.h"
 #include "support/test_support.h"
@@ -172,6 +175,56 @@ TEST_F(Client, ReproducesTable1RowsThroughTheJobApi) {
   ASSERT_EQ(r.exit_code, 0) << r.err;
   EXPECT_NE(r.err.find("row (e) seed 2 train: job 5 (done before)"), std::string::npos) << r.err;
   EXPECT_EQ(json::parse(run_client(url_ + " jobs list --json").out)["jobs"].size(), 6u);  // nothing ran again
+}
+
+// Training every row to its plateau: each epoch validated, the learning curve in the report and as a picture; a row
+// whose train job was cancelled part-way is resumed from its checkpoint by --resume, not trained again.
+TEST_F(Client, ReproducesTable1ToThePlateauAndResumesACancelledRow) {
+  const std::string out = dir_.file("t1/table1.md");
+  const std::string args = url_ +
+                           " --api-key ck reproduce-table1 --rows a --frames 16 --epochs 4 --patience 1 "
+                           "--min-delta 100 --real none --out " +
+                           out;
+  std::atomic<bool> cancelled{false};
+  std::thread canceller([&] {
+    httplib::Client c = server_->client();
+    const httplib::Headers auth = {{"Authorization", "Bearer ck"}};
+    for (int i = 0; i < 1200 && !cancelled; ++i) {
+      auto r = c.Get("/v1/jobs/1", auth);
+      if (r && r->status == 200 && json::parse(r->body)["progress"].value("step", 0) >= 1) {
+        auto k = c.Delete("/v1/jobs/1", auth);  // cancel
+        cancelled = k && (k->status == 202 || k->status == 200);
+      }
+      std::this_thread::sleep_for(std::chrono::milliseconds(100));
+    }
+  });
+  RunResult r = run_client(args);
+  canceller.join();
+  ASSERT_TRUE(cancelled);
+  EXPECT_EQ(r.exit_code, 1) << r.err;  // the row's job did not succeed
+  EXPECT_NE(r.err.find("row (a) seed 1 train: job 1 cancelled"), std::string::npos) << r.err;
+  r = run_client(args + " --resume");
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  EXPECT_NE(r.err.find("row (a) seed 1 train: job 1 (cancelled, resumed)"), std::string::npos) << r.err;
+  const json jobs = json::parse(run_client(url_ + " jobs list --json").out)["jobs"];
+  EXPECT_EQ(jobs.size(), 2u);  // the train job, resumed, and its eval
+  const json train = json::parse(run_client(url_ + " jobs show 1").out);
+  const json& epochs = train["epochs"];
+  ASSERT_GE(epochs.size(), 2u) << train.dump(1);
+  ASSERT_LE(epochs.size(), 4u);
+  long samples = 0;
+  for (const json& e : epochs) {
+    EXPECT_TRUE(e.contains("car_moderate")) << e.dump();  // validated every epoch
+    EXPECT_GT(e["samples"].get<long>(), samples);
+    samples = e["samples"].get<long>();
+  }
+  const std::string md = testing::read_text(out);
+  EXPECT_NE(md.find("trained to its plateau"), std::string::npos) << md;
+  EXPECT_NE(md.find("## Learning curves"), std::string::npos) << md;
+  EXPECT_NE(md.find("- (a) seed 1: " + std::to_string(epochs[0]["samples"].get<long>()) + ": "), std::string::npos)
+      << md;
+  EXPECT_NE(md.find("mean IoU (seed 0.644)"), std::string::npos) << md;
+  EXPECT_EQ(testing::read_text(dir_.file("t1/table1_a_curve.png")).substr(1, 3), "PNG");
 }
 
 TEST_F(Client, EachKindOfFailureHasItsExitCode) {

@@ -492,6 +492,15 @@ TEST_F(Jobs, BadRequestsAreJsonErrorsNamingTheProblem) {
   check(post({{"kind", "train"}, {"data", synth}, {"set", {{"aug_bank_objects", 4}}}}), 422, "needs 'bank'");
   check(post({{"kind", "train"}, {"data", synth}, {"set", {{"aug_negative_objects", 2}}}}), 422, "needs 'negatives'");
   check(post({{"kind", "train"}, {"data", synth}, {"negatives", 3}}), 400, "negatives must be a list");
+  // Early stopping needs a validation to stop on.
+  check(post({{"kind", "train"}, {"data", synth}, {"early_stop", {{"patience", 3}}}}), 422, "early_stop needs 'val'");
+  check(post({{"kind", "train"}, {"data", synth}, {"val", synth}, {"early_stop", 3}}), 400, "early_stop must be");
+  check(post({{"kind", "train"}, {"data", synth}, {"val", synth}, {"early_stop", {{"patience", 0}}}}), 422,
+        "early_stop.patience = 0 is outside [1, 1000]");
+  check(post({{"kind", "train"}, {"data", synth}, {"val", synth}, {"early_stop", {{"min_delta", "1"}}}}), 400,
+        "early_stop.min_delta must be a number");
+  check(post({{"kind", "train"}, {"data", synth}, {"val", synth}, {"early_stop", {{"wait", 3}}}}), 400,
+        "early_stop: unknown field 'wait'");
   check(post({{"kind", "train"}, {"config", "cpu_three_class_roi"}, {"data", synth}}), 422,
         "config cpu_three_class_roi with its set) needs 'bank'");
   check(post({{"kind", "train"}, {"data", synth}, {"bank", synth}}), 400, "bank[0] must be a real KITTI tree");

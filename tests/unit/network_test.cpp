@@ -547,3 +547,41 @@ TEST(Zoo, CommittedModelsMatchTheirCards) {
 
 }  // namespace
 }  // namespace voxeld
+
+namespace voxeld {
+namespace {
+
+// The early-stopping rule (TrainOptions::early_stop) on validation histories: the best 3D AP40 of the last
+// `patience` validations against the best before them.
+std::vector<EpochRecord> validations(const std::vector<double>& ap) {
+  std::vector<EpochRecord> out;
+  for (size_t i = 0; i < ap.size(); ++i) {
+    EpochRecord e;
+    e.epoch = static_cast<int>(i) + 1;
+    e.validated = ap[i] >= 0;  // -1: an epoch without validation
+    e.car_3d_ap40_moderate = std::max(0.0, ap[i]);
+    out.push_back(e);
+  }
+  return out;
+}
+
+TEST(EarlyStop, StopsOnlyWhenTheLastValidationsGainLessThanTheDelta) {
+  const EarlyStop rule{3, 1.0};
+  EXPECT_FALSE(plateaued(validations({10, 20, 30}), rule));           // too few validations to judge
+  EXPECT_FALSE(plateaued(validations({10, 20, 30, 30.5}), rule));     // the last 3 gained 20.5 over the first
+  EXPECT_TRUE(plateaued(validations({30, 30.2, 30.5, 30.9}), rule));  // gained 0.9
+  EXPECT_FALSE(plateaued(validations({30, 30.2, 30.5, 31}), rule));   // exactly the delta counts as a gain
+  EXPECT_TRUE(plateaued(validations({10, 30, 29, 28, 30.9}), rule));  // best 30 not beaten by 1 in the last 3
+  EXPECT_FALSE(plateaued(validations({10, 30, 29, 28, 31}), rule));   // exactly the delta counts as a gain
+  EXPECT_TRUE(plateaued(validations({30, 10, 10, 10}), rule));        // a fall is no gain
+  // Epochs without a validation do not count; a run that has learnt nothing yet goes on.
+  EXPECT_FALSE(plateaued(validations({10, -1, 10, -1, 10}), rule));
+  EXPECT_TRUE(plateaued(validations({10, -1, 10, -1, 10, 10}), rule));
+  EXPECT_FALSE(plateaued(validations({0, 0, 0, 0, 0}), rule));
+  EXPECT_FALSE(plateaued(validations({10, 10, 10, 10, 10}), EarlyStop{0, 1.0}));  // off
+  EXPECT_FALSE(plateaued(validations({10, 10}), EarlyStop{1, 0.0}));  // delta 0: an equal AP gains the delta
+  EXPECT_TRUE(plateaued(validations({10, 9.99}), EarlyStop{1, 0.0}));
+}
+
+}  // namespace
+}  // namespace voxeld
