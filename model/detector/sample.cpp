@@ -92,6 +92,21 @@ PointCloud remove_inside(const PointCloud& points, const std::vector<Box3D>& box
   return out;
 }
 
+std::vector<Box3D> boxes_of(const std::vector<GroundTruth>& gt) {
+  std::vector<Box3D> out;
+  for (const GroundTruth& g : gt) out.push_back(g.box);
+  return out;
+}
+
+// Pasting `count` bank objects of the config's classes.
+sim::PasteOptions paste_options(const DetectorConfig& c, int count) {
+  sim::PasteOptions paste;
+  paste.count = count;
+  paste.types.clear();
+  for (const AnchorClass& k : c.classes) paste.types.push_back(k.name);
+  return paste;
+}
+
 }  // namespace
 
 void augment(Sample& s, const DetectorConfig& c, const GtDatabase* db, sim::Rng& rng, const sim::ObjectBank* bank,
@@ -127,12 +142,8 @@ void augment(Sample& s, const DetectorConfig& c, const GtDatabase* db, sim::Rng&
 
   // Real objects from the bank, placed as the sensor would have seen them there.
   if (bank != nullptr && c.aug_bank_objects > 0 && s.ground) {
-    std::vector<Box3D> occupied;
-    for (const GroundTruth& g : s.gt) occupied.push_back(g.box);
-    sim::PasteOptions paste;
-    paste.count = c.aug_bank_objects;
-    paste.types.clear();
-    for (const AnchorClass& k : c.classes) paste.types.push_back(k.name);
+    std::vector<Box3D> occupied = boxes_of(s.gt);
+    const sim::PasteOptions paste = paste_options(c, c.aug_bank_objects);
     for (const sim::PlacedObject& p : sim::paste_from_bank(s.points, occupied, *bank, *s.ground, paste, rng)) {
       for (size_t k = 0; k < c.classes.size(); ++k)
         if (c.classes[k].name == p.type) s.gt.push_back({p.box, static_cast<int>(k)});
@@ -168,12 +179,8 @@ void augment(Sample& s, const DetectorConfig& c, const GtDatabase* db, sim::Rng&
   // Hard negatives, once every object has its place: real clutter a model read as an object, placed as the bank's
   // objects are (clear of every box and of the scene's above-ground points) but given no label.
   if (negatives != nullptr && c.aug_negative_objects > 0 && s.ground) {
-    std::vector<Box3D> occupied;
-    for (const GroundTruth& g : s.gt) occupied.push_back(g.box);
-    sim::PasteOptions paste;
-    paste.count = c.aug_negative_objects;
-    paste.types.clear();
-    for (const AnchorClass& k : c.classes) paste.types.push_back(k.name);
+    std::vector<Box3D> occupied = boxes_of(s.gt);
+    const sim::PasteOptions paste = paste_options(c, c.aug_negative_objects);
     sim::paste_from_bank(s.points, occupied, *negatives, *s.ground, paste, rng);
   }
 

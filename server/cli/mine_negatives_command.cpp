@@ -8,6 +8,7 @@
 #include "detector/sample.h"
 #include "kitti/dataset.h"
 #include "net/detector.h"
+#include "sim/synth_kitti.h"
 
 namespace fs = std::filesystem;
 
@@ -28,12 +29,7 @@ int run_mine_negatives(const MineNegativesArgs& args) {
   DetectOptions options;
   options.score_threshold = args.score;
   const fs::path training = fs::path(args.out_dir) / "training";
-  std::error_code ec;
-  for (const char* sub : {"velodyne", "label_2", "calib"}) {
-    fs::create_directories(training / sub, ec);
-    if (ec) throw io_error((training / sub).string() + ": cannot create directory: " + ec.message());
-  }
-  fs::create_directories(fs::path(args.out_dir) / "ImageSets", ec);
+  sim::make_tree_dirs(args.out_dir, {"velodyne", "label_2", "calib"});
   std::string list, sources;
   size_t negatives = 0, frames_with = 0;
   for (size_t i = 0; i < ids.size(); ++i) {

@@ -9,6 +9,7 @@
 #include "geometry/registration.h"
 #include "kitti/dataset.h"
 #include "net/detector.h"
+#include "sim/synth_kitti.h"
 
 namespace fs = std::filesystem;
 
@@ -77,12 +78,7 @@ int run_pseudo_label(const PseudoLabelArgs& args) {
   DetectOptions options;
   options.score_threshold = args.ignore;  // everything that may become a label or an ignored region
   const fs::path training = fs::path(args.out_dir) / "training";
-  std::error_code ec;
-  for (const char* sub : {"velodyne", "label_2", "calib"}) {
-    fs::create_directories(training / sub, ec);
-    if (ec) throw io_error((training / sub).string() + ": cannot create directory: " + ec.message());
-  }
-  fs::create_directories(fs::path(args.out_dir) / "ImageSets", ec);
+  sim::make_tree_dirs(args.out_dir, {"velodyne", "label_2", "calib"});
   // Every scan's detections first: the temporal check reads a scan's neighbours.
   std::vector<std::vector<Detection>> detections;
   std::vector<PointCloud> clouds;
