@@ -351,7 +351,8 @@ int reproduce_table1(Api& api, const Table1Options& o) {
   if (o.patience > 0) {
     md << "trained to its plateau: validated on SynthKITTI val after every epoch and stopped once its Car moderate "
        << "3D AP40 had not gained " << fixed(o.min_delta) << " points over the last " << o.patience
-       << " validations, at most " << o.epochs << " epochs (the one-cycle schedule spans the cap)";
+       << " validations, at most " << o.epochs << " epochs (the one-cycle schedule spans the cap; no stop before "
+       << "its learning rate starts to fall, at 40% of it)";
   } else {
     md << o.epochs << (o.epochs == 1 ? " epoch" : " epochs");
   }

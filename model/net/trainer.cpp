@@ -261,6 +261,7 @@ bool plateaued(const std::vector<EpochRecord>& epochs, const EarlyStop& rule) {
   std::vector<double> ap;
   for (const EpochRecord& e : epochs)
     if (e.validated) ap.push_back(e.car_3d_ap40_moderate);
+  if (epochs.empty() || epochs.back().epoch < rule.min_epochs) return false;
   const size_t recent = static_cast<size_t>(rule.patience);
   if (ap.size() <= recent) return false;
   const double best_before = *std::max_element(ap.begin(), ap.end() - static_cast<long>(recent));
@@ -553,6 +554,10 @@ TrainResult train_detector(const TrainOptions& o) {
   };
 
   const bool early_stopping = o.early_stop.patience > 0 && !o.val.empty();
+  EarlyStop stop_rule = o.early_stop;
+  const int falling_from = c.optimizer == OptimizerKind::Sgd ? (c.lr_decay_epoch < c.epochs ? c.lr_decay_epoch + 1 : 0)
+                                                             : static_cast<int>(std::ceil(0.4 * c.epochs));
+  stop_rule.min_epochs = std::max(stop_rule.min_epochs, falling_from);
   // Whether the run stops here (early stopping); every rank learns rank 0's verdict in one collective.
   auto agreed_stop = [&](bool stop) {
     if (!early_stopping || !parallel) return stop;
@@ -635,7 +640,7 @@ TrainResult train_detector(const TrainOptions& o) {
     if (rec.validated) write_validation_plot((fs::path(o.out_dir) / "validation.png").string(), history);
     epoch_sums = LossSums{};
     epoch_start = Clock::now();
-    const bool stop = early_stopping && rec.validated && plateaued(history, o.early_stop);
+    const bool stop = early_stopping && rec.validated && plateaued(history, stop_rule);
     if (stop && epoch < c.epochs) {
       std::fprintf(
           stderr,
@@ -670,7 +675,7 @@ TrainResult train_detector(const TrainOptions& o) {
   std::unique_ptr<torch::autograd::profiler::RecordProfile> trace;
   if (parallel) parallel->reset_stats();  // the step loop's collectives only
   // A resumed run that had already plateaued (stopped early, then resumed) has nothing left to train.
-  result.stopped_early = early_stopping && plateaued(o.earlier_epochs, o.early_stop);
+  result.stopped_early = early_stopping && plateaued(o.earlier_epochs, stop_rule);
   while (!result.stopped_early) {
     if (trace_path != nullptr && lead && steps_done_here == 2)
       trace = std::make_unique<torch::autograd::profiler::RecordProfile>(std::string(trace_path));

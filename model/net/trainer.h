@@ -49,10 +49,13 @@ struct EpochRecord {
 
 // Early stopping on the validation: the run stops at the end of an epoch once the best Car moderate 3D AP40 has not
 // risen by min_delta over the last `patience` validations. The config's epochs stay the cap (and set the schedule).
-// A run whose validations are all 0 has learnt nothing yet (warm-up) and goes on.
+// A run whose validations are all 0 has learnt nothing yet and goes on; so does one before min_epochs, which the
+// trainer sets to where the schedule's learning rate starts to fall (one-cycle's peak at 40% of the epochs, SGD's
+// decay): while it still rises the validation dips and recovers.
 struct EarlyStop {
   int patience = 0;        // validations; 0 = off
   double min_delta = 1.0;  // AP points
+  int min_epochs = 0;      // no stop before the end of this epoch
 };
 
 // Whether the validated epochs among `epochs` (in order) have reached the plateau `rule` describes.

@@ -64,7 +64,8 @@ struct Frame {
                   cv::LINE_AA);
     }
     cv::rectangle(image, to_pixel(axes.x_min, axes.y_max), to_pixel(axes.x_max, axes.y_min), ink, 1);
-    cv::putText(image, axes.title, {kLeft, 25}, cv::FONT_HERSHEY_SIMPLEX, 0.55, ink, 1, cv::LINE_AA);
+    // Above the y label, which may be wider than the left margin.
+    cv::putText(image, axes.title, {kLeft, 17}, cv::FONT_HERSHEY_SIMPLEX, 0.55, ink, 1, cv::LINE_AA);
     cv::putText(image, axes.x_label, {kWidth / 2 - 30, kHeight - 12}, cv::FONT_HERSHEY_SIMPLEX, 0.45, ink, 1,
                 cv::LINE_AA);
     cv::putText(image, axes.y_label, {5, kTop - 8}, cv::FONT_HERSHEY_SIMPLEX, 0.45, ink, 1, cv::LINE_AA);

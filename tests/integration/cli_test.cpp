@@ -345,29 +345,30 @@ TEST(CliDetect, DamagedCheckpointIsAClearError) {
 }
 
 // Early stopping: a fine-tuning run validated every epoch stops once its Car moderate 3D AP40 gains less than the
-// delta over the patience (here any gain below 100 points after one validation: epoch 2 of a cap of 5), with its
-// learning curve; a resume of the stopped run trains nothing more.
+// delta over the patience (here any gain below 100 points after one validation), but not before one-cycle's
+// learning rate starts to fall (epoch 4 of a cap of 10), with its learning curve; a resume of the stopped run trains
+// nothing more.
 TEST(CliTrain, EarlyStopEndsARunAtItsPlateauAndAResumeTrainsNoMore) {
   testing::TempDir out;
   RunResult r = run_voxeld("simulate --out " + out.file("synth") + " --frames 12 --seed 33 --no-images");
   ASSERT_EQ(r.exit_code, 0) << r.output;
   const std::string train = "train --config cpu_default --init " + kZooModel + " --data " + out.file("synth") +
-                            ":train --val " + out.file("synth") + ":val --max-frames 4 --epochs 5 --early-stop 1 " +
+                            ":train --val " + out.file("synth") + ":val --max-frames 4 --epochs 10 --early-stop 1 " +
                             "--early-stop-delta 100 --set lr=0.0001 --out " + out.file("run");
   r = run_voxeld(train);
   ASSERT_EQ(r.exit_code, 0) << r.output;
-  EXPECT_NE(r.output.find("stopped early at epoch 2 of 5"), std::string::npos) << r.output;
+  EXPECT_NE(r.output.find("stopped early at epoch 4 of 10"), std::string::npos) << r.output;
   const nlohmann::json epochs = nlohmann::json::parse(text::read_file(out.file("run/epochs.json")));
-  ASSERT_EQ(epochs.size(), 2u) << epochs.dump(1);
+  ASSERT_EQ(epochs.size(), 4u) << epochs.dump(1);
   EXPECT_GT(epochs[0]["car_moderate"]["3d_ap40"].get<double>(), 0);  // the zoo model detects from the start
-  EXPECT_EQ(epochs[1]["samples"].get<long>(), 2 * epochs[0]["samples"].get<long>());
+  EXPECT_EQ(epochs[3]["samples"].get<long>(), 4 * epochs[0]["samples"].get<long>());
   EXPECT_EQ(text::read_file(out.file("run/validation.png")).substr(1, 3), "PNG");
-  EXPECT_FALSE(std::filesystem::exists(out.file("run/epoch_3.ckpt")));
+  EXPECT_FALSE(std::filesystem::exists(out.file("run/epoch_5.ckpt")));
   r = run_voxeld(train + " --resume");
   ASSERT_EQ(r.exit_code, 0) << r.output;
   EXPECT_NE(r.output.find("0 steps"), std::string::npos) << r.output;
-  EXPECT_NE(r.output.find("stopped early at epoch 2 of 5"), std::string::npos) << r.output;
-  EXPECT_EQ(nlohmann::json::parse(text::read_file(out.file("run/epochs.json"))).size(), 2u);
+  EXPECT_NE(r.output.find("stopped early at epoch 4 of 10"), std::string::npos) << r.output;
+  EXPECT_EQ(nlohmann::json::parse(text::read_file(out.file("run/epochs.json"))).size(), 4u);
   r = run_voxeld("train --config cpu_default --data " + out.file("synth") + " --early-stop 3 --out " +
                  out.file("run2"));
   EXPECT_EQ(r.exit_code, 2);

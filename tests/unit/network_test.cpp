@@ -581,6 +581,9 @@ TEST(EarlyStop, StopsOnlyWhenTheLastValidationsGainLessThanTheDelta) {
   EXPECT_FALSE(plateaued(validations({10, 10, 10, 10, 10}), EarlyStop{0, 1.0}));  // off
   EXPECT_FALSE(plateaued(validations({10, 10}), EarlyStop{1, 0.0}));  // delta 0: an equal AP gains the delta
   EXPECT_TRUE(plateaued(validations({10, 9.99}), EarlyStop{1, 0.0}));
+  // Not before min_epochs (the trainer's: where the learning rate starts to fall).
+  EXPECT_FALSE(plateaued(validations({10, 5, 5, 5}), EarlyStop{3, 1.0, 5}));
+  EXPECT_TRUE(plateaued(validations({10, 5, 5, 5, 5}), EarlyStop{3, 1.0, 5}));
 }
 
 }  // namespace
