@@ -100,10 +100,10 @@ Losses compute_losses(const DetectorConfig& c, const HeadOutput& out, const Targ
 
 }  // namespace net
 
-net::RoiLosses net::second_stage_losses(VoxelNetImpl& network, const AnchorSet& anchors, const FirstStageOutput& first,
-                                        const std::vector<FrameBoxes>& gt_boxes, std::vector<sim::Rng>& frame_rngs,
-                                        const CountSum& sum) {
-  const DetectorConfig& c = network.config;
+std::vector<std::vector<RoiTarget>> net::sample_rois(const DetectorConfig& c, const AnchorSet& anchors,
+                                                     const FirstStageOutput& first,
+                                                     const std::vector<FrameBoxes>& gt_boxes,
+                                                     std::vector<sim::Rng>& frame_rngs) {
   if (frame_rngs.size() != gt_boxes.size()) throw invalid_input("second stage losses: one random stream a frame");
   RoiSampling sampling;
   sampling.rois_per_frame = c.roi_per_frame;
@@ -112,18 +112,28 @@ net::RoiLosses net::second_stage_losses(VoxelNetImpl& network, const AnchorSet& 
   sampling.cls_bg_iou = c.roi_confidence_iou[0];
   sampling.cls_fg_iou = c.roi_confidence_iou[1];
   sampling.hard_bg_iou = c.roi_hard_bg_iou;
-  std::vector<RoiTarget> targets;
-  std::vector<std::vector<Box3D>> rois(gt_boxes.size());
+  std::vector<std::vector<RoiTarget>> rois(gt_boxes.size());
   for (size_t f = 0; f < gt_boxes.size(); ++f) {
     RECORD_FUNCTION("voxeld::proposals_and_sampling", c10::ArrayRef<c10::IValue>{});
     std::vector<Box3D> proposals;
     for (const Detection& d : proposals_of(c, anchors, first.head, static_cast<int64_t>(f), c.proposals_train))
       proposals.push_back(d.box);
     // Each frame its own stream: the RoIs a frame samples do not depend on the frames batched with it.
-    auto sampled = sample_roi_targets(proposals, gt_boxes[f].objects, sampling, frame_rngs[f], gt_boxes[f].ignored);
-    for (RoiTarget& t : sampled) {
+    rois[f] = sample_roi_targets(proposals, gt_boxes[f].objects, sampling, frame_rngs[f], gt_boxes[f].ignored);
+  }
+  return rois;
+}
+
+net::RoiLosses net::second_stage_losses(VoxelNetImpl& network, const FirstStageOutput& first,
+                                        const std::vector<std::vector<RoiTarget>>& rois_per_frame,
+                                        const CountSum& sum) {
+  const DetectorConfig& c = network.config;
+  std::vector<RoiTarget> targets;
+  std::vector<std::vector<Box3D>> rois(rois_per_frame.size());
+  for (size_t f = 0; f < rois_per_frame.size(); ++f) {
+    for (const RoiTarget& t : rois_per_frame[f]) {
       rois[f].push_back(t.roi);
-      targets.push_back(std::move(t));
+      targets.push_back(t);
     }
   }
   RoiLossCounts counts;
@@ -142,6 +152,12 @@ net::RoiLosses net::second_stage_losses(VoxelNetImpl& network, const AnchorSet& 
   RECORD_FUNCTION("voxeld::roi_head", c10::ArrayRef<c10::IValue>{});
   const RoiHeadOutput out = network.second_stage(first, batch.rois, batch.batch);
   return roi_losses(out, targets, c.weight_roi_confidence, c.weight_roi_regression, c.weight_roi_corner, &counts);
+}
+
+net::RoiLosses net::second_stage_losses(VoxelNetImpl& network, const AnchorSet& anchors, const FirstStageOutput& first,
+                                        const std::vector<FrameBoxes>& gt_boxes, std::vector<sim::Rng>& frame_rngs,
+                                        const CountSum& sum) {
+  return second_stage_losses(network, first, sample_rois(network.config, anchors, first, gt_boxes, frame_rngs), sum);
 }
 
 net::Losses net::detector_losses(VoxelNetImpl& network, const AnchorSet& anchors, const FirstStageOutput& out,

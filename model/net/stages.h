@@ -253,6 +253,13 @@ struct FrameBoxes {
 RoiLosses second_stage_losses(VoxelNetImpl& network, const AnchorSet& anchors, const FirstStageOutput& first,
                               const std::vector<FrameBoxes>& gt_boxes, std::vector<sim::Rng>& frame_rngs,
                               const CountSum& sum = {});
+// Its two parts: each frame's RoIs sampled from its proposals and ground truth, and the loss on given RoIs (which
+// lets a check train two paths on the same RoIs, where the last bits of a proposal's score decide the sample).
+std::vector<std::vector<RoiTarget>> sample_rois(const DetectorConfig& c, const AnchorSet& anchors,
+                                                const FirstStageOutput& first, const std::vector<FrameBoxes>& gt_boxes,
+                                                std::vector<sim::Rng>& frame_rngs);
+RoiLosses second_stage_losses(VoxelNetImpl& network, const FirstStageOutput& first,
+                              const std::vector<std::vector<RoiTarget>>& rois, const CountSum& sum = {});
 // Both stages' loss of a batch: compute_losses, plus second_stage_losses where the config has a RoI head.
 Losses detector_losses(VoxelNetImpl& network, const AnchorSet& anchors, const FirstStageOutput& out,
                        const TargetBatch& targets, const std::vector<FrameBoxes>& gt_boxes,

@@ -167,12 +167,16 @@ RealBatch real_batch(const DetectorConfig& c) {
 }
 
 // One training step's loss and every parameter's gradient, through the fused kernels or the reference. With
-// first_stage_only the dense head's loss alone.
+// first_stage_only the dense head's loss alone. The second stage trains on `rois` where given, else on RoIs sampled
+// from this path's proposals, which it returns there: which near-equal proposal makes the cut, or which RoI falls
+// on which side of an IoU threshold, turns on the last bits of the first stage's output, and those differ between
+// the paths (and between CPUs: the kernels' AVX-512 and AVX2 clones, and LibTorch's own, round differently).
 struct StepGradients {
   double loss = 0;
   std::vector<std::pair<std::string, torch::Tensor>> gradients;
 };
-StepGradients step_gradients(Detector& detector, const RealBatch& batch, bool fused, bool first_stage_only) {
+StepGradients step_gradients(Detector& detector, const RealBatch& batch, bool fused, bool first_stage_only,
+                             std::vector<std::vector<RoiTarget>>& rois) {
   auto& impl = detector.impl();
   auto& net = impl.network;
   net->train();
@@ -190,9 +194,11 @@ StepGradients step_gradients(Detector& detector, const RealBatch& batch, bool fu
   const auto out = net->forward(make_voxel_batch(voxels, impl.config));
   std::vector<sim::Rng> rngs;
   for (size_t i = 0; i < batch.clouds.size(); ++i) rngs.push_back(sim::Rng::stream(1, i));
-  const Losses l = first_stage_only ? compute_losses(impl.config, out.head, make_target_batch(targets))
-                                    : detector_losses(*net, impl.anchors, out, make_target_batch(targets),
-                                                      class_boxes(batch.gt), rngs);
+  Losses l = compute_losses(impl.config, out.head, make_target_batch(targets));
+  if (!first_stage_only && impl.config.roi_head) {
+    if (rois.empty()) rois = sample_rois(impl.config, impl.anchors, out, class_boxes(batch.gt), rngs);
+    l.total = l.total + second_stage_losses(*net, out, rois).total;
+  }
   l.total.backward();
   StepGradients s;
   s.loss = l.total.item<double>();
@@ -202,8 +208,9 @@ StepGradients step_gradients(Detector& detector, const RealBatch& batch, bool fu
 }
 
 void expect_same_gradients(Detector& detector, const RealBatch& batch, bool first_stage_only, const std::string& what) {
-  const StepGradients reference = step_gradients(detector, batch, false, first_stage_only);
-  const StepGradients fused = step_gradients(detector, batch, true, first_stage_only);
+  std::vector<std::vector<RoiTarget>> rois;  // the reference's, then the fused path's too
+  const StepGradients reference = step_gradients(detector, batch, false, first_stage_only, rois);
+  const StepGradients fused = step_gradients(detector, batch, true, first_stage_only, rois);
   EXPECT_NEAR(fused.loss, reference.loss, 1e-5 * std::abs(reference.loss)) << what;
   ASSERT_EQ(fused.gradients.size(), reference.gradients.size()) << what;
   ASSERT_GT(reference.gradients.size(), 10u) << what;
