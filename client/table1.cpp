@@ -63,6 +63,7 @@ struct Measured {
   long seed = 0;
   double train_seconds = 0;
   json epochs = json::array();  // the train job's epoch records (validations with --patience)
+  std::string curve_png;        // the learning curve's file name beside the report (with --patience)
   json synth, real;             // eval reports (null when not run)
   std::vector<std::string> commands;
 };
@@ -298,8 +299,8 @@ int reproduce_table1(Api& api, const Table1Options& o) {
       m.commands = commands_of(trained);
       m.epochs = trained.value("epochs", json::array());
       if (o.patience > 0) {
-        const std::string suffix = k == 0 ? "" : "_" + std::to_string(m.seed);
-        fetch_artifact(api, m.train_job, "validation.png", figures / (stem + "_" + row.id + suffix + "_curve.png"));
+        m.curve_png = stem + "_" + row.id + (k == 0 ? "" : "_" + std::to_string(m.seed)) + "_curve.png";
+        fetch_artifact(api, m.train_job, "validation.png", figures / m.curve_png);
       }
       const json model = {{"job", m.train_job}};
       const json synth_eval = run_job(api, manifest,
@@ -392,12 +393,9 @@ int reproduce_table1(Api& api, const Table1Options& o) {
     md << "\n## Learning curves\n\nCar moderate 3D AP40 on SynthKITTI val after each epoch, by training samples "
           "seen (the row's final figure above is its last checkpoint's, scored by the eval job):\n\n";
     for (const Row& row : rows) {
-      for (size_t k = 0; k < measured[row.id].size(); ++k) {
-        const Measured& m = measured[row.id][k];
-        const std::string suffix = k == 0 ? "" : "_" + std::to_string(m.seed);
-        md << "- (" << row.id << ") seed " << m.seed << ": " << curve_text(m.epochs, o.epochs) << " (" << stem << "_"
-           << row.id << suffix << "_curve.png)\n";
-      }
+      for (const Measured& m : measured[row.id])
+        md << "- (" << row.id << ") seed " << m.seed << ": " << curve_text(m.epochs, o.epochs) << " (" << m.curve_png
+           << ")\n";
     }
   }
   if (!o.real.empty()) {
@@ -454,11 +452,8 @@ int reproduce_table1(Api& api, const Table1Options& o) {
   md << "\n## Figures\n\n";
   if (o.patience > 0) {
     for (const Row& row : rows) {
-      for (size_t k = 0; k < measured[row.id].size(); ++k) {
-        const std::string suffix = k == 0 ? "" : "_" + std::to_string(measured[row.id][k].seed);
-        md << "![row " << row.id << " seed " << measured[row.id][k].seed << " learning curve](" << stem << "_" << row.id
-           << suffix << "_curve.png)\n";
-      }
+      for (const Measured& m : measured[row.id])
+        md << "![row " << row.id << " seed " << m.seed << " learning curve](" << m.curve_png << ")\n";
     }
     md << "\n";
   }

@@ -66,24 +66,31 @@ std::vector<std::vector<KittiObject>> temporal_pseudo_labels(const std::vector<s
   int flickered = 0;
   std::vector<std::vector<KittiObject>> out;
   for (int i = 0; i < n; ++i) {
+    // Each neighbour's boxes that may confirm one (scoring >= ignore), their centres moved into scan i's frame once.
+    struct Seen {
+      int class_index;
+      Eigen::Vector3d centre;
+    };
+    std::vector<std::vector<Seen>> neighbours;
+    for (int j = std::max(0, i - check.window); j <= std::min(n - 1, i + check.window); ++j) {
+      if (j == i) continue;
+      const Eigen::Isometry3d to_i = poses[static_cast<size_t>(i)].inverse() * poses[static_cast<size_t>(j)];
+      std::vector<Seen>& seen = neighbours.emplace_back();
+      for (const Detection& e : per_scan[static_cast<size_t>(j)])
+        if (e.score >= ignore) seen.push_back({e.class_index, to_i * Eigen::Vector3d(e.box.x, e.box.y, e.box.z)});
+    }
     std::vector<Detection> kept;
     for (const Detection& d : per_scan[static_cast<size_t>(i)]) {
       if (d.score < positive) {
         kept.push_back(d);
         continue;
       }
-      bool agreed = true;
-      for (int j = std::max(0, i - check.window); j <= std::min(n - 1, i + check.window) && agreed; ++j) {
-        if (j == i) continue;
-        const Eigen::Isometry3d to_i = poses[static_cast<size_t>(i)].inverse() * poses[static_cast<size_t>(j)];
-        bool seen = false;
-        for (const Detection& e : per_scan[static_cast<size_t>(j)]) {
-          if (e.class_index != d.class_index || e.score < ignore) continue;
-          const Eigen::Vector3d c = to_i * Eigen::Vector3d(e.box.x, e.box.y, e.box.z);
-          seen = seen || std::hypot(c.x() - d.box.x, c.y() - d.box.y) <= check.match_distance;
-        }
-        agreed = seen;
-      }
+      const bool agreed = std::all_of(neighbours.begin(), neighbours.end(), [&](const std::vector<Seen>& seen) {
+        return std::any_of(seen.begin(), seen.end(), [&](const Seen& e) {
+          return e.class_index == d.class_index &&
+                 std::hypot(e.centre.x() - d.box.x, e.centre.y() - d.box.y) <= check.match_distance;
+        });
+      });
       if (agreed) {
         kept.push_back(d);
         continue;

@@ -558,6 +558,8 @@ TrainResult train_detector(const TrainOptions& o) {
   const int falling_from = c.optimizer == OptimizerKind::Sgd ? (c.lr_decay_epoch < c.epochs ? c.lr_decay_epoch + 1 : 0)
                                                              : static_cast<int>(std::ceil(0.4 * c.epochs));
   stop_rule.min_epochs = std::max(stop_rule.min_epochs, falling_from);
+  // Every epoch's record, a resumed run's earlier ones first: early stopping and the validation curve read them.
+  std::vector<EpochRecord> history = o.earlier_epochs;
   // Whether the run stops here (early stopping); every rank learns rank 0's verdict in one collective.
   auto agreed_stop = [&](bool stop) {
     if (!early_stopping || !parallel) return stop;
@@ -635,19 +637,11 @@ TrainResult train_detector(const TrainOptions& o) {
     text::write_file_atomic(csv_path, csv);
     if (o.on_epoch) o.on_epoch(rec);
     write_loss_plot((fs::path(o.out_dir) / "losses.png").string(), result.epochs, train_points);
-    std::vector<EpochRecord> history = o.earlier_epochs;
-    history.insert(history.end(), result.epochs.begin(), result.epochs.end());
+    history.push_back(rec);
     if (rec.validated) write_validation_plot((fs::path(o.out_dir) / "validation.png").string(), history);
     epoch_sums = LossSums{};
     epoch_start = Clock::now();
-    const bool stop = early_stopping && rec.validated && plateaued(history, stop_rule);
-    if (stop && epoch < c.epochs) {
-      std::fprintf(
-          stderr,
-          "early stop after epoch %d of %d: Car moderate 3D AP40 gained less than %.2f over the last %d validations\n",
-          epoch, c.epochs, o.early_stop.min_delta, o.early_stop.patience);
-    }
-    return agreed_stop(stop);
+    return agreed_stop(early_stopping && rec.validated && plateaued(history, stop_rule));
   };
 
   // Whatever leaves this loop, the producer is stopped and joined first.
@@ -675,7 +669,7 @@ TrainResult train_detector(const TrainOptions& o) {
   std::unique_ptr<torch::autograd::profiler::RecordProfile> trace;
   if (parallel) parallel->reset_stats();  // the step loop's collectives only
   // A resumed run that had already plateaued (stopped early, then resumed) has nothing left to train.
-  result.stopped_early = early_stopping && plateaued(o.earlier_epochs, stop_rule);
+  result.stopped_early = early_stopping && plateaued(history, stop_rule);
   while (!result.stopped_early) {
     if (trace_path != nullptr && lead && steps_done_here == 2)
       trace = std::make_unique<torch::autograd::profiler::RecordProfile>(std::string(trace_path));
