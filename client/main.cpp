@@ -164,6 +164,12 @@ int main(int argc, char** argv) {
   table1->add_option("--frames", t1.frames, "SynthKITTI frames (80% train, 20% val)")->capture_default_str();
   table1->add_option("--data-seed", t1.data_seed, "SynthKITTI seed")->capture_default_str();
   table1->add_option("--epochs", t1.epochs, "Epochs of every row")->capture_default_str();
+  table1
+      ->add_option("--middle", t1.middle,
+                   "3D convolutional middle layers of rows (d)-(f): conv3d (dense, VoxelNet's) or sparse (sparse "
+                   "and submanifold convolutions, as the served models)")
+      ->check(CLI::IsMember({"conv3d", "sparse"}))
+      ->capture_default_str();
   table1->add_option("--seeds", t1.seeds, "Training seeds: the --seed-rows run with each, the others the first")
       ->delimiter(',')
       ->capture_default_str();

@@ -35,7 +35,9 @@ struct Row {
   json set;             // config overrides on top of the base config
 };
 
-std::vector<Row> table_rows() {
+// `middle`: the 3D convolutional middle layers of rows (d)-(f), dense (conv3d, VoxelNet's) or sparse (SECOND's
+// sparse and submanifold convolutions at the sites holding points, as the served models; 2.3x faster to train here).
+std::vector<Row> table_rows(const std::string& middle) {
   auto with = [](json base, const json& more) {
     for (const auto& [k, v] : more.items()) base[k] = v;
     base["aug_flip"] = "false";
@@ -49,11 +51,11 @@ std::vector<Row> table_rows() {
       {'b', "Single-layer VFE", "81.12", with({{"vfe", "single"}, {"middle", "none"}}, kNoAugmentation)},
       {'c', "Stacked VFE layers", "84.62", with({{"vfe", "stacked"}, {"middle", "none"}}, kNoAugmentation)},
       {'d', "+ 3D convolutional middle layers", "87.45",
-       with({{"vfe", "stacked"}, {"middle", "conv3d"}}, kNoAugmentation)},
+       with({{"vfe", "stacked"}, {"middle", middle}}, kNoAugmentation)},
       {'e', "VoxelNet (+ the seed's augmentation)", "89.60",
-       with({{"vfe", "stacked"}, {"middle", "conv3d"}}, kSeedAugmentation)},
+       with({{"vfe", "stacked"}, {"middle", middle}}, kSeedAugmentation)},
       {'f', "(e) + Voxel RoI pooling (the seed's model)", "-",
-       with({{"vfe", "stacked"}, {"middle", "conv3d"}, {"roi_head", "true"}, {"roi_mlp", "16"}, {"roi_fc", "128, 128"}},
+       with({{"vfe", "stacked"}, {"middle", middle}, {"roi_head", "true"}, {"roi_mlp", "16"}, {"roi_fc", "128, 128"}},
             kSeedAugmentation)},
   };
 }
@@ -269,7 +271,7 @@ int reproduce_table1(Api& api, const Table1Options& o) {
   json real_data = json::array();
   for (const std::string& spec : o.real) real_data.push_back(dataset(spec, "val"));
 
-  const std::vector<Row> rows = table_rows();
+  const std::vector<Row> rows = table_rows(o.middle);
   std::map<char, std::vector<Measured>> measured;
   const fs::path out_path(o.out);
   const fs::path figures = out_path.parent_path();
@@ -367,7 +369,11 @@ int reproduce_table1(Api& api, const Table1Options& o) {
   }
   md << ", no flip and no ground-truth sampling (the seed names neither). Rows (a)-(d) train without augmentation; "
      << "(e) and (f) with the seed's (object rotation U[-pi/10, pi/10], translation N(0, 1) m in x and y, global "
-     << "scaling U[0.95, 1.05], global rotation U[-pi/4, pi/4]).\n";
+     << "scaling U[0.95, 1.05], global rotation U[-pi/4, pi/4]). The 3D convolutional middle layers of rows (d)-(f) "
+     << (o.middle == "sparse" ? "are sparse (SECOND's sparse and submanifold 3D convolutions at the voxels holding "
+                                "points, the served models' middle layers)"
+                              : "are dense Conv3D (VoxelNet's)")
+     << "; with the RoI head, (f) pools from their voxels.\n";
   md << "- Scores: Car, moderate, KITTI's strict IoU (0.7), AP40 and AP11, by the server's eval jobs (`voxeld eval`: "
      << "the official devkit's protocol); mean IoU is the seed's per-frame figure (the best 3D IoU of each moderate "
      << "car, averaged a frame, then over frames; a model with no detection above its score threshold scores AP 0, "

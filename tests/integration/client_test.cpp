@@ -164,6 +164,8 @@ TEST_F(Client, ReproducesTable1RowsThroughTheJobApi) {
   EXPECT_NE(md.find("Row (e) over 2 seeds: 3D AP40"), std::string::npos) << md;
   EXPECT_NE(md.find("- (a) -> (e): 3D AP40"), std::string::npos) << md;
   EXPECT_NE(md.find("voxeld train --config cpu_default --set aug_bank_objects=0"), std::string::npos) << md;
+  // Row (e)'s 3D middle layers are the served models' sparse ones unless --middle conv3d asks for VoxelNet's.
+  EXPECT_NE(md.find("aug_object_translation = 1.0, middle = sparse, vfe = stacked"), std::string::npos) << md;
   EXPECT_EQ(md.find("Real KITTI frames"), std::string::npos);  // --real none
   for (const char* png : {"t1/table1_e_losses.png", "t1/table1_e_iou.png"})
     EXPECT_EQ(testing::read_text(dir_.file(png)).substr(1, 3), "PNG") << png;
@@ -233,6 +235,9 @@ TEST_F(Client, EachKindOfFailureHasItsExitCode) {
   r = run_client("--url http://127.0.0.1:1 health");
   EXPECT_EQ(r.exit_code, 3) << r.err;  // no connection
   EXPECT_NE(r.err.find("cannot reach http://127.0.0.1:1"), std::string::npos) << r.err;
+  r = run_client(url_ + " reproduce-table1 --middle dense");
+  EXPECT_EQ(r.exit_code, 2) << r.err;  // neither conv3d nor sparse
+  EXPECT_NE(r.err.find("--middle"), std::string::npos) << r.err;
   r = run_client(url_ + " jobs show 77");
   EXPECT_EQ(r.exit_code, 4) << r.err;  // 4xx
   EXPECT_NE(r.err.find("HTTP 404 not_found: no job 77"), std::string::npos) << r.err;
