@@ -256,6 +256,12 @@ void write_validation_plot(const std::string& path, const std::vector<EpochRecor
 
 }  // namespace
 
+int first_stoppable_epoch(const DetectorConfig& c) {
+  if (c.optimizer == OptimizerKind::Sgd) return c.lr_decay_epoch < c.epochs ? c.lr_decay_epoch + 1 : 0;
+  // learning_rate's anneal: (1 + cos(pi s)) / 2 = 1/4 at s = 2/3 of the 60% after the peak.
+  return static_cast<int>(std::ceil(0.8 * c.epochs - 1e-9));
+}
+
 bool plateaued(const std::vector<EpochRecord>& epochs, const EarlyStop& rule) {
   if (rule.patience <= 0) return false;
   std::vector<double> ap;
@@ -555,9 +561,7 @@ TrainResult train_detector(const TrainOptions& o) {
 
   const bool early_stopping = o.early_stop.patience > 0 && !o.val.empty();
   EarlyStop stop_rule = o.early_stop;
-  const int falling_from = c.optimizer == OptimizerKind::Sgd ? (c.lr_decay_epoch < c.epochs ? c.lr_decay_epoch + 1 : 0)
-                                                             : static_cast<int>(std::ceil(0.4 * c.epochs));
-  stop_rule.min_epochs = std::max(stop_rule.min_epochs, falling_from);
+  stop_rule.min_epochs = std::max(stop_rule.min_epochs, first_stoppable_epoch(c));
   // Every epoch's record, a resumed run's earlier ones first: early stopping and the validation curve read them.
   std::vector<EpochRecord> history = o.earlier_epochs;
   // Whether the run stops here (early stopping); every rank learns rank 0's verdict in one collective.

@@ -50,13 +50,19 @@ struct EpochRecord {
 // Early stopping on the validation: the run stops at the end of an epoch once the best Car moderate 3D AP40 has not
 // risen by min_delta over the last `patience` validations. The config's epochs stay the cap (and set the schedule).
 // A run whose validations are all 0 has learnt nothing yet and goes on; so does one before min_epochs, which the
-// trainer sets to where the schedule's learning rate starts to fall (one-cycle's peak at 40% of the epochs, SGD's
-// decay): while it still rises the validation dips and recovers.
+// trainer sets to first_stoppable_epoch: at a high learning rate the validation swings by more than the delta and
+// most of the gain comes as the rate falls.
 struct EarlyStop {
   int patience = 0;        // validations; 0 = off
   double min_delta = 1.0;  // AP points
   int min_epochs = 0;      // no stop before the end of this epoch
 };
+
+// The first epoch at whose end early stopping may end a run of `config.epochs`: one-cycle's once its cosine
+// annealing has brought the learning rate below a quarter of its peak (80% of the steps), SGD's once it has decayed.
+// SynthKITTI rows of the seed's table at a cap of 10 epochs validated at 0.5, 0.5, 6.8, 0.5 3D AP40 over epochs
+// 1-4 and reached 36-39 at 9-10; a stop allowed from the one-cycle peak (epoch 4) had ended one at 5.9.
+int first_stoppable_epoch(const DetectorConfig& config);
 
 // Whether the validated epochs among `epochs` (in order) have reached the plateau `rule` describes.
 bool plateaued(const std::vector<EpochRecord>& epochs, const EarlyStop& rule);

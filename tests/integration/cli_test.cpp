@@ -346,18 +346,18 @@ TEST(CliDetect, DamagedCheckpointIsAClearError) {
 
 // Early stopping: a fine-tuning run validated every epoch stops once its Car moderate 3D AP40 gains less than the
 // delta over the patience (here any gain below 100 points after one validation), but not before one-cycle's
-// learning rate starts to fall (epoch 4 of a cap of 10), with its learning curve; a resume of the stopped run trains
-// nothing more.
+// learning rate has fallen below a quarter of its peak (epoch 4 of a cap of 5), with its learning curve; a resume of
+// the stopped run trains nothing more.
 TEST(CliTrain, EarlyStopEndsARunAtItsPlateauAndAResumeTrainsNoMore) {
   testing::TempDir out;
   RunResult r = run_voxeld("simulate --out " + out.file("synth") + " --frames 12 --seed 33 --no-images");
   ASSERT_EQ(r.exit_code, 0) << r.output;
   const std::string train = "train --config cpu_default --init " + kZooModel + " --data " + out.file("synth") +
-                            ":train --val " + out.file("synth") + ":val --max-frames 4 --epochs 10 --early-stop 1 " +
+                            ":train --val " + out.file("synth") + ":val --max-frames 4 --epochs 5 --early-stop 1 " +
                             "--early-stop-delta 100 --set lr=0.0001 --out " + out.file("run");
   r = run_voxeld(train);
   ASSERT_EQ(r.exit_code, 0) << r.output;
-  EXPECT_NE(r.output.find("stopped early at epoch 4 of 10"), std::string::npos) << r.output;
+  EXPECT_NE(r.output.find("stopped early at epoch 4 of 5"), std::string::npos) << r.output;
   const nlohmann::json epochs = nlohmann::json::parse(text::read_file(out.file("run/epochs.json")));
   ASSERT_EQ(epochs.size(), 4u) << epochs.dump(1);
   EXPECT_GT(epochs[0]["car_moderate"]["3d_ap40"].get<double>(), 0);  // the zoo model detects from the start
@@ -367,7 +367,7 @@ TEST(CliTrain, EarlyStopEndsARunAtItsPlateauAndAResumeTrainsNoMore) {
   r = run_voxeld(train + " --resume");
   ASSERT_EQ(r.exit_code, 0) << r.output;
   EXPECT_NE(r.output.find("0 steps"), std::string::npos) << r.output;
-  EXPECT_NE(r.output.find("stopped early at epoch 4 of 10"), std::string::npos) << r.output;
+  EXPECT_NE(r.output.find("stopped early at epoch 4 of 5"), std::string::npos) << r.output;
   EXPECT_EQ(nlohmann::json::parse(text::read_file(out.file("run/epochs.json"))).size(), 4u);
   r = run_voxeld("train --config cpu_default --data " + out.file("synth") + " --early-stop 3 --out " +
                  out.file("run2"));

@@ -581,9 +581,22 @@ TEST(EarlyStop, StopsOnlyWhenTheLastValidationsGainLessThanTheDelta) {
   EXPECT_FALSE(plateaued(validations({10, 10, 10, 10, 10}), EarlyStop{0, 1.0}));  // off
   EXPECT_FALSE(plateaued(validations({10, 10}), EarlyStop{1, 0.0}));  // delta 0: an equal AP gains the delta
   EXPECT_TRUE(plateaued(validations({10, 9.99}), EarlyStop{1, 0.0}));
-  // Not before min_epochs (the trainer's: where the learning rate starts to fall).
+  // Not before min_epochs (the trainer's first_stoppable_epoch).
   EXPECT_FALSE(plateaued(validations({10, 5, 5, 5}), EarlyStop{3, 1.0, 5}));
   EXPECT_TRUE(plateaued(validations({10, 5, 5, 5, 5}), EarlyStop{3, 1.0, 5}));
+}
+
+// Early stopping waits until the learning rate has fallen: one-cycle's below a quarter of its peak, SGD's decayed.
+TEST(EarlyStop, WaitsForTheLearningRateToFall) {
+  DetectorConfig c = load_config("cpu_default");  // AdamW one-cycle
+  for (const auto& [epochs, first] : std::vector<std::pair<int, int>>{{10, 8}, {15, 12}, {5, 4}, {4, 4}, {1, 1}}) {
+    c.epochs = epochs;
+    EXPECT_EQ(first_stoppable_epoch(c), first) << epochs << " epochs";
+  }
+  c = load_config("kitti_voxelnet");  // SGD, lr x0.1 after epoch 15 of 30
+  EXPECT_EQ(first_stoppable_epoch(c), 16);
+  c.lr_decay_epoch = 40;  // never decays within the run: no earlier stop
+  EXPECT_EQ(first_stoppable_epoch(c), 0);
 }
 
 }  // namespace
