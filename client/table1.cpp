@@ -355,7 +355,7 @@ int reproduce_table1(Api& api, const Table1Options& o) {
     md << "trained to its plateau: validated on SynthKITTI val after every epoch and stopped once its Car moderate "
        << "3D AP40 had not gained " << fixed(o.min_delta) << " points over the last " << o.patience
        << " validations, at most " << o.epochs << " epochs (the one-cycle schedule spans the cap; no stop before "
-       << "its learning rate starts to fall, at 40% of it)";
+       << "its learning rate has fallen below a quarter of its peak, at 80% of it)";
   } else {
     md << o.epochs << (o.epochs == 1 ? " epoch" : " epochs");
   }
