@@ -189,8 +189,9 @@ int main(int argc, char** argv) {
   table1->add_option("--notes", t1.notes, "A Markdown file of notes on the results, put under the verdicts")
       ->check(CLI::ExistingFile);
   table1->add_flag("--resume", t1.resume,
-                   "Continue a run cut short: reuse the succeeded jobs listed in OUT's .jobs.json beside it and resume "
-                   "the interrupted, failed or cancelled ones where they stopped");
+                   "Continue a run cut short: take the rows measured in OUT's .rows.json beside it (on any server, "
+                   "under the same options), reuse the succeeded jobs listed in its .jobs.json and resume the "
+                   "interrupted, failed or cancelled ones where they stopped");
   table1->add_flag("--allow-existing-jobs", t1.allow_existing_jobs,
                    "Run on a server that already holds jobs (the report is then not from a clean state)");
 

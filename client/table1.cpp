@@ -68,6 +68,7 @@ struct Measured {
   std::string curve_png;        // the learning curve's file name beside the report (with --patience)
   json synth, real;             // eval reports (null when not run)
   std::vector<std::string> commands;
+  double first = 0, last = 0;  // the row's first job created, last job finished (Unix seconds)
 };
 
 std::string fixed(double v, int digits = 2) {
@@ -130,6 +131,106 @@ class Manifest {
  private:
   fs::path path_;
   json jobs_;
+};
+
+// What the report reads of an eval report: the moderate Car figures, the counts and the per-frame mean IoU.
+json trimmed_report(const json& report) {
+  if (!report.is_object()) return json();
+  json out = json::object();
+  if (report.contains("strict") && report["strict"].contains("Car")) {
+    const json& car = report["strict"]["Car"];
+    json& to = out["strict"]["Car"];
+    for (const char* key : {"num_gt", "not_evaluated"})
+      if (car.contains(key)) to[key] = car[key];
+    for (const char* metric : {"3d", "bev", "aos"}) {
+      if (!car.contains(metric) || !car[metric].contains("moderate")) continue;
+      for (const char* ap : {"AP40", "AP11"})
+        if (car[metric]["moderate"].contains(ap)) to[metric]["moderate"][ap] = car[metric]["moderate"][ap];
+    }
+  }
+  if (report.contains("per_frame_iou") && report["per_frame_iou"].contains("mean"))
+    out["per_frame_iou"]["mean"] = report["per_frame_iou"]["mean"];
+  return out;
+}
+
+// A train job's epoch records without their per-class copies (the curve reads the Car ones).
+json trimmed_epochs(const json& epochs) {
+  json out = json::array();
+  for (const json& e : epochs) {
+    json kept = json::object();
+    for (const char* key : {"epoch", "samples", "seconds", "car_moderate", "mean_frame_iou", "train_loss", "val_loss"})
+      if (e.contains(key)) kept[key] = e[key];
+    out.push_back(kept);
+  }
+  return out;
+}
+
+json to_json(const Measured& m) {
+  return {{"train_job", m.train_job},
+          {"synth_job", m.synth_job},
+          {"real_job", m.real_job},
+          {"seed", m.seed},
+          {"train_seconds", m.train_seconds},
+          {"epochs", trimmed_epochs(m.epochs)},
+          {"curve_png", m.curve_png},
+          {"synth", trimmed_report(m.synth)},
+          {"real", trimmed_report(m.real)},
+          {"commands", m.commands},
+          {"first", m.first},
+          {"last", m.last}};
+}
+
+Measured measured_from(const json& j) {
+  Measured m;
+  m.train_job = j.at("train_job").get<long>(), m.synth_job = j.at("synth_job").get<long>();
+  m.real_job = j.at("real_job").get<long>(), m.seed = j.at("seed").get<long>();
+  m.train_seconds = j.at("train_seconds").get<double>();
+  m.epochs = j.at("epochs"), m.curve_png = j.at("curve_png").get<std::string>();
+  m.synth = j.at("synth"), m.real = j.at("real");
+  m.commands = j.at("commands").get<std::vector<std::string>>();
+  m.first = j.value("first", 0.0), m.last = j.value("last", 0.0);
+  return m;
+}
+
+// Every finished row's measurements, kept beside the report (OUT.rows.json, committed with it) so that a table too
+// long for one machine's session is finished on another: --resume takes the rows it holds, made under the same
+// protocol, without their jobs, and runs only the others.
+class RowStore {
+ public:
+  RowStore(fs::path path, bool resume, json protocol) : path_(std::move(path)), protocol_(std::move(protocol)) {
+    if (!resume || !fs::exists(path_)) return;
+    json stored;
+    try {
+      stored = json::parse(read_local(path_.string()));
+      rows_ = stored.at("rows");
+    } catch (const json::exception&) {
+      throw Failure{kClientSide, path_.string() + ": not the JSON a run writes; remove it to start afresh"};
+    }
+    for (const auto& [key, value] : protocol_.items()) {
+      const json was = stored["protocol"].value(key, json());
+      if (was != value) {
+        throw Failure{kUsage, path_.string() + ": its rows were measured with " + key + " = " + was.dump() +
+                                  ", this run asks " + value.dump() + "; use the same options or another --out"};
+      }
+    }
+  }
+  std::optional<Measured> get(const std::string& step) const {
+    if (!rows_.contains(step)) return std::nullopt;
+    try {
+      return measured_from(rows_[step]);
+    } catch (const json::exception& e) {
+      throw Failure{kClientSide, path_.string() + ": row '" + step + "' is incomplete (" + e.what() + ")"};
+    }
+  }
+  void put(const std::string& step, const Measured& m) {
+    rows_[step] = to_json(m);
+    write_local(path_, json{{"protocol", protocol_}, {"rows", rows_}}.dump(1) + "\n");
+  }
+
+ private:
+  fs::path path_;
+  json protocol_;
+  json rows_ = json::object();
 };
 
 // When the run's jobs were created and finished (Unix seconds), so a resumed report still gives the run's span.
@@ -267,6 +368,15 @@ int reproduce_table1(Api& api, const Table1Options& o) {
                               " jobs; the table is measured from a clean state (a new --state-dir), or pass "
                               "--allow-existing-jobs"};
   }
+  RowStore store(fs::path(o.out).replace_extension(".rows.json"), o.resume,
+                 {{"config", o.config},
+                  {"frames", o.frames},
+                  {"data_seed", o.data_seed},
+                  {"epochs", o.epochs},
+                  {"patience", o.patience},
+                  {"min_delta", o.min_delta},
+                  {"middle", o.middle},
+                  {"real", o.real}});
   const json synth = {{"synthkitti", {{"frames", o.frames}, {"seed", o.data_seed}}}};
   json real_data = json::array();
   for (const std::string& spec : o.real) real_data.push_back(dataset(spec, "val"));
@@ -283,6 +393,13 @@ int reproduce_table1(Api& api, const Table1Options& o) {
       Measured m;
       m.seed = o.seeds[k];
       const std::string name = std::string("row (") + row.id + ") seed " + std::to_string(m.seed);
+      if (std::optional<Measured> kept = store.get(name)) {
+        std::fprintf(stderr, "%s: measured before (%s)\n", name.c_str(),
+                     fs::path(o.out).replace_extension(".rows.json").filename().c_str());
+        run_span.first = std::min(run_span.first, kept->first), run_span.last = std::max(run_span.last, kept->last);
+        measured[row.id].push_back(*kept);
+        continue;
+      }
       json train = {{"kind", "train"},
                     {"config", o.config},
                     {"set", row.set},
@@ -296,6 +413,7 @@ int reproduce_table1(Api& api, const Table1Options& o) {
         train["early_stop"] = {{"patience", o.patience}, {"min_delta", o.min_delta}};
       }
       const json trained = run_job(api, manifest, train, name + " train");
+      m.first = trained["created_at"].is_number() ? trained["created_at"].get<double>() : 0;
       m.train_job = trained.value("id", 0L);
       m.train_seconds = step_seconds(trained, "train");
       m.commands = commands_of(trained);
@@ -327,6 +445,8 @@ int reproduce_table1(Api& api, const Table1Options& o) {
         fetch_artifact(api, m.train_job, "losses.png", figures / (stem + "_" + row.id + "_losses.png"));
         fetch_artifact(api, m.synth_job, "per_frame_iou.png", figures / (stem + "_" + row.id + "_iou.png"));
       }
+      m.last = run_span.last;
+      store.put(name, m);
       measured[row.id].push_back(m);
     }
   }
@@ -485,7 +605,13 @@ int reproduce_table1(Api& api, const Table1Options& o) {
   if (any) {
     for (const std::string& c : any->commands) md << c << "\n";
   }
-  md << "```\n\nWall time of the whole run, from its first job's submission to its last job's end: "
+  double training = 0;
+  for (const auto& [id, runs] : measured)
+    for (const Measured& m : runs) training += m.train_seconds;
+  md << "```\n\nTraining time of all rows (their train steps): " << duration(training) << ". Each row's "
+     << "measurements are kept in `" << fs::path(o.out).replace_extension(".rows.json").filename().string()
+     << "` beside this report; `--resume` takes the rows it holds, on any server, and runs only the others.\n\n";
+  md << "Wall time of the whole run, from its first job's submission to its last job's end: "
      << duration(run_span.last > run_span.first ? run_span.last - run_span.first : 0.0) << " (this command: "
      << duration(std::chrono::duration<double>(std::chrono::steady_clock::now() - started).count()) << ").\n";
   write_local(out_path, md.str());

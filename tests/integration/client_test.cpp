@@ -173,10 +173,25 @@ TEST_F(Client, ReproducesTable1RowsThroughTheJobApi) {
   r = run_client(args);
   EXPECT_EQ(r.exit_code, 2) << r.err;
   EXPECT_NE(r.err.find("clean state"), std::string::npos) << r.err;
+  // A resumed run takes the finished rows kept beside the report (OUT.rows.json), on this server or on a machine
+  // without their jobs (here: without the jobs' manifest), under the same protocol only.
   r = run_client(args + " --resume");
   ASSERT_EQ(r.exit_code, 0) << r.err;
-  EXPECT_NE(r.err.find("row (e) seed 2 train: job 5 (done before)"), std::string::npos) << r.err;
+  EXPECT_NE(r.err.find("row (e) seed 2: measured before (table1.rows.json)"), std::string::npos) << r.err;
   EXPECT_EQ(json::parse(run_client(url_ + " jobs list --json").out)["jobs"].size(), 6u);  // nothing ran again
+  fs::remove(dir_.file("t1/table1.jobs.json"));
+  fs::remove(out);
+  r = run_client(args + " --resume");
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  EXPECT_NE(r.err.find("row (e) seed 2: measured before (table1.rows.json)"), std::string::npos) << r.err;
+  EXPECT_EQ(json::parse(run_client(url_ + " jobs list --json").out)["jobs"].size(), 6u);
+  EXPECT_EQ(testing::read_text(out),
+            md.substr(0, md.find("(this command:")) + testing::read_text(out).substr(md.find("(this command:")));
+  std::string longer = args;
+  longer.replace(longer.find("--epochs 1"), 10, "--epochs 2");
+  r = run_client(longer + " --resume");
+  EXPECT_EQ(r.exit_code, 2) << r.err;
+  EXPECT_NE(r.err.find("measured with epochs = 1, this run asks 2"), std::string::npos) << r.err;
 }
 
 // Training every row to its plateau: each epoch validated, the learning curve in the report and as a picture; a row
