@@ -202,10 +202,13 @@ class RowStore {
     json stored;
     try {
       stored = json::parse(read_local(path_.string()));
-      rows_ = stored.at("rows");
-    } catch (const json::exception&) {
+    } catch (const json::exception&) {  // not JSON: refused below with the rest that is not a rows file
+    }
+    if (!stored.is_object() || !stored.contains("rows") || !stored["rows"].is_object() ||
+        !stored.contains("protocol") || !stored["protocol"].is_object()) {
       throw Failure{kClientSide, path_.string() + ": not the JSON a run writes; remove it to start afresh"};
     }
+    rows_ = stored["rows"];
     for (const auto& [key, value] : protocol_.items()) {
       const json was = stored["protocol"].value(key, json());
       if (was != value) {
@@ -214,6 +217,7 @@ class RowStore {
       }
     }
   }
+  const fs::path& path() const { return path_; }
   std::optional<Measured> get(const std::string& step) const {
     if (!rows_.contains(step)) return std::nullopt;
     try {
@@ -394,8 +398,7 @@ int reproduce_table1(Api& api, const Table1Options& o) {
       m.seed = o.seeds[k];
       const std::string name = std::string("row (") + row.id + ") seed " + std::to_string(m.seed);
       if (std::optional<Measured> kept = store.get(name)) {
-        std::fprintf(stderr, "%s: measured before (%s)\n", name.c_str(),
-                     fs::path(o.out).replace_extension(".rows.json").filename().c_str());
+        std::fprintf(stderr, "%s: measured before (%s)\n", name.c_str(), store.path().filename().c_str());
         run_span.first = std::min(run_span.first, kept->first), run_span.last = std::max(run_span.last, kept->last);
         measured[row.id].push_back(*kept);
         continue;
@@ -609,7 +612,7 @@ int reproduce_table1(Api& api, const Table1Options& o) {
   for (const auto& [id, runs] : measured)
     for (const Measured& m : runs) training += m.train_seconds;
   md << "```\n\nTraining time of all rows (their train steps): " << duration(training) << ". Each row's "
-     << "measurements are kept in `" << fs::path(o.out).replace_extension(".rows.json").filename().string()
+     << "measurements are kept in `" << store.path().filename().string()
      << "` beside this report; `--resume` takes the rows it holds, on any server, and runs only the others.\n\n";
   md << "Wall time of the whole run, from its first job's submission to its last job's end: "
      << duration(run_span.last > run_span.first ? run_span.last - run_span.first : 0.0) << " (this command: "

@@ -139,13 +139,16 @@ class BatchQueue {
   bool closed_ = false;
 };
 
+// One-cycle's peak: the fraction of the steps its learning rate rises over.
+constexpr double kOneCyclePeak = 0.4;
+
 double learning_rate(const DetectorConfig& c, long step, long total_steps, int epoch) {
   if (c.optimizer == OptimizerKind::Sgd) return epoch > c.lr_decay_epoch ? c.lr * 0.1 : c.lr;
   // One-cycle: cosine from lr/10 up to lr over the first 40% of the steps, then down to lr/1e4 (OpenPCDet's).
   const double pct = static_cast<double>(step) / std::max<long>(1, total_steps);
   const double lo = c.lr / 10, end = c.lr / 1e4;
-  if (pct < 0.4) return lo + (c.lr - lo) * (1 - std::cos(M_PI * pct / 0.4)) / 2;
-  return end + (c.lr - end) * (1 + std::cos(M_PI * (pct - 0.4) / 0.6)) / 2;
+  if (pct < kOneCyclePeak) return lo + (c.lr - lo) * (1 - std::cos(M_PI * pct / kOneCyclePeak)) / 2;
+  return end + (c.lr - end) * (1 + std::cos(M_PI * (pct - kOneCyclePeak) / (1 - kOneCyclePeak))) / 2;
 }
 
 void set_lr(torch::optim::Optimizer& optimizer, double lr) {
@@ -258,8 +261,9 @@ void write_validation_plot(const std::string& path, const std::vector<EpochRecor
 
 int first_stoppable_epoch(const DetectorConfig& c) {
   if (c.optimizer == OptimizerKind::Sgd) return c.lr_decay_epoch < c.epochs ? c.lr_decay_epoch + 1 : 0;
-  // learning_rate's anneal: (1 + cos(pi s)) / 2 = 1/4 at s = 2/3 of the 60% after the peak.
-  return static_cast<int>(std::ceil(0.8 * c.epochs - 1e-9));
+  // learning_rate's anneal: (1 + cos(pi s)) / 2 = 1/4 at s = 2/3 of the steps after the peak.
+  const double quarter = kOneCyclePeak + (1 - kOneCyclePeak) * 2.0 / 3.0;
+  return static_cast<int>(std::ceil(quarter * c.epochs - 1e-9));
 }
 
 bool plateaued(const std::vector<EpochRecord>& epochs, const EarlyStop& rule) {

@@ -6,6 +6,7 @@
 #include <atomic>
 #include <chrono>
 #include <filesystem>
+#include <fstream>
 #include <nlohmann/json.hpp>
 #include <thread>
 
@@ -192,6 +193,10 @@ TEST_F(Client, ReproducesTable1RowsThroughTheJobApi) {
   r = run_client(longer + " --resume");
   EXPECT_EQ(r.exit_code, 2) << r.err;
   EXPECT_NE(r.err.find("measured with epochs = 1, this run asks 2"), std::string::npos) << r.err;
+  std::ofstream(dir_.file("t1/table1.rows.json")) << R"({"rows": {}})";  // no protocol
+  r = run_client(args + " --resume");
+  EXPECT_EQ(r.exit_code, 4) << r.err;
+  EXPECT_NE(r.err.find("table1.rows.json: not the JSON a run writes"), std::string::npos) << r.err;
 }
 
 // Training every row to its plateau: each epoch validated, the learning curve in the report and as a picture; a row
