@@ -162,7 +162,7 @@ void augment(Sample& s, const DetectorConfig& c, const GtDatabase* db, sim::Rng&
       if (collides(moved, s.gt, g)) continue;
       const Box3D old = s.gt[g].box;
       const double ca = std::cos(angle), sa = std::sin(angle);
-      // Points where the box lands are removed first, so the moved object does not sit inside clutter.
+      // The box's own points move with it (the seed's perturbation); what lies where it lands stays, as in the seed.
       std::vector<bool> in_old(static_cast<size_t>(s.points.rows()));
       for (Eigen::Index i = 0; i < s.points.rows(); ++i)
         in_old[static_cast<size_t>(i)] = point_in_box(old, s.points(i, 0), s.points(i, 1), s.points(i, 2));
