@@ -552,6 +552,8 @@ DetectorConfig parse_config(const std::string& content, const std::string& sourc
       matches[key.substr(6)] = {v[0], v[1]};
     } else if (key == "anchor_rotations")
       c.anchor_rotations = nums();
+    else if (key == "anchor_match")
+      c.anchor_match = static_cast<AnchorMatch>(choice({"rotated", "nearest_bev"}));
     else if (key == "loss")
       c.loss = static_cast<LossKind>(choice({"paper", "focal"}));
     else if (key == "direction_classifier")
@@ -699,6 +701,7 @@ std::string format_config(const DetectorConfig& c) {
     line("match." + a.name, join({a.matched, a.unmatched}));
   }
   line("anchor_rotations", join(c.anchor_rotations));
+  line("anchor_match", c.anchor_match == AnchorMatch::Rotated ? "rotated" : "nearest_bev");
   line("loss", c.loss == LossKind::Paper ? "paper" : "focal");
   line("direction_classifier", c.direction_classifier ? "true" : "false");
   line("loss_weights", join({c.weight_positive, c.weight_negative, c.weight_regression, c.weight_direction}));

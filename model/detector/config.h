@@ -25,6 +25,9 @@ enum class VfeKind { Stacked, Single, HandcraftedBev, Mean };
 enum class MiddleKind { Conv3d, None, Sparse };
 enum class LossKind { Paper, Focal };
 enum class OptimizerKind { Sgd, AdamOneCycle };
+// How anchors are scored against boxes when targets are assigned: rotated BEV IoU, or the field's heading-blind
+// IoU of axis-aligned boxes, each snapped to the nearer of 0 and 90 degrees (OpenPCDet, mmdetection3d).
+enum class AnchorMatch { Rotated, NearestBev };
 
 struct DetectorConfig {
   std::string name = "custom";
@@ -56,6 +59,7 @@ struct DetectorConfig {
   // dense_head
   std::vector<AnchorClass> classes = {AnchorClass{"Car"}};
   std::vector<double> anchor_rotations = {0.0, 1.5707963267948966};
+  AnchorMatch anchor_match = AnchorMatch::Rotated;  // anchor_match = rotated | nearest_bev
   LossKind loss = LossKind::Paper;
   bool direction_classifier = false;
   double weight_positive = 1.5, weight_negative = 1.0, weight_regression = 1.0, weight_direction = 0.2;

@@ -9,7 +9,37 @@ namespace voxeld {
 
 namespace {
 constexpr double kDirectionOffset = M_PI / 4;
+
+// The IoU that decides an anchor's label. Rotated BEV IoU makes a car turned 45 degrees from both anchors overlap
+// a centred anchor of its own size by 0.41, below the background threshold; snapping each box to the nearer of
+// 0 and 90 degrees first, as the field's assigners do, keeps one positive anchor at IoU near 1 whatever its heading.
+Eigen::MatrixXd match_iou(const DetectorConfig& c, const std::vector<Box3D>& anchors, const std::vector<Box3D>& boxes) {
+  if (c.anchor_match == AnchorMatch::Rotated) return bev_iou_matrix(anchors, boxes);
+  auto snapped = [](const std::vector<Box3D>& in) {
+    Eigen::MatrixXd r(static_cast<Eigen::Index>(in.size()), 4);  // x0 y0 x1 y1
+    for (size_t i = 0; i < in.size(); ++i) {
+      const Box3D& b = in[i];
+      const bool across = std::abs(std::sin(b.heading)) > std::abs(std::cos(b.heading));  // nearer 90 degrees
+      const double hx = (across ? b.dy : b.dx) / 2, hy = (across ? b.dx : b.dy) / 2;
+      r.row(static_cast<Eigen::Index>(i)) << b.x - hx, b.y - hy, b.x + hx, b.y + hy;
+    }
+    return r;
+  };
+  const Eigen::MatrixXd a = snapped(anchors), g = snapped(boxes);
+  Eigen::MatrixXd iou(a.rows(), g.rows());
+  for (Eigen::Index i = 0; i < a.rows(); ++i) {
+    const double area_a = (a(i, 2) - a(i, 0)) * (a(i, 3) - a(i, 1));
+    for (Eigen::Index j = 0; j < g.rows(); ++j) {
+      const double w = std::min(a(i, 2), g(j, 2)) - std::max(a(i, 0), g(j, 0));
+      const double h = std::min(a(i, 3), g(j, 3)) - std::max(a(i, 1), g(j, 1));
+      const double inter = w > 0 && h > 0 ? w * h : 0.0;
+      const double area_g = (g(j, 2) - g(j, 0)) * (g(j, 3) - g(j, 1));
+      iou(i, j) = inter > 0 ? inter / (area_a + area_g - inter) : 0.0;
+    }
+  }
+  return iou;
 }
+}  // namespace
 
 AnchorSet make_anchors(const DetectorConfig& c) {
   AnchorSet set;
@@ -104,7 +134,7 @@ AnchorTargets assign_targets(const DetectorConfig& c, const AnchorSet& anchors, 
     }
     const double matched = c.classes[k].matched, unmatched = c.classes[k].unmatched;
     if (!boxes.empty()) {
-      const Eigen::MatrixXd iou = bev_iou_matrix(class_anchors, boxes);  // (A_k, G_k)
+      const Eigen::MatrixXd iou = match_iou(c, class_anchors, boxes);  // (A_k, G_k)
       for (Eigen::Index a = 0; a < iou.rows(); ++a) {
         Eigen::Index g;
         const double m = iou.row(a).maxCoeff(&g);
@@ -126,7 +156,7 @@ AnchorTargets assign_targets(const DetectorConfig& c, const AnchorSet& anchors, 
       }
     }
     if (!ignored.empty()) {
-      const Eigen::MatrixXd iou = bev_iou_matrix(class_anchors, ignored);
+      const Eigen::MatrixXd iou = match_iou(c, class_anchors, ignored);
       for (Eigen::Index a = 0; a < iou.rows(); ++a) {
         const size_t i = anchor_index[static_cast<size_t>(a)];
         if (t.labels[i] == 0 && iou.row(a).maxCoeff() >= unmatched) t.labels[i] = -1;

@@ -7,9 +7,10 @@
 # (a multiple of it ends the run); the figures are the last validation's.
 #   [FRAMES=48] [EPOCHS=30] [VAL_EVERY=5] [SEEDS=1,2] [VARIANTS=none,object,...] tests/bench/augmentation_ablation.sh OUT
 # Variants: none, seed (all four parts), object (per-object rotation U[-pi/10, pi/10] and translation N(0, 1) m),
-# global (rotation U[-pi/4, pi/4] and scaling U[0.95, 1.05]), rotation, scale; a "4" suffix adds anchors at 45 and
-# 135 degrees to the two of 0 and 90 (e.g. rotation4). Prints one line a run (Car moderate 3D / BEV AP40, mean
-# frame IoU, train and val loss) and the mean and range of each variant over the seeds.
+# global (rotation U[-pi/4, pi/4] and scaling U[0.95, 1.05]), rotation, scale; "+4anchors" adds anchors at 45 and
+# 135 degrees to the two of 0 and 90, "+nearest" matches anchors by the field's heading-blind nearest-BEV IoU
+# (anchor_match = nearest_bev) instead of rotated IoU (e.g. rotation+nearest). Prints one line a run (Car moderate
+# 3D / BEV AP40, mean frame IoU, train and val loss) and the mean and range of each variant over the seeds.
 set -euo pipefail
 cd "$(dirname "$0")/../.."
 if [ $# -lt 1 ]; then echo "usage: $0 OUT_DIR" >&2; exit 2; fi
@@ -35,7 +36,7 @@ IFS=, read -ra variants <<< "$VARIANTS"
 IFS=, read -ra seeds <<< "$SEEDS"
 for variant in "${variants[@]}"; do
   sets=("${NONE[@]}")  # later --set lines override earlier ones
-  case ${variant%4} in
+  case ${variant%%+*} in
     none) ;;
     seed) sets+=("${OBJECT[@]}" "${ROTATION[@]}" "${SCALE[@]}") ;;
     object) sets+=("${OBJECT[@]}") ;;
@@ -44,7 +45,16 @@ for variant in "${variants[@]}"; do
     scale) sets+=("${SCALE[@]}") ;;
     *) echo "augmentation_ablation: unknown variant '$variant'" >&2; exit 2 ;;
   esac
-  [ "$variant" != "${variant%4}" ] && sets+=("${FOUR[@]}")
+  mods=${variant#"${variant%%+*}"}
+  while [ -n "$mods" ]; do
+    mods=${mods#+}
+    case ${mods%%+*} in
+      4anchors) sets+=("${FOUR[@]}") ;;
+      nearest) sets+=(--set anchor_match=nearest_bev) ;;
+      *) echo "augmentation_ablation: unknown modifier '+${mods%%+*}' in '$variant'" >&2; exit 2 ;;
+    esac
+    mods=${mods#"${mods%%+*}"}
+  done
   for seed in "${seeds[@]}"; do
     run=$OUT/${variant}_s$seed
     start=$(date +%s)
@@ -55,7 +65,7 @@ for variant in "${variants[@]}"; do
     last=$(tr '\r' '\n' < "$run.log" | grep -E "^epoch $EPOCHS: .*val loss" | tail -1)
     # "epoch E: train loss T, val loss V, Car moderate AP40 3d A / bev B, AP11 3d C, mean frame IoU M (S s)"
     read -r train val ap3d bev iou <<< "$(sed -E 's/.*train loss ([0-9.]+), val loss ([0-9.]+), Car moderate AP40 3d ([0-9.]+) \/ bev ([0-9.]+),.*mean frame IoU ([0-9.]+).*/\1 \2 \3 \4 \5/' <<< "$last")"
-    printf '%-10s seed %s  3D AP40 %6.2f  BEV AP40 %6.2f  mean IoU %s  train loss %s  val loss %s  (%ds)\n' \
+    printf '%-18s seed %s  3D AP40 %6.2f  BEV AP40 %6.2f  mean IoU %s  train loss %s  val loss %s  (%ds)\n' \
       "$variant" "$seed" "$ap3d" "$bev" "$iou" "$train" "$val" $(($(date +%s) - start)) | tee -a "$summary"
   done
 done
@@ -64,5 +74,5 @@ awk '{ v=$1; a=$6; b=$9; n[v]++; s[v]+=a; t[v]+=b
        if (!(v in lo) || a < lo[v]) lo[v]=a; if (!(v in hi) || a > hi[v]) hi[v]=a
        if (!(v in order)) { order[v]=++k; name[k]=v } }
      END { for (i=1; i<=k; i++) { v=name[i]
-             printf "  %-10s 3D AP40 %6.2f (%.2f-%.2f)  BEV AP40 %6.2f\n", v, s[v]/n[v], lo[v], hi[v], t[v]/n[v] } }' \
+             printf "  %-18s 3D AP40 %6.2f (%.2f-%.2f)  BEV AP40 %6.2f\n", v, s[v]/n[v], lo[v], hi[v], t[v]/n[v] } }' \
   "$summary"

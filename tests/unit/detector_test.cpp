@@ -216,6 +216,41 @@ TEST(Targets, AnchorMatchingOnHandMadeScenes) {
   EXPECT_EQ(t3.labels[a0], -1);
 }
 
+TEST(Targets, NearestBevMatchingKeepsATurnedCarPositive) {
+  // A car turned 40 degrees from the 0 degree anchor it sits on: rotated BEV IoU 0.46 with that anchor and less
+  // with the 90 degree one, so only the forced best match is positive and no anchor reaches 0.6. Snapped to the
+  // nearer of 0 and 90 degrees, as the field matches, it overlaps the 0 degree anchor fully.
+  DetectorConfig c = small_config();
+  const AnchorSet anchors = make_anchors(c);
+  const size_t a0 = (static_cast<size_t>(10) * anchors.width + 20) * 2;
+  Box3D turned = anchors.boxes[a0];
+  turned.heading = 40 * M_PI / 180;
+  ASSERT_LT(bev_iou(anchors.boxes[a0], turned), 0.6);
+  ASSERT_LT(bev_iou(anchors.boxes[a0 + 1], turned), 0.6);
+  ASSERT_EQ(c.anchor_match, AnchorMatch::Rotated);  // the default, for the models trained before the option
+  const AnchorTargets rotated = assign_targets(c, anchors, {{turned, 0}});
+  EXPECT_EQ(rotated.num_positive, 1);  // the forced best match only
+  c.anchor_match = AnchorMatch::NearestBev;
+  const AnchorTargets nearest = assign_targets(c, anchors, {{turned, 0}});
+  EXPECT_EQ(nearest.labels[a0], 1);
+  EXPECT_NE(nearest.labels[a0 + 1], 1);  // across: 1.6 x 1.6 m of 3.9 x 1.6, IoU 0.26
+  EXPECT_GT(nearest.num_positive, rotated.num_positive);
+  // The regression target still carries the whole 40 degrees: the heading is encoded against the anchor's.
+  EXPECT_NEAR(nearest.regression[a0 * 7 + 6], 40 * M_PI / 180, 1e-5);
+  // At 50 degrees the car snaps to the 90 degree anchor instead.
+  turned.heading = 50 * M_PI / 180;
+  const AnchorTargets past = assign_targets(c, anchors, {{turned, 0}});
+  EXPECT_EQ(past.labels[a0 + 1], 1);
+  EXPECT_NE(past.labels[a0], 1);
+  // The option round-trips through the config text a checkpoint embeds.
+  EXPECT_EQ(parse_config(format_config(c), "formatted").anchor_match, AnchorMatch::NearestBev);
+  std::string bad = format_config(c);
+  const size_t at = bad.find("anchor_match = nearest_bev");
+  ASSERT_NE(at, std::string::npos);
+  bad.replace(at, std::string("anchor_match = nearest_bev").size(), "anchor_match = diagonal");
+  EXPECT_THROW(parse_config(bad, "bad"), std::exception);
+}
+
 TEST(Targets, RotatedNmsKeepsTheBestOfOverlappingBoxes) {
   const std::vector<ScoredBox> boxes = {{{0, 0, 0, 4, 2, 1.5, 0}, 0.9f, 0},
                                         {{0.2, 0, 0, 4, 2, 1.5, 0.05}, 0.8f, 0},
