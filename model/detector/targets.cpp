@@ -15,29 +15,17 @@ constexpr double kDirectionOffset = M_PI / 4;
 // 0 and 90 degrees first, as the field's assigners do, keeps one positive anchor at IoU near 1 whatever its heading.
 Eigen::MatrixXd match_iou(const DetectorConfig& c, const std::vector<Box3D>& anchors, const std::vector<Box3D>& boxes) {
   if (c.anchor_match == AnchorMatch::Rotated) return bev_iou_matrix(anchors, boxes);
-  auto snapped = [](const std::vector<Box3D>& in) {
-    Eigen::MatrixXd r(static_cast<Eigen::Index>(in.size()), 4);  // x0 y0 x1 y1
-    for (size_t i = 0; i < in.size(); ++i) {
-      const Box3D& b = in[i];
+  auto snapped = [](const std::vector<Box3D>& in) {  // BEV boxes as axis-aligned rectangles
+    std::vector<Box2D> out;
+    out.reserve(in.size());
+    for (const Box3D& b : in) {
       const bool across = std::abs(std::sin(b.heading)) > std::abs(std::cos(b.heading));  // nearer 90 degrees
       const double hx = (across ? b.dy : b.dx) / 2, hy = (across ? b.dx : b.dy) / 2;
-      r.row(static_cast<Eigen::Index>(i)) << b.x - hx, b.y - hy, b.x + hx, b.y + hy;
+      out.push_back({b.x - hx, b.y - hy, b.x + hx, b.y + hy});
     }
-    return r;
+    return out;
   };
-  const Eigen::MatrixXd a = snapped(anchors), g = snapped(boxes);
-  Eigen::MatrixXd iou(a.rows(), g.rows());
-  for (Eigen::Index i = 0; i < a.rows(); ++i) {
-    const double area_a = (a(i, 2) - a(i, 0)) * (a(i, 3) - a(i, 1));
-    for (Eigen::Index j = 0; j < g.rows(); ++j) {
-      const double w = std::min(a(i, 2), g(j, 2)) - std::max(a(i, 0), g(j, 0));
-      const double h = std::min(a(i, 3), g(j, 3)) - std::max(a(i, 1), g(j, 1));
-      const double inter = w > 0 && h > 0 ? w * h : 0.0;
-      const double area_g = (g(j, 2) - g(j, 0)) * (g(j, 3) - g(j, 1));
-      iou(i, j) = inter > 0 ? inter / (area_a + area_g - inter) : 0.0;
-    }
-  }
-  return iou;
+  return iou_2d_matrix(snapped(anchors), snapped(boxes));
 }
 }  // namespace
 
