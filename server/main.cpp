@@ -43,6 +43,9 @@ int main(int argc, char** argv) {
   simulate_cmd->add_flag("--no-images", simulate.no_images, "Skip image_2 (camera pictures)");
   simulate_cmd->add_option("--val-fraction", simulate.val_fraction, "Share of frames in ImageSets/val.txt")
       ->capture_default_str();
+  simulate_cmd->add_option(
+      "--road-turn", simulate.road_turn_degrees,
+      "Turn each scene's road U[-DEG, DEG] degrees against the sensor (default 0: roads ahead, as KITTI's drives)");
   simulate_cmd->add_option("--compare-to", simulate.compare_to, "Real KITTI root: print real vs synthetic figures");
   simulate_cmd->add_option("--backgrounds", simulate.backgrounds,
                            "Real KITTI root, ROOT or ROOT:SPLIT: ray cast simulated objects into its scans (hybrid)");

@@ -256,6 +256,9 @@ Scene generate_scene(Rng& rng, const SceneOptions& options) {
   scene.ground.slope_y = rng.normal(0, 0.006);
   Road& road = scene.road;
   road.heading = rng.normal(0, 0.12);
+  // Drawn only when asked for, so the default scenes stay the same for a seed.
+  if (options.road_turn > 0)
+    road.heading = wrap_angle(road.heading + rng.uniform(-options.road_turn, options.road_turn));
   road.half_width = rng.uniform(3.2, 7.0);
   road.sidewalk = rng.uniform(1.8, 4.5);
   road.asphalt = rng.uniform(0.3, 0.42);

@@ -66,6 +66,10 @@ struct Scene {
 
 struct SceneOptions {
   double extent = 80.0;  // metres around the sensor filled with content
+  // Extra turn of the road against the sensor's heading, U[-road_turn, road_turn] radians on top of KITTI's
+  // N(0, 0.12): 0 keeps the drive-along-the-road scenes; > 0 makes scenes where the car crosses or turns into a road,
+  // a held-out set for what the global rotation augmentation is meant to cover.
+  double road_turn = 0.0;
 };
 
 Scene generate_scene(Rng& rng, const SceneOptions& options = {});

@@ -139,10 +139,11 @@ std::optional<KittiObject> simulated_label(const std::string& type, const Box3D&
   return label;
 }
 
-SynthFrame generate_frame(uint64_t seed, int index, bool with_image, const LidarModel& lidar) {
+SynthFrame generate_frame(uint64_t seed, int index, bool with_image, const LidarModel& lidar,
+                          const SceneOptions& scene_options) {
   Rng scene_rng = Rng::stream(seed, static_cast<uint64_t>(index) * 2);
   Rng scan_rng = Rng::stream(seed, static_cast<uint64_t>(index) * 2 + 1);
-  const Scene scene = generate_scene(scene_rng);
+  const Scene scene = generate_scene(scene_rng, scene_options);
   const Scan scan = scan_scene(scene, lidar, scan_rng);
   const Calibration& calib = kitti_calibration();
   const ImageSize size = kitti_image_size();
@@ -174,6 +175,7 @@ void SynthOptions::validate() const {
   if (frames <= 0) throw invalid_input("simulate: --frames must be positive, got " + std::to_string(frames));
   if (frames > 1000000) throw invalid_input("simulate: --frames must be at most 1000000");
   if (!(val_fraction >= 0 && val_fraction < 1)) throw invalid_input("simulate: --val-fraction must be in [0, 1)");
+  if (!(road_turn >= 0 && road_turn <= M_PI)) throw invalid_input("simulate: --road-turn must be in [0, 180] degrees");
 }
 
 void make_tree_dirs(const std::string& root, const std::vector<std::string>& subs) {
@@ -226,7 +228,9 @@ void write_dataset(const SynthOptions& options, const std::function<void(int, in
   for_each_frame_parallel(
       options.frames,
       [&](int i, const std::string& id) {
-        const SynthFrame f = generate_frame(options.seed, i, options.images);
+        SceneOptions scene;
+        scene.road_turn = options.road_turn;
+        const SynthFrame f = generate_frame(options.seed, i, options.images, {}, scene);
         write_kitti_bin((training / "velodyne" / (id + ".bin")).string(), f.points);
         write_labels((training / "label_2" / (id + ".txt")).string(), f.labels);
         text::write_file_atomic((training / "calib" / (id + ".txt")).string(), calib_text);

@@ -44,7 +44,8 @@ double hidden_fraction(const Scene& scene, const SceneIndex& index, int object,
 // KITTI's occlusion levels from the hidden fraction: 0 under 0.2, 1 under 0.55, 2 under 0.95, else 3.
 int occlusion_level(double hidden);
 
-SynthFrame generate_frame(uint64_t seed, int index, bool with_image, const LidarModel& lidar = {});
+SynthFrame generate_frame(uint64_t seed, int index, bool with_image, const LidarModel& lidar = {},
+                          const SceneOptions& scene = {});
 
 struct SynthOptions {
   std::string out_dir;
@@ -52,6 +53,7 @@ struct SynthOptions {
   uint64_t seed = 0;
   bool images = true;
   double val_fraction = 0.2;  // every 1/val_fraction-th frame goes to ImageSets/val.txt
+  double road_turn = 0.0;     // SceneOptions::road_turn, radians
   void validate() const;
 };
 

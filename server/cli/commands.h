@@ -34,6 +34,7 @@ struct SimulateArgs {
   long long seed = 0;
   bool no_images = false;
   double val_fraction = 0.2;
+  double road_turn_degrees = 0;
   std::string compare_to;   // a real KITTI root: print real vs synthetic figures
   std::string backgrounds;  // ROOT[:SPLIT] of real scans: hybrid frames (simulated objects in real scans)
   std::string bank;         // ROOT[:SPLIT] of labelled real frames: their objects pasted into hybrid frames

@@ -38,6 +38,8 @@ class Progress {
 int run_simulate(const SimulateArgs& args) {
   if (args.seed < 0) throw invalid_input("--seed must be non-negative");
   if (!args.backgrounds.empty()) {
+    if (args.road_turn_degrees != 0)
+      throw invalid_input("simulate: --road-turn and --backgrounds do not combine (a real scan's road is its own)");
     if (!args.compare_to.empty()) throw invalid_input("simulate: --backgrounds and --compare-to do not combine");
     if (args.out_dir.empty()) throw invalid_input("simulate --backgrounds needs --out DIR");
     if (!args.bank.empty() && args.bank_objects <= 0)
@@ -63,6 +65,10 @@ int run_simulate(const SimulateArgs& args) {
     return 0;
   }
   if (!args.bank.empty()) throw invalid_input("simulate: --bank needs --backgrounds ROOT[:SPLIT]");
+  if (args.road_turn_degrees != 0 && args.out_dir.empty())
+    throw invalid_input("simulate: --road-turn applies to the frames written with --out");
+  if (args.road_turn_degrees != 0 && !args.compare_to.empty())
+    throw invalid_input("simulate: --road-turn and --compare-to do not combine (the comparison draws default scenes)");
   if (args.out_dir.empty() && args.compare_to.empty())
     throw invalid_input("simulate needs --out DIR or --compare-to ROOT");
   if (args.frames <= 0) throw invalid_input("--frames must be positive, got " + std::to_string(args.frames));
@@ -74,6 +80,7 @@ int run_simulate(const SimulateArgs& args) {
     options.seed = static_cast<uint64_t>(args.seed);
     options.images = !args.no_images;
     options.val_fraction = args.val_fraction;
+    options.road_turn = args.road_turn_degrees * M_PI / 180.0;
     Progress progress("simulate");
     sim::write_dataset(options, std::ref(progress));
     const double seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();

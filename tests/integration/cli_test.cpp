@@ -196,6 +196,19 @@ TEST(CliSimulate, WritesATreeThatRendersAndCompares) {
   r = run_voxeld("render --data " + out.file("synth") + " --frame all --out " + out.file("render"));
   ASSERT_EQ(r.exit_code, 0) << r.output;
   EXPECT_TRUE(std::filesystem::exists(out.file("render/000002_camera.png")));
+  // Turned roads: the same seed's frames are other scenes; without the option they are the default's, byte for byte.
+  r = run_voxeld("simulate --out " + out.file("turned") + " --frames 3 --seed 5 --no-images --road-turn 60");
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  r = run_voxeld("simulate --out " + out.file("plain") + " --frames 3 --seed 5 --no-images --road-turn 0");
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  for (const char* file : {"training/label_2/000001.txt", "training/velodyne/000002.bin"}) {
+    EXPECT_EQ(text::read_file(out.file(std::string("plain/") + file)),
+              text::read_file(out.file(std::string("synth/") + file)))
+        << file;
+    EXPECT_NE(text::read_file(out.file(std::string("turned/") + file)),
+              text::read_file(out.file(std::string("synth/") + file)))
+        << file;
+  }
 
   if (testing::has_kitti()) {
     r = run_voxeld("simulate --compare-to " + testing::kitti_dir() + " --frames 4 --seed 5");
@@ -216,6 +229,15 @@ TEST(CliSimulate, BadArgumentsAreClearErrors) {
   r = run_voxeld("simulate --out " + out.file("file") + "/sub --frames 1");
   EXPECT_NE(r.exit_code, 0);
   EXPECT_NE(r.output.find("cannot create directory"), std::string::npos) << r.output;
+  r = run_voxeld("simulate --out " + out.file("t") + " --frames 1 --road-turn 200");
+  EXPECT_EQ(r.exit_code, 2);
+  EXPECT_NE(r.output.find("--road-turn must be in [0, 180] degrees"), std::string::npos) << r.output;
+  r = run_voxeld("simulate --compare-to " + out.path() + " --frames 1 --road-turn 30");
+  EXPECT_EQ(r.exit_code, 2);
+  EXPECT_NE(r.output.find("--road-turn applies to the frames written with --out"), std::string::npos) << r.output;
+  r = run_voxeld("simulate --backgrounds " + out.path() + " --out " + out.file("h") + " --frames 1 --road-turn 30");
+  EXPECT_EQ(r.exit_code, 2);
+  EXPECT_NE(r.output.find("--road-turn and --backgrounds do not combine"), std::string::npos) << r.output;
 }
 
 }  // namespace

@@ -147,6 +147,43 @@ TEST(Synth, BadArgumentsAreClearErrors) {
   options.out_dir = dir.path();
   options.val_fraction = 1.5;
   EXPECT_VOXELD_ERROR(write_dataset(options), "--val-fraction");
+  options.val_fraction = 0.2;
+  options.road_turn = -0.1;
+  EXPECT_VOXELD_ERROR(write_dataset(options), "--road-turn");
+}
+
+// Angle between two headings as undirected lines, in [0, pi/2].
+double line_angle(double a, double b) {
+  const double d = std::abs(wrap_angle(a - b));
+  return std::min(d, M_PI - d);
+}
+
+TEST(Synth, RoadTurnTurnsTheRoadAndItsCarsAndLeavesDefaultScenesAlone) {
+  SceneOptions turned;
+  turned.road_turn = M_PI / 4;
+  double widest_default = 0, widest_turned = 0;
+  int cars = 0, cars_along_road = 0;
+  for (uint64_t i = 0; i < 40; ++i) {
+    Rng a = Rng::stream(7, i), b = Rng::stream(7, i), c = Rng::stream(7, i);
+    const Scene plain = generate_scene(a), explicit_zero = generate_scene(b, SceneOptions{});
+    // The option draws nothing when it is off: a seed's default scenes are unchanged.
+    ASSERT_EQ(plain.road.heading, explicit_zero.road.heading);
+    ASSERT_EQ(plain.objects.size(), explicit_zero.objects.size());
+    const Scene scene = generate_scene(c, turned);
+    widest_default = std::max(widest_default, std::abs(plain.road.heading));
+    widest_turned = std::max(widest_turned, std::abs(scene.road.heading));
+    EXPECT_LE(std::abs(scene.road.heading), M_PI / 4 + 0.6);
+    for (const SceneObject& o : scene.objects) {
+      if (o.type != "Car") continue;
+      ++cars;
+      cars_along_road += line_angle(o.box.heading, scene.road.heading) < 0.35 ? 1 : 0;
+    }
+  }
+  EXPECT_LT(widest_default, 0.5);  // N(0, 0.12): roads ahead
+  EXPECT_GT(widest_turned, 0.6);   // some roads crossed at well over 30 degrees
+  // The traffic and the parked cars follow the turned road, so their headings spread with it.
+  ASSERT_GT(cars, 40);
+  EXPECT_GT(cars_along_road, cars * 7 / 10);
 }
 
 TEST(Synth, RingsSplitAsInRealScans) {
