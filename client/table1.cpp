@@ -327,6 +327,22 @@ bool fetch_artifact(Api& api, long job, const std::string& suffix, const fs::pat
   return false;
 }
 
+// The state directory a row's jobs ran under, from its train command's `--out STATE/jobs/N/train`. Job ids are
+// unique only within one server's state, and a resumed report may hold rows that several servers measured.
+std::string state_dir_of(const Measured& m) {
+  for (const std::string& command : m.commands) {
+    if (command.rfind("voxeld train ", 0) != 0) continue;
+    const size_t flag = command.find(" --out ");
+    if (flag == std::string::npos) break;
+    size_t start = flag + 7, end = command.find(' ', start);
+    if (command[start] == '\'') end = command.find('\'', ++start);
+    const std::string out = command.substr(start, end == std::string::npos ? std::string::npos : end - start);
+    const size_t jobs = out.rfind("/jobs/");
+    if (jobs != std::string::npos) return out.substr(0, jobs);
+  }
+  return "-";
+}
+
 std::string set_text(const json& set) {
   std::string out;
   for (const auto& [k, v] : set.items()) out += (out.empty() ? "" : ", ") + k + " = " + v.get<std::string>();
@@ -595,12 +611,13 @@ int reproduce_table1(Api& api, const Table1Options& o) {
        << stem << "_" << id << "_iou.png)\n\n";
   }
 
-  md << "## Jobs\n\n| row | seed | train job | SynthKITTI eval job | real eval job | overrides |\n"
-        "| --- | --- | --- | --- | --- | --- |\n";
+  md << "## Jobs\n\n| row | seed | state directory | train job | SynthKITTI eval job | real eval job | overrides |\n"
+        "| --- | --- | --- | --- | --- | --- | --- |\n";
   for (const Row& row : rows) {
     for (const Measured& m : measured[row.id]) {
-      md << "| (" << row.id << ") | " << m.seed << " | " << m.train_job << " | " << m.synth_job << " | "
-         << (m.real_job ? std::to_string(m.real_job) : "-") << " | " << set_text(row.set) << " |\n";
+      md << "| (" << row.id << ") | " << m.seed << " | " << state_dir_of(m) << " | " << m.train_job << " | "
+         << m.synth_job << " | " << (m.real_job ? std::to_string(m.real_job) : "-") << " | " << set_text(row.set)
+         << " |\n";
     }
   }
   md << "\nCommands the server ran (in each job's directory under the state directory; the first row's, the others "

@@ -165,6 +165,8 @@ TEST_F(Client, ReproducesTable1RowsThroughTheJobApi) {
   EXPECT_NE(md.find("Row (e) over 2 seeds: 3D AP40"), std::string::npos) << md;
   EXPECT_NE(md.find("- (a) -> (e): 3D AP40"), std::string::npos) << md;
   EXPECT_NE(md.find("voxeld train --config cpu_default --set aug_bank_objects=0"), std::string::npos) << md;
+  // Each row's jobs are named with the state directory they ran under (ids are unique within one server only).
+  EXPECT_NE(md.find("| (e) | 2 | " + dir_.file("state") + " | 5 | 6 |"), std::string::npos) << md;
   // Row (e)'s 3D middle layers are the served models' sparse ones unless --middle conv3d asks for VoxelNet's.
   EXPECT_NE(md.find("aug_object_translation = 1.0, middle = sparse, vfe = stacked"), std::string::npos) << md;
   EXPECT_EQ(md.find("Real KITTI frames"), std::string::npos);  // --real none
