@@ -8,6 +8,7 @@
 #include <filesystem>
 #include <map>
 #include <optional>
+#include <set>
 #include <sstream>
 
 namespace fs = std::filesystem;
@@ -477,9 +478,19 @@ int reproduce_table1(Api& api, const Table1Options& o) {
   std::strftime(date, sizeof(date), "%Y-%m-%d", std::gmtime(&now));
   const Measured* any = measured.empty() ? nullptr : &measured.begin()->second.front();
   md << "# The seed's ablation (Table I), reproduced through the job API\n\n";
-  md << "Measured " << date << " by `voxeld-client reproduce-table1` against a `voxeld serve` started on a clean "
-     << "state directory: every number below comes from the server's own train and eval jobs (ids and commands at "
-     << "the end). Nothing was tuned on these figures; rerun the same command to remeasure.\n\n";
+  std::set<std::string> states;
+  for (const auto& [id, runs] : measured)
+    for (const Measured& m : runs) states.insert(state_dir_of(m));
+  md << "Measured " << date << " by `voxeld-client reproduce-table1` against ";
+  if (states.size() > 1)
+    md << states.size() << " `voxeld serve` state directories (each row's is named under Jobs; `--resume` took the "
+       << "rows measured before)";
+  else if (o.allow_existing_jobs)
+    md << "a `voxeld serve` whose state directory already held other jobs";
+  else
+    md << "a `voxeld serve` started on a clean state directory";
+  md << ": every number below comes from the servers' own train and eval jobs (ids and commands at the end). Nothing "
+     << "was tuned on these figures; rerun the same command to remeasure.\n\n";
   md << "- Data: SynthKITTI, " << o.frames << " frames of seed " << o.data_seed << " (its `train` split to train, "
      << "its held-out `val` split to score: " << (any ? moderate_cars(any->synth) : 0) << " moderate cars)";
   if (!o.real.empty()) {

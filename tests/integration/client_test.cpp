@@ -190,6 +190,23 @@ TEST_F(Client, ReproducesTable1RowsThroughTheJobApi) {
   EXPECT_EQ(json::parse(run_client(url_ + " jobs list --json").out)["jobs"].size(), 6u);
   EXPECT_EQ(testing::read_text(out),
             md.substr(0, md.find("(this command:")) + testing::read_text(out).substr(md.find("(this command:")));
+  EXPECT_NE(md.find("against a `voxeld serve` started on a clean state directory"), std::string::npos) << md;
+  // Rows measured by another server (here: row (a)'s commands name another state directory) are said to be.
+  {
+    json rows = json::parse(testing::read_text(dir_.file("t1/table1.rows.json")));
+    for (json& c : rows["rows"]["row (a) seed 1"]["commands"]) {
+      std::string text = c.get<std::string>();
+      for (size_t at = text.find(dir_.file("state")); at != std::string::npos; at = text.find(dir_.file("state")))
+        text.replace(at, dir_.file("state").size(), "/elsewhere/state");
+      c = text;
+    }
+    std::ofstream(dir_.file("t1/table1.rows.json")) << rows.dump();
+  }
+  r = run_client(args + " --resume");
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  const std::string merged = testing::read_text(out);
+  EXPECT_NE(merged.find("against 2 `voxeld serve` state directories"), std::string::npos) << merged;
+  EXPECT_NE(merged.find("| (a) | 1 | /elsewhere/state | 1 |"), std::string::npos) << merged;
   std::string longer = args;
   longer.replace(longer.find("--epochs 1"), 10, "--epochs 2");
   r = run_client(longer + " --resume");
