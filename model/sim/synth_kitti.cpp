@@ -175,7 +175,8 @@ void SynthOptions::validate() const {
   if (frames <= 0) throw invalid_input("simulate: --frames must be positive, got " + std::to_string(frames));
   if (frames > 1000000) throw invalid_input("simulate: --frames must be at most 1000000");
   if (!(val_fraction >= 0 && val_fraction < 1)) throw invalid_input("simulate: --val-fraction must be in [0, 1)");
-  if (!(road_turn >= 0 && road_turn <= M_PI)) throw invalid_input("simulate: --road-turn must be in [0, 180] degrees");
+  if (!(scene.road_turn >= 0 && scene.road_turn <= M_PI))
+    throw invalid_input("simulate: --road-turn must be in [0, 180] degrees");
 }
 
 void make_tree_dirs(const std::string& root, const std::vector<std::string>& subs) {
@@ -228,9 +229,7 @@ void write_dataset(const SynthOptions& options, const std::function<void(int, in
   for_each_frame_parallel(
       options.frames,
       [&](int i, const std::string& id) {
-        SceneOptions scene;
-        scene.road_turn = options.road_turn;
-        const SynthFrame f = generate_frame(options.seed, i, options.images, {}, scene);
+        const SynthFrame f = generate_frame(options.seed, i, options.images, {}, options.scene);
         write_kitti_bin((training / "velodyne" / (id + ".bin")).string(), f.points);
         write_labels((training / "label_2" / (id + ".txt")).string(), f.labels);
         text::write_file_atomic((training / "calib" / (id + ".txt")).string(), calib_text);

@@ -53,7 +53,7 @@ struct SynthOptions {
   uint64_t seed = 0;
   bool images = true;
   double val_fraction = 0.2;  // every 1/val_fraction-th frame goes to ImageSets/val.txt
-  double road_turn = 0.0;     // SceneOptions::road_turn, radians
+  SceneOptions scene;         // what every frame's street is drawn from
   void validate() const;
 };
 

@@ -65,10 +65,10 @@ int run_simulate(const SimulateArgs& args) {
     return 0;
   }
   if (!args.bank.empty()) throw invalid_input("simulate: --bank needs --backgrounds ROOT[:SPLIT]");
-  if (args.road_turn_degrees != 0 && args.out_dir.empty())
-    throw invalid_input("simulate: --road-turn applies to the frames written with --out");
   if (args.road_turn_degrees != 0 && !args.compare_to.empty())
-    throw invalid_input("simulate: --road-turn and --compare-to do not combine (the comparison draws default scenes)");
+    throw invalid_input(
+        "simulate: --road-turn applies to the frames written with --out, not to --compare-to's "
+        "default scenes");
   if (args.out_dir.empty() && args.compare_to.empty())
     throw invalid_input("simulate needs --out DIR or --compare-to ROOT");
   if (args.frames <= 0) throw invalid_input("--frames must be positive, got " + std::to_string(args.frames));
@@ -80,7 +80,7 @@ int run_simulate(const SimulateArgs& args) {
     options.seed = static_cast<uint64_t>(args.seed);
     options.images = !args.no_images;
     options.val_fraction = args.val_fraction;
-    options.road_turn = args.road_turn_degrees * M_PI / 180.0;
+    options.scene.road_turn = args.road_turn_degrees * M_PI / 180.0;
     Progress progress("simulate");
     sim::write_dataset(options, std::ref(progress));
     const double seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();

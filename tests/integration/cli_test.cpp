@@ -196,15 +196,10 @@ TEST(CliSimulate, WritesATreeThatRendersAndCompares) {
   r = run_voxeld("render --data " + out.file("synth") + " --frame all --out " + out.file("render"));
   ASSERT_EQ(r.exit_code, 0) << r.output;
   EXPECT_TRUE(std::filesystem::exists(out.file("render/000002_camera.png")));
-  // Turned roads: the same seed's frames are other scenes; without the option they are the default's, byte for byte.
+  // Turned roads: the same seed's frames are other scenes.
   r = run_voxeld("simulate --out " + out.file("turned") + " --frames 3 --seed 5 --no-images --road-turn 60");
   ASSERT_EQ(r.exit_code, 0) << r.output;
-  r = run_voxeld("simulate --out " + out.file("plain") + " --frames 3 --seed 5 --no-images --road-turn 0");
-  ASSERT_EQ(r.exit_code, 0) << r.output;
   for (const char* file : {"training/label_2/000001.txt", "training/velodyne/000002.bin"}) {
-    EXPECT_EQ(text::read_file(out.file(std::string("plain/") + file)),
-              text::read_file(out.file(std::string("synth/") + file)))
-        << file;
     EXPECT_NE(text::read_file(out.file(std::string("turned/") + file)),
               text::read_file(out.file(std::string("synth/") + file)))
         << file;

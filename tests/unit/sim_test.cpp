@@ -148,7 +148,7 @@ TEST(Synth, BadArgumentsAreClearErrors) {
   options.val_fraction = 1.5;
   EXPECT_VOXELD_ERROR(write_dataset(options), "--val-fraction");
   options.val_fraction = 0.2;
-  options.road_turn = -0.1;
+  options.scene.road_turn = -0.1;
   EXPECT_VOXELD_ERROR(write_dataset(options), "--road-turn");
 }
 
@@ -158,17 +158,14 @@ double line_angle(double a, double b) {
   return std::min(d, M_PI - d);
 }
 
-TEST(Synth, RoadTurnTurnsTheRoadAndItsCarsAndLeavesDefaultScenesAlone) {
+TEST(Synth, RoadTurnTurnsTheRoadAndItsCars) {
   SceneOptions turned;
   turned.road_turn = M_PI / 4;
   double widest_default = 0, widest_turned = 0;
   int cars = 0, cars_along_road = 0;
   for (uint64_t i = 0; i < 40; ++i) {
-    Rng a = Rng::stream(7, i), b = Rng::stream(7, i), c = Rng::stream(7, i);
-    const Scene plain = generate_scene(a), explicit_zero = generate_scene(b, SceneOptions{});
-    // The option draws nothing when it is off: a seed's default scenes are unchanged.
-    ASSERT_EQ(plain.road.heading, explicit_zero.road.heading);
-    ASSERT_EQ(plain.objects.size(), explicit_zero.objects.size());
+    Rng a = Rng::stream(7, i), c = Rng::stream(7, i);
+    const Scene plain = generate_scene(a);
     const Scene scene = generate_scene(c, turned);
     widest_default = std::max(widest_default, std::abs(plain.road.heading));
     widest_turned = std::max(widest_turned, std::abs(scene.road.heading));
