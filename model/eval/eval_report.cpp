@@ -1,5 +1,6 @@
 #include "eval/eval_report.h"
 
+#include <algorithm>
 #include <cstdio>
 
 #include "common/error.h"
@@ -30,6 +31,16 @@ std::string format_table(const EvalResult& r) {
       std::snprintf(line, sizeof(line), "%-11s %-6s %5.2f | %7.2f %8.2f %7.2f | %7.2f %8.2f %7.2f | %5d %5d %5d\n",
                     c.thresholds.name.c_str(), metric_name(m), iou, k[0].ap40, k[1].ap40, k[2].ap40, k[0].ap11,
                     k[1].ap11, k[2].ap11, c.num_gt[0], c.num_gt[1], c.num_gt[2]);
+      out += line;
+    }
+    // Up to 40 objects the devkit's sampling caps AP whatever the detector: the row a perfect detector would score.
+    if (std::any_of(c.num_gt.begin(), c.num_gt.end(), [](int n) { return n < kRecallPoints; })) {
+      const Curve e = ap_ceiling(c.num_gt[0]), m = ap_ceiling(c.num_gt[1]), h = ap_ceiling(c.num_gt[2]);
+      std::snprintf(line, sizeof(line),
+                    "%-11s %-6s %5s | %7.2f %8.2f %7.2f | %7.2f %8.2f %7.2f | %5d %5d %5d  (a perfect detector "
+                    "on 40 objects or fewer)\n",
+                    c.thresholds.name.c_str(), "ceiling", "-", e.ap40, m.ap40, h.ap40, e.ap11, m.ap11, h.ap11,
+                    c.num_gt[0], c.num_gt[1], c.num_gt[2]);
       out += line;
     }
   }

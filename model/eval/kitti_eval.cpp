@@ -275,6 +275,15 @@ Stats compute_statistics(const FrameCache& c, const ClassView& v, int metric, do
   return s;
 }
 
+// AP40 (points 1..40) and AP11 (points 0, 4, ..., 40) of a curve's interpolated precision.
+void set_average_precision(Curve& c) {
+  double sum40 = 0, sum11 = 0;
+  for (int k = 1; k < kRecallPoints; ++k) sum40 += c.precision[static_cast<size_t>(k)];
+  for (int k = 0; k < kRecallPoints; k += 4) sum11 += c.precision[static_cast<size_t>(k)];
+  c.ap40 = sum40 / 40.0 * 100.0;
+  c.ap11 = sum11 / 11.0 * 100.0;
+}
+
 // The devkit's getThresholds: scores at which recall is closest to 0, 1/40, 2/40, ...
 std::vector<double> get_thresholds(std::vector<double> v, int n_gt) {
   std::sort(v.begin(), v.end(), std::greater<double>());
@@ -355,13 +364,7 @@ ClassCurves eval_class(const std::vector<FrameCache>& caches, const std::vector<
     precision[t] = *std::max_element(precision.begin() + static_cast<long>(t), precision.end());
     if (compute_aos) aos[t] = *std::max_element(aos.begin() + static_cast<long>(t), aos.end());
   }
-  for (Curve* c : {&out.precision, &out.aos}) {
-    double sum40 = 0, sum11 = 0;
-    for (int k = 1; k < kRecallPoints; ++k) sum40 += c->precision[static_cast<size_t>(k)];
-    for (int k = 0; k < kRecallPoints; k += 4) sum11 += c->precision[static_cast<size_t>(k)];
-    c->ap40 = sum40 / 40.0 * 100.0;
-    c->ap11 = sum11 / 11.0 * 100.0;
-  }
+  for (Curve* c : {&out.precision, &out.aos}) set_average_precision(*c);
   return out;
 }
 
@@ -372,6 +375,16 @@ OverlapSet OverlapSet::strict(const std::vector<std::string>& classes) {
 }
 OverlapSet OverlapSet::lenient(const std::vector<std::string>& classes) {
   return make_set("lenient", classes, true);
+}
+
+Curve ap_ceiling(int n_gt) {
+  Curve c;
+  if (n_gt <= 0) return c;
+  // n_gt true positives and no false one: precision 1 at every threshold the devkit samples.
+  const size_t sampled = get_thresholds(std::vector<double>(static_cast<size_t>(n_gt), 1.0), n_gt).size();
+  for (size_t t = 0; t < sampled && t < c.precision.size(); ++t) c.precision[t] = 1.0;
+  set_average_precision(c);
+  return c;
 }
 
 EvalResult evaluate(const std::vector<EvalFrame>& frames, const OverlapSet& overlaps) {

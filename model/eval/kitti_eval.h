@@ -70,6 +70,13 @@ struct EvalResult {
 };
 
 EvalResult evaluate(const std::vector<EvalFrame>& frames, const OverlapSet& overlaps);
+
+// What a perfect detector (every object found, ahead of every false one) scores on n_gt objects of one difficulty
+// under the devkit's recall sampling: each true positive is one sampled point until a point is worth less than one
+// object, so up to 40 objects AP40 cannot pass (n_gt - 1) / 40 and AP11 its share of points 0, 4, ... under n_gt
+// (13 objects: 30.00 and 36.36; 40: 97.5), whatever the detector. An AP over few objects reads against this, not
+// against 100.
+Curve ap_ceiling(int n_gt);
 // Several overlap sets over one computation of the frames' overlaps (strict and lenient, as `voxeld eval`).
 std::vector<EvalResult> evaluate(const std::vector<EvalFrame>& frames, const std::vector<OverlapSet>& sets);
 

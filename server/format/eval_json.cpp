@@ -20,6 +20,12 @@ json eval_json(const std::vector<eval::EvalResult>& results, const eval::PerFram
       cls["iou_thresholds"] = {
           {"bbox", c.thresholds.overlap[0]}, {"bev", c.thresholds.overlap[1]}, {"3d", c.thresholds.overlap[2]}};
       cls["num_gt"] = {{"easy", c.num_gt[0]}, {"moderate", c.num_gt[1]}, {"hard", c.num_gt[2]}};
+      // What a perfect detector scores on these counts (the devkit's sampling caps AP below 40 objects).
+      for (int d = 0; d < 3; ++d) {
+        const eval::Curve ceiling = eval::ap_ceiling(c.num_gt[static_cast<size_t>(d)]);
+        cls["ceiling"][eval::difficulty_name(static_cast<eval::Difficulty>(d))] = {{"AP11", ceiling.ap11},
+                                                                                   {"AP40", ceiling.ap40}};
+      }
       cls["not_evaluated"] = json::array();
       for (Metric m : {Metric::Bbox, Metric::Bev, Metric::ThreeD, Metric::Aos}) {
         const size_t mi = static_cast<size_t>(m);

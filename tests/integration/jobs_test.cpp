@@ -688,6 +688,9 @@ TEST_F(Jobs, AnEvalJobScoresSeveralTreesAsOneSet) {
   EXPECT_NE(eval_command.find("--gt " + fs::canonical(extra).string() + "/training/label_2"), std::string::npos);
   EXPECT_EQ(ev["report"]["frames"], 18);                               // 9 + 9
   EXPECT_EQ(ev["report"]["strict"]["Car"]["num_gt"]["moderate"], 34);  // the real-val protocol's 34 moderate cars
+  // 13 easy cars: the devkit's sampling caps any detector's easy AP40 at 30 there, and the report says so.
+  EXPECT_DOUBLE_EQ(ev["report"]["strict"]["Car"]["ceiling"]["easy"]["AP40"].get<double>(), 30.0);
+  EXPECT_DOUBLE_EQ(ev["report"]["strict"]["Car"]["ceiling"]["hard"]["AP40"].get<double>(), 100.0);
   EXPECT_TRUE(ev["request"]["data"].is_array());
   // Datasets scored together must not share frame ids: the same tree twice, or SynthKITTI with anything.
   auto post = [&](const json& body) { return c.Post("/v1/jobs", kAuth, body.dump(), "application/json"); };

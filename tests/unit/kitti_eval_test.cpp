@@ -90,9 +90,36 @@ TEST(KittiEval, PerfectDetectionsGiveTheRecallThresholdCeiling) {
   EXPECT_EQ(ped.num_gt[0], 2);
   EXPECT_NEAR(ped.curves[0][0].ap40, 2.5, 1e-9);
   EXPECT_NEAR(ped.curves[0][0].ap11, 100.0 / 11.0, 1e-9);
+  // ap_ceiling is that figure for every class, metric and difficulty the perfect detections are scored on.
+  for (const ClassResult& c : r.classes) {
+    for (Metric m : {Metric::Bbox, Metric::Bev, Metric::ThreeD}) {
+      if (!c.evaluated[static_cast<size_t>(m)]) continue;
+      for (size_t d = 0; d < 3; ++d) {
+        const Curve expected = ap_ceiling(c.num_gt[d]);
+        EXPECT_NEAR(c.curves[static_cast<size_t>(m)][d].ap40, expected.ap40, 1e-9) << c.thresholds.name << " " << d;
+        EXPECT_NEAR(c.curves[static_cast<size_t>(m)][d].ap11, expected.ap11, 1e-9) << c.thresholds.name << " " << d;
+      }
+    }
+  }
   const PerFrameIou iou = per_frame_car_iou(loaded.frames);
   EXPECT_NEAR(iou.mean_over_frames, 1.0, 1e-9);
   EXPECT_TRUE(iou.frames_without_overlap.empty());
+}
+
+// Real-val's counts (13 / 34 / 44 cars): a perfect detector scores 30 / 82.5 / 100 AP40 there, so its easy AP reads
+// against 30, not 100; from 41 objects on the sampling reaches every recall point.
+TEST(KittiEval, ApCeilingFollowsTheDevkitsRecallSampling) {
+  EXPECT_EQ(ap_ceiling(0).ap40, 0.0);
+  EXPECT_NEAR(ap_ceiling(1).ap40, 0.0, 1e-9);
+  EXPECT_NEAR(ap_ceiling(1).ap11, 100.0 / 11.0, 1e-9);
+  EXPECT_NEAR(ap_ceiling(13).ap40, 30.0, 1e-9);
+  EXPECT_NEAR(ap_ceiling(13).ap11, 400.0 / 11.0, 1e-9);
+  EXPECT_NEAR(ap_ceiling(34).ap40, 82.5, 1e-9);
+  EXPECT_NEAR(ap_ceiling(40).ap40, 97.5, 1e-9);
+  EXPECT_NEAR(ap_ceiling(41).ap40, 100.0, 1e-9);
+  EXPECT_NEAR(ap_ceiling(44).ap40, 100.0, 1e-9);
+  EXPECT_NEAR(ap_ceiling(3712).ap40, 100.0, 1e-9);
+  for (int n = 1; n < 200; ++n) EXPECT_LE(ap_ceiling(n).ap40, ap_ceiling(n + 1).ap40) << n;
 }
 
 TEST(KittiEval, LenientSetLowersOnlyBevAnd3d) {

@@ -511,7 +511,10 @@ function evalTables(report) {
       table.dataset.class = cls;
       const thr = t.iou_thresholds || {};
       table.createCaption().textContent = `${cls}, ${set} IoU set (3D ${thr["3d"]}, BEV ${thr.bev}, 2D ${thr.bbox});` +
-        ` ground truth easy / moderate / hard ${t.num_gt.easy} / ${t.num_gt.moderate} / ${t.num_gt.hard}`;
+        ` ground truth easy / moderate / hard ${t.num_gt.easy} / ${t.num_gt.moderate} / ${t.num_gt.hard}` +
+        (t.ceiling && ["easy", "moderate", "hard"].some((d) => t.ceiling[d].AP40 < 100)
+          ? `; a perfect detector's AP40 on these counts ${["easy", "moderate", "hard"]
+            .map((d) => t.ceiling[d].AP40.toFixed(2)).join(" / ")}` : "");
       const head = table.createTHead().insertRow();
       for (const h of ["metric", "easy AP11", "moderate AP11", "hard AP11", "easy AP40", "moderate AP40",
                        "hard AP40"]) {
