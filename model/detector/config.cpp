@@ -162,14 +162,14 @@ roi_mlp = 16
 roi_fc = 128, 128
 )";
 
-// The CPU default adapted to real scans (issue 12's recipe): cpu_default_roi fine-tuned from its committed weights on
-// SynthKITTI, hybrid frames (simulated objects in real scans), real frames and pseudo-labelled real scans, with real
-// objects from the bank pasted along the rays, in two rounds (the first with --set lr=0.002, the second as here;
-// model/zoo/cpu_real_roi.md). Overrides of cpu_default_roi.
+// The CPU default for real scans (issue 26's recipe): cpu_default_roi trained from scratch on a real-heavy mix
+// (SynthKITTI, hybrid frames on real scans, real labelled frames, a temporally checked pseudo-labelled raw drive),
+// with real objects from a bank and hard negatives mined on real frames pasted along the rays, for 8 epochs
+// (model/zoo/cpu_real_roi.md). Overrides of cpu_default_roi.
 const char* kCpuRealRoi = R"(name = cpu_real_roi
-lr = 0.001
-epochs = 2
+epochs = 8
 aug_bank_objects = 6
+aug_negative_objects = 4
 )";
 
 // Car, Pedestrian and Cyclist on the CPU default's grid, with the anchors and match thresholds of the field's KITTI

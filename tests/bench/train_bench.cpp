@@ -1,5 +1,5 @@
-// Training throughput on this machine, through the real `voxeld train`: the served network (cpu_real_roi,
-// fine-tuned from its committed weights as its recipe is) on the 18 real-val frames (kitti val and kitti_extra) and
+// Training throughput on this machine, through the real `voxeld train`: the served network (cpu_real_roi, from
+// its committed weights) on the 18 real-val frames (kitti val and kitti_extra) and
 // SynthKITTI objects ray cast into real scans (hybrid frames), with the real object bank, batch 2 as the config
 // trains. In one run and on the same frames: the reference path (--reference, the autograd modules) and the fused
 // training kernels, in one process of 2 threads, then the fused kernels as 2 ranks of 1 thread (the same global
@@ -59,7 +59,8 @@ int main() {
   const std::string model = std::string(VOXELD_SOURCE_DIR) + "/model/zoo/cpu_real_roi.ckpt";
   const std::string common = "train --config cpu_real_roi --init " + model + " --data " + shared + "/kitti:val " +
                              shared + "/kitti_extra:all " + dir.file("hybrid") + ":all --bank " + shared +
-                             "/kitti:train --epochs " + std::to_string(epochs) + " --seed 1 --checkpoint-minutes 600";
+                             "/kitti:train --set aug_negative_objects=0 --epochs " + std::to_string(epochs) +
+                             " --seed 1 --checkpoint-minutes 600";  // no mined negatives here: the bank's pastes only
   std::printf(
       "training cpu_real_roi from its committed weights on 18 real-val and %d hybrid frames, %d epoch(s), "
       "global batch 2\n",
