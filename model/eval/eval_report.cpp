@@ -33,9 +33,9 @@ std::string format_table(const EvalResult& r) {
                     k[1].ap11, k[2].ap11, c.num_gt[0], c.num_gt[1], c.num_gt[2]);
       out += line;
     }
-    // Up to 40 objects the devkit's sampling caps AP whatever the detector: the row a perfect detector would score.
-    if (std::any_of(c.num_gt.begin(), c.num_gt.end(), [](int n) { return n < kRecallPoints; })) {
-      const Curve e = ap_ceiling(c.num_gt[0]), m = ap_ceiling(c.num_gt[1]), h = ap_ceiling(c.num_gt[2]);
+    // Where the devkit's sampling caps AP whatever the detector (40 objects or fewer): what a perfect one scores.
+    const Curve e = ap_ceiling(c.num_gt[0]), m = ap_ceiling(c.num_gt[1]), h = ap_ceiling(c.num_gt[2]);
+    if (std::min({e.ap40, m.ap40, h.ap40}) < 100) {
       std::snprintf(line, sizeof(line),
                     "%-11s %-6s %5s | %7.2f %8.2f %7.2f | %7.2f %8.2f %7.2f | %5d %5d %5d  (a perfect detector "
                     "on 40 objects or fewer)\n",

@@ -70,6 +70,8 @@ struct EvalResult {
 };
 
 EvalResult evaluate(const std::vector<EvalFrame>& frames, const OverlapSet& overlaps);
+// Several overlap sets over one computation of the frames' overlaps (strict and lenient, as `voxeld eval`).
+std::vector<EvalResult> evaluate(const std::vector<EvalFrame>& frames, const std::vector<OverlapSet>& sets);
 
 // What a perfect detector (every object found, ahead of every false one) scores on n_gt objects of one difficulty
 // under the devkit's recall sampling: each true positive is one sampled point until a point is worth less than one
@@ -77,8 +79,6 @@ EvalResult evaluate(const std::vector<EvalFrame>& frames, const OverlapSet& over
 // (13 objects: 30.00 and 36.36; 40: 97.5), whatever the detector. An AP over few objects reads against this, not
 // against 100.
 Curve ap_ceiling(int n_gt);
-// Several overlap sets over one computation of the frames' overlaps (strict and lenient, as `voxeld eval`).
-std::vector<EvalResult> evaluate(const std::vector<EvalFrame>& frames, const std::vector<OverlapSet>& sets);
 
 // The seed's per-frame IoU view: for each frame, the best 3D IoU any Car detection reaches with each moderate
 // ground-truth car, and their mean.

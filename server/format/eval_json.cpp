@@ -20,7 +20,7 @@ json eval_json(const std::vector<eval::EvalResult>& results, const eval::PerFram
       cls["iou_thresholds"] = {
           {"bbox", c.thresholds.overlap[0]}, {"bev", c.thresholds.overlap[1]}, {"3d", c.thresholds.overlap[2]}};
       cls["num_gt"] = {{"easy", c.num_gt[0]}, {"moderate", c.num_gt[1]}, {"hard", c.num_gt[2]}};
-      // What a perfect detector scores on these counts (the devkit's sampling caps AP below 40 objects).
+      // What a perfect detector scores on these counts (the devkit's sampling caps AP on 40 objects or fewer).
       for (int d = 0; d < 3; ++d) {
         const eval::Curve ceiling = eval::ap_ceiling(c.num_gt[static_cast<size_t>(d)]);
         cls["ceiling"][eval::difficulty_name(static_cast<eval::Difficulty>(d))] = {{"AP11", ceiling.ap11},
