@@ -317,9 +317,10 @@ components:
             served: {type: string}
         data:
           description: >
-            one dataset, or a list of KITTI trees under data roots scored as one set (a detection step each, one
-            evaluation of all their frames: the real frames of several drives); trees listed together need distinct
-            frame ids and a SynthKITTI set is evaluated alone (422 otherwise); at most 16
+            one dataset, or a list of datasets scored as one set (a detection step each into a result directory of
+            its own, one evaluation of all their frames: the real frames of several drives, whose frame ids may
+            collide); the report's per-frame ids are then "K/ID", K the dataset's 1-based position; the same frame of
+            the same tree listed twice is refused (422); at most 16
           oneOf:
             - {$ref: '#/components/schemas/Dataset'}
             - {type: array, minItems: 1, maxItems: 16, items: {$ref: '#/components/schemas/Dataset'}}

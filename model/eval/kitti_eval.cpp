@@ -9,6 +9,7 @@
 #include <map>
 #include <numeric>
 #include <set>
+#include <utility>
 
 #include <Eigen/Core>
 
@@ -538,44 +539,56 @@ LoadedEval load_eval_frames(const std::string& gt_dir, const std::string& det_di
 
 LoadedEval load_eval_frames(const std::vector<GroundTruthSet>& sets, const std::string& det_dir) {
   if (sets.empty()) throw invalid_input("evaluation needs at least one ground-truth directory");
+  std::vector<std::string> result_dir_of;              // a set's result directory
+  std::map<std::string, std::vector<size_t>> readers;  // result directory -> the sets scored from it
   std::vector<std::set<std::string>> gt_ids;
-  for (const GroundTruthSet& s : sets) gt_ids.push_back(ids_in(s.gt_dir, "ground-truth"));
-  const std::set<std::string> det_ids = ids_in(det_dir, "result");
-  for (const std::string& id : det_ids) {
-    bool known = false;
-    for (const auto& ids : gt_ids) known = known || ids.count(id) > 0;
-    if (!known) {
-      std::string dirs;
-      for (const GroundTruthSet& s : sets) dirs += (dirs.empty() ? "" : ", ") + s.gt_dir;
-      throw invalid_input((fs::path(det_dir) / (id + ".txt")).string() + ": result file for frame " + id +
-                          ", which has no ground truth in " + dirs);
+  for (size_t k = 0; k < sets.size(); ++k) {
+    result_dir_of.push_back(sets[k].det_dir.empty() ? det_dir : sets[k].det_dir);
+    if (result_dir_of.back().empty()) throw invalid_input(sets[k].gt_dir + ": no result directory to score it against");
+    readers[result_dir_of.back()].push_back(k);
+    gt_ids.push_back(ids_in(sets[k].gt_dir, "ground-truth"));
+  }
+  std::map<std::string, std::set<std::string>> det_ids;
+  for (const auto& [dir, ks] : readers) {
+    det_ids[dir] = ids_in(dir, "result");
+    for (const std::string& id : det_ids[dir]) {
+      bool known = false;
+      for (size_t k : ks) known = known || gt_ids[k].count(id) > 0;
+      if (!known) {
+        std::string dirs;
+        for (size_t k : ks) dirs += (dirs.empty() ? "" : ", ") + sets[k].gt_dir;
+        throw invalid_input((fs::path(dir) / (id + ".txt")).string() + ": result file for frame " + id +
+                            ", which has no ground truth in " + dirs);
+      }
     }
   }
+  const bool qualify_ids = readers.size() > 1;
   LoadedEval out;
   struct Files {
     std::string gt, det;  // det empty: no result file
   };
   std::vector<Files> files;
-  std::map<std::string, std::string> chosen_from;  // frame id -> its label directory
+  std::map<std::pair<std::string, std::string>, std::string> chosen_from;  // (result dir, frame id) -> label dir
   for (size_t k = 0; k < sets.size(); ++k) {
     const std::string& gt_dir = sets[k].gt_dir;
+    const std::string& results = result_dir_of[k];
     std::vector<std::string> ids(sets[k].frame_ids.begin(), sets[k].frame_ids.end());
     if (ids.empty()) ids.assign(gt_ids[k].begin(), gt_ids[k].end());
     for (const std::string& id : ids) {
       if (!gt_ids[k].count(id))
         throw not_found((fs::path(gt_dir) / (id + ".txt")).string() + ": no ground truth for frame " + id);
-      const auto [it, fresh] = chosen_from.emplace(id, gt_dir);
+      const auto [it, fresh] = chosen_from.emplace(std::make_pair(results, id), gt_dir);
       if (!fresh)
         throw invalid_input("frame " + id + " is selected from both " + it->second + " and " + gt_dir +
-                            "; one result file cannot score both");
+                            "; one result file cannot score both (give each its own result directory)");
       EvalFrame frame;
-      frame.id = id;
-      out.frames.push_back(std::move(frame));
+      frame.id = qualify_ids ? std::to_string(k + 1) + "/" + id : id;
       files.push_back({(fs::path(gt_dir) / (id + ".txt")).string(), ""});
-      if (det_ids.count(id))
-        files.back().det = (fs::path(det_dir) / (id + ".txt")).string();
+      if (det_ids[results].count(id))
+        files.back().det = (fs::path(results) / (id + ".txt")).string();
       else
-        out.missing_results.push_back(id);
+        out.missing_results.push_back(frame.id);
+      out.frames.push_back(std::move(frame));
     }
   }
   // The files are read in parallel; the first error in frame order is the one reported.

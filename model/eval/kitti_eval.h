@@ -107,12 +107,15 @@ struct LoadedEval {
 LoadedEval load_eval_frames(const std::string& gt_dir, const std::string& det_dir,
                             const std::vector<std::string>& frame_ids = {});
 
-// Several label directories (KITTI trees of other drives, say) scored as one set against one result directory:
-// each with its frame ids (empty = all of its frames). A result file must have ground truth in one of them, and a
-// frame id may be selected from one directory only.
+// Several label directories (KITTI trees of other drives, say) scored as one set: each with its frame ids (empty =
+// all of its frames) and its result directory (empty = `det_dir`, shared). A result file must have ground truth in
+// a set reading that directory, and a frame id may be selected once a result directory. KITTI trees each number
+// their frames from 000000, so trees whose ids collide are scored with a result directory each; with more than one
+// result directory in use, each frame is reported as "K/ID" (K: its set's 1-based position).
 struct GroundTruthSet {
   std::string gt_dir;
   std::vector<std::string> frame_ids;
+  std::string det_dir = {};
 };
 LoadedEval load_eval_frames(const std::vector<GroundTruthSet>& sets, const std::string& det_dir);
 

@@ -18,16 +18,21 @@ int run_eval(const EvalArgs& args, PlotWriter write_plots) {
     throw invalid_input("eval: " + std::to_string(args.gt_dirs.size()) +
                         " --gt directories need as many --frames files (" + std::to_string(args.frames.size()) +
                         " given), or none");
+  if (args.det_dirs.size() != 1 && args.det_dirs.size() != args.gt_dirs.size())
+    throw invalid_input("eval: " + std::to_string(args.gt_dirs.size()) +
+                        " --gt directories need one --det for all or " + "one each (" +
+                        std::to_string(args.det_dirs.size()) + " given)");
+  const bool paired = args.det_dirs.size() > 1;
   std::vector<eval::GroundTruthSet> sets;
   for (size_t i = 0; i < args.gt_dirs.size(); ++i) {
-    eval::GroundTruthSet set{args.gt_dirs[i], {}};
+    eval::GroundTruthSet set{args.gt_dirs[i], {}, paired ? args.det_dirs[i] : ""};
     if (!args.frames.empty() && args.frames[i] != "all") {
       set.frame_ids = read_image_set(args.frames[i]);
       if (set.frame_ids.empty()) throw invalid_input(args.frames[i] + ": lists no frames");
     }
     sets.push_back(std::move(set));
   }
-  const eval::LoadedEval loaded = eval::load_eval_frames(sets, args.det_dir);
+  const eval::LoadedEval loaded = eval::load_eval_frames(sets, paired ? "" : args.det_dirs[0]);
   const auto read = std::chrono::steady_clock::now();
   if (!loaded.missing_results.empty()) {
     std::printf("note: %zu ground-truth frames have no result file and count as frames without detections:",

@@ -11,9 +11,9 @@
 namespace voxeld::cli {
 
 struct EvalArgs {
-  std::vector<std::string> gt_dirs;  // KITTI label_2 directories, scored as one set
-  std::string det_dir;               // KITTI result files (label format + score)
-  std::vector<std::string> frames;   // ImageSets files, one a --gt in order; none = every ground-truth frame
+  std::vector<std::string> gt_dirs;   // KITTI label_2 directories, scored as one set
+  std::vector<std::string> det_dirs;  // KITTI result files (label format + score): one, or one a --gt in order
+  std::vector<std::string> frames;    // ImageSets files, one a --gt in order; none = every ground-truth frame
   std::vector<std::string> classes = {"Car", "Pedestrian", "Cyclist"};
   std::string json_out;   // write the JSON report here
   std::string plots_dir;  // write precision-recall and per-frame IoU PNGs here
@@ -28,7 +28,10 @@ inline CLI::App* add_eval_command(CLI::App& app, EvalArgs& eval) {
   CLI::App* cmd = app.add_subcommand("eval", "Score KITTI result files against labels as the official devkit");
   cmd->add_option("--gt", eval.gt_dirs, "Ground-truth label_2 directory (repeat to score several trees as one)")
       ->required();
-  cmd->add_option("--det", eval.det_dir, "Result directory (one NNNNNN.txt a frame, 16 fields)")->required();
+  cmd->add_option("--det", eval.det_dirs,
+                  "Result directory (one NNNNNN.txt a frame, 16 fields): one for every --gt, or one a --gt in order "
+                  "(trees whose frame ids collide)")
+      ->required();
   cmd->add_option("--frames", eval.frames,
                   "ImageSets file of frame ids, or all, one a --gt in order (default: every ground-truth frame)");
   cmd->add_option("--classes", eval.classes, "Classes to evaluate")->delimiter(',')->capture_default_str();

@@ -4,6 +4,7 @@
 #include <map>
 #include <regex>
 #include <set>
+#include <utility>
 
 #include "common/error.h"
 #include "detector/config.h"
@@ -261,26 +262,23 @@ json normalise_eval(const json& body, const SpecContext& context) {
   if (entries.empty()) bad("data must name at least one dataset");
   if (entries.size() > 16) bad("data lists " + std::to_string(entries.size()) + " datasets; at most 16");
   out["data"] = json::array();
-  std::map<std::string, std::string> frame_owner;  // frame id -> the dataset it is scored from
+  std::map<std::pair<std::string, std::string>, std::string> listed;  // (tree, frame id) -> where it was listed
   for (size_t i = 0; i < entries.size(); ++i) {
     const std::string where = body["data"].is_array() ? "data[" + std::to_string(i) + "]" : "data";
     json d = normalise_data(*entries[i], where, context, "val");
-    if (entries.size() > 1) {
-      // Results of all datasets share one directory, so their frame ids must not collide.
-      if (d.contains("synthkitti"))
-        invalid(where +
-                ": a SynthKITTI set numbers its frames from 000000 like any other; evaluate it in a job of "
-                "its own");
+    // Each dataset's results have a directory of their own (trees all number their frames from 000000), so only
+    // the same frame of the same tree twice would count twice. A SynthKITTI set is a tree of its own.
+    if (entries.size() > 1 && !d.contains("synthkitti")) {
       const std::string root = d["root"].get<std::string>();
       const fs::path image_set = fs::path(root) / "ImageSets" / (d["split"].get<std::string>() + ".txt");
       const KittiIndex index = KittiIndex::open(root);
       const std::vector<std::string> ids =
           fs::exists(image_set) ? read_image_set(image_set.string()) : index.frame_ids("training");
       for (const std::string& id : ids) {
-        const auto [it, fresh] = frame_owner.emplace(id, root);
+        const auto [it, fresh] = listed.emplace(std::make_pair(root, id), where);
         if (!fresh)
-          invalid(where + ": frame " + id + " is in both " + it->second + " and " + root +
-                  "; datasets scored together need distinct frame ids");
+          invalid(where + ": frame " + id + " of " + root + " is in " + it->second +
+                  " too; a frame scored twice would count twice");
       }
     }
     out["data"].push_back(d);
@@ -400,22 +398,26 @@ std::vector<JobCommand> job_commands(const json& request, const std::string& job
   }
   // Stored requests of earlier versions hold one dataset object; newer ones a list.
   const json datasets = request["data"].is_array() ? request["data"] : json::array({request["data"]});
+  // One result directory a dataset: frame ids of different trees may collide.
   const std::string results = (fs::path(job_dir) / "results").string();
   std::string classes;
   for (const json& c : request["classes"]) classes += (classes.empty() ? "" : ",") + c.get<std::string>();
   JobCommand eval{"eval",
-                  {"eval", "--det", results, "--classes", classes, "--json",
-                   (fs::path(job_dir) / "report.json").string(), "--plots", (fs::path(job_dir) / "plots").string()}};
-  std::vector<std::string> image_sets;
+                  {"eval", "--classes", classes, "--json", (fs::path(job_dir) / "report.json").string(), "--plots",
+                   (fs::path(job_dir) / "plots").string()}};
+  std::vector<std::string> image_sets, result_dirs;
   for (const json& d : datasets) {
+    const std::string dataset_results =
+        datasets.size() == 1 ? results : (fs::path(results) / std::to_string(result_dirs.size() + 1)).string();
+    result_dirs.push_back(dataset_results);
     const std::string root = dataset_root(d, datasets_dir, steps, simulated);
     const std::string image_set = (fs::path(root) / "ImageSets" / (d["split"].get<std::string>() + ".txt")).string();
     // A SynthKITTI set is written by an earlier step, so its ImageSets file need not exist yet.
     const bool has_image_set = d.contains("synthkitti") || fs::exists(image_set);
     JobCommand detect{"detect",
                       {"detect", "--model", request["model"].get<std::string>(), "--data", root, "--frames",
-                       has_image_set ? image_set : "all", "--out", results, "--threads", std::to_string(threads),
-                       "--progress-file", progress}};
+                       has_image_set ? image_set : "all", "--out", dataset_results, "--threads",
+                       std::to_string(threads), "--progress-file", progress}};
     if (request.value("first_stage_only", false)) detect.args.push_back("--first-stage-only");
     if (request.value("test_time_flip", false)) detect.args.push_back("--test-time-flip");
     if (device != "cpu") detect.args.insert(detect.args.end(), {"--device", device});
@@ -425,6 +427,7 @@ std::vector<JobCommand> job_commands(const json& request, const std::string& job
     image_sets.push_back(has_image_set ? image_set : "all");
   }
   for (const std::string& f : image_sets) eval.args.insert(eval.args.end(), {"--frames", f});
+  for (const std::string& r : result_dirs) eval.args.insert(eval.args.end(), {"--det", r});
   steps.push_back(eval);
   return steps;
 }

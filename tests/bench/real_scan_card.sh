@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # The figures a real-scan model's card gives (issue 26): Car AP40 on real-val (tests/bench/real_val.sh), on drive
 # 0005 (../shared/kitti_drive0005: held out, or same-drive once trained on) and on SynthKITTI val (seed 2026's
-# 300-frame val split of 1500 frames, written into OUT once), and the false cars a frame on both real sets.
+# 300-frame val split of 1500 frames, written into OUT once), real-val and drive 0005 scored as one set (98 moderate
+# cars, the steadier real figure), and the false cars a frame on both real sets.
 #   [THREADS=2] tests/bench/real_scan_card.sh MODEL OUT_DIR [voxeld detect flags, e.g. --test-time-flip]
 # A false car is a detection scoring >= 0.5 whose centre lies more than 2 m (bird's eye view) from every labelled
 # object of any type and whose 2D box centre lies in no DontCare region: `voxeld mine-negatives --score 0.5
@@ -33,6 +34,10 @@ detect_and_score() {
 }
 detect_and_score drive0005 "$D5" "$D5/ImageSets/all.txt" "$@"
 detect_and_score synthkitti_val "$SYNTH" "$SYNTH/ImageSets/val.txt" "$@"
+# Real-val and drive 0005 as one set (34 + 64 moderate cars): the trees' frame ids collide, so a --det each.
+"$VOXELD" eval --gt "$OUT/realval/tree/training/label_2" --gt "$D5/training/label_2" --det "$OUT/realval/results" \
+  --det "$OUT/drive0005" --frames "$OUT/realval/tree/ImageSets/realval.txt" --frames "$D5/ImageSets/all.txt" \
+  --classes Car --json "$OUT/real_pooled.json" > "$OUT/real_pooled.txt"
 
 # false_cars ROOT:SPLIT NAME: the count of mined negatives at score 0.5 (the detect flags do not apply here).
 false_cars() {
@@ -49,7 +54,7 @@ import json, sys
 out, fp_rv, n_rv, fp_d5, n_d5 = sys.argv[1], *map(int, sys.argv[2:])
 sets = [("real-val", "realval/realval.json"), ("  same-drive", "realval/samedrive.json"),
         ("  other drives", "realval/otherdrives.json"), ("drive 0005", "drive0005.json"),
-        ("SynthKITTI val", "synthkitti_val.json")]
+        ("real, pooled", "real_pooled.json"), ("SynthKITTI val", "synthkitti_val.json")]
 for name, path in sets:
     r = json.load(open(f"{out}/{path}"))
     car = r["strict"]["Car"]

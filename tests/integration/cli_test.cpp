@@ -143,6 +143,36 @@ TEST(CliEval, TheFrontScoresAsTheCoreDoes) {
   EXPECT_NE(bad.output.find("nowhere: no such ground-truth directory"), std::string::npos) << bad.output;
 }
 
+// Trees whose frame ids collide score as one set with a --det each, in --gt order; any other count is refused.
+TEST(CliEval, ADetDirectoryATreeScoresCollidingFrameIdsAsOneSet) {
+  const std::string vectors = testing::shared_dir() + "/kitti_eval_vectors";
+  if (!std::filesystem::exists(vectors + "/expected.json")) GTEST_SKIP() << "no eval vectors at " << vectors;
+  testing::TempDir out;
+  std::filesystem::create_directory_symlink(vectors + "/gt/label_2", out.file("gt_again"));
+  std::filesystem::create_directory_symlink(vectors + "/perturb", out.file("perturb_again"));
+  const std::string once = "eval --classes Car --gt " + vectors + "/gt/label_2 --det " + vectors + "/perturb --json ";
+  ASSERT_EQ(run_voxeld(once + out.file("once.json")).exit_code, 0);
+  const RunResult twice =
+      run_voxeld("eval --classes Car --gt " + vectors + "/gt/label_2 --gt " + out.file("gt_again") + " --det " +
+                 vectors + "/perturb --det " + out.file("perturb_again") + " --json " + out.file("twice.json"));
+  ASSERT_EQ(twice.exit_code, 0) << twice.output;
+  const auto a = nlohmann::json::parse(text::read_file(out.file("once.json")));
+  const auto b = nlohmann::json::parse(text::read_file(out.file("twice.json")));
+  EXPECT_EQ(b["frames"].get<int>(), 2 * a["frames"].get<int>());
+  EXPECT_EQ(b["strict"]["Car"]["num_gt"]["moderate"].get<int>(),
+            2 * a["strict"]["Car"]["num_gt"]["moderate"].get<int>());
+  EXPECT_EQ(b["per_frame_iou"]["frames"][0]["id"].get<std::string>().substr(0, 2), "1/");
+  // One result directory for both: every frame id is selected twice.
+  const RunResult shared = run_voxeld("eval --gt " + vectors + "/gt/label_2 --gt " + out.file("gt_again") + " --det " +
+                                      vectors + "/perturb");
+  EXPECT_EQ(shared.exit_code, 2) << shared.output;  // bad input
+  EXPECT_NE(shared.output.find("give each its own result directory"), std::string::npos) << shared.output;
+  const RunResult three = run_voxeld("eval --gt " + vectors + "/gt/label_2 --gt " + out.file("gt_again") + " --det " +
+                                     vectors + "/perturb --det " + out.file("perturb_again") + " --det " + vectors);
+  EXPECT_EQ(three.exit_code, 2);
+  EXPECT_NE(three.output.find("need one --det for all or one each (3 given)"), std::string::npos) << three.output;
+}
+
 TEST(CliEval, MissingResultsAreCountedAndSaid) {
   VOXELD_REQUIRE_KITTI();
   testing::TempDir out;

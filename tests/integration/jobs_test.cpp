@@ -692,16 +692,44 @@ TEST_F(Jobs, AnEvalJobScoresSeveralTreesAsOneSet) {
   EXPECT_DOUBLE_EQ(ev["report"]["strict"]["Car"]["ceiling"]["easy"]["AP40"].get<double>(), 30.0);
   EXPECT_DOUBLE_EQ(ev["report"]["strict"]["Car"]["ceiling"]["hard"]["AP40"].get<double>(), 100.0);
   EXPECT_TRUE(ev["request"]["data"].is_array());
-  // Datasets scored together must not share frame ids: the same tree twice, or SynthKITTI with anything.
+  // Each tree's results have a directory of their own, paired with its labels.
+  for (const char* dir : {"/results/1 ", "/results/2"})
+    EXPECT_NE(eval_command.find(dir), std::string::npos) << dir << " in " << eval_command;
+  // The same frame of the same tree twice would count twice: refused.
   auto post = [&](const json& body) { return c.Post("/v1/jobs", kAuth, body.dump(), "application/json"); };
   auto twice = post({{"kind", "eval"}, {"data", {trees[0], trees[0]}}});
   ASSERT_EQ(twice->status, 422) << twice->body;
-  EXPECT_NE(twice->body.find("is in both"), std::string::npos) << twice->body;
-  auto synth = post({{"kind", "eval"}, {"data", {trees[0], {{"synthkitti", {{"frames", 8}}}}}}});
-  ASSERT_EQ(synth->status, 422) << synth->body;
-  EXPECT_NE(synth->body.find("in a job of its own"), std::string::npos) << synth->body;
+  EXPECT_NE(twice->body.find("scored twice"), std::string::npos) << twice->body;
   auto empty = post({{"kind", "eval"}, {"data", json::array()}});
   ASSERT_EQ(empty->status, 400) << empty->body;
+}
+
+// Trees number their frames from 000000: kitti's val frames and drive 0005's scans share ids and still score as one
+// set (the real-scan card's 98 moderate cars: real-val and drive 0005 together).
+TEST_F(Jobs, AnEvalJobScoresTreesWhoseFrameIdsCollide) {
+  const std::string kitti = testing::kitti_dir(), drive = testing::shared_dir() + "/kitti_drive0005";
+  if (!fs::exists(kitti + "/ImageSets/val.txt") || !fs::exists(drive + "/ImageSets/all.txt"))
+    GTEST_SKIP() << "../shared/kitti or ../shared/kitti_drive0005 is absent";
+  auto server = start(state_.file("state"), {"--data-root", kitti, "--data-root", drive});
+  auto c = server->client();
+  const json trees = {{{"root", kitti}, {"split", "val"}}, {{"root", drive}, {"split", "all"}}};
+  const long id = submit(c, {{"kind", "eval"}, {"data", trees}, {"classes", {"Car"}}})["id"];
+  const json ev = wait_for(
+      c, id, [](const json& j) { return j["finished_at"].is_number(); }, 240);
+  ASSERT_EQ(ev["state"], "succeeded") << ev.dump(2);
+  EXPECT_EQ(ev["report"]["frames"], 71);                                    // 9 + 62
+  EXPECT_EQ(ev["report"]["strict"]["Car"]["num_gt"]["moderate"], 11 + 64);  // both trees' moderate cars
+  EXPECT_TRUE(ev["report"]["frames_without_results"].empty()) << ev["report"]["frames_without_results"];
+  // Per-frame figures name each frame by its tree's position in the request.
+  const json& frames = ev["report"]["per_frame_iou"]["frames"];
+  ASSERT_FALSE(frames.empty());
+  bool first = false, second = false;
+  for (const json& f : frames) {
+    const std::string fid = f["id"];
+    first = first || fid.rfind("1/", 0) == 0;
+    second = second || fid.rfind("2/", 0) == 0;
+  }
+  EXPECT_TRUE(first && second) << frames.dump();
 }
 
 // A fine-tuning job with bank pasting is stored normalised and runs `voxeld train --bank ... --init ...`.

@@ -206,5 +206,59 @@ TEST_F(EvalInputs, SeveralLabelDirectoriesScoreAsOneSet) {
                       "no ground truth in");
 }
 
+// KITTI trees each number their frames from 000000: trees whose ids collide are scored as one set with a result
+// directory each, and the report is the one of the same frames renamed apart into one tree.
+TEST_F(EvalInputs, TreesWhoseFrameIdsCollideScoreWithAResultDirectoryEach) {
+  const std::string far_car = "Car 0.00 0 -1.58 587.01 173.33 614.12 200.12 1.65 1.67 3.64 -0.65 1.71 46.70 -1.59";
+  const std::string near_car = "Car 0.00 0 1.55 614.24 181.78 727.31 284.77 1.57 1.73 4.15 1.00 1.75 13.22 1.62";
+  for (const char* d : {"gt2", "det2", "pooled_gt", "pooled_det"}) std::filesystem::create_directories(dir_.file(d));
+  // Tree 2's 000001 holds the near car, found 0.4 m off; tree 1's 000002 holds it found exactly, 000001 missed.
+  testing::write_text(dir_.file("gt2/000001.txt"), near_car + "\n");
+  testing::write_text(dir_.file("det/000002.txt"), near_car + " 0.8\n");
+  testing::write_text(dir_.file("det2/000001.txt"),
+                      "Car -1 -1 1.55 614.24 181.78 727.31 284.77 1.57 1.73 4.15 1.40 1.75 13.22 1.62 0.9\n");
+  for (const char* f : {"000001", "000002"}) {
+    std::filesystem::copy_file(dir_.file(std::string("gt/") + f + ".txt"),
+                               dir_.file(std::string("pooled_gt/") + f + ".txt"));
+  }
+  std::filesystem::copy_file(dir_.file("gt2/000001.txt"), dir_.file("pooled_gt/100001.txt"));
+  std::filesystem::copy_file(dir_.file("det/000002.txt"), dir_.file("pooled_det/000002.txt"));
+  std::filesystem::copy_file(dir_.file("det2/000001.txt"), dir_.file("pooled_det/100001.txt"));
+
+  const LoadedEval paired =
+      load_eval_frames({{dir_.file("gt"), {}, dir_.file("det")}, {dir_.file("gt2"), {}, dir_.file("det2")}}, "");
+  std::vector<std::string> ids;
+  for (const EvalFrame& f : paired.frames) ids.push_back(f.id);
+  EXPECT_EQ(ids, (std::vector<std::string>{"1/000001", "1/000002", "2/000001"}));
+  EXPECT_EQ(paired.missing_results, std::vector<std::string>{"1/000001"});
+  const LoadedEval pooled = load_eval_frames(dir_.file("pooled_gt"), dir_.file("pooled_det"));
+  const auto sets = {OverlapSet::strict({"Car"}), OverlapSet::lenient({"Car"})};
+  const auto got = evaluate(paired.frames, sets), want = evaluate(pooled.frames, sets);
+  ASSERT_EQ(got.size(), want.size());
+  for (size_t s = 0; s < got.size(); ++s) {
+    EXPECT_EQ(got[s].classes[0].num_gt, want[s].classes[0].num_gt);
+    for (size_t m = 0; m < got[s].classes[0].curves.size(); ++m) {
+      for (size_t d = 0; d < 3; ++d) {
+        EXPECT_DOUBLE_EQ(got[s].classes[0].curves[m][d].ap40, want[s].classes[0].curves[m][d].ap40) << s << m << d;
+        EXPECT_DOUBLE_EQ(got[s].classes[0].curves[m][d].ap11, want[s].classes[0].curves[m][d].ap11) << s << m << d;
+      }
+    }
+  }
+  EXPECT_EQ(got[0].classes[0].num_gt[1], 3);  // both trees' moderate cars
+  // Tree 2's detection, 0.4 m across a 1.73 m wide car (3D IoU about 0.6), is a true positive at IoU 0.5 only.
+  const size_t three_d = static_cast<size_t>(Metric::ThreeD);
+  EXPECT_GT(got[1].classes[0].curves[three_d][1].ap11, got[0].classes[0].curves[three_d][1].ap11);
+  // One result directory for both trees cannot tell their 000001s apart; a set needs some result directory.
+  EXPECT_VOXELD_ERROR(load_eval_frames({{dir_.file("gt"), {}}, {dir_.file("gt2"), {}}}, dir_.file("det")),
+                      "frame 000001 is selected from both", "give each its own result directory");
+  EXPECT_VOXELD_ERROR(load_eval_frames({{dir_.file("gt"), {}, dir_.file("det")}, {dir_.file("gt2"), {}}}, ""),
+                      "gt2: no result directory");
+  // A result of a frame that only the other set's tree has is refused against the set that reads it.
+  testing::write_text(dir_.file("det2/000002.txt"), "");
+  EXPECT_VOXELD_ERROR(
+      load_eval_frames({{dir_.file("gt"), {}, dir_.file("det")}, {dir_.file("gt2"), {}, dir_.file("det2")}}, ""),
+      "det2/000002.txt", "no ground truth in", "gt2");
+}
+
 }  // namespace
 }  // namespace voxeld::eval
