@@ -730,6 +730,15 @@ TEST_F(Jobs, AnEvalJobScoresTreesWhoseFrameIdsCollide) {
     second = second || fid.rfind("2/", 0) == 0;
   }
   EXPECT_TRUE(first && second) << frames.dump();
+  // A SynthKITTI set (its frames numbered from 000000 too) scores beside a real tree.
+  const long mixed = submit(c, {{"kind", "eval"},
+                                {"data", {trees[0], {{"synthkitti", {{"frames", 8}, {"seed", 3}}}}}},
+                                {"classes", {"Car"}}})["id"];
+  const json mx = wait_for(
+      c, mixed, [](const json& j) { return j["finished_at"].is_number(); }, 240);
+  ASSERT_EQ(mx["state"], "succeeded") << mx.dump(2);
+  EXPECT_GT(mx["report"]["frames"].get<int>(), 9) << mx["report"].dump();
+  EXPECT_GT(mx["report"]["strict"]["Car"]["num_gt"]["moderate"].get<int>(), 11);
 }
 
 // A fine-tuning job with bank pasting is stored normalised and runs `voxeld train --bank ... --init ...`.
