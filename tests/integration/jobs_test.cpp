@@ -108,6 +108,13 @@ bool wait_no_processes(const std::string& job_dir, double seconds) {
   return false;
 }
 
+// A Car eval job over `data`, submitted and waited for (at most 240 s) until it finishes.
+json finished_car_eval(httplib::Client& c, const json& data) {
+  const long id = submit(c, {{"kind", "eval"}, {"data", data}, {"classes", {"Car"}}})["id"];
+  return wait_for(
+      c, id, [](const json& j) { return j["finished_at"].is_number(); }, 240);
+}
+
 class Jobs : public ::testing::Test {
  protected:
   void SetUp() override {
@@ -676,9 +683,7 @@ TEST_F(Jobs, AnEvalJobScoresSeveralTreesAsOneSet) {
   auto server = start(state_.file("state"), {"--data-root", kitti, "--data-root", extra});
   auto c = server->client();
   const json trees = {{{"root", kitti}, {"split", "val"}}, {{"root", extra}, {"split", "all"}}};
-  const long id = submit(c, {{"kind", "eval"}, {"data", trees}, {"classes", {"Car"}}})["id"];
-  const json ev = wait_for(
-      c, id, [](const json& j) { return j["finished_at"].is_number(); }, 240);
+  const json ev = finished_car_eval(c, trees);
   ASSERT_EQ(ev["state"], "succeeded") << ev.dump(2);
   ASSERT_EQ(ev["steps"].size(), 3u) << ev["steps"].dump(2);
   EXPECT_EQ(ev["steps"][0]["name"], "detect");
@@ -713,9 +718,7 @@ TEST_F(Jobs, AnEvalJobScoresTreesWhoseFrameIdsCollide) {
   auto server = start(state_.file("state"), {"--data-root", kitti, "--data-root", drive});
   auto c = server->client();
   const json trees = {{{"root", kitti}, {"split", "val"}}, {{"root", drive}, {"split", "all"}}};
-  const long id = submit(c, {{"kind", "eval"}, {"data", trees}, {"classes", {"Car"}}})["id"];
-  const json ev = wait_for(
-      c, id, [](const json& j) { return j["finished_at"].is_number(); }, 240);
+  const json ev = finished_car_eval(c, trees);
   ASSERT_EQ(ev["state"], "succeeded") << ev.dump(2);
   EXPECT_EQ(ev["report"]["frames"], 71);                                    // 9 + 62
   EXPECT_EQ(ev["report"]["strict"]["Car"]["num_gt"]["moderate"], 11 + 64);  // both trees' moderate cars
@@ -731,11 +734,7 @@ TEST_F(Jobs, AnEvalJobScoresTreesWhoseFrameIdsCollide) {
   }
   EXPECT_TRUE(first && second) << frames.dump();
   // A SynthKITTI set (its frames numbered from 000000 too) scores beside a real tree.
-  const long mixed = submit(c, {{"kind", "eval"},
-                                {"data", {trees[0], {{"synthkitti", {{"frames", 8}, {"seed", 3}}}}}},
-                                {"classes", {"Car"}}})["id"];
-  const json mx = wait_for(
-      c, mixed, [](const json& j) { return j["finished_at"].is_number(); }, 240);
+  const json mx = finished_car_eval(c, {trees[0], {{"synthkitti", {{"frames", 8}, {"seed", 3}}}}});
   ASSERT_EQ(mx["state"], "succeeded") << mx.dump(2);
   EXPECT_GT(mx["report"]["frames"].get<int>(), 9) << mx["report"].dump();
   EXPECT_GT(mx["report"]["strict"]["Car"]["num_gt"]["moderate"].get<int>(), 11);
