@@ -584,7 +584,7 @@ LoadedEval load_eval_frames(const std::vector<GroundTruthSet>& sets, const std::
       EvalFrame frame;
       frame.id = qualify_ids ? std::to_string(k + 1) + "/" + id : id;
       files.push_back({(fs::path(gt_dir) / (id + ".txt")).string(), ""});
-      if (det_ids[results].count(id))
+      if (det_ids.at(results).count(id))
         files.back().det = (fs::path(results) / (id + ".txt")).string();
       else
         out.missing_results.push_back(frame.id);

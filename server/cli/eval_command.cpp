@@ -20,7 +20,7 @@ int run_eval(const EvalArgs& args, PlotWriter write_plots) {
                         " given), or none");
   if (args.det_dirs.size() != 1 && args.det_dirs.size() != args.gt_dirs.size())
     throw invalid_input("eval: " + std::to_string(args.gt_dirs.size()) +
-                        " --gt directories need one --det for all or " + "one each (" +
+                        " --gt directories need one --det for all or one each (" +
                         std::to_string(args.det_dirs.size()) + " given)");
   const bool paired = args.det_dirs.size() > 1;
   std::vector<eval::GroundTruthSet> sets;

@@ -407,8 +407,7 @@ std::vector<JobCommand> job_commands(const json& request, const std::string& job
                    (fs::path(job_dir) / "plots").string()}};
   std::vector<std::string> image_sets, result_dirs;
   for (const json& d : datasets) {
-    const std::string dataset_results =
-        datasets.size() == 1 ? results : (fs::path(results) / std::to_string(result_dirs.size() + 1)).string();
+    const std::string dataset_results = (fs::path(results) / std::to_string(result_dirs.size() + 1)).string();
     result_dirs.push_back(dataset_results);
     const std::string root = dataset_root(d, datasets_dir, steps, simulated);
     const std::string image_set = (fs::path(root) / "ImageSets" / (d["split"].get<std::string>() + ".txt")).string();

@@ -176,11 +176,10 @@ struct StepGradients {
   std::vector<std::pair<std::string, torch::Tensor>> gradients;
 };
 StepGradients step_gradients(Detector& detector, const RealBatch& batch, bool fused, bool first_stage_only,
-                             std::vector<std::vector<RoiTarget>>& rois, bool float64 = false) {
+                             std::vector<std::vector<RoiTarget>>& rois) {
   auto& impl = detector.impl();
   auto& net = impl.network;
-  const torch::ScalarType type = float64 ? torch::kFloat64 : torch::kFloat32;
-  net->to(type);
+  const torch::ScalarType type = net->parameters().front().scalar_type();  // the inputs follow the weights
   net->train();
   net->set_fused_training(fused);
   // The VFE's points path is checked against float64 above: the padded table's float32 BatchNorm is 2e-2 off.
@@ -206,15 +205,13 @@ StepGradients step_gradients(Detector& detector, const RealBatch& batch, bool fu
   s.loss = l.total.item<double>();
   for (const auto& p : net->named_parameters())
     if (p.value().grad().defined()) s.gradients.emplace_back(p.key(), p.value().grad().clone());
-  net->to(torch::kFloat32);
   return s;
 }
 
-void expect_same_gradients(Detector& detector, const RealBatch& batch, bool first_stage_only, const std::string& what,
-                           bool float64 = false) {
+void expect_same_gradients(Detector& detector, const RealBatch& batch, bool first_stage_only, const std::string& what) {
   std::vector<std::vector<RoiTarget>> rois;  // the reference's, then the fused path's too
-  const StepGradients reference = step_gradients(detector, batch, false, first_stage_only, rois, float64);
-  const StepGradients fused = step_gradients(detector, batch, true, first_stage_only, rois, float64);
+  const StepGradients reference = step_gradients(detector, batch, false, first_stage_only, rois);
+  const StepGradients fused = step_gradients(detector, batch, true, first_stage_only, rois);
   EXPECT_NEAR(fused.loss, reference.loss, 1e-5 * std::abs(reference.loss)) << what;
   ASSERT_EQ(fused.gradients.size(), reference.gradients.size()) << what;
   ASSERT_GT(reference.gradients.size(), 10u) << what;
@@ -296,7 +293,9 @@ TEST(TrainKernels, ServedModelsGradientsOnRealFramesEqualTheReference) {
   // Both stages in float64: with the served weights of session 20, float32 rounding alone tips near-tied choices
   // of the RoI head (its max pooling) between the paths, 8.5x the bar on its point MLPs' gradients, where in
   // float64 every gradient agrees within 1e-3 of the bar. The float32 kernels are checked on their own above.
-  expect_same_gradients(*detector, batch, false, "cpu_real_roi, both stages, sparse middle, float64", true);
+  detector->impl().network->to(torch::kFloat64);
+  expect_same_gradients(*detector, batch, false, "cpu_real_roi, both stages, sparse middle, float64");
+  detector->impl().network->to(torch::kFloat32);
   expect_same_gradients(*detector, batch, true, "cpu_real_roi, first stage alone, sparse middle");
 }
 
