@@ -161,7 +161,7 @@ components:
     ModelInfo:
       type: object
       required: [name, default, path, checksum, config_name, config, classes, point_range, epochs_trained, notes,
-                 metrics, parameters, weight_bytes, surround_built]
+                 metrics, parameters, ensemble_size, weight_bytes, surround_built]
       properties:
         name: {type: string, description: "what detection names it by (POST /v1/detect?model=NAME)"}
         default: {type: boolean, description: "detection without a model name runs on this one"}
@@ -181,7 +181,15 @@ components:
             margin_m: {type: number, description: "points kept beyond each side of a sector's 90-degree wedge"}
             full_radius_m: {type: number, description: "every azimuth is covered out to this range"}
         epochs_trained: {type: integer}
-        parameters: {type: integer}
+        parameters: {type: integer, description: "of every model the checkpoint holds"}
+        ensemble_size:
+          type: integer
+          minimum: 1
+          maximum: 2
+          description: >
+            1 for one model; 2 for an ensemble checkpoint (voxeld export --model A --model B): both models detect each
+            cloud at half the score threshold and their boxes are fused, a box both find keeping the score-weighted
+            mean box and the mean score. config_name and config are the first model's.
         weight_bytes: {type: integer, description: "the float32 weights in memory"}
         surround_built:
           type: boolean

@@ -180,7 +180,10 @@ int main(int argc, char** argv) {
   voxeld::cli::ExportArgs export_args;
   CLI::App* export_cmd =
       app.add_subcommand("export", "Rewrite a checkpoint with float16 weights (half the size; the model zoo's files)");
-  export_cmd->add_option("--model", export_args.model, "Checkpoint to read")->required();
+  export_cmd
+      ->add_option("--model", export_args.models,
+                   "Checkpoint to read; give two for one ensemble checkpoint of both (their boxes fused)")
+      ->required();
   export_cmd->add_option("--out", export_args.out, "Checkpoint to write")->required();
 
   voxeld::http::ServeOptions serve;

@@ -23,17 +23,25 @@ std::string tensor_string(const torch::Tensor& t) {
 
 void Detector::save(const std::string& path, const CheckpointMeta& meta, bool half_weights) const {
   torch::serialize::OutputArchive archive;
-  archive.write("voxeld_format_version", torch::tensor({static_cast<int64_t>(kCheckpointFormatVersion)}));
-  archive.write("voxeld_config", string_tensor(format_config(impl_->config)));
+  const int version = impl_->partners.empty() ? kCheckpointFormatVersion : kEnsembleCheckpointFormatVersion;
+  archive.write("voxeld_format_version", torch::tensor({static_cast<int64_t>(version)}));
   archive.write("voxeld_notes", string_tensor(meta.notes));
   archive.write("voxeld_progress", torch::tensor({static_cast<int64_t>(meta.epoch), static_cast<int64_t>(meta.step),
                                                   static_cast<int64_t>(meta.world_size)}));
-  // From the CPU whatever the device: a checkpoint loads on any machine.
-  for (const auto& p : impl_->network->named_parameters()) {
-    const torch::Tensor cpu = p.value().detach().to(torch::kCPU);
-    archive.write("param." + p.key(), half_weights ? cpu.to(torch::kHalf) : cpu);
-  }
-  for (const auto& b : impl_->network->named_buffers()) archive.write("buffer." + b.key(), b.value().to(torch::kCPU));
+  // Each model's config and weights, the partner's under "member.1.": from the CPU whatever the device, so a
+  // checkpoint loads on any machine.
+  auto write_model = [&](const Impl& model, const std::string& prefix) {
+    archive.write(prefix + "voxeld_config", string_tensor(format_config(model.config)));
+    for (const auto& p : model.network->named_parameters()) {
+      const torch::Tensor cpu = p.value().detach().to(torch::kCPU);
+      archive.write(prefix + "param." + p.key(), half_weights ? cpu.to(torch::kHalf) : cpu);
+    }
+    for (const auto& b : model.network->named_buffers())
+      archive.write(prefix + "buffer." + b.key(), b.value().to(torch::kCPU));
+  };
+  write_model(*impl_, "");
+  for (size_t k = 0; k < impl_->partners.size(); ++k)
+    write_model(*impl_->partners[k]->impl_, "member." + std::to_string(k + 1) + ".");
   const std::string tmp = path + ".tmp";
   try {
     archive.save_to(tmp);
@@ -75,29 +83,45 @@ std::unique_ptr<Detector> Detector::load_verified(const std::string& path, Check
   } catch (const c10::Error&) {
     throw invalid_input(path + ": not a voxeld checkpoint (no format version or config)");
   }
-  if (version.item<int64_t>() != kCheckpointFormatVersion) {
-    throw invalid_input(path + ": checkpoint format version " + std::to_string(version.item<int64_t>()) +
-                        ", this voxeld reads version " + std::to_string(kCheckpointFormatVersion));
+  const int64_t v = version.item<int64_t>();
+  if (v != kCheckpointFormatVersion && v != kEnsembleCheckpointFormatVersion) {
+    throw invalid_input(path + ": checkpoint format version " + std::to_string(v) + ", this voxeld reads versions " +
+                        std::to_string(kCheckpointFormatVersion) + " and " +
+                        std::to_string(kEnsembleCheckpointFormatVersion));
   }
-  const DetectorConfig config = parse_config(tensor_string(config_text), path + " (embedded config)");
-  auto detector = std::make_unique<Detector>(config);
   torch::NoGradGuard no_grad;
-  // Weights and buffers alike: present, of the shape the embedded config builds.
-  auto restore = [&](const std::string& kind, const std::string& key, torch::Tensor& target) {
-    torch::Tensor stored;
-    try {
-      archive.read(kind + "." + key, stored);
-    } catch (const c10::Error&) {
-      throw invalid_input(path + ": " + kind + " " + key + " missing: the checkpoint does not match its config");
-    }
-    if (stored.sizes() != target.sizes()) {
-      throw invalid_input(path + ": " + kind + " " + key + " has shape " + c10::str(stored.sizes()) +
-                          ", the config needs " + c10::str(target.sizes()));
-    }
-    target.copy_(stored);
+  // One model from its records under `prefix`: weights and buffers alike present, of the shape its config builds.
+  auto read_model = [&](const std::string& prefix, const torch::Tensor& text) {
+    const std::string member = prefix.empty() ? "" : " (" + prefix.substr(0, prefix.size() - 1) + ")";
+    auto detector = std::make_unique<Detector>(parse_config(tensor_string(text), path + member + " (embedded config)"));
+    auto restore = [&](const std::string& kind, const std::string& key, torch::Tensor& target) {
+      torch::Tensor stored;
+      try {
+        archive.read(prefix + kind + "." + key, stored);
+      } catch (const c10::Error&) {
+        throw invalid_input(path + member + ": " + kind + " " + key +
+                            " missing: the checkpoint does not match its config");
+      }
+      if (stored.sizes() != target.sizes()) {
+        throw invalid_input(path + member + ": " + kind + " " + key + " has shape " + c10::str(stored.sizes()) +
+                            ", the config needs " + c10::str(target.sizes()));
+      }
+      target.copy_(stored);
+    };
+    for (auto& p : detector->impl_->network->named_parameters()) restore("param", p.key(), p.value());
+    for (auto& b : detector->impl_->network->named_buffers()) restore("buffer", b.key(), b.value());
+    return detector;
   };
-  for (auto& p : detector->impl_->network->named_parameters()) restore("param", p.key(), p.value());
-  for (auto& b : detector->impl_->network->named_buffers()) restore("buffer", b.key(), b.value());
+  auto detector = read_model("", config_text);
+  if (v == kEnsembleCheckpointFormatVersion) {
+    torch::Tensor partner_config;
+    try {
+      archive.read("member.1.voxeld_config", partner_config);
+    } catch (const c10::Error&) {
+      throw invalid_input(path + ": an ensemble checkpoint without its second model's config");
+    }
+    detector = ensemble(std::move(detector), read_model("member.1.", partner_config));
+  }
   if (meta != nullptr) {
     try {
       archive.read("voxeld_notes", notes);

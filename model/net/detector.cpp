@@ -190,6 +190,31 @@ void Detector::set_device(const std::string& name) {
   impl_->device = device;
   impl_->network->to(device);
   impl_->plan.reset();  // the plan is the CPU's; it is built again (or skipped) on the next detection
+  for (const auto& partner : impl_->partners) partner->set_device(name);
+}
+
+std::unique_ptr<Detector> Detector::ensemble(std::unique_ptr<Detector> first, std::unique_ptr<Detector> second) {
+  if (!first || !second) throw invalid_input("an ensemble needs two models");
+  if (first->ensemble_size() > 1 || second->ensemble_size() > 1)
+    throw invalid_input("an ensemble is of two single models; one of these is an ensemble already");
+  const DetectorConfig &a = first->config(), &b = second->config();
+  auto names = [](const DetectorConfig& c) {
+    std::string s;
+    for (const auto& k : c.classes) s += (s.empty() ? "" : ",") + k.name;
+    return s;
+  };
+  if (names(a) != names(b))
+    throw invalid_input("an ensemble's models must detect the same classes in the same order: " + names(a) +
+                        " against " + names(b));
+  if (a.point_range != b.point_range)
+    throw invalid_input("an ensemble's models must see the same point range (both crop the cloud alike)");
+  second->set_device(first->device());
+  first->impl_->partners.push_back(std::move(second));
+  return first;
+}
+
+int Detector::ensemble_size() const {
+  return 1 + static_cast<int>(impl_->partners.size());
 }
 
 std::string Detector::device() const {
@@ -199,6 +224,7 @@ std::string Detector::device() const {
 int64_t Detector::parameter_count() const {
   int64_t n = 0;
   for (const auto& p : impl_->network->parameters()) n += p.numel();
+  for (const auto& partner : impl_->partners) n += partner->parameter_count();
   return n;
 }
 
@@ -294,6 +320,7 @@ std::unique_ptr<Detector> Detector::with_point_range(const std::array<double, 6>
   const auto buffers = impl_->network->named_buffers(true);
   for (auto& b : copy->impl_->network->named_buffers(true)) b.value().copy_(buffers[b.key()]);
   copy->set_device(device());
+  for (const auto& partner : impl_->partners) copy = ensemble(std::move(copy), partner->with_point_range(point_range));
   return copy;
 }
 
@@ -303,6 +330,7 @@ int Detector::last_voxel_count() const {
 
 double Detector::benchmark_train_step(const std::vector<PointCloud>& points,
                                       const std::vector<std::vector<GroundTruth>>& gt) {
+  if (!impl_->partners.empty()) throw invalid_input("benchmark_train_step trains one model, not an ensemble");
   auto& net = impl_->network;
   net->train();
   std::vector<Voxels> voxels;
@@ -332,6 +360,42 @@ std::vector<std::vector<Detection>> Detector::detect_batch(const std::vector<con
                                                            StageTimes* times) {
   if (clouds.empty() || clouds.size() != options.size())
     throw invalid_input("detect_batch: one DetectOptions a cloud, at least one cloud");
+  if (impl_->partners.empty()) return detect_alone(clouds, options, times);
+  // An ensemble: each model at half the threshold, so that a car one model scores low still finds its partner;
+  // the threshold applies to the fused score.
+  const DetectorConfig& c = impl_->config;
+  std::vector<double> threshold(clouds.size());
+  std::vector<DetectOptions> half = options;
+  for (size_t i = 0; i < clouds.size(); ++i) {
+    threshold[i] = options[i].score_threshold >= 0 ? options[i].score_threshold : c.score_threshold;
+    half[i].score_threshold = threshold[i] / 2;
+  }
+  StageTimes mine, theirs;
+  std::vector<std::vector<Detection>> found = detect_alone(clouds, half, &mine);
+  const std::vector<std::vector<Detection>> other = impl_->partners[0]->detect_alone(clouds, half, &theirs);
+  const auto t = std::chrono::steady_clock::now();
+  for (size_t i = 0; i < clouds.size(); ++i) {
+    std::vector<ScoredBox> a, b;
+    for (const Detection& d : found[i]) a.push_back(scored_box_of(d));
+    for (const Detection& d : other[i]) b.push_back(scored_box_of(d));
+    found[i].clear();
+    for (const ScoredBox& f : fuse_two_views(a, b, 0.5)) {
+      if (f.score < threshold[i] || static_cast<int>(found[i].size()) >= c.nms_post) continue;
+      found[i].push_back(detection_of(f, c));
+    }
+  }
+  if (times != nullptr) {
+    *times = mine;
+    times->voxelize += theirs.voxelize, times->vfe += theirs.vfe, times->backbone_3d += theirs.backbone_3d;
+    times->backbone_2d += theirs.backbone_2d, times->dense_head += theirs.dense_head;
+    times->roi_head += theirs.roi_head, times->postprocess += theirs.postprocess + net::ms_since(t);
+  }
+  return found;
+}
+
+std::vector<std::vector<Detection>> Detector::detect_alone(const std::vector<const PointCloud*>& clouds,
+                                                           const std::vector<DetectOptions>& options,
+                                                           StageTimes* times) {
   std::vector<size_t> flipped;
   for (size_t i = 0; i < clouds.size(); ++i)
     if (options[i].test_time_flip) flipped.push_back(i);

@@ -59,7 +59,8 @@ struct CheckpointMeta {
   int world_size = 1;  // ranks of the data-parallel run: its step count and data order depend on it
 };
 
-constexpr int kCheckpointFormatVersion = 1;
+constexpr int kCheckpointFormatVersion = 1;          // one model
+constexpr int kEnsembleCheckpointFormatVersion = 2;  // two models (Detector::ensemble): a reader of 1 refuses it
 
 // Sets LibTorch's intra-op threads (and OpenMP's) once for the process, so callers budget the 2 cores together,
 // and keeps the allocator from returning tensor memory to the OS between passes.
@@ -87,6 +88,14 @@ class Detector {
   // Written to PATH.tmp and renamed: a kill mid-write never leaves a damaged checkpoint. half_weights stores the
   // floating-point parameters as float16 (half the file, for the model zoo); load() reads either into float32.
   void save(const std::string& path, const CheckpointMeta& meta, bool half_weights = false) const;
+
+  // Two models as one: each detects the cloud at half the score threshold and their boxes are fused as the
+  // test-time flip fuses its two views (detector/box_fusion.h): a box both find keeps their score-weighted mean box
+  // and mean score, a box only one finds keeps half its score. config() and anchors() are the first model's; the
+  // two must detect the same classes over the same point range (InvalidInput otherwise). save() writes both into
+  // one checkpoint (format version 2), which load() reads back as the ensemble.
+  static std::unique_ptr<Detector> ensemble(std::unique_ptr<Detector> first, std::unique_ptr<Detector> second);
+  int ensemble_size() const;  // 1 for a single model
 
   const DetectorConfig& config() const;
   const AnchorSet& anchors() const;
@@ -120,7 +129,10 @@ class Detector {
   Impl& impl() { return *impl_; }
 
  private:
-  // detect_batch without the test-time flip: every cloud one view.
+  // detect_batch of this model alone (its partners, where it has any, are not asked).
+  std::vector<std::vector<Detection>> detect_alone(const std::vector<const PointCloud*>& clouds,
+                                                   const std::vector<DetectOptions>& options, StageTimes* times);
+  // detect_alone without the test-time flip: every cloud one view.
   std::vector<std::vector<Detection>> detect_views(const std::vector<const PointCloud*>& clouds,
                                                    const std::vector<DetectOptions>& options, StageTimes* times);
   static std::unique_ptr<Detector> load_verified(const std::string& path, CheckpointMeta* meta);

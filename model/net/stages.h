@@ -279,6 +279,8 @@ struct Detector::Impl {
   Voxelizer voxelizer;
   net::VoxelNet network{nullptr};
   int last_voxels = 0;
+  // An ensemble (Detector::ensemble): the models detecting beside this one, their boxes fused with its own.
+  std::vector<std::unique_ptr<Detector>> partners;
   explicit Impl(const DetectorConfig& c) : config(c), anchors(make_anchors(c)), voxelizer(c) {
     network = net::VoxelNet(c, anchors.per_location);
   }

@@ -361,6 +361,9 @@ TrainResult train_detector(const TrainOptions& o) {
     if (!o.init.empty()) {
       // Fine-tuning: every parameter and buffer from the init checkpoint, by name and shape.
       const std::unique_ptr<Detector> init = Detector::load(o.init);
+      if (init->ensemble_size() > 1)
+        throw invalid_input(o.init + ": is an ensemble of " + std::to_string(init->ensemble_size()) +
+                            " models; fine-tune from one of its members' checkpoints");
       torch::NoGradGuard no_grad;
       const auto from_params = init->impl().network->named_parameters(true);
       const auto from_buffers = init->impl().network->named_buffers(true);

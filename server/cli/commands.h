@@ -127,9 +127,11 @@ struct MineNegativesArgs {
 int run_mine_negatives(const MineNegativesArgs& args);
 
 // `voxeld export`: a checkpoint rewritten with float16 weights (half the size: the model zoo's files), its config,
-// notes and progress kept.
+// notes and progress kept. Two --model: both as one ensemble checkpoint (Detector::ensemble), the first's progress
+// kept and both models' notes.
 struct ExportArgs {
-  std::string model, out;
+  std::vector<std::string> models;
+  std::string out;
 };
 int run_export(const ExportArgs& args);
 

@@ -216,6 +216,7 @@ json Server::Impl::model_json(const service::ModelInfo& m) const {
             {"full_radius_m", m.surround.full_radius}}},
           {"epochs_trained", m.epoch},
           {"parameters", m.parameters},
+          {"ensemble_size", m.ensemble_size},
           {"weight_bytes", m.weight_bytes},
           {"surround_built", m.surround_built},
           {"notes", m.notes},

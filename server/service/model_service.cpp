@@ -84,6 +84,7 @@ ModelInfo ModelService::load(const std::string& name, const std::string& path, b
   info.notes = meta.notes;
   info.epoch = meta.epoch;
   info.parameters = detector->parameter_count();
+  info.ensemble_size = detector->ensemble_size();
   info.weight_bytes = info.parameters * static_cast<int64_t>(sizeof(float));
   served->detector = std::move(detector);
   {

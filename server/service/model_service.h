@@ -37,6 +37,7 @@ struct ModelInfo {
   std::string notes;
   int epoch = 0;
   int64_t parameters = 0;
+  int ensemble_size = 1;     // models whose boxes are fused (Detector::ensemble); config_* are the first's
   int64_t weight_bytes = 0;  // the float32 weights in memory (the sector detector, once built, holds a copy)
   bool surround_built = false;
 };

@@ -166,13 +166,17 @@ BENCHMARK_CAPTURE(BM_Detect, kitti_voxel_rcnn, std::string("kitti_voxel_rcnn"))
 // The real mix (issue 13): the served model on the 18 real frames of ../shared/kitti/ImageSets/val.txt and
 // ../shared/kitti_extra/ImageSets/all.txt, cropped to the camera. One warm-up pass, then `passes` passes; each
 // stage's mean and p99 over the frames of those passes, the network's GFLOP a frame and its GFLOP/s against the
-// conv peak. threads: compute threads; reference: the autograd modules instead of the inference plan.
+// conv peak. threads: compute threads; reference: the autograd modules instead of the inference plan; pair: the
+// model as a two-model ensemble with a copy of itself (Detector::ensemble), which costs what any ensemble of two
+// such networks costs.
 void BM_RealMix(benchmark::State& state, const std::string& model, int threads, bool reference,
-                bool test_time_flip = false) {
+                bool test_time_flip = false, bool pair = false) {
   std::vector<voxeld::PointCloud> clouds;
   const std::pair<std::string, std::string> sets[] = {{kKitti, "val"},
                                                       {std::string(VOXELD_SHARED_DIR) + "/kitti_extra", "all"}};
-  auto detector = voxeld::Detector::load(std::string(VOXELD_SOURCE_DIR) + "/model/zoo/" + model + ".ckpt");
+  const std::string path = std::string(VOXELD_SOURCE_DIR) + "/model/zoo/" + model + ".ckpt";
+  auto detector = voxeld::Detector::load(path);
+  if (pair) detector = voxeld::Detector::ensemble(std::move(detector), voxeld::Detector::load(path));
   for (const auto& [root, set] : sets) {
     if (!std::filesystem::exists(root + "/ImageSets/" + set + ".txt")) {
       state.SkipWithError(("no " + root + ": the real mix needs ../shared/kitti and ../shared/kitti_extra").c_str());
@@ -198,7 +202,8 @@ void BM_RealMix(benchmark::State& state, const std::string& model, int threads, 
         voxeld::StageTimes t;
         benchmark::DoNotOptimize(detector->detect(cloud, &t, options));
         times.push_back(t);
-        if (pass == 0) gflop += voxeld::network_gflops(detector->config(), detector->last_voxel_count());
+        if (pass == 0)
+          gflop += voxeld::network_gflops(detector->config(), detector->last_voxel_count()) * detector->ensemble_size();
       }
     }
   }
@@ -244,6 +249,11 @@ BENCHMARK_CAPTURE(BM_RealMix, cpu_three_class_roi_2threads, std::string("cpu_thr
     ->Iterations(1);
 // With the test-time flip: each frame and its mirror image in one batch, the boxes fused (issue 26's row).
 BENCHMARK_CAPTURE(BM_RealMix, cpu_real_roi_2threads_test_time_flip, std::string("cpu_real_roi"), 2, false, true)
+    ->Unit(benchmark::kMillisecond)
+    ->UseRealTime()
+    ->Iterations(1);
+// Two models as one (voxeld export --model A --model B): issue 26's 2-model ensemble, against its 60 ms budget.
+BENCHMARK_CAPTURE(BM_RealMix, cpu_real_roi_pair_2threads, std::string("cpu_real_roi"), 2, false, false, true)
     ->Unit(benchmark::kMillisecond)
     ->UseRealTime()
     ->Iterations(1);

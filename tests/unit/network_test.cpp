@@ -13,6 +13,7 @@
 
 #include "common/error.h"
 #include "common/text.h"
+#include "detector/box_fusion.h"
 #include "detector/sample.h"
 #include "geometry/iou.h"
 #include "io/zip_archive.h"
@@ -494,6 +495,67 @@ TEST(Zoo, CloudsWithoutVoxelsDetectNothing) {
     EXPECT_TRUE(batch[0].empty()) << name;
     EXPECT_EQ(batch[1].size(), detector->detect(real).size()) << name;
   }
+}
+
+// Two models as one (Detector::ensemble): a model beside itself detects what it does alone (every box found twice
+// keeps its box and score); two models detect what each alone finds at half the threshold, fused; both survive a
+// checkpoint (format version 2); models of other classes, or an ensemble inside one, are refused.
+TEST(Ensemble, DetectsTheFusedBoxesOfItsTwoModelsAndRoundTrips) {
+  set_compute_threads(2);
+  testing::TempDir dir;
+  const std::string roi = zoo_dir() + "/cpu_default_roi.ckpt", real = zoo_dir() + "/cpu_real_roi.ckpt";
+  const sim::SynthFrame frame = sim::generate_frame(41, 0, false);
+  auto single = Detector::load(roi);
+  const PointCloud cloud =
+      crop_points(frame.points, sim::kitti_calibration(), sim::kitti_image_size(), single->config());
+  const auto alone = single->detect(cloud);
+  ASSERT_GT(alone.size(), 2u);
+
+  auto twice = Detector::ensemble(Detector::load(roi), Detector::load(roi));
+  EXPECT_EQ(twice->ensemble_size(), 2);
+  EXPECT_EQ(twice->parameter_count(), 2 * single->parameter_count());
+  const auto same = twice->detect(cloud);
+  ASSERT_EQ(same.size(), alone.size());
+  for (size_t i = 0; i < alone.size(); ++i) {
+    EXPECT_NEAR(same[i].score, alone[i].score, 1e-6);
+    EXPECT_NEAR(same[i].box.x, alone[i].box.x, 1e-6);
+    EXPECT_NEAR(same[i].box.heading, alone[i].box.heading, 1e-6);
+  }
+
+  auto pair = Detector::ensemble(Detector::load(roi), Detector::load(real));
+  DetectOptions half;
+  half.score_threshold = pair->config().score_threshold / 2;
+  std::vector<ScoredBox> a, b;
+  for (const Detection& d : Detector::load(roi)->detect(cloud, nullptr, half)) a.push_back(scored_box_of(d));
+  for (const Detection& d : Detector::load(real)->detect(cloud, nullptr, half)) b.push_back(scored_box_of(d));
+  std::vector<ScoredBox> expected;
+  for (const ScoredBox& f : fuse_two_views(a, b, 0.5))
+    if (f.score >= pair->config().score_threshold) expected.push_back(f);
+  StageTimes times;
+  const auto fused = pair->detect(cloud, &times);
+  ASSERT_EQ(fused.size(), expected.size());
+  ASSERT_GT(fused.size(), 0u);
+  for (size_t i = 0; i < fused.size(); ++i) {
+    EXPECT_NEAR(fused[i].score, expected[i].score, 1e-5);
+    EXPECT_NEAR(fused[i].box.y, expected[i].box.y, 1e-4);
+  }
+  EXPECT_GT(times.roi_head, 0);
+
+  // float16 like the zoo's files: both models in one file, read back as the ensemble.
+  pair->save(dir.file("pair.ckpt"), {8, 100, "two"}, true);
+  CheckpointMeta meta;
+  auto back = Detector::load(dir.file("pair.ckpt"), &meta);
+  EXPECT_EQ(back->ensemble_size(), 2);
+  EXPECT_EQ(meta.notes, "two");
+  const auto again = back->detect(cloud);
+  ASSERT_EQ(again.size(), fused.size());
+  for (size_t i = 0; i < fused.size(); ++i) EXPECT_NEAR(again[i].score, fused[i].score, 2e-2);
+  // A surround sector's detector keeps both models.
+  EXPECT_EQ(back->with_point_range({0, -51.2, -3, 51.2, 0, 1})->ensemble_size(), 2);
+
+  EXPECT_VOXELD_ERROR(Detector::ensemble(Detector::load(roi), Detector::load(zoo_dir() + "/cpu_three_class_roi.ckpt")),
+                      "must detect the same classes");
+  EXPECT_VOXELD_ERROR(Detector::ensemble(std::move(back), Detector::load(roi)), "one of these is an ensemble");
 }
 
 // The built-in configs are the committed models' own (cpu_default_roi is written as overrides of cpu_default).
