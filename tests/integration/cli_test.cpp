@@ -391,6 +391,32 @@ TEST(CliDetect, DamagedCheckpointIsAClearError) {
   EXPECT_NE(r.output.find("bad.ckpt: damaged or not a voxeld checkpoint"), std::string::npos) << r.output;
 }
 
+// voxeld export with two --model: one ensemble checkpoint that every command reads as one model (detect here); it
+// cannot initialise training, and three models are refused.
+TEST(CliExport, TwoModelsAsOneEnsembleCheckpoint) {
+  VOXELD_REQUIRE_KITTI();
+  testing::TempDir out;
+  const std::string zoo = std::string(VOXELD_SOURCE_DIR) + "/model/zoo/";
+  const std::string a = zoo + "cpu_default_roi.ckpt", b = zoo + "cpu_real_roi.ckpt", e = out.file("pair.ckpt");
+  RunResult r = run_voxeld("export --model " + a + " --model " + b + " --out " + e);
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  EXPECT_NE(r.output.find("as float16 (two models)"), std::string::npos) << r.output;
+  const std::string t = testing::kitti_dir() + "/training/";
+  r = run_voxeld("detect --model " + e + " " + t + "velodyne/000008.bin --calib " + t + "calib/000008.txt --json");
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  const auto json = nlohmann::json::parse(r.output.substr(0, r.output.find("stages (ms)")));
+  EXPECT_FALSE(json["detections"].empty()) << r.output;
+  r = run_voxeld("export --model " + a + " --model " + b + " --model " + a + " --out " + out.file("three.ckpt"));
+  EXPECT_EQ(r.exit_code, 2);
+  EXPECT_NE(r.output.find("export takes one --model, or two for an ensemble (3 given)"), std::string::npos) << r.output;
+  r = run_voxeld("train --config cpu_default_roi --data " + testing::kitti_dir() + ":train --max-frames 2 --init " + e +
+                 " --out " + out.file("run"));
+  EXPECT_EQ(r.exit_code, 2);
+  EXPECT_NE(r.output.find("pair.ckpt: is an ensemble of 2 models; fine-tune from one of its members"),
+            std::string::npos)
+      << r.output;
+}
+
 // Early stopping: a fine-tuning run validated every epoch stops once its Car moderate 3D AP40 gains less than the
 // delta over the patience (here any gain below 100 points after one validation), but not before one-cycle's
 // learning rate has fallen below a quarter of its peak (epoch 4 of a cap of 5), with its learning curve; a resume of
