@@ -103,6 +103,7 @@ TEST_F(Models, ListsTheServedModelsWithTheirClassesConfigAndMemory) {
   EXPECT_EQ(by_name["three"]["config_name"], "cpu_three_class_roi");
   for (const auto& [name, m] : by_name) {
     EXPECT_GT(m["parameters"].get<long>(), 100000) << name;
+    EXPECT_EQ(m["ensemble_size"], 1) << name;
     EXPECT_EQ(m["weight_bytes"].get<long>(), 4 * m["parameters"].get<long>()) << name;
     EXPECT_NE(m["config"].get<std::string>().find("classes = "), std::string::npos) << name;
   }
@@ -276,6 +277,36 @@ TEST(ModelsLifecycle, AModelDirectoryIsServedWholeAndTheLastModelStays) {
               "--default-model 'other' is none of the models served");
   start_fails("--model 'bad name=" + dir.file("models/a_model.ckpt") + "'", "model name 'bad name'");
   start_fails("--model current=" + dir.file("models/a_model.ckpt"), "reserved");
+}
+
+// An ensemble checkpoint (voxeld export --model A --model B) is served as one model: its info says so and counts
+// both networks' parameters, and it answers detections by its name.
+TEST(ModelsLifecycle, AnEnsembleCheckpointIsServedAsOneModel) {
+  if (!fs::exists(kZoo + "cpu_default.ckpt")) GTEST_SKIP() << "no " << kZoo << "cpu_default.ckpt";
+  testing::TempDir dir;
+  const std::string single = kZoo + "cpu_default.ckpt", pair = dir.file("pair.ckpt");
+  const std::string command = std::string(VOXELD_BINARY) + " export --model " + single + " --model " + single +
+                              " --out " + pair + " > /dev/null 2>&1";
+  ASSERT_EQ(std::system(command.c_str()), 0);
+  const std::string simulate = std::string(VOXELD_BINARY) + " simulate --no-images --frames 1 --seed 41 --out " +
+                               dir.file("synth") + " > /dev/null 2>&1";
+  ASSERT_EQ(std::system(simulate.c_str()), 0);
+  testing::ServerProcess server(
+      {"--model", "one=" + single, "--model", "pair=" + pair, "--state-dir", dir.file("state")});
+  auto c = server.client();
+  const json one = json::parse(c.Get("/v1/models/one")->body), both = json::parse(c.Get("/v1/models/pair")->body);
+  EXPECT_EQ(one["ensemble_size"], 1);
+  EXPECT_EQ(both["ensemble_size"], 2) << both.dump();
+  EXPECT_EQ(both["parameters"].get<long>(), 2 * one["parameters"].get<long>());
+  EXPECT_EQ(both["config_name"], one["config_name"]);
+  const std::string cloud = text::read_file(dir.file("synth/training/velodyne/000000.bin"));
+  auto r = c.Post("/v1/detect?model=pair", cloud, "application/octet-stream");
+  ASSERT_EQ(r->status, 200) << r->body;
+  EXPECT_EQ(json::parse(r->body)["model_name"], "pair");
+  // A model beside itself finds what it finds alone.
+  const json alone = json::parse(c.Post("/v1/detect?model=one", cloud, "application/octet-stream")->body);
+  EXPECT_EQ(json::parse(r->body)["detections"].size(), alone["detections"].size());
+  EXPECT_FALSE(alone["detections"].empty());
 }
 
 }  // namespace
