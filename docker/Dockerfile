@@ -25,7 +25,7 @@ COPY --from=build /src/build/release/server/voxeld /src/build/release/server/vox
      /src/build/release/client/voxeld-client /usr/local/bin/
 COPY model/zoo /opt/voxeld/model/zoo
 # The served model and the directory POST /v1/models/load names checkpoints from.
-ENV VOXELD_MODEL=/opt/voxeld/model/zoo/cpu_real_roi.ckpt
+ENV VOXELD_MODEL=/opt/voxeld/model/zoo/cpu_real_roi_pair.ckpt
 # Job records (SQLite) and job artifacts: a volume, so a new container finds and resumes the old jobs.
 VOLUME /var/lib/voxeld
 USER voxeld

@@ -119,7 +119,7 @@ curl -fs "localhost:$PORT/health" | grep -q '"ok"' || fail "/health"
 curl -fs "localhost:$PORT/ready" | grep -q '"ready"' || fail "/ready"
 curl -fs --data-binary "@$SCAN" -H 'Content-Type: application/octet-stream' "localhost:$PORT/v1/detect" \
   > "$WORK/container.json" || fail "detection upload"
-"$HOST_VOXELD" detect --model model/zoo/cpu_real_roi.ckpt "$SCAN" --json 2> /dev/null > "$WORK/host.json"
+"$HOST_VOXELD" detect --model model/zoo/cpu_real_roi_pair.ckpt "$SCAN" --json 2> /dev/null > "$WORK/host.json"
 python3 - "$WORK/container.json" "$WORK/host.json" << 'EOF' || fail "the image's detections differ from the host's"
 import json, sys
 a, b = (json.load(open(p))["detections"] for p in sys.argv[1:3])

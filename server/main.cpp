@@ -191,9 +191,11 @@ int main(int argc, char** argv) {
   CLI::App* serve_cmd = app.add_subcommand("serve", "Serve the detector over HTTP (REST, JSON)");
   serve_cmd->add_option("--host", serve.host, "Address to bind")->capture_default_str();
   serve_cmd->add_option("--port", serve.port, "Port (0: any free port)")->capture_default_str();
-  serve_cmd->add_option("--model", serve.models,
-                        "A model to serve, NAME=PATH or PATH (named by its file's stem); repeatable. None: every "
-                        "checkpoint of --model-dir, or model/zoo/cpu_real_roi.ckpt (the two-stage CPU default)");
+  serve_cmd->add_option(
+      "--model", serve.models,
+      "A model to serve, NAME=PATH or PATH (named by its file's stem); repeatable. None: every "
+      "checkpoint of --model-dir, or model/zoo/cpu_real_roi_pair.ckpt (the CPU default: two two-stage "
+      "models as one)");
   serve_cmd->add_option("--default-model", serve.default_model,
                         "The model detection uses where a request names none (default: the first --model)");
   serve_cmd->add_option("--model-dir", serve.model_dir,

@@ -370,6 +370,8 @@ std::vector<std::vector<Detection>> Detector::detect_batch(const std::vector<con
     threshold[i] = options[i].score_threshold >= 0 ? options[i].score_threshold : c.score_threshold;
     half[i].score_threshold = threshold[i] / 2;
   }
+  // One after the other: two 1-thread passes side by side (each on one of the 2 cores) measured slower, 57.6
+  // against 55.5 ms a real-mix frame (BM_RealMix/cpu_real_roi_pair_2threads, session 22).
   StageTimes mine, theirs;
   std::vector<std::vector<Detection>> found = detect_alone(clouds, half, &mine);
   const std::vector<std::vector<Detection>> other = impl_->partners[0]->detect_alone(clouds, half, &theirs);

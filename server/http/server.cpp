@@ -34,7 +34,7 @@ extern const char* kDocsHtml;     // server/http/docs.html, embedded at build ti
 
 std::string default_model_path() {
   if (const char* env = std::getenv("VOXELD_MODEL")) return env;
-  return std::string(VOXELD_SOURCE_DIR) + "/model/zoo/cpu_real_roi.ckpt";
+  return std::string(VOXELD_SOURCE_DIR) + "/model/zoo/cpu_real_roi_pair.ckpt";
 }
 
 std::string default_state_dir() {

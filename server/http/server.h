@@ -12,7 +12,7 @@ struct ServeOptions {
   std::string host = "127.0.0.1";
   int port = 8080;
   // Served at start, each NAME=PATH or PATH (named by its stem). None: every checkpoint of model_dir, or
-  // model/zoo/cpu_real_roi.ckpt without one.
+  // model/zoo/cpu_real_roi_pair.ckpt without one.
   std::vector<std::string> models;
   std::string default_model;            // the name requests without ?model= get; empty: the first of `models`
   std::string model_dir;                // checkpoints listed by /v1/models and loadable by file name

@@ -166,17 +166,13 @@ BENCHMARK_CAPTURE(BM_Detect, kitti_voxel_rcnn, std::string("kitti_voxel_rcnn"))
 // The real mix (issue 13): the served model on the 18 real frames of ../shared/kitti/ImageSets/val.txt and
 // ../shared/kitti_extra/ImageSets/all.txt, cropped to the camera. One warm-up pass, then `passes` passes; each
 // stage's mean and p99 over the frames of those passes, the network's GFLOP a frame and its GFLOP/s against the
-// conv peak. threads: compute threads; reference: the autograd modules instead of the inference plan; pair: the
-// model as a two-model ensemble with a copy of itself (Detector::ensemble), which costs what any ensemble of two
-// such networks costs.
+// conv peak. threads: compute threads; reference: the autograd modules instead of the inference plan.
 void BM_RealMix(benchmark::State& state, const std::string& model, int threads, bool reference,
-                bool test_time_flip = false, bool pair = false) {
+                bool test_time_flip = false) {
   std::vector<voxeld::PointCloud> clouds;
   const std::pair<std::string, std::string> sets[] = {{kKitti, "val"},
                                                       {std::string(VOXELD_SHARED_DIR) + "/kitti_extra", "all"}};
-  const std::string path = std::string(VOXELD_SOURCE_DIR) + "/model/zoo/" + model + ".ckpt";
-  auto detector = voxeld::Detector::load(path);
-  if (pair) detector = voxeld::Detector::ensemble(std::move(detector), voxeld::Detector::load(path));
+  auto detector = voxeld::Detector::load(std::string(VOXELD_SOURCE_DIR) + "/model/zoo/" + model + ".ckpt");
   for (const auto& [root, set] : sets) {
     if (!std::filesystem::exists(root + "/ImageSets/" + set + ".txt")) {
       state.SkipWithError(("no " + root + ": the real mix needs ../shared/kitti and ../shared/kitti_extra").c_str());
@@ -194,13 +190,16 @@ void BM_RealMix(benchmark::State& state, const std::string& model, int threads, 
   options.test_time_flip = test_time_flip;
   constexpr int kPasses = 5;
   std::vector<voxeld::StageTimes> times;
+  std::vector<double> wall_ms;  // each detect() call on the clock: an ensemble's members run side by side
   double gflop = 0;
   for (auto _ : state) {
     for (const auto& cloud : clouds) detector->detect(cloud, nullptr, options);  // warm-up
     for (int pass = 0; pass < kPasses; ++pass) {
       for (const auto& cloud : clouds) {
         voxeld::StageTimes t;
+        const auto start = std::chrono::steady_clock::now();
         benchmark::DoNotOptimize(detector->detect(cloud, &t, options));
+        wall_ms.push_back(std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - start).count());
         times.push_back(t);
         if (pass == 0)
           gflop += voxeld::network_gflops(detector->config(), detector->last_voxel_count()) * detector->ensemble_size();
@@ -218,6 +217,11 @@ void BM_RealMix(benchmark::State& state, const std::string& model, int threads, 
     state.counters[std::string(name) + "_p99_ms"] = v[std::min(v.size() - 1, static_cast<size_t>(0.99 * v.size()))];
   };
   stat("frame", nullptr);
+  std::sort(wall_ms.begin(), wall_ms.end());
+  double wall_sum = 0;
+  for (double x : wall_ms) wall_sum += x;
+  state.counters["wall_ms"] = wall_sum / static_cast<double>(wall_ms.size());
+  state.counters["wall_p99_ms"] = wall_ms[std::min(wall_ms.size() - 1, static_cast<size_t>(0.99 * wall_ms.size()))];
   stat("voxelize", &voxeld::StageTimes::voxelize);
   stat("vfe", &voxeld::StageTimes::vfe);
   stat("backbone_3d", &voxeld::StageTimes::backbone_3d);
@@ -252,8 +256,8 @@ BENCHMARK_CAPTURE(BM_RealMix, cpu_real_roi_2threads_test_time_flip, std::string(
     ->Unit(benchmark::kMillisecond)
     ->UseRealTime()
     ->Iterations(1);
-// Two models as one (voxeld export --model A --model B): issue 26's 2-model ensemble, against its 60 ms budget.
-BENCHMARK_CAPTURE(BM_RealMix, cpu_real_roi_pair_2threads, std::string("cpu_real_roi"), 2, false, false, true)
+// The served default: two models as one (voxeld export --model A --model B), against issue 26's 60 ms budget.
+BENCHMARK_CAPTURE(BM_RealMix, cpu_real_roi_pair_2threads, std::string("cpu_real_roi_pair"), 2, false)
     ->Unit(benchmark::kMillisecond)
     ->UseRealTime()
     ->Iterations(1);

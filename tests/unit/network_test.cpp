@@ -565,12 +565,17 @@ TEST(Zoo, CommittedModelsCarryTheirBuiltinConfig) {
               format_config(load_config(name)))
         << name;
   }
+  // The served default is two cpu_real_roi models as one.
+  const auto pair = Detector::load(zoo_dir() + "/cpu_real_roi_pair.ckpt");
+  EXPECT_EQ(pair->ensemble_size(), 2);
+  EXPECT_EQ(format_config(pair->config()), format_config(load_config("cpu_real_roi")));
 }
 
 // The committed models still score what their cards say on the cards' fixed SynthKITTI set: Car, and each other
 // class the card has a figure for (pedestrian_3d_ap40_moderate, ...).
 TEST(Zoo, CommittedModelsMatchTheirCards) {
-  for (const std::string name : {"cpu_default", "cpu_default_roi", "cpu_real_roi", "cpu_three_class_roi"}) {
+  for (const std::string name :
+       {"cpu_default", "cpu_default_roi", "cpu_real_roi", "cpu_real_roi_pair", "cpu_three_class_roi"}) {
     const std::string card = zoo_dir() + "/" + name + ".metrics";
     ASSERT_TRUE(std::filesystem::exists(card)) << card;
     std::map<std::string, double> expected;
