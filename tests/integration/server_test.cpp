@@ -71,7 +71,9 @@ class Server : public ::testing::Test {
   void SetUp() override {
     if (server_ == nullptr) GTEST_SKIP() << "no model at " << kModel;
   }
-  httplib::Client client() const { return httplib::Client("127.0.0.1", server_->port()); }
+  // The support client's long read timeout: under load (ctest -j2 beside a training run) a first fov=full request,
+  // which builds the sector detector, took longer than httplib's default 5 s, and a null result crashed the test.
+  httplib::Client client() const { return server_->client(); }
   static ServerProcess* server_;
   static testing::TempDir* root_;
 };
