@@ -185,6 +185,9 @@ int main(int argc, char** argv) {
                    "Checkpoint to read; give two for one ensemble checkpoint of both (their boxes fused)")
       ->required();
   export_cmd->add_option("--out", export_args.out, "Checkpoint to write")->required();
+  export_cmd->add_flag("--first-by-reference", export_args.first_by_reference,
+                       "Two --model: store the first by its file name (it must lie in --out's directory) and a "
+                       "fingerprint, not its weights; loading reads it from beside the ensemble");
 
   voxeld::http::ServeOptions serve;
   double max_body_mb = 64;

@@ -1,4 +1,5 @@
 // Checkpoint I/O: a model's config, weights and training progress in one LibTorch archive, verified before load.
+#include <cstdio>
 #include <filesystem>
 
 #include "common/error.h"
@@ -19,9 +20,34 @@ std::string tensor_string(const torch::Tensor& t) {
   return std::string(reinterpret_cast<const char*>(t.data_ptr<uint8_t>()), static_cast<size_t>(t.numel()));
 }
 
+// A checkpoint file's records by name and CRC-32 (each verified against its bytes), FNV-1a 64 in hex: what a pair
+// that names the file checks before it trusts it.
+std::string record_fingerprint(const std::string& path) {
+  uint64_t h = 1469598103934665603ull;
+  for (const ZipRecord& r : verify_zip_archive(path)) {
+    for (const char ch : r.name + ":" + std::to_string(r.crc32) + ";") {
+      h ^= static_cast<unsigned char>(ch);
+      h *= 1099511628211ull;
+    }
+  }
+  char hex[17];
+  std::snprintf(hex, sizeof(hex), "%016llx", static_cast<unsigned long long>(h));
+  return hex;
+}
+
 }  // namespace
 
-void Detector::save(const std::string& path, const CheckpointMeta& meta, bool half_weights) const {
+void Detector::save(const std::string& path, const CheckpointMeta& meta, bool half_weights,
+                    const std::string& first_by_reference) const {
+  namespace fs = std::filesystem;
+  if (!first_by_reference.empty()) {
+    if (impl_->partners.empty()) throw invalid_input(path + ": only an ensemble names its first model's file");
+    std::error_code ec;
+    if (fs::weakly_canonical(fs::absolute(first_by_reference).parent_path(), ec) !=
+        fs::weakly_canonical(fs::absolute(path).parent_path(), ec))
+      throw invalid_input(first_by_reference + ": a first model named by reference must lie in " +
+                          fs::absolute(path).parent_path().string() + ", beside the checkpoint");
+  }
   torch::serialize::OutputArchive archive;
   const int version = impl_->partners.empty() ? kCheckpointFormatVersion : kEnsembleCheckpointFormatVersion;
   archive.write("voxeld_format_version", torch::tensor({static_cast<int64_t>(version)}));
@@ -39,7 +65,13 @@ void Detector::save(const std::string& path, const CheckpointMeta& meta, bool ha
     for (const auto& b : model.network->named_buffers())
       archive.write(prefix + "buffer." + b.key(), b.value().to(torch::kCPU));
   };
-  write_model(*impl_, "");
+  if (first_by_reference.empty()) {
+    write_model(*impl_, "");
+  } else {
+    archive.write("voxeld_config", string_tensor(format_config(impl_->config)));
+    archive.write("member.0.file", string_tensor(fs::path(first_by_reference).filename().string()));
+    archive.write("member.0.fingerprint", string_tensor(record_fingerprint(first_by_reference)));
+  }
   for (size_t k = 0; k < impl_->partners.size(); ++k)
     write_model(*impl_->partners[k]->impl_, "member." + std::to_string(k + 1) + ".");
   const std::string tmp = path + ".tmp";
@@ -112,7 +144,31 @@ std::unique_ptr<Detector> Detector::load_verified(const std::string& path, Check
     for (auto& b : detector->impl_->network->named_buffers()) restore("buffer", b.key(), b.value());
     return detector;
   };
-  auto detector = read_model("", config_text);
+  std::unique_ptr<Detector> detector;
+  torch::Tensor first_file;
+  bool by_reference = true;
+  try {
+    archive.read("member.0.file", first_file);
+  } catch (const c10::Error&) {
+    by_reference = false;
+  }
+  if (v == kEnsembleCheckpointFormatVersion && by_reference) {
+    // The first model from the file beside this one, only if it is still the file the pair was made with.
+    torch::Tensor fingerprint;
+    archive.read("member.0.fingerprint", fingerprint);
+    const std::string name = tensor_string(first_file);
+    const std::string sibling = (std::filesystem::path(path).parent_path() / name).string();
+    std::error_code ec;
+    if (name.find('/') != std::string::npos || !std::filesystem::is_regular_file(sibling, ec))
+      throw invalid_input(path + ": its first model is the file " + name + " beside it, which is missing");
+    if (record_fingerprint(sibling) != tensor_string(fingerprint))
+      throw invalid_input(path + ": its first model " + name + " beside it is not the file it was made with");
+    detector = load(sibling);
+    if (detector->ensemble_size() != 1 || format_config(detector->config()) != tensor_string(config_text))
+      throw invalid_input(path + ": its first model " + name + " is not the model it names");
+  } else {
+    detector = read_model("", config_text);
+  }
   if (v == kEnsembleCheckpointFormatVersion) {
     torch::Tensor partner_config;
     try {

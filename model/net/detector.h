@@ -87,7 +87,12 @@ class Detector {
   static std::unique_ptr<Detector> load(const std::string& path, CheckpointMeta* meta = nullptr);
   // Written to PATH.tmp and renamed: a kill mid-write never leaves a damaged checkpoint. half_weights stores the
   // floating-point parameters as float16 (half the file, for the model zoo); load() reads either into float32.
-  void save(const std::string& path, const CheckpointMeta& meta, bool half_weights = false) const;
+  // first_by_reference (an ensemble only): the checkpoint file the first model was loaded from, in PATH's own
+  // directory; PATH then holds its file name and a fingerprint of its records instead of its weights, and load()
+  // reads it from beside PATH (InvalidInput where it is missing or no longer the same file). The zoo's pair so
+  // shares cpu_real_roi.ckpt.
+  void save(const std::string& path, const CheckpointMeta& meta, bool half_weights = false,
+            const std::string& first_by_reference = {}) const;
 
   // Two models as one: each detects the cloud at half the score threshold and their boxes are fused as the
   // test-time flip fuses its two views (detector/box_fusion.h): a box both find keeps their score-weighted mean box

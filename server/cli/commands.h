@@ -132,6 +132,7 @@ int run_mine_negatives(const MineNegativesArgs& args);
 struct ExportArgs {
   std::vector<std::string> models;
   std::string out;
+  bool first_by_reference = false;  // the ensemble names the first --model's file (beside --out) for its weights
 };
 int run_export(const ExportArgs& args);
 

@@ -21,7 +21,9 @@ int run_export(const ExportArgs& args) {
                  second.notes;
     in_bytes += static_cast<double>(std::filesystem::file_size(args.models[1]));
   }
-  detector->save(args.out, meta, /*half_weights=*/true);
+  if (args.first_by_reference && args.models.size() != 2)
+    throw invalid_input("--first-by-reference names the first of two --model");
+  detector->save(args.out, meta, /*half_weights=*/true, args.first_by_reference ? args.models[0] : "");
   std::printf("wrote %s: %lld parameters as float16%s, %.1f MB (from %.1f MB)\n", args.out.c_str(),
               static_cast<long long>(detector->parameter_count()), args.models.size() == 2 ? " (two models)" : "",
               std::filesystem::file_size(args.out) / 1e6, in_bytes / 1e6);

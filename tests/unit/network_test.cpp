@@ -553,6 +553,21 @@ TEST(Ensemble, DetectsTheFusedBoxesOfItsTwoModelsAndRoundTrips) {
   // A surround sector's detector keeps both models.
   EXPECT_EQ(back->with_point_range({0, -51.2, -3, 51.2, 0, 1})->ensemble_size(), 2);
 
+  // The first model by reference (the zoo's pair shares cpu_real_roi.ckpt): read from beside the pair, the same
+  // detections; refused once that file is gone or another, or where it lies elsewhere.
+  std::filesystem::copy_file(roi, dir.file("first.ckpt"));
+  auto shared = Detector::ensemble(Detector::load(dir.file("first.ckpt")), Detector::load(real));
+  shared->save(dir.file("shared.ckpt"), {8, 100, "two"}, true, dir.file("first.ckpt"));
+  EXPECT_LT(std::filesystem::file_size(dir.file("shared.ckpt")), std::filesystem::file_size(dir.file("pair.ckpt")));
+  const auto by_reference = Detector::load(dir.file("shared.ckpt"))->detect(cloud);
+  ASSERT_EQ(by_reference.size(), again.size());
+  for (size_t i = 0; i < again.size(); ++i) EXPECT_NEAR(by_reference[i].score, again[i].score, 1e-2);
+  EXPECT_VOXELD_ERROR(shared->save(dir.file("sub/shared.ckpt"), {}, true, dir.file("first.ckpt")), "must lie in");
+  std::filesystem::copy_file(real, dir.file("first.ckpt"), std::filesystem::copy_options::overwrite_existing);
+  EXPECT_VOXELD_ERROR(Detector::load(dir.file("shared.ckpt")), "first.ckpt beside it is not the file it was made");
+  std::filesystem::remove(dir.file("first.ckpt"));
+  EXPECT_VOXELD_ERROR(Detector::load(dir.file("shared.ckpt")), "first.ckpt beside it, which is missing");
+
   EXPECT_VOXELD_ERROR(Detector::ensemble(Detector::load(roi), Detector::load(zoo_dir() + "/cpu_three_class_roi.ckpt")),
                       "must detect the same classes");
   EXPECT_VOXELD_ERROR(Detector::ensemble(std::move(back), Detector::load(roi)), "one of these is an ensemble");
