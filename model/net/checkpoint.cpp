@@ -146,11 +146,13 @@ std::unique_ptr<Detector> Detector::load_verified(const std::string& path, Check
   };
   std::unique_ptr<Detector> detector;
   torch::Tensor first_file;
-  bool by_reference = true;
-  try {
-    archive.read("member.0.file", first_file);
-  } catch (const c10::Error&) {
-    by_reference = false;
+  bool by_reference = v == kEnsembleCheckpointFormatVersion;
+  if (by_reference) {
+    try {
+      archive.read("member.0.file", first_file);
+    } catch (const c10::Error&) {
+      by_reference = false;
+    }
   }
   if (v == kEnsembleCheckpointFormatVersion && by_reference) {
     // The first model from the file beside this one, only if it is still the file the pair was made with.

@@ -351,6 +351,33 @@ double Detector::benchmark_train_step(const std::vector<PointCloud>& points,
   return l.total.item<double>();
 }
 
+namespace {
+
+// The score threshold a cloud's fused boxes are kept at: its options', or the model's.
+double fused_threshold(const DetectOptions& o, const DetectorConfig& c) {
+  return o.score_threshold >= 0 ? o.score_threshold : c.score_threshold;
+}
+
+// Two box sets of one cloud (two views, or two models) fused (detector/box_fusion.h), those scoring at least
+// `threshold` kept, at most the config's nms_post.
+std::vector<Detection> fuse_detections(const std::vector<ScoredBox>& a, const std::vector<ScoredBox>& b,
+                                       double threshold, const DetectorConfig& c) {
+  std::vector<Detection> out;
+  for (const ScoredBox& f : fuse_two_views(a, b, 0.5)) {
+    if (f.score < threshold || static_cast<int>(out.size()) >= c.nms_post) continue;
+    out.push_back(detection_of(f, c));
+  }
+  return out;
+}
+
+std::vector<ScoredBox> scored_boxes_of(const std::vector<Detection>& dets) {
+  std::vector<ScoredBox> out;
+  for (const Detection& d : dets) out.push_back(scored_box_of(d));
+  return out;
+}
+
+}  // namespace
+
 std::vector<Detection> Detector::detect(const PointCloud& points, StageTimes* times, const DetectOptions& options) {
   return detect_batch({&points}, {options}, times)[0];
 }
@@ -364,33 +391,20 @@ std::vector<std::vector<Detection>> Detector::detect_batch(const std::vector<con
   // An ensemble: each model at half the threshold, so that a car one model scores low still finds its partner;
   // the threshold applies to the fused score.
   const DetectorConfig& c = impl_->config;
-  std::vector<double> threshold(clouds.size());
   std::vector<DetectOptions> half = options;
-  for (size_t i = 0; i < clouds.size(); ++i) {
-    threshold[i] = options[i].score_threshold >= 0 ? options[i].score_threshold : c.score_threshold;
-    half[i].score_threshold = threshold[i] / 2;
-  }
+  for (size_t i = 0; i < clouds.size(); ++i) half[i].score_threshold = fused_threshold(options[i], c) / 2;
   // One after the other: two 1-thread passes side by side (each on one of the 2 cores) measured slower, 57.6
   // against 55.5 ms a real-mix frame (BM_RealMix/cpu_real_roi_pair_2threads, session 22).
   StageTimes mine, theirs;
   std::vector<std::vector<Detection>> found = detect_alone(clouds, half, &mine);
   const std::vector<std::vector<Detection>> other = impl_->partners[0]->detect_alone(clouds, half, &theirs);
   const auto t = std::chrono::steady_clock::now();
-  for (size_t i = 0; i < clouds.size(); ++i) {
-    std::vector<ScoredBox> a, b;
-    for (const Detection& d : found[i]) a.push_back(scored_box_of(d));
-    for (const Detection& d : other[i]) b.push_back(scored_box_of(d));
-    found[i].clear();
-    for (const ScoredBox& f : fuse_two_views(a, b, 0.5)) {
-      if (f.score < threshold[i] || static_cast<int>(found[i].size()) >= c.nms_post) continue;
-      found[i].push_back(detection_of(f, c));
-    }
-  }
+  for (size_t i = 0; i < clouds.size(); ++i)
+    found[i] = fuse_detections(scored_boxes_of(found[i]), scored_boxes_of(other[i]), fused_threshold(options[i], c), c);
   if (times != nullptr) {
     *times = mine;
-    times->voxelize += theirs.voxelize, times->vfe += theirs.vfe, times->backbone_3d += theirs.backbone_3d;
-    times->backbone_2d += theirs.backbone_2d, times->dense_head += theirs.dense_head;
-    times->roi_head += theirs.roi_head, times->postprocess += theirs.postprocess + net::ms_since(t);
+    *times += theirs;
+    times->postprocess += net::ms_since(t);
   }
   return found;
 }
@@ -414,28 +428,19 @@ std::vector<std::vector<Detection>> Detector::detect_alone(const std::vector<con
     view_options.push_back(options[i]);
   }
   const DetectorConfig& c = impl_->config;
-  std::vector<double> threshold(clouds.size());  // of the fused boxes; each view runs at half of it
-  for (size_t i : flipped) {
-    threshold[i] = options[i].score_threshold >= 0 ? options[i].score_threshold : c.score_threshold;
-    view_options[i].score_threshold = threshold[i] / 2;
+  // Each view at half the fused boxes' threshold.
+  for (size_t k = 0; k < flipped.size(); ++k) {
+    const double half = fused_threshold(options[flipped[k]], c) / 2;
+    view_options[flipped[k]].score_threshold = half;
+    view_options[clouds.size() + k].score_threshold = half;
   }
-  for (size_t k = 0; k < flipped.size(); ++k)
-    view_options[clouds.size() + k].score_threshold = threshold[flipped[k]] / 2;
   std::vector<std::vector<Detection>> found = detect_views(views, view_options, times);
   const auto t = std::chrono::steady_clock::now();
   for (size_t k = 0; k < flipped.size(); ++k) {
     const size_t i = flipped[k];
-    std::vector<ScoredBox> a, b;
-    for (const Detection& d : found[i]) a.push_back(scored_box_of(d));
-    for (const Detection& d : found[clouds.size() + k]) {
-      b.push_back(scored_box_of(d));
-      b.back().box = mirror_y(d.box);
-    }
-    found[i].clear();
-    for (const ScoredBox& f : fuse_two_views(a, b, 0.5)) {
-      if (f.score < threshold[i] || static_cast<int>(found[i].size()) >= c.nms_post) continue;
-      found[i].push_back(detection_of(f, c));
-    }
+    std::vector<ScoredBox> mirrored = scored_boxes_of(found[clouds.size() + k]);
+    for (ScoredBox& b : mirrored) b.box = mirror_y(b.box);
+    found[i] = fuse_detections(scored_boxes_of(found[i]), mirrored, fused_threshold(options[i], c), c);
   }
   found.resize(clouds.size());
   if (times != nullptr) times->postprocess += net::ms_since(t);

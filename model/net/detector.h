@@ -36,6 +36,11 @@ inline ScoredBox scored_box_of(const Detection& d) {
 struct StageTimes {
   double voxelize = 0, vfe = 0, backbone_3d = 0, backbone_2d = 0, dense_head = 0, roi_head = 0, postprocess = 0;
   double total() const { return voxelize + vfe + backbone_3d + backbone_2d + dense_head + roi_head + postprocess; }
+  StageTimes& operator+=(const StageTimes& o) {
+    voxelize += o.voxelize, vfe += o.vfe, backbone_3d += o.backbone_3d, backbone_2d += o.backbone_2d;
+    dense_head += o.dense_head, roi_head += o.roi_head, postprocess += o.postprocess;
+    return *this;
+  }
 };
 
 // Per-call post-processing settings; a negative value keeps the model's own.

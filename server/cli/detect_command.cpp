@@ -115,8 +115,7 @@ int run_detect(const DetectArgs& args) {
     const PointCloud points = crop_points(frame.points, frame.calib, frame.image_size, config);
     StageTimes t;
     const auto dets = detector->detect(points, &t, options);
-    sum.voxelize += t.voxelize, sum.vfe += t.vfe, sum.backbone_3d += t.backbone_3d, sum.backbone_2d += t.backbone_2d;
-    sum.dense_head += t.dense_head, sum.roi_head += t.roi_head, sum.postprocess += t.postprocess;
+    sum += t;
     write_results((fs::path(args.out_dir) / (ids[i] + ".txt")).string(),
                   detections_to_kitti(dets, *frame.calib, frame.image_size.value_or(kKittiImageSize)));
     if (!args.render_dir.empty()) {

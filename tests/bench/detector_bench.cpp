@@ -190,7 +190,7 @@ void BM_RealMix(benchmark::State& state, const std::string& model, int threads, 
   options.test_time_flip = test_time_flip;
   constexpr int kPasses = 5;
   std::vector<voxeld::StageTimes> times;
-  std::vector<double> wall_ms;  // each detect() call on the clock: an ensemble's members run side by side
+  std::vector<double> wall_ms;  // each detect() call on the clock, beside the sum of its stages
   double gflop = 0;
   for (auto _ : state) {
     for (const auto& cloud : clouds) detector->detect(cloud, nullptr, options);  // warm-up
@@ -207,21 +207,20 @@ void BM_RealMix(benchmark::State& state, const std::string& model, int threads, 
     }
   }
   gflop /= static_cast<double>(clouds.size());
-  auto stat = [&](const char* name, double voxeld::StageTimes::*field) {
-    std::vector<double> v;
-    for (const auto& t : times) v.push_back(field ? t.*field : t.total());
+  auto summary = [&](const std::string& name, std::vector<double> v) {
     std::sort(v.begin(), v.end());
     double sum = 0;
     for (double x : v) sum += x;
-    state.counters[std::string(name) + "_ms"] = sum / static_cast<double>(v.size());
-    state.counters[std::string(name) + "_p99_ms"] = v[std::min(v.size() - 1, static_cast<size_t>(0.99 * v.size()))];
+    state.counters[name + "_ms"] = sum / static_cast<double>(v.size());
+    state.counters[name + "_p99_ms"] = v[std::min(v.size() - 1, static_cast<size_t>(0.99 * v.size()))];
+  };
+  auto stat = [&](const char* name, double voxeld::StageTimes::*field) {
+    std::vector<double> v;
+    for (const auto& t : times) v.push_back(field ? t.*field : t.total());
+    summary(name, std::move(v));
   };
   stat("frame", nullptr);
-  std::sort(wall_ms.begin(), wall_ms.end());
-  double wall_sum = 0;
-  for (double x : wall_ms) wall_sum += x;
-  state.counters["wall_ms"] = wall_sum / static_cast<double>(wall_ms.size());
-  state.counters["wall_p99_ms"] = wall_ms[std::min(wall_ms.size() - 1, static_cast<size_t>(0.99 * wall_ms.size()))];
+  summary("wall", wall_ms);
   stat("voxelize", &voxeld::StageTimes::voxelize);
   stat("vfe", &voxeld::StageTimes::vfe);
   stat("backbone_3d", &voxeld::StageTimes::backbone_3d);
