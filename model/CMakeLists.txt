@@ -19,6 +19,7 @@ add_library(voxeld_model STATIC
   io/image_header.cpp
   io/point_cloud.cpp
   io/point_cloud_pcl.cpp
+  io/torch_pickle.cpp
   io/zip_archive.cpp
   kitti/calib.cpp
   kitti/camera_geometry.cpp

@@ -33,7 +33,7 @@ components:
             type:
               type: string
               enum: [invalid_request, authentication, forbidden, not_found, conflict, payload_too_large,
-                     uri_too_long, unsupported_media_type, unprocessable, too_many_requests, unavailable,
+                     uri_too_long, headers_too_large, unsupported_media_type, unprocessable, too_many_requests, unavailable,
                      insufficient_storage, internal]
             message: {type: string}
     Box:
@@ -566,6 +566,11 @@ paths:
                   status: {type: string, enum: [ready]}
                   model: {type: string, description: "the default model's checksum"}
                   models: {type: array, items: {type: string}, description: "the served models' names"}
+                  jobs:
+                    type: string
+                    description: >-
+                      "available", or "unavailable: WHY" where the state directory could not be opened (a full
+                      disk): detections are served, job routes answer 503
         '503': {$ref: '#/components/responses/Error'}
   /metrics:
     get:

@@ -57,6 +57,7 @@ add_library(voxeld_viewer_assets STATIC ${CMAKE_CURRENT_BINARY_DIR}/viewer_asset
 add_library(voxeld_http STATIC
   http/api_error.cpp
   http/connection_guard.cpp
+  http/tcp_counters.cpp
   http/data_roots.cpp
   http/job_routes.cpp
   http/openapi_json.cpp
@@ -66,6 +67,7 @@ add_library(voxeld_http STATIC
   jobs/job_manager.cpp
   jobs/job_spec.cpp
   jobs/job_store.cpp
+  service/memory_budget.cpp
   service/metrics.cpp
   service/model_service.cpp
   ${CMAKE_CURRENT_BINARY_DIR}/openapi_embed.cpp

@@ -191,6 +191,8 @@ int main(int argc, char** argv) {
 
   voxeld::http::ServeOptions serve;
   double max_body_mb = 64;
+  int max_header_kb = 64;
+  double memory_budget_mb = 0;
   CLI::App* serve_cmd = app.add_subcommand("serve", "Serve the detector over HTTP (REST, JSON)");
   serve_cmd->add_option("--host", serve.host, "Address to bind")->capture_default_str();
   serve_cmd->add_option("--port", serve.port, "Port (0: any free port)")->capture_default_str();
@@ -221,6 +223,23 @@ int main(int argc, char** argv) {
   serve_cmd->add_option("--max-connections", serve.max_connections, "Open connections at most (one more: 503)")
       ->capture_default_str()
       ->check(CLI::Range(1, 65536));
+  serve_cmd
+      ->add_option("--max-event-streams", serve.max_event_streams,
+                   "Job event streams (/v1/jobs/{id}/events) open at once (one more: 503)")
+      ->capture_default_str()
+      ->check(CLI::Range(1, 4096));
+  serve_cmd
+      ->add_option("--memory-budget-mb", memory_budget_mb,
+                   "Memory that request bodies, decoded images and model loads may hold at once (503 above); "
+                   "0: half the machine's")
+      ->capture_default_str()
+      ->check(CLI::Range(0.0, 1e7));
+  serve_cmd->add_option("--max-models", serve.max_models, "Models served at once (a load of one more: 409)")
+      ->capture_default_str()
+      ->check(CLI::Range(1, 256));
+  serve_cmd->add_option("--max-header-kb", max_header_kb, "Request line and headers at most, KiB (431 above)")
+      ->capture_default_str()
+      ->check(CLI::Range(1, 1024));
   serve_cmd
       ->add_option("--header-timeout", serve.header_timeout_s,
                    "Seconds a connection has for its request line and headers (bodies: 256 KiB/s on average after it)")
@@ -267,6 +286,8 @@ int main(int argc, char** argv) {
     if (export_cmd->parsed()) return voxeld::cli::run_export(export_args);
     if (serve_cmd->parsed()) {
       serve.max_body_bytes = static_cast<size_t>(max_body_mb * 1024 * 1024);
+      serve.max_header_bytes = static_cast<size_t>(max_header_kb) * 1024;
+      serve.memory_budget_bytes = static_cast<size_t>(memory_budget_mb * 1024 * 1024);
       if (!api_key_file.empty()) {
         if (!serve.api_key.empty())
           throw voxeld::invalid_input("give the key once: --api-key (or $VOXELD_API_KEY) or --api-key-file");

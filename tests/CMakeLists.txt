@@ -22,6 +22,7 @@ add_executable(voxeld_unit_tests
   unit/sim_to_real_test.cpp
   unit/distributed_options_test.cpp
   unit/zip_archive_test.cpp
+  unit/torch_pickle_test.cpp
   unit/image_header_test.cpp
   unit/surround_geometry_test.cpp
   unit/box_fusion_test.cpp
@@ -31,7 +32,7 @@ target_include_directories(voxeld_unit_tests PRIVATE ${CMAKE_CURRENT_SOURCE_DIR}
 target_compile_definitions(voxeld_unit_tests PRIVATE VOXELD_SHARED_DIR="${VOXELD_SHARED_DIR}"
                                                      VOXELD_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
 target_link_libraries(voxeld_unit_tests PRIVATE voxeld_model voxeld_warnings GTest::gtest_main nlohmann_json::nlohmann_json
-                      SQLite::SQLite3)
+                      SQLite::SQLite3 ZLIB::ZLIB)
 gtest_discover_tests(voxeld_unit_tests PROPERTIES LABELS unit DISCOVERY_TIMEOUT 60)
 
 # The networks (LibTorch): kept out of the sanitizer build, whose unit tests stay torch-free.
@@ -65,6 +66,9 @@ voxeld_integration_test(voxeld_models_tests integration/models_test.cpp)
 # Hostile clients (issue 29): nesting, chunked bodies, slow bodies, image bombs, queue caps; a PNG bomb made with zlib.
 voxeld_integration_test(voxeld_hardening_tests integration/hardening_test.cpp)
 target_link_libraries(voxeld_hardening_tests PRIVATE ZLIB::ZLIB)
+# The third probe (issue 45): crafted checkpoints, smuggling, header floods, thread and memory limits.
+voxeld_integration_test(voxeld_hardening3_tests integration/hardening3_test.cpp)
+target_link_libraries(voxeld_hardening3_tests PRIVATE ZLIB::ZLIB)
 # Data-parallel training: the CLI's ranks as processes, their checkpoints compared with LibTorch.
 voxeld_integration_test(voxeld_distributed_tests integration/distributed_test.cpp)
 target_include_directories(voxeld_distributed_tests SYSTEM PRIVATE ${TORCH_INCLUDE_DIRS})

@@ -294,6 +294,18 @@ std::array<int, 2> DetectorConfig::feature_map() const {
   return {g[1] / feature_stride(), g[0] / feature_stride()};
 }
 
+uint64_t DetectorConfig::rpn_weight_lower_bound() const {
+  // Each block's 3x3 convolutions after its first (whose input width depends on the middle layers), and its
+  // upsampling: the weights any network of this config holds at least.
+  uint64_t n = 0;
+  for (size_t b = 0; b < rpn_layers.size() && b < rpn_filters.size(); ++b) {
+    const uint64_t f = static_cast<uint64_t>(std::max(rpn_filters[b], 0));
+    n += static_cast<uint64_t>(std::max(rpn_layers[b] - 1, 0)) * f * f * 9;
+    if (b < rpn_upsample_filters.size()) n += f * static_cast<uint64_t>(std::max(rpn_upsample_filters[b], 0));
+  }
+  return n;
+}
+
 void DetectorConfig::validate() const {
   for (int k = 0; k < 3; ++k) {
     const size_t i = static_cast<size_t>(k);
@@ -375,8 +387,16 @@ void DetectorConfig::validate() const {
           "rpn_*", "lists must all have one entry a block");
   int cumulative = 1;
   for (size_t b = 0; b < blocks; ++b) {
-    require(rpn_layers[b] >= 1 && rpn_strides[b] >= 1 && rpn_filters[b] >= 1 && rpn_upsample_strides[b] >= 1, "rpn_*",
-            "must be positive");
+    require(rpn_layers[b] >= 1 && rpn_strides[b] >= 1 && rpn_filters[b] >= 1 && rpn_upsample_strides[b] >= 1 &&
+                rpn_upsample_filters[b] >= 1,
+            "rpn_*", "must be positive");
+    // Bounds past every network trained here: a 5 MB checkpoint once asked for 5 GB of weights before its shapes
+    // were compared (the widest RPN of the field, SECOND's, is 256 filters and 6 layers a block).
+    require(rpn_layers[b] <= 16, "rpn_layers", "must be in [1, 16]");
+    require(rpn_filters[b] <= 1024 && rpn_upsample_filters[b] <= 1024, "rpn_filters/rpn_upsample_filters",
+            "must be in [1, 1024]");
+    require(rpn_strides[b] <= 8 && rpn_upsample_strides[b] <= 8, "rpn_strides/rpn_upsample_strides",
+            "must be in [1, 8]");
     cumulative *= rpn_strides[b];
     require(cumulative % rpn_upsample_strides[b] == 0 &&
                 cumulative / rpn_upsample_strides[b] == rpn_strides[0] / rpn_upsample_strides[0],

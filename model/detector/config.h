@@ -5,6 +5,7 @@
 #pragma once
 
 #include <array>
+#include <cstdint>
 #include <string>
 #include <vector>
 
@@ -124,6 +125,9 @@ struct DetectorConfig {
   std::array<int, 2> feature_map() const;  // (ny', nx')
 
   void validate() const;
+  // A lower bound of the RPN's weights (elements), known before anything is built: a checkpoint that holds fewer
+  // cannot be this config's.
+  uint64_t rpn_weight_lower_bound() const;
 };
 
 // A built-in (see builtin_config_names: "kitti_voxelnet", the paper's settings; "cpu_default", trains on SynthKITTI

@@ -82,12 +82,63 @@ void check_local_header(const Bytes& b, uint64_t local, const std::string& recor
   if (!narrow && !wide) b.fail(record + ": its data descriptor's sizes disagree with the central directory");
 }
 
+// zlib's crc32 takes at most 4 GiB a call.
+uint32_t stored_crc32(const char* bytes, uint64_t size) {
+  uLong crc = crc32(0L, Z_NULL, 0);
+  for (uint64_t done = 0; done < size;) {
+    const uInt n = static_cast<uInt>(std::min<uint64_t>(size - done, 1u << 30));
+    crc = crc32(crc, reinterpret_cast<const Bytef*>(bytes + done), n);
+    done += n;
+  }
+  return static_cast<uint32_t>(crc);
+}
+
+// A deflated record inflated through a small window (never its whole size at once): its CRC-32, once it has
+// unpacked to exactly `size` bytes.
+uint32_t inflated_crc32(const Bytes& b, const std::string& record, const char* bytes, uint64_t compressed,
+                        uint64_t size) {
+  z_stream z{};
+  if (inflateInit2(&z, -MAX_WBITS) != Z_OK) b.fail(record + ": cannot start inflating it");
+  z.next_in = reinterpret_cast<Bytef*>(const_cast<char*>(bytes));
+  z.avail_in = static_cast<uInt>(std::min<uint64_t>(compressed, 0xFFFFFFFFu));
+  unsigned char window[65536];
+  uLong crc = crc32(0L, Z_NULL, 0);
+  int rc = Z_OK;
+  while (rc == Z_OK && z.total_out <= size) {
+    z.next_out = window;
+    z.avail_out = sizeof(window);
+    rc = inflate(&z, Z_NO_FLUSH);
+    crc = crc32(crc, window, static_cast<uInt>(sizeof(window) - z.avail_out));
+    if (rc == Z_BUF_ERROR && z.avail_in == 0) break;
+  }
+  const uint64_t produced = z.total_out;
+  inflateEnd(&z);
+  if (rc != Z_STREAM_END || produced != size) b.fail(record + ": its compressed bytes do not inflate to its size");
+  return static_cast<uint32_t>(crc);
+}
+
 }  // namespace
 
-std::vector<ZipRecord> verify_zip_archive(const std::string& path) {
+std::string_view zip_record_bytes(const std::string& file_bytes, const ZipRecord& record, std::string& storage) {
+  const std::string_view raw(file_bytes.data() + record.offset, record.size);
+  if (!record.deflated) return raw;
+  storage.assign(record.unpacked_size, '\0');
+  z_stream z{};
+  if (inflateInit2(&z, -MAX_WBITS) != Z_OK) throw invalid_input("record '" + record.name + "': cannot inflate it");
+  z.next_in = reinterpret_cast<Bytef*>(const_cast<char*>(raw.data()));
+  z.avail_in = static_cast<uInt>(raw.size());
+  z.next_out = reinterpret_cast<Bytef*>(storage.data());
+  z.avail_out = static_cast<uInt>(storage.size());
+  const int rc = inflate(&z, Z_FINISH);
+  inflateEnd(&z);
+  if (rc != Z_STREAM_END) throw invalid_input("record '" + record.name + "': cannot inflate it");
+  return storage;
+}
+
+std::vector<ZipRecord> verify_zip_archive(const std::string& path, std::string* file_bytes) {
   std::ifstream in(path, std::ios::binary);
   if (!in) throw not_found(path + ": cannot open the file");
-  const std::string data((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
+  std::string data((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
   const Bytes b(path, data);
   if (b.size() < 22) b.fail("shorter than a ZIP directory");
 
@@ -145,30 +196,14 @@ std::vector<ZipRecord> verify_zip_archive(const std::string& path) {
     r.size = compressed;
     if (r.offset > directory || r.size > directory - r.offset) b.fail(record + " runs into the central directory");
     check_local_header(b, local, record, r, {needed, flags, method, time, date, compressed, size});
+    r.unpacked_size = size;
+    r.deflated = method == 8;
     const char* bytes = b.at(r.offset, r.size);
-    std::string inflated;
-    if (method == 8) {
-      inflated.resize(size);
-      z_stream z{};
-      if (inflateInit2(&z, -MAX_WBITS) != Z_OK) b.fail(record + ": cannot start inflating it");
-      z.next_in = reinterpret_cast<Bytef*>(const_cast<char*>(bytes));
-      z.avail_in = static_cast<uInt>(std::min<uint64_t>(compressed, 0xFFFFFFFFu));
-      z.next_out = reinterpret_cast<Bytef*>(inflated.data());
-      z.avail_out = static_cast<uInt>(std::min<uint64_t>(size, 0xFFFFFFFFu));
-      const int rc = inflate(&z, Z_FINISH);
-      const uint64_t produced = z.total_out;
-      inflateEnd(&z);
-      if (rc != Z_STREAM_END || produced != size) b.fail(record + ": its compressed bytes do not inflate to its size");
-      bytes = inflated.data();
-    }
-    // zlib's crc32 takes at most 4 GiB a call.
-    uLong crc = crc32(0L, Z_NULL, 0);
-    for (uint64_t done = 0; done < size;) {
-      const uInt n = static_cast<uInt>(std::min<uint64_t>(size - done, 1u << 30));
-      crc = crc32(crc, reinterpret_cast<const Bytef*>(bytes + done), n);
-      done += n;
-    }
-    if (static_cast<uint32_t>(crc) != r.crc32) b.fail(record + " does not match its CRC-32: its bytes were changed");
+    if (r.deflated && size > kMaxInflatedRecordBytes)
+      b.fail(record + " unpacks to " + std::to_string(size) + " bytes, over the " +
+             std::to_string(kMaxInflatedRecordBytes) + " a compressed record of a checkpoint may hold");
+    const uint32_t crc = r.deflated ? inflated_crc32(b, record, bytes, compressed, size) : stored_crc32(bytes, size);
+    if (crc != r.crc32) b.fail(record + " does not match its CRC-32: its bytes were changed");
     records.push_back(std::move(r));
     p += 46 + name_length + extra_length + comment_length;
   }
@@ -181,6 +216,7 @@ std::vector<ZipRecord> verify_zip_archive(const std::string& path) {
     if (by_offset[i - 1]->offset + by_offset[i - 1]->size > by_offset[i]->offset)
       b.fail("records '" + by_offset[i - 1]->name + "' and '" + by_offset[i]->name + "' overlap");
   }
+  if (file_bytes != nullptr) *file_bytes = std::move(data);
   return records;
 }
 

@@ -3,6 +3,7 @@
 #include <filesystem>
 
 #include "common/error.h"
+#include "io/torch_pickle.h"
 #include "io/zip_archive.h"
 #include "net/stages.h"
 
@@ -18,21 +19,6 @@ torch::Tensor string_tensor(const std::string& s) {
 
 std::string tensor_string(const torch::Tensor& t) {
   return std::string(reinterpret_cast<const char*>(t.data_ptr<uint8_t>()), static_cast<size_t>(t.numel()));
-}
-
-// A checkpoint file's records by name and CRC-32 (each verified against its bytes), FNV-1a 64 in hex: what a pair
-// that names the file checks before it trusts it.
-std::string record_fingerprint(const std::string& path) {
-  uint64_t h = 1469598103934665603ull;
-  for (const ZipRecord& r : verify_zip_archive(path)) {
-    for (const char ch : r.name + ":" + std::to_string(r.crc32) + ";") {
-      h ^= static_cast<unsigned char>(ch);
-      h *= 1099511628211ull;
-    }
-  }
-  char hex[17];
-  std::snprintf(hex, sizeof(hex), "%016llx", static_cast<unsigned long long>(h));
-  return hex;
 }
 
 }  // namespace
@@ -70,7 +56,7 @@ void Detector::save(const std::string& path, const CheckpointMeta& meta, bool ha
   } else {
     archive.write("voxeld_config", string_tensor(format_config(impl_->config)));
     archive.write("member.0.file", string_tensor(fs::path(first_by_reference).filename().string()));
-    archive.write("member.0.fingerprint", string_tensor(record_fingerprint(first_by_reference)));
+    archive.write("member.0.fingerprint", string_tensor(record_fingerprint(verify_zip_archive(first_by_reference))));
   }
   for (size_t k = 0; k < impl_->partners.size(); ++k)
     write_model(*impl_->partners[k]->impl_, "member." + std::to_string(k + 1) + ".");
@@ -88,10 +74,11 @@ void Detector::save(const std::string& path, const CheckpointMeta& meta, bool ha
 std::unique_ptr<Detector> Detector::load(const std::string& path, CheckpointMeta* meta) {
   std::error_code ec;
   if (!std::filesystem::is_regular_file(path, ec)) throw not_found(path + ": no such checkpoint");
-  // Every record's bytes against its CRC-32 before LibTorch unpickles anything: it trusts sizes it reads there.
-  verify_zip_archive(path);
+  // Every record's bytes against its CRC-32, and every size its pickle declares against its records, before
+  // LibTorch unpickles anything: it trusts the sizes it reads there.
+  const CheckpointArchive archive = verify_checkpoint_archive(path);
   try {
-    return load_verified(path, meta);
+    return load_verified(path, archive, meta);
   } catch (const Error&) {
     throw;
   } catch (const std::exception& e) {
@@ -100,10 +87,11 @@ std::unique_ptr<Detector> Detector::load(const std::string& path, CheckpointMeta
   }
 }
 
-std::unique_ptr<Detector> Detector::load_verified(const std::string& path, CheckpointMeta* meta) {
+std::unique_ptr<Detector> Detector::load_verified(const std::string& path, const CheckpointArchive& verified,
+                                                  CheckpointMeta* meta) {
   torch::serialize::InputArchive archive;
   try {
-    archive.load_from(path);
+    archive.load_from(verified.file_bytes.data(), verified.file_bytes.size());
   } catch (const c10::Error& e) {
     throw invalid_input(path + ": damaged or not a voxeld checkpoint (" +
                         std::string(e.what_without_backtrace()).substr(0, 200) + ")");
@@ -125,7 +113,16 @@ std::unique_ptr<Detector> Detector::load_verified(const std::string& path, Check
   // One model from its records under `prefix`: weights and buffers alike present, of the shape its config builds.
   auto read_model = [&](const std::string& prefix, const torch::Tensor& text) {
     const std::string member = prefix.empty() ? "" : " (" + prefix.substr(0, prefix.size() - 1) + ")";
-    auto detector = std::make_unique<Detector>(parse_config(tensor_string(text), path + member + " (embedded config)"));
+    const DetectorConfig config = parse_config(tensor_string(text), path + member + " (embedded config)");
+    // The file's weights bound the network its config may build: nothing is allocated for a config it cannot fill.
+    uint64_t stored = 0;
+    for (const TensorDeclaration& t : verified.tensors)
+      if (t.name.rfind(prefix + "param.", 0) == 0) stored += t.numel();
+    if (config.rpn_weight_lower_bound() > stored)
+      throw invalid_input(path + member + ": its config needs at least " +
+                          std::to_string(config.rpn_weight_lower_bound()) + " weights, the file holds " +
+                          std::to_string(stored));
+    auto detector = std::make_unique<Detector>(config);
     auto restore = [&](const std::string& kind, const std::string& key, torch::Tensor& target) {
       torch::Tensor stored;
       try {
@@ -145,29 +142,14 @@ std::unique_ptr<Detector> Detector::load_verified(const std::string& path, Check
     return detector;
   };
   std::unique_ptr<Detector> detector;
-  torch::Tensor first_file;
-  bool by_reference = v == kEnsembleCheckpointFormatVersion;
-  if (by_reference) {
-    try {
-      archive.read("member.0.file", first_file);
-    } catch (const c10::Error&) {
-      by_reference = false;
-    }
-  }
-  if (v == kEnsembleCheckpointFormatVersion && by_reference) {
-    // The first model from the file beside this one, only if it is still the file the pair was made with.
-    torch::Tensor fingerprint;
-    archive.read("member.0.fingerprint", fingerprint);
-    const std::string name = tensor_string(first_file);
-    const std::string sibling = (std::filesystem::path(path).parent_path() / name).string();
-    std::error_code ec;
-    if (name.find('/') != std::string::npos || !std::filesystem::is_regular_file(sibling, ec))
-      throw invalid_input(path + ": its first model is the file " + name + " beside it, which is missing");
-    if (record_fingerprint(sibling) != tensor_string(fingerprint))
-      throw invalid_input(path + ": its first model " + name + " beside it is not the file it was made with");
-    detector = load(sibling);
+  CheckpointArchive first;
+  const std::string sibling =
+      v == kEnsembleCheckpointFormatVersion ? first_member_file(path, verified, &first) : std::string();
+  if (!sibling.empty()) {
+    // The first model from the file beside this one (checked by first_member_file).
+    detector = load_verified(sibling, first, nullptr);
     if (detector->ensemble_size() != 1 || format_config(detector->config()) != tensor_string(config_text))
-      throw invalid_input(path + ": its first model " + name + " is not the model it names");
+      throw invalid_input(path + ": its first model " + sibling + " is not the model it names");
   } else {
     detector = read_model("", config_text);
   }

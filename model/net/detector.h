@@ -16,6 +16,8 @@
 
 namespace voxeld {
 
+struct CheckpointArchive;  // io/torch_pickle.h
+
 struct Detection {
   Box3D box;  // LiDAR frame
   int class_index = 0;
@@ -88,7 +90,9 @@ class Detector {
 
   // Throws InvalidInput naming the file for a damaged file, a file that is no voxeld checkpoint, another format
   // version, or weights that do not fit the checkpoint's own config.
-  // Every record of the archive is checked against its CRC-32 first (io/zip_archive.h).
+  // Every record of the archive is checked against its CRC-32 first (io/zip_archive.h), and every tensor its
+  // pickle declares against the record that holds it (io/torch_pickle.h); an ensemble's first model named by
+  // reference must be a single model's file (never an ensemble: no chain of references).
   static std::unique_ptr<Detector> load(const std::string& path, CheckpointMeta* meta = nullptr);
   // Written to PATH.tmp and renamed: a kill mid-write never leaves a damaged checkpoint. half_weights stores the
   // floating-point parameters as float16 (half the file, for the model zoo); load() reads either into float32.
@@ -145,7 +149,8 @@ class Detector {
   // detect_alone without the test-time flip: every cloud one view.
   std::vector<std::vector<Detection>> detect_views(const std::vector<const PointCloud*>& clouds,
                                                    const std::vector<DetectOptions>& options, StageTimes* times);
-  static std::unique_ptr<Detector> load_verified(const std::string& path, CheckpointMeta* meta);
+  static std::unique_ptr<Detector> load_verified(const std::string& path, const CheckpointArchive& archive,
+                                                 CheckpointMeta* meta);
   std::unique_ptr<Impl> impl_;
 };
 

@@ -15,7 +15,7 @@
 #include "common/text.h"
 #include "detector/results.h"
 #include "detector/sample.h"
-#include "io/zip_archive.h"
+#include "io/torch_pickle.h"
 #include "net/data_parallel.h"
 #include "net/stages.h"
 #include "render/plots.h"
@@ -475,7 +475,7 @@ TrainResult train_detector(const TrainOptions& o) {
         network->parameters(), torch::optim::AdamWOptions(c.lr).betas({0.95, 0.99}).weight_decay(c.weight_decay));
   }
   if (o.resume && fs::exists(latest_optim) && meta.step > 0) {
-    verify_zip_archive(latest_optim);  // checksums before LibTorch trusts its sizes
+    verify_checkpoint_archive(latest_optim);  // checksums and declared sizes before LibTorch trusts them
     try {
       torch::serialize::InputArchive archive;
       archive.load_from(latest_optim);

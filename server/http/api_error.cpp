@@ -11,6 +11,7 @@ int status_of(ErrorType type) {
     case ErrorType::Conflict: return 409;
     case ErrorType::PayloadTooLarge: return 413;
     case ErrorType::UriTooLong: return 414;
+    case ErrorType::HeadersTooLarge: return 431;
     case ErrorType::UnsupportedMediaType: return 415;
     case ErrorType::Unprocessable: return 422;
     case ErrorType::TooManyRequests: return 429;
@@ -30,6 +31,7 @@ const char* type_name(ErrorType type) {
     case ErrorType::Conflict: return "conflict";
     case ErrorType::PayloadTooLarge: return "payload_too_large";
     case ErrorType::UriTooLong: return "uri_too_long";
+    case ErrorType::HeadersTooLarge: return "headers_too_large";
     case ErrorType::UnsupportedMediaType: return "unsupported_media_type";
     case ErrorType::Unprocessable: return "unprocessable";
     case ErrorType::TooManyRequests: return "too_many_requests";

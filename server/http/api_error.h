@@ -16,6 +16,7 @@ enum class ErrorType {
   Conflict,              // 409: a state that forbids the request (a job already finished, ...)
   PayloadTooLarge,       // 413: body or point count over the limits
   UriTooLong,            // 414: a request line past the HTTP library's limit
+  HeadersTooLarge,       // 431: headers over the byte or count limit
   UnsupportedMediaType,  // 415
   Unprocessable,         // 422: well-formed but invalid (a point cloud with NaN, a bad config value)
   TooManyRequests,       // 429: the job queue is full (with Retry-After)

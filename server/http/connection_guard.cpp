@@ -8,12 +8,14 @@
 #include <sys/stat.h>
 #include <unistd.h>
 
+#include <atomic>
 #include <chrono>
 #include <cstdio>
 #include <cstring>
 #include <string>
 
 #include "http/api_error.h"
+#include "http/tcp_counters.h"
 
 namespace voxeld::http {
 
@@ -48,6 +50,7 @@ const char* reason_phrase(int status) {
     case 413: return "Payload Too Large";
     case 414: return "URI Too Long";
     case 415: return "Unsupported Media Type";
+    case 431: return "Request Header Fields Too Large";
     case 422: return "Unprocessable Entity";
     case 429: return "Too Many Requests";
     case 500: return "Internal Server Error";
@@ -68,6 +71,19 @@ std::string wire_response(int status, const httplib::Headers& headers, const std
   return out + "Content-Length: " + std::to_string(body.size()) + "\r\nConnection: close\r\n\r\n" + body;
 }
 
+uint64_t bytes_received(int fd) {
+  return tcp_bytes_received(fd);
+}
+
+// The connection shut down, then a dead socket put in its place (see the header): fails every later read and write.
+void cut_socket(int fd) {
+  ::shutdown(fd, SHUT_RDWR);
+  const int dead = socket(AF_INET, SOCK_STREAM | SOCK_CLOEXEC, 0);
+  if (dead < 0) return;
+  dup2(dead, fd);
+  close(dead);
+}
+
 unsigned long inode_of(int fd) {
   struct stat st {};
   if (fstat(fd, &st) != 0 || !S_ISSOCK(st.st_mode)) return 0;
@@ -84,7 +100,8 @@ struct ConnectionGuard::Connection {
   std::mutex mutex;
   Phase phase = Phase::Headers;
   double since = 0;
-  double bytes = 0;  // of the body received so far, or of the answer being written
+  double bytes = 0;                // of the body received so far, or of the answer being written
+  uint64_t received_at_phase = 0;  // the kernel's count of bytes received when the phase began
   bool cut = false;
 };
 
@@ -119,6 +136,7 @@ std::shared_ptr<ConnectionGuard::Connection> ConnectionGuard::track_new_socket()
     c->fd = fd;
     c->inode = inode;
     c->since = now_seconds();
+    c->received_at_phase = bytes_received(fd);
     found = c;
   }
   closedir(dir);
@@ -126,31 +144,68 @@ std::shared_ptr<ConnectionGuard::Connection> ConnectionGuard::track_new_socket()
   return found;
 }
 
+namespace {
+// A short 503 and the socket shut down, so httplib's task for it ends at once (it closes the socket).
+void refuse_connection(int fd, const std::string& why) {
+  const std::string busy = wire_response(503, {{"Content-Type", "application/json"}, {"Retry-After", "1"}},
+                                         error_body(ErrorType::Unavailable, why).dump() + "\n");
+  ssize_t ignored = send(fd, busy.data(), busy.size(), MSG_NOSIGNAL | MSG_DONTWAIT);
+  (void)ignored;
+  ::shutdown(fd, SHUT_RDWR);
+}
+}  // namespace
+
 void ConnectionGuard::enqueue(std::function<void()> fn) {
-  std::unique_lock<std::mutex> lock(mutex_);
-  std::shared_ptr<Connection> c = track_new_socket();
-  if (static_cast<int>(open_.size()) > options_.max_connections && c) {
-    // Over the cap: a short 503 and the socket shut down, so httplib's task ends at once (it closes the socket).
-    static const std::string kBusy =
-        wire_response(503, {{"Content-Type", "application/json"}, {"Retry-After", "1"}},
-                      error_body(ErrorType::Unavailable, "too many connections; try again").dump() + "\n");
-    ssize_t ignored = send(c->fd, kBusy.data(), kBusy.size(), MSG_NOSIGNAL | MSG_DONTWAIT);
-    (void)ignored;
-    ::shutdown(c->fd, SHUT_RDWR);
-    open_.erase(c->inode);
-    lock.unlock();
-    fn();
-    return;
+  // Nothing may escape to httplib's accept loop: an exception there ends it, and the server then hangs for good.
+  try {
+    std::unique_lock<std::mutex> lock(mutex_);
+    std::shared_ptr<Connection> c = track_new_socket();
+    if (static_cast<int>(open_.size()) > options_.max_connections && c) {
+      refuse_connection(c->fd, "too many connections; try again");
+      open_.erase(c->inode);
+      lock.unlock();
+      fn();
+      return;
+    }
+    tasks_.emplace_back(std::move(fn), c);
+    // More tasks waiting than threads idle: an idle thread that has not woken yet is already some task's, so
+    // counting it again left a burst of new connections queued behind kept-alive ones until their header deadline
+    // cut them (3 of 16 clients at a soak's start).
+    if (static_cast<int>(tasks_.size()) > idle_ && running_threads_ < options_.max_connections + 1) {
+      ++running_threads_;
+      try {
+        std::thread([this] { worker(); }).detach();
+      } catch (const std::exception& e) {
+        // No thread to be had (a pid limit, memory): counted only once it runs, and this connection, which no idle
+        // thread would take, is refused now rather than left waiting.
+        --running_threads_;
+        if (static_cast<int>(tasks_.size()) > idle_) {
+          std::function<void()> task = std::move(tasks_.back().first);
+          tasks_.pop_back();
+          if (c) {
+            refuse_connection(c->fd, "the server cannot start a thread for this connection; try again");
+            open_.erase(c->inode);
+          }
+          lock.unlock();
+          note_refusal(e.what());
+          task();
+          return;
+        }
+      }
+    }
+    wake_.notify_one();
+  } catch (const std::exception& e) {
+    note_refusal(e.what());
   }
-  tasks_.emplace_back(std::move(fn), std::move(c));
-  // More tasks waiting than threads idle: an idle thread that has not woken yet is already some task's, so counting
-  // it again left a burst of new connections queued behind kept-alive ones until their header deadline cut them
-  // (3 of 16 clients at a soak's start).
-  if (static_cast<int>(tasks_.size()) > idle_ && running_threads_ < options_.max_connections + 1) {
-    ++running_threads_;
-    std::thread([this] { worker(); }).detach();
-  }
-  wake_.notify_one();
+}
+
+void ConnectionGuard::note_refusal(const char* why) {
+  // Once a second at most: a burst of refusals must not flood the log.
+  static std::atomic<double> last{0};
+  const double now = now_seconds();
+  if (now - last.load() < 1) return;
+  last = now;
+  std::fprintf(stderr, "voxeld: a connection refused with 503: %s\n", why);
 }
 
 void ConnectionGuard::worker() {
@@ -181,13 +236,33 @@ void ConnectionGuard::worker() {
 void ConnectionGuard::watchdog() {
   std::unique_lock<std::mutex> lock(mutex_);
   while (!stopping_) {
-    watchdog_wake_.wait_for(lock, std::chrono::milliseconds(500));
+    watchdog_wake_.wait_for(lock, std::chrono::milliseconds(200));
     const double now = now_seconds();
     for (auto& [inode, c] : open_) {
       std::lock_guard<std::mutex> phase_lock(c->mutex);
       if (c->cut) continue;
       const double elapsed = now - c->since, grace = options_.header_seconds;
       bool late = false;
+      // Headers are read in the Headers phase, and a kept-alive connection's next ones while in Writing.
+      if ((c->phase == Phase::Headers || c->phase == Phase::Writing) && inode_of(c->fd) == inode) {
+        const uint64_t sent = bytes_received(c->fd) - c->received_at_phase;
+        const uint64_t allowed = options_.max_header_bytes + (c->phase == Phase::Writing ? (4u << 20) : 0);
+        if (sent > allowed) {
+          if (c->phase == Phase::Headers) {
+            const std::string answer = wire_response(
+                431, {{"Content-Type", "application/json"}},
+                error_body(ErrorType::HeadersTooLarge, "the request line and headers are over " +
+                                                           std::to_string(options_.max_header_bytes) + " bytes")
+                        .dump() +
+                    "\n");
+            ssize_t ignored = send(c->fd, answer.data(), answer.size(), MSG_NOSIGNAL | MSG_DONTWAIT);
+            (void)ignored;
+          }
+          cut_socket(c->fd);
+          c->cut = true;
+          continue;
+        }
+      }
       switch (c->phase) {
         case Phase::Headers: late = elapsed > grace; break;
         // What has arrived, not what was claimed: past the grace, the average rate since it must be kept.
@@ -201,7 +276,7 @@ void ConnectionGuard::watchdog() {
       // The fd still the same socket (not closed and reused), then shut down: httplib's read or write fails and
       // the thread goes back to the pool.
       if (late && inode_of(c->fd) == inode) {
-        ::shutdown(c->fd, SHUT_RDWR);
+        cut_socket(c->fd);
         c->cut = true;
       }
     }
@@ -227,6 +302,7 @@ void set_phase(Phase phase, size_t bytes = 0) {
   c->phase = phase;
   c->since = now_seconds();
   c->bytes = static_cast<double>(bytes);
+  if (phase == Phase::Writing) c->received_at_phase = bytes_received(c->fd);
 }
 }  // namespace
 

@@ -10,7 +10,12 @@
 //     the grace (what a client claims in Content-Length buys no time); an answer written at that rate after the
 //     same grace; a handler that runs (a detection in the queue) or a response that streams (server-sent events)
 //     has none;
-//   - beyond max_connections a new connection gets a 503 and is closed.
+//   - beyond max_connections a new connection gets a 503 and is closed, and so does one no thread can be started
+//     for (a pid or memory limit);
+//   - more than max_header_bytes received while headers are read: a 431 and the connection cut.
+// A connection is cut by shutting its socket down and putting a dead socket in its place (dup2): httplib's next
+// read or write fails at once, however fast the client sends (after a bare shutdown Linux went on delivering what
+// arrived), and httplib's own close closes the stand-in.
 // httplib hands the queue only a closure, not the socket, so the guard finds each new socket in /proc/self/fd (the
 // one connected socket on the server's port it has not seen) as the accept thread enqueues it.
 #pragma once
@@ -33,6 +38,9 @@ struct ConnectionGuardOptions {
   int max_connections = 256;
   double header_seconds = 10;
   double min_body_bytes_per_second = 256 * 1024;
+  // Bytes a connection may send while its request line and headers are read (the kernel's count, TCP_INFO): past
+  // it the connection gets a 431 and is cut. 389 MB of headers were once read for 40 s and kept +690 MB.
+  size_t max_header_bytes = 64 * 1024;
 };
 
 class ConnectionGuard : public httplib::TaskQueue {
@@ -63,6 +71,7 @@ class ConnectionGuard : public httplib::TaskQueue {
 
  private:
   void worker();
+  static void note_refusal(const char* why);
   void watchdog();
   std::shared_ptr<Connection> track_new_socket();
 

@@ -53,20 +53,20 @@ long Server::Impl::job_id(const httplib::Request& req) const {
   const std::string text = req.matches[1];  // digits only (the route's pattern), but maybe past a long's range
   long id = 0;
   const auto [end, ec] = std::from_chars(text.data(), text.data() + text.size(), id);
-  if (ec != std::errc() || end != text.data() + text.size() || !jobs->get(id))
+  if (ec != std::errc() || end != text.data() + text.size() || !job_manager().get(id))
     throw ApiError(ErrorType::NotFound, "no job " + text);
   return id;
 }
 
 std::string Server::Impl::job_checkpoint(long id) const {
-  const auto r = jobs->get(id);
+  const auto r = job_manager().get(id);
   if (!r) throw ApiError(ErrorType::NotFound, "no job " + std::to_string(id));
   if (r->kind != "train") throw ApiError(ErrorType::Conflict, "job " + std::to_string(id) + " is not a train job");
   if (r->state != jobs::JobState::Succeeded) {
     throw ApiError(ErrorType::Conflict, "job " + std::to_string(id) + " is " + jobs::state_name(r->state) +
                                             "; its checkpoint is final only when it has succeeded");
   }
-  const std::string path = jobs::train_checkpoint(jobs->job_dir(id));
+  const std::string path = jobs::train_checkpoint(job_manager().job_dir(id));
   if (!fs::is_regular_file(path))
     throw ApiError(ErrorType::NotFound, "job " + std::to_string(id) + " left no checkpoint");
   return path;
@@ -74,10 +74,11 @@ std::string Server::Impl::job_checkpoint(long id) const {
 
 void Server::Impl::job_routes() {
   post("/v1/jobs", "/v1/jobs", false, Access::Write, [this](const httplib::Request& req, httplib::Response& res) {
+    job_manager().require_queue_room();  // before the request's checkpoints are read
     const json request = jobs::normalise_job_request(parse_json_body(req), spec_context());
-    const jobs::JobRecord r = jobs->submit(request);
+    const jobs::JobRecord r = job_manager().submit(request);
     res.set_header("Location", "/v1/jobs/" + std::to_string(r.id));
-    send_json(res, 201, jobs->view(r, false));
+    send_json(res, 201, job_manager().view(r, false));
   });
   http.Get("/v1/jobs",
            wrap("/v1/jobs", false, Access::Read, [this](const httplib::Request& req, httplib::Response& res) {
@@ -89,26 +90,26 @@ void Server::Impl::job_routes() {
                                 "state must be queued, running, succeeded, failed, cancelled or interrupted");
              }
              json list = json::array();
-             for (const jobs::JobRecord& r : jobs->list(state)) list.push_back(jobs->view(r, false));
+             for (const jobs::JobRecord& r : job_manager().list(state)) list.push_back(job_manager().view(r, false));
              send_json(res, 200, {{"jobs", list}});
            }));
   http.Get(R"(/v1/jobs/(\d+))",
            wrap("/v1/jobs/{id}", false, Access::Read, [this](const httplib::Request& req, httplib::Response& res) {
-             send_json(res, 200, jobs->view(*jobs->get(job_id(req)), true));
+             send_json(res, 200, job_manager().view(*job_manager().get(job_id(req)), true));
            }));
   http.Delete(R"(/v1/jobs/(\d+))",
               wrap("/v1/jobs/{id}", false, Access::Write, [this](const httplib::Request& req, httplib::Response& res) {
-                const jobs::JobRecord r = jobs->cancel(job_id(req));
+                const jobs::JobRecord r = job_manager().cancel(job_id(req));
                 // 202: a running job is stopping (it checkpoints first); 200: it is cancelled already.
-                send_json(res, r.state == jobs::JobState::Cancelled ? 200 : 202, jobs->view(r, false));
+                send_json(res, r.state == jobs::JobState::Cancelled ? 200 : 202, job_manager().view(r, false));
               }));
   post(R"(/v1/jobs/(\d+)/resume)", "/v1/jobs/{id}/resume", false, Access::Write,
        [this](const httplib::Request& req, httplib::Response& res) {
-         send_json(res, 200, jobs->view(jobs->resume(job_id(req)), false));
+         send_json(res, 200, job_manager().view(job_manager().resume(job_id(req)), false));
        });
   http.Get(R"(/v1/jobs/(\d+)/log)",
            wrap("/v1/jobs/{id}/log", false, Access::Read, [this](const httplib::Request& req, httplib::Response& res) {
-             const fs::path log = fs::path(jobs->job_dir(job_id(req))) / "job.log";
+             const fs::path log = fs::path(job_manager().job_dir(job_id(req))) / "job.log";
              std::string text = read_binary(log);
              const size_t limit = 256 * 1024;  // the tail: a long training log is mostly progress lines
              if (text.size() > limit) text = text.substr(text.size() - limit);
@@ -118,7 +119,7 @@ void Server::Impl::job_routes() {
       R"(/v1/jobs/(\d+)/artifacts)",
       wrap("/v1/jobs/{id}/artifacts", false, Access::Read, [this](const httplib::Request& req, httplib::Response& res) {
         const long id = job_id(req);
-        const fs::path dir = jobs->job_dir(id);
+        const fs::path dir = job_manager().job_dir(id);
         json list = json::array();
         std::error_code ec;
         std::vector<std::pair<std::string, long>> files;
@@ -144,7 +145,7 @@ void Server::Impl::job_routes() {
   http.Get(R"(/v1/jobs/(\d+)/artifacts/(.+))",
            wrap("/v1/jobs/{id}/artifacts/{name}", false, Access::Read,
                 [this](const httplib::Request& req, httplib::Response& res) {
-                  const fs::path dir = fs::weakly_canonical(jobs->job_dir(job_id(req)));
+                  const fs::path dir = fs::weakly_canonical(job_manager().job_dir(job_id(req)));
                   const std::string name = req.matches[2];
                   std::error_code ec;
                   const fs::path file = fs::weakly_canonical(dir / name, ec);
@@ -160,17 +161,29 @@ void Server::Impl::job_routes() {
       R"(/v1/jobs/(\d+)/events)",
       wrap("/v1/jobs/{id}/events", false, Access::Read, [this](const httplib::Request& req, httplib::Response& res) {
         const long id = job_id(req);
+        // A stream holds its connection for as long as the job runs: 300 of them once left /health no thread.
+        if (event_streams.fetch_add(1) >= options.max_event_streams) {
+          --event_streams;
+          throw ApiError(ErrorType::Unavailable,
+                         std::to_string(options.max_event_streams) +
+                             " event streams are open, the server's limit (--max-event-streams); poll GET /v1/jobs/" +
+                             std::to_string(id) + " or retry later",
+                         5);
+        }
+        // Counted down when httplib lets the provider go (the stream ended or the client left).
+        std::shared_ptr<void> slot(nullptr, [this](void*) { --event_streams; });
         auto last = std::make_shared<std::string>();
         auto idle = std::make_shared<int>(0);
         res.set_header("Cache-Control", "no-cache");
-        res.set_chunked_content_provider("text/event-stream", [this, id, last, idle](size_t, httplib::DataSink& sink) {
+        res.set_chunked_content_provider("text/event-stream", [this, id, last, idle, slot](size_t,
+                                                                                           httplib::DataSink& sink) {
           ConnectionGuard::streaming();  // as long as the job runs: no deadline
-          const auto r = jobs->get(id);
+          const auto r = job_manager().get(id);
           if (!r) {
             sink.done();
             return true;
           }
-          const std::string data = jobs->view(*r, false).dump(-1, ' ', false, json::error_handler_t::replace);
+          const std::string data = job_manager().view(*r, false).dump(-1, ' ', false, json::error_handler_t::replace);
           if (data != *last) {
             const std::string event = "event: job\ndata: " + data + "\n\n";
             if (!sink.write(event.data(), event.size())) return false;

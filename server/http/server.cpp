@@ -8,6 +8,7 @@
 #include <cstdio>
 #include <cstdlib>
 #include <filesystem>
+#include <new>
 #include <nlohmann/json.hpp>
 #include <optional>
 #include <sstream>
@@ -20,6 +21,7 @@
 #include "http/openapi_json.h"
 #include "http/requests.h"
 #include "http/server_impl.h"
+#include "io/image_header.h"
 #include "io/point_cloud.h"
 #include "kitti/calib.h"
 #include "render/render.h"
@@ -28,6 +30,8 @@ namespace fs = std::filesystem;
 using nlohmann::json;
 
 namespace voxeld::http {
+
+constexpr size_t kMaxHeaderCount = 100;
 
 extern const char* kOpenApiYaml;  // openapi/openapi.yaml, embedded at build time
 extern const char* kDocsHtml;     // server/http/docs.html, embedded at build time
@@ -91,7 +95,10 @@ void send_json(httplib::Response& res, int status, const json& body) {
 }
 
 Server::Impl::Impl(const ServeOptions& o)
-    : options(o), models(metrics, o.queue_capacity, o.max_batch, o.device), roots(o.data_roots) {
+    : options(o),
+      models(metrics, o.queue_capacity, o.max_batch, o.device),
+      roots(o.data_roots),
+      budget(o.memory_budget_bytes > 0 ? o.memory_budget_bytes : service::default_memory_budget()) {
   jobs::JobManagerOptions j;
   j.state_dir = o.state_dir.empty() ? default_state_dir() : o.state_dir;
   j.binary = o.binary;
@@ -99,7 +106,18 @@ Server::Impl::Impl(const ServeOptions& o)
   j.max_queued = o.max_queued_jobs;
   j.job_threads = o.job_threads;
   j.device = o.device;
-  jobs = std::make_unique<jobs::JobManager>(j);
+  // A full or unwritable state disk must not keep detection down: the server starts without jobs and says so.
+  try {
+    jobs = std::make_unique<jobs::JobManager>(j);
+  } catch (const Error& e) {
+    jobs_error = e.what();
+    std::fprintf(stderr, "voxeld: jobs are unavailable, serving detections only: %s\n", e.what());
+  }
+}
+
+jobs::JobManager& Server::Impl::job_manager() const {
+  if (!jobs) throw ApiError(ErrorType::Unavailable, "jobs are unavailable on this server: " + jobs_error);
+  return *jobs;
 }
 
 void Server::Impl::require_key(const httplib::Request& req) const {
@@ -141,6 +159,12 @@ void Server::Impl::handle(const std::string& route, bool needs_model, Access acc
     if (access == Access::Write || (access == Access::Read && options.auth_all)) require_key(req);
     if (needs_model && !ready()) throw ApiError(ErrorType::Unavailable, "loading: the models are not ready yet");
     if (body != nullptr) {
+      // The body and what is parsed from it (a cloud as floats is as large again), held while the handler runs;
+      // a chunked body may grow to the limit.
+      const std::optional<uint64_t> length = content_length(req.get_header_value("Content-Length"));
+      const size_t expected = length ? static_cast<size_t>(*length) : options.max_body_bytes;
+      const service::MemoryBudget::Reservation held =
+          budget.reserve(2 * expected, "a body of " + std::to_string(expected) + " bytes");
       // httplib's own request of the connection, which it hands on const: its body is the route's to fill.
       httplib::Request& full = const_cast<httplib::Request&>(req);
       read_body(full, *body, options.max_body_bytes, [](size_t bytes) { ConnectionGuard::body_received(bytes); });
@@ -161,6 +185,14 @@ void Server::Impl::handle(const std::string& route, bool needs_model, Access acc
       send_error(res, ErrorType::InvalidRequest, "a name in the request is too long for the file system");
     else
       send_error(res, ErrorType::Internal, "file system error: " + e.code().message());
+  } catch (const std::bad_alloc&) {
+    // Out of memory (or a limit on it): the server goes on, and the client may try again.
+    send_error(res, ErrorType::Unavailable, "the server is out of memory for this request; try again", 5);
+  } catch (const std::system_error& e) {
+    if (e.code() == std::errc::resource_unavailable_try_again || e.code() == std::errc::not_enough_memory)
+      send_error(res, ErrorType::Unavailable, "the server cannot start a thread for this request; try again", 5);
+    else
+      send_error(res, ErrorType::Internal, std::string("internal error: ") + e.what());
   } catch (const std::exception& e) {
     send_error(res, ErrorType::Internal, std::string("internal error: ") + e.what());
   } catch (...) {
@@ -268,6 +300,13 @@ void Server::Impl::detect(const httplib::Request& req, httplib::Response& res) {
           request.fov == FieldOfView::Full ? bev_all_around(info.surround.full_radius) : BevOptions{};
       png = render_bev_png(cloud, boxes, bev);
     } else {
+      // The decoded picture, its drawn copy and the PNG written from it: about 16 bytes a pixel while it renders.
+      const ImageSize size = image_bytes
+                                 ? image_size_from_header(*image_bytes, "upload 'image'")
+                                 : image_size_from_header(text::read_file_head(image_path, 1 << 16), "image_path");
+      const service::MemoryBudget::Reservation held =
+          budget.reserve(static_cast<size_t>(size.width) * static_cast<size_t>(size.height) * 16,
+                         "a camera picture of " + std::to_string(size.width) + " x " + std::to_string(size.height));
       if (image_bytes) {
         // The renderer reads images from files: an uploaded one goes through a private temporary file.
         char name[] = "/tmp/voxeld-image-XXXXXX";
@@ -308,13 +347,23 @@ void Server::Impl::routes() {
              if (!ready()) throw ApiError(ErrorType::Unavailable, "loading: the models are not ready yet");
              json names = json::array();
              for (const service::ModelInfo& m : models.list()) names.push_back(m.name);
-             send_json(res, 200, {{"status", "ready"}, {"model", models.info()->checksum}, {"models", names}});
+             json answer = {{"status", "ready"}, {"model", models.info()->checksum}, {"models", names}};
+             answer["jobs"] = jobs ? json("available") : json("unavailable: " + jobs_error);
+             send_json(res, 200, answer);
            }));
   http.Get("/metrics", wrap("/metrics", false, Access::Read, [this](const httplib::Request&, httplib::Response& res) {
              std::string text = metrics.prometheus_text();
+             text +=
+                 "# HELP voxeld_memory_budget_bytes What requests may hold at once (--memory-budget-mb).\n"
+                 "# TYPE voxeld_memory_budget_bytes gauge\nvoxeld_memory_budget_bytes " +
+                 std::to_string(budget.total()) +
+                 "\n# HELP voxeld_memory_reserved_bytes What requests hold now of the memory budget.\n"
+                 "# TYPE voxeld_memory_reserved_bytes gauge\nvoxeld_memory_reserved_bytes " +
+                 std::to_string(budget.in_use()) + "\n";
              text += "# HELP voxeld_jobs Jobs by state.\n# TYPE voxeld_jobs gauge\n";
-             for (const auto& [state, n] : jobs->count_by_state())
-               text += "voxeld_jobs{state=\"" + state + "\"} " + std::to_string(n) + "\n";
+             if (jobs)
+               for (const auto& [state, n] : jobs->count_by_state())
+                 text += "voxeld_jobs{state=\"" + state + "\"} " + std::to_string(n) + "\n";
              res.set_content(text, "text/plain; version=0.0.4");
            }));
   http.Get("/openapi.yaml",
@@ -391,9 +440,27 @@ void Server::Impl::routes() {
            make_default = body["default"].get<bool>();
          }
          // Served under 'model'; without it the default model is replaced (a server of one model swaps it).
-         std::string name = body.contains("model") ? string_field(body, "model", true) : models.default_name();
+         std::string name = models.default_name();
+         if (body.contains("model")) {
+           name = string_field(body, "model", true);
+           if (name.empty())
+             throw ApiError(ErrorType::InvalidRequest, "field 'model' must name the model, not be empty");
+         }
          if (name.empty()) name = stem;  // nothing loaded yet
          service::check_model_name(name);
+         // 15-58 MB each in memory: one more than --max-models is refused (a name already served is replaced).
+         const std::vector<service::ModelInfo> served = models.list();
+         if (static_cast<int>(served.size()) >= options.max_models &&
+             std::none_of(served.begin(), served.end(), [&](const service::ModelInfo& m) { return m.name == name; }))
+           throw ApiError(ErrorType::Conflict, std::to_string(served.size()) +
+                                                   " models are served, the server's limit (--max-models " +
+                                                   std::to_string(options.max_models) + "): unload one first");
+         // While it loads: the file's bytes as checked, LibTorch's copy, and float16 weights widened to float32.
+         std::error_code size_ec;
+         const uintmax_t file_bytes = fs::file_size(path, size_ec);
+         const service::MemoryBudget::Reservation held =
+             budget.reserve(size_ec ? 0 : static_cast<size_t>(file_bytes) * 4,
+                            "loading a checkpoint of " + std::to_string(file_bytes) + " bytes");
          try {
            // Requests to this name and the others are answered meanwhile; this one serves once loaded and warm.
            send_json(res, 200, model_json(models.load(name, path, make_default)));
@@ -438,6 +505,12 @@ void Server::Impl::routes() {
   http.set_payload_max_length(options.max_body_bytes);
   // Without TCP_NODELAY a response's last segment waits for the client's delayed ACK (~40 ms a request).
   http.set_tcp_nodelay(true);
+  // SO_REUSEADDR only: httplib's default adds SO_REUSEPORT, so a second server on the same port started and took
+  // half of its requests silently. Now it fails to bind.
+  http.set_socket_options([](socket_t sock) {
+    int yes = 1;
+    setsockopt(sock, SOL_SOCKET, SO_REUSEADDR, &yes, sizeof(yes));
+  });
   http.set_read_timeout(30, 0);
   http.set_write_timeout(30, 0);
   // A thread for every connection and deadlines by phase (http/connection_guard.h): slow or idle clients cannot
@@ -446,6 +519,7 @@ void Server::Impl::routes() {
   guard.min_threads = options.http_threads;
   guard.max_connections = options.max_connections;
   guard.header_seconds = options.header_timeout_s;
+  guard.max_header_bytes = options.max_header_bytes;
   http.new_task_queue = [this, guard] { return new ConnectionGuard(guard, [this] { return bound_port; }); };
   http.set_keep_alive_timeout(5);
   http.set_keep_alive_max_count(100);
@@ -457,10 +531,26 @@ void Server::Impl::routes() {
       ConnectionGuard::answer_and_close(res);
       return httplib::Server::HandlerResponse::Handled;
     };
+    size_t header_bytes = req.method.size() + req.target.size() + req.version.size() + 4;
     for (const auto& [name, value] : req.headers) {
       // httplib hands values on as C strings, which end at a NUL: "Bearer KEY\0junk" would read as "Bearer KEY".
       if (name.find('\0') != std::string::npos || value.find('\0') != std::string::npos)
         return refuse(ErrorType::InvalidRequest, "header '" + name.substr(0, name.find('\0')) + "' holds a NUL byte");
+      header_bytes += name.size() + value.size() + 4;
+    }
+    // What the watchdog's byte count lets through still has a bound of its own (a 431, as RFC 6585 says).
+    if (req.headers.size() > kMaxHeaderCount)
+      return refuse(ErrorType::HeadersTooLarge, std::to_string(req.headers.size()) + " headers, over the limit of " +
+                                                    std::to_string(kMaxHeaderCount));
+    if (header_bytes > options.max_header_bytes)
+      return refuse(ErrorType::HeadersTooLarge, "the request line and headers are " + std::to_string(header_bytes) +
+                                                    " bytes, over the limit of " +
+                                                    std::to_string(options.max_header_bytes));
+    // Two lengths or two codings: httplib takes the first, a proxy in front may take the other, and the rest of the
+    // body would be read as a request of its own (request smuggling). Refused, and the connection closed.
+    for (const char* framing : {"Content-Length", "Transfer-Encoding"}) {
+      if (req.get_header_value_count(framing) > 1)
+        return refuse(ErrorType::InvalidRequest, std::string("two '") + framing + "' headers in one request");
     }
     const bool has_length = req.has_header("Content-Length"), has_encoding = req.has_header("Transfer-Encoding");
     const std::string encoding = req.get_header_value("Transfer-Encoding");
@@ -498,7 +588,7 @@ Server::Server(const ServeOptions& options) : impl_(std::make_unique<Impl>(optio
 
 Server::~Server() {
   if (impl_->loader.joinable()) impl_->loader.join();
-  impl_->jobs->shutdown();  // running jobs stop at a checkpoint and show as interrupted
+  if (impl_->jobs) impl_->jobs->shutdown();  // running jobs stop at a checkpoint and show as interrupted
 }
 
 int Server::port() const {

@@ -21,9 +21,14 @@ struct ServeOptions {
   bool auth_all = false;                // the key for every route but /health and /ready
   size_t max_body_bytes = 64u << 20;
   long max_points = 1'000'000;
-  int http_threads = 4;          // HTTP threads kept ready; more start while connections are held (ConnectionGuard)
-  int max_connections = 256;     // open connections at most: one more gets a 503 and is closed
+  int http_threads = 4;       // HTTP threads kept ready; more start while connections are held (ConnectionGuard)
+  int max_connections = 256;  // open connections at most: one more gets a 503 and is closed
+  int max_event_streams = 32;
+  size_t memory_budget_bytes = 0;  // bodies, decoded images and model loads together; 0: half the machine's memory
+  int max_models = 8;  // served at once (a load of one more: 409)    // /v1/jobs/{id}/events open at once (503 above):
+                       // the rest stay for everything else
   double header_timeout_s = 10;  // request line and headers within this; bodies and answers at 256 KiB/s after it
+  size_t max_header_bytes = 64 * 1024;  // request line and headers at most (431 above; 100 headers at most too)
   int compute_threads = 2;
   std::string device = "cpu";  // where the served model runs: cpu, cuda, cuda:N
   int queue_capacity = 16;

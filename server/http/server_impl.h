@@ -17,6 +17,7 @@
 #include "io/point_cloud.h"
 #include "jobs/job_manager.h"
 #include "kitti/calib.h"
+#include "service/memory_budget.h"
 #include "service/metrics.h"
 #include "service/model_service.h"
 
@@ -35,10 +36,15 @@ struct Server::Impl {
   service::Metrics metrics;
   service::ModelService models;
   DataRoots roots;
-  std::unique_ptr<jobs::JobManager> jobs;
+  std::unique_ptr<jobs::JobManager> jobs;  // null where the state directory could not be opened (jobs_error says)
+  std::string jobs_error;
+  // The job manager, or ApiError 503 naming why jobs are unavailable (the server serves detections without them).
+  jobs::JobManager& job_manager() const;
   std::thread loader;
   std::atomic<bool> started{false};  // every model named at start has been loaded (or failed)
   int bound_port = 0;
+  service::MemoryBudget budget;
+  std::atomic<int> event_streams{0};  // /v1/jobs/{id}/events open now (at most options.max_event_streams)
 
   explicit Impl(const ServeOptions& o);
 

@@ -145,6 +145,18 @@ JobRecord JobManager::submit(const json& request) {
     const auto [end, err] = std::from_chars(name.data(), name.data() + name.size(), n);
     if (err == std::errc() && end == name.data() + name.size() && n >= past_dirs) past_dirs = n + 1;
   }
+  // What the job will write against what the state disk has free: 8 x 20,000 SynthKITTI frames (about 300 GB)
+  // were once accepted on a disk with 74 GB.
+  const uint64_t needed = job_disk_estimate(request, (fs::path(options_.state_dir) / "datasets").string());
+  const fs::space_info space = fs::space(options_.state_dir, ec);
+  if (!ec && needed > space.available) {
+    const auto gb = [](uint64_t b) {
+      return std::to_string(b / (1ull << 30)) + "." + std::to_string(b % (1ull << 30) * 10 / (1ull << 30)) + " GiB";
+    };
+    throw ApiError(ErrorType::InsufficientStorage,
+                   "the job would write about " + gb(needed) + ", the state disk has " + gb(space.available) + " free");
+  }
+  ec.clear();
   // Under the lock: the loop must not start the job before its directory exists (or its record is taken back).
   std::unique_lock<std::mutex> lock(mutex_);
   check_queue_room();
@@ -227,6 +239,11 @@ JobRecord JobManager::resume(long id) {
   store_.update(*r);
   wake_.notify_all();
   return *r;
+}
+
+void JobManager::require_queue_room() const {
+  std::lock_guard<std::mutex> lock(mutex_);
+  check_queue_room();
 }
 
 void JobManager::check_queue_room() const {

@@ -40,6 +40,9 @@ class JobManager {
   JobManager& operator=(const JobManager&) = delete;
 
   JobRecord submit(const nlohmann::json& normalised_request);
+  // Throws ApiError 429 when the queue is full: checked before a request is verified (its checkpoints read), and
+  // again by submit.
+  void require_queue_room() const;
   std::optional<JobRecord> get(long id) const;
   std::vector<JobRecord> list(std::optional<JobState> state = std::nullopt) const;
   // Throws ApiError: 404 unknown id, 409 when the state forbids it.

@@ -9,7 +9,7 @@
 #include "common/error.h"
 #include "detector/config.h"
 #include "http/api_error.h"
-#include "io/zip_archive.h"
+#include "io/torch_pickle.h"
 #include "kitti/dataset.h"
 
 namespace fs = std::filesystem;
@@ -27,6 +27,14 @@ using http::ErrorType;
 }
 [[noreturn]] void invalid(const std::string& message) {
   throw ApiError(ErrorType::Unprocessable, message);
+}
+
+constexpr size_t kMaxListedDatasets = 64;  // in a job's data, val, bank or negatives: past any real mix
+constexpr size_t kMaxListedClasses = 8;    // KITTI's classes
+
+void check_list_size(const json& list, const std::string& field) {
+  if (list.size() > kMaxListedDatasets)
+    bad(field + " lists " + std::to_string(list.size()) + " datasets; at most " + std::to_string(kMaxListedDatasets));
 }
 
 void allow_only(const json& object, const std::string& where, const std::set<std::string>& keys) {
@@ -115,11 +123,11 @@ std::string model_checkpoint(const json& m, const SpecContext& context) {
 }
 
 // A checkpoint a job will read, checked at submit (as POST /v1/models/load checks it) rather than when its step
-// runs: the archive's directory, local headers and CRC-32s (io/zip_archive.h).
+// runs: the archive's directory, local headers and CRC-32s, and the sizes its pickle declares (io/torch_pickle.h).
 std::string verified_checkpoint(const json& m, const SpecContext& context, const std::string& where) {
   const std::string path = model_checkpoint(m, context);
   try {
-    verify_zip_archive(path);
+    verify_checkpoint_archive(path);
   } catch (const Error& e) {
     std::string what = e.what();
     // The message names the server's file; the client named the checkpoint, so it is told in those terms.
@@ -173,6 +181,7 @@ json normalise_train(const json& body, const SpecContext& context) {
     out[field] = json::array();
     if (!body.contains(field)) continue;
     if (!body[field].is_array()) bad(std::string(field) + " must be a list of datasets {\"root\", \"split\"}");
+    check_list_size(body[field], field);
     for (size_t i = 0; i < body[field].size(); ++i) {
       const std::string where = std::string(field) + "[" + std::to_string(i) + "]";
       if (body[field][i].is_object() && body[field][i].contains("synthkitti"))
@@ -192,12 +201,14 @@ json normalise_train(const json& body, const SpecContext& context) {
   out["set"] = set;
   if (!body.contains("data") || !body["data"].is_array() || body["data"].empty())
     bad("train job needs 'data': a non-empty list of datasets");
+  check_list_size(body["data"], "data");
   out["data"] = json::array();
   for (size_t i = 0; i < body["data"].size(); ++i)
     out["data"].push_back(normalise_data(body["data"][i], "data[" + std::to_string(i) + "]", context, "train"));
   out["val"] = json::array();
   if (body.contains("val")) {
     if (!body["val"].is_array()) bad("val must be a list of datasets");
+    check_list_size(body["val"], "val");
     for (size_t i = 0; i < body["val"].size(); ++i)
       out["val"].push_back(normalise_data(body["val"][i], "val[" + std::to_string(i) + "]", context, "val"));
   }
@@ -287,7 +298,13 @@ json normalise_eval(const json& body, const SpecContext& context) {
   if (body.contains("classes")) {
     const json& c = body["classes"];
     if (!c.is_array() || c.empty()) bad("classes must be a non-empty list");
+    // KITTI has 8 classes; a body of a million names once cost 17.5 s and every later GET /v1/jobs 21 MB.
+    if (c.size() > kMaxListedClasses)
+      bad("classes lists " + std::to_string(c.size()) + " names; at most " + std::to_string(kMaxListedClasses));
+    std::set<std::string> seen;
     for (const json& name : c) {
+      if (name.is_string() && !seen.insert(name.get<std::string>()).second)
+        bad("classes lists '" + name.get<std::string>() + "' twice");
       if (!name.is_string() || !std::regex_match(name.get<std::string>(), std::regex("[A-Za-z_]+")))
         bad("classes must be KITTI class names");
     }
@@ -429,6 +446,23 @@ std::vector<JobCommand> job_commands(const json& request, const std::string& job
   for (const std::string& r : result_dirs) eval.args.insert(eval.args.end(), {"--det", r});
   steps.push_back(eval);
   return steps;
+}
+
+uint64_t job_disk_estimate(const json& request, const std::string& datasets_dir) {
+  uint64_t bytes = 256ull << 20;
+  std::set<std::string> counted;
+  for (const char* field : {"data", "val"}) {
+    if (!request.contains(field)) continue;
+    const json list = request[field].is_array() ? request[field] : json::array({request[field]});
+    for (const json& d : list) {
+      if (!d.is_object() || !d.contains("synthkitti")) continue;
+      const std::string dir = synth_dir(datasets_dir, d["synthkitti"]);
+      std::error_code ec;
+      if (fs::exists(dir, ec) || !counted.insert(dir).second) continue;
+      bytes += static_cast<uint64_t>(d["synthkitti"]["frames"].get<long>()) * (2ull << 20);
+    }
+  }
+  return bytes;
 }
 
 }  // namespace voxeld::jobs

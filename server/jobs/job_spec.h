@@ -45,6 +45,11 @@ std::vector<JobCommand> job_commands(const nlohmann::json& request, const std::s
                                      const std::string& datasets_dir, bool resume, int threads,
                                      const std::string& device = "cpu");
 
+// The bytes a normalised request will write: each SynthKITTI set not yet simulated into datasets_dir (2 MiB a
+// frame: cloud, labels, calibration and image as the simulator writes them) and its run directory (256 MiB:
+// checkpoints, results, plots). Checked against the state disk's free space at submit.
+uint64_t job_disk_estimate(const nlohmann::json& request, const std::string& datasets_dir);
+
 // Where a train job leaves its checkpoint.
 std::string train_checkpoint(const std::string& job_dir);
 

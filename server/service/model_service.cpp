@@ -33,6 +33,9 @@ void check_model_name(const std::string& name) {
   };
   if (name.empty() || name.size() > 64 || !std::all_of(name.begin(), name.end(), allowed))
     throw invalid_input("model name '" + name + "': use 1 to 64 of A-Z a-z 0-9 . _ -");
+  // A name is also a path segment (/v1/models/NAME) and an argument: no '.', '..' or one a shell reads as an option.
+  if (!std::isalnum(static_cast<unsigned char>(name[0])))
+    throw invalid_input("model name '" + name + "': must start with a letter or a digit");
   if (name == "current" || name == "load") throw invalid_input("model name '" + name + "' is reserved (a route)");
 }
 
@@ -174,6 +177,10 @@ int ModelService::queue_depth() const {
   return static_cast<int>(queue_.size());
 }
 
+int detection_cost(const DetectJob& job) {
+  return (job.fov == FieldOfView::Full ? 4 : 1) * (job.options.test_time_flip ? 2 : 1);
+}
+
 std::future<DetectOutcome> ModelService::submit(DetectJob job) {
   std::promise<DetectOutcome> promise;
   auto future = promise.get_future();
@@ -182,11 +189,17 @@ std::future<DetectOutcome> ModelService::submit(DetectJob job) {
     if (models_.empty()) throw http::ApiError(http::ErrorType::Unavailable, "no model loaded yet");
     std::shared_ptr<Served> model = find_locked(job.model);
     if (!model) throw not_loaded_locked(job.model);
-    if (static_cast<int>(queue_.size()) >= capacity_) {
+    // A request dearer than the whole capacity still runs alone.
+    const int cost = detection_cost(job);
+    if (queued_cost_ + cost > capacity_ && !queue_.empty()) {
       throw http::ApiError(http::ErrorType::Unavailable,
-                           "detection queue full (" + std::to_string(capacity_) + " waiting); retry later", 1);
+                           "detection queue full (" + std::to_string(queued_cost_) + " of " +
+                               std::to_string(capacity_) + " detections waiting; this request counts as " +
+                               std::to_string(cost) + "); retry later",
+                           1);
     }
-    queue_.push_back({std::move(job), std::move(model), std::move(promise)});
+    queued_cost_ += cost;
+    queue_.push_back({std::move(job), std::move(model), std::move(promise), cost});
     metrics_.set_queue_depth(static_cast<int>(queue_.size()));
   }
   wake_.notify_one();
@@ -206,6 +219,7 @@ void ModelService::worker() {
       model = queue_.front().model;
       for (auto it = queue_.begin(); it != queue_.end() && static_cast<int>(items.size()) < max_batch_;) {
         if (it->model == model) {
+          queued_cost_ -= it->cost;
           items.push_back(std::move(*it));
           it = queue_.erase(it);
         } else {

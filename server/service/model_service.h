@@ -51,6 +51,10 @@ struct DetectJob {
   std::vector<std::string> classes;      // keep only these labels; empty: all
 };
 
+// What a request takes of the detection queue's capacity, in front-view detections: fov=full is four sectors and
+// the test-time flip two views each (one 1 M-point cloud with both once cost 40 front requests' time).
+int detection_cost(const DetectJob& job);
+
 struct DetectOutcome {
   std::vector<Detection> detections;
   StageTimes times;    // of the forward pass that held this request
@@ -99,6 +103,7 @@ class ModelService {
     DetectJob job;
     std::shared_ptr<Served> model;  // resolved at submit: a request is answered by the model it was queued for
     std::promise<DetectOutcome> promise;
+    int cost = 1;  // detection_cost(job): what it takes of the queue's capacity
   };
   void worker();
   void run_batch(const std::shared_ptr<Served>& model, std::vector<Queued>& items);
@@ -113,6 +118,7 @@ class ModelService {
   mutable std::mutex mutex_;
   std::condition_variable wake_;
   std::deque<Queued> queue_;
+  int queued_cost_ = 0;  // the queue's requests by their cost
   std::map<std::string, std::shared_ptr<Served>> models_;
   std::string default_;
   long loads_ = 0;

@@ -1,7 +1,7 @@
 # libFuzzer targets: one a parser of untrusted input, each linked with -fsanitize=fuzzer on top of the ASan + UBSan
 # build (VOXELD_FUZZ in the top-level CMakeLists.txt). scripts/fuzz.sh builds and runs them.
 get_filename_component(VOXELD_SHARED_DIR "${PROJECT_SOURCE_DIR}/../shared" ABSOLUTE)
-set(VOXELD_FUZZERS kitti_bin labels results calib pcd ply config checkpoint)  # the two requests below
+set(VOXELD_FUZZERS kitti_bin labels results calib pcd ply config checkpoint checkpoint_pickle)  # the two requests below
 add_custom_target(voxeld_fuzzers)
 foreach(name ${VOXELD_FUZZERS})
   add_executable(fuzz_${name} ${name}_fuzz.cpp)

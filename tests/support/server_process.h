@@ -10,6 +10,7 @@
 
 #include <chrono>
 #include <cstdio>
+#include <functional>
 #include <stdexcept>
 #include <string>
 #include <thread>
@@ -22,8 +23,10 @@ class ServerProcess {
   // cwd: the directory the server starts in (relative paths in args are relative to it); empty: the test's.
   // file_size_limit > 0: the server runs under that RLIMIT_FSIZE soft limit (a full disk, as files see it).
   // stderr_path: the server's standard error goes to this file (empty: the test's own).
+  // in_child: run in the child before it becomes the server (limits, another user).
   explicit ServerProcess(const std::vector<std::string>& args, bool wait_ready = true, const std::string& cwd = "",
-                         long file_size_limit = 0, const std::string& stderr_path = "") {
+                         long file_size_limit = 0, const std::string& stderr_path = "",
+                         const std::function<void()>& in_child = nullptr) {
     // A server may answer before it has read a body (413 from the headers) and close: a write to it then must be
     // an error for the test's client to report, not SIGPIPE killing the test.
     signal(SIGPIPE, SIG_IGN);
@@ -46,6 +49,7 @@ class ServerProcess {
         limit.rlim_cur = static_cast<rlim_t>(file_size_limit);
         if (setrlimit(RLIMIT_FSIZE, &limit) != 0) _exit(126);
       }
+      if (in_child) in_child();
       std::vector<std::string> all = {VOXELD_BINARY, "serve", "--port", "0"};
       all.insert(all.end(), args.begin(), args.end());
       std::vector<char*> argv;

@@ -1,0 +1,404 @@
+// What a third hostile probe of the server found (issue 45), each replayed on the real server over loopback: crafted
+// checkpoints (sizes past their records, pairs naming themselves or each other, a record that inflates past its
+// limit, a config wider than its weights), a thread limit that hung the server for good, memory that stalled uploads
+// could make it hold, header floods, event streams without a cap, request smuggling, a second server on the same
+// port, a full state disk, and model names that are path segments or options. Each: a clean 4xx or 503, the server
+// alive, /health answering within a second.
+#include <gtest/gtest.h>
+#include <httplib.h>
+#include <sys/resource.h>
+#include <unistd.h>
+
+#include <cctype>
+#include <chrono>
+#include <cstring>
+#include <filesystem>
+#include <fstream>
+#include <nlohmann/json.hpp>
+#include <thread>
+
+#include "io/torch_pickle.h"
+#include "support/checkpoint_craft.h"
+#include "support/raw_connection.h"
+#include "support/server_process.h"
+#include "support/test_support.h"
+
+using nlohmann::json;
+namespace fs = std::filesystem;
+
+namespace voxeld {
+namespace {
+
+using testing::CraftedRecord;
+using testing::RawConnection;
+
+const std::string kZoo = std::string(VOXELD_SOURCE_DIR) + "/model/zoo/";
+const std::string kModel = kZoo + "cpu_default.ckpt";
+const std::string kKey = "hardening-key";
+const httplib::Headers kAuth = {{"Authorization", "Bearer " + kKey}};
+
+long rss_kib(pid_t pid) {
+  std::ifstream in("/proc/" + std::to_string(pid) + "/status");
+  for (std::string line; std::getline(in, line);)
+    if (line.rfind("VmRSS:", 0) == 0) return std::stol(line.substr(6));
+  return 0;
+}
+int status_of(const std::string& response) {
+  return response.rfind("HTTP/1.1 ", 0) == 0 ? std::atoi(response.c_str() + 9) : 0;
+}
+std::string message_of(const httplib::Result& r) {
+  const json body = json::parse(r->body, nullptr, false);
+  return body.is_object() && body.contains("error") ? body["error"]["message"].get<std::string>() : r->body;
+}
+// /health answers 200 within a second.
+bool healthy(int port) {
+  httplib::Client c("127.0.0.1", port);
+  c.set_connection_timeout(1, 0);
+  c.set_read_timeout(1, 0);
+  const auto r = c.Get("/health");
+  return r && r->status == 200;
+}
+
+class Hardening3 : public ::testing::Test {
+ protected:
+  void SetUp() override {
+    if (!fs::exists(kModel) || !fs::exists(kZoo + "cpu_real_roi_pair.ckpt"))
+      GTEST_SKIP() << "no committed models in " << kZoo;
+    fs::create_directories(dir_.file("models"));
+    fs::copy_file(kModel, dir_.file("models/cpu_default.ckpt"));
+  }
+  std::unique_ptr<testing::ServerProcess> serve(const std::vector<std::string>& extra = {},
+                                                const std::function<void()>& in_child = nullptr,
+                                                long file_size_limit = 0) {
+    std::vector<std::string> args = {"--model",           kModel,        "--api-key",       kKey, "--model-dir",
+                                     dir_.file("models"), "--state-dir", dir_.file("state")};
+    args.insert(args.end(), extra.begin(), extra.end());
+    return std::make_unique<testing::ServerProcess>(args, true, "", file_size_limit, "", in_child);
+  }
+  // The hostile checkpoints of the probe, in the model directory by name.
+  void craft_checkpoints() {
+    const CheckpointArchive a = verify_checkpoint_archive(kModel);
+    const uint32_t n = static_cast<uint32_t>(a.find("voxeld_notes")->numel());
+    std::vector<CraftedRecord> records = testing::read_records(kModel);
+    const std::string pickle = testing::record_named(records, "/data.pkl").bytes;
+    auto write = [&](const std::string& name, const std::function<void(std::vector<CraftedRecord>&)>& change) {
+      std::vector<CraftedRecord> copy = records;
+      change(copy);
+      testing::write_zip(dir_.file("models/" + name), copy);
+    };
+    write("huge_notes.ckpt", [&](auto& r) {
+      testing::record_named(r, "/data.pkl").bytes = testing::with_declared_int(pickle, "voxeld_notes", n, 200000000, 1);
+    });
+    write("over_notes.ckpt", [&](auto& r) {
+      testing::record_named(r, "/data.pkl").bytes = testing::with_declared_int(pickle, "voxeld_notes", n, n + 4096, 1);
+    });
+    write("bomb.ckpt", [&](auto& r) {
+      CraftedRecord& code = testing::record_named(r, "/code/__torch__.py");
+      code.bytes = std::string(64u << 20, ' ');
+      code.deflate = true;
+    });
+    // A config asking for a far wider RPN than the weights it holds: every digit of rpn_layers and rpn_filters a 9.
+    std::string config;
+    ASSERT_TRUE(a.byte_tensor("voxeld_config", &config));
+    for (const char* key : {"rpn_layers = ", "rpn_filters = "}) {
+      const size_t at = config.find(key);
+      ASSERT_NE(at, std::string::npos);
+      for (size_t i = at + std::strlen(key); i < config.size() && config[i] != '\n'; ++i)
+        if (std::isdigit(static_cast<unsigned char>(config[i]))) config[i] = '9';
+    }
+    write("wide_rpn.ckpt", [&](auto& r) {
+      testing::record_named(r, "/data/" + a.find("voxeld_config")->storage_key)
+          .bytes.replace(a.find("voxeld_config")->offset, config.size(), config);
+    });
+    // Pairs by reference: one naming itself, two naming each other (names of cpu_real_roi.ckpt's 17 characters).
+    const CheckpointArchive pair = verify_checkpoint_archive(kZoo + "cpu_real_roi_pair.ckpt");
+    const std::string file_key = pair.find("member.0.file")->storage_key;
+    const std::vector<CraftedRecord> pair_records = testing::read_records(kZoo + "cpu_real_roi_pair.ckpt");
+    for (const auto& [name, first] :
+         std::vector<std::pair<std::string, std::string>>{{"selfref_pair.ckpt", "selfref_pair.ckpt"},
+                                                          {"pair_a_refer.ckpt", "pair_b_refer.ckpt"},
+                                                          {"pair_b_refer.ckpt", "pair_a_refer.ckpt"}}) {
+      std::vector<CraftedRecord> copy = pair_records;
+      testing::record_named(copy, "/data/" + file_key).bytes = first;
+      testing::write_zip(dir_.file("models/" + name), copy);
+    }
+  }
+  testing::TempDir dir_;
+};
+
+// 1, 2 and the checkpoint parts of 4: each crafted file is a 422 naming what is wrong, the server lives, and its
+// memory stays where it was; a model directory holding them all still starts and serves the good model.
+TEST_F(Hardening3, CraftedCheckpointsAreRefusedAndTheServerLives) {
+  craft_checkpoints();
+  auto server = serve();
+  httplib::Client c = server->client();
+  const long rss_before = rss_kib(server->pid());
+  const std::vector<std::pair<std::string, std::string>> cases = {
+      {"huge_notes.ckpt", "reaches element 199999999"},
+      {"over_notes.ckpt", "reaches element"},
+      {"bomb.ckpt", "a compressed record of a checkpoint may hold"},
+      {"wide_rpn.ckpt", "its config needs at least"},
+      {"selfref_pair.ckpt", "is itself an ensemble"},
+      {"pair_a_refer.ckpt", "is itself an ensemble"}};
+  for (const auto& [name, why] : cases) {
+    const auto start = std::chrono::steady_clock::now();
+    const auto r =
+        c.Post("/v1/models/load", kAuth, json({{"name", name}, {"model", "crafted"}}).dump(), "application/json");
+    ASSERT_TRUE(r) << name;
+    EXPECT_EQ(r->status, 422) << name << ": " << r->body;
+    EXPECT_NE(message_of(r).find(why), std::string::npos) << name << ": " << message_of(r);
+    EXPECT_LT(std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count(), 10) << name;
+    EXPECT_TRUE(healthy(server->port())) << name;
+  }
+  // GET /v1/models (public) lists what is served, no heap.
+  const auto models = c.Get("/v1/models");
+  ASSERT_TRUE(models && models->status == 200);
+  EXPECT_EQ(json::parse(models->body)["models"].size(), 1u);
+  EXPECT_LT(rss_kib(server->pid()) - rss_before, 100 * 1024);
+  server.reset();
+  // Served from the directory alone: the crafted files are left out (each with its reason), the good one served.
+  auto from_dir = std::make_unique<testing::ServerProcess>(
+      std::vector<std::string>{"--model-dir", dir_.file("models"), "--state-dir", dir_.file("state2")}, true, "", 0,
+      dir_.file("serve.err"));
+  httplib::Client d = from_dir->client();
+  const auto ready = d.Get("/ready");
+  ASSERT_TRUE(ready && ready->status == 200);
+  EXPECT_EQ(json::parse(ready->body)["models"], json::array({"cpu_default"}));
+  from_dir.reset();
+  const std::string err = text::read_file(dir_.file("serve.err"));
+  EXPECT_NE(err.find("cannot load model huge_notes"), std::string::npos) << err;
+  EXPECT_NE(err.find("cannot load model selfref_pair"), std::string::npos) << err;
+}
+
+// 7: two Content-Length (or Transfer-Encoding) headers are a 400 and a close; the request hidden in the body is
+// never run.
+TEST_F(Hardening3, TwoFramingHeadersAreRefusedAndTheHiddenRequestNeverRuns) {
+  auto server = serve();
+  const std::string hidden = "DELETE /v1/models/cpu_default HTTP/1.1\r\nHost: x\r\nAuthorization: Bearer " + kKey +
+                             "\r\nContent-Length: 0\r\n\r\n";
+  for (const std::string& framing :
+       std::vector<std::string>{"Content-Length: 0\r\nContent-Length: " + std::to_string(hidden.size()) + "\r\n",
+                                "Transfer-Encoding: chunked\r\nTransfer-Encoding: chunked\r\n"}) {
+    RawConnection raw(server->port());
+    ASSERT_TRUE(raw.send_text("POST /v1/detect HTTP/1.1\r\nHost: x\r\n" + framing + "\r\n" + hidden));
+    const std::string said = raw.read_response(5);
+    EXPECT_EQ(status_of(said), 400) << said;
+    EXPECT_NE(said.find("two '"), std::string::npos) << said;
+    EXPECT_TRUE(raw.closed_within(5));
+  }
+  httplib::Client c = server->client();
+  const auto models = c.Get("/v1/models");
+  ASSERT_TRUE(models && models->status == 200);
+  EXPECT_EQ(json::parse(models->body)["models"].size(), 1u) << "the hidden DELETE ran";
+}
+
+// 4 (headers): more than 100 headers, or more than --max-header-kb, is a 431; a flood of headers is cut at once,
+// and the memory it took is given back.
+TEST_F(Hardening3, HeaderFloodsAreCutWith431) {
+  auto server = serve();
+  std::string many = "GET /health HTTP/1.1\r\nHost: x\r\n";
+  for (int i = 0; i < 150; ++i) many += "X-H" + std::to_string(i) + ": y\r\n";
+  RawConnection a(server->port());
+  ASSERT_TRUE(a.send_text(many + "\r\n"));
+  const std::string said = a.read_response(5);
+  EXPECT_EQ(status_of(said), 431) << said;
+  EXPECT_NE(said.find("headers_too_large"), std::string::npos) << said;
+  const long rss_before = rss_kib(server->pid());
+  // 64 MB of headers as fast as loopback takes them: the connection is cut within a second or two, long before
+  // the header deadline, having sent a small part of it.
+  std::string flood = "GET /health HTTP/1.1\r\nHost: x\r\n";
+  const std::string line = "X-Flood: " + std::string(8000, 'a') + "\r\n";
+  while (flood.size() < (64u << 20)) flood += line;
+  RawConnection b(server->port());
+  const auto start = std::chrono::steady_clock::now();
+  const size_t sent = b.send_within(flood, 8);
+  EXPECT_LT(std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count(), 5);
+  EXPECT_LT(sent, flood.size());
+  EXPECT_TRUE(b.closed_within(3));
+  EXPECT_TRUE(healthy(server->port()));
+  std::this_thread::sleep_for(std::chrono::milliseconds(500));
+  EXPECT_LT(rss_kib(server->pid()) - rss_before, 100 * 1024);
+}
+
+// 9: a second server on the same port fails to start instead of sharing its requests.
+TEST_F(Hardening3, ASecondServerOnThePortFailsToStart) {
+  auto server = serve();
+  const auto second = testing::run_command(
+      "timeout 30 " + std::string(VOXELD_BINARY),
+      "serve --port " + std::to_string(server->port()) + " --model " + kModel + " --state-dir " + dir_.file("state2"));
+  EXPECT_NE(second.exit_code, 0) << second.output;
+  EXPECT_NE(second.exit_code, 124) << "the second server kept running";
+  EXPECT_NE(second.output.find("cannot listen on 127.0.0.1:" + std::to_string(server->port())), std::string::npos)
+      << second.output;
+  EXPECT_TRUE(healthy(server->port()));
+}
+
+// 10: names that are path segments or options, an empty name, and one model more than --max-models.
+TEST_F(Hardening3, ModelNamesAndTheModelCap) {
+  auto server = serve({"--max-models", "2"});
+  httplib::Client c = server->client();
+  for (const std::string name : {".", "..", "-rf", ""}) {
+    const auto r = c.Post("/v1/models/load", kAuth, json({{"name", "cpu_default.ckpt"}, {"model", name}}).dump(),
+                          "application/json");
+    ASSERT_TRUE(r);
+    EXPECT_EQ(r->status, 400) << "'" << name << "': " << r->body;
+  }
+  const auto second = c.Post("/v1/models/load", kAuth, json({{"name", "cpu_default.ckpt"}, {"model", "second"}}).dump(),
+                             "application/json");
+  ASSERT_TRUE(second);
+  EXPECT_EQ(second->status, 200) << second->body;
+  const auto third = c.Post("/v1/models/load", kAuth, json({{"name", "cpu_default.ckpt"}, {"model", "third"}}).dump(),
+                            "application/json");
+  ASSERT_TRUE(third);
+  EXPECT_EQ(third->status, 409) << third->body;
+  EXPECT_NE(message_of(third).find("--max-models 2"), std::string::npos) << third->body;
+  // Replacing a served name is no new model.
+  const auto again = c.Post("/v1/models/load", kAuth, json({{"name", "cpu_default.ckpt"}, {"model", "second"}}).dump(),
+                            "application/json");
+  ASSERT_TRUE(again);
+  EXPECT_EQ(again->status, 200) << again->body;
+}
+
+// 4 (bodies): uploads that stall short of their end hold their reservation of the memory budget, and the ones past
+// it are refused with a 503 before any of their body is read; once they end, the memory is back.
+TEST_F(Hardening3, StalledUploadsAreBoundedByTheMemoryBudget) {
+  auto server = serve({"--memory-budget-mb", "300"});
+  const long rss_before = rss_kib(server->pid());
+  const size_t length = 60u << 20;
+  std::vector<std::unique_ptr<RawConnection>> uploads;
+  int refused = 0, held = 0;
+  for (int i = 0; i < 8; ++i) {
+    uploads.push_back(std::make_unique<RawConnection>(server->port()));
+    RawConnection& u = *uploads.back();
+    ASSERT_TRUE(
+        u.send_text("POST /v1/detect HTTP/1.1\r\nHost: x\r\nContent-Type: application/octet-stream\r\n"
+                    "Content-Length: " +
+                    std::to_string(length) + "\r\n\r\n"));
+    u.send_within(std::string(length - 16, '\0'), 10);  // all but its last 16 bytes
+    const std::string said = u.read_response(0.5);
+    if (status_of(said) == 503) {
+      ++refused;
+      EXPECT_NE(said.find("Retry-After"), std::string::npos) << said.substr(0, 400);
+      EXPECT_NE(said.find("memory budget"), std::string::npos) << said.substr(0, 400);
+    } else {
+      ++held;
+    }
+  }
+  // 300 MiB holds two bodies of 60 MB reserved twice over (the body and the cloud parsed from it).
+  EXPECT_EQ(held, 2);
+  EXPECT_EQ(refused, 6);
+  EXPECT_TRUE(healthy(server->port()));
+  uploads.clear();
+  std::this_thread::sleep_for(std::chrono::seconds(1));
+  EXPECT_LT(rss_kib(server->pid()) - rss_before, 100 * 1024);
+  httplib::Client c = server->client();
+  const auto metrics = c.Get("/metrics");
+  ASSERT_TRUE(metrics && metrics->status == 200);
+  EXPECT_NE(metrics->body.find("voxeld_memory_reserved_bytes 0\n"), std::string::npos);
+}
+
+// 5: event streams beyond --max-event-streams are a 503; the others stay open and /health answers.
+TEST_F(Hardening3, EventStreamsAreCapped) {
+  auto server = serve({"--max-event-streams", "2", "--max-jobs", "1"});
+  httplib::Client c = server->client();
+  // A job that stays queued behind a running one keeps its stream open.
+  std::vector<long> ids;
+  for (int i = 0; i < 2; ++i) {
+    const auto r = c.Post("/v1/jobs", kAuth,
+                          json({{"kind", "train"},
+                                {"config", "cpu_default"},
+                                {"data", json::array({{{"synthkitti", {{"frames", 4}, {"seed", 1}}}}})},
+                                {"epochs", 50}})
+                              .dump(),
+                          "application/json");
+    ASSERT_TRUE(r);
+    ASSERT_EQ(r->status, 201) << r->body;
+    ids.push_back(json::parse(r->body)["id"].get<long>());
+  }
+  const std::string events = "GET /v1/jobs/" + std::to_string(ids[1]) + "/events HTTP/1.1\r\nHost: x\r\n\r\n";
+  std::vector<std::unique_ptr<RawConnection>> streams;
+  for (int i = 0; i < 2; ++i) {
+    streams.push_back(std::make_unique<RawConnection>(server->port()));
+    ASSERT_TRUE(streams.back()->send_text(events));
+  }
+  std::this_thread::sleep_for(std::chrono::milliseconds(500));
+  for (auto& s : streams) EXPECT_NE(s->read_available().find("200 OK"), std::string::npos);
+  RawConnection third(server->port());
+  ASSERT_TRUE(third.send_text(events));
+  const std::string said = third.read_response(5);
+  EXPECT_EQ(status_of(said), 503) << said;
+  EXPECT_NE(said.find("--max-event-streams"), std::string::npos) << said;
+  EXPECT_TRUE(healthy(server->port()));
+  // A stream that ends gives its place back.
+  streams.pop_back();
+  bool reopened = false;
+  for (int attempt = 0; attempt < 20 && !reopened; ++attempt) {
+    std::this_thread::sleep_for(std::chrono::milliseconds(500));
+    RawConnection again(server->port());
+    again.send_text(events);
+    reopened = status_of(again.read_response(1)) == 200;
+  }
+  EXPECT_TRUE(reopened);
+  for (long id : ids) c.Delete("/v1/jobs/" + std::to_string(id), kAuth);
+}
+
+// 8: on a state disk where nothing can be written the server still starts and detects; jobs answer 503 and /ready
+// says why.
+TEST_F(Hardening3, AFullStateDiskLeavesDetectionUp) {
+  auto server = serve({}, nullptr, 1);  // RLIMIT_FSIZE 1 byte: every write past it fails as on a full disk
+  httplib::Client c = server->client();
+  const auto ready = c.Get("/ready");
+  ASSERT_TRUE(ready && ready->status == 200);
+  EXPECT_EQ(json::parse(ready->body)["jobs"].get<std::string>().rfind("unavailable: ", 0), 0u) << ready->body;
+  const auto jobs = c.Get("/v1/jobs", kAuth);
+  ASSERT_TRUE(jobs);
+  EXPECT_EQ(jobs->status, 503) << jobs->body;
+  EXPECT_NE(message_of(jobs).find("jobs are unavailable"), std::string::npos);
+  std::string cloud(16 * 1000, '\0');
+  for (int i = 0; i < 1000; ++i) {
+    const float p[4] = {10.0f + static_cast<float>(i % 20), -5.0f + static_cast<float>(i % 10), -1.0f, 0.5f};
+    std::memcpy(cloud.data() + 16 * i, p, 16);
+  }
+  const auto detect = c.Post("/v1/detect", cloud, "application/octet-stream");
+  ASSERT_TRUE(detect);
+  EXPECT_EQ(detect->status, 200) << detect->body;
+}
+
+// 3: under a thread limit (RLIMIT_NPROC, as an unprivileged user: root is exempt) idle connections past it are
+// refused with a 503 instead of hanging the server for good; once they go, it answers again, and SIGTERM stops it.
+TEST_F(Hardening3, AThreadLimitRefusesConnectionsAndNeverHangs) {
+  if (geteuid() != 0) GTEST_SKIP() << "needs root to run the server as an unprivileged user under a thread limit";
+  fs::permissions(dir_.path(), fs::perms::all, fs::perm_options::add);
+  fs::create_directories(dir_.file("state"));
+  fs::permissions(dir_.file("state"), fs::perms::all, fs::perm_options::add);
+  const uid_t nobody = 65534;
+  auto server = serve({"--header-timeout", "3"}, [nobody] {
+    if (setgid(nobody) != 0 || setuid(nobody) != 0) _exit(125);
+    rlimit limit{64, 64};
+    if (setrlimit(RLIMIT_NPROC, &limit) != 0) _exit(125);
+  });
+  std::vector<std::unique_ptr<RawConnection>> idle;
+  for (int i = 0; i < 100; ++i) {
+    idle.push_back(std::make_unique<RawConnection>(server->port()));
+    std::this_thread::sleep_for(std::chrono::milliseconds(10));
+  }
+  // Some of them were told 503 at once: the thread limit was reached.
+  int refused = 0;
+  std::this_thread::sleep_for(std::chrono::milliseconds(500));
+  for (auto& c : idle) refused += status_of(c->read_available()) == 503;
+  EXPECT_GT(refused, 0);
+  idle.clear();
+  bool answered = false;
+  for (int attempt = 0; attempt < 20 && !answered; ++attempt) {
+    answered = healthy(server->port());
+    if (!answered) std::this_thread::sleep_for(std::chrono::milliseconds(500));
+  }
+  EXPECT_TRUE(answered) << "the server did not recover";
+  const auto start = std::chrono::steady_clock::now();
+  const int status = server->stop_and_wait();
+  EXPECT_LT(std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count(), 10);
+  EXPECT_TRUE(WIFEXITED(status) || WIFSIGNALED(status));
+}
+
+}  // namespace
+}  // namespace voxeld
