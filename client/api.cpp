@@ -3,6 +3,7 @@
 #include <unistd.h>
 
 #include <chrono>
+#include <cmath>
 #include <cstdio>
 #include <filesystem>
 #include <fstream>
@@ -118,6 +119,39 @@ void print_jobs(const json& list) {
     std::printf("%-6ld %-6s %-12s %7.0f%% %s\n", j.value("id", 0L), j.value("kind", "").c_str(),
                 j.value("state", "").c_str(), fraction * 100,
                 j["error"].is_string() ? j["error"].get<std::string>().c_str() : "");
+  }
+}
+
+void print_detections_table(const std::string& file, const json& answer) {
+  const json& detections = answer["detections"];
+  std::printf("%s: %zu detections (%s, %.1f ms)\n", file.c_str(), detections.size(),
+              answer.value("model_name", "").c_str(), answer.contains("timings_ms")
+                                                          ? answer["timings_ms"].value("total", 0.0)
+                                                          : 0.0);
+  if (detections.empty()) return;
+  std::printf("  %-10s %5s %8s %8s %7s %6s %6s %6s %7s %7s\n", "CLASS", "SCORE", "X", "Y", "Z", "DX", "DY", "DZ",
+              "HEADING", "RANGE");
+  for (const json& d : detections) {
+    const json& b = d["box"];
+    const double range = std::hypot(b[0].get<double>(), b[1].get<double>());
+    std::printf("  %-10s %5.3f %8.2f %8.2f %7.2f %6.2f %6.2f %6.2f %7.3f %6.1fm\n", d.value("label", "").c_str(),
+                d.value("score", 0.0), b[0].get<double>(), b[1].get<double>(), b[2].get<double>(),
+                b[3].get<double>(), b[4].get<double>(), b[5].get<double>(), b[6].get<double>(), range);
+  }
+}
+
+void print_models_table(const json& listing) {
+  std::printf("%-24s %-8s %-18s %-22s %s\n", "SERVED", "DEFAULT", "CHECKSUM", "CONFIG", "CLASSES");
+  for (const json& m : listing["models"]) {
+    std::string classes;
+    for (const json& c : m["classes"]) classes += (classes.empty() ? "" : ",") + c.get<std::string>();
+    std::printf("%-24s %-8s %-18s %-22s %s\n", m.value("name", "").c_str(), m.value("default", false) ? "yes" : "",
+                m.value("checksum", "").c_str(), m.value("config_name", "").c_str(), classes.c_str());
+  }
+  if (listing.contains("available") && !listing["available"].empty()) {
+    std::printf("\n%-40s %s\n", "AVAILABLE (models load --name)", "BYTES");
+    for (const json& a : listing["available"])
+      std::printf("%-40s %ld\n", a.value("name", "").c_str(), a.value("bytes", 0L));
   }
 }
 

@@ -113,5 +113,8 @@ int wait_job(Api& api, long id, bool quiet);
 // ROOT or ROOT:SPLIT, or synthkitti:FRAMES[:SEED]
 json dataset(const std::string& spec, const std::string& default_split);
 void print_jobs(const json& list);
+// What a person reads at a glance: a detection a line (class, score, box, range from the sensor), a model a line.
+void print_detections_table(const std::string& file, const json& answer);
+void print_models_table(const json& listing);
 
 }  // namespace voxeld::client

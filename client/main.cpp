@@ -2,6 +2,8 @@
 // Exit codes: 0 done, 1 a job that ended without success (jobs wait), 2 usage, 3 no connection,
 // 4 client-side error (a 4xx answer, an unreadable local file), 5 server-side error (a 5xx answer).
 #include <CLI/CLI.hpp>
+#include <unistd.h>
+
 #include <csignal>
 #include <cstdio>
 #include <cstdlib>
@@ -32,17 +34,21 @@ int main(int argc, char** argv) {
 
   struct {
     std::vector<std::string> files;
-    std::string calib, image, out_dir, format = "json", view = "bev", classes, fov = "front", model;
+    std::string calib, image, out_dir, format, view = "bev", classes, fov = "front", model;
     double score_threshold = -1, nms_iou = -1;
     bool first_stage_only = false, test_time_flip = false;
   } det;
-  CLI::App* detect = app.add_subcommand("detect", "Detect objects in KITTI .bin clouds (uploaded)");
-  detect->add_option("files", det.files, "KITTI .bin point clouds")->required()->check(CLI::ExistingFile);
+  CLI::App* detect = app.add_subcommand("detect", "Detect objects in point clouds (uploaded)");
+  detect->add_option("files", det.files, "Point clouds: KITTI .bin, .pcd or .ply (by extension, as the server reads them)")
+      ->required()
+      ->check(CLI::ExistingFile);
   detect->add_option("--calib", det.calib, "KITTI calib file: camera boxes, 2D boxes, alpha")->check(CLI::ExistingFile);
   detect->add_option("--image", det.image, "Camera image for --format png --view camera")->check(CLI::ExistingFile);
-  detect->add_option("--format", det.format, "json, kitti (result lines, needs --calib) or png")
-      ->check(CLI::IsMember({"json", "kitti", "png"}))
-      ->capture_default_str();
+  detect
+      ->add_option("--format", det.format,
+                   "table (a line a detection; the default on a terminal), json (the default otherwise), kitti "
+                   "(result lines, needs --calib) or png")
+      ->check(CLI::IsMember({"table", "json", "kitti", "png"}));
   detect->add_option("--view", det.view, "Picture: bev or camera")->check(CLI::IsMember({"bev", "camera"}));
   detect->add_option("--out", det.out_dir, "Write one file a cloud here (STEM.json, STEM.txt or STEM.png)");
   detect->add_option("--score-threshold", det.score_threshold, "Drop detections scoring below this");
@@ -57,9 +63,11 @@ int main(int argc, char** argv) {
       ->check(CLI::IsMember({"front", "full"}))
       ->capture_default_str();
 
-  CLI::App* models = app.add_subcommand("models", "Models the server can serve");
-  models->require_subcommand(1);
-  models->add_subcommand("list", "The served models, and the checkpoints of the server's model directory");
+  CLI::App* models = app.add_subcommand("models", "Models the server can serve (alone: the list)");
+  bool models_json = false;
+  models->add_flag("--json", models_json, "Print the server's JSON (the default when not on a terminal)");
+  models->add_subcommand("list", "The served models, and the checkpoints of the server's model directory")
+      ->add_flag("--json", models_json, "Print the server's JSON (the default when not on a terminal)");
   models->add_subcommand("current", "The default served model");
   std::string show_name, unload_name, load_name, load_path, load_as;
   long load_job = 0;
@@ -213,7 +221,9 @@ int main(int argc, char** argv) {
       if (det.format == "kitti" && det.calib.empty()) throw Failure{kUsage, "--format kitti needs --calib"};
       if (det.view == "camera" && (det.calib.empty() || det.image.empty()))
         throw Failure{kUsage, "--view camera needs --calib and --image"};
-      std::string query = "?format=" + det.format + "&view=" + det.view;
+      if (det.format.empty()) det.format = isatty(STDOUT_FILENO) ? "table" : "json";
+      const bool table = det.format == "table";
+      std::string query = "?format=" + std::string(table ? "json" : det.format) + "&view=" + det.view;
       if (det.score_threshold >= 0) query += "&score_threshold=" + std::to_string(det.score_threshold);
       if (det.nms_iou >= 0) query += "&nms_iou=" + std::to_string(det.nms_iou);
       if (det.first_stage_only) query += "&first_stage_only=true";
@@ -229,7 +239,9 @@ int main(int argc, char** argv) {
         if (!det.image.empty()) items.push_back({"image", read_local(det.image), "image.png", "image/png"});
         const auto r = api.post_multipart("/v1/detect" + query, items);
         const std::string stem = fs::path(file).stem().string();
-        if (!det.out_dir.empty()) {
+        if (table) {
+          print_detections_table(file, json::parse(r->body));
+        } else if (!det.out_dir.empty()) {
           const std::string ext = det.format == "json" ? ".json" : det.format == "kitti" ? ".txt" : ".png";
           write_local(fs::path(det.out_dir) / (stem + ext), r->body);
           std::fprintf(stderr, "%s -> %s\n", file.c_str(), (fs::path(det.out_dir) / (stem + ext)).c_str());
@@ -247,8 +259,12 @@ int main(int argc, char** argv) {
       return 0;
     }
     if (models->parsed()) {
-      if (models->got_subcommand("list")) {
-        print_json(api.get_json("/v1/models"));
+      if (models->get_subcommands().empty() || models->got_subcommand("list")) {
+        const json listing = api.get_json("/v1/models");
+        if (models_json || !isatty(STDOUT_FILENO))
+          print_json(listing);
+        else
+          print_models_table(listing);
       } else if (models->got_subcommand("current")) {
         print_json(api.get_json("/v1/models/current"));
       } else if (models->got_subcommand("show")) {

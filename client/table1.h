@@ -14,7 +14,7 @@
 namespace voxeld::client {
 
 struct Table1Options {
-  std::string out = "model/zoo/table1.md";  // the report; its PNGs are written beside it
+  std::string out = "model/zoo/reports/table1/table1.md";  // the report; its PNGs are written beside it
   std::string config = "cpu_default";       // base config of every row (the grid sized for 2 cores)
   long frames = 750;                        // SynthKITTI frames simulated (train split 80%, val 20%)
   long data_seed = 2027;                    // SynthKITTI seed

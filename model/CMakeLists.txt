@@ -57,6 +57,8 @@ add_library(voxeld_net STATIC
   net/vfe.cpp
   net/inference.cpp
   net/trainer.cpp
+  net/train_data.cpp
+  net/train_plots.cpp
   net/sparse_ops.cpp
   net/train_kernels.cpp
   net/roi_head.cpp

@@ -143,3 +143,7 @@ endforeach()
 # The README's server examples, run as written against the real server.
 add_test(NAME readme.server_examples COMMAND bash ${CMAKE_CURRENT_SOURCE_DIR}/integration/readme_examples.sh)
 set_tests_properties(readme.server_examples PROPERTIES LABELS integration SKIP_RETURN_CODE 77 TIMEOUT 600)
+
+# The layers of model/ point down only (scripts/check-layers.sh).
+add_test(NAME layers.point_down COMMAND bash ${PROJECT_SOURCE_DIR}/scripts/check-layers.sh)
+set_tests_properties(layers.point_down PROPERTIES LABELS unit)

@@ -7,7 +7,7 @@
 
 #include "kitti/camera_geometry.h"
 #include "kitti/label.h"
-#include "net/detector.h"
+#include "detector/detection.h"
 
 namespace voxeld {
 

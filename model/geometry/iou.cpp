@@ -155,6 +155,15 @@ Eigen::MatrixXd iou_3d_matrix(const std::vector<Box3D>& a, const std::vector<Box
   return pairwise(a, b, iou_3d_unchecked);
 }
 
+double iou_2d(const Box2D& a, const Box2D& b) {
+  const double iw = std::min(a.x2, b.x2) - std::max(a.x1, b.x1);
+  const double ih = std::min(a.y2, b.y2) - std::max(a.y1, b.y1);
+  if (iw <= 0 || ih <= 0) return 0.0;
+  const double inter = iw * ih;
+  const double uni = a.area() + b.area() - inter;
+  return uni > 0 ? inter / uni : 0.0;
+}
+
 Eigen::MatrixXd iou_2d_matrix(const std::vector<Box2D>& a, const std::vector<Box2D>& b) {
   Eigen::MatrixXd out(static_cast<Eigen::Index>(a.size()), static_cast<Eigen::Index>(b.size()));
   for (size_t i = 0; i < a.size(); ++i)

@@ -5,8 +5,8 @@
 #include <Eigen/Core>
 #include <vector>
 
+#include "geometry/box2d.h"
 #include "geometry/box3d.h"
-#include "kitti/label.h"
 
 namespace voxeld {
 

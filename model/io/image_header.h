@@ -6,9 +6,13 @@
 #include <string>
 #include <string_view>
 
-#include "kitti/camera_geometry.h"  // ImageSize
-
 namespace voxeld {
+
+// An image's size in pixels.
+struct ImageSize {
+  int width = 0;
+  int height = 0;
+};
 
 constexpr int kMaxImageSide = 4096;  // pixels, either side: KITTI's camera images are 1242 x 375
 

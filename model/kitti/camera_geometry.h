@@ -5,16 +5,12 @@
 #include <optional>
 
 #include "geometry/box3d.h"
+#include "io/image_header.h"  // ImageSize
 #include "io/point_cloud.h"
 #include "kitti/calib.h"
 #include "kitti/label.h"
 
 namespace voxeld {
-
-struct ImageSize {
-  int width = 0;
-  int height = 0;
-};
 
 // The left colour camera's image size in KITTI's recordings (and SynthKITTI's): used only for a frame that ships
 // no image, whose real size cannot be read from its PNG header.

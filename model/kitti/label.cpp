@@ -8,15 +8,6 @@
 
 namespace voxeld {
 
-double iou_2d(const Box2D& a, const Box2D& b) {
-  const double iw = std::min(a.x2, b.x2) - std::max(a.x1, b.x1);
-  const double ih = std::min(a.y2, b.y2) - std::max(a.y1, b.y1);
-  if (iw <= 0 || ih <= 0) return 0.0;
-  const double inter = iw * ih;
-  const double uni = a.area() + b.area() - inter;
-  return uni > 0 ? inter / uni : 0.0;
-}
-
 const std::vector<std::string>& kitti_class_names() {
   static const std::vector<std::string> kNames = {"Car",     "Van",  "Truck", "Pedestrian", "Person_sitting",
                                                   "Cyclist", "Tram", "Misc",  "DontCare"};

@@ -8,16 +8,9 @@
 #include <string_view>
 #include <vector>
 
+#include "geometry/box2d.h"
+
 namespace voxeld {
-
-struct Box2D {
-  double x1 = 0, y1 = 0, x2 = 0, y2 = 0;  // left, top, right, bottom in pixels
-  double width() const { return x2 - x1; }
-  double height() const { return y2 - y1; }
-  double area() const { return width() > 0 && height() > 0 ? width() * height() : 0.0; }
-};
-
-double iou_2d(const Box2D& a, const Box2D& b);
 
 // A box in the rectified camera frame, as a KITTI label describes it.
 struct CameraBox {

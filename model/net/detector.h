@@ -11,27 +11,13 @@
 #include <vector>
 
 #include "detector/config.h"
+#include "detector/detection.h"
 #include "detector/targets.h"
 #include "io/point_cloud.h"
 
 namespace voxeld {
 
 struct CheckpointArchive;  // io/torch_pickle.h
-
-struct Detection {
-  Box3D box;  // LiDAR frame
-  int class_index = 0;
-  std::string label;  // KITTI class name
-  float score = 0;
-};
-
-// A post-processing box as a detection (the config names its class), and back.
-inline Detection detection_of(const ScoredBox& b, const DetectorConfig& c) {
-  return {b.box, b.class_index, c.classes[static_cast<size_t>(b.class_index)].name, b.score};
-}
-inline ScoredBox scored_box_of(const Detection& d) {
-  return {d.box, d.score, d.class_index};
-}
 
 // Milliseconds spent in each stage of one detect() call; roi_head is 0 without a second stage. postprocess holds
 // the decoding and NMS of both stages (proposals and final boxes).

@@ -5,11 +5,14 @@
 #include <array>
 #include <atomic>
 #include <chrono>
+#include <cstring>
 #include <filesystem>
 #include <fstream>
+#include <iomanip>
 #include <nlohmann/json.hpp>
 #include <thread>
 
+#include "common/text.h"
 #include "support/server_process.h"
 #include "support/test_support.h"
 
@@ -102,6 +105,35 @@ TEST_F(Client, DetectsModelsAndHealth) {
                  "/training/image_2/000000.png --format png --view camera --out " + dir_.file("pics"));
   ASSERT_EQ(r.exit_code, 0) << r.err;
   EXPECT_TRUE(fs::file_size(dir_.file("pics/000000.png")) > 1000);
+
+  // A person's forms: a table a detection a line, `models` alone lists; and a PCD cloud, which the server reads too.
+  r = run_client(url_ + " detect " + cloud + " --format table");
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  EXPECT_NE(r.out.find("CLASS"), std::string::npos) << r.out;
+  EXPECT_NE(r.out.find("  Car "), std::string::npos) << r.out;
+  r = run_client(url_ + " models");
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  EXPECT_NE(json::parse(r.out)["available"].dump().find("cpu_default.ckpt"), std::string::npos) << r.out;
+  {
+    const std::string bytes = text::read_file(cloud);
+    const size_t n = bytes.size() / 16;
+    std::ofstream pcd(dir_.file("cloud.pcd"));
+    pcd << std::setprecision(9);  // every float exactly
+    pcd << "VERSION 0.7\nFIELDS x y z intensity\nSIZE 4 4 4 4\nTYPE F F F F\nCOUNT 1 1 1 1\nWIDTH " << n
+        << "\nHEIGHT 1\nVIEWPOINT 0 0 0 1 0 0 0\nPOINTS " << n << "\nDATA ascii\n";
+    for (size_t i = 0; i < n; ++i) {
+      float p[4];
+      std::memcpy(p, bytes.data() + 16 * i, 16);
+      pcd << p[0] << " " << p[1] << " " << p[2] << " " << p[3] << "\n";
+    }
+  }
+  r = run_client(url_ + " detect " + cloud);
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  const size_t from_bin = json::parse(r.out)["detections"].size();
+  EXPECT_GT(from_bin, 0u);
+  r = run_client(url_ + " detect " + dir_.file("cloud.pcd"));
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  EXPECT_EQ(json::parse(r.out)["detections"].size(), from_bin) << r.out;
 
   r = run_client(url_ + " health");
   EXPECT_EQ(r.exit_code, 0);

@@ -400,5 +400,59 @@ TEST_F(Hardening3, AThreadLimitRefusesConnectionsAndNeverHangs) {
   EXPECT_TRUE(WIFEXITED(status) || WIFSIGNALED(status));
 }
 
+long vm_peak_kib(pid_t pid) {
+  std::ifstream in("/proc/" + std::to_string(pid) + "/status");
+  for (std::string line; std::getline(in, line);)
+    if (line.rfind("VmPeak:", 0) == 0) return std::stol(line.substr(7));
+  return 0;
+}
+
+// 10 (memory pressure): under an address-space limit a body the server cannot hold is a 503 with Retry-After (it
+// was a 500 std::bad_alloc), and the server goes on answering and detecting.
+TEST_F(Hardening3, UnderAMemoryLimitABodyTooBigToHoldIs503) {
+  long peak = 0;
+  {
+    auto probe = serve();
+    peak = vm_peak_kib(probe->pid());
+  }
+  ASSERT_GT(peak, 0);
+  // Room for the server as it starts and answers, not for a 768 MB body (its string grows to 1 GiB).
+  const rlim_t limit = static_cast<rlim_t>(peak + 400 * 1024) * 1024;
+  auto server = serve({"--max-body-mb", "1024", "--memory-budget-mb", "8192"}, [limit] {
+    rlimit l{limit, limit};
+    if (setrlimit(RLIMIT_AS, &l) != 0) _exit(125);
+  });
+  const size_t length = 768u << 20;
+  RawConnection upload(server->port());
+  ASSERT_TRUE(upload.send_text("POST /v1/detect HTTP/1.1\r\nHost: x\r\nContent-Type: application/octet-stream\r\n"
+                               "Content-Length: " +
+                               std::to_string(length) + "\r\n\r\n"));
+  const std::string zeros(16u << 20, '\0');
+  for (size_t sent = 0; sent < length;) {
+    const size_t n = upload.send_within(zeros.substr(0, std::min(zeros.size(), length - sent)), 5);
+    if (n == 0) break;
+    sent += n;
+  }
+  const std::string said = upload.read_response(10);
+  EXPECT_EQ(status_of(said), 503) << said.substr(0, 400);
+  EXPECT_NE(said.find("Retry-After"), std::string::npos) << said.substr(0, 400);
+  EXPECT_NE(said.find("out of memory"), std::string::npos) << said.substr(0, 400);
+  bool answered = false;
+  for (int attempt = 0; attempt < 10 && !answered; ++attempt) {
+    answered = healthy(server->port());
+    if (!answered) std::this_thread::sleep_for(std::chrono::milliseconds(300));
+  }
+  EXPECT_TRUE(answered);
+  std::string cloud(16 * 1000, '\0');
+  for (int i = 0; i < 1000; ++i) {
+    const float p[4] = {10.0f + static_cast<float>(i % 20), -5.0f + static_cast<float>(i % 10), -1.0f, 0.5f};
+    std::memcpy(cloud.data() + 16 * i, p, 16);
+  }
+  httplib::Client c = server->client();
+  const auto detect = c.Post("/v1/detect", cloud, "application/octet-stream");
+  ASSERT_TRUE(detect);
+  EXPECT_EQ(detect->status, 200) << detect->body;
+}
+
 }  // namespace
 }  // namespace voxeld
