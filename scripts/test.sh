@@ -13,7 +13,10 @@ clang-format --dry-run -Werror $files
 echo "clang-format: $(echo "$files" | wc -w) files clean"
 
 echo "== Release: unit and integration tests"
-ctest --test-dir build/release --output-on-failure -j "$(nproc)"
+start=$(date +%s)
+ctest --test-dir build/release --output-on-failure -j "$(nproc)" 2>&1 | tee build/release/ctest.log
+[ "${PIPESTATUS[0]}" -eq 0 ] || exit 1
+release_seconds=$(($(date +%s) - start))
 
 echo "== AddressSanitizer + UBSan: unit tests"
 if [ ! -f build/asan/build.ninja ]; then
@@ -27,3 +30,7 @@ ctest --test-dir build/asan --output-on-failure -j "$(nproc)" -L unit
 
 echo "== libFuzzer (clang 14, ASan + UBSan): every regression input, then 20 s a target"
 bash scripts/fuzz.sh 20
+
+echo "== The ten slowest tests (Release ctest, $release_seconds s in all)"
+grep -E "Test +#[0-9]+: " build/release/ctest.log | sed -E 's/.*Test +#[0-9]+: ([^ ]+) .* ([0-9.]+) sec$/\2 \1/' |
+  sort -rn | head -10 | awk '{printf "%8.1f s  %s\n", $1, $2}'

@@ -107,6 +107,13 @@ if(VOXELD_BUILD_BENCH)
                                                         VOXELD_BINARY="$<TARGET_FILE:voxeld>")
   target_link_libraries(voxeld_train_bench PRIVATE voxeld_warnings)
   add_dependencies(voxeld_train_bench voxeld)
+  # The long training checks (bench/long_checks.sh): GoogleTest assertions, run as a benchmark, not by ctest.
+  add_executable(voxeld_long_checks bench/long_checks.cpp)
+  target_include_directories(voxeld_long_checks PRIVATE ${CMAKE_CURRENT_SOURCE_DIR})
+  target_include_directories(voxeld_long_checks SYSTEM PRIVATE ${TORCH_INCLUDE_DIRS})
+  target_compile_definitions(voxeld_long_checks PRIVATE VOXELD_SHARED_DIR="${VOXELD_SHARED_DIR}"
+                                                        VOXELD_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
+  target_link_libraries(voxeld_long_checks PRIVATE voxeld_net voxeld_warnings GTest::gtest_main ${TORCH_LIBRARIES})
   # Not in the `bench` target: it runs for half an hour (VOXELD_SOAK_MINUTES).
   add_executable(voxeld_soak_bench bench/soak_bench.cpp)
   target_include_directories(voxeld_soak_bench PRIVATE ${CMAKE_CURRENT_SOURCE_DIR})
@@ -147,3 +154,9 @@ set_tests_properties(readme.server_examples PROPERTIES LABELS integration SKIP_R
 # The layers of model/ point down only (scripts/check-layers.sh).
 add_test(NAME layers.point_down COMMAND bash ${PROJECT_SOURCE_DIR}/scripts/check-layers.sh)
 set_tests_properties(layers.point_down PROPERTIES LABELS unit)
+
+# The README's first screen as written (a simulated frame: no ../shared needed), and the docs' rules.
+add_test(NAME readme.quickstart COMMAND bash ${CMAKE_CURRENT_SOURCE_DIR}/integration/quickstart.sh)
+set_tests_properties(readme.quickstart PROPERTIES LABELS integration TIMEOUT 300)
+add_test(NAME docs.commands_and_words COMMAND bash ${PROJECT_SOURCE_DIR}/scripts/check-docs.sh)
+set_tests_properties(docs.commands_and_words PROPERTIES LABELS unit)

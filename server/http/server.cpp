@@ -106,10 +106,12 @@ Server::Impl::Impl(const ServeOptions& o)
   j.max_queued = o.max_queued_jobs;
   j.job_threads = o.job_threads;
   j.device = o.device;
-  // A full or unwritable state disk must not keep detection down: the server starts without jobs and says so.
+  // A full state disk must not keep detection down: the server starts without jobs and says so. (A damaged job
+  // database is still an error at start: the records it holds must not be silently set aside.)
   try {
     jobs = std::make_unique<jobs::JobManager>(j);
   } catch (const Error& e) {
+    if (e.kind() != Error::Kind::StorageFull) throw;
     jobs_error = e.what();
     std::fprintf(stderr, "voxeld: jobs are unavailable, serving detections only: %s\n", e.what());
   }

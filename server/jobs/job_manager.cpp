@@ -113,7 +113,7 @@ JobManager::JobManager(const JobManagerOptions& given)
     : options_(absolute_paths(given)), store_([&] {
         std::error_code ec;
         fs::create_directories(fs::path(options_.state_dir) / "jobs", ec);
-        if (ec) throw io_error(options_.state_dir + ": cannot create the state directory: " + ec.message());
+        if (ec) throw write_error(options_.state_dir + ": cannot create the state directory", ec.value());
         const fs::path db = fs::path(options_.state_dir) / "jobs.sqlite";
         warn_of_lost_records(db, fs::path(options_.state_dir) / "jobs");
         return db.string();

@@ -145,7 +145,12 @@ JobStore::JobStore(const std::string& path) : path_(path) {
   if (sqlite3_exec(db_, schema, nullptr, nullptr, &message) != SQLITE_OK) {
     const std::string why = message ? message : "unknown";
     sqlite3_free(message);
+    // A disk that takes no write (full, a quota, a file-size limit: SQLite says FULL or IOERR) is storage_full,
+    // which the server survives without jobs; a damaged file stays an error at start.
+    const int code = sqlite3_errcode(db_);
     sqlite3_close(db_);
+    if (code == SQLITE_FULL || code == SQLITE_IOERR)
+      throw storage_full(path + ": cannot create the job schema: " + why);
     throw io_error(path + ": cannot create the job schema: " + why);
   }
 }

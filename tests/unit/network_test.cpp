@@ -26,12 +26,6 @@
 namespace voxeld {
 namespace {
 
-// The end-to-end run: frames, epochs, and the moderate car BEV AP40 (lenient set, IoU 0.5) it must beat on the
-// 20 held-out frames. Measured: 66.9 after these 4 epochs (9.7 at IoU 0.7); an untrained network scores 0.
-constexpr int kEndToEndFrames = 100;
-constexpr int kEndToEndEpochs = 4;
-constexpr double kEndToEndMinBevAp40 = 30.0;
-
 double bce(double logit, double target) {
   const double p = 1 / (1 + std::exp(-logit));
   return -(target * std::log(p) + (1 - target) * std::log(1 - p));
@@ -370,40 +364,6 @@ TEST(Learning, TwoStageOverfitsOneRealFrame) {
   const auto again = Detector::load(dir.file("again.ckpt"))->detect(points);
   ASSERT_EQ(again.size(), refined.size());
   for (size_t i = 0; i < again.size(); ++i) EXPECT_FLOAT_EQ(again[i].score, refined[i].score);
-}
-
-// End to end in a few minutes: SynthKITTI written to disk, the CPU default trained on it, then scored on frames
-// it never saw. A network that learned nothing scores 0.
-TEST(Learning, TrainsOnSynthKittiToARealAp) {
-  set_compute_threads(2);
-  testing::TempDir dir;
-  sim::SynthOptions synth;
-  synth.out_dir = dir.file("synth");
-  synth.frames = kEndToEndFrames;
-  synth.seed = 404;
-  synth.images = false;
-  sim::write_dataset(synth);
-  TrainOptions o;
-  o.config = load_config("cpu_default");
-  o.config.epochs = kEndToEndEpochs;
-  o.train = {{dir.file("synth"), "train", 0}};
-  o.out_dir = dir.file("run");
-  o.checkpoint_minutes = 1000;
-  const TrainResult r = train_detector(o);
-  ASSERT_EQ(r.epochs.size(), static_cast<size_t>(kEndToEndEpochs));
-  EXPECT_LT(r.epochs.back().train_loss, r.epochs.front().train_loss);
-  auto detector = Detector::load(r.checkpoint);
-  const Validation v = validate_detector(*detector, {{dir.file("synth"), "val", 0}});
-  const auto& car = v.result.classes.at(0);
-  const auto& lenient = v.lenient.classes.at(0);
-  const double bev = lenient.curves[static_cast<size_t>(eval::Metric::Bev)][1].ap40;
-  RecordProperty("lenient_car_bev_ap40_moderate", std::to_string(bev));
-  RecordProperty("car_bev_ap40_moderate", std::to_string(car.curves[static_cast<size_t>(eval::Metric::Bev)][1].ap40));
-  RecordProperty("car_3d_ap40_moderate", std::to_string(car.curves[static_cast<size_t>(eval::Metric::ThreeD)][1].ap40));
-  std::printf("end to end: Car moderate BEV AP40 %.2f at IoU 0.5, %.2f at 0.7; 3D AP40 %.2f at 0.7\n", bev,
-              car.curves[static_cast<size_t>(eval::Metric::Bev)][1].ap40,
-              car.curves[static_cast<size_t>(eval::Metric::ThreeD)][1].ap40);
-  EXPECT_GT(bev, kEndToEndMinBevAp40);
 }
 
 }  // namespace

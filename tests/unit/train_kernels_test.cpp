@@ -18,6 +18,7 @@
 #include "sim/synth_kitti.h"
 #include "support/sparse_volume_support.h"
 #include "support/test_support.h"
+#include "support/train_checks.h"
 
 namespace voxeld::net {
 namespace {
@@ -311,83 +312,56 @@ TEST(TrainKernels, DenseMiddleGradientsOnRealFramesEqualTheReference) {
   expect_same_gradients(detector, batch, true, "cpu_default_roi with the Conv3D middle, first stage alone");
 }
 
-// 50 steps of `voxeld train`'s loop on 4 SynthKITTI frames from the same start (the committed cpu_default_roi, as
-// the served recipe starts) and seed, through the reference and through the fused path: each step's loss, path by
-// path.
-std::vector<std::vector<double>> fifty_step_losses(bool float64) {
-  testing::TempDir dir;
-  sim::SynthOptions synth;
-  synth.out_dir = dir.file("synth");
-  synth.frames = 4;
-  synth.seed = 3;
-  synth.images = false;
-  sim::write_dataset(synth);
-  std::vector<std::vector<double>> losses;
-  for (const bool reference : {true, false}) {
-    TrainOptions o;
-    o.config = load_config("cpu_default_roi");
-    o.config.epochs = 25;
-    o.config.batch_size = 2;
-    o.train = {{dir.file("synth"), "all", 0}};
-    o.out_dir = dir.file(reference ? "reference" : "fused");
-    o.seed = 11;
-    o.checkpoint_minutes = 600;
-    o.reference = reference;
-    o.float64 = float64;
-    o.init = zoo("cpu_default_roi");
-    const TrainResult r = train_detector(o);
-    EXPECT_EQ(r.step_losses.size(), 50u);
-    losses.push_back(r.step_losses);
-  }
-  return losses;
-}
+// 12 steps of the training loop, reference and fused path from the same start (support/train_checks.h); the
+// benchmarks run the same checks over 50 (tests/bench/long_checks.cpp), where the bar was set.
+constexpr size_t kSteps = 12;
 
-// The bar, in float64: every one of the 50 steps' losses within 1e-3 of the reference's. The fused path
-// runs its own kernels (their float64 instances: the same code as float32's, not cloned), its own backward passes,
-// rulebooks and RoI query; in float64 their rounding (~1e-16) stays far below the bar after the 50 AdamW steps'
-// growth and below where a sampled RoI or a proposal's rank could flip.
-TEST(TrainKernels, FiftyTrainingStepsInFloat64GiveTheReferenceLossesAtEveryStep) {
+// In float64: every step's loss within 1e-3 of the reference's. The fused path runs its own kernels (their float64
+// instances: the same code as float32's, not cloned), its own backward passes, rulebooks and RoI query; in float64
+// their rounding (~1e-16) stays far below the bar and below where a sampled RoI or a proposal's rank could flip.
+TEST(TrainKernels, TrainingStepsInFloat64GiveTheReferenceLossesAtEveryStep) {
   set_compute_threads(2);
-  const auto losses = fifty_step_losses(true);
+  const auto losses = testing::step_losses_both_paths(static_cast<int>(kSteps), true);
   ASSERT_EQ(losses.size(), 2u);
-  ASSERT_EQ(losses[0].size(), 50u);
-  ASSERT_EQ(losses[1].size(), 50u);
+  ASSERT_EQ(losses[0].size(), kSteps);
+  ASSERT_EQ(losses[1].size(), kSteps);
   double worst = 0;
-  for (size_t s = 0; s < 50; ++s) {
+  for (size_t s = 0; s < kSteps; ++s) {
     EXPECT_NEAR(losses[1][s], losses[0][s], 1e-3) << "step " << s + 1;
     worst = std::max(worst, std::abs(losses[1][s] - losses[0][s]));
   }
-  // The loss moves over the 50 steps: agreement is not two runs that never learned. And the paths compute
-  // differently (a fused path that fell back to the reference modules would agree to the last bit).
-  EXPECT_LT(losses[0][49], losses[0][0]);
+  // The loss moves: agreement is not two runs that never learned. And the paths compute differently (a fused path
+  // that fell back to the reference modules would agree to the last bit).
+  EXPECT_LT(losses[0][kSteps - 1], losses[0][0]);
   EXPECT_GT(worst, 0.0);
-  std::printf("50 steps in float64: loss %.4f -> %.4f; every step within %.2e of the reference\n", losses[0][0],
-              losses[0][49], worst);
+  std::printf("%zu steps in float64: loss %.4f -> %.4f; every step within %.2e of the reference\n", kSteps,
+              losses[0][0], losses[0][kSteps - 1], worst);
 }
 
-// The same in float32, as training runs. The reference does not repeat itself to 1e-3 over 50 steps: run on 1
+// The same in float32, as training runs. The reference does not repeat itself to 1e-3 over many steps: run on 1
 // thread instead of 2 (other GEMM blockings) its loss moved 2.5e-4 at step 1 and 1.4e-3 by step 10 (voxeld train
 // --reference on 4 SynthKITTI frames, losses.csv), as a RoI sampled on one side of an IoU threshold or a proposal's
 // rank flips. And its VFE's float32 BatchNorm is 2e-2 off float64 where the fused path's is 1e-5 (above): with the
 // kernels alone the first 5 steps agreed within 1.6e-4, with the VFE's points path as well within 3.9e-3. So: each of
-// the first 5 steps within 5e-3, and the mean loss of the 50 within 1%.
-TEST(TrainKernels, FiftyTrainingStepsGiveTheReferenceLosses) {
+// the first 5 steps within 5e-3, and the mean loss within 1%.
+TEST(TrainKernels, TrainingStepsGiveTheReferenceLosses) {
   set_compute_threads(2);
-  const auto losses = fifty_step_losses(false);
+  const auto losses = testing::step_losses_both_paths(static_cast<int>(kSteps), false);
   ASSERT_EQ(losses.size(), 2u);
-  ASSERT_EQ(losses[0].size(), 50u);
-  ASSERT_EQ(losses[1].size(), 50u);
+  ASSERT_EQ(losses[0].size(), kSteps);
+  ASSERT_EQ(losses[1].size(), kSteps);
   double worst = 0, mean_reference = 0, mean_fused = 0;
-  for (size_t s = 0; s < 50; ++s) {
+  for (size_t s = 0; s < kSteps; ++s) {
     if (s < 5) {
       EXPECT_NEAR(losses[1][s], losses[0][s], 5e-3) << "step " << s + 1;
       worst = std::max(worst, std::abs(losses[1][s] - losses[0][s]));
     }
-    mean_reference += losses[0][s] / 50, mean_fused += losses[1][s] / 50;
+    mean_reference += losses[0][s] / static_cast<double>(kSteps),
+        mean_fused += losses[1][s] / static_cast<double>(kSteps);
   }
   EXPECT_NEAR(mean_fused, mean_reference, 0.01 * mean_reference);
-  std::printf("50 steps: loss %.4f -> %.4f; steps 1-5 within %.2e of the reference; mean loss %.4f (reference %.4f)\n",
-              losses[0][0], losses[0][49], worst, mean_fused, mean_reference);
+  std::printf("%zu steps: loss %.4f -> %.4f; steps 1-5 within %.2e of the reference; mean loss %.4f (reference %.4f)\n",
+              kSteps, losses[0][0], losses[0][kSteps - 1], worst, mean_fused, mean_reference);
 }
 
 }  // namespace

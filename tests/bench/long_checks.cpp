@@ -1,0 +1,98 @@
+// The long training checks, run as benchmarks (tests/bench/long_checks.sh; not in the test command): each asserts
+// what the unit tests assert on shorter runs, at the length where its bar was set, and prints its figures.
+//   - end to end: SynthKITTI written to disk (100 frames), the CPU default trained on it for 4 epochs, then scored
+//     on the 20 frames it never saw: the moderate car BEV AP40 at IoU 0.5 must pass 30 (an untrained network
+//     scores 0);
+//   - 50 training steps through the fused path give the reference path's losses: in float64 every step within
+//     1e-3, in float32 the first 5 within 5e-3 and the mean within 1% (tests/unit/train_kernels_test.cpp runs 12).
+#include <gtest/gtest.h>
+
+#include <algorithm>
+#include <cmath>
+#include <cstdio>
+
+#include "eval/kitti_eval.h"
+#include "net/detector.h"
+#include "net/stages.h"
+#include "support/train_checks.h"
+
+namespace voxeld {
+namespace {
+
+constexpr int kEndToEndFrames = 100;
+constexpr int kEndToEndEpochs = 4;
+constexpr double kEndToEndMinBevAp40 = 30.0;
+
+TEST(LongChecks, TrainsOnSynthKittiToAnAp) {
+  set_compute_threads(2);
+  testing::TempDir dir;
+  sim::SynthOptions synth;
+  synth.out_dir = dir.file("synth");
+  synth.frames = kEndToEndFrames;
+  synth.seed = 404;
+  synth.images = false;
+  sim::write_dataset(synth);
+  TrainOptions o;
+  o.config = load_config("cpu_default");
+  o.config.epochs = kEndToEndEpochs;
+  o.train = {{dir.file("synth"), "train", 0}};
+  o.out_dir = dir.file("run");
+  o.checkpoint_minutes = 1000;
+  const TrainResult r = train_detector(o);
+  ASSERT_EQ(r.epochs.size(), static_cast<size_t>(kEndToEndEpochs));
+  EXPECT_LT(r.epochs.back().train_loss, r.epochs.front().train_loss);
+  auto detector = Detector::load(r.checkpoint);
+  const Validation v = validate_detector(*detector, {{dir.file("synth"), "val", 0}});
+  const auto& car = v.result.classes.at(0);
+  const double bev = v.lenient.classes.at(0).curves[static_cast<size_t>(eval::Metric::Bev)][1].ap40;
+  std::printf(
+      "end to end (%.0f s): Car moderate BEV AP40 %.2f at IoU 0.5 (bar %.0f, x%.2f), %.2f at 0.7; 3D AP40 "
+      "%.2f at 0.7\n",
+      r.seconds, bev, kEndToEndMinBevAp40, bev / kEndToEndMinBevAp40,
+      car.curves[static_cast<size_t>(eval::Metric::Bev)][1].ap40,
+      car.curves[static_cast<size_t>(eval::Metric::ThreeD)][1].ap40);
+  EXPECT_GT(bev, kEndToEndMinBevAp40);
+}
+
+TEST(LongChecks, FiftyStepsInFloat64GiveTheReferenceLossesAtEveryStep) {
+  set_compute_threads(2);
+  const auto losses = testing::step_losses_both_paths(50, true);
+  ASSERT_EQ(losses.size(), 2u);
+  ASSERT_EQ(losses[0].size(), 50u);
+  ASSERT_EQ(losses[1].size(), 50u);
+  double worst = 0;
+  for (size_t s = 0; s < 50; ++s) {
+    EXPECT_NEAR(losses[1][s], losses[0][s], 1e-3) << "step " << s + 1;
+    worst = std::max(worst, std::abs(losses[1][s] - losses[0][s]));
+  }
+  EXPECT_LT(losses[0][49], losses[0][0]);
+  EXPECT_GT(worst, 0.0);
+  std::printf(
+      "50 steps in float64: loss %.4f -> %.4f; every step within %.2e of the reference (bar 1e-3, x%.1f "
+      "below it)\n",
+      losses[0][0], losses[0][49], worst, 1e-3 / std::max(worst, 1e-300));
+}
+
+TEST(LongChecks, FiftyStepsGiveTheReferenceLosses) {
+  set_compute_threads(2);
+  const auto losses = testing::step_losses_both_paths(50, false);
+  ASSERT_EQ(losses.size(), 2u);
+  ASSERT_EQ(losses[0].size(), 50u);
+  ASSERT_EQ(losses[1].size(), 50u);
+  double worst = 0, mean_reference = 0, mean_fused = 0;
+  for (size_t s = 0; s < 50; ++s) {
+    if (s < 5) {
+      EXPECT_NEAR(losses[1][s], losses[0][s], 5e-3) << "step " << s + 1;
+      worst = std::max(worst, std::abs(losses[1][s] - losses[0][s]));
+    }
+    mean_reference += losses[0][s] / 50, mean_fused += losses[1][s] / 50;
+  }
+  EXPECT_NEAR(mean_fused, mean_reference, 0.01 * mean_reference);
+  std::printf(
+      "50 steps: loss %.4f -> %.4f; steps 1-5 within %.2e of the reference; mean loss %.4f (reference %.4f, "
+      "ratio %.4f)\n",
+      losses[0][0], losses[0][49], worst, mean_fused, mean_reference, mean_fused / mean_reference);
+}
+
+}  // namespace
+}  // namespace voxeld
