@@ -246,7 +246,9 @@ void ConnectionGuard::watchdog() {
       // Headers are read in the Headers phase, and a kept-alive connection's next ones while in Writing.
       if ((c->phase == Phase::Headers || c->phase == Phase::Writing) && inode_of(c->fd) == inode) {
         const uint64_t sent = bytes_received(c->fd) - c->received_at_phase;
-        const uint64_t allowed = options_.max_header_bytes + (c->phase == Phase::Writing ? (4u << 20) : 0);
+        // What a body sent right behind the headers can add before httplib reads it is bounded by the socket's
+        // receive buffer (Linux grows it to 6 MiB); a flood of headers, which httplib reads as it comes, is not.
+        const uint64_t allowed = options_.max_header_bytes + (8u << 20);
         if (sent > allowed) {
           if (c->phase == Phase::Headers) {
             const std::string answer = wire_response(

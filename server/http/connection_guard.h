@@ -38,8 +38,9 @@ struct ConnectionGuardOptions {
   int max_connections = 256;
   double header_seconds = 10;
   double min_body_bytes_per_second = 256 * 1024;
-  // Bytes a connection may send while its request line and headers are read (the kernel's count, TCP_INFO): past
-  // it the connection gets a 431 and is cut. 389 MB of headers were once read for 40 s and kept +690 MB.
+  // Request line and headers at most: the routes answer 431 past it once headers are read; while they are read,
+  // the kernel's count of bytes received (TCP_INFO) may pass it by 8 MiB (what a body behind them can add) before
+  // the connection gets a 431 and is cut. 389 MB of headers were once read for 40 s and kept +690 MB.
   size_t max_header_bytes = 64 * 1024;
 };
 

@@ -4,7 +4,8 @@
 //     on the 20 frames it never saw: the moderate car BEV AP40 at IoU 0.5 must pass 30 (an untrained network
 //     scores 0);
 //   - 50 training steps through the fused path give the reference path's losses: in float64 every step within
-//     1e-3, in float32 the first 5 within 5e-3 and the mean within 1% (tests/unit/train_kernels_test.cpp runs 12).
+//     1e-3, in float32 the first 5 within 5e-3 and the mean within 1% (tests/unit/train_kernels_test.cpp runs 12);
+//   - surround detection on every real full scan of ../shared (tests/unit/surround_test.cpp takes every other).
 #include <gtest/gtest.h>
 
 #include <algorithm>
@@ -14,6 +15,7 @@
 #include "eval/kitti_eval.h"
 #include "net/detector.h"
 #include "net/stages.h"
+#include "support/surround_check.h"
 #include "support/train_checks.h"
 
 namespace voxeld {
@@ -92,6 +94,11 @@ TEST(LongChecks, FiftyStepsGiveTheReferenceLosses) {
       "50 steps: loss %.4f -> %.4f; steps 1-5 within %.2e of the reference; mean loss %.4f (reference %.4f, "
       "ratio %.4f)\n",
       losses[0][0], losses[0][49], worst, mean_fused, mean_reference, mean_fused / mean_reference);
+}
+
+// Surround detection on every real full scan of ../shared (the unit test takes every other one).
+TEST(LongChecks, SurroundOnEveryRealScan) {
+  testing::check_surround_on_real_scans(1);
 }
 
 }  // namespace

@@ -15,6 +15,7 @@
 #include <filesystem>
 #include <fstream>
 #include <nlohmann/json.hpp>
+#include <random>
 #include <thread>
 
 #include "io/torch_pickle.h"
@@ -400,6 +401,117 @@ TEST_F(Hardening3, AThreadLimitRefusesConnectionsAndNeverHangs) {
   EXPECT_TRUE(WIFEXITED(status) || WIFSIGNALED(status));
 }
 
+// 6: a fov=full request counts as 4 detections in the queue and the test-time flip as 2, so 16 of them can no longer
+// hold a front request for a minute: with the worker busy and --queue 4, one fov=full request fills the queue.
+TEST_F(Hardening3, FullFieldOfViewAndTheFlipCountAsSeveralDetectionsInTheQueue) {
+  auto server = serve({"--queue", "4"});
+  std::string big(16u * 1000000, '\0');  // a million points over the whole range: seconds of work all around
+  std::mt19937 rng(45);
+  std::uniform_real_distribution<float> x(-70, 70), y(-40, 40), z(-3, 1);
+  for (size_t i = 0; i < 1000000; ++i) {
+    const float p[4] = {x(rng), y(rng), z(rng), 0.5f};
+    std::memcpy(big.data() + 16 * i, p, 16);
+  }
+  std::thread busy([&] {
+    httplib::Client c = server->client();
+    const auto r = c.Post("/v1/detect?fov=full&test_time_flip=true", big, "application/octet-stream");
+    EXPECT_TRUE(r && r->status == 200) << (r ? r->body.substr(0, 300) : "no answer");
+  });
+  std::this_thread::sleep_for(std::chrono::milliseconds(1500));  // the worker has taken it
+  const std::string small = big.substr(0, 16 * 1000);
+  std::thread queued([&] {
+    httplib::Client c = server->client();
+    const auto r = c.Post("/v1/detect?fov=full", small, "application/octet-stream");
+    EXPECT_TRUE(r && r->status == 200) << (r ? r->body.substr(0, 300) : "no answer");
+  });
+  std::this_thread::sleep_for(std::chrono::milliseconds(500));
+  httplib::Client c = server->client();
+  const auto front = c.Post("/v1/detect", small, "application/octet-stream");
+  ASSERT_TRUE(front);
+  EXPECT_EQ(front->status, 503) << front->body;
+  EXPECT_NE(message_of(front).find("4 of 4 detections waiting; this request counts as 1"), std::string::npos)
+      << front->body;
+  EXPECT_TRUE(healthy(server->port()));
+  busy.join();
+  queued.join();
+  // The queue empty again: a front request is answered.
+  const auto after = c.Post("/v1/detect", small, "application/octet-stream");
+  ASSERT_TRUE(after);
+  EXPECT_EQ(after->status, 200) << after->body;
+}
+
+// 4 (lists and disk): an eval job naming a million classes is a 400 at once (it cost 17.5 s and made every GET
+// /v1/jobs 21 MB), and a train job whose SynthKITTI sets would not fit the state disk is a 507 at submit.
+TEST_F(Hardening3, JobListsAreBoundedAndTheirDiskIsCheckedAtSubmit) {
+  auto server = serve();
+  httplib::Client c = server->client();
+  json classes = json::array();
+  for (int i = 0; i < 1000000; ++i) classes.push_back("Car");
+  const auto start = std::chrono::steady_clock::now();
+  const auto eval = c.Post(
+      "/v1/jobs", kAuth,
+      json({{"kind", "eval"}, {"data", {{"synthkitti", {{"frames", 4}, {"seed", 1}}}}}, {"classes", classes}}).dump(),
+      "application/json");
+  ASSERT_TRUE(eval);
+  EXPECT_EQ(eval->status, 400) << eval->body.substr(0, 300);
+  EXPECT_NE(message_of(eval).find("classes lists 1000000 names; at most 8"), std::string::npos);
+  EXPECT_LT(std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count(), 10);
+  // 64 SynthKITTI sets of 20,000 frames: about 2.5 TB.
+  json data = json::array();
+  for (int seed = 0; seed < 64; ++seed) data.push_back({{"synthkitti", {{"frames", 20000}, {"seed", seed}}}});
+  const auto train =
+      c.Post("/v1/jobs", kAuth, json({{"kind", "train"}, {"config", "cpu_default"}, {"data", data}}).dump(),
+             "application/json");
+  ASSERT_TRUE(train);
+  EXPECT_EQ(train->status, 507) << train->body.substr(0, 300);
+  EXPECT_NE(message_of(train).find("the job would write about"), std::string::npos) << train->body;
+  data.push_back(data[0]);
+  const auto long_list =
+      c.Post("/v1/jobs", kAuth, json({{"kind", "train"}, {"config", "cpu_default"}, {"data", data}}).dump(),
+             "application/json");
+  ASSERT_TRUE(long_list);
+  EXPECT_EQ(long_list->status, 400) << long_list->body.substr(0, 300);
+  EXPECT_NE(message_of(long_list).find("data lists 65 datasets; at most 64"), std::string::npos);
+  const auto jobs = c.Get("/v1/jobs", kAuth);
+  ASSERT_TRUE(jobs && jobs->status == 200);
+  EXPECT_TRUE(json::parse(jobs->body)["jobs"].empty()) << "a refused job was stored";
+}
+
+// 4 (images): a camera picture is reserved from its header (16 bytes a pixel) before it is decoded: 4096 x 4096
+// is 256 MiB, past a 200 MiB budget: a 503; a KITTI-sized picture draws.
+TEST_F(Hardening3, CameraPicturesAreReservedBeforeTheyAreDecoded) {
+  const auto sim =
+      testing::run_command(VOXELD_BINARY, "simulate --out " + dir_.file("synth") + " --frames 1 --seed 45");
+  ASSERT_EQ(sim.exit_code, 0) << sim.output;
+  auto server = serve({"--memory-budget-mb", "200"});
+  httplib::Client c = server->client();
+  const std::string frame = dir_.file("synth/training/");
+  const auto post = [&](const std::string& image) {
+    const httplib::MultipartFormDataItems parts = {
+        {"cloud", text::read_file(frame + "velodyne/000000.bin"), "000000.bin", "application/octet-stream"},
+        {"calib", text::read_file(frame + "calib/000000.txt"), "000000.txt", "text/plain"},
+        {"image", image, "000000.png", "image/png"}};
+    return c.Post("/v1/detect?format=png&view=camera", parts);
+  };
+  // A PNG's signature and IHDR (4096 x 4096, 8-bit RGB): all the reservation reads.
+  std::string ihdr = "IHDR";
+  for (const uint32_t v : {4096u, 4096u}) ihdr += std::string{char(v >> 24), char(v >> 16), char(v >> 8), char(v)};
+  ihdr += std::string("\x08\x02\x00\x00\x00", 5);
+  const uint32_t crc = static_cast<uint32_t>(crc32(0, reinterpret_cast<const Bytef*>(ihdr.data()), 17));
+  const std::string big = std::string("\x89PNG\r\n\x1a\n", 8) + std::string("\x00\x00\x00\x0d", 4) + ihdr +
+                          std::string{char(crc >> 24), char(crc >> 16), char(crc >> 8), char(crc)};
+  const auto refused = post(big);
+  ASSERT_TRUE(refused);
+  EXPECT_EQ(refused->status, 503) << refused->body.substr(0, 300);
+  EXPECT_NE(message_of(refused).find("a camera picture of 4096 x 4096 needs 256 MiB"), std::string::npos)
+      << refused->body;
+  EXPECT_FALSE(refused->get_header_value("Retry-After").empty());
+  const auto drawn = post(text::read_file(frame + "image_2/000000.png"));
+  ASSERT_TRUE(drawn);
+  EXPECT_EQ(drawn->status, 200) << drawn->body.substr(0, 300);
+  EXPECT_EQ(drawn->get_header_value("Content-Type"), "image/png");
+}
+
 long vm_peak_kib(pid_t pid) {
   std::ifstream in("/proc/" + std::to_string(pid) + "/status");
   for (std::string line; std::getline(in, line);)
@@ -424,9 +536,10 @@ TEST_F(Hardening3, UnderAMemoryLimitABodyTooBigToHoldIs503) {
   });
   const size_t length = 768u << 20;
   RawConnection upload(server->port());
-  ASSERT_TRUE(upload.send_text("POST /v1/detect HTTP/1.1\r\nHost: x\r\nContent-Type: application/octet-stream\r\n"
-                               "Content-Length: " +
-                               std::to_string(length) + "\r\n\r\n"));
+  ASSERT_TRUE(
+      upload.send_text("POST /v1/detect HTTP/1.1\r\nHost: x\r\nContent-Type: application/octet-stream\r\n"
+                       "Content-Length: " +
+                       std::to_string(length) + "\r\n\r\n"));
   const std::string zeros(16u << 20, '\0');
   for (size_t sent = 0; sent < length;) {
     const size_t n = upload.send_within(zeros.substr(0, std::min(zeros.size(), length - sent)), 5);

@@ -25,7 +25,8 @@ detect=${detect//localhost:8080/localhost:$port}
 out=$(cd "$work" && bash -euo pipefail -c "$detect")
 python3 - "$out" << 'PY'
 import json, sys
-answer = json.loads(sys.argv[1])
+text = sys.argv[1]
+answer = json.loads(text[text.index("\n{") + 1:] if not text.startswith("{") else text)  # after simulate's lines
 cars = [d for d in answer["detections"] if d["label"] == "Car"]
 assert cars, "no car in the quick start's answer: " + sys.argv[1][:400]
 assert all(len(d["box"]) == 7 for d in cars)

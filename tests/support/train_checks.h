@@ -2,6 +2,7 @@
 // same code, `steps` apart.
 #pragma once
 
+#include <atomic>
 #include <string>
 #include <vector>
 
@@ -11,9 +12,10 @@
 
 namespace voxeld::testing {
 
-// `steps` steps of `voxeld train`'s loop on 4 SynthKITTI frames (batch 2) from the same start (the committed
-// cpu_default_roi, as the served recipe starts) and seed, through the reference and through the fused path: each
-// step's loss, path by path.
+// The first steps of a 50-step run of `voxeld train`'s loop (its learning-rate schedule, where the bars were set)
+// on 4 SynthKITTI frames (batch 2) from the same start (the committed cpu_default_roi, as the served recipe starts)
+// and seed, through the reference and through the fused path: each step's loss, path by path. steps: 50, or 11
+// (the run cancelled at its progress report of step 10 stops after the next step).
 inline std::vector<std::vector<double>> step_losses_both_paths(int steps, bool float64) {
   TempDir dir;
   sim::SynthOptions synth;
@@ -26,7 +28,7 @@ inline std::vector<std::vector<double>> step_losses_both_paths(int steps, bool f
   for (const bool reference : {true, false}) {
     TrainOptions o;
     o.config = load_config("cpu_default_roi");
-    o.config.epochs = steps / 2;
+    o.config.epochs = 25;
     o.config.batch_size = 2;
     o.train = {{dir.file("synth"), "all", 0}};
     o.out_dir = dir.file(reference ? "reference" : "fused");
@@ -35,6 +37,11 @@ inline std::vector<std::vector<double>> step_losses_both_paths(int steps, bool f
     o.reference = reference;
     o.float64 = float64;
     o.init = std::string(VOXELD_SOURCE_DIR) + "/model/zoo/cpu_default_roi.ckpt";
+    std::atomic<bool> stop{false};
+    if (steps < 50) {
+      o.cancel = &stop;
+      o.on_progress = [&](const TrainProgress& p) { stop = stop || p.step >= steps - 1; };
+    }
     losses.push_back(train_detector(o).step_losses);
   }
   return losses;

@@ -140,9 +140,9 @@ TEST_F(TorchPickle, APairNamingItselfOrEachOtherIsRefused) {
   // The fuzz target's seed: a hand-made pair naming input.ckpt, as the target writes each input.
   fs::copy_file(std::string(VOXELD_SOURCE_DIR) + "/tests/fuzz/seeds/checkpoint/pair_by_reference.ckpt",
                 dir_.file("input.ckpt"));
-  EXPECT_VOXELD_ERROR(first_member_file(dir_.file("input.ckpt"), verify_checkpoint_archive(dir_.file("input.ckpt")),
-                                        &first),
-                      "input.ckpt is itself an ensemble");
+  EXPECT_VOXELD_ERROR(
+      first_member_file(dir_.file("input.ckpt"), verify_checkpoint_archive(dir_.file("input.ckpt")), &first),
+      "input.ckpt is itself an ensemble");
   fs::copy_file(kZoo + "cpu_default.ckpt", dir_.file("other_model.ckpt"));
   write_pair_naming(dir_, "other.ckpt", "other_model.ckpt_");
   fs::rename(dir_.file("other_model.ckpt"), dir_.file("other_model.ckpt_"));

@@ -312,9 +312,9 @@ TEST(TrainKernels, DenseMiddleGradientsOnRealFramesEqualTheReference) {
   expect_same_gradients(detector, batch, true, "cpu_default_roi with the Conv3D middle, first stage alone");
 }
 
-// 12 steps of the training loop, reference and fused path from the same start (support/train_checks.h); the
-// benchmarks run the same checks over 50 (tests/bench/long_checks.cpp), where the bar was set.
-constexpr size_t kSteps = 12;
+// The first 11 steps of the 50-step run, reference and fused path from the same start (support/train_checks.h);
+// the benchmarks run all 50 (tests/bench/long_checks.cpp).
+constexpr size_t kSteps = 11;
 
 // In float64: every step's loss within 1e-3 of the reference's. The fused path runs its own kernels (their float64
 // instances: the same code as float32's, not cloned), its own backward passes, rulebooks and RoI query; in float64
