@@ -58,42 +58,12 @@ TEST(LongChecks, TrainsOnSynthKittiToAnAp) {
 
 TEST(LongChecks, FiftyStepsInFloat64GiveTheReferenceLossesAtEveryStep) {
   set_compute_threads(2);
-  const auto losses = testing::step_losses_both_paths(50, true);
-  ASSERT_EQ(losses.size(), 2u);
-  ASSERT_EQ(losses[0].size(), 50u);
-  ASSERT_EQ(losses[1].size(), 50u);
-  double worst = 0;
-  for (size_t s = 0; s < 50; ++s) {
-    EXPECT_NEAR(losses[1][s], losses[0][s], 1e-3) << "step " << s + 1;
-    worst = std::max(worst, std::abs(losses[1][s] - losses[0][s]));
-  }
-  EXPECT_LT(losses[0][49], losses[0][0]);
-  EXPECT_GT(worst, 0.0);
-  std::printf(
-      "50 steps in float64: loss %.4f -> %.4f; every step within %.2e of the reference (bar 1e-3, x%.1f "
-      "below it)\n",
-      losses[0][0], losses[0][49], worst, 1e-3 / std::max(worst, 1e-300));
+  testing::expect_float64_paths_agree(testing::step_losses_both_paths(50, true), 50);
 }
 
 TEST(LongChecks, FiftyStepsGiveTheReferenceLosses) {
   set_compute_threads(2);
-  const auto losses = testing::step_losses_both_paths(50, false);
-  ASSERT_EQ(losses.size(), 2u);
-  ASSERT_EQ(losses[0].size(), 50u);
-  ASSERT_EQ(losses[1].size(), 50u);
-  double worst = 0, mean_reference = 0, mean_fused = 0;
-  for (size_t s = 0; s < 50; ++s) {
-    if (s < 5) {
-      EXPECT_NEAR(losses[1][s], losses[0][s], 5e-3) << "step " << s + 1;
-      worst = std::max(worst, std::abs(losses[1][s] - losses[0][s]));
-    }
-    mean_reference += losses[0][s] / 50, mean_fused += losses[1][s] / 50;
-  }
-  EXPECT_NEAR(mean_fused, mean_reference, 0.01 * mean_reference);
-  std::printf(
-      "50 steps: loss %.4f -> %.4f; steps 1-5 within %.2e of the reference; mean loss %.4f (reference %.4f, "
-      "ratio %.4f)\n",
-      losses[0][0], losses[0][49], worst, mean_fused, mean_reference, mean_fused / mean_reference);
+  testing::expect_float32_paths_agree(testing::step_losses_both_paths(50, false), 50);
 }
 
 // Surround detection on every real full scan of ../shared (the unit test takes every other one).

@@ -321,21 +321,7 @@ constexpr size_t kSteps = 11;
 // their rounding (~1e-16) stays far below the bar and below where a sampled RoI or a proposal's rank could flip.
 TEST(TrainKernels, TrainingStepsInFloat64GiveTheReferenceLossesAtEveryStep) {
   set_compute_threads(2);
-  const auto losses = testing::step_losses_both_paths(static_cast<int>(kSteps), true);
-  ASSERT_EQ(losses.size(), 2u);
-  ASSERT_EQ(losses[0].size(), kSteps);
-  ASSERT_EQ(losses[1].size(), kSteps);
-  double worst = 0;
-  for (size_t s = 0; s < kSteps; ++s) {
-    EXPECT_NEAR(losses[1][s], losses[0][s], 1e-3) << "step " << s + 1;
-    worst = std::max(worst, std::abs(losses[1][s] - losses[0][s]));
-  }
-  // The loss moves: agreement is not two runs that never learned. And the paths compute differently (a fused path
-  // that fell back to the reference modules would agree to the last bit).
-  EXPECT_LT(losses[0][kSteps - 1], losses[0][0]);
-  EXPECT_GT(worst, 0.0);
-  std::printf("%zu steps in float64: loss %.4f -> %.4f; every step within %.2e of the reference\n", kSteps,
-              losses[0][0], losses[0][kSteps - 1], worst);
+  testing::expect_float64_paths_agree(testing::step_losses_both_paths(static_cast<int>(kSteps), true), kSteps);
 }
 
 // The same in float32, as training runs. The reference does not repeat itself to 1e-3 over many steps: run on 1
@@ -346,22 +332,7 @@ TEST(TrainKernels, TrainingStepsInFloat64GiveTheReferenceLossesAtEveryStep) {
 // the first 5 steps within 5e-3, and the mean loss within 1%.
 TEST(TrainKernels, TrainingStepsGiveTheReferenceLosses) {
   set_compute_threads(2);
-  const auto losses = testing::step_losses_both_paths(static_cast<int>(kSteps), false);
-  ASSERT_EQ(losses.size(), 2u);
-  ASSERT_EQ(losses[0].size(), kSteps);
-  ASSERT_EQ(losses[1].size(), kSteps);
-  double worst = 0, mean_reference = 0, mean_fused = 0;
-  for (size_t s = 0; s < kSteps; ++s) {
-    if (s < 5) {
-      EXPECT_NEAR(losses[1][s], losses[0][s], 5e-3) << "step " << s + 1;
-      worst = std::max(worst, std::abs(losses[1][s] - losses[0][s]));
-    }
-    mean_reference += losses[0][s] / static_cast<double>(kSteps),
-        mean_fused += losses[1][s] / static_cast<double>(kSteps);
-  }
-  EXPECT_NEAR(mean_fused, mean_reference, 0.01 * mean_reference);
-  std::printf("%zu steps: loss %.4f -> %.4f; steps 1-5 within %.2e of the reference; mean loss %.4f (reference %.4f)\n",
-              kSteps, losses[0][0], losses[0][kSteps - 1], worst, mean_fused, mean_reference);
+  testing::expect_float32_paths_agree(testing::step_losses_both_paths(static_cast<int>(kSteps), false), kSteps);
 }
 
 }  // namespace
