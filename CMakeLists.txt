@@ -19,7 +19,10 @@ option(VOXELD_FUZZ "Build the libFuzzer targets (clang only)" OFF)
 
 find_program(CCACHE_PROGRAM ccache)
 if(CCACHE_PROGRAM)
-  set(CMAKE_CXX_COMPILER_LAUNCHER ${CCACHE_PROGRAM})
+  # Paths under the checkout hashed as relative ones and the build directory left out of the hash, so a fresh
+  # clone in another folder (CI's) and another build directory reuse what this one compiled.
+  set(CMAKE_CXX_COMPILER_LAUNCHER ${CMAKE_COMMAND} -E env CCACHE_BASEDIR=${PROJECT_SOURCE_DIR} CCACHE_NOHASHDIR=1
+                                  ${CCACHE_PROGRAM})
 endif()
 
 # Warnings for our own targets only; third-party headers come in as SYSTEM includes.
