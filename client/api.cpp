@@ -125,9 +125,8 @@ void print_jobs(const json& list) {
 void print_detections_table(const std::string& file, const json& answer) {
   const json& detections = answer["detections"];
   std::printf("%s: %zu detections (%s, %.1f ms)\n", file.c_str(), detections.size(),
-              answer.value("model_name", "").c_str(), answer.contains("timings_ms")
-                                                          ? answer["timings_ms"].value("total", 0.0)
-                                                          : 0.0);
+              answer.value("model_name", "").c_str(),
+              answer.contains("timings_ms") ? answer["timings_ms"].value("total", 0.0) : 0.0);
   if (detections.empty()) return;
   std::printf("  %-10s %5s %8s %8s %7s %6s %6s %6s %7s %7s\n", "CLASS", "SCORE", "X", "Y", "Z", "DX", "DY", "DZ",
               "HEADING", "RANGE");
@@ -135,8 +134,8 @@ void print_detections_table(const std::string& file, const json& answer) {
     const json& b = d["box"];
     const double range = std::hypot(b[0].get<double>(), b[1].get<double>());
     std::printf("  %-10s %5.3f %8.2f %8.2f %7.2f %6.2f %6.2f %6.2f %7.3f %6.1fm\n", d.value("label", "").c_str(),
-                d.value("score", 0.0), b[0].get<double>(), b[1].get<double>(), b[2].get<double>(),
-                b[3].get<double>(), b[4].get<double>(), b[5].get<double>(), b[6].get<double>(), range);
+                d.value("score", 0.0), b[0].get<double>(), b[1].get<double>(), b[2].get<double>(), b[3].get<double>(),
+                b[4].get<double>(), b[5].get<double>(), b[6].get<double>(), range);
   }
 }
 

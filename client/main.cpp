@@ -1,8 +1,8 @@
 // voxeld-client: detection, jobs and models of a running `voxeld serve`, from the shell.
 // Exit codes: 0 done, 1 a job that ended without success (jobs wait), 2 usage, 3 no connection,
 // 4 client-side error (a 4xx answer, an unreadable local file), 5 server-side error (a 5xx answer).
-#include <CLI/CLI.hpp>
 #include <unistd.h>
+#include <CLI/CLI.hpp>
 
 #include <csignal>
 #include <cstdio>
@@ -39,7 +39,9 @@ int main(int argc, char** argv) {
     bool first_stage_only = false, test_time_flip = false;
   } det;
   CLI::App* detect = app.add_subcommand("detect", "Detect objects in point clouds (uploaded)");
-  detect->add_option("files", det.files, "Point clouds: KITTI .bin, .pcd or .ply (by extension, as the server reads them)")
+  detect
+      ->add_option("files", det.files,
+                   "Point clouds: KITTI .bin, .pcd or .ply (by extension, as the server reads them)")
       ->required()
       ->check(CLI::ExistingFile);
   detect->add_option("--calib", det.calib, "KITTI calib file: camera boxes, 2D boxes, alpha")->check(CLI::ExistingFile);

@@ -15,13 +15,13 @@ namespace voxeld::client {
 
 struct Table1Options {
   std::string out = "model/zoo/reports/table1/table1.md";  // the report; its PNGs are written beside it
-  std::string config = "cpu_default";       // base config of every row (the grid sized for 2 cores)
-  long frames = 750;                        // SynthKITTI frames simulated (train split 80%, val 20%)
-  long data_seed = 2027;                    // SynthKITTI seed
-  int epochs = 2;                           // of every row: the same step budget, or with patience its cap
-  std::string middle = "sparse";            // rows (d)-(f): conv3d (dense, VoxelNet's) or sparse (the served models')
-  std::vector<long> seeds = {1, 2};         // training seeds; the seed_rows run with each, the others the first
-  std::string seed_rows = "ef";             // rows trained with every seed
+  std::string config = "cpu_default";                      // base config of every row (the grid sized for 2 cores)
+  long frames = 750;                                       // SynthKITTI frames simulated (train split 80%, val 20%)
+  long data_seed = 2027;                                   // SynthKITTI seed
+  int epochs = 2;                    // of every row: the same step budget, or with patience its cap
+  std::string middle = "sparse";     // rows (d)-(f): conv3d (dense, VoxelNet's) or sparse (the served models')
+  std::vector<long> seeds = {1, 2};  // training seeds; the seed_rows run with each, the others the first
+  std::string seed_rows = "ef";      // rows trained with every seed
   // Training to the plateau: each row validated on SynthKITTI val every epoch and stopped once its Car moderate 3D
   // AP40 has not gained min_delta over `patience` validations (train jobs' early_stop); 0: a fixed budget.
   int patience = 0;

@@ -5,9 +5,9 @@
 #include <Eigen/Geometry>
 #include <vector>
 
+#include "detector/detection.h"
 #include "kitti/camera_geometry.h"
 #include "kitti/label.h"
-#include "detector/detection.h"
 
 namespace voxeld {
 
