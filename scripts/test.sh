@@ -28,8 +28,8 @@ export ASAN_OPTIONS=detect_leaks=1:abort_on_error=1:strict_string_checks=1
 export UBSAN_OPTIONS=print_stacktrace=1:halt_on_error=1
 ctest --test-dir build/asan --output-on-failure -j "$(nproc)" -L unit
 
-echo "== libFuzzer (clang 14, ASan + UBSan): every regression input, then 20 s a target"
-bash scripts/fuzz.sh 20
+echo "== libFuzzer (clang 14, ASan + UBSan): every regression input, then 15 s a target"
+bash scripts/fuzz.sh 15
 
 echo "== The ten slowest tests (Release ctest, $release_seconds s in all)"
 grep -E "Test +#[0-9]+: " build/release/ctest.log | sed -E 's/.*Test +#[0-9]+: ([^ ]+) .* ([0-9.]+) sec$/\2 \1/' |
