@@ -442,14 +442,9 @@ void Server::Impl::routes() {
            make_default = body["default"].get<bool>();
          }
          // Served under 'model'; without it the default model is replaced (a server of one model swaps it).
-         std::string name = models.default_name();
-         if (body.contains("model")) {
-           name = string_field(body, "model", true);
-           if (name.empty())
-             throw ApiError(ErrorType::InvalidRequest, "field 'model' must name the model, not be empty");
-         }
-         if (name.empty()) name = stem;  // nothing loaded yet
-         service::check_model_name(name);
+         std::string name = body.contains("model") ? string_field(body, "model", true) : models.default_name();
+         if (name.empty() && !body.contains("model")) name = stem;  // nothing loaded yet
+         service::check_model_name(name);                           // an empty 'model' too
          // 15-58 MB each in memory: one more than --max-models is refused (a name already served is replaced).
          const std::vector<service::ModelInfo> served = models.list();
          if (static_cast<int>(served.size()) >= options.max_models &&

@@ -19,6 +19,7 @@
 #include <thread>
 
 #include "io/torch_pickle.h"
+#include "support/api_expect.h"
 #include "support/checkpoint_craft.h"
 #include "support/raw_connection.h"
 #include "support/server_process.h"
@@ -38,18 +39,10 @@ const std::string kModel = kZoo + "cpu_default.ckpt";
 const std::string kKey = "hardening-key";
 const httplib::Headers kAuth = {{"Authorization", "Bearer " + kKey}};
 
+using testing::message_of;
+using testing::status_of;
 long rss_kib(pid_t pid) {
-  std::ifstream in("/proc/" + std::to_string(pid) + "/status");
-  for (std::string line; std::getline(in, line);)
-    if (line.rfind("VmRSS:", 0) == 0) return std::stol(line.substr(6));
-  return 0;
-}
-int status_of(const std::string& response) {
-  return response.rfind("HTTP/1.1 ", 0) == 0 ? std::atoi(response.c_str() + 9) : 0;
-}
-std::string message_of(const httplib::Result& r) {
-  const json body = json::parse(r->body, nullptr, false);
-  return body.is_object() && body.contains("error") ? body["error"]["message"].get<std::string>() : r->body;
+  return testing::proc_status_kib(pid, "VmRSS");
 }
 // /health answers 200 within a second.
 bool healthy(int port) {
@@ -145,9 +138,7 @@ TEST_F(Hardening3, CraftedCheckpointsAreRefusedAndTheServerLives) {
     const auto start = std::chrono::steady_clock::now();
     const auto r =
         c.Post("/v1/models/load", kAuth, json({{"name", name}, {"model", "crafted"}}).dump(), "application/json");
-    ASSERT_TRUE(r) << name;
-    EXPECT_EQ(r->status, 422) << name << ": " << r->body;
-    EXPECT_NE(message_of(r).find(why), std::string::npos) << name << ": " << message_of(r);
+    testing::expect_error(r, 422, why);
     EXPECT_LT(std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count(), 10) << name;
     EXPECT_TRUE(healthy(server->port())) << name;
   }
@@ -512,20 +503,13 @@ TEST_F(Hardening3, CameraPicturesAreReservedBeforeTheyAreDecoded) {
   EXPECT_EQ(drawn->get_header_value("Content-Type"), "image/png");
 }
 
-long vm_peak_kib(pid_t pid) {
-  std::ifstream in("/proc/" + std::to_string(pid) + "/status");
-  for (std::string line; std::getline(in, line);)
-    if (line.rfind("VmPeak:", 0) == 0) return std::stol(line.substr(7));
-  return 0;
-}
-
 // 10 (memory pressure): under an address-space limit a body the server cannot hold is a 503 with Retry-After (it
 // was a 500 std::bad_alloc), and the server goes on answering and detecting.
 TEST_F(Hardening3, UnderAMemoryLimitABodyTooBigToHoldIs503) {
   long peak = 0;
   {
     auto probe = serve();
-    peak = vm_peak_kib(probe->pid());
+    peak = testing::proc_status_kib(probe->pid(), "VmPeak");
   }
   ASSERT_GT(peak, 0);
   // Room for the server as it starts and answers, not for a 768 MB body (its string grows to 1 GiB).

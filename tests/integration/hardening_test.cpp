@@ -18,6 +18,7 @@
 #include <thread>
 
 #include "common/text.h"
+#include "support/api_expect.h"
 #include "support/raw_connection.h"
 #include "support/server_process.h"
 #include "support/test_support.h"
@@ -61,22 +62,14 @@ class Hardening : public ::testing::Test {
   testing::TempDir dir_;
 };
 
-int status_of(const std::string& response) {
-  return response.rfind("HTTP/1.1 ", 0) == 0 ? std::atoi(response.c_str() + 9) : 0;
+using testing::message_of;
+using testing::status_of;
+long rss_kib(pid_t pid) {
+  return testing::proc_status_kib(pid, "VmRSS");
 }
 json body_of(const std::string& response) {
   const size_t head = response.find("\r\n\r\n");
   return json::parse(head == std::string::npos ? "" : response.substr(head + 4), nullptr, false);
-}
-std::string message_of(const httplib::Result& r) {
-  const json body = json::parse(r->body, nullptr, false);
-  return body.is_object() && body.contains("error") ? body["error"]["message"].get<std::string>() : r->body;
-}
-long rss_kib(pid_t pid) {
-  std::ifstream in("/proc/" + std::to_string(pid) + "/status");
-  for (std::string line; std::getline(in, line);)
-    if (line.rfind("VmRSS:", 0) == 0) return std::stol(line.substr(6));
-  return 0;
 }
 std::string chunk(const std::string& data, const std::string& extension = "") {
   char size[32];

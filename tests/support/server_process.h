@@ -10,6 +10,7 @@
 
 #include <chrono>
 #include <cstdio>
+#include <cstdlib>
 #include <functional>
 #include <stdexcept>
 #include <string>
@@ -17,6 +18,18 @@
 #include <vector>
 
 namespace voxeld::testing {
+
+// A field of /proc/PID/status in KiB ("VmRSS", "VmPeak"); 0 where it cannot be read.
+inline long proc_status_kib(pid_t pid, const std::string& field) {
+  FILE* f = std::fopen(("/proc/" + std::to_string(pid) + "/status").c_str(), "r");
+  if (f == nullptr) return 0;
+  char line[256];
+  long kib = 0;
+  while (std::fgets(line, sizeof(line), f) != nullptr)
+    if (std::string(line).rfind(field + ":", 0) == 0) kib = std::atol(line + field.size() + 1);
+  std::fclose(f);
+  return kib;
+}
 
 class ServerProcess {
  public:
