@@ -1,5 +1,6 @@
 # The voxeld library: geometry, KITTI I/O, point clouds, rendering (and later the networks). No HTTP, no JSON.
 add_library(voxeld_model STATIC
+  common/assignment.cpp
   common/error.cpp
   common/text.cpp
   detector/config.cpp
@@ -13,6 +14,7 @@ add_library(voxeld_model STATIC
   eval/eval_plots.cpp
   eval/eval_report.cpp
   eval/kitti_eval.cpp
+  eval/tracking_eval.cpp
   geometry/box3d.cpp
   geometry/iou.cpp
   geometry/registration_pcl.cpp
@@ -26,6 +28,7 @@ add_library(voxeld_model STATIC
   kitti/dataset.cpp
   kitti/image_set.cpp
   kitti/label.cpp
+  kitti/tracking_label.cpp
   net/distributed.cpp
   render/plots.cpp
   render/render.cpp
@@ -38,6 +41,7 @@ add_library(voxeld_model STATIC
   sim/scene.cpp
   sim/synth_image.cpp
   sim/synth_kitti.cpp
+  track/tracker.cpp
 )
 target_include_directories(voxeld_model PUBLIC ${CMAKE_CURRENT_SOURCE_DIR})
 target_link_libraries(voxeld_model

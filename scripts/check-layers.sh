@@ -1,10 +1,10 @@
 #!/usr/bin/env bash
 # The layers of model/ point down only: a file may include its own layer's headers and those of lower layers,
 # never a higher one's nor a sibling's (docs/development.md lists them):
-#   common -> io -> geometry -> kitti -> sim, render -> detector, eval -> net
+#   common -> io -> geometry -> kitti -> sim, render -> detector, eval -> net, track
 set -euo pipefail
 cd "$(dirname "$0")/../model"
-declare -A rank=([common]=0 [io]=1 [geometry]=2 [kitti]=3 [sim]=4 [render]=4 [detector]=5 [eval]=5 [net]=6)
+declare -A rank=([common]=0 [io]=1 [geometry]=2 [kitti]=3 [sim]=4 [render]=4 [detector]=5 [eval]=5 [net]=6 [track]=6)
 bad=0 checked=0
 while IFS= read -r line; do
   file=${line%%:*}

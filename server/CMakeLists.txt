@@ -2,6 +2,7 @@
 add_library(voxeld_format STATIC
   format/detections_json.cpp
   format/eval_json.cpp
+  format/tracking_json.cpp
 )
 target_include_directories(voxeld_format PUBLIC ${CMAKE_CURRENT_SOURCE_DIR})
 target_link_libraries(voxeld_format PUBLIC voxeld_model nlohmann_json::nlohmann_json PRIVATE voxeld_warnings)
@@ -56,7 +57,9 @@ add_library(voxeld_viewer_assets STATIC ${CMAKE_CURRENT_BINARY_DIR}/viewer_asset
 
 add_library(voxeld_http STATIC
   http/api_error.cpp
+  http/chunk_framing.cpp
   http/connection_guard.cpp
+  http/framed_server.cpp
   http/tcp_counters.cpp
   http/data_roots.cpp
   http/job_routes.cpp
@@ -89,6 +92,7 @@ add_executable(voxeld-core
   cli/pseudo_label_command.cpp
   cli/mine_negatives_command.cpp
   cli/eval_command.cpp
+  cli/eval_tracking_command.cpp
   cli/export_command.cpp
   cli/render_command.cpp
   cli/simulate_command.cpp
@@ -98,7 +102,7 @@ target_include_directories(voxeld-core PRIVATE ${CMAKE_CURRENT_SOURCE_DIR})
 target_link_libraries(voxeld-core PRIVATE voxeld_model voxeld_net voxeld_format voxeld_http voxeld_warnings
                       CLI11::CLI11)
 
-add_executable(voxeld front.cpp cli/eval_command.cpp)
+add_executable(voxeld front.cpp cli/eval_command.cpp cli/eval_tracking_command.cpp)
 target_include_directories(voxeld PRIVATE ${CMAKE_CURRENT_SOURCE_DIR})
 # --as-needed: of voxeld_model's libraries only those the scoring objects use are loaded (tests/CMakeLists.txt
 # checks that LibTorch, PCL and OpenCV are not among them).

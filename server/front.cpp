@@ -1,7 +1,8 @@
-// voxeld: the command users run. It scores result files itself (`voxeld eval` without --plots): that needs
-// neither LibTorch nor PCL nor OpenCV, whose loading and static initialisers are 0.8 s of every process start,
-// most of an evaluation of KITTI's 3769 val frames. Every other subcommand (and --help) is voxeld-core's, the
-// binary beside this one, started in this process by exec: the same PID, arguments, environment and exit status.
+// voxeld: the command users run. It scores result files itself (`voxeld eval` without --plots, `voxeld
+// eval-tracking`): that needs neither LibTorch nor PCL nor OpenCV, whose loading and static initialisers are 0.8 s of
+// every process start, most of an evaluation of KITTI's 3769 val frames. Every other subcommand (and --help) is
+// voxeld-core's, the binary beside this one, started in this process by exec: the same PID, arguments, environment and
+// exit status.
 #include <unistd.h>
 
 #include <CLI/CLI.hpp>
@@ -12,6 +13,7 @@
 #include <string>
 
 #include "cli/eval_command.h"
+#include "cli/eval_tracking_command.h"
 #include "cli/exit_status.h"
 
 namespace {
@@ -36,6 +38,18 @@ int main(int argc, char** argv) {
       return app.exit(e);
     }
     return voxeld::cli::run_reporting_errors([&] { return voxeld::cli::run_eval(eval, nullptr); });
+  }
+  if (argc >= 2 && std::strcmp(argv[1], "eval-tracking") == 0) {
+    CLI::App app{"voxeld: LiDAR 3D object detection (VoxelNet + Voxel RoI pooling) -- train, evaluate, serve"};
+    app.require_subcommand(1);
+    voxeld::cli::EvalTrackingArgs eval_tracking;
+    voxeld::cli::add_eval_tracking_command(app, eval_tracking);
+    try {
+      app.parse(argc, argv);
+    } catch (const CLI::ParseError& e) {
+      return app.exit(e);
+    }
+    return voxeld::cli::run_reporting_errors([&] { return voxeld::cli::run_eval_tracking(eval_tracking); });
   }
   std::error_code ec;
   const std::filesystem::path self = std::filesystem::read_symlink("/proc/self/exe", ec);

@@ -6,6 +6,7 @@
 #include <filesystem>
 
 #include "cli/commands.h"
+#include "cli/eval_tracking_command.h"
 #include "cli/exit_status.h"
 #include "common/error.h"
 #include "common/text.h"
@@ -32,6 +33,8 @@ int main(int argc, char** argv) {
 
   voxeld::cli::EvalArgs eval;
   CLI::App* eval_cmd = voxeld::cli::add_eval_command(app, eval);
+  voxeld::cli::EvalTrackingArgs eval_tracking;
+  CLI::App* eval_tracking_cmd = voxeld::cli::add_eval_tracking_command(app, eval_tracking);
 
   voxeld::cli::SimulateArgs simulate;
   CLI::App* simulate_cmd =
@@ -273,6 +276,7 @@ int main(int argc, char** argv) {
   return voxeld::cli::run_reporting_errors([&]() -> int {
     if (render_cmd->parsed()) return voxeld::cli::run_render(render);
     if (eval_cmd->parsed()) return voxeld::cli::run_eval(eval, voxeld::eval::write_plots);
+    if (eval_tracking_cmd->parsed()) return voxeld::cli::run_eval_tracking(eval_tracking);
     if (simulate_cmd->parsed()) return voxeld::cli::run_simulate(simulate);
     if (train_cmd->parsed()) {
       std::string command_line;

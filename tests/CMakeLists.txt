@@ -26,7 +26,11 @@ add_executable(voxeld_unit_tests
   unit/image_header_test.cpp
   unit/surround_geometry_test.cpp
   unit/box_fusion_test.cpp
+  unit/chunk_framing_test.cpp
+  unit/tracking_eval_test.cpp
+  unit/tracker_test.cpp
   ${PROJECT_SOURCE_DIR}/server/jobs/job_store.cpp
+  ${PROJECT_SOURCE_DIR}/server/http/chunk_framing.cpp
 )
 target_include_directories(voxeld_unit_tests PRIVATE ${CMAKE_CURRENT_SOURCE_DIR} ${PROJECT_SOURCE_DIR}/server)
 target_compile_definitions(voxeld_unit_tests PRIVATE VOXELD_SHARED_DIR="${VOXELD_SHARED_DIR}"

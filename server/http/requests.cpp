@@ -137,7 +137,7 @@ httplib::MultipartFormDataMap parse_multipart(const std::string& body, const std
 }
 
 void read_body(httplib::Request& req, const httplib::ContentReader& reader, size_t max_bytes,
-               const std::function<void(size_t)>& progress) {
+               const std::function<void(size_t)>& progress, const std::function<std::string()>& why_unread) {
   size_t total = 0;
   bool over = false;
   // Debian's httplib 0.11.4 parses multipart bodies as they stream in, and refuses a valid one whose first piece is
@@ -171,6 +171,8 @@ void read_body(httplib::Request& req, const httplib::ContentReader& reader, size
                    "body over the server's limit of " + std::to_string(max_bytes) + " bytes (--max-body-mb)");
   }
   if (!ok) {
+    const std::string why = why_unread ? why_unread() : std::string();
+    if (!why.empty()) throw ApiError(ErrorType::InvalidRequest, "the body could not be read: " + why);
     throw ApiError(ErrorType::InvalidRequest,
                    "the body could not be read: a malformed chunk, or the client stopped sending");
   }

@@ -27,10 +27,11 @@ nlohmann::json parse_json_body(const httplib::Request& req);  // throws ApiError
 
 // A POST's body read through httplib's ContentReader into req.body (or req.files for multipart), chunked or not,
 // refused with ApiError 413 as soon as it passes max_bytes (nothing past it is buffered) and 400 when it cannot be
-// read; every piece is reported to `progress` (the connection's deadline follows what arrives). `req` is the
-// request the reader belongs to.
+// read (its message from `why_unread` where that knows, say a malformed chunk); every piece is reported to
+// `progress` (the connection's deadline follows what arrives). `req` is the request the reader belongs to.
 void read_body(httplib::Request& req, const httplib::ContentReader& reader, size_t max_bytes,
-               const std::function<void(size_t bytes_so_far)>& progress);
+               const std::function<void(size_t bytes_so_far)>& progress,
+               const std::function<std::string()>& why_unread = {});
 // A whole multipart/form-data body's parts by name (RFC 7578); throws ApiError 400 naming what is malformed.
 httplib::MultipartFormDataMap parse_multipart(const std::string& body, const std::string& boundary);
 // A string field of a JSON body; "" when absent and not required. Throws ApiError 400.

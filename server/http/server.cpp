@@ -169,7 +169,9 @@ void Server::Impl::handle(const std::string& route, bool needs_model, Access acc
           budget.reserve(2 * expected, "a body of " + std::to_string(expected) + " bytes");
       // httplib's own request of the connection, which it hands on const: its body is the route's to fill.
       httplib::Request& full = const_cast<httplib::Request&>(req);
-      read_body(full, *body, options.max_body_bytes, [](size_t bytes) { ConnectionGuard::body_received(bytes); });
+      read_body(
+          full, *body, options.max_body_bytes, [](size_t bytes) { ConnectionGuard::body_received(bytes); },
+          FramedServer::body_framing_error);
       body_read = true;
       ConnectionGuard::handling();  // the body is read: no deadline while the handler runs
       handler(full, res);
@@ -572,6 +574,7 @@ void Server::Impl::routes() {
       return refuse(ErrorType::PayloadTooLarge, "a body of " + std::to_string(*length) +
                                                     " bytes is over the server's limit of " +
                                                     std::to_string(options.max_body_bytes) + " (--max-body-mb)");
+    if (has_encoding) FramedServer::expect_chunked_body();
     ConnectionGuard::headers_read(body);
     return httplib::Server::HandlerResponse::Unhandled;
   });

@@ -25,6 +25,7 @@
 #include <httplib.h>
 
 #include "http/connection_guard.h"  // (includes httplib too)
+#include "http/framed_server.h"
 
 namespace voxeld::http {
 
@@ -32,7 +33,7 @@ void send_json(httplib::Response& res, int status, const nlohmann::json& body);
 
 struct Server::Impl {
   ServeOptions options;
-  httplib::Server http;
+  FramedServer http;  // httplib's, over a stream of voxeld's (pipelining, chunk framing)
   service::Metrics metrics;
   service::ModelService models;
   DataRoots roots;

@@ -15,6 +15,7 @@
 #include <filesystem>
 #include <nlohmann/json.hpp>
 #include <random>
+#include <sstream>
 #include <thread>
 
 #include "io/torch_pickle.h"
@@ -181,6 +182,93 @@ TEST_F(Hardening3, TwoFramingHeadersAreRefusedAndTheHiddenRequestNeverRuns) {
   const auto models = c.Get("/v1/models");
   ASSERT_TRUE(models && models->status == 200);
   EXPECT_EQ(json::parse(models->body)["models"].size(), 1u) << "the hidden DELETE ran";
+}
+
+// A body of n random points in front of the car, as a KITTI .bin.
+std::string random_cloud(size_t n) {
+  std::mt19937 rng(7);
+  std::uniform_real_distribution<float> x(2, 60), y(-20, 20), z(-2, 1);
+  std::vector<float> v;
+  for (size_t i = 0; i < n; ++i) v.insert(v.end(), {x(rng), y(rng), z(rng), 0.5f});
+  return std::string(reinterpret_cast<const char*>(v.data()), v.size() * sizeof(float));
+}
+// The (status, body) of each Content-Length response in `said`, in order.
+std::vector<std::pair<int, std::string>> responses_in(const std::string& said) {
+  std::vector<std::pair<int, std::string>> out;
+  for (size_t at = 0; at < said.size();) {
+    const size_t head = said.find("\r\n\r\n", at);
+    if (head == std::string::npos) break;
+    const std::string headers = said.substr(at, head - at);
+    const size_t length_at = headers.find("Content-Length: ");
+    const size_t length = length_at == std::string::npos ? 0 : std::stoul(headers.substr(length_at + 16));
+    out.emplace_back(status_of(headers), said.substr(head + 4, length));
+    at = head + 4 + length;
+  }
+  return out;
+}
+
+// 10 (pipelining): requests sent back to back in one TCP segment, bodies and a chunked one among them, are each
+// answered, in order (httplib's own stream dropped what it had read ahead with the connection).
+TEST_F(Hardening3, PipelinedRequestsInOneSegmentAreAnsweredInOrder) {
+  auto server = serve();
+  const std::string cloud = random_cloud(2000);
+  const auto hex = [](size_t n) {
+    std::ostringstream out;
+    out << std::hex << n;
+    return out.str();
+  };
+  // Three chunks, one of them a byte with an extension, and the last chunk.
+  const std::string chunked_body = "7d0\r\n" + cloud.substr(0, 2000) + "\r\n1;ext=1\r\n" + cloud.substr(2000, 1) +
+                                   "\r\n" + hex(cloud.size() - 2001) + "\r\n" + cloud.substr(2001) + "\r\n0\r\n\r\n";
+  const std::string all =
+      "GET /health HTTP/1.1\r\nHost: x\r\n\r\n"
+      "POST /v1/detect HTTP/1.1\r\nHost: x\r\nContent-Type: application/octet-stream\r\nContent-Length: " +
+      std::to_string(cloud.size()) + "\r\n\r\n" + cloud +
+      "POST /v1/detect HTTP/1.1\r\nHost: x\r\nContent-Type: application/octet-stream\r\nTransfer-Encoding: "
+      "chunked\r\n\r\n" +
+      chunked_body + "GET /v1/models HTTP/1.1\r\nHost: x\r\nConnection: close\r\n\r\n";
+  RawConnection raw(server->port());
+  ASSERT_TRUE(raw.send_text(all));
+  std::string said;
+  EXPECT_TRUE(raw.closed_within(30, &said));
+  const auto answers = responses_in(said);
+  ASSERT_EQ(answers.size(), 4u) << said.substr(0, 2000);
+  for (const auto& [status, body] : answers) EXPECT_EQ(status, 200) << body;
+  EXPECT_EQ(json::parse(answers[0].second)["status"], "ok") << answers[0].second;
+  EXPECT_TRUE(json::parse(answers[1].second).contains("detections")) << answers[1].second;
+  // The chunked cloud is the same cloud: the same answer.
+  EXPECT_EQ(json::parse(answers[2].second)["detections"], json::parse(answers[1].second)["detections"]);
+  EXPECT_TRUE(json::parse(answers[3].second).contains("models")) << answers[3].second;
+}
+
+// 10 (chunk sizes): a chunk line that is not 1-16 hex digits and CRLF, or data not followed by CRLF, is a 400
+// naming it at once, and the connection is closed (httplib read "-10" as a size near 2^64 and waited for the
+// body-rate deadline).
+TEST_F(Hardening3, MalformedChunksAreRefusedAtOnce) {
+  auto server = serve();
+  for (const auto& [bad, says] :
+       std::vector<std::pair<std::string, std::string>>{{"-10\r\n", "start with a hex digit, not '-'"},
+                                                        {"0x10\r\n", "holds 'x'"},
+                                                        {"10\nabcd", "bare LF"},
+                                                        {"4\r\nabcdefgh", "followed by CRLF"},
+                                                        {"11111111111111111\r\n", "more than 16 hex digits"}}) {
+    RawConnection raw(server->port());
+    const auto start = std::chrono::steady_clock::now();
+    ASSERT_TRUE(
+        raw.send_text("POST /v1/detect HTTP/1.1\r\nHost: x\r\nContent-Type: application/octet-stream\r\n"
+                      "Transfer-Encoding: chunked\r\n\r\n" +
+                      bad));
+    const std::string said = raw.read_response(5);
+    EXPECT_LT(std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count(), 1.0) << bad;
+    const auto answers = responses_in(said);
+    ASSERT_EQ(answers.size(), 1u) << said;
+    EXPECT_EQ(answers[0].first, 400) << said;
+    const std::string message = json::parse(answers[0].second)["error"]["message"];
+    EXPECT_NE(message.find("malformed chunked body"), std::string::npos) << message;
+    EXPECT_NE(message.find(says), std::string::npos) << message;
+    EXPECT_TRUE(raw.closed_within(3)) << bad;
+  }
+  EXPECT_TRUE(healthy(server->port()));
 }
 
 // 4 (headers): more than 100 headers, or more than --max-header-kb, is a 431; a flood of headers is cut at once,

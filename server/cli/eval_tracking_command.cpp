@@ -1,0 +1,116 @@
+#include "cli/eval_tracking_command.h"
+
+#include <chrono>
+#include <cstdio>
+#include <filesystem>
+
+#include "common/error.h"
+#include "common/text.h"
+#include "eval/tracking_eval.h"
+#include "format/tracking_json.h"
+
+namespace voxeld::cli {
+namespace {
+
+namespace fs = std::filesystem;
+using nlohmann::json;
+
+eval::TrackingClass class_of(const std::string& name) {
+  std::string lower = name;
+  for (char& c : lower) c = static_cast<char>(std::tolower(static_cast<unsigned char>(c)));
+  if (lower == "car") return eval::TrackingClass::Car;
+  if (lower == "pedestrian") return eval::TrackingClass::Pedestrian;
+  throw invalid_input("eval-tracking: --classes " + name +
+                      ": the KITTI tracking benchmark scores Car and Pedestrian only");
+}
+
+std::string percent(double fraction) {
+  char s[32];
+  std::snprintf(s, sizeof(s), "%.2f", 100 * fraction);
+  return s;
+}
+
+void print_devkit(const std::string& name, const eval::DevkitTrackingResult& r) {
+  if (!r.evaluated) {
+    std::printf("%-11s not evaluated: %s\n", name.c_str(), r.message.c_str());
+    return;
+  }
+  std::printf("%-11s %7s %7s %7s %7s %7s %7s %6s %6s %5ld %5ld %6ld %6ld %6ld\n", name.c_str(), percent(r.mota).c_str(),
+              percent(r.motp).c_str(), percent(r.moda).c_str(), percent(r.modp).c_str(), percent(r.recall).c_str(),
+              percent(r.precision).c_str(), percent(r.mt).c_str(), percent(r.ml).c_str(), r.ids, r.frag, r.tp, r.fp,
+              r.fn);
+}
+
+void print_trackeval(const std::string& name, const eval::TrackEvalResult& r) {
+  using eval::TrackEvalResult;
+  std::printf("%-11s %7s %7s %7s %7s %7s %7s %5ld %5ld %6ld %6ld %6ld\n", name.c_str(),
+              percent(TrackEvalResult::mean(r.hota)).c_str(), percent(TrackEvalResult::mean(r.det_a)).c_str(),
+              percent(TrackEvalResult::mean(r.ass_a)).c_str(), percent(TrackEvalResult::mean(r.loc_a)).c_str(),
+              percent(r.mota).c_str(), percent(r.idf1).c_str(), r.idsw, r.frag, r.mt, r.pt, r.ml);
+}
+
+}  // namespace
+
+int run_eval_tracking(const EvalTrackingArgs& args) {
+  const auto start = std::chrono::steady_clock::now();
+  std::string seqmap_path = args.seqmap;
+  const fs::path beside = fs::path(args.gt_dir).lexically_normal().parent_path() / "evaluate_tracking.seqmap";
+  if (seqmap_path.empty() && fs::is_regular_file(beside)) seqmap_path = beside.string();
+  const std::vector<SeqmapEntry> seqmap =
+      seqmap_path.empty() ? eval::seqmap_from_labels(args.gt_dir) : read_seqmap(seqmap_path);
+  const std::vector<eval::TrackingSequence> sequences =
+      eval::read_tracking_sequences(args.gt_dir, args.det_dir, seqmap, args.sequences);
+  std::vector<eval::TrackingClass> classes;
+  for (const std::string& c : args.classes) classes.push_back(class_of(c));
+  long frames = 0;
+  std::string names;
+  for (const auto& s : sequences) {
+    frames += s.last - s.first + 1;
+    names += (names.empty() ? "" : ",") + s.name;
+  }
+  std::printf("%zu sequences (%s), seqmap %s\n", sequences.size(), names.c_str(),
+              seqmap_path.empty() ? "from the labels (frames 0 .. the last labelled)" : seqmap_path.c_str());
+
+  json out = {{"sequences", json::array()}};
+  for (const auto& s : sequences) out["sequences"].push_back(s.name);
+  const bool devkit = args.protocol != "trackeval", trackeval = args.protocol != "devkit";
+  if (devkit) {
+    std::printf("\nKITTI tracking devkit (evaluate_tracking.py: IoU 0.5 on the image box, %ld frames)\n", frames);
+    std::printf("%-11s %7s %7s %7s %7s %7s %7s %6s %6s %5s %5s %6s %6s %6s\n", "class", "MOTA", "MOTP", "MODA", "MODP",
+                "recall", "prec", "MT", "ML", "IDS", "FRAG", "TP", "FP", "FN");
+    json block = {{"classes", json::object()}, {"per_sequence", json::object()}};
+    for (eval::TrackingClass c : classes) {
+      const eval::DevkitTrackingResult r = eval::evaluate_tracking_devkit(sequences, c);
+      print_devkit(eval::tracking_class_name(c), r);
+      block["classes"][eval::tracking_class_name(c)] = format::devkit_tracking_json(r);
+      for (const auto& s : sequences)
+        block["per_sequence"][s.name][eval::tracking_class_name(c)] =
+            format::devkit_tracking_json(eval::evaluate_tracking_devkit({s}, c));
+    }
+    out["kitti_devkit"] = block;
+  }
+  if (trackeval) {
+    std::printf("\nTrackEval (Kitti2DBox: HOTA over alpha 0.05..0.95, CLEAR, Identity)\n");
+    std::printf("%-11s %7s %7s %7s %7s %7s %7s %5s %5s %6s %6s %6s\n", "class", "HOTA", "DetA", "AssA", "LocA", "MOTA",
+                "IDF1", "IDSW", "Frag", "MT", "PT", "ML");
+    json block = {{"classes", json::object()}, {"per_sequence", json::object()}};
+    for (eval::TrackingClass c : classes) {
+      const eval::TrackEvalResult r = eval::evaluate_tracking_trackeval(sequences, c);
+      print_trackeval(eval::tracking_class_name(c), r);
+      block["classes"][eval::tracking_class_name(c)] = format::trackeval_json(r, true);
+      for (const auto& s : sequences)
+        block["per_sequence"][s.name][eval::tracking_class_name(c)] =
+            format::trackeval_json(eval::evaluate_tracking_trackeval({s}, c), false);
+    }
+    out["trackeval"] = block;
+  }
+  std::printf("(percent; the devkit's MT and ML are shares of the trajectories, TrackEval's MT, PT and ML counts)\n");
+  if (!args.json_out.empty()) {
+    text::write_file_atomic(args.json_out, out.dump(2) + "\n");
+    std::printf("JSON: %s\n", args.json_out.c_str());
+  }
+  std::printf("scored in %.3f s\n", std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count());
+  return 0;
+}
+
+}  // namespace voxeld::cli
