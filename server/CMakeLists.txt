@@ -96,6 +96,7 @@ add_executable(voxeld-core
   cli/export_command.cpp
   cli/render_command.cpp
   cli/simulate_command.cpp
+  cli/track_command.cpp
   cli/train_command.cpp
 )
 target_include_directories(voxeld-core PRIVATE ${CMAKE_CURRENT_SOURCE_DIR})

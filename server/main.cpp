@@ -8,6 +8,7 @@
 #include "cli/commands.h"
 #include "cli/eval_tracking_command.h"
 #include "cli/exit_status.h"
+#include "cli/track_command.h"
 #include "common/error.h"
 #include "common/text.h"
 #include "detector/config.h"
@@ -33,6 +34,8 @@ int main(int argc, char** argv) {
 
   voxeld::cli::EvalArgs eval;
   CLI::App* eval_cmd = voxeld::cli::add_eval_command(app, eval);
+  voxeld::cli::TrackArgs track;
+  CLI::App* track_cmd = voxeld::cli::add_track_command(app, track);
   voxeld::cli::EvalTrackingArgs eval_tracking;
   CLI::App* eval_tracking_cmd = voxeld::cli::add_eval_tracking_command(app, eval_tracking);
 
@@ -277,6 +280,7 @@ int main(int argc, char** argv) {
     if (render_cmd->parsed()) return voxeld::cli::run_render(render);
     if (eval_cmd->parsed()) return voxeld::cli::run_eval(eval, voxeld::eval::write_plots);
     if (eval_tracking_cmd->parsed()) return voxeld::cli::run_eval_tracking(eval_tracking);
+    if (track_cmd->parsed()) return voxeld::cli::run_track(track);
     if (simulate_cmd->parsed()) return voxeld::cli::run_simulate(simulate);
     if (train_cmd->parsed()) {
       std::string command_line;

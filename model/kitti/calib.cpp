@@ -56,7 +56,14 @@ Calibration parse_calibration(std::string_view content, const std::string& name)
     const auto tokens = text::split_whitespace(lines[i]);
     if (tokens.empty()) continue;
     std::string key(tokens[0]);
-    if (key.empty() || key.back() != ':') {
+    // KITTI's tracking benchmark names three of them its own way, without the colon.
+    static const std::map<std::string, std::string> kTrackingNames = {
+        {"R_rect", "R0_rect"}, {"Tr_velo_cam", "Tr_velo_to_cam"}, {"Tr_imu_velo", "Tr_imu_to_velo"}};
+    const std::string bare = !key.empty() && key.back() == ':' ? key.substr(0, key.size() - 1) : key;
+    const auto tracking = kTrackingNames.find(bare);
+    if (tracking != kTrackingNames.end()) {
+      key = tracking->second + ":";
+    } else if (key.empty() || key.back() != ':') {
       throw parse_error(name, line_no, key, "expected 'NAME: values...'");
     }
     key.pop_back();

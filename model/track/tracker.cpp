@@ -98,8 +98,8 @@ std::vector<std::pair<int, int>> gated_assignment(const std::vector<std::vector<
 }  // namespace
 
 void TrackerOptions::validate() const {
-  if (association != "mahalanobis" && association != "iou" && association != "distance")
-    throw invalid_input("tracker: association '" + association + "': use mahalanobis, iou or distance");
+  if (association != "mahalanobis" && association != "iou" && association != "distance" && association != "none")
+    throw invalid_input("tracker: association '" + association + "': use mahalanobis, iou, distance or none");
   const auto positive = [](double v, const char* name) {
     if (!(v > 0) || !std::isfinite(v)) throw invalid_input(std::string("tracker: ") + name + " must be > 0");
   };
@@ -149,6 +149,7 @@ void Tracker::predict(double dt) {
 
 std::vector<std::pair<int, int>> Tracker::associate(const std::vector<Detection>& dets, const std::vector<int>& usable,
                                                     const Eigen::Isometry3d& to_world) const {
+  if (options_.association == "none") return {};
   const size_t n_tracks = tracks_.size();
   std::vector<std::vector<double>> cost(n_tracks, std::vector<double>(usable.size(), 0));
   std::vector<std::vector<char>> allowed(n_tracks, std::vector<char>(usable.size(), 0));

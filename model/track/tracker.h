@@ -21,15 +21,20 @@ namespace voxeld {
 struct TrackerOptions {
   // How a track and a detection are compared: "mahalanobis" (the Kalman filter's innovation, gated at
   // max_mahalanobis: chi-square, 7 degrees of freedom), "iou" (3D IoU of the predicted box, at least min_iou) or
-  // "distance" (ground-plane centre distance of the predicted box, at most max_distance metres).
+  // "distance" (ground-plane centre distance of the predicted box, at most max_distance metres); "none" matches
+  // nothing (every detection its own track: the baseline trackers are measured against).
   std::string association = "mahalanobis";
   double max_mahalanobis = 18.48;  // chi2(7) at 0.99
   double min_iou = 0.01;
   double max_distance = 2.0;
   // Birth and death: a detection below min_score is left out; an unmatched one at birth_score or more starts a
-  // track; a track unmatched for more than max_misses scans ends; hits >= min_hits confirms a track.
-  double min_score = 0.0;
-  double birth_score = 0.0;
+  // track; a track unmatched for more than max_misses scans ends; hits >= min_hits confirms a track. birth_score is
+  // where the served detector's cars on the 18 real-val frames score best MODA (tests/bench/tracking_birth_score.sh:
+  // 0.7, not measured on the drive tracking is reported on); min_score, lower, lets a track go on through a scan
+  // where its car scores less (fixed at 0.5 before any tracking run); max_misses and min_hits are AB3DMOT's
+  // max_age 2 and, since every scan's answer carries its ids, 1.
+  double min_score = 0.5;
+  double birth_score = 0.7;
   int max_misses = 2;
   int min_hits = 1;
   double default_dt = 0.1;   // seconds between scans without timestamps (KITTI's 10 Hz)

@@ -47,6 +47,19 @@ TEST(Calibration, ParsesAllMatrices) {
   EXPECT_DOUBLE_EQ(c.Tr_imu_to_velo(0, 3), -8.086759e-01);
 }
 
+// KITTI's tracking benchmark writes R_rect, Tr_velo_cam and Tr_imu_velo, without colons: the same matrices.
+TEST(Calibration, ReadsTheTrackingBenchmarksNames) {
+  std::string tracking = kCalib;
+  for (const auto& [from, to] : std::vector<std::pair<std::string, std::string>>{
+           {"R0_rect:", "R_rect"}, {"Tr_velo_to_cam:", "Tr_velo_cam"}, {"Tr_imu_to_velo:", "Tr_imu_velo"}})
+    tracking.replace(tracking.find(from), from.size(), to);
+  const Calibration a = parse_calibration(kCalib, "object.txt"), b = parse_calibration(tracking, "tracking.txt");
+  EXPECT_EQ(a.lidar_to_rect, b.lidar_to_rect);
+  EXPECT_EQ(a.Tr_imu_to_velo, b.Tr_imu_to_velo);
+  // Other keys still need their colon.
+  EXPECT_THROW(parse_calibration(replace_line(kCalib, "P0", "P0 1 2 3"), "bad.txt"), Error);
+}
+
 TEST(Calibration, LidarCameraRoundTripAndAxes) {
   const Calibration c = parse_calibration(kCalib, "calib.txt");
   const Eigen::Vector3d p(12.5, -3.25, -0.8);
