@@ -66,6 +66,7 @@ add_library(voxeld_http STATIC
   http/openapi_json.cpp
   http/requests.cpp
   http/server.cpp
+  http/stream_routes.cpp
   http/viewer_routes.cpp
   jobs/job_manager.cpp
   jobs/job_spec.cpp
@@ -73,6 +74,7 @@ add_library(voxeld_http STATIC
   service/memory_budget.cpp
   service/metrics.cpp
   service/model_service.cpp
+  service/stream_registry.cpp
   ${CMAKE_CURRENT_BINARY_DIR}/openapi_embed.cpp
   ${CMAKE_CURRENT_BINARY_DIR}/docs_embed.cpp
 )

@@ -235,6 +235,16 @@ int main(int argc, char** argv) {
       ->capture_default_str()
       ->check(CLI::Range(1, 4096));
   serve_cmd
+      ->add_option("--max-streams", serve.max_streams,
+                   "Tracking streams (/v1/streams/{name}) held at once (one more: 503)")
+      ->capture_default_str()
+      ->check(CLI::Range(1, 4096));
+  serve_cmd
+      ->add_option("--stream-idle-seconds", serve.stream_idle_seconds,
+                   "A tracking stream without a frame for this long is dropped")
+      ->capture_default_str()
+      ->check(CLI::Range(1.0, 86400.0));
+  serve_cmd
       ->add_option("--memory-budget-mb", memory_budget_mb,
                    "Memory that request bodies, decoded images and model loads may hold at once (503 above); "
                    "0: half the machine's")

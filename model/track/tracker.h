@@ -82,6 +82,7 @@ class Tracker {
   const std::vector<Track>& tracks() const { return tracks_; }
   const TrackerOptions& options() const { return options_; }
   long scans() const { return scans_; }
+  std::optional<double> last_timestamp() const { return last_timestamp_; }
   size_t state_bytes() const;  // what the tracker holds, for the server's bounds
 
  private:

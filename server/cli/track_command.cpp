@@ -98,8 +98,13 @@ int run_track(const TrackArgs& args) {
       }
       const PointCloud cloud = read_point_cloud(scans[i].path);
       if (args.ego_motion == "icp" && i > 0) {
-        const ScanRegistration r = register_scans(previous, cloud, step);
-        if (r.converged) step = r.motion;
+        try {  // a scan ICP cannot register keeps the last step (the vehicle moves on as it did)
+          const ScanRegistration r = register_scans(previous, cloud, step);
+          if (r.converged) step = r.motion;
+        } catch (const Error& e) {
+          std::fprintf(stderr, "\ntrack: %s scan %d: %s; the last step is kept\n", name.c_str(), scans[i].frame,
+                       e.what());
+        }
         pose = pose * step;
       }
       const auto t0 = std::chrono::steady_clock::now();

@@ -14,8 +14,6 @@ namespace voxeld::http {
 
 using json = nlohmann::json;
 
-namespace {
-
 // A number in [lo, hi] from the JSON body or the query; -1 when neither has it.
 double number_param(const httplib::Request& req, const json* body, const char* key, double lo, double hi) {
   double v = -1;
@@ -40,8 +38,6 @@ double number_param(const httplib::Request& req, const json* body, const char* k
   }
   return v;
 }
-
-}  // namespace
 
 std::string string_field(const json& body, const char* key, bool required) {
   if (!body.contains(key)) {
@@ -288,6 +284,100 @@ DetectRequest parse_detect_request(const httplib::Request& req, const RequestLim
       check_image_header(text::read_file_head(r.cloud.image_path, 1 << 16), "image_path");
   }
   return r;
+}
+
+namespace {
+
+// An optional number from the body or the query (std::nullopt where neither has it), within [lo, hi].
+std::optional<double> optional_number(const httplib::Request& req, const json* body, const char* key, double lo,
+                                      double hi) {
+  if (!(body != nullptr && body->contains(key)) && !req.has_param(key)) return std::nullopt;
+  // number_param's -1 means "absent"; a range that admits -1 is read here through a shifted copy.
+  if (body != nullptr && body->contains(key)) {
+    if (!(*body)[key].is_number()) throw ApiError(ErrorType::InvalidRequest, std::string(key) + " must be a number");
+    const double v = (*body)[key].get<double>();
+    if (!(v >= lo && v <= hi))
+      throw ApiError(ErrorType::Unprocessable, std::string(key) + " = " + std::to_string(v) + " is outside [" +
+                                                   std::to_string(lo) + ", " + std::to_string(hi) + "]");
+    return v;
+  }
+  return number_param(req, nullptr, key, lo, hi);
+}
+
+// 12 (a 3 x 4 [R | t], KITTI's poses.txt) or 16 (4 x 4) numbers, row-major, from a JSON list or "a,b,c,..." in the
+// query; R must be a rotation.
+std::optional<Eigen::Isometry3d> parse_pose(const httplib::Request& req, const json* body) {
+  std::vector<double> v;
+  if (body != nullptr && body->contains("pose")) {
+    const json& p = (*body)["pose"];
+    if (!p.is_array()) throw ApiError(ErrorType::InvalidRequest, "pose must be a list of 12 or 16 numbers");
+    for (const json& x : p.flatten()) {
+      if (!x.is_number()) throw ApiError(ErrorType::InvalidRequest, "pose must be a list of 12 or 16 numbers");
+      v.push_back(x.get<double>());
+    }
+  } else if (req.has_param("pose")) {
+    std::stringstream list(req.get_param_value("pose"));
+    for (std::string item; std::getline(list, item, ',');) {
+      try {
+        size_t used = 0;
+        v.push_back(std::stod(item, &used));
+        if (used != item.size()) throw std::invalid_argument(item);
+      } catch (const std::exception&) {
+        throw ApiError(ErrorType::InvalidRequest, "pose must be 12 or 16 comma-separated numbers");
+      }
+    }
+  } else {
+    return std::nullopt;
+  }
+  if (v.size() != 12 && v.size() != 16)
+    throw ApiError(ErrorType::InvalidRequest,
+                   "pose has " + std::to_string(v.size()) + " numbers: give 12 (3 x 4) or 16 (4 x 4), row-major");
+  for (double x : v)
+    if (!std::isfinite(x)) throw ApiError(ErrorType::InvalidRequest, "pose holds a number that is not finite");
+  Eigen::Matrix4d m = Eigen::Matrix4d::Identity();
+  for (size_t i = 0; i < v.size(); ++i) m(static_cast<int>(i / 4), static_cast<int>(i % 4)) = v[i];
+  const Eigen::Matrix3d r = m.topLeftCorner<3, 3>();
+  if ((r.transpose() * r - Eigen::Matrix3d::Identity()).norm() > 1e-3 || r.determinant() < 0)
+    throw ApiError(ErrorType::Unprocessable, "pose: its 3 x 3 part is not a rotation");
+  if (v.size() == 16 && (m.row(3) - Eigen::RowVector4d(0, 0, 0, 1)).norm() > 1e-9)
+    throw ApiError(ErrorType::Unprocessable, "pose: a 4 x 4 pose's last row must be 0 0 0 1");
+  Eigen::Isometry3d pose = Eigen::Isometry3d::Identity();
+  pose.linear() = r;
+  pose.translation() = m.topRightCorner<3, 1>();
+  return pose;
+}
+
+}  // namespace
+
+StreamFrameRequest parse_stream_frame(const httplib::Request& req, const CloudRequest& cloud) {
+  const json* body = cloud.is_json ? &cloud.body : nullptr;
+  StreamFrameRequest f;
+  f.timestamp = optional_number(req, body, "timestamp", -1e12, 1e12);
+  f.pose = parse_pose(req, body);
+  TrackerOptions& t = f.options.tracker;
+  const auto text = [&](const char* key) {
+    return body != nullptr && body->contains(key) ? string_field(*body, key, false) : req.get_param_value(key);
+  };
+  if (const std::string a = text("association"); !a.empty()) t.association = a;
+  if (const std::string e = text("ego_motion"); !e.empty()) f.options.ego_motion = e;
+  if (f.options.ego_motion != "none" && f.options.ego_motion != "icp")
+    throw ApiError(ErrorType::InvalidRequest, "ego_motion must be none or icp");
+  if (f.options.ego_motion == "icp" && f.pose)
+    throw ApiError(ErrorType::InvalidRequest, "give a pose or ego_motion=icp, not both");
+  if (const auto v = optional_number(req, body, "max_misses", 0, 100)) t.max_misses = static_cast<int>(*v);
+  if (const auto v = optional_number(req, body, "min_hits", 1, 100)) t.min_hits = static_cast<int>(*v);
+  if (const auto v = optional_number(req, body, "birth_score", 0, 1)) t.birth_score = *v;
+  if (const auto v = optional_number(req, body, "min_score", 0, 1)) t.min_score = *v;
+  if (const auto v = optional_number(req, body, "max_tracks", 1, kMaxStreamTracks))
+    t.max_tracks = static_cast<size_t>(*v);
+  else
+    t.max_tracks = kDefaultStreamTracks;
+  try {
+    t.validate();
+  } catch (const Error& e) {
+    throw ApiError(ErrorType::InvalidRequest, e.what());
+  }
+  return f;
 }
 
 }  // namespace voxeld::http

@@ -14,6 +14,7 @@
 #include "http/data_roots.h"
 #include "io/point_cloud.h"
 #include "kitti/calib.h"
+#include "service/stream_options.h"
 
 // After Eigen (pulled in above): httplib includes <resolv.h>, whose `_res` macro breaks Eigen's headers.
 #include <httplib.h>
@@ -69,5 +70,19 @@ struct DetectRequest {
   std::string view = "bev";              // bev | camera (png)
 };
 DetectRequest parse_detect_request(const httplib::Request& req, const RequestLimits& limits);
+
+// A number in [lo, hi] from the JSON body (body non-null) or the query; -1 when neither has it. 400 / 422.
+double number_param(const httplib::Request& req, const nlohmann::json* body, const char* key, double lo, double hi);
+
+// POST /v1/streams/{name}/frames: what /v1/detect takes (parsed by parse_detect_request) and the frame's time,
+// pose and the stream's tracker options, from the JSON body or the query.
+constexpr double kMaxStreamTracks = 1024;
+constexpr size_t kDefaultStreamTracks = 256;
+struct StreamFrameRequest {
+  std::optional<double> timestamp;        // seconds, increasing along the stream
+  std::optional<Eigen::Isometry3d> pose;  // the scan's LiDAR frame -> a fixed world frame
+  service::StreamOptions options;         // a stream's own: its first frame sets them, later ones must agree
+};
+StreamFrameRequest parse_stream_frame(const httplib::Request& req, const CloudRequest& cloud);
 
 }  // namespace voxeld::http

@@ -98,7 +98,8 @@ Server::Impl::Impl(const ServeOptions& o)
     : options(o),
       models(metrics, o.queue_capacity, o.max_batch, o.device),
       roots(o.data_roots),
-      budget(o.memory_budget_bytes > 0 ? o.memory_budget_bytes : service::default_memory_budget()) {
+      budget(o.memory_budget_bytes > 0 ? o.memory_budget_bytes : service::default_memory_budget()),
+      streams(static_cast<size_t>(std::max(0, o.max_streams)), o.stream_idle_seconds) {
   jobs::JobManagerOptions j;
   j.state_dir = o.state_dir.empty() ? default_state_dir() : o.state_dir;
   j.binary = o.binary;
@@ -259,12 +260,7 @@ json Server::Impl::model_json(const service::ModelInfo& m) const {
           {"metrics", recorded_metrics(m.path)}};
 }
 
-void Server::Impl::detect(const httplib::Request& req, httplib::Response& res) {
-  DetectRequest request = parse_detect_request(req, request_limits());
-  const std::string& image_path = request.cloud.image_path;  // a camera picture needs the frame's image
-  const std::optional<std::string>& image_bytes = request.cloud.image_bytes;
-  const std::string& format = request.format;
-  const std::string& view = request.view;
+service::DetectJob Server::Impl::detect_job(DetectRequest& request) const {
   const service::ModelInfo info = models.require(request.model);  // 404 naming the loaded models
   for (const std::string& c : request.classes) {
     if (std::find(info.classes.begin(), info.classes.end(), c) == info.classes.end()) {
@@ -282,6 +278,17 @@ void Server::Impl::detect(const httplib::Request& req, httplib::Response& res) {
   job.options.test_time_flip = request.test_time_flip;
   job.fov = request.fov;
   job.classes = request.classes;
+  return job;
+}
+
+void Server::Impl::detect(const httplib::Request& req, httplib::Response& res) {
+  DetectRequest request = parse_detect_request(req, request_limits());
+  const std::string& image_path = request.cloud.image_path;  // a camera picture needs the frame's image
+  const std::optional<std::string>& image_bytes = request.cloud.image_bytes;
+  const std::string& format = request.format;
+  const std::string& view = request.view;
+  const service::ModelInfo info = models.require(request.model);
+  service::DetectJob job = detect_job(request);
 
   const long num_points = static_cast<long>(job.points.rows());
   const std::optional<Calibration> calib = job.calib;
@@ -470,6 +477,7 @@ void Server::Impl::routes() {
   post("/v1/detect", "/v1/detect", true, Access::Read,
        [this](const httplib::Request& req, httplib::Response& res) { detect(req, res); });
   job_routes();
+  stream_routes();
   viewer_routes();
   // Last: a POST to no route is answered without reading its body (httplib would read a chunked one to its end).
   http.Post(".*", [](const httplib::Request& req, httplib::Response& res, const httplib::ContentReader&) {

@@ -24,7 +24,9 @@ struct ServeOptions {
   int http_threads = 4;       // HTTP threads kept ready; more start while connections are held (ConnectionGuard)
   int max_connections = 256;  // open connections at most: one more gets a 503 and is closed
   int max_event_streams = 32;
-  size_t memory_budget_bytes = 0;  // bodies, decoded images and model loads together; 0: half the machine's memory
+  int max_streams = 32;              // tracking streams (/v1/streams) held at once (503 above)
+  double stream_idle_seconds = 300;  // a stream without a frame for this long is dropped
+  size_t memory_budget_bytes = 0;    // bodies, decoded images and model loads together; 0: half the machine's memory
   int max_models = 8;  // served at once (a load of one more: 409)    // /v1/jobs/{id}/events open at once (503 above):
                        // the rest stay for everything else
   double header_timeout_s = 10;  // request line and headers within this; bodies and answers at 256 KiB/s after it

@@ -20,6 +20,7 @@
 #include "service/memory_budget.h"
 #include "service/metrics.h"
 #include "service/model_service.h"
+#include "service/stream_registry.h"
 
 // After Eigen (pulled in above): httplib includes <resolv.h>, whose `_res` macro breaks Eigen's headers.
 #include <httplib.h>
@@ -45,7 +46,9 @@ struct Server::Impl {
   std::atomic<bool> started{false};  // every model named at start has been loaded (or failed)
   int bound_port = 0;
   service::MemoryBudget budget;
-  std::atomic<int> event_streams{0};  // /v1/jobs/{id}/events open now (at most options.max_event_streams)
+  std::atomic<int> event_streams{0};
+  service::StreamRegistry
+      streams;  // tracking streams (/v1/streams)  // /v1/jobs/{id}/events open now (at most options.max_event_streams)
 
   explicit Impl(const ServeOptions& o);
 
@@ -69,6 +72,10 @@ struct Server::Impl {
   void viewer_routes();
   RequestLimits request_limits() const { return {options.max_points, &roots}; }
   void detect(const httplib::Request& req, httplib::Response& res);
+  // The detection request as a queue job for its model: 404 for an unknown model, 422 for a class it lacks.
+  service::DetectJob detect_job(DetectRequest& request) const;
+  void stream_routes();
+  void stream_frame(const httplib::Request& req, httplib::Response& res);
   nlohmann::json model_json(const service::ModelInfo& m) const;
   bool ready() const { return started && models.ready(); }
   // The models to load at start, (name, path), and which is the default (ServeOptions::models).
