@@ -14,6 +14,7 @@ tags:
   - {name: models, description: "The served model and the checkpoints it can swap to"}
   - {name: detection, description: "3D boxes for one point cloud"}
   - {name: jobs, description: "Training and evaluation jobs run in child processes"}
+  - {name: tracking, description: "Streams of scans: each detection with the id and velocity of its track"}
   - {name: viewer, description: "The web viewer and what it reads: frames under a data root, their ground truth, points"}
 components:
   securitySchemes:
@@ -96,6 +97,109 @@ components:
         timings_ms: {$ref: '#/components/schemas/Timings'}
         model: {type: string, description: "checksum of the checkpoint that answered"}
         model_name: {type: string, description: "the name of the served model that answered"}
+    TrackedDetection:
+      allOf:
+        - {$ref: '#/components/schemas/Detection'}
+        - type: object
+          required: [track_id]
+          properties:
+            track_id:
+              type: integer
+              nullable: true
+              description: "its track's id in the stream; null where it scored below min_score, or below birth_score unmatched"
+            velocity:
+              type: array
+              description: "m/s [vx, vy, vz] in this scan's LiDAR frame: over the ground with poses (or ego_motion=icp), else relative to the sensor"
+              items: {type: number}
+              minItems: 3
+              maxItems: 3
+            age: {type: integer, description: "scans since the track was born (1: this one)"}
+            hits: {type: integer, description: "scans the track was matched in"}
+            confirmed: {type: boolean, description: "hits >= min_hits"}
+    StreamFrameResponse:
+      type: object
+      required: [detections, fov, num_points, timings_ms, model, model_name, stream]
+      properties:
+        detections:
+          type: array
+          items: {$ref: '#/components/schemas/TrackedDetection'}
+        fov: {type: string, enum: [front, full]}
+        camera_view_note: {type: string}
+        num_points: {type: integer}
+        timings_ms: {$ref: '#/components/schemas/Timings'}
+        model: {type: string}
+        model_name: {type: string}
+        stream:
+          type: object
+          required: [name, frame, tracks]
+          properties:
+            name: {type: string}
+            frame: {type: integer, description: "this frame's number in the stream, from 1"}
+            tracks: {type: integer, description: "tracks alive after it"}
+    TrackerSettings:
+      type: object
+      required: [association, max_misses, min_hits, birth_score, min_score, max_tracks, ego_motion]
+      properties:
+        association: {type: string, enum: [mahalanobis, iou, distance, none]}
+        max_misses: {type: integer}
+        min_hits: {type: integer}
+        birth_score: {type: number}
+        min_score: {type: number}
+        max_tracks: {type: integer}
+        ego_motion: {type: string, enum: [none, icp]}
+    StreamSummary:
+      type: object
+      required: [name, frames, tracks, idle_seconds, model, state_bytes, registration_failures, tracker]
+      properties:
+        name: {type: string}
+        frames: {type: integer}
+        tracks: {type: integer, description: "tracks alive"}
+        idle_seconds: {type: number}
+        model: {type: string, description: "the served model of its last frame"}
+        state_bytes: {type: integer, description: "what the stream holds: its tracks, and with ego_motion=icp its last scan"}
+        registration_failures: {type: integer, description: "scans ICP could not register (the last step was kept)"}
+        tracker: {$ref: '#/components/schemas/TrackerSettings'}
+    StreamList:
+      type: object
+      required: [streams, max_streams, idle_seconds]
+      properties:
+        streams:
+          type: array
+          items: {$ref: '#/components/schemas/StreamSummary'}
+        max_streams: {type: integer}
+        idle_seconds: {type: number}
+    TrackState:
+      type: object
+      required: [id, label, box, velocity, age, hits, misses, score, confirmed]
+      properties:
+        id: {type: integer}
+        label: {type: string}
+        box: {$ref: '#/components/schemas/Box'}
+        velocity:
+          type: array
+          items: {type: number}
+          minItems: 3
+          maxItems: 3
+        age: {type: integer}
+        hits: {type: integer}
+        misses: {type: integer, description: "scans since it was last matched (0: matched in the last)"}
+        score: {type: number, description: "mean score of the detections matched"}
+        confirmed: {type: boolean}
+    StreamState:
+      type: object
+      required: [name, frames, tracks, idle_seconds, model, state_bytes, registration_failures, tracker]
+      properties:
+        name: {type: string}
+        frames: {type: integer}
+        idle_seconds: {type: number}
+        model: {type: string}
+        state_bytes: {type: integer}
+        registration_failures: {type: integer}
+        tracker: {$ref: '#/components/schemas/TrackerSettings'}
+        tracks:
+          type: array
+          description: "every live track, boxes and velocities in the last scan's LiDAR frame"
+          items: {$ref: '#/components/schemas/TrackState'}
     DetectPathRequest:
       type: object
       required: [path]
@@ -883,6 +987,113 @@ paths:
         '415': {$ref: '#/components/responses/Error'}
         '422': {$ref: '#/components/responses/Error'}
         '503': {$ref: '#/components/responses/Error'}
+  /v1/streams:
+    get:
+      tags: [tracking]
+      summary: The tracking streams the server holds
+      responses:
+        '200':
+          description: The streams
+          content:
+            application/json:
+              schema: {$ref: '#/components/schemas/StreamList'}
+        '401': {$ref: '#/components/responses/Error'}
+  /v1/streams/{name}/frames:
+    parameters:
+      - {name: name, in: path, required: true, schema: {type: string, pattern: '^[A-Za-z0-9._-]{1,64}$'}}
+    post:
+      tags: [tracking]
+      summary: Detect one scan of a stream and track it
+      description: >
+        Takes what /v1/detect takes (a cloud upload, multipart, or JSON naming a file; its detection options) and
+        answers its detections, each with its track's id, velocity, age and hits. The first frame creates the
+        stream with its tracker settings (association, max_misses, min_hits, birth_score, min_score, max_tracks,
+        ego_motion); later frames must give the same settings or none (409 otherwise). A stream's frames are
+        detected and tracked one at a time, in the order they take the stream; one with a timestamp that is not
+        after the stream's last is refused (409). A stream with no frame for --stream-idle-seconds is dropped, and
+        at most --max-streams are held (503). Every parameter may also be a JSON field of a path request (pose as
+        a list of 12 or 16 numbers).
+      parameters:
+        - {name: timestamp, in: query, schema: {type: number},
+           description: "seconds; without it, scans are taken 0.1 s apart"}
+        - {name: pose, in: query, schema: {type: string},
+           description: "the scan's LiDAR frame to a fixed world frame: 12 (3 x 4 [R | t]) or 16 (4 x 4) comma-separated numbers, row-major"}
+        - {name: ego_motion, in: query, schema: {type: string, enum: [none, icp], default: none},
+           description: "icp: each scan registered onto the stream's last (the scan is kept meanwhile, against the memory budget)"}
+        - {name: association, in: query, schema: {type: string, enum: [mahalanobis, iou, distance, none], default: mahalanobis}}
+        - {name: max_misses, in: query, schema: {type: integer, minimum: 0, maximum: 100, default: 2}}
+        - {name: min_hits, in: query, schema: {type: integer, minimum: 1, maximum: 100, default: 1}}
+        - {name: birth_score, in: query, schema: {type: number, minimum: 0, maximum: 1, default: 0.7}}
+        - {name: min_score, in: query, schema: {type: number, minimum: 0, maximum: 1, default: 0.5}}
+        - {name: max_tracks, in: query, schema: {type: integer, minimum: 1, maximum: 1024, default: 256}}
+        - {name: score_threshold, in: query, schema: {type: number, minimum: 0, maximum: 1}}
+        - {name: nms_iou, in: query, schema: {type: number, minimum: 0, maximum: 1}}
+        - {name: test_time_flip, in: query, schema: {type: boolean}}
+        - {name: first_stage_only, in: query, schema: {type: boolean}}
+        - {name: fov, in: query, schema: {type: string, enum: [front, full], default: front}}
+        - {name: classes, in: query, schema: {type: string}}
+        - {name: model, in: query, schema: {type: string, pattern: '^[A-Za-z0-9._-]{1,64}$'}}
+        - {name: calib_path, in: query, schema: {type: string}}
+        - {name: cloud_format, in: query, schema: {type: string, enum: [bin, pcd, ply], default: bin}}
+      requestBody:
+        required: true
+        content:
+          application/octet-stream:
+            schema: {type: string, format: binary}
+          multipart/form-data:
+            schema:
+              type: object
+              required: [cloud]
+              properties:
+                cloud: {type: string, format: binary}
+                calib: {type: string, format: binary}
+          application/json:
+            schema: {$ref: '#/components/schemas/DetectPathRequest'}
+      responses:
+        '200':
+          description: The scan's detections with their tracks
+          content:
+            application/json:
+              schema: {$ref: '#/components/schemas/StreamFrameResponse'}
+        '400': {$ref: '#/components/responses/Error'}
+        '401': {$ref: '#/components/responses/Error'}
+        '403': {$ref: '#/components/responses/Error'}
+        '404': {$ref: '#/components/responses/Error'}
+        '409': {$ref: '#/components/responses/Error'}
+        '413': {$ref: '#/components/responses/Error'}
+        '415': {$ref: '#/components/responses/Error'}
+        '422': {$ref: '#/components/responses/Error'}
+        '503': {$ref: '#/components/responses/Error'}
+  /v1/streams/{name}:
+    parameters:
+      - {name: name, in: path, required: true, schema: {type: string, pattern: '^[A-Za-z0-9._-]{1,64}$'}}
+    get:
+      tags: [tracking]
+      summary: One stream and its live tracks
+      responses:
+        '200':
+          description: The stream
+          content:
+            application/json:
+              schema: {$ref: '#/components/schemas/StreamState'}
+        '401': {$ref: '#/components/responses/Error'}
+        '404': {$ref: '#/components/responses/Error'}
+    delete:
+      tags: [tracking]
+      summary: End a stream
+      security: [{bearer: []}]
+      responses:
+        '200':
+          description: Deleted
+          content:
+            application/json:
+              schema:
+                type: object
+                required: [deleted]
+                properties:
+                  deleted: {type: string}
+        '401': {$ref: '#/components/responses/Error'}
+        '404': {$ref: '#/components/responses/Error'}
   /v1/jobs:
     post:
       tags: [jobs]

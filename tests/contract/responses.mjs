@@ -203,6 +203,27 @@ try {
   expect(await det("?classes=" + "Car,".repeat(2500), cloud, "application/octet-stream"), 414,
          "detect with a request line past 8 KiB");
   expect(await det("?score_threshold=2", cloud, "application/octet-stream"), 422, "detect a score threshold of 2");
+  // tracking streams
+  const streamFrame = (name, qs, body, type = "application/octet-stream", key) =>
+    call(u, "POST", `/v1/streams/${name}/frames` + qs, { body, type, key });
+  expect(await streamFrame("contract", "?timestamp=0", cloud), 200, "a stream's first frame");
+  const tracked = expect(await streamFrame("contract", "?timestamp=0.1", cloud), 200, "a stream's second frame");
+  if (tracked.json && !tracked.json.detections.every(d => "track_id" in d))
+    failures.push("stream frame: a detection without track_id");
+  expect(await streamFrame("contract", "?timestamp=0.1", cloud), 409, "a stream frame out of order");
+  expect(await streamFrame("contract", "?pose=1,2", cloud), 400, "a stream frame with a pose of two numbers");
+  expect(await streamFrame("other", "", JSON.stringify({ path: outside }), json), 403, "a stream frame outside the roots");
+  expect(await streamFrame("other", "", JSON.stringify({ path: path.join(data, "missing.bin") }), json), 404,
+         "a stream frame of a missing file");
+  expect(await streamFrame("other", "", Buffer.alloc(5 << 20)), 413, "an oversized stream frame");
+  expect(await streamFrame("other", "", "x", "text/plain"), 415, "a stream frame of text/plain");
+  expect(await streamFrame("other", "?birth_score=2", cloud), 422, "a stream frame with a birth score of 2");
+  expect(await call(u, "GET", "/v1/streams"), 200, "streams");
+  expect(await call(u, "GET", "/v1/streams/contract"), 200, "a stream");
+  expect(await call(u, "GET", "/v1/streams/nope"), 404, "an unknown stream");
+  expect(await call(u, "DELETE", "/v1/streams/contract"), 401, "delete a stream without the key");
+  expect(await call(u, "DELETE", "/v1/streams/contract", { key: K }), 200, "delete a stream");
+  expect(await call(u, "DELETE", "/v1/streams/contract", { key: K }), 404, "delete a deleted stream");
   // jobs
   const post = (body, key = K, type = json) => call(u, "POST", "/v1/jobs", { body, type, key });
   const train = expect(await post(JSON.stringify({ kind: "train", data: [{ synthkitti: { frames: 8, seed: 1 } }],
@@ -326,13 +347,17 @@ try {
   expect(await call(b, "GET", "/v1/models/any", { key: K }), 503, "a named model without a model");
   expect(await call(b, "POST", "/v1/detect", { key: K, body: cloud, type: "application/octet-stream" }), 503,
          "detect without a model");
+  expect(await call(b, "POST", "/v1/streams/s/frames", { key: K, body: cloud, type: "application/octet-stream" }), 503,
+         "a stream frame without a model");
+  expect(await call(b, "POST", "/v1/streams/s/frames", { body: cloud, type: "application/octet-stream" }), 401,
+         "a stream frame without a key (--auth-all)");
   expect(await call(b, "POST", "/v1/jobs", { key: K, type: json,
                                             body: JSON.stringify({ kind: "eval", data: { root: data } }) }), 503,
          "eval of the served model without one");
   for (const p of ["/metrics", "/openapi.yaml", "/openapi.json", "/docs", "/v1/models", "/v1/models/current",
                    "/v1/models/any",
                    "/v1/jobs", "/v1/jobs/1", "/v1/jobs/1/log", "/v1/jobs/1/artifacts", "/v1/jobs/1/events",
-                   "/v1/jobs/1/artifacts/job.log"])
+                   "/v1/jobs/1/artifacts/job.log", "/v1/streams", "/v1/streams/s"])
     expect(await call(b, "GET", p), 401, `${p} without a key (--auth-all)`);
   expect(await call(b, "POST", "/v1/detect", { body: cloud, type: "application/octet-stream" }), 401,
          "detect without a key (--auth-all)");
