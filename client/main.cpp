@@ -14,6 +14,7 @@
 
 #include "api.h"
 #include "table1.h"
+#include "track.h"
 
 namespace fs = std::filesystem;
 using namespace voxeld::client;
@@ -64,6 +65,11 @@ int main(int argc, char** argv) {
   detect->add_option("--fov", det.fov, "front (ahead; the camera's view with --calib) or full (all around the sensor)")
       ->check(CLI::IsMember({"front", "full"}))
       ->capture_default_str();
+
+  TrackArgs trk;
+  CLI::App* track = add_track_command(app, trk);
+  StreamsArgs strm;
+  CLI::App* streams = add_streams_command(app, strm);
 
   CLI::App* models = app.add_subcommand("models", "Models the server can serve (alone: the list)");
   bool models_json = false;
@@ -260,6 +266,8 @@ int main(int argc, char** argv) {
       if (det.out_dir.empty() && det.format == "json") print_json(all.size() == 1 ? all[0] : all);
       return 0;
     }
+    if (track->parsed()) return run_track(api, trk);
+    if (streams->parsed()) return run_streams(api, strm);
     if (models->parsed()) {
       if (models->get_subcommands().empty() || models->got_subcommand("list")) {
         const json listing = api.get_json("/v1/models");

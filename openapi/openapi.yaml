@@ -1080,8 +1080,7 @@ paths:
         '404': {$ref: '#/components/responses/Error'}
     delete:
       tags: [tracking]
-      summary: End a stream
-      security: [{bearer: []}]
+      summary: End a stream (whoever may send it frames may end it)
       responses:
         '200':
           description: Deleted

@@ -163,7 +163,8 @@ void Server::Impl::stream_routes() {
            }));
   http.Delete(
       R"(/v1/streams/([A-Za-z0-9._-]+))",
-      wrap("/v1/streams/{name}", false, Access::Write, [this](const httplib::Request& req, httplib::Response& res) {
+      // Whoever may send a stream frames may end it (the key only with --auth-all, as for its frames).
+      wrap("/v1/streams/{name}", false, Access::Read, [this](const httplib::Request& req, httplib::Response& res) {
         const std::string name = req.matches[1];
         if (!streams.remove(name)) throw ApiError(ErrorType::NotFound, "no stream '" + name + "'");
         send_json(res, 200, {{"deleted", name}});

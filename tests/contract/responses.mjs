@@ -221,9 +221,8 @@ try {
   expect(await call(u, "GET", "/v1/streams"), 200, "streams");
   expect(await call(u, "GET", "/v1/streams/contract"), 200, "a stream");
   expect(await call(u, "GET", "/v1/streams/nope"), 404, "an unknown stream");
-  expect(await call(u, "DELETE", "/v1/streams/contract"), 401, "delete a stream without the key");
-  expect(await call(u, "DELETE", "/v1/streams/contract", { key: K }), 200, "delete a stream");
-  expect(await call(u, "DELETE", "/v1/streams/contract", { key: K }), 404, "delete a deleted stream");
+  expect(await call(u, "DELETE", "/v1/streams/contract"), 200, "delete a stream");
+  expect(await call(u, "DELETE", "/v1/streams/contract"), 404, "delete a deleted stream");
   // jobs
   const post = (body, key = K, type = json) => call(u, "POST", "/v1/jobs", { body, type, key });
   const train = expect(await post(JSON.stringify({ kind: "train", data: [{ synthkitti: { frames: 8, seed: 1 } }],
@@ -351,6 +350,7 @@ try {
          "a stream frame without a model");
   expect(await call(b, "POST", "/v1/streams/s/frames", { body: cloud, type: "application/octet-stream" }), 401,
          "a stream frame without a key (--auth-all)");
+  expect(await call(b, "DELETE", "/v1/streams/s"), 401, "delete a stream without a key (--auth-all)");
   expect(await call(b, "POST", "/v1/jobs", { key: K, type: json,
                                             body: JSON.stringify({ kind: "eval", data: { root: data } }) }), 503,
          "eval of the served model without one");

@@ -9,7 +9,10 @@
 #include <filesystem>
 #include <fstream>
 #include <iomanip>
+#include <map>
 #include <nlohmann/json.hpp>
+#include <set>
+#include <sstream>
 #include <thread>
 
 #include "common/text.h"
@@ -317,6 +320,56 @@ TEST_F(Client, EachKindOfFailureHasItsExitCode) {
   EXPECT_NE(r.err.find("HTTP 401"), std::string::npos) << r.err;
   r = run_client(url_ + " detect /nonexistent.bin");
   EXPECT_EQ(r.exit_code, 2) << r.err;  // a file that does not exist is a usage error, said before any request
+}
+
+}  // namespace
+}  // namespace voxeld
+
+namespace voxeld {
+namespace {
+
+// voxeld-client track: two scans of one street as a stream; the same cars keep their ids, written as KITTI tracking
+// lines; --keep leaves the stream for `streams`, which shows and deletes it.
+TEST_F(Client, TracksAStreamAndManagesStreams) {
+  const std::string sim = dir_.file("sim");
+  ASSERT_EQ(
+      std::system((std::string(VOXELD_BINARY) + " simulate --out " + sim + " --frames 1 --seed 3 > /dev/null").c_str()),
+      0);
+  fs::create_directories(dir_.file("scans"));
+  for (const char* name : {"000000.bin", "000001.bin"})
+    fs::copy_file(sim + "/training/velodyne/000000.bin", dir_.file("scans/") + name);
+  const std::string files = dir_.file("scans/000000.bin") + " " + dir_.file("scans/000001.bin");
+  RunResult r = run_client(url_ + " track " + files + " --calib " + sim + "/training/calib/000000.txt --format kitti");
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  std::map<int, std::set<int>> ids;  // frame -> track ids
+  std::istringstream lines(r.out);
+  for (std::string line; std::getline(lines, line);) {
+    std::istringstream f(line);
+    int frame = -1, id = -1;
+    f >> frame >> id;
+    ids[frame].insert(id);
+  }
+  ASSERT_FALSE(ids[0].empty()) << r.out;
+  EXPECT_EQ(ids[0], ids[1]) << "a parked street: the same ids in both scans\n" << r.out;
+  EXPECT_TRUE(json::parse(run_client(url_ + " streams --json").out)["streams"].empty()) << "deleted when done";
+
+  r = run_client(url_ + " track " + files + " --stream kept --keep --format json");
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  const json answers = json::parse(r.out);
+  ASSERT_EQ(answers.size(), 2u);
+  EXPECT_EQ(answers[1]["stream"]["frame"], 2);
+  const json shown = json::parse(run_client(url_ + " streams --show kept --json").out);
+  EXPECT_EQ(shown["frames"], 2);
+  EXPECT_FALSE(shown["tracks"].empty());
+  EXPECT_EQ(run_client(url_ + " streams --delete kept").exit_code, 0);
+  r = run_client(url_ + " streams --show kept");
+  EXPECT_EQ(r.exit_code, 4) << r.err;
+  EXPECT_NE(r.err.find("no stream 'kept'"), std::string::npos) << r.err;
+  // A poses file that does not match the clouds: a usage error naming it.
+  testing::write_text(dir_.file("poses.txt"), "1 0 0 0 0 1 0 0 0 0 1 0\n");
+  r = run_client(url_ + " track " + files + " --poses " + dir_.file("poses.txt"));
+  EXPECT_EQ(r.exit_code, 2);
+  EXPECT_NE(r.err.find("1 poses for 2 point clouds"), std::string::npos) << r.err;
 }
 
 }  // namespace

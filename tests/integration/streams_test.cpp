@@ -121,8 +121,7 @@ TEST_F(Streams, ACarDrivingThroughTwoScansKeepsItsIdAndGetsItsVelocity) {
   EXPECT_TRUE(found) << r;
   const json list = json::parse(c.Get("/v1/streams")->body);
   EXPECT_EQ(list["streams"].size(), 3u) << list;
-  testing::expect_error(c.Delete("/v1/streams/drive"), 401, "key");
-  const auto deleted = c.Delete("/v1/streams/drive", {{"Authorization", "Bearer " + kKey}});
+  const auto deleted = c.Delete("/v1/streams/drive");
   ASSERT_TRUE(deleted && deleted->status == 200);
   testing::expect_error(c.Get("/v1/streams/drive"), 404, "no stream 'drive'");
 }
