@@ -91,6 +91,11 @@ if(VOXELD_BUILD_BENCH)
                                                        VOXELD_BINARY="$<TARGET_FILE:voxeld>")
   target_link_libraries(voxeld_eval_bench PRIVATE voxeld_model voxeld_warnings benchmark::benchmark)
   add_dependencies(voxeld_eval_bench voxeld)
+  add_executable(voxeld_tracking_bench bench/tracking_bench.cpp)
+  target_compile_definitions(voxeld_tracking_bench PRIVATE VOXELD_SHARED_DIR="${VOXELD_SHARED_DIR}"
+                                                           VOXELD_BINARY="$<TARGET_FILE:voxeld>")
+  target_link_libraries(voxeld_tracking_bench PRIVATE voxeld_model voxeld_warnings benchmark::benchmark)
+  add_dependencies(voxeld_tracking_bench voxeld)
   add_executable(voxeld_sim_bench bench/sim_bench.cpp)
   target_link_libraries(voxeld_sim_bench PRIVATE voxeld_model voxeld_warnings benchmark::benchmark)
   add_executable(voxeld_detector_bench bench/detector_bench.cpp)
@@ -129,8 +134,9 @@ if(VOXELD_BUILD_BENCH)
   add_dependencies(voxeld_soak_bench voxeld)
   add_custom_target(bench COMMAND voxeld_bench COMMAND voxeld_eval_bench COMMAND voxeld_sim_bench
                     COMMAND voxeld_detector_bench COMMAND voxeld_load_bench COMMAND voxeld_train_bench
+                    COMMAND voxeld_tracking_bench
                     DEPENDS voxeld_bench voxeld_eval_bench voxeld_sim_bench voxeld_detector_bench voxeld_load_bench
-                            voxeld_train_bench
+                            voxeld_train_bench voxeld_tracking_bench
                     USES_TERMINAL)
 endif()
 

@@ -149,30 +149,42 @@ void Tracker::predict(double dt) {
 
 std::vector<std::pair<int, int>> Tracker::associate(const std::vector<Detection>& dets, const std::vector<int>& usable,
                                                     const Eigen::Isometry3d& to_world) const {
+  enum class Mode { Mahalanobis, Iou, Distance };
   if (options_.association == "none") return {};
+  const Mode mode = options_.association == "mahalanobis" ? Mode::Mahalanobis
+                    : options_.association == "iou"       ? Mode::Iou
+                                                          : Mode::Distance;
   const size_t n_tracks = tracks_.size();
   std::vector<std::vector<double>> cost(n_tracks, std::vector<double>(usable.size(), 0));
   std::vector<std::vector<char>> allowed(n_tracks, std::vector<char>(usable.size(), 0));
   const Observation h = observation();
   const MeasurementCov r = measurement_noise(options_);
+  std::vector<Measurement> z(usable.size());
+  for (size_t k = 0; k < usable.size(); ++k) z[k] = measure(dets[static_cast<size_t>(usable[k])], to_world);
   for (size_t i = 0; i < n_tracks; ++i) {
     const Track& t = tracks_[i];
     Eigen::LLT<MeasurementCov> s;
+    double reach2 = 0;  // squared ground distance past which no detection can pass the gate
     Box3D predicted;
-    if (options_.association == "mahalanobis")
-      s.compute(h * t.covariance * h.transpose() + r);
-    else
+    if (mode == Mode::Mahalanobis) {
+      const MeasurementCov cov = h * t.covariance * h.transpose() + r;
+      s.compute(cov);
+      // y' S^-1 y >= (dx, dy)' S_xy^-1 (dx, dy) >= |(dx, dy)|^2 / trace(S_xy): a cheap test first.
+      reach2 = options_.max_mahalanobis * (cov(0, 0) + cov(1, 1));
+    } else {
       predicted = track_box(t, to_world);
+    }
     for (size_t k = 0; k < usable.size(); ++k) {
       const Detection& d = dets[static_cast<size_t>(usable[k])];
       if (d.class_index != t.class_index) continue;
       double c = 0;
       bool ok = false;
-      if (options_.association == "mahalanobis") {
-        const Measurement y = innovation(measure(d, to_world), t.state);
-        c = y.dot(s.solve(y));
+      if (mode == Mode::Mahalanobis) {
+        const double dx = z[k](0) - t.state(0), dy = z[k](1) - t.state(1);
+        if (dx * dx + dy * dy > reach2) continue;
+        c = s.matrixL().solve(innovation(z[k], t.state)).squaredNorm();
         ok = c <= options_.max_mahalanobis;
-      } else if (options_.association == "iou") {
+      } else if (mode == Mode::Iou) {
         const double iou = iou_3d(predicted, d.box);
         c = 1 - iou;
         ok = iou >= options_.min_iou && iou > 0;
