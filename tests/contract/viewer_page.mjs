@@ -27,6 +27,9 @@ if (upload !== realScan) console.log(`note: ${realScan} absent (see ../shared); 
 const K = "viewer-key";
 const roots = ["--data-root", data];
 if (fs.existsSync(shared)) roots.push("--data-root", shared);
+// Consecutive real scans for tracking when ../shared has them (every third scan of one drive), SynthKITTI otherwise.
+const drive = path.join(source, "..", "shared", "kitti_drive0005");
+if (fs.existsSync(drive)) roots.push("--data-root", drive);
 // Two models: the car model (the default) and the three-class one, picked in the page's header.
 const zoo = path.join(source, "model", "zoo");
 const models = ["--model", path.join(zoo, "cpu_real_roi.ckpt"),
@@ -179,6 +182,38 @@ try {
         `ground truth: ${await page.getAttribute("#scene", "data-truth-boxes")} boxes drawn, the label has ${labels}`);
   check(await page.$eval("#camera-image", img => img.complete && img.naturalWidth > 100), "no camera picture");
   await page.screenshot({ path: path.join(shots, "viewer-frame.png") });
+
+  // Tracking: frames from the picked one on through a stream of the page's own; ids, trails and arrows drawn.
+  const trackRoot = fs.existsSync(drive) ? drive : data;
+  if (trackRoot === data) console.log(`note: ${drive} absent (see ../shared); tracking SynthKITTI frames instead`);
+  await page.fill("#root-path", trackRoot);
+  await page.click("#root-list");
+  await page.waitForFunction(root => document.querySelector("#frame-list option") &&
+                                     document.querySelector("#root-path").value === root, trackRoot, { timeout: 20000 });
+  await page.waitForTimeout(200);
+  const firstTracked = await page.$eval("#frame-list option", o => o.value);
+  await page.selectOption("#frame-list", firstTracked);
+  await page.fill("#track-count", "12");
+  await page.click("#track-play");
+  await page.waitForFunction(() => document.querySelector("#scene").dataset.tracking === "done", null,
+                             { timeout: 120000 });
+  const tracked = await page.$eval("#scene", el => ({ ...el.dataset }));
+  check(tracked.state === "ready", `tracking ended in state ${tracked.state}`);
+  check(Number(tracked.trackFrames) === 12, `${tracked.trackFrames} frames tracked of 12`);
+  check(Number(tracked.tracks) > 0, "no track drawn");
+  if (trackRoot === drive) {
+    check(Number(tracked.trails) > 0, "no trail drawn over 12 real scans");
+    check(Number(tracked.arrows) > 0, "no velocity arrow drawn over 12 real scans");
+  }
+  const trackLabels = await page.$$eval("#det-table tbody tr", rows => rows.length);
+  check(trackLabels > 0, "no detections listed while tracking");
+  check(await page.$$eval("#det-table tbody tr", rows => rows.some(r => r.cells[0].textContent.startsWith("#"))),
+        "no track id listed beside the detections");
+  const streamsLeft = await (await fetch(server.url + "/v1/streams")).json();
+  check(streamsLeft.streams.length === 0, `${streamsLeft.streams.length} streams left on the server after tracking`);
+  await page.click("#bev-toggle");
+  await page.screenshot({ path: path.join(shots, "viewer-tracks.png") });
+  await page.click("#bev-toggle");
 
   // Up to here nothing may have gone wrong in the page; the deliberate failures below log their 4xx answers.
   failures.push(...consoleErrors.splice(0).map(e => `console error: ${e}`));

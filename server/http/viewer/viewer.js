@@ -210,23 +210,43 @@ function drawBoxes() {
   const rows = $("det-table").tBodies[0];
   rows.textContent = "";
   let drawn = 0;
+  let arrows = 0;
   for (const d of scene.detections) {
     if (d.score < minimum) continue;
     const colour = CLASS_COLOURS[d.label] || 0xffffff;
     scene.boxes.add(boxLines(d.box, colour));
-    const label = textSprite(`${d.label} ${d.score.toFixed(2)}`, colour);
+    const tracked = typeof d.track_id === "number";
+    const speed = tracked ? Math.hypot(d.velocity[0], d.velocity[1]) : 0;
+    const text = tracked ? `#${d.track_id} ${d.label} ${speed.toFixed(1)} m/s` : `${d.label} ${d.score.toFixed(2)}`;
+    const label = textSprite(text, colour);
     label.position.set(d.box[0], d.box[1], d.box[2] + d.box[5] / 2 + 0.6);
     scene.boxes.add(label);
+    if (tracked && speed > 0.5) {
+      // Where the object is in a second at its velocity.
+      const dir = new THREE.Vector3(d.velocity[0], d.velocity[1], 0).normalize();
+      const from = new THREE.Vector3(d.box[0], d.box[1], d.box[2] + d.box[5] / 2);
+      scene.boxes.add(new THREE.ArrowHelper(dir, from, Math.min(speed, 30), colour, 0.8, 0.5));
+      ++arrows;
+    }
     const li = document.createElement("li");
     li.dataset.label = d.label;
     li.dataset.score = String(d.score);
     li.dataset.box = JSON.stringify(d.box);
     list.appendChild(li);
     const tr = rows.insertRow();
-    for (const v of [d.label, fmt(d.score, 3), fmt(d.box[0]), fmt(d.box[1]), fmt(d.box[2]), fmt(d.box[3]),
+    for (const v of [tracked ? `#${d.track_id}` : "", d.label, fmt(d.score, 3), fmt(d.box[0]), fmt(d.box[1]), fmt(d.box[2]), fmt(d.box[3]),
                      fmt(d.box[4]), fmt(d.box[5]), fmt(d.box[6])])
       tr.insertCell().textContent = v;
     ++drawn;
+  }
+  // Trails: each live track's centres over the frames tracked so far (in the sensor's frame).
+  let trails = 0;
+  const live = new Set(scene.detections.filter(d => typeof d.track_id === "number").map(d => d.track_id));
+  for (const [id, trail] of tracking.trails) {
+    if (!live.has(id) || trail.points.length < 2) continue;
+    const geometry = new THREE.BufferGeometry().setFromPoints(trail.points.map(p => new THREE.Vector3(...p)));
+    scene.boxes.add(new THREE.Line(geometry, new THREE.LineBasicMaterial({ color: CLASS_COLOURS[trail.label] || 0xffffff })));
+    ++trails;
   }
   scene.world.add(scene.boxes);
   scene.truth = new THREE.Group();
@@ -239,6 +259,8 @@ function drawBoxes() {
   }
   scene.world.add(scene.truth);
   $("scene").dataset.drawnBoxes = String(drawn);
+  $("scene").dataset.trails = String(trails);
+  $("scene").dataset.arrows = String(arrows);
   $("scene").dataset.truthBoxes = String(truth);
   $("det-count").textContent = `(${drawn} of ${scene.detections.length})`;
   render();
@@ -267,6 +289,8 @@ function pickedModel() { return $("model-pick").value; }  // "" until the models
 
 async function detect(source) {
   lastSource = source;
+  ++tracking.run;  // a plain detection ends any tracking run
+  tracking.trails = new Map();
   const run = ++detectionRun;
   const sceneEl = $("scene");
   sceneEl.dataset.state = "loading";
@@ -355,6 +379,7 @@ async function listFrames() {
     }
     select.dataset.total = String(answer.total);
     $("frame-open").disabled = answer.frames.length === 0;
+    $("track-play").disabled = answer.frames.length < 2;
     if (answer.frames.length) select.selectedIndex = 0;
   } catch (e) {
     showError(e.message);
@@ -364,6 +389,68 @@ async function listFrames() {
 function openFrame() {
   const f = listedFrames.find(x => x.id === $("frame-list").value);
   if (f) detect({ kind: "frame", frame: f, root: $("root-path").value.trim(), split: $("root-split").value });
+}
+
+// Tracking: the listed frames from the picked one on, in order, as the frames of a stream of this page's own.
+const tracking = { run: 0, trails: new Map() };  // trails: track id -> {label, points: [[x, y, z], ...]}
+
+async function trackFrames() {
+  const start = listedFrames.findIndex(x => x.id === $("frame-list").value);
+  if (start < 0) return;
+  const count = Math.max(2, Math.min(200, Math.round(Number($("track-count").value)) || 20));
+  const frames = listedFrames.slice(start, start + count);
+  const run = ++tracking.run;
+  ++detectionRun;  // a detection still on its way is not drawn over the tracks
+  tracking.trails = new Map();
+  const stream = "viewer-" + Math.random().toString(36).slice(2, 10);
+  const sceneEl = $("scene");
+  sceneEl.dataset.state = "loading";
+  sceneEl.dataset.tracking = "running";
+  $("track-stop").disabled = false;
+  clearError();
+  $("camera-figure").hidden = true;  // the picture was of one frame, not of the stream
+  try {
+    for (let i = 0; i < frames.length && run === tracking.run; ++i) {
+      const f = frames[i];
+      // KITTI scans are 0.1 s apart: frame N at N / 10 s (its place in the list where the id is no number).
+      const n = Number(f.id);
+      const request = { path: f.cloud, timestamp: (Number.isFinite(n) ? n : i) / 10, fov: fieldOfView() };
+      if (f.calib) request.calib_path = f.calib;
+      if (pickedModel()) request.model = pickedModel();
+      if ($("track-icp").checked) request.ego_motion = "icp";
+      const [answer, points] = await Promise.all([
+        api("POST", `/v1/streams/${stream}/frames`, { json: request }),
+        api("POST", "/v1/points", { json: { path: f.cloud }, as: "arraybuffer" })]);
+      if (run !== tracking.run) break;
+      for (const d of answer.detections) {
+        if (typeof d.track_id !== "number") continue;
+        if (!tracking.trails.has(d.track_id)) tracking.trails.set(d.track_id, { label: d.label, points: [] });
+        tracking.trails.get(d.track_id).points.push([d.box[0], d.box[1], d.box[2] - d.box[5] / 2 + 0.1]);
+      }
+      scene.cloud = new Float32Array(points);
+      scene.detections = answer.detections;
+      scene.groundTruth = [];
+      showTimings(answer.timings_ms);
+      aimCameras(answer.fov);
+      drawPoints();
+      drawBoxes();
+      $("scene-hint").hidden = true;
+      sceneEl.dataset.points = String(scene.cloud.length / 4);
+      sceneEl.dataset.frame = f.id;
+      sceneEl.dataset.trackFrames = String(i + 1);
+      sceneEl.dataset.tracks = String(tracking.trails.size);
+    }
+    sceneEl.dataset.state = "ready";
+  } catch (e) {
+    showError(e.message);
+    sceneEl.dataset.state = "error";
+  } finally {
+    if (run === tracking.run) {
+      sceneEl.dataset.tracking = "done";
+      $("track-stop").disabled = true;
+    }
+    api("DELETE", `/v1/streams/${stream}`).catch(() => {});  // the server drops it when idle anyway
+  }
 }
 
 // The cameras aimed at what a detection covers: ahead of the sensor (fov=front), or around it (fov=full).
@@ -741,6 +828,12 @@ function main() {
   $("root-list").addEventListener("click", listFrames);
   $("frame-open").addEventListener("click", openFrame);
   $("frame-list").addEventListener("dblclick", openFrame);
+  $("track-play").addEventListener("click", trackFrames);
+  $("track-stop").addEventListener("click", () => {
+    ++tracking.run;
+    $("scene").dataset.tracking = "stopped";
+    $("track-stop").disabled = true;
+  });
   $("colour-by").addEventListener("change", () => { drawPoints(); render(); });
   $("point-size").addEventListener("input", () => {
     if (scene.points) scene.points.material.size = Number($("point-size").value);
