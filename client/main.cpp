@@ -147,6 +147,25 @@ int main(int argc, char** argv) {
                  "Score a two-stage model's dense head (RPN) alone: the second stage's gain");
   eval->add_flag("--test-time-flip", ev.test_time_flip, "Detect each frame and its mirror image, boxes fused");
   eval->add_flag("--wait", ev.wait, "Follow the job with a progress bar until it ends");
+  struct {
+    std::string root, labels, model_name, model_served, protocol, ego_motion, classes, sequences;
+    double birth_score = -1;
+    bool wait = false;
+  } et;
+  CLI::App* eval_tracking = jobs->add_subcommand(
+      "eval-tracking",
+      "Start an eval-tracking job (the model and the tracker on KITTI tracking sequences: CLEAR MOT, HOTA)");
+  eval_tracking->add_option("--data", et.root, "A KITTI tracking tree on the server (training/velodyne/SSSS/)")
+      ->required();
+  eval_tracking->add_option("--sequences", et.sequences, "Sequences, comma separated (default: all)");
+  eval_tracking->add_option("--labels", et.labels, "The label_02 directory (default: ROOT/training/label_02)");
+  eval_tracking->add_option("--model-name", et.model_name, "A checkpoint in the model directory");
+  eval_tracking->add_option("--model-served", et.model_served, "A served model, by its name");
+  eval_tracking->add_option("--protocol", et.protocol, "devkit, trackeval or both (default both)");
+  eval_tracking->add_option("--ego-motion", et.ego_motion, "none or icp");
+  eval_tracking->add_option("--classes", et.classes, "Car, Pedestrian or both (comma separated)");
+  eval_tracking->add_option("--birth-score", et.birth_score, "The tracker's birth score");
+  eval_tracking->add_flag("--wait", et.wait, "Follow the job with a progress bar until it ends");
   std::string state_filter;
   CLI::App* list = jobs->add_subcommand("list", "All jobs, newest first");
   list->add_option("--state", state_filter, "Only jobs in this state");
@@ -340,6 +359,30 @@ int main(int argc, char** argv) {
       const json job = api.post_json("/v1/jobs", body);
       std::printf("job %ld %s\n", job.value("id", 0L), job.value("state", "").c_str());
       return ev.wait ? wait_job(api, job.value("id", 0L), false) : 0;
+    }
+    if (eval_tracking->parsed()) {
+      json body = {{"kind", "eval-tracking"}, {"data", {{"root", et.root}}}};
+      const auto list = [](const std::string& csv) {
+        json out = json::array();
+        std::stringstream ss(csv);
+        for (std::string item; std::getline(ss, item, ',');) out.push_back(item);
+        return out;
+      };
+      if (!et.sequences.empty()) body["data"]["sequences"] = list(et.sequences);
+      if (!et.labels.empty()) body["data"]["labels"] = et.labels;
+      if (!et.model_name.empty()) body["model"] = {{"name", et.model_name}};
+      if (!et.model_served.empty()) body["model"] = {{"served", et.model_served}};
+      if (!et.protocol.empty()) body["protocol"] = et.protocol;
+      if (!et.ego_motion.empty()) body["ego_motion"] = et.ego_motion;
+      if (!et.classes.empty()) body["classes"] = list(et.classes);
+      if (et.birth_score >= 0) body["tracker"] = {{"birth_score", et.birth_score}};
+      const json job = api.post_json("/v1/jobs", body);
+      std::printf("job %ld %s\n", job.value("id", 0L), job.value("state", "").c_str());
+      if (!et.wait) return 0;
+      const int code = wait_job(api, job.value("id", 0L), false);
+      const json done = api.get_json("/v1/jobs/" + std::to_string(job.value("id", 0L)));
+      if (done.contains("tracking_summary")) print_json(done["tracking_summary"]);
+      return code;
     }
     if (table1->parsed()) {
       if (t1.real.size() == 1 && t1.real[0] == "none") t1.real.clear();

@@ -451,7 +451,7 @@ components:
         What the running step reports. train: epoch, epochs, step, steps, loss (total and per component), lr,
         samples_per_second, eta_seconds, epochs_done; detect: frames_done, frames, eta_seconds.
       properties:
-        step_name: {type: string, enum: [simulate, train, detect, eval]}
+        step_name: {type: string, enum: [simulate, train, detect, eval, track, eval-tracking]}
         step_index: {type: integer, description: "which of the job's step_count steps (simulate, train, ...) runs, from 1"}
         step_count: {type: integer}
         steps: {type: integer, description: "train: the run's optimiser steps in all (step counts up to it)"}
@@ -539,12 +539,66 @@ components:
         strict: {type: object, additionalProperties: true}
         lenient: {type: object, additionalProperties: true}
         per_frame_iou: {type: object, additionalProperties: true}
+    TrackingReport:
+      type: object
+      description: >
+        As `voxeld eval-tracking --json`: the sequences, and for each protocol asked for (kitti_devkit, the official
+        KITTI tracking devkit's CLEAR MOT, fractions: 1.0 = 100 %; trackeval, TrackEval's HOTA family (the mean over
+        alpha 0.05 .. 0.95, per_alpha beside it), CLEAR and Identity) the figures per class and per sequence.
+      nullable: true
+      required: [sequences]
+      properties:
+        sequences: {type: array, items: {type: string}}
+        kitti_devkit:
+          type: object
+          required: [classes, per_sequence]
+          properties:
+            classes: {type: object, additionalProperties: {type: object, additionalProperties: true}}
+            per_sequence: {type: object, additionalProperties: true}
+        trackeval:
+          type: object
+          required: [classes, per_sequence]
+          properties:
+            classes: {type: object, additionalProperties: {type: object, additionalProperties: true}}
+            per_sequence: {type: object, additionalProperties: true}
+    TrackingJobRequest:
+      type: object
+      required: [kind, data]
+      properties:
+        kind: {type: string, enum: [eval-tracking]}
+        model:
+          type: object
+          description: "as an eval job's; default: the default served model"
+          properties:
+            name: {type: string}
+            path: {type: string}
+            job: {type: integer}
+            served: {type: string}
+        data:
+          type: object
+          required: [root]
+          properties:
+            root: {type: string, description: "a KITTI tracking tree under a data root: SPLIT/velodyne/SSSS/NNNNNN.bin, SPLIT/calib/SSSS.txt"}
+            split: {type: string, default: training}
+            sequences: {type: array, items: {type: string, pattern: '^[0-9]{4}$'}, maxItems: 64, description: "default: every sequence"}
+            labels: {type: string, description: "the label_02 directory (SSSS.txt track labels); default ROOT/SPLIT/label_02"}
+        classes: {type: array, items: {type: string, enum: [Car, Pedestrian]}, default: [Car, Pedestrian]}
+        protocol: {type: string, enum: [devkit, trackeval, both], default: both}
+        ego_motion: {type: string, enum: [none, icp], default: none}
+        tracker:
+          type: object
+          properties:
+            association: {type: string, enum: [mahalanobis, iou, distance, none]}
+            max_misses: {type: integer}
+            min_hits: {type: integer}
+            birth_score: {type: number}
+            min_score: {type: number}
     Job:
       type: object
       required: [id, kind, state, created_at, started_at, finished_at, error, runs, request, progress, steps]
       properties:
         id: {type: integer}
-        kind: {type: string, enum: [train, eval]}
+        kind: {type: string, enum: [train, eval, eval-tracking]}
         state: {type: string, enum: [queued, running, succeeded, failed, cancelled, interrupted]}
         created_at: {type: number, description: "Unix seconds"}
         started_at: {type: number, nullable: true}
@@ -566,7 +620,7 @@ components:
               run: {type: integer}
               index: {type: integer, description: "which of the run's count steps, from 1"}
               count: {type: integer}
-              name: {type: string, enum: [simulate, train, detect, eval]}
+              name: {type: string, enum: [simulate, train, detect, eval, track, eval-tracking]}
               command: {type: string, example: "voxeld train --config cpu_default_roi --data ..."}
               started_at: {type: number}
               finished_at: {type: number, nullable: true}
@@ -587,7 +641,17 @@ components:
                 additionalProperties: {$ref: '#/components/schemas/ApPair'}
         loss_history: {type: array, items: {$ref: '#/components/schemas/LossPoint'}, description: "GET /v1/jobs/{id} only"}
         epochs: {type: array, items: {$ref: '#/components/schemas/EpochRecord'}, description: "GET /v1/jobs/{id} only"}
-        report: {$ref: '#/components/schemas/EvalReport'}
+        tracking_summary:
+          type: object
+          description: "eval-tracking jobs - per class, the devkit's MOTA, MOTP, IDS and FRAG (kitti_devkit.*) and TrackEval's HOTA, DetA, AssA, IDF1 and IDSW (trackeval.*)"
+          additionalProperties:
+            type: object
+            additionalProperties: {type: number}
+        report:
+          description: "GET /v1/jobs/{id} only; null until the job's last step has written it"
+          anyOf:
+            - {$ref: '#/components/schemas/EvalReport'}
+            - {$ref: '#/components/schemas/TrackingReport'}
     JobList:
       type: object
       required: [jobs]
@@ -1096,10 +1160,11 @@ paths:
   /v1/jobs:
     post:
       tags: [jobs]
-      summary: Start a train or eval job
+      summary: Start a train, eval or eval-tracking job
       description: >
         The job is recorded (SQLite in the state directory) and queued; at most --max-jobs run at once, each as child
-        processes (simulate, train / detect, eval) at a lower CPU priority with --job-threads threads.
+        processes (simulate, train / detect, eval / track, eval-tracking) at a lower CPU priority with --job-threads
+        threads.
       security: [{bearer: []}]
       requestBody:
         required: true
@@ -1109,6 +1174,7 @@ paths:
               oneOf:
                 - {$ref: '#/components/schemas/TrainJobRequest'}
                 - {$ref: '#/components/schemas/EvalJobRequest'}
+                - {$ref: '#/components/schemas/TrackingJobRequest'}
       responses:
         '201':
           description: Accepted; Location names the job

@@ -552,7 +552,21 @@ json JobManager::view(const JobRecord& r, bool detailed) const {
   if (r.state == JobState::Succeeded) progress["fraction"] = 1.0;
   j["progress"] = progress;
   // Read once: the summary always, the whole report when detailed.
-  const json report = r.kind == "eval" ? read_json_file(dir / "report.json") : json(nullptr);
+  const json report =
+      r.kind == "eval" || r.kind == "eval-tracking" ? read_json_file(dir / "report.json") : json(nullptr);
+  if (r.kind == "eval-tracking" && report.is_object()) {
+    // The headline figures of each class: the devkit's MOTA and ID switches, TrackEval's HOTA and IDF1.
+    json summary = json::object();
+    for (const auto& [protocol, keys] :
+         {std::pair<const char*, std::vector<const char*>>{"kitti_devkit", {"MOTA", "MOTP", "IDS", "FRAG"}},
+          {"trackeval", {"HOTA", "DetA", "AssA", "IDF1", "IDSW"}}}) {
+      if (!report.contains(protocol)) continue;
+      for (const auto& [cls, figures] : report[protocol]["classes"].items())
+        for (const char* key : keys)
+          if (figures.contains(key)) summary[cls][std::string(protocol) + "." + key] = figures[key];
+    }
+    j["tracking_summary"] = summary;
+  }
   if (r.kind == "eval") {
     // The headline figures (moderate, strict IoU set) beside the full report, which `detailed` adds.
     if (report.is_object() && report.contains("strict")) {

@@ -1,5 +1,6 @@
 #include "jobs/job_spec.h"
 
+#include <algorithm>
 #include <cmath>
 #include <map>
 #include <regex>
@@ -11,6 +12,7 @@
 #include "http/api_error.h"
 #include "io/torch_pickle.h"
 #include "kitti/dataset.h"
+#include "track/tracker.h"
 
 namespace fs = std::filesystem;
 using nlohmann::json;
@@ -323,6 +325,95 @@ json normalise_eval(const json& body, const SpecContext& context) {
   return out;
 }
 
+// eval-tracking: the model and the tracker over sequences of a KITTI tracking tree, scored against its label_02.
+json normalise_eval_tracking(const json& body, const SpecContext& context) {
+  allow_only(body, "eval-tracking job", {"kind", "model", "data", "classes", "protocol", "tracker", "ego_motion"});
+  json out = {{"kind", "eval-tracking"}};
+  if (body.contains("model")) {
+    out["model"] = verified_checkpoint(body["model"], context, "model");
+  } else {
+    if (context.current_model.empty())
+      throw ApiError(ErrorType::Unavailable, "no model is served yet; name one with 'model'");
+    out["model"] = context.current_model;
+  }
+  if (!body.contains("data") || !body["data"].is_object())
+    bad("eval-tracking job needs 'data': {\"root\": DIR (SPLIT/velodyne/SSSS/), \"sequences\", \"labels\"}");
+  const json& d = body["data"];
+  allow_only(d, "data", {"root", "split", "sequences", "labels"});
+  const std::string root = context.data_roots->directory(text(d, "root", "data", ""), "data.root");
+  const std::string split = split_name(d, "data", "training");
+  const fs::path velodyne = fs::path(root) / split / "velodyne";
+  if (!fs::is_directory(velodyne))
+    invalid("data.root: " + velodyne.string() + " is not a directory (a tracking tree holds SPLIT/velodyne/SSSS/)");
+  const std::string labels = d.contains("labels")
+                                 ? context.data_roots->directory(text(d, "labels", "data", ""), "data.labels")
+                                 : (fs::path(root) / split / "label_02").string();
+  if (!fs::is_directory(labels)) invalid("data.labels: " + labels + " is not a directory of SSSS.txt track labels");
+  json sequences = json::array();
+  if (d.contains("sequences")) {
+    if (!d["sequences"].is_array() || d["sequences"].empty() || d["sequences"].size() > 64)
+      bad("data.sequences must be a list of 1 to 64 sequence names");
+    for (const json& sq : d["sequences"]) {
+      if (!sq.is_string() || !std::regex_match(sq.get<std::string>(), std::regex("[0-9]{4}")))
+        bad("data.sequences: each a four-digit sequence name, e.g. \"0013\"");
+      const std::string name = sq.get<std::string>();
+      if (!fs::is_directory(velodyne / name)) invalid("data.sequences: no scans at " + (velodyne / name).string());
+      if (!fs::is_regular_file(fs::path(labels) / (name + ".txt")))
+        invalid("data.sequences: no track labels at " + (fs::path(labels) / (name + ".txt")).string());
+      sequences.push_back(name);
+    }
+  } else {
+    for (const auto& e : fs::directory_iterator(velodyne))
+      if (e.is_directory() && std::regex_match(e.path().filename().string(), std::regex("[0-9]{4}")))
+        sequences.push_back(e.path().filename().string());
+    std::sort(sequences.begin(), sequences.end());
+    if (sequences.empty()) invalid("data.root: no SSSS/ sequence directories in " + velodyne.string());
+    if (sequences.size() > 64)
+      bad("data.root holds " + std::to_string(sequences.size()) + " sequences; name at most 64");
+  }
+  out["data"] = {{"root", root}, {"split", split}, {"sequences", sequences}, {"labels", labels}};
+  out["classes"] = json::array({"Car", "Pedestrian"});
+  if (body.contains("classes")) {
+    const json& c = body["classes"];
+    if (!c.is_array() || c.empty() || c.size() > 2) bad("classes must list Car, Pedestrian or both");
+    for (const json& name : c)
+      if (name != "Car" && name != "Pedestrian") bad("classes: the KITTI tracking benchmark scores Car and Pedestrian");
+    out["classes"] = c;
+  }
+  out["protocol"] = text(body, "protocol", "eval-tracking job", "both");
+  if (out["protocol"] != "devkit" && out["protocol"] != "trackeval" && out["protocol"] != "both")
+    bad("protocol must be devkit, trackeval or both");
+  out["ego_motion"] = text(body, "ego_motion", "eval-tracking job", "none");
+  if (out["ego_motion"] != "none" && out["ego_motion"] != "icp") bad("ego_motion must be none or icp");
+  TrackerOptions t;
+  if (body.contains("tracker")) {
+    const json& o = body["tracker"];
+    if (!o.is_object()) bad("tracker must be an object");
+    allow_only(o, "tracker", {"association", "max_misses", "min_hits", "birth_score", "min_score"});
+    t.association = text(o, "association", "tracker", t.association);
+    t.max_misses = static_cast<int>(integer(o, "max_misses", "tracker", t.max_misses, 0, 100));
+    t.min_hits = static_cast<int>(integer(o, "min_hits", "tracker", t.min_hits, 1, 100));
+    for (const auto& [key, value] :
+         {std::pair<const char*, double*>{"birth_score", &t.birth_score}, {"min_score", &t.min_score}}) {
+      if (!o.contains(key)) continue;
+      if (!o[key].is_number()) bad(std::string("tracker.") + key + " must be a number");
+      *value = o[key].get<double>();
+      if (!(*value >= 0 && *value <= 1)) invalid(std::string("tracker.") + key + " must be in [0, 1]");
+    }
+    try {
+      t.validate();
+    } catch (const Error& e) {
+      bad(e.what());
+    }
+  }
+  out["tracker"] = {{"association", t.association},
+                    {"max_misses", t.max_misses},
+                    {"min_hits", t.min_hits},
+                    {"birth_score", t.birth_score},
+                    {"min_score", t.min_score}};
+  return out;
+}
+
 std::string synth_dir(const std::string& datasets_dir, const json& s) {
   char name[128];
   std::snprintf(name, sizeof(name), "synthkitti_f%ld_s%ld_v%.3f", s["frames"].get<long>(), s["seed"].get<long>(),
@@ -357,7 +448,8 @@ json normalise_job_request(const json& body, const SpecContext& context) {
   const std::string kind = body.contains("kind") && body["kind"].is_string() ? body["kind"].get<std::string>() : "";
   if (kind == "train") return normalise_train(body, context);
   if (kind == "eval") return normalise_eval(body, context);
-  bad("'kind' must be \"train\" or \"eval\"");
+  if (kind == "eval-tracking") return normalise_eval_tracking(body, context);
+  bad("'kind' must be \"train\", \"eval\" or \"eval-tracking\"");
 }
 
 std::string train_checkpoint(const std::string& job_dir) {
@@ -411,6 +503,51 @@ std::vector<JobCommand> job_commands(const json& request, const std::string& job
     if (workers > 1) train.args.insert(train.args.end(), {"--local-ranks", std::to_string(workers)});
     if (device != "cpu") train.args.insert(train.args.end(), {"--device", device});
     steps.push_back(train);
+    return steps;
+  }
+  if (kind == "eval-tracking") {
+    const json& d = request["data"];
+    std::string sequences, classes;
+    for (const json& sq : d["sequences"]) sequences += (sequences.empty() ? "" : ",") + sq.get<std::string>();
+    for (const json& c : request["classes"]) classes += (classes.empty() ? "" : ",") + c.get<std::string>();
+    const std::string results = (fs::path(job_dir) / "results").string();
+    const json& t = request["tracker"];
+    char birth[32], least[32];
+    std::snprintf(birth, sizeof(birth), "%g", t["birth_score"].get<double>());
+    std::snprintf(least, sizeof(least), "%g", t["min_score"].get<double>());
+    JobCommand track{"track",
+                     {"track",
+                      "--model",
+                      request["model"].get<std::string>(),
+                      "--data",
+                      d["root"].get<std::string>(),
+                      "--split",
+                      d["split"].get<std::string>(),
+                      "--sequences",
+                      sequences,
+                      "--out",
+                      results,
+                      "--ego-motion",
+                      request["ego_motion"].get<std::string>(),
+                      "--association",
+                      t["association"].get<std::string>(),
+                      "--max-misses",
+                      std::to_string(t["max_misses"].get<int>()),
+                      "--min-hits",
+                      std::to_string(t["min_hits"].get<int>()),
+                      "--birth-score",
+                      birth,
+                      "--min-score",
+                      least,
+                      "--threads",
+                      std::to_string(threads),
+                      "--progress-file",
+                      progress}};
+    steps.push_back(track);
+    steps.push_back({"eval-tracking",
+                     {"eval-tracking", "--gt", d["labels"].get<std::string>(), "--det", results, "--sequences",
+                      sequences, "--classes", classes, "--protocol", request["protocol"].get<std::string>(), "--json",
+                      (fs::path(job_dir) / "report.json").string()}});
     return steps;
   }
   // Stored requests of earlier versions hold one dataset object; newer ones a list.

@@ -6,6 +6,10 @@
 // eval:  {"kind": "eval", "model": {"name" | "path" | "job" | "served"} (default: the default served model), "data":
 // DATA or [DATA...]
 //         (several KITTI trees with distinct frame ids, scored as one set), "classes": [...]}
+// eval-tracking: {"kind": "eval-tracking", "model": (as eval), "data": {"root": DIR (SPLIT/velodyne/SSSS/), "split",
+//         "sequences": [SSSS...], "labels": DIR (default ROOT/SPLIT/label_02)}, "classes": [Car, Pedestrian],
+//         "protocol": devkit | trackeval | both, "tracker": {association, max_misses, min_hits, birth_score,
+//         min_score}, "ego_motion": none | icp}: voxeld track, then voxeld eval-tracking
 // DATA:  {"root": DIR (inside a data root), "split": IMAGESET, "max_frames": N} or {"synthkitti": {"frames", "seed"}}
 #pragma once
 
@@ -34,7 +38,7 @@ struct SpecContext {
 nlohmann::json normalise_job_request(const nlohmann::json& body, const SpecContext& context);
 
 struct JobCommand {
-  std::string name;               // simulate | train | detect | eval
+  std::string name;               // simulate | train | detect | eval | track | eval-tracking
   std::vector<std::string> args;  // after the voxeld binary
 };
 

@@ -18,7 +18,7 @@ bool is_terminal(JobState state);  // succeeded, failed, cancelled (interrupted 
 
 struct JobRecord {
   long id = 0;
-  std::string kind;  // train | eval
+  std::string kind;  // train | eval | eval-tracking
   JobState state = JobState::Queued;
   std::string request;                                     // normalised request JSON
   double created_at = 0, started_at = 0, finished_at = 0;  // Unix seconds; 0 = not yet

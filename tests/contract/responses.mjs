@@ -267,6 +267,30 @@ try {
   expect(await call(u, "GET", `/v1/jobs/${train.json.id}/artifacts/escape`), 403, "artifact outside the job");
   expect(await load(JSON.stringify({ job: evalJob.json.id })), 409, "load an eval job's checkpoint");
   expect(await load(JSON.stringify({ job: train.json.id })), 200, "load a train job's checkpoint");
+  // An eval-tracking job: three simulated scans laid out as a KITTI tracking sequence with track labels.
+  const trk = path.join(data, "tracking", "training");
+  for (const sub of ["velodyne/0000", "calib", "label_02"]) fs.mkdirSync(path.join(trk, sub), { recursive: true });
+  let trackLabels = "";
+  for (let i = 0; i < 3; ++i) {
+    const id = String(i).padStart(6, "0");
+    fs.copyFileSync(path.join(data, "training", "velodyne", id + ".bin"), path.join(trk, "velodyne", "0000", id + ".bin"));
+    fs.readFileSync(path.join(data, "training", "label_2", id + ".txt"), "utf8").trim().split("\n").forEach((line, k) => {
+      if (line) trackLabels += `${i} ${line.startsWith("DontCare") ? -1 : 100 * i + k} ${line}\n`;
+    });
+  }
+  fs.copyFileSync(path.join(data, "training", "calib", "000000.txt"), path.join(trk, "calib", "0000.txt"));
+  fs.writeFileSync(path.join(trk, "label_02", "0000.txt"), trackLabels);
+  const trackJob = expect(await post(JSON.stringify({ kind: "eval-tracking", model: { name: "cpu_default.ckpt" },
+                                                      data: { root: path.join(data, "tracking") },
+                                                      classes: ["Car"], tracker: { birth_score: 0.5 } })),
+                         201, "an eval-tracking job");
+  expect(await post(JSON.stringify({ kind: "eval-tracking", data: { root: path.join(data, "tracking") },
+                                     protocol: "best" })), 400, "an eval-tracking job with an unknown protocol");
+  expect(await call(u, "GET", `/v1/jobs/${trackJob.json.id}/events`), 200, "eval-tracking events");
+  const trackDone = expect(await call(u, "GET", `/v1/jobs/${trackJob.json.id}`), 200, "finished eval-tracking job");
+  if (trackDone.json && (trackDone.json.state !== "succeeded" || !trackDone.json.report ||
+                         !trackDone.json.report.kitti_devkit || !trackDone.json.tracking_summary.car))
+    failures.push(`eval-tracking job: ${trackDone.json.state} ${trackDone.json.error}, no report or summary`);
   const long = expect(await post(JSON.stringify({ kind: "train", data: [{ synthkitti: { frames: 8, seed: 1 } }],
                                                   epochs: 50 })), 201, "long train job");
   for (let i = 0; i < 600; ++i) {
