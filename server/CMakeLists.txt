@@ -109,6 +109,6 @@ add_executable(voxeld front.cpp cli/eval_command.cpp cli/eval_tracking_command.c
 target_include_directories(voxeld PRIVATE ${CMAKE_CURRENT_SOURCE_DIR})
 # --as-needed: of voxeld_model's libraries only those the scoring objects use are loaded (tests/CMakeLists.txt
 # checks that LibTorch, PCL and OpenCV are not among them).
-target_link_options(voxeld PRIVATE -Wl,--as-needed)
+target_link_options(voxeld PRIVATE -Wl,--as-needed -static-libstdc++ -static-libgcc)
 target_link_libraries(voxeld PRIVATE voxeld_model voxeld_format voxeld_warnings CLI11::CLI11)
 add_dependencies(voxeld voxeld-core)

@@ -1,9 +1,12 @@
 #include "common/text.h"
 
 #include <fcntl.h>
+#include <sys/mman.h>
+#include <sys/stat.h>
 #include <unistd.h>
 
 #include <atomic>
+#include <charconv>
 
 #include <cerrno>
 #include <cmath>
@@ -18,15 +21,54 @@
 namespace voxeld::text {
 
 std::string read_file(const std::string& path) {
-  std::ifstream in(path, std::ios::binary);
-  if (!in) {
+  // One read into a string of the file's size: no stream buffer grown and copied twice (a copy of every byte was
+  // a tenth of `voxeld eval-tracking`). A file that grows or reports no size (procfs) is read on to its end.
+  const int fd = ::open(path.c_str(), O_RDONLY | O_CLOEXEC);
+  if (fd < 0) {
     if (errno == ENOENT) throw not_found(path + ": no such file");
     throw io_error(path + ": cannot open: " + std::generic_category().message(errno));
   }
-  std::ostringstream buffer;
-  buffer << in.rdbuf();
-  if (in.bad()) throw io_error(path + ": read failed");
-  return buffer.str();
+  struct stat st {};
+  if (::fstat(fd, &st) != 0 || S_ISDIR(st.st_mode)) {
+    const int error = S_ISDIR(st.st_mode) ? EISDIR : errno;
+    ::close(fd);
+    throw io_error(path + ": cannot read: " + std::generic_category().message(error));
+  }
+  std::string content(static_cast<size_t>(st.st_size > 0 ? st.st_size : 0) + 1, '\0');
+  size_t used = 0;
+  while (true) {
+    if (used == content.size()) content.resize(content.size() * 2 + 4096);
+    const ssize_t n = ::read(fd, content.data() + used, content.size() - used);
+    if (n < 0 && errno == EINTR) continue;
+    if (n < 0) {
+      const int error = errno;
+      ::close(fd);
+      throw io_error(path + ": read failed: " + std::generic_category().message(error));
+    }
+    if (n == 0) break;
+    used += static_cast<size_t>(n);
+  }
+  ::close(fd);
+  content.resize(used);
+  return content;
+}
+
+MappedFile::MappedFile(const std::string& path) {
+  const int fd = ::open(path.c_str(), O_RDONLY | O_CLOEXEC);
+  struct stat st {};
+  if (fd >= 0 && ::fstat(fd, &st) == 0 && S_ISREG(st.st_mode) && st.st_size > 0) {
+    void* m = ::mmap(nullptr, static_cast<size_t>(st.st_size), PROT_READ, MAP_PRIVATE | MAP_POPULATE, fd, 0);
+    if (m != MAP_FAILED) {
+      mapped_ = m;
+      size_ = static_cast<size_t>(st.st_size);
+    }
+  }
+  if (fd >= 0) ::close(fd);
+  if (mapped_ == nullptr) read_ = read_file(path);  // its errors, and files without a size
+}
+
+MappedFile::~MappedFile() {
+  if (mapped_ != nullptr) ::munmap(mapped_, size_);
 }
 
 std::string read_file_head(const std::string& path, size_t max_bytes) {
@@ -118,15 +160,18 @@ std::vector<std::string_view> split_whitespace(std::string_view line) {
 }
 
 double parse_double(std::string_view token, const std::string& file, int line, const std::string& field) {
-  const std::string s(token);
-  char* end = nullptr;
-  errno = 0;
-  const double value = std::strtod(s.c_str(), &end);
-  if (s.empty() || end != s.c_str() + s.size()) {
-    throw parse_error(file, line, field, "'" + s + "' is not a number");
+  // std::from_chars: correctly rounded as strtod is, without its locale and its copy of the token (a KITTI tracking
+  // set is 100,000 numbers: strtod was most of `voxeld eval-tracking`'s time). strtod's leading '+' is taken too.
+  std::string_view digits = token;
+  if (digits.size() > 1 && digits.front() == '+' && digits[1] != '-' && digits[1] != '+') digits.remove_prefix(1);
+  double value = 0;
+  const auto [end, error] = std::from_chars(digits.data(), digits.data() + digits.size(), value);
+  if (token.empty() || end != digits.data() + digits.size() ||
+      (error != std::errc() && error != std::errc::result_out_of_range)) {
+    throw parse_error(file, line, field, "'" + std::string(token) + "' is not a number");
   }
-  if (!std::isfinite(value) || errno == ERANGE) {
-    throw parse_error(file, line, field, "'" + s + "' is not a finite number");
+  if (error == std::errc::result_out_of_range || !std::isfinite(value)) {
+    throw parse_error(file, line, field, "'" + std::string(token) + "' is not a finite number");
   }
   return value;
 }

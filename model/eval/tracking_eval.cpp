@@ -1,15 +1,24 @@
 #include "eval/tracking_eval.h"
 
+#include <fcntl.h>
+#include <sys/stat.h>
+#include <unistd.h>
 #include <algorithm>
 #include <cctype>
 #include <cmath>
+
+#include <cerrno>
+#include <cstring>
 #include <filesystem>
 #include <limits>
 #include <map>
 #include <set>
+#include <system_error>
+#include <unordered_map>
 
 #include "common/assignment.h"
 #include "common/error.h"
+#include "common/text.h"
 
 namespace voxeld::eval {
 namespace {
@@ -27,9 +36,154 @@ const char* tracking_class_name(TrackingClass c) {
   return c == TrackingClass::Car ? "car" : "pedestrian";
 }
 
-std::vector<TrackingSequence> read_tracking_sequences(const std::string& label_dir, const std::string& result_dir,
-                                                      const std::vector<SeqmapEntry>& seqmap,
-                                                      const std::vector<std::string>& only) {
+TrackingBox tracking_box(const TrackedObject& t) {
+  TrackingBox b;
+  b.frame = t.frame;
+  b.track_id = t.track_id;
+  b.truncation = static_cast<int>(t.object.truncated);
+  b.occlusion = t.object.occluded;
+  b.box = t.object.bbox;
+  b.type = lower(t.object.type);
+  return b;
+}
+
+namespace {
+
+// A field that must be a number but is not converted: digits, a sign, a point, an exponent.
+bool looks_numeric(std::string_view f) {
+  if (f.empty()) return false;
+  bool digit = false;
+  for (char c : f) {
+    if (c >= '0' && c <= '9')
+      digit = true;
+    else if (c != '-' && c != '+' && c != '.' && c != 'e' && c != 'E')
+      return false;
+  }
+  return digit;
+}
+
+// One line into `out` (nothing for a blank one); throws naming the file, the line and the field.
+void parse_tracking_line(std::string_view line, const std::string& name, int line_number,
+                         std::vector<TrackingBox>& out) {
+  static const char* kFields[] = {"frame", "track_id", "type", "truncated", "occluded", "alpha", "x1", "y1", "x2",
+                                  "y2",    "h",        "w",    "l",         "x",        "y",     "z",  "ry", "score"};
+  std::array<std::string_view, 19> f;
+  size_t count = 0;
+  while (!line.empty() && (line.back() == '\r' || line.back() == ' ' || line.back() == '\t')) line.remove_suffix(1);
+  if (line.find('\t') == std::string_view::npos) {
+    // Single spaces between fields, as both tools write them: the next space found with memchr.
+    const char* p = line.data();
+    const char* const end = p + line.size();
+    while (p < end && count < f.size()) {
+      while (p < end && *p == ' ') ++p;
+      if (p == end) break;
+      const void* space = std::memchr(p, ' ', static_cast<size_t>(end - p));
+      const char* q = space != nullptr ? static_cast<const char*>(space) : end;
+      f[count++] = std::string_view(p, static_cast<size_t>(q - p));
+      p = q;
+    }
+  } else {
+    for (size_t i = 0; i < line.size() && count < f.size();) {
+      while (i < line.size() && (line[i] == ' ' || line[i] == '\t' || line[i] == '\r')) ++i;
+      const size_t from = i;
+      while (i < line.size() && line[i] != ' ' && line[i] != '\t' && line[i] != '\r') ++i;
+      if (i > from) f[count++] = line.substr(from, i - from);
+    }
+  }
+  if (count == 0) return;
+  if (count != 17 && count != 18)
+    throw parse_error(name, line_number, "line",
+                      (count > 18 ? std::string("more than 18") : std::to_string(count)) +
+                          " fields, expected 17 (labels) or 18 (results with a score)");
+  const auto number = [&](size_t i) { return text::parse_double(f[i], name, line_number, kFields[i]); };
+  // The integer fields through float, as the devkit reads them ("1.0" is 1); plain digits (nearly all) directly.
+  const auto integer = [&](size_t i) {
+    const std::string_view v = f[i];
+    const bool negative = v.size() > 1 && v[0] == '-';
+    if (v.size() - (negative ? 1 : 0) <= 9 &&
+        v.find_first_not_of("0123456789", negative ? 1 : 0) == std::string_view::npos) {
+      int n = 0;
+      for (size_t k = negative ? 1 : 0; k < v.size(); ++k) n = n * 10 + (v[k] - '0');
+      return negative ? -n : n;
+    }
+    return static_cast<int>(number(i));
+  };
+  TrackingBox& b = out.emplace_back();
+  b.frame = integer(0);
+  b.track_id = integer(1);
+  if (b.frame < 0) throw parse_error(name, line_number, "frame", "must be >= 0");
+  b.type.assign(f[2]);
+  for (char& ch : b.type) ch = static_cast<char>(std::tolower(static_cast<unsigned char>(ch)));
+  b.truncation = integer(3);
+  b.occlusion = integer(4);
+  b.box = {number(6), number(7), number(8), number(9)};
+  for (size_t k :
+       {size_t{5}, size_t{10}, size_t{11}, size_t{12}, size_t{13}, size_t{14}, size_t{15}, size_t{16}, size_t{17}}) {
+    if (k < count && !looks_numeric(f[k]))
+      throw parse_error(name, line_number, kFields[k], "'" + std::string(f[k]) + "' is not a number");
+  }
+}
+
+}  // namespace
+
+std::vector<TrackingBox> parse_tracking_boxes(std::string_view content, const std::string& name) {
+  std::vector<TrackingBox> out;
+  out.reserve(static_cast<size_t>(std::count(content.begin(), content.end(), '\n')) + 1);
+  int line_number = 0;
+  for (size_t start = 0; start < content.size();) {
+    size_t end = content.find('\n', start);
+    if (end == std::string_view::npos) end = content.size();
+    parse_tracking_line(content.substr(start, end - start), name, ++line_number, out);
+    start = end + 1;
+  }
+  return out;
+}
+
+std::vector<TrackingBox> read_tracking_boxes(const std::string& path) {
+  // Read through one small buffer, a line at a time: the file never held whole in memory (a page of memory
+  // touched for the first time costs microseconds in a VM; a set's files are 700 KB).
+  const int fd = ::open(path.c_str(), O_RDONLY | O_CLOEXEC);
+  if (fd < 0) {
+    if (errno == ENOENT) throw not_found(path + ": no such file");
+    throw io_error(path + ": cannot open: " + std::generic_category().message(errno));
+  }
+  struct stat st {};
+  std::vector<TrackingBox> out;
+  if (::fstat(fd, &st) == 0 && st.st_size > 0) out.reserve(static_cast<size_t>(st.st_size) / 64 + 16);
+  static thread_local char buffer[1 << 16];
+  std::string carry;  // a line cut by the buffer's end
+  int line_number = 0;
+  try {
+    while (true) {
+      const ssize_t n = ::read(fd, buffer, sizeof(buffer));
+      if (n < 0 && errno == EINTR) continue;
+      if (n < 0) throw io_error(path + ": read failed: " + std::generic_category().message(errno));
+      if (n == 0) break;
+      const std::string_view chunk(buffer, static_cast<size_t>(n));
+      size_t start = 0;
+      for (size_t end; (end = chunk.find('\n', start)) != std::string_view::npos; start = end + 1) {
+        if (carry.empty()) {
+          parse_tracking_line(chunk.substr(start, end - start), path, ++line_number, out);
+        } else {
+          carry.append(chunk.substr(start, end - start));
+          parse_tracking_line(carry, path, ++line_number, out);
+          carry.clear();
+        }
+      }
+      carry.append(chunk.substr(start));
+    }
+    if (!carry.empty()) parse_tracking_line(carry, path, ++line_number, out);
+  } catch (...) {
+    ::close(fd);
+    throw;
+  }
+  ::close(fd);
+  return out;
+}
+
+std::vector<TrackingSequence> read_tracking_results(const std::string& result_dir,
+                                                    const std::vector<SeqmapEntry>& seqmap,
+                                                    const std::vector<std::string>& only) {
   namespace fs = std::filesystem;
   std::vector<TrackingSequence> out;
   for (const SeqmapEntry& e : seqmap) {
@@ -38,18 +192,41 @@ std::vector<TrackingSequence> read_tracking_sequences(const std::string& label_d
     s.name = e.sequence;
     s.first = e.first;
     s.last = e.last;
-    s.gt = read_tracking_file((fs::path(label_dir) / (e.sequence + ".txt")).string());
     const fs::path results = fs::path(result_dir) / (e.sequence + ".txt");
     if (!fs::is_regular_file(results))
       throw not_found("no results for sequence " + e.sequence + ": " + results.string() +
                       " (write an empty file for a sequence the tracker found nothing in)");
-    s.results = read_tracking_file(results.string());
     out.push_back(std::move(s));
   }
   for (const std::string& name : only)
     if (std::none_of(out.begin(), out.end(), [&](const TrackingSequence& s) { return s.name == name; }))
       throw not_found("sequence " + name + " is not in the seqmap");
+  for (TrackingSequence& s : out) s.results = read_tracking_boxes((fs::path(result_dir) / (s.name + ".txt")).string());
   return out;
+}
+
+std::vector<TrackingSequence> read_tracking_sequences(const std::string& label_dir, const std::string& result_dir,
+                                                      const std::vector<SeqmapEntry>& seqmap,
+                                                      const std::vector<std::string>& only) {
+  std::vector<TrackingSequence> out = read_tracking_results(result_dir, seqmap, only);
+  read_tracking_ground_truth(label_dir, out);
+  return out;
+}
+
+void read_tracking_ground_truth(const std::string& label_dir, std::vector<TrackingSequence>& sequences) {
+  for (TrackingSequence& s : sequences)
+    s.gt = read_tracking_boxes((std::filesystem::path(label_dir) / (s.name + ".txt")).string());
+}
+
+bool devkit_has_tracks(const std::vector<TrackingSequence>& sequences, TrackingClass cls) {
+  const char* a = cls == TrackingClass::Car ? "car" : "pedestrian";
+  const char* b = cls == TrackingClass::Car ? "van" : "person_sitting";
+  for (const TrackingSequence& s : sequences)
+    for (const TrackingBox& t : s.results)
+      if (t.type != "dontcare" && t.track_id != -1 &&
+          (t.type.find(a) != std::string::npos || t.type.find(b) != std::string::npos))
+        return true;
+  return false;
 }
 
 std::vector<SeqmapEntry> seqmap_from_labels(const std::string& label_dir) {
@@ -62,7 +239,7 @@ std::vector<SeqmapEntry> seqmap_from_labels(const std::string& label_dir) {
         !std::all_of(stem.begin(), stem.end(), [](char c) { return std::isdigit(static_cast<unsigned char>(c)); }))
       continue;
     int last = 0;
-    for (const TrackedObject& t : read_tracking_file(entry.path().string())) last = std::max(last, t.frame + 1);
+    for (const TrackingBox& t : read_tracking_boxes(entry.path().string())) last = std::max(last, t.frame + 1);
     out.push_back({stem, 0, last});
   }
   std::sort(out.begin(), out.end(), [](const SeqmapEntry& a, const SeqmapEntry& b) { return a.sequence < b.sequence; });
@@ -73,14 +250,14 @@ std::vector<SeqmapEntry> seqmap_from_labels(const std::string& label_dir) {
 // ===================================== the devkit (evaluate_tracking.py) =====================================
 namespace {
 
+// A line the devkit loaded for the class, and what the frame's matching marks on it.
 struct DevkitObject {
-  int track_id = -1;
-  std::string type;  // lower case
-  int truncation = 0, occlusion = 0;
-  Box2D box;
-  // Per frame, as the devkit marks them.
+  const TrackingBox* line = nullptr;
   int tracker = -1;    // the matched tracker id (ground truth)
   bool valid = false;  // matched (tracker)
+  int track_id() const { return line->track_id; }
+  const std::string& type() const { return line->type; }
+  const Box2D& box() const { return line->box; }
 };
 
 // Per frame the objects the devkit loads for a class: the class and its neighbour (Car: Van; Pedestrian:
@@ -88,22 +265,23 @@ struct DevkitObject {
 struct DevkitSequence {
   std::vector<std::vector<DevkitObject>> frames;
   long trajectories = 0;
-  int duplicate_frame = -1;  // a (frame, id) twice in the tracker's lines
+  int duplicate_frame = -1;  // a (frame, id) twice in the tracker's lines: the frame of the first repeat
 };
 
-DevkitSequence devkit_load(const std::vector<TrackedObject>& lines, TrackingClass cls, int n_frames, bool is_gt,
+DevkitSequence devkit_load(const std::vector<TrackingBox>& lines, TrackingClass cls, int n_frames, bool is_gt,
                            const std::string& sequence) {
-  const std::vector<std::string> classes = cls == TrackingClass::Car
-                                               ? std::vector<std::string>{"car", "van", "dontcare"}
-                                               : std::vector<std::string>{"pedestrian", "person_sitting", "dontcare"};
+  const char* const car[] = {"car", "van", "dontcare"};
+  const char* const pedestrian[] = {"pedestrian", "person_sitting", "dontcare"};
+  const char* const* classes = cls == TrackingClass::Car ? car : pedestrian;
   DevkitSequence s;
   s.frames.resize(static_cast<size_t>(n_frames));
-  std::set<std::pair<int, int>> seen;
-  std::set<int> ids;
-  for (const TrackedObject& line : lines) {
-    const std::string type = lower(line.object.type);
-    if (std::none_of(classes.begin(), classes.end(),
-                     [&](const std::string& c) { return type.find(c) != std::string::npos; }))
+  std::vector<std::array<int, 3>> keys;  // (frame, id, line): a repeat is found by sorting, not a tree a line
+  std::vector<int> ids;
+  for (size_t index = 0; index < lines.size(); ++index) {
+    const TrackingBox& line = lines[index];
+    const std::string& type = line.type;
+    if (type.find(classes[0]) == std::string::npos && type.find(classes[1]) == std::string::npos &&
+        type.find(classes[2]) == std::string::npos)
       continue;
     if (line.track_id == -1 && type != "dontcare") continue;
     size_t at = static_cast<size_t>(line.frame);
@@ -114,18 +292,20 @@ DevkitSequence devkit_load(const std::vector<TrackedObject>& lines, TrackingClas
         throw invalid_input("sequence " + sequence + ": frame " + std::to_string(line.frame) +
                             " lies more than 500 frames past the seqmap's end (the devkit stops there)");
     }
-    if (!is_gt && !seen.insert({line.frame, line.track_id}).second && s.duplicate_frame < 0) {
-      s.duplicate_frame = line.frame;
-    }
-    DevkitObject o;
-    o.track_id = line.track_id;
-    o.type = type;
-    o.truncation = static_cast<int>(line.object.truncated);  // int(float(...)), as the devkit reads it
-    o.occlusion = line.object.occluded;
-    o.box = line.object.bbox;
-    s.frames[at].push_back(o);
-    if (type != "dontcare" && ids.insert(line.track_id).second) ++s.trajectories;
+    if (!is_gt) keys.push_back({line.frame, line.track_id, static_cast<int>(index)});
+    s.frames[at].push_back({&line});
+    if (type != "dontcare") ids.push_back(line.track_id);
   }
+  std::sort(keys.begin(), keys.end());
+  int first_repeat = -1;
+  for (size_t i = 1; i < keys.size(); ++i)
+    if (keys[i][0] == keys[i - 1][0] && keys[i][1] == keys[i - 1][1] &&
+        (first_repeat < 0 || keys[i][2] < first_repeat)) {
+      first_repeat = keys[i][2];
+      s.duplicate_frame = keys[i][0];
+    }
+  std::sort(ids.begin(), ids.end());
+  s.trajectories = std::unique(ids.begin(), ids.end()) - ids.begin();
   return s;
 }
 
@@ -153,32 +333,36 @@ struct DevkitCounts {
 };
 
 bool devkit_ignored_gt(const DevkitObject& g, TrackingClass cls, const DevkitTrackingOptions& o) {
-  return g.occlusion > o.max_occlusion || g.truncation > o.max_truncation ||
-         (cls == TrackingClass::Car && g.type == "van") ||
-         (cls == TrackingClass::Pedestrian && g.type == "person_sitting");
+  return g.line->occlusion > o.max_occlusion || g.line->truncation > o.max_truncation ||
+         (cls == TrackingClass::Car && g.type() == "van") ||
+         (cls == TrackingClass::Pedestrian && g.type() == "person_sitting");
 }
 
 // One frame: match, mark what is ignored, count (compute3rdPartyMetrics' frame loop).
 void devkit_frame(std::vector<DevkitObject>& all_gt, std::vector<DevkitObject>& t, TrackingClass cls,
-                  const DevkitTrackingOptions& o, DevkitCounts& c, std::map<int, Trajectory>& trajectories,
+                  const DevkitTrackingOptions& o, DevkitCounts& c, std::unordered_map<int, Trajectory>& trajectories,
                   std::vector<int>& order) {
   std::vector<DevkitObject*> g, dc;
-  for (DevkitObject& x : all_gt) (x.type == "dontcare" ? dc : g).push_back(&x);
+  for (DevkitObject& x : all_gt) (x.type() == "dontcare" ? dc : g).push_back(&x);
   c.n_gt += static_cast<long>(g.size());
   c.n_tr += static_cast<long>(t.size());
   constexpr double kMaxCost = 1e9;
   std::vector<std::vector<double>> cost;
-  for (DevkitObject* gg : g) {
+  cost.reserve(g.size());
+  std::vector<Trajectory*> of(g.size());  // each ground-truth object's trajectory
+  for (size_t gi = 0; gi < g.size(); ++gi) {
+    DevkitObject* gg = g[gi];
     gg->tracker = -1;
-    std::vector<double> row;
-    for (const DevkitObject& tt : t) {
-      const double cc = 1 - devkit_overlap(gg->box, tt.box, false);
-      row.push_back(cc <= o.min_overlap ? cc : kMaxCost);
+    std::vector<double>& row = cost.emplace_back(t.size());
+    for (size_t ti = 0; ti < t.size(); ++ti) {
+      const double cc = 1 - devkit_overlap(gg->box(), t[ti].box(), false);
+      row[ti] = cc <= o.min_overlap ? cc : kMaxCost;
     }
-    cost.push_back(std::move(row));
-    if (!trajectories.count(gg->track_id)) order.push_back(gg->track_id);
-    trajectories[gg->track_id].tracker.push_back(-1);
-    trajectories[gg->track_id].ignored.push_back(0);
+    const auto [it, fresh] = trajectories.try_emplace(gg->track_id());
+    if (fresh) order.push_back(gg->track_id());
+    of[gi] = &it->second;
+    of[gi]->tracker.push_back(-1);
+    of[gi]->ignored.push_back(0);
   }
   const std::vector<std::pair<int, int>> pairs = min_cost_assignment(cost);
   long tmptp = 0;
@@ -189,12 +373,12 @@ void devkit_frame(std::vector<DevkitObject>& all_gt, std::vector<DevkitObject>& 
     DevkitObject& gg = *g[static_cast<size_t>(row)];
     if (cc < kMaxCost) {
       DevkitObject& tt = t[static_cast<size_t>(col)];
-      gg.tracker = tt.track_id;
+      gg.tracker = tt.track_id();
       tt.valid = true;
       c.total_cost += 1 - cc;
       tmpc += 1 - cc;
       tmpcs[static_cast<size_t>(row)] = 1 - cc;
-      trajectories[gg.track_id].tracker.back() = tt.track_id;
+      of[static_cast<size_t>(row)]->tracker.back() = tt.track_id();
       ++c.tp;
       ++tmptp;
     } else {
@@ -206,14 +390,14 @@ void devkit_frame(std::vector<DevkitObject>& all_gt, std::vector<DevkitObject>& 
   long nignoredtracker = 0;
   for (DevkitObject& tt : t) {
     if (tt.valid) continue;
-    const double height = std::abs(tt.box.y1 - tt.box.y2);
-    if ((cls == TrackingClass::Car && tt.type == "van") ||
-        (cls == TrackingClass::Pedestrian && tt.type == "person_sitting") || height <= o.min_height) {
+    const double height = std::abs(tt.box().y1 - tt.box().y2);
+    if ((cls == TrackingClass::Car && tt.type() == "van") ||
+        (cls == TrackingClass::Pedestrian && tt.type() == "person_sitting") || height <= o.min_height) {
       ++nignoredtracker;
       continue;
     }
     for (const DevkitObject* d : dc) {
-      if (devkit_overlap(tt.box, d->box, true) > 0.5) {
+      if (devkit_overlap(tt.box(), d->box(), true) > 0.5) {
         ++nignoredtracker;
         break;
       }
@@ -225,7 +409,7 @@ void devkit_frame(std::vector<DevkitObject>& all_gt, std::vector<DevkitObject>& 
   for (size_t gi = 0; gi < g.size(); ++gi) {
     const DevkitObject& gg = *g[gi];
     if (!devkit_ignored_gt(gg, cls, o)) continue;
-    trajectories[gg.track_id].ignored.back() = 1;
+    of[gi]->ignored.back() = 1;
     if (gg.tracker < 0) {
       ++ignoredfn;
     } else {
@@ -290,11 +474,29 @@ void devkit_trajectory(const Trajectory& tr, TrajectoryCounts& c) {
 
 }  // namespace
 
+namespace {
+std::vector<const TrackingSequence*> all_of(const std::vector<TrackingSequence>& sequences) {
+  std::vector<const TrackingSequence*> out;
+  for (const TrackingSequence& s : sequences) out.push_back(&s);
+  return out;
+}
+}  // namespace
+
 DevkitTrackingResult evaluate_tracking_devkit(const std::vector<TrackingSequence>& sequences, TrackingClass cls,
+                                              const DevkitTrackingOptions& options) {
+  return evaluate_tracking_devkit(all_of(sequences), cls, options);
+}
+
+TrackEvalResult evaluate_tracking_trackeval(const std::vector<TrackingSequence>& sequences, TrackingClass cls) {
+  return evaluate_tracking_trackeval(all_of(sequences), cls);
+}
+
+DevkitTrackingResult evaluate_tracking_devkit(const std::vector<const TrackingSequence*>& sequences, TrackingClass cls,
                                               const DevkitTrackingOptions& options) {
   DevkitTrackingResult r;
   std::vector<DevkitSequence> gt, tracker;
-  for (const TrackingSequence& s : sequences) {
+  for (const TrackingSequence* sequence : sequences) {
+    const TrackingSequence& s = *sequence;
     const int n_frames = s.last - s.first + 1;
     gt.push_back(devkit_load(s.gt, cls, n_frames, true, s.name));
     tracker.push_back(devkit_load(s.results, cls, n_frames, false, s.name));
@@ -314,8 +516,8 @@ DevkitTrackingResult evaluate_tracking_devkit(const std::vector<TrackingSequence
   DevkitCounts c;
   TrajectoryCounts tc;
   for (size_t s = 0; s < sequences.size(); ++s) {
-    std::map<int, Trajectory> trajectories;
-    std::vector<int> order;
+    std::unordered_map<int, Trajectory> trajectories;
+    std::vector<int> order;  // first appearance: the devkit's dict order (the counts do not depend on it)
     for (size_t f = 0; f < gt[s].frames.size(); ++f) {
       std::vector<DevkitObject> none;
       std::vector<DevkitObject>& t = f < tracker[s].frames.size() ? tracker[s].frames[f] : none;
@@ -423,25 +625,25 @@ RawSequence trackeval_load(const TrackingSequence& s) {
   raw.gt.resize(static_cast<size_t>(n));
   raw.tracker.resize(static_cast<size_t>(n));
   raw.crowd.resize(static_cast<size_t>(n));
-  const auto read = [&](const std::vector<TrackedObject>& lines, bool is_gt) {
+  const auto read = [&](const std::vector<TrackingBox>& lines, bool is_gt) {
     const std::string what = (is_gt ? "ground truth " : "results ") + s.name;
     int line = 0;
-    for (const TrackedObject& t : lines) {
+    for (const TrackingBox& t : lines) {
       ++line;
-      if (is_gt && lower(t.object.type) == "dontcare") {
-        if (t.frame < n) raw.crowd[static_cast<size_t>(t.frame)].push_back(t.object.bbox);
+      if (is_gt && t.type == "dontcare") {
+        if (t.frame < n) raw.crowd[static_cast<size_t>(t.frame)].push_back(t.box);
         continue;
       }
       if (t.track_id < 0) continue;
       RawBox b;
-      b.cls = trackeval_class_id(t.object.type, what, line);
+      b.cls = trackeval_class_id(t.type, what, line);
       if (t.frame >= n)
         throw invalid_input(what + ": frame " + std::to_string(t.frame) + " is past the sequence's " +
                             std::to_string(n) + " frames (TrackEval stops here)");
       b.id = t.track_id;
-      b.box = t.object.bbox;
-      b.truncation = static_cast<int>(t.object.truncated);
-      b.occlusion = t.object.occluded;
+      b.box = t.box;
+      b.truncation = t.truncation;
+      b.occlusion = t.occlusion;
       (is_gt ? raw.gt : raw.tracker)[static_cast<size_t>(t.frame)].push_back(b);
     }
   };
@@ -748,13 +950,14 @@ double TrackEvalResult::mean(const AlphaArray& a) {
   return s / kHotaAlphas;
 }
 
-TrackEvalResult evaluate_tracking_trackeval(const std::vector<TrackingSequence>& sequences, TrackingClass cls) {
+TrackEvalResult evaluate_tracking_trackeval(const std::vector<const TrackingSequence*>& sequences, TrackingClass cls) {
   TrackEvalResult r;
   r.alpha = alphas();
   AlphaArray ass_a_sum{}, ass_re_sum{}, ass_pr_sum{}, loc_a_sum{};
   ClearSequence clear;
   IdentitySequence identity;
-  for (const TrackingSequence& s : sequences) {
+  for (const TrackingSequence* sequence : sequences) {
+    const TrackingSequence& s = *sequence;
     const TrackEvalData d = trackeval_preprocess(trackeval_load(s), cls, s.name);
     const HotaSequence h = hota_sequence(d);
     for (size_t a = 0; a < kHotaAlphas; ++a) {

@@ -9,6 +9,7 @@
 
 #include <array>
 #include <string>
+#include <string_view>
 #include <vector>
 
 #include "kitti/tracking_label.h"
@@ -18,11 +19,28 @@ namespace voxeld::eval {
 enum class TrackingClass { Car, Pedestrian };
 const char* tracking_class_name(TrackingClass c);  // car, pedestrian
 
+// What both tools read of a line: the frame, the track, the type, the levels and the image box (neither scores
+// the 3D box or the score). Small, so a sequence's lines stay in few pages.
+struct TrackingBox {
+  int frame = 0;
+  int track_id = -1;
+  int truncation = 0;  // int(float(field)), as both tools read it
+  int occlusion = 0;
+  Box2D box;
+  std::string type;  // lower case, as both tools compare it
+};
+TrackingBox tracking_box(const TrackedObject& t);
+
+// A tracking file's lines as the tools read them. Every field must be a number where one belongs (the error names
+// the file, the line and the field); the 3D box and the score are checked but not converted.
+std::vector<TrackingBox> read_tracking_boxes(const std::string& path);
+std::vector<TrackingBox> parse_tracking_boxes(std::string_view content, const std::string& name);
+
 struct TrackingSequence {
-  std::string name;               // 0013
-  int first = 0, last = 0;        // the seqmap's columns: the devkit counts last - first + 1 frames, TrackEval `last`
-  std::vector<TrackedObject> gt;  // label_02, DontCare included
-  std::vector<TrackedObject> results;  // the tracker's lines
+  std::string name;             // 0013
+  int first = 0, last = 0;      // the seqmap's columns: the devkit counts last - first + 1 frames, TrackEval `last`
+  std::vector<TrackingBox> gt;  // label_02, DontCare included
+  std::vector<TrackingBox> results;  // the tracker's lines
 };
 
 // The sequences of a seqmap (the devkit's "SSSS empty FIRST LAST" lines) with their ground truth
@@ -31,6 +49,16 @@ struct TrackingSequence {
 std::vector<TrackingSequence> read_tracking_sequences(const std::string& label_dir, const std::string& result_dir,
                                                       const std::vector<SeqmapEntry>& seqmap,
                                                       const std::vector<std::string>& only = {});
+// The sequences and their results alone.
+std::vector<TrackingSequence> read_tracking_results(const std::string& result_dir,
+                                                    const std::vector<SeqmapEntry>& seqmap,
+                                                    const std::vector<std::string>& only = {});
+// The ground truth of sequences read without it (as the devkit reads it: only once the results give it something
+// to score).
+void read_tracking_ground_truth(const std::string& label_dir, std::vector<TrackingSequence>& sequences);
+// Whether the results hold a track of the class as the devkit loads it (a line of the class or its neighbour with
+// a track id): where none does, the devkit skips the class without reading its labels.
+bool devkit_has_tracks(const std::vector<TrackingSequence>& sequences, TrackingClass cls);
 // Without a seqmap: every LABEL_DIR/SSSS.txt, its frames 0 .. the last labelled one.
 std::vector<SeqmapEntry> seqmap_from_labels(const std::string& label_dir);
 
@@ -59,6 +87,9 @@ struct DevkitTrackingOptions {
 
 DevkitTrackingResult evaluate_tracking_devkit(const std::vector<TrackingSequence>& sequences, TrackingClass cls,
                                               const DevkitTrackingOptions& options = {});
+// The same over some of them (one sequence alone: its own figures), without copying any.
+DevkitTrackingResult evaluate_tracking_devkit(const std::vector<const TrackingSequence*>& sequences, TrackingClass cls,
+                                              const DevkitTrackingOptions& options = {});
 
 // ---- TrackEval ----
 constexpr int kHotaAlphas = 19;  // 0.05, 0.10, ..., 0.95
@@ -84,5 +115,6 @@ struct TrackEvalResult {
 // Throws Error where TrackEval stops with an error: a type outside car, van, truck, pedestrian, person, cyclist,
 // tram, misc, dontcare; a frame at or past the sequence's length; an id twice in one frame.
 TrackEvalResult evaluate_tracking_trackeval(const std::vector<TrackingSequence>& sequences, TrackingClass cls);
+TrackEvalResult evaluate_tracking_trackeval(const std::vector<const TrackingSequence*>& sequences, TrackingClass cls);
 
 }  // namespace voxeld::eval

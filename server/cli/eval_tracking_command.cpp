@@ -1,5 +1,9 @@
 #include "cli/eval_tracking_command.h"
 
+#include <malloc.h>
+#include <sys/mman.h>
+
+#include <algorithm>
 #include <chrono>
 #include <cstdio>
 #include <filesystem>
@@ -49,6 +53,19 @@ void print_trackeval(const std::string& name, const eval::TrackEvalResult& r) {
               percent(r.mota).c_str(), percent(r.idf1).c_str(), r.idsw, r.frag, r.mt, r.pt, r.ml);
 }
 
+// The heap the scoring will use, grown once and its pages populated in one call: a page first touched costs a
+// fault each, about 9 us in a VM, most of a small set's time. Freed blocks are kept for reuse, not handed back.
+void prepare_heap(size_t bytes) {
+  mallopt(M_MMAP_THRESHOLD, 256 << 20);
+  mallopt(M_TRIM_THRESHOLD, 512 << 20);
+  if (bytes < (64u << 10)) return;
+  if (char* block = static_cast<char*>(malloc(bytes))) {
+    const uintptr_t page = 4096, from = (reinterpret_cast<uintptr_t>(block) + page - 1) & ~(page - 1);
+    madvise(reinterpret_cast<void*>(from), bytes - page, 23 /* MADV_POPULATE_WRITE, Linux 5.14; else a no-op */);
+    free(block);
+  }
+}
+
 }  // namespace
 
 int run_eval_tracking(const EvalTrackingArgs& args) {
@@ -58,10 +75,23 @@ int run_eval_tracking(const EvalTrackingArgs& args) {
   if (seqmap_path.empty() && fs::is_regular_file(beside)) seqmap_path = beside.string();
   const std::vector<SeqmapEntry> seqmap =
       seqmap_path.empty() ? eval::seqmap_from_labels(args.gt_dir) : read_seqmap(seqmap_path);
-  const std::vector<eval::TrackingSequence> sequences =
-      eval::read_tracking_sequences(args.gt_dir, args.det_dir, seqmap, args.sequences);
+  // What the lines will take parsed (about 0.7 of their text) and what scoring them adds.
+  size_t text_bytes = 0;
+  for (const SeqmapEntry& e : seqmap)
+    for (const std::string& dir : {args.gt_dir, args.det_dir}) {
+      std::error_code ec;
+      const uintmax_t n = fs::file_size(fs::path(dir) / (e.sequence + ".txt"), ec);
+      if (!ec) text_bytes += static_cast<size_t>(n);
+    }
+  prepare_heap(text_bytes / 2 + (64u << 10));
   std::vector<eval::TrackingClass> classes;
   for (const std::string& c : args.classes) classes.push_back(class_of(c));
+  // The results first: by the devkit's rules alone, labels are read only where they have a track to score.
+  std::vector<eval::TrackingSequence> sequences = eval::read_tracking_results(args.det_dir, seqmap, args.sequences);
+  const bool labels_needed = args.protocol != "devkit" ||
+                             std::any_of(classes.begin(), classes.end(),
+                                         [&](eval::TrackingClass c) { return eval::devkit_has_tracks(sequences, c); });
+  if (labels_needed) eval::read_tracking_ground_truth(args.gt_dir, sequences);
   long frames = 0;
   std::string names;
   for (const auto& s : sequences) {
@@ -74,6 +104,7 @@ int run_eval_tracking(const EvalTrackingArgs& args) {
   json out = {{"sequences", json::array()}};
   for (const auto& s : sequences) out["sequences"].push_back(s.name);
   const bool devkit = args.protocol != "trackeval", trackeval = args.protocol != "devkit";
+  const bool json_wanted = !args.json_out.empty();
   if (devkit) {
     std::printf("\nKITTI tracking devkit (evaluate_tracking.py: IoU 0.5 on the image box, %ld frames)\n", frames);
     std::printf("%-11s %7s %7s %7s %7s %7s %7s %6s %6s %5s %5s %6s %6s %6s\n", "class", "MOTA", "MOTP", "MODA", "MODP",
@@ -83,9 +114,11 @@ int run_eval_tracking(const EvalTrackingArgs& args) {
       const eval::DevkitTrackingResult r = eval::evaluate_tracking_devkit(sequences, c);
       print_devkit(eval::tracking_class_name(c), r);
       block["classes"][eval::tracking_class_name(c)] = format::devkit_tracking_json(r);
+      // Each sequence's own figures go to the JSON only.
       for (const auto& s : sequences)
-        block["per_sequence"][s.name][eval::tracking_class_name(c)] =
-            format::devkit_tracking_json(eval::evaluate_tracking_devkit({s}, c));
+        if (json_wanted)
+          block["per_sequence"][s.name][eval::tracking_class_name(c)] =
+              format::devkit_tracking_json(eval::evaluate_tracking_devkit({&s}, c));
     }
     out["kitti_devkit"] = block;
   }
@@ -99,8 +132,9 @@ int run_eval_tracking(const EvalTrackingArgs& args) {
       print_trackeval(eval::tracking_class_name(c), r);
       block["classes"][eval::tracking_class_name(c)] = format::trackeval_json(r, true);
       for (const auto& s : sequences)
-        block["per_sequence"][s.name][eval::tracking_class_name(c)] =
-            format::trackeval_json(eval::evaluate_tracking_trackeval({s}, c), false);
+        if (json_wanted)
+          block["per_sequence"][s.name][eval::tracking_class_name(c)] =
+              format::trackeval_json(eval::evaluate_tracking_trackeval({&s}, c), false);
     }
     out["trackeval"] = block;
   }

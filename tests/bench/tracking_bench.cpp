@@ -80,6 +80,33 @@ void BM_EvalTrackingVectors(benchmark::State& state) {
 }
 BENCHMARK(BM_EvalTrackingVectors)->Unit(benchmark::kMillisecond)->UseRealTime();
 
+// One set (jitter) read from its files, and scored by the devkit's rules alone (both classes): the parts of a
+// command's time.
+void BM_ReadOneSet(benchmark::State& state) {
+  if (!std::filesystem::exists(kVectors + "/expected.json")) {
+    state.SkipWithError(("no tracking vectors at " + kVectors).c_str());
+    return;
+  }
+  const auto seqmap = voxeld::read_seqmap(kVectors + "/gt/evaluate_tracking.seqmap");
+  for (auto _ : state)
+    benchmark::DoNotOptimize(
+        voxeld::eval::read_tracking_sequences(kVectors + "/gt/label_02", kVectors + "/results/jitter/data", seqmap)
+            .size());
+}
+BENCHMARK(BM_ReadOneSet)->Unit(benchmark::kMillisecond)->UseRealTime();
+
+void BM_DevkitOneSet(benchmark::State& state) {
+  const auto sets = vector_sets();
+  if (sets.empty()) {
+    state.SkipWithError(("no tracking vectors at " + kVectors).c_str());
+    return;
+  }
+  for (auto _ : state)
+    for (auto c : {voxeld::eval::TrackingClass::Car, voxeld::eval::TrackingClass::Pedestrian})
+      benchmark::DoNotOptimize(voxeld::eval::evaluate_tracking_devkit(sets[2], c).mota);
+}
+BENCHMARK(BM_DevkitOneSet)->Unit(benchmark::kMillisecond)->UseRealTime();
+
 // `voxeld eval-tracking --protocol devkit` on every set, as a user runs it (process start, reading, per-sequence
 // figures): the per-set seconds to set beside the devkit script's (docs/tracking.md).
 void BM_EvalTrackingCommandPerSet(benchmark::State& state) {

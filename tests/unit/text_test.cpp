@@ -30,6 +30,11 @@ TEST(Text, JoinsWithTheSeparatorBetweenItems) {
 
 TEST(Text, ParsesNumbersStrictly) {
   EXPECT_DOUBLE_EQ(text::parse_double("1.5e-3", "f", 1, "x"), 1.5e-3);
+  EXPECT_EQ(text::parse_double("+2.25", "f", 1, "x"), 2.25);
+  EXPECT_EQ(text::parse_double("-0.1", "f", 1, "x"), -0.1);
+  EXPECT_EQ(text::parse_double("7.215377000000e+02", "f", 1, "x"), 721.5377);
+  EXPECT_VOXELD_ERROR(text::parse_double("+-1", "f.txt", 4, "x"), "'+-1' is not a number");
+  EXPECT_VOXELD_ERROR(text::parse_double("1e999", "f.txt", 5, "x"), "not a finite number");
   EXPECT_EQ(text::parse_int("-1", "f", 1, "x"), -1);
   EXPECT_VOXELD_ERROR(text::parse_double("1.5abc", "f.txt", 7, "h"), "f.txt:7", "field h", "'1.5abc' is not a number");
   EXPECT_VOXELD_ERROR(text::parse_double("nan", "f.txt", 2, "x"), "f.txt:2", "not a finite number");

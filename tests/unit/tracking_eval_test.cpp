@@ -227,7 +227,7 @@ TEST(TrackingEval, TheToolsStopWhereTheyStop) {
     t.track_id = id;
     t.object.type = type;
     t.object.bbox = {10, 10, 100, 80};
-    return t;
+    return tracking_box(t);
   };
   s.gt = {line(0, 0, "Car"), line(1, 0, "Car")};
   // An id twice in a frame: the devkit skips the class, TrackEval stops.
@@ -242,7 +242,7 @@ TEST(TrackingEval, TheToolsStopWhereTheyStop) {
     evaluate_tracking_trackeval({s}, TrackingClass::Car);
     ADD_FAILURE() << "an unknown type was taken";
   } catch (const Error& e) {
-    EXPECT_NE(std::string(e.what()).find("'Truckk' is not a KITTI tracking type"), std::string::npos) << e.what();
+    EXPECT_NE(std::string(e.what()).find("'truckk' is not a KITTI tracking type"), std::string::npos) << e.what();
   }
   s.results = {line(3, 5, "Car")};
   EXPECT_THROW(evaluate_tracking_trackeval({s}, TrackingClass::Car), Error);
@@ -255,6 +255,21 @@ TEST(TrackingEval, TheToolsStopWhereTheyStop) {
 }
 
 TEST(TrackingEval, ResultFilesAreReadWithTheirLineInErrors) {
+  // The evaluation's own reader: the fields it converts, and a check of the others.
+  EXPECT_THROW(parse_tracking_boxes("0 1 Car 0 0 0 1 2 3 4 1 1 1 0 0 10\n", "r.txt"), Error);
+  try {
+    parse_tracking_boxes("0 1 Car 0 0 0 1 2 3 4 1 1 1 0 0 10 0\n0 2 Car 0 0 0 1 2 3 4 1 1 1 0 zero 10 0\n", "r.txt");
+    ADD_FAILURE() << "a field that is no number was taken";
+  } catch (const Error& e) {
+    EXPECT_NE(std::string(e.what()).find("r.txt:2: field y"), std::string::npos) << e.what();
+  }
+  const std::vector<TrackingBox> boxes =
+      parse_tracking_boxes("3 7 Person_sitting 1.0 2 0.5 1 2 3 4 1 1 1 0 0 10 0.1 0.9\r\n\n", "r.txt");
+  ASSERT_EQ(boxes.size(), 1u);
+  EXPECT_EQ(boxes[0].type, "person_sitting");
+  EXPECT_EQ(boxes[0].truncation, 1);
+  EXPECT_EQ(boxes[0].occlusion, 2);
+  EXPECT_EQ(boxes[0].box.x2, 3.0);
   EXPECT_THROW(parse_tracking_file("0 1 Car 0 0 0 1 2 3 4 1 1 1 0 0 10\n", "r.txt"), Error);
   try {
     parse_tracking_file("0 1 Car 0 0 0 1 2 3 4 1 1 1 0 0 10 0\n0 2 Car 0 0 0 1 2 x 4 1 1 1 0 0 10 0 0.5\n", "r.txt");
