@@ -445,6 +445,14 @@ components:
           type: boolean
           default: false
           description: "each frame detected with its mirror image, the boxes fused (voxeld detect --test-time-flip)"
+        bootstrap:
+          type: integer
+          minimum: 0
+          maximum: 10000
+          default: 0
+          description: >
+            resample the frames this many times with replacement (voxeld eval --bootstrap): every AP of the report
+            gets its 90% interval (AP40_interval, AP11_interval) and the report a "bootstrap" entry
     JobProgress:
       type: object
       description: >
@@ -539,6 +547,14 @@ components:
         strict: {type: object, additionalProperties: true}
         lenient: {type: object, additionalProperties: true}
         per_frame_iou: {type: object, additionalProperties: true}
+        bootstrap:
+          type: object
+          description: "with a bootstrap: how the intervals were drawn"
+          properties:
+            samples: {type: integer}
+            level: {type: number}
+            seed: {type: integer}
+            method: {type: string}
     TrackingReport:
       type: object
       description: >

@@ -14,6 +14,13 @@ std::string format_table(const EvalResult& r) {
                 r.overlap_set.c_str(), r.overlap_set == "strict" ? " (official)" : "", r.num_frames);
   out += line;
   out += "AP40 = mean precision at recall points 1..40; AP11 = mean at points 0, 4, ..., 40 (both in %)\n";
+  if (r.bootstrap_samples > 0) {
+    std::snprintf(line, sizeof(line),
+                  "intervals: %.0f%% of %d bootstrap samples of the %d frames (drawn with replacement, seed %llu)\n",
+                  100 * r.bootstrap_level, r.bootstrap_samples, r.num_frames,
+                  static_cast<unsigned long long>(r.bootstrap_seed));
+    out += line;
+  }
   std::snprintf(line, sizeof(line), "%-11s %-6s %5s | %7s %8s %7s | %7s %8s %7s | %5s %5s %5s\n", "class", "metric",
                 "IoU", "AP40 E", "AP40 M", "AP40 H", "AP11 E", "AP11 M", "AP11 H", "GT E", "GT M", "GT H");
   out += line;
@@ -32,6 +39,13 @@ std::string format_table(const EvalResult& r) {
                     c.thresholds.name.c_str(), metric_name(m), iou, k[0].ap40, k[1].ap40, k[2].ap40, k[0].ap11,
                     k[1].ap11, k[2].ap11, c.num_gt[0], c.num_gt[1], c.num_gt[2]);
       out += line;
+      if (r.bootstrap_samples > 0) {
+        const auto& a = c.ap40_interval[mi];
+        std::snprintf(line, sizeof(line),
+                      "%-11s %-6s %5s | AP40 %2.0f%% interval: E [%.2f, %.2f]  M [%.2f, %.2f]  H [%.2f, %.2f]\n", "",
+                      "", "", 100 * r.bootstrap_level, a[0].low, a[0].high, a[1].low, a[1].high, a[2].low, a[2].high);
+        out += line;
+      }
     }
     // Where the devkit's sampling caps AP whatever the detector (40 objects or fewer): what a perfect one scores.
     const Curve e = ap_ceiling(c.num_gt[0]), m = ap_ceiling(c.num_gt[1]), h = ap_ceiling(c.num_gt[2]);

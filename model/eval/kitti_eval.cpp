@@ -8,6 +8,7 @@
 #include <functional>
 #include <map>
 #include <numeric>
+#include <random>
 #include <set>
 #include <utility>
 
@@ -307,28 +308,43 @@ struct ClassCurves {
 };
 
 // One curve, on the calling thread (evaluate runs the curves in parallel).
+// `order`: the frames scored, by index, a frame as often as it is listed (a bootstrap sample); all once when empty.
 ClassCurves eval_class(const std::vector<FrameCache>& caches, const std::vector<ClassView>& views, int metric,
-                       double min_overlap, bool compute_aos) {
-  const auto n_frames = static_cast<long>(caches.size());
+                       double min_overlap, bool compute_aos, const std::vector<size_t>& order = {}) {
+  std::vector<size_t> all;
+  if (order.empty()) {
+    all.resize(caches.size());
+    for (size_t i = 0; i < all.size(); ++i) all[i] = i;
+  }
+  const std::vector<size_t>& frames = order.empty() ? all : order;
+  const auto n_frames = static_cast<long>(frames.size());
   ClassCurves out;
-  std::vector<std::vector<double>> scores(caches.size());
-  for (long i = 0; i < n_frames; ++i) {
-    const auto k = static_cast<size_t>(i);
-    if (views[k].counts) compute_statistics(caches[k], views[k], metric, min_overlap, false, false, 0, &scores[k]);
+  // A frame's detection scores do not depend on how often it is drawn: computed once a distinct frame.
+  std::vector<std::vector<double>> frame_scores(caches.size());
+  std::vector<char> scored(caches.size(), 0);
+  for (size_t k : frames) {
+    if (scored[k] || !views[k].counts) continue;
+    scored[k] = 1;
+    compute_statistics(caches[k], views[k], metric, min_overlap, false, false, 0, &frame_scores[k]);
   }
   std::vector<double> v;
-  for (const auto& view : views) out.n_gt += view.n_gt;
-  for (const auto& s : scores) v.insert(v.end(), s.begin(), s.end());
+  for (size_t k : frames) {
+    out.n_gt += views[k].n_gt;
+    v.insert(v.end(), frame_scores[k].begin(), frame_scores[k].end());
+  }
   const std::vector<double> thresholds = get_thresholds(v, out.n_gt);
   const size_t nt = thresholds.size();
 
   // Per frame and threshold, summed in frame order afterwards so the result does not depend on the thread count.
   // A frame's statistics depend on the threshold only through which of its detections that take part
   // (ignored_det != -1) reach it; the thresholds descend, so each new count is one new computation.
+  // Per distinct frame: its statistics at each threshold (a frame drawn twice counts twice below).
   std::vector<Stats> per(caches.size() * nt);
+  std::vector<char> done(caches.size(), 0);
   for (long i = 0; i < n_frames; ++i) {
-    const auto k = static_cast<size_t>(i);
-    if (!views[k].counts) continue;
+    const size_t k = frames[static_cast<size_t>(i)];
+    if (!views[k].counts || done[k]) continue;
+    done[k] = 1;
     std::vector<double> taking_part;
     for (size_t j = 0; j < views[k].ignored_det.size(); ++j)
       if (views[k].ignored_det[j] != -1) taking_part.push_back(*caches[k].frame->det[j].score);
@@ -345,7 +361,7 @@ ClassCurves eval_class(const std::vector<FrameCache>& caches, const std::vector<
     }
   }
   std::vector<double> tp(nt, 0), fp(nt, 0), fn(nt, 0), similarity(nt, 0);
-  for (size_t i = 0; i < caches.size(); ++i) {
+  for (size_t i : frames) {
     if (!views[i].counts) continue;
     for (size_t t = 0; t < nt; ++t) {
       const Stats& s = per[i * nt + t];
@@ -392,7 +408,34 @@ EvalResult evaluate(const std::vector<EvalFrame>& frames, const OverlapSet& over
   return std::move(evaluate(frames, std::vector<OverlapSet>{overlaps}).front());
 }
 
-std::vector<EvalResult> evaluate(const std::vector<EvalFrame>& frames, const std::vector<OverlapSet>& sets) {
+void BootstrapOptions::validate() const {
+  if (samples < 0 || samples > 100000) throw invalid_input("bootstrap: samples must be in 0 .. 100000");
+  if (!(level > 0 && level < 1)) throw invalid_input("bootstrap: the interval's level must be in (0, 1)");
+}
+
+ApInterval percentile_interval(std::vector<double> values, double level) {
+  if (values.empty()) return {};
+  std::sort(values.begin(), values.end());
+  const auto at = [&](double q) {
+    const double h = q * static_cast<double>(values.size() - 1);
+    const size_t lo = static_cast<size_t>(std::floor(h));
+    const size_t hi = std::min(lo + 1, values.size() - 1);
+    return values[lo] + (h - static_cast<double>(lo)) * (values[hi] - values[lo]);
+  };
+  return {at((1 - level) / 2), at((1 + level) / 2)};
+}
+
+std::vector<size_t> bootstrap_sample(size_t n, uint64_t seed, int b) {
+  std::mt19937_64 rng(seed + static_cast<uint64_t>(b));
+  std::uniform_int_distribution<size_t> pick(0, n == 0 ? 0 : n - 1);
+  std::vector<size_t> out(n);
+  for (size_t& i : out) i = pick(rng);
+  return out;
+}
+
+std::vector<EvalResult> evaluate(const std::vector<EvalFrame>& frames, const std::vector<OverlapSet>& sets,
+                                 const BootstrapOptions& bootstrap) {
+  bootstrap.validate();
   for (const EvalFrame& f : frames) {
     for (const KittiObject& d : f.det) {
       if (!d.score) throw invalid_input("frame " + f.id + ": detection of " + d.type + " has no score");
@@ -486,6 +529,50 @@ std::vector<EvalResult> evaluate(const std::vector<EvalFrame>& frames, const std
     cr.curves[static_cast<size_t>(w.metric)][static_cast<size_t>(w.difficulty)] = w.out.precision;
     if (w.metric == 0 && cr.evaluated[3]) cr.curves[3][static_cast<size_t>(w.difficulty)] = w.out.aos;
     cr.num_gt[static_cast<size_t>(w.difficulty)] = w.out.n_gt;
+  }
+  if (bootstrap.samples == 0 || frames.empty()) return results;
+
+  // Every curve again on each sample of the frames; samples in parallel, each one's figures in its own slot, so the
+  // intervals do not depend on the thread count.
+  const size_t n_work = work.size(), n_samples = static_cast<size_t>(bootstrap.samples);
+  std::vector<double> ap40(n_work * n_samples), ap11(n_work * n_samples), aos40(n_work * n_samples),
+      aos11(n_work * n_samples);
+#pragma omp parallel for schedule(dynamic, 1)
+  for (long b = 0; b < static_cast<long>(n_samples); ++b) {
+    const std::vector<size_t> sample = bootstrap_sample(frames.size(), bootstrap.seed, static_cast<int>(b));
+    for (size_t k = 0; k < n_work; ++k) {
+      const Curves& w = work[k];
+      const ClassResult& cr = results[w.set].classes[w.cls];
+      const bool aos = w.metric == 0 && cr.evaluated[3];
+      const ClassCurves c = eval_class(caches, by_class.at(cr.thresholds.name).views[static_cast<size_t>(w.difficulty)],
+                                       w.metric, cr.thresholds.overlap[static_cast<size_t>(w.metric)], aos, sample);
+      const size_t slot = k * n_samples + static_cast<size_t>(b);
+      ap40[slot] = c.precision.ap40;
+      ap11[slot] = c.precision.ap11;
+      aos40[slot] = c.aos.ap40;
+      aos11[slot] = c.aos.ap11;
+    }
+  }
+  const auto interval = [&](const std::vector<double>& all, size_t k) {
+    return percentile_interval(std::vector<double>(all.begin() + static_cast<long>(k * n_samples),
+                                                   all.begin() + static_cast<long>((k + 1) * n_samples)),
+                               bootstrap.level);
+  };
+  for (size_t k = 0; k < n_work; ++k) {
+    const Curves& w = work[k];
+    ClassResult& cr = results[w.set].classes[w.cls];
+    const size_t m = static_cast<size_t>(w.metric), d = static_cast<size_t>(w.difficulty);
+    cr.ap40_interval[m][d] = interval(ap40, k);
+    cr.ap11_interval[m][d] = interval(ap11, k);
+    if (w.metric == 0 && cr.evaluated[3]) {
+      cr.ap40_interval[3][d] = interval(aos40, k);
+      cr.ap11_interval[3][d] = interval(aos11, k);
+    }
+  }
+  for (EvalResult& r : results) {
+    r.bootstrap_samples = bootstrap.samples;
+    r.bootstrap_level = bootstrap.level;
+    r.bootstrap_seed = bootstrap.seed;
   }
   return results;
 }

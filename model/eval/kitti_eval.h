@@ -6,6 +6,7 @@
 #pragma once
 
 #include <array>
+#include <cstdint>
 #include <optional>
 #include <string>
 #include <vector>
@@ -54,6 +55,11 @@ struct Curve {
   double ap40 = 0;                                // percent
 };
 
+// A bootstrap interval of an AP: the frames resampled with replacement, the AP of each sample, its percentiles.
+struct ApInterval {
+  double low = 0, high = 0;  // percent
+};
+
 struct ClassResult {
   ClassThresholds thresholds;
   // A class is evaluated only where at least one detection of it exists (the devkit's rule); AOS only when no
@@ -61,17 +67,38 @@ struct ClassResult {
   std::array<bool, 4> evaluated{};               // by Metric
   std::array<std::array<Curve, 3>, 4> curves{};  // [metric][difficulty]
   std::array<int, 3> num_gt{};                   // ground-truth boxes that count, by difficulty
+  // With a bootstrap (EvalResult::bootstrap_samples > 0): the interval of each AP, [metric][difficulty].
+  std::array<std::array<ApInterval, 3>, 4> ap40_interval{}, ap11_interval{};
 };
 
 struct EvalResult {
   std::string overlap_set;
   std::vector<ClassResult> classes;
   int num_frames = 0;
+  int bootstrap_samples = 0;  // 0: no intervals
+  double bootstrap_level = 0;
+  uint64_t bootstrap_seed = 0;
 };
+
+// How sure an AP is on the frames at hand: `samples` sets of as many frames, drawn with replacement (sample b's
+// frame indices from std::mt19937_64 seeded with seed + b), each scored as the set is; the interval holds the
+// central `level` of the sample APs (percentiles by linear interpolation, numpy's default). A difference between
+// two models whose intervals overlap is within what the choice of frames alone moves.
+struct BootstrapOptions {
+  int samples = 0;
+  double level = 0.9;
+  uint64_t seed = 0;
+  void validate() const;  // samples 0 .. 100000, level in (0, 1)
+};
+// The percentile interval of `values` holding the central `level` (type 7: linear between closest ranks).
+ApInterval percentile_interval(std::vector<double> values, double level);
+// Sample b's frame indices (n of them, in [0, n)).
+std::vector<size_t> bootstrap_sample(size_t n, uint64_t seed, int b);
 
 EvalResult evaluate(const std::vector<EvalFrame>& frames, const OverlapSet& overlaps);
 // Several overlap sets over one computation of the frames' overlaps (strict and lenient, as `voxeld eval`).
-std::vector<EvalResult> evaluate(const std::vector<EvalFrame>& frames, const std::vector<OverlapSet>& sets);
+std::vector<EvalResult> evaluate(const std::vector<EvalFrame>& frames, const std::vector<OverlapSet>& sets,
+                                 const BootstrapOptions& bootstrap = {});
 
 // What a perfect detector (every object found, ahead of every false one) scores on n_gt objects of one difficulty
 // under the devkit's recall sampling: each true positive is one sampled point until a point is worth less than one

@@ -42,8 +42,8 @@ int run_eval(const EvalArgs& args, PlotWriter write_plots) {
     }
     std::printf("%s\n", loaded.missing_results.size() > 20 ? " ..." : "");
   }
-  const std::vector<eval::EvalResult> results =
-      eval::evaluate(loaded.frames, {eval::OverlapSet::strict(args.classes), eval::OverlapSet::lenient(args.classes)});
+  const std::vector<eval::EvalResult> results = eval::evaluate(
+      loaded.frames, {eval::OverlapSet::strict(args.classes), eval::OverlapSet::lenient(args.classes)}, args.bootstrap);
   const eval::PerFrameIou iou = eval::per_frame_car_iou(loaded.frames);
   const auto scored = std::chrono::steady_clock::now();
   for (const auto& r : results) std::printf("%s\n", eval::format_table(r).c_str());

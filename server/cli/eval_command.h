@@ -15,8 +15,9 @@ struct EvalArgs {
   std::vector<std::string> det_dirs;  // KITTI result files (label format + score): one, or one a --gt in order
   std::vector<std::string> frames;    // ImageSets files, one a --gt in order; none = every ground-truth frame
   std::vector<std::string> classes = {"Car", "Pedestrian", "Cyclist"};
-  std::string json_out;   // write the JSON report here
-  std::string plots_dir;  // write precision-recall and per-frame IoU PNGs here
+  std::string json_out;              // write the JSON report here
+  std::string plots_dir;             // write precision-recall and per-frame IoU PNGs here
+  eval::BootstrapOptions bootstrap;  // samples > 0: every AP with its interval
 };
 
 // eval::write_plots (eval/eval_plots.h), or null where the image libraries are not linked: --plots is refused.
@@ -37,6 +38,11 @@ inline CLI::App* add_eval_command(CLI::App& app, EvalArgs& eval) {
   cmd->add_option("--classes", eval.classes, "Classes to evaluate")->delimiter(',')->capture_default_str();
   cmd->add_option("--json", eval.json_out, "Write the full report (AP11, AP40, curves) as JSON");
   cmd->add_option("--plots", eval.plots_dir, "Write precision-recall and per-frame IoU PNGs here");
+  cmd->add_option("--bootstrap", eval.bootstrap.samples,
+                  "Resample the frames this many times (with replacement): every AP with its interval");
+  cmd->add_option("--bootstrap-level", eval.bootstrap.level, "The interval's central share of the samples")
+      ->capture_default_str();
+  cmd->add_option("--bootstrap-seed", eval.bootstrap.seed, "Seed of the samples")->capture_default_str();
   return cmd;
 }
 

@@ -13,6 +13,16 @@ json eval_json(const std::vector<eval::EvalResult>& results, const eval::PerFram
   out["recall_points"] = eval::kRecallPoints;
   out["ap_definition"] = {{"AP40", "mean precision at recall points 1..40 of 41, percent"},
                           {"AP11", "mean precision at recall points 0, 4, ..., 40 of 41, percent"}};
+  if (!results.empty() && results.front().bootstrap_samples > 0) {
+    const eval::EvalResult& r = results.front();
+    out["bootstrap"] = {{"samples", r.bootstrap_samples},
+                        {"level", r.bootstrap_level},
+                        {"seed", r.bootstrap_seed},
+                        {"method",
+                         "the frames drawn with replacement (sample b from std::mt19937_64 seeded seed + b), every AP "
+                         "of each sample; the interval is the central level of them (percentiles, linear "
+                         "interpolation)"}};
+  }
   for (const eval::EvalResult& r : results) {
     json set = json::object();
     for (const eval::ClassResult& c : r.classes) {
@@ -36,8 +46,14 @@ json eval_json(const std::vector<eval::EvalResult>& results, const eval::PerFram
         json metric;
         for (int d = 0; d < 3; ++d) {
           const eval::Curve& curve = c.curves[mi][static_cast<size_t>(d)];
-          metric[eval::difficulty_name(static_cast<eval::Difficulty>(d))] = {
-              {"AP11", curve.ap11}, {"AP40", curve.ap40}, {"precision", curve.precision}};
+          json figures = {{"AP11", curve.ap11}, {"AP40", curve.ap40}, {"precision", curve.precision}};
+          if (r.bootstrap_samples > 0) {
+            const eval::ApInterval& a40 = c.ap40_interval[mi][static_cast<size_t>(d)];
+            const eval::ApInterval& a11 = c.ap11_interval[mi][static_cast<size_t>(d)];
+            figures["AP40_interval"] = {a40.low, a40.high};
+            figures["AP11_interval"] = {a11.low, a11.high};
+          }
+          metric[eval::difficulty_name(static_cast<eval::Difficulty>(d))] = figures;
         }
         cls[eval::metric_name(m)] = metric;
       }

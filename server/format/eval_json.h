@@ -2,7 +2,9 @@
 //   {"frames", "frames_without_results", "recall_points": 41, "ap_definition",
 //    "strict" | "lenient": {CLASS: {"iou_thresholds": {"bbox", "bev", "3d"}, "num_gt": {DIFFICULTY: n},
 //                                   "not_evaluated": [METRIC...],
-//                                   METRIC: {DIFFICULTY: {"AP11", "AP40", "precision": [41]}}}},
+//                                   METRIC: {DIFFICULTY: {"AP11", "AP40", "precision": [41],
+//                                                         with a bootstrap "AP11_interval", "AP40_interval"}}}},
+//    "bootstrap" (with one): {"samples", "level", "seed", "method"},
 //    "per_frame_iou": {"mean", "num_cars", "frames_without_overlap", "frames": [{"id", "mean", "best_iou"}]}}
 // METRIC is bbox, bev, 3d or aos; DIFFICULTY easy, moderate or hard; AP values in percent.
 #pragma once

@@ -254,7 +254,7 @@ json normalise_train(const json& body, const SpecContext& context) {
 }
 
 json normalise_eval(const json& body, const SpecContext& context) {
-  allow_only(body, "eval job", {"kind", "model", "data", "classes", "first_stage_only", "test_time_flip"});
+  allow_only(body, "eval job", {"kind", "model", "data", "classes", "first_stage_only", "test_time_flip", "bootstrap"});
   json out = {{"kind", "eval"}};
   if (body.contains("model")) {
     out["model"] = verified_checkpoint(body["model"], context, "model");
@@ -322,6 +322,8 @@ json normalise_eval(const json& body, const SpecContext& context) {
     if (!body["first_stage_only"].is_boolean()) bad("first_stage_only must be true or false");
     out["first_stage_only"] = body["first_stage_only"];
   }
+  // Every AP with its interval over this many resamplings of the frames (0: none).
+  out["bootstrap"] = integer(body, "bootstrap", "eval job", 0, 0, 10000);
   return out;
 }
 
@@ -559,6 +561,8 @@ std::vector<JobCommand> job_commands(const json& request, const std::string& job
   JobCommand eval{"eval",
                   {"eval", "--classes", classes, "--json", (fs::path(job_dir) / "report.json").string(), "--plots",
                    (fs::path(job_dir) / "plots").string()}};
+  if (request.value("bootstrap", 0L) > 0)
+    eval.args.insert(eval.args.end(), {"--bootstrap", std::to_string(request["bootstrap"].get<long>())});
   std::vector<std::string> image_sets, result_dirs;
   for (const json& d : datasets) {
     const std::string dataset_results = (fs::path(results) / std::to_string(result_dirs.size() + 1)).string();

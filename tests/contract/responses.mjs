@@ -227,7 +227,7 @@ try {
   const post = (body, key = K, type = json) => call(u, "POST", "/v1/jobs", { body, type, key });
   const train = expect(await post(JSON.stringify({ kind: "train", data: [{ synthkitti: { frames: 8, seed: 1 } }],
                                                    epochs: 1 })), 201, "train job");
-  const evalJob = expect(await post(JSON.stringify({ kind: "eval", data: { root: data, split: "val" } })), 201,
+  const evalJob = expect(await post(JSON.stringify({ kind: "eval", data: { root: data, split: "val" }, bootstrap: 20 })), 201,
                          "eval job (queued behind the train job)");
   expect(await call(u, "DELETE", `/v1/jobs/${evalJob.json.id}`, { key: K }), 200, "cancel a queued job");
   expect(await call(u, "DELETE", `/v1/jobs/${evalJob.json.id}`, { key: K }), 409, "cancel a cancelled job");
@@ -253,6 +253,8 @@ try {
   expect(await call(u, "GET", `/v1/jobs/${evalJob.json.id}/events`), 200, "eval events");
   const evalDone = expect(await call(u, "GET", `/v1/jobs/${evalJob.json.id}`), 200, "finished eval job");
   if (evalDone.json && !(evalDone.json.report && evalDone.json.report.strict)) failures.push("eval job: no report");
+  else if (evalDone.json && !(evalDone.json.report.bootstrap && evalDone.json.report.bootstrap.samples === 20))
+    failures.push("eval job: no bootstrap in its report");
   expect(await call(u, "GET", `/v1/jobs/${train.json.id}/log`), 200, "log");
   expect(await call(u, "GET", `/v1/jobs/999999/log`), 404, "log of an unknown job");
   expect(await call(u, "GET", `/v1/jobs/${train.json.id}/artifacts`), 200, "artifacts");

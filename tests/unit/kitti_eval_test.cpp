@@ -4,6 +4,7 @@
 
 #include <gtest/gtest.h>
 
+#include <algorithm>
 #include <fstream>
 #include <nlohmann/json.hpp>
 
@@ -258,6 +259,67 @@ TEST_F(EvalInputs, TreesWhoseFrameIdsCollideScoreWithAResultDirectoryEach) {
   EXPECT_VOXELD_ERROR(
       load_eval_frames({{dir_.file("gt"), {}, dir_.file("det")}, {dir_.file("gt2"), {}, dir_.file("det2")}}, ""),
       "det2/000002.txt", "no ground truth in", "gt2");
+}
+
+}  // namespace
+}  // namespace voxeld::eval
+
+namespace voxeld::eval {
+namespace {
+
+// The interval is numpy's percentile (linear between closest ranks): for 1..10 at 90%, 1.45 and 9.55.
+TEST(Bootstrap, PercentileIntervalIsLinearBetweenRanks) {
+  const ApInterval a = percentile_interval({10, 9, 8, 7, 6, 5, 4, 3, 2, 1}, 0.9);
+  EXPECT_DOUBLE_EQ(a.low, 1.45);
+  EXPECT_DOUBLE_EQ(a.high, 9.55);
+  const ApInterval one = percentile_interval({42}, 0.9);
+  EXPECT_EQ(one.low, 42);
+  EXPECT_EQ(one.high, 42);
+  EXPECT_THROW((BootstrapOptions{10, 1.0, 0}.validate()), Error);
+  EXPECT_THROW((BootstrapOptions{-1, 0.9, 0}.validate()), Error);
+}
+
+// Each sample's AP is the AP of the frames it drew, scored as a set of its own: the interval computed here by hand
+// (the samples' frames copied into sets, each evaluated, the APs sorted and interpolated) is the one evaluate gives.
+TEST(Bootstrap, IntervalsAreThoseOfTheResampledSetsScoredOnTheirOwn) {
+  VOXELD_REQUIRE_EVAL_VECTORS();
+  const LoadedEval loaded =
+      load_eval_frames(testing::eval_vectors_dir() + "/gt/label_2", testing::eval_vectors_dir() + "/perturb");
+  const std::vector<EvalFrame> frames(loaded.frames.begin(), loaded.frames.begin() + 12);
+  const OverlapSet strict = OverlapSet::strict({"Car"});
+  const BootstrapOptions bootstrap{40, 0.9, 7};
+  const EvalResult with = evaluate(frames, std::vector<OverlapSet>{strict}, bootstrap).front();
+  const EvalResult without = evaluate(frames, strict);
+  ASSERT_EQ(with.bootstrap_samples, 40);
+  const size_t m3d = static_cast<size_t>(Metric::ThreeD), mbev = static_cast<size_t>(Metric::Bev);
+  for (size_t d = 0; d < 3; ++d)
+    EXPECT_EQ(with.classes[0].curves[m3d][d].ap40, without.classes[0].curves[m3d][d].ap40) << "the point estimate";
+  std::vector<double> ap3d, apbev;
+  for (int b = 0; b < bootstrap.samples; ++b) {
+    std::vector<EvalFrame> drawn;
+    for (size_t i : bootstrap_sample(frames.size(), bootstrap.seed, b)) drawn.push_back(frames[i]);
+    const EvalResult r = evaluate(drawn, strict);
+    ap3d.push_back(r.classes[0].curves[m3d][1].ap40);
+    apbev.push_back(r.classes[0].curves[mbev][1].ap40);
+  }
+  const auto by_hand = [](std::vector<double> v, double q) {
+    std::sort(v.begin(), v.end());
+    const double h = q * static_cast<double>(v.size() - 1);
+    const size_t lo = static_cast<size_t>(h);
+    return v[lo] + (h - static_cast<double>(lo)) * (v[std::min(lo + 1, v.size() - 1)] - v[lo]);
+  };
+  EXPECT_NEAR(with.classes[0].ap40_interval[m3d][1].low, by_hand(ap3d, 0.05), 1e-9);
+  EXPECT_NEAR(with.classes[0].ap40_interval[m3d][1].high, by_hand(ap3d, 0.95), 1e-9);
+  EXPECT_NEAR(with.classes[0].ap40_interval[mbev][1].low, by_hand(apbev, 0.05), 1e-9);
+  EXPECT_NEAR(with.classes[0].ap40_interval[mbev][1].high, by_hand(apbev, 0.95), 1e-9);
+  EXPECT_LT(with.classes[0].ap40_interval[m3d][1].low, with.classes[0].ap40_interval[m3d][1].high)
+      << "12 frames of different content give different samples";
+
+  // Every frame alike: each sample is the set again, and the interval is the point.
+  const std::vector<EvalFrame> same(8, frames[1]);
+  const EvalResult flat = evaluate(same, std::vector<OverlapSet>{strict}, bootstrap).front();
+  EXPECT_EQ(flat.classes[0].ap40_interval[mbev][1].low, flat.classes[0].curves[mbev][1].ap40);
+  EXPECT_EQ(flat.classes[0].ap40_interval[mbev][1].high, flat.classes[0].curves[mbev][1].ap40);
 }
 
 }  // namespace
