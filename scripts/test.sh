@@ -33,4 +33,4 @@ bash scripts/fuzz.sh 15
 
 echo "== The ten slowest tests (Release ctest, $release_seconds s in all)"
 grep -E "Test +#[0-9]+: " build/release/ctest.log | sed -E 's/.*Test +#[0-9]+: ([^ ]+) .* ([0-9.]+) sec$/\2 \1/' |
-  sort -rn | head -10 | awk '{printf "%8.1f s  %s\n", $1, $2}'
+  sort -rn | awk 'NR <= 10 {printf "%8.1f s  %s\n", $1, $2}'  # awk reads it all: no SIGPIPE under pipefail

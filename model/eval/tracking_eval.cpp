@@ -51,13 +51,11 @@ namespace {
 
 // A field that must be a number but is not converted: digits, a sign, a point, an exponent.
 bool looks_numeric(std::string_view f) {
-  if (f.empty()) return false;
   bool digit = false;
-  for (char c : f) {
-    if (c >= '0' && c <= '9')
-      digit = true;
-    else if (c != '-' && c != '+' && c != '.' && c != 'e' && c != 'E')
-      return false;
+  for (const char c : f) {
+    const bool is_digit = static_cast<unsigned char>(c - '0') < 10;
+    digit |= is_digit;
+    if (!is_digit && c != '-' && c != '+' && c != '.' && c != 'e' && c != 'E') return false;
   }
   return digit;
 }
@@ -99,12 +97,12 @@ void parse_tracking_line(std::string_view line, const std::string& name, int lin
   // The integer fields through float, as the devkit reads them ("1.0" is 1); plain digits (nearly all) directly.
   const auto integer = [&](size_t i) {
     const std::string_view v = f[i];
-    const bool negative = v.size() > 1 && v[0] == '-';
-    if (v.size() - (negative ? 1 : 0) <= 9 &&
-        v.find_first_not_of("0123456789", negative ? 1 : 0) == std::string_view::npos) {
+    const size_t from = v.size() > 1 && v[0] == '-' ? 1 : 0;
+    if (v.size() - from <= 9) {
       int n = 0;
-      for (size_t k = negative ? 1 : 0; k < v.size(); ++k) n = n * 10 + (v[k] - '0');
-      return negative ? -n : n;
+      size_t k = from;
+      for (; k < v.size() && v[k] >= '0' && v[k] <= '9'; ++k) n = n * 10 + (v[k] - '0');
+      if (k == v.size() && k > from) return from == 1 ? -n : n;
     }
     return static_cast<int>(number(i));
   };
@@ -113,7 +111,8 @@ void parse_tracking_line(std::string_view line, const std::string& name, int lin
   b.track_id = integer(1);
   if (b.frame < 0) throw parse_error(name, line_number, "frame", "must be >= 0");
   b.type.assign(f[2]);
-  for (char& ch : b.type) ch = static_cast<char>(std::tolower(static_cast<unsigned char>(ch)));
+  for (char& ch : b.type)
+    if (ch >= 'A' && ch <= 'Z') ch = static_cast<char>(ch - 'A' + 'a');  // ASCII, as both tools' lower() here
   b.truncation = integer(3);
   b.occlusion = integer(4);
   b.box = {number(6), number(7), number(8), number(9)};
