@@ -78,6 +78,10 @@ class ConnectionStream : public httplib::Stream {
   }
 
   ssize_t write(const char* ptr, size_t size) override {
+    // An answer written before the request reached the routes (httplib's own 400 for a request line or headers it
+    // cannot parse, its 414): what follows on the connection cannot be trusted to start a request.
+    // (A "100 Continue" httplib sends before routing an Expect request is no answer.)
+    if (!routed_ && !(size >= 12 && std::memcmp(ptr, "HTTP/1.1 100", 12) == 0)) unframed_ = true;
     if (!is_writable()) return -1;
     ssize_t n;
     do {
@@ -106,7 +110,12 @@ class ConnectionStream : public httplib::Stream {
     }
     return false;
   }
-  void start_request() { framing_.reset(); }
+  void start_request() {
+    framing_.reset();
+    routed_ = false;
+  }
+  void routed() { routed_ = true; }
+  bool unframed() const { return unframed_; }
   void expect_chunked() { framing_.emplace(); }
   std::string framing_error() const { return framing_ && framing_->failed() ? framing_->error() : std::string(); }
 
@@ -138,6 +147,8 @@ class ConnectionStream : public httplib::Stream {
   std::vector<char> buffer_;
   size_t begin_ = 0, end_ = 0;
   std::optional<ChunkFraming> framing_;  // while a chunked body is read
+  bool routed_ = false;                  // this request's headers were parsed and reached the routes
+  bool unframed_ = false;                // an answer was written to a request that never did
 };
 
 thread_local ConnectionStream* current_stream = nullptr;
@@ -146,6 +157,10 @@ thread_local ConnectionStream* current_stream = nullptr;
 
 void FramedServer::expect_chunked_body() {
   if (current_stream != nullptr) current_stream->expect_chunked();
+}
+
+void FramedServer::request_routed() {
+  if (current_stream != nullptr) current_stream->routed();
 }
 
 std::string FramedServer::body_framing_error() {
@@ -164,6 +179,20 @@ bool FramedServer::process_and_close_socket(socket_t sock) {
     stream.start_request();
     bool connection_closed = false;
     ok = process_request(stream, left == 1, connection_closed, nullptr);
+    if (stream.unframed()) {
+      // Answered without being parsed: the rest is not read as requests. A lingering close (the answer, then what
+      // the client still sends dropped for 2 s at most) lets it read the answer instead of a reset.
+      ::shutdown(sock, SHUT_WR);
+      const auto until = std::chrono::steady_clock::now() + std::chrono::seconds(2);
+      char sink[65536];
+      for (size_t dropped = 0; dropped < (16u << 20) && std::chrono::steady_clock::now() < until;) {
+        if (poll_one(sock, POLLIN, 100) <= 0) continue;
+        const ssize_t n = ::recv(sock, sink, sizeof(sink), 0);
+        if (n <= 0) break;
+        dropped += static_cast<size_t>(n);
+      }
+      break;
+    }
     if (!ok || connection_closed) break;
   }
   current_stream = nullptr;

@@ -17,6 +17,9 @@ class FramedServer : public httplib::Server {
   // Called from the pre-routing handler (the calling thread's connection, its headers just read): the body that
   // follows is chunked, and its framing is checked from the next byte on.
   static void expect_chunked_body();
+  // Called from the pre-routing handler: this request was parsed. An answer httplib writes to one that was not (a
+  // 400 or 414 from its parser) closes the connection after it: what follows cannot be trusted to start a request.
+  static void request_routed();
   // Why the calling thread's connection stopped reading its body, or "" (a read that failed for another reason).
   static std::string body_framing_error();
 

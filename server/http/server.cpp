@@ -531,6 +531,7 @@ void Server::Impl::routes() {
   http.set_keep_alive_timeout(5);
   http.set_keep_alive_max_count(100);
   http.set_pre_routing_handler([this](const httplib::Request& req, httplib::Response& res) {
+    FramedServer::request_routed();
     // Everything decided from the headers alone, before any of a body is read; a refused request's body is never
     // read, so its connection closes after the answer.
     const auto refuse = [&res](ErrorType type, const std::string& message) {

@@ -241,6 +241,40 @@ TEST_F(Hardening3, PipelinedRequestsInOneSegmentAreAnsweredInOrder) {
   EXPECT_TRUE(json::parse(answers[3].second).contains("models")) << answers[3].second;
 }
 
+// What follows a request httplib could not parse (a 414, a 400 for its request line) is not taken for requests of
+// its own: the answer, then the connection closes. A "100 Continue" before a parsed request is no such answer.
+TEST_F(Hardening3, AnUnparsedRequestClosesItsConnectionAfterTheAnswer) {
+  auto server = serve();
+  {
+    RawConnection raw(server->port());
+    ASSERT_TRUE(raw.send_text("GET /health?x=" + std::string(9000, 'a') + " HTTP/1.1\r\nHost: x\r\n\r\n" +
+                              "GET /health HTTP/1.1\r\nHost: x\r\n\r\n"));
+    std::string said;
+    EXPECT_TRUE(raw.closed_within(5, &said));
+    const auto answers = responses_in(said);
+    ASSERT_EQ(answers.size(), 1u) << said.substr(0, 500);
+    EXPECT_EQ(answers[0].first, 414);
+  }
+  {
+    RawConnection raw(server->port());
+    const std::string cloud = random_cloud(100);
+    ASSERT_TRUE(
+        raw.send_text("POST /v1/detect HTTP/1.1\r\nHost: x\r\nContent-Type: application/octet-stream\r\n"
+                      "Expect: 100-continue\r\nContent-Length: " +
+                      std::to_string(cloud.size()) + "\r\n\r\n" + cloud +
+                      "GET /health HTTP/1.1\r\nHost: x\r\nConnection: close\r\n\r\n"));
+    std::string said;
+    EXPECT_TRUE(raw.closed_within(30, &said));
+    EXPECT_NE(said.find("HTTP/1.1 100 Continue"), std::string::npos) << said.substr(0, 300);
+    const size_t after = said.find("\r\n\r\n") + 4;  // past the 100 Continue
+    const auto answers = responses_in(said.substr(after));
+    ASSERT_EQ(answers.size(), 2u) << said.substr(0, 500);
+    EXPECT_EQ(answers[0].first, 200);
+    EXPECT_EQ(answers[1].first, 200) << "the connection stayed open for the next request";
+  }
+  EXPECT_TRUE(healthy(server->port()));
+}
+
 // 10 (chunk sizes): a chunk line that is not 1-16 hex digits and CRLF, or data not followed by CRLF, is a 400
 // naming it at once, and the connection is closed (httplib read "-10" as a size near 2^64 and waited for the
 // body-rate deadline).
