@@ -70,7 +70,12 @@ void Server::Impl::stream_frame(const httplib::Request& req, httplib::Response& 
   const long num_points = static_cast<long>(job.points.rows());
   const std::optional<Calibration> calib = job.calib;
   PointCloud scan;
-  if (stream->options.ego_motion == "icp") scan = job.points;
+  service::MemoryBudget::Reservation scan_held;  // reserved before anything changes: a 503 leaves the stream as it was
+  if (stream->options.ego_motion == "icp") {
+    scan = job.points;
+    scan_held = budget.reserve(static_cast<size_t>(scan.size()) * sizeof(float),
+                               "stream '" + name + "' keeping its last scan for ICP");
+  }
   service::DetectOutcome out = models.submit(std::move(job)).get();
 
   std::optional<Eigen::Isometry3d> pose = frame.pose;
@@ -86,9 +91,7 @@ void Server::Impl::stream_frame(const httplib::Request& req, httplib::Response& 
       }
       stream->pose = stream->pose * stream->step;
     }
-    stream->previous_held = service::MemoryBudget::Reservation();  // the old scan's bytes go back first
-    stream->previous_held = budget.reserve(static_cast<size_t>(scan.size()) * sizeof(float),
-                                           "stream '" + name + "' keeping its last scan for ICP");
+    stream->previous_held = std::move(scan_held);  // the old scan's bytes go back
     stream->previous = std::move(scan);
     pose = stream->pose;
   }
