@@ -24,32 +24,34 @@ bool asks_for_plots(int argc, char** argv) {
   return false;
 }
 
+// A subcommand the front runs itself: parsed as voxeld-core parses it, run with its errors reported.
+template <class Add, class Run>
+int parse_and_run(int argc, char** argv, Add add, Run run) {
+  CLI::App app{"voxeld: LiDAR 3D object detection (VoxelNet + Voxel RoI pooling) -- train, evaluate, serve"};
+  app.require_subcommand(1);
+  add(app);
+  try {
+    app.parse(argc, argv);
+  } catch (const CLI::ParseError& e) {
+    return app.exit(e);
+  }
+  return voxeld::cli::run_reporting_errors(run);
+}
+
 }  // namespace
 
 int main(int argc, char** argv) {
   if (argc >= 2 && std::strcmp(argv[1], "eval") == 0 && !asks_for_plots(argc, argv)) {
-    CLI::App app{"voxeld: LiDAR 3D object detection (VoxelNet + Voxel RoI pooling) -- train, evaluate, serve"};
-    app.require_subcommand(1);
     voxeld::cli::EvalArgs eval;
-    voxeld::cli::add_eval_command(app, eval);
-    try {
-      app.parse(argc, argv);
-    } catch (const CLI::ParseError& e) {
-      return app.exit(e);
-    }
-    return voxeld::cli::run_reporting_errors([&] { return voxeld::cli::run_eval(eval, nullptr); });
+    return parse_and_run(
+        argc, argv, [&](CLI::App& app) { voxeld::cli::add_eval_command(app, eval); },
+        [&] { return voxeld::cli::run_eval(eval, nullptr); });
   }
   if (argc >= 2 && std::strcmp(argv[1], "eval-tracking") == 0) {
-    CLI::App app{"voxeld: LiDAR 3D object detection (VoxelNet + Voxel RoI pooling) -- train, evaluate, serve"};
-    app.require_subcommand(1);
     voxeld::cli::EvalTrackingArgs eval_tracking;
-    voxeld::cli::add_eval_tracking_command(app, eval_tracking);
-    try {
-      app.parse(argc, argv);
-    } catch (const CLI::ParseError& e) {
-      return app.exit(e);
-    }
-    return voxeld::cli::run_reporting_errors([&] { return voxeld::cli::run_eval_tracking(eval_tracking); });
+    return parse_and_run(
+        argc, argv, [&](CLI::App& app) { voxeld::cli::add_eval_tracking_command(app, eval_tracking); },
+        [&] { return voxeld::cli::run_eval_tracking(eval_tracking); });
   }
   std::error_code ec;
   const std::filesystem::path self = std::filesystem::read_symlink("/proc/self/exe", ec);

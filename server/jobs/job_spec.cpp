@@ -253,16 +253,18 @@ json normalise_train(const json& body, const SpecContext& context) {
   return out;
 }
 
+// The checkpoint an eval or eval-tracking job scores: the one it names, checked now, or the default served model.
+std::string job_model(const json& body, const SpecContext& context) {
+  if (body.contains("model")) return verified_checkpoint(body["model"], context, "model");
+  if (context.current_model.empty())
+    throw ApiError(ErrorType::Unavailable, "no model is served yet; name one with 'model'");
+  return context.current_model;
+}
+
 json normalise_eval(const json& body, const SpecContext& context) {
   allow_only(body, "eval job", {"kind", "model", "data", "classes", "first_stage_only", "test_time_flip", "bootstrap"});
   json out = {{"kind", "eval"}};
-  if (body.contains("model")) {
-    out["model"] = verified_checkpoint(body["model"], context, "model");
-  } else {
-    if (context.current_model.empty())
-      throw ApiError(ErrorType::Unavailable, "no model is served yet; name one with 'model'");
-    out["model"] = context.current_model;
-  }
+  out["model"] = job_model(body, context);
   // One dataset, or several scored as one set (real frames of several trees): detection on each, one evaluation.
   if (!body.contains("data")) bad("eval job needs 'data': a dataset or a list of datasets");
   // Read in place: a copy of a client's JSON recurses as deep as it nests (the body's depth is limited as it parses).
@@ -331,13 +333,7 @@ json normalise_eval(const json& body, const SpecContext& context) {
 json normalise_eval_tracking(const json& body, const SpecContext& context) {
   allow_only(body, "eval-tracking job", {"kind", "model", "data", "classes", "protocol", "tracker", "ego_motion"});
   json out = {{"kind", "eval-tracking"}};
-  if (body.contains("model")) {
-    out["model"] = verified_checkpoint(body["model"], context, "model");
-  } else {
-    if (context.current_model.empty())
-      throw ApiError(ErrorType::Unavailable, "no model is served yet; name one with 'model'");
-    out["model"] = context.current_model;
-  }
+  out["model"] = job_model(body, context);
   if (!body.contains("data") || !body["data"].is_object())
     bad("eval-tracking job needs 'data': {\"root\": DIR (SPLIT/velodyne/SSSS/), \"sequences\", \"labels\"}");
   const json& d = body["data"];
