@@ -49,44 +49,35 @@ TrackingBox tracking_box(const TrackedObject& t) {
 
 namespace {
 
-// A field that must be a number but is not converted: digits, a sign, a point, an exponent.
-bool looks_numeric(std::string_view f) {
-  bool digit = false;
-  for (const char c : f) {
-    const bool is_digit = static_cast<unsigned char>(c - '0') < 10;
-    digit |= is_digit;
-    if (!is_digit && c != '-' && c != '+' && c != '.' && c != 'e' && c != 'E') return false;
-  }
-  return digit;
-}
-
 // One line into `out` (nothing for a blank one); throws naming the file, the line and the field.
 void parse_tracking_line(std::string_view line, const std::string& name, int line_number,
                          std::vector<TrackingBox>& out) {
   static const char* kFields[] = {"frame", "track_id", "type", "truncated", "occluded", "alpha", "x1", "y1", "x2",
                                   "y2",    "h",        "w",    "l",         "x",        "y",     "z",  "ry", "score"};
-  std::array<std::string_view, 19> f;
-  size_t count = 0;
-  while (!line.empty() && (line.back() == '\r' || line.back() == ' ' || line.back() == '\t')) line.remove_suffix(1);
-  if (line.find('\t') == std::string_view::npos) {
-    // Single spaces between fields, as both tools write them: the next space found with memchr.
-    const char* p = line.data();
-    const char* const end = p + line.size();
-    while (p < end && count < f.size()) {
-      while (p < end && *p == ' ') ++p;
-      if (p == end) break;
-      const void* space = std::memchr(p, ' ', static_cast<size_t>(end - p));
-      const char* q = space != nullptr ? static_cast<const char*>(space) : end;
-      f[count++] = std::string_view(p, static_cast<size_t>(q - p));
-      p = q;
+  // One pass over the line: the fields split at spaces and tabs, and each field but the type checked to hold only
+  // what a number does (its conversion, where the tools use the field, follows).
+  static const std::array<char, 256> kNumberChar = [] {
+    std::array<char, 256> t{};
+    for (const char c : std::string_view("0123456789+-.eE")) t[static_cast<unsigned char>(c)] = 1;
+    return t;
+  }();
+  std::string_view f[19];
+  size_t count = 0, bad = 19;  // the first field holding what no number does
+  const char* p = line.data();
+  const char* const end = p + line.size();
+  while (p < end && count < 19) {
+    while (p < end && (*p == ' ' || *p == '\t' || *p == '\r')) ++p;
+    if (p == end) break;
+    const char* const start = p;
+    bool number_like = true, digit = false;
+    while (p < end && *p != ' ' && *p != '\t' && *p != '\r') {
+      const unsigned char c = static_cast<unsigned char>(*p);
+      number_like = number_like && kNumberChar[c];
+      digit = digit || (c >= '0' && c <= '9');
+      ++p;
     }
-  } else {
-    for (size_t i = 0; i < line.size() && count < f.size();) {
-      while (i < line.size() && (line[i] == ' ' || line[i] == '\t' || line[i] == '\r')) ++i;
-      const size_t from = i;
-      while (i < line.size() && line[i] != ' ' && line[i] != '\t' && line[i] != '\r') ++i;
-      if (i > from) f[count++] = line.substr(from, i - from);
-    }
+    if (!(number_like && digit) && count != 2 && bad == 19) bad = count;  // a number has a digit, no letter
+    f[count++] = std::string_view(start, static_cast<size_t>(p - start));
   }
   if (count == 0) return;
   if (count != 17 && count != 18)
@@ -116,11 +107,7 @@ void parse_tracking_line(std::string_view line, const std::string& name, int lin
   b.truncation = integer(3);
   b.occlusion = integer(4);
   b.box = {number(6), number(7), number(8), number(9)};
-  for (size_t k :
-       {size_t{5}, size_t{10}, size_t{11}, size_t{12}, size_t{13}, size_t{14}, size_t{15}, size_t{16}, size_t{17}}) {
-    if (k < count && !looks_numeric(f[k]))
-      throw parse_error(name, line_number, kFields[k], "'" + std::string(f[k]) + "' is not a number");
-  }
+  if (bad < count) throw parse_error(name, line_number, kFields[bad], "'" + std::string(f[bad]) + "' is not a number");
 }
 
 }  // namespace
