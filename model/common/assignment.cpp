@@ -15,13 +15,20 @@ std::vector<std::pair<int, int>> min_cost_assignment(const std::vector<std::vect
   };
   // Potentials u (rows) and v (columns), 1-based with 0 a sentinel; match[j] = the row holding column j.
   const double inf = std::numeric_limits<double>::infinity();
-  std::vector<double> u(static_cast<size_t>(n) + 1, 0), v(static_cast<size_t>(n) + 1, 0);
-  std::vector<int> match(static_cast<size_t>(n) + 1, 0), way(static_cast<size_t>(n) + 1, 0);
+  // Kept from call to call on a thread: the tracker and the evaluation solve one small problem a frame.
+  static thread_local std::vector<double> u, v, least;
+  static thread_local std::vector<int> match, way;
+  static thread_local std::vector<char> used;
+  const size_t size = static_cast<size_t>(n) + 1;
+  u.assign(size, 0);
+  v.assign(size, 0);
+  match.assign(size, 0);
+  way.assign(size, 0);
   for (int i = 1; i <= n; ++i) {
     match[0] = i;
     int j0 = 0;
-    std::vector<double> least(static_cast<size_t>(n) + 1, inf);
-    std::vector<char> used(static_cast<size_t>(n) + 1, 0);
+    least.assign(size, inf);
+    used.assign(size, 0);
     do {
       used[static_cast<size_t>(j0)] = 1;
       const int i0 = match[static_cast<size_t>(j0)];

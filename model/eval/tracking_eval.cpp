@@ -328,18 +328,31 @@ bool devkit_ignored_gt(const DevkitObject& g, TrackingClass cls, const DevkitTra
 void devkit_frame(std::vector<DevkitObject>& all_gt, std::vector<DevkitObject>& t, TrackingClass cls,
                   const DevkitTrackingOptions& o, DevkitCounts& c, std::unordered_map<int, Trajectory>& trajectories,
                   std::vector<int>& order) {
-  std::vector<DevkitObject*> g, dc;
+  // The frame's working vectors, kept from frame to frame (a thousand frames allocated them a thousand times).
+  struct Scratch {
+    std::vector<DevkitObject*> g, dc;
+    std::vector<std::vector<double>> cost;
+    std::vector<Trajectory*> of;
+    std::vector<double> tmpcs;
+  };
+  static thread_local Scratch scratch;
+  std::vector<DevkitObject*>& g = scratch.g;
+  std::vector<DevkitObject*>& dc = scratch.dc;
+  g.clear();
+  dc.clear();
   for (DevkitObject& x : all_gt) (x.type() == "dontcare" ? dc : g).push_back(&x);
   c.n_gt += static_cast<long>(g.size());
   c.n_tr += static_cast<long>(t.size());
   constexpr double kMaxCost = 1e9;
-  std::vector<std::vector<double>> cost;
-  cost.reserve(g.size());
-  std::vector<Trajectory*> of(g.size());  // each ground-truth object's trajectory
+  std::vector<std::vector<double>>& cost = scratch.cost;
+  cost.resize(g.size());
+  std::vector<Trajectory*>& of = scratch.of;  // each ground-truth object's trajectory
+  of.assign(g.size(), nullptr);
   for (size_t gi = 0; gi < g.size(); ++gi) {
     DevkitObject* gg = g[gi];
     gg->tracker = -1;
-    std::vector<double>& row = cost.emplace_back(t.size());
+    std::vector<double>& row = cost[gi];
+    row.resize(t.size());
     for (size_t ti = 0; ti < t.size(); ++ti) {
       const double cc = 1 - devkit_overlap(gg->box(), t[ti].box(), false);
       row[ti] = cc <= o.min_overlap ? cc : kMaxCost;
@@ -353,7 +366,8 @@ void devkit_frame(std::vector<DevkitObject>& all_gt, std::vector<DevkitObject>& 
   const std::vector<std::pair<int, int>> pairs = min_cost_assignment(cost);
   long tmptp = 0;
   double tmpc = 0;
-  std::vector<double> tmpcs(g.size(), 0.0);
+  std::vector<double>& tmpcs = scratch.tmpcs;
+  tmpcs.assign(g.size(), 0.0);
   for (const auto& [row, col] : pairs) {
     const double cc = cost[static_cast<size_t>(row)][static_cast<size_t>(col)];
     DevkitObject& gg = *g[static_cast<size_t>(row)];
