@@ -1,7 +1,6 @@
 #include "common/text.h"
 
 #include <fcntl.h>
-#include <sys/mman.h>
 #include <sys/stat.h>
 #include <unistd.h>
 
@@ -51,24 +50,6 @@ std::string read_file(const std::string& path) {
   ::close(fd);
   content.resize(used);
   return content;
-}
-
-MappedFile::MappedFile(const std::string& path) {
-  const int fd = ::open(path.c_str(), O_RDONLY | O_CLOEXEC);
-  struct stat st {};
-  if (fd >= 0 && ::fstat(fd, &st) == 0 && S_ISREG(st.st_mode) && st.st_size > 0) {
-    void* m = ::mmap(nullptr, static_cast<size_t>(st.st_size), PROT_READ, MAP_PRIVATE | MAP_POPULATE, fd, 0);
-    if (m != MAP_FAILED) {
-      mapped_ = m;
-      size_ = static_cast<size_t>(st.st_size);
-    }
-  }
-  if (fd >= 0) ::close(fd);
-  if (mapped_ == nullptr) read_ = read_file(path);  // its errors, and files without a size
-}
-
-MappedFile::~MappedFile() {
-  if (mapped_ != nullptr) ::munmap(mapped_, size_);
 }
 
 std::string read_file_head(const std::string& path, size_t max_bytes) {

@@ -12,23 +12,6 @@ std::string read_file(const std::string& path);
 // The file's first max_bytes (all of a shorter one); throws as read_file.
 std::string read_file_head(const std::string& path, size_t max_bytes);
 
-// A file's bytes, mapped read-only with its pages populated at once (no copy, no zeroed buffer, no fault a page:
-// in a VM each costs microseconds), or read whole where it cannot be mapped (an empty or a special file). Throws as
-// read_file.
-class MappedFile {
- public:
-  explicit MappedFile(const std::string& path);
-  ~MappedFile();
-  MappedFile(const MappedFile&) = delete;
-  MappedFile& operator=(const MappedFile&) = delete;
-  std::string_view view() const { return mapped_ ? std::string_view(static_cast<const char*>(mapped_), size_) : read_; }
-
- private:
-  void* mapped_ = nullptr;
-  size_t size_ = 0;
-  std::string read_;
-};
-
 // Writes to PATH.tmp then renames, so a reader never sees half a file.
 void write_file_atomic(const std::string& path, std::string_view content);
 

@@ -19,10 +19,7 @@ struct TrackedObject {
   KittiObject object;  // type, truncation, occlusion, alpha, 2D box, 3D box (camera frame), score
 };
 
-// Throws naming the file, the line and the field.
-std::vector<TrackedObject> parse_tracking_file(std::string_view content, const std::string& name);
-std::vector<TrackedObject> read_tracking_file(const std::string& path);
-
+// Read back as the tools read them by eval/tracking_eval.h (read_tracking_boxes).
 // Results as trackers write them: four decimals, the score when there is one.
 std::string format_tracking_results(const std::vector<TrackedObject>& objects);
 void write_tracking_results(const std::string& path, const std::vector<TrackedObject>& objects);

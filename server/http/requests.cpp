@@ -14,9 +14,12 @@ namespace voxeld::http {
 
 using json = nlohmann::json;
 
-// A number in [lo, hi] from the JSON body or the query; -1 when neither has it.
-double number_param(const httplib::Request& req, const json* body, const char* key, double lo, double hi) {
-  double v = -1;
+namespace {
+
+// A number in [lo, hi] from the JSON body or the query; none when neither has it.
+std::optional<double> optional_number(const httplib::Request& req, const json* body, const char* key, double lo,
+                                      double hi) {
+  double v = 0;
   if (body != nullptr && body->contains(key)) {
     if (!(*body)[key].is_number()) throw ApiError(ErrorType::InvalidRequest, std::string(key) + " must be a number");
     v = (*body)[key].get<double>();
@@ -30,7 +33,7 @@ double number_param(const httplib::Request& req, const json* body, const char* k
       throw ApiError(ErrorType::InvalidRequest, std::string(key) + " must be a number");
     }
   } else {
-    return -1;
+    return std::nullopt;
   }
   if (!(v >= lo && v <= hi)) {
     throw ApiError(ErrorType::Unprocessable, std::string(key) + " = " + std::to_string(v) + " is outside [" +
@@ -38,6 +41,13 @@ double number_param(const httplib::Request& req, const json* body, const char* k
   }
   return v;
 }
+
+// The same, -1 where neither has it (the detection options, whose -1 means "the model's own").
+double number_param(const httplib::Request& req, const json* body, const char* key, double lo, double hi) {
+  return optional_number(req, body, key, lo, hi).value_or(-1);
+}
+
+}  // namespace
 
 std::string string_field(const json& body, const char* key, bool required) {
   if (!body.contains(key)) {
@@ -287,22 +297,6 @@ DetectRequest parse_detect_request(const httplib::Request& req, const RequestLim
 }
 
 namespace {
-
-// An optional number from the body or the query (std::nullopt where neither has it), within [lo, hi].
-std::optional<double> optional_number(const httplib::Request& req, const json* body, const char* key, double lo,
-                                      double hi) {
-  if (!(body != nullptr && body->contains(key)) && !req.has_param(key)) return std::nullopt;
-  // number_param's -1 means "absent"; a range that admits -1 is read here through a shifted copy.
-  if (body != nullptr && body->contains(key)) {
-    if (!(*body)[key].is_number()) throw ApiError(ErrorType::InvalidRequest, std::string(key) + " must be a number");
-    const double v = (*body)[key].get<double>();
-    if (!(v >= lo && v <= hi))
-      throw ApiError(ErrorType::Unprocessable, std::string(key) + " = " + std::to_string(v) + " is outside [" +
-                                                   std::to_string(lo) + ", " + std::to_string(hi) + "]");
-    return v;
-  }
-  return number_param(req, nullptr, key, lo, hi);
-}
 
 // 12 (a 3 x 4 [R | t], KITTI's poses.txt) or 16 (4 x 4) numbers, row-major, from a JSON list or "a,b,c,..." in the
 // query; R must be a rotation.

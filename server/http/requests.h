@@ -71,9 +71,6 @@ struct DetectRequest {
 };
 DetectRequest parse_detect_request(const httplib::Request& req, const RequestLimits& limits);
 
-// A number in [lo, hi] from the JSON body (body non-null) or the query; -1 when neither has it. 400 / 422.
-double number_param(const httplib::Request& req, const nlohmann::json* body, const char* key, double lo, double hi);
-
 // POST /v1/streams/{name}/frames: what /v1/detect takes (parsed by parse_detect_request) and the frame's time,
 // pose and the stream's tracker options, from the JSON body or the query.
 constexpr double kMaxStreamTracks = 1024;

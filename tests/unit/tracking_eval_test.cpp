@@ -270,22 +270,27 @@ TEST(TrackingEval, ResultFilesAreReadWithTheirLineInErrors) {
   EXPECT_EQ(boxes[0].truncation, 1);
   EXPECT_EQ(boxes[0].occlusion, 2);
   EXPECT_EQ(boxes[0].box.x2, 3.0);
-  EXPECT_THROW(parse_tracking_file("0 1 Car 0 0 0 1 2 3 4 1 1 1 0 0 10\n", "r.txt"), Error);
-  try {
-    parse_tracking_file("0 1 Car 0 0 0 1 2 3 4 1 1 1 0 0 10 0\n0 2 Car 0 0 0 1 2 x 4 1 1 1 0 0 10 0 0.5\n", "r.txt");
+  try {  // a converted field
+    parse_tracking_boxes("0 1 Car 0 0 0 1 2 3 4 1 1 1 0 0 10 0\n0 2 Car 0 0 0 1 2 x 4 1 1 1 0 0 10 0 0.5\n", "r.txt");
     ADD_FAILURE() << "a bad number was taken";
   } catch (const Error& e) {
-    EXPECT_NE(std::string(e.what()).find("r.txt:2"), std::string::npos) << e.what();
+    EXPECT_NE(std::string(e.what()).find("r.txt:2: field x2"), std::string::npos) << e.what();
   }
-  const std::vector<TrackedObject> back = parse_tracking_file(
-      format_tracking_results(parse_tracking_file("7 3 Pedestrian 0 1 0.5 1 2 3 4 1.7 0.6 0.8 1 2 10 0.1 0.9\n", "r")),
-      "again");
+  // What voxeld track writes reads back as the tools read it.
+  TrackedObject written;
+  written.frame = 7;
+  written.track_id = 3;
+  written.object.type = "Pedestrian";
+  written.object.bbox = {1, 2, 3, 4};
+  written.object.score = 0.9;
+  const std::string line = format_tracking_results({written});
+  EXPECT_NE(line.find(" 0.9000\n"), std::string::npos) << line;
+  const std::vector<TrackingBox> back = parse_tracking_boxes(line, "again");
   ASSERT_EQ(back.size(), 1u);
   EXPECT_EQ(back[0].frame, 7);
   EXPECT_EQ(back[0].track_id, 3);
-  EXPECT_EQ(back[0].object.type, "Pedestrian");
-  ASSERT_TRUE(back[0].object.score.has_value());
-  EXPECT_DOUBLE_EQ(*back[0].object.score, 0.9);
+  EXPECT_EQ(back[0].type, "pedestrian");
+  EXPECT_EQ(back[0].box.x2, 3.0);
 }
 
 TEST(Assignment, FindsTheLeastSumOnRectangularMatrices) {
