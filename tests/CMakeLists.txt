@@ -140,9 +140,10 @@ if(VOXELD_BUILD_BENCH)
                     USES_TERMINAL)
 endif()
 
-# The voxeld front loads none of LibTorch, PCL and OpenCV (their start is what it exists to avoid).
+# The voxeld front loads none of LibTorch, PCL and OpenCV (their start is what it exists to avoid): none is a
+# library it needs (a static front needs none at all), and none of their code or references is in it.
 add_test(NAME front.loads_no_network_or_image_libraries
-         COMMAND sh -c "readelf -d \"$1\" | grep NEEDED && ! readelf -d \"$1\" | grep -E 'libtorch|libc10|libpcl|libopencv'"
+         COMMAND sh -c "nm -C \"$1\" | grep -q ' main$' && ! readelf -d \"$1\" | grep -E 'NEEDED.*(libtorch|libc10|libpcl|libopencv)' && ! nm -C \"$1\" | grep -E ' (c10|at|torch|pcl|cv)::' | head -3 | grep ."
                  front $<TARGET_FILE:voxeld>)
 set_tests_properties(front.loads_no_network_or_image_libraries PROPERTIES LABELS integration)
 

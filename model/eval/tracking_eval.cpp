@@ -55,10 +55,14 @@ void parse_tracking_line(std::string_view line, const std::string& name, int lin
   static const char* kFields[] = {"frame", "track_id", "type", "truncated", "occluded", "alpha", "x1", "y1", "x2",
                                   "y2",    "h",        "w",    "l",         "x",        "y",     "z",  "ry", "score"};
   // One pass over the line: the fields split at spaces and tabs, and each field but the type checked to hold only
-  // what a number does (its conversion, where the tools use the field, follows).
-  static const std::array<char, 256> kNumberChar = [] {
-    std::array<char, 256> t{};
-    for (const char c : std::string_view("0123456789+-.eE")) t[static_cast<unsigned char>(c)] = 1;
+  // what a number does (its conversion, where the tools use the field, follows). Each byte's class is one lookup:
+  // a separator (space, tab, CR), a byte a number may hold, a digit.
+  enum : unsigned char { kSeparator = 1, kNumberByte = 2, kDigit = 4 };
+  static const std::array<unsigned char, 256> kClass = [] {
+    std::array<unsigned char, 256> t{};
+    for (const char c : std::string_view(" \t\r")) t[static_cast<unsigned char>(c)] = kSeparator;
+    for (const char c : std::string_view("+-.eE")) t[static_cast<unsigned char>(c)] = kNumberByte;
+    for (char c = '0'; c <= '9'; ++c) t[static_cast<unsigned char>(c)] = kNumberByte | kDigit;
     return t;
   }();
   std::string_view f[19];
@@ -66,17 +70,15 @@ void parse_tracking_line(std::string_view line, const std::string& name, int lin
   const char* p = line.data();
   const char* const end = p + line.size();
   while (p < end && count < 19) {
-    while (p < end && (*p == ' ' || *p == '\t' || *p == '\r')) ++p;
+    while (p < end && (kClass[static_cast<unsigned char>(*p)] & kSeparator)) ++p;
     if (p == end) break;
     const char* const start = p;
-    bool number_like = true, digit = false;
-    while (p < end && *p != ' ' && *p != '\t' && *p != '\r') {
-      const unsigned char c = static_cast<unsigned char>(*p);
-      number_like = number_like && kNumberChar[c];
-      digit = digit || (c >= '0' && c <= '9');
-      ++p;
+    unsigned all = kNumberByte, any = 0;  // the classes every byte has, and those some byte has
+    for (unsigned c; p < end && !((c = kClass[static_cast<unsigned char>(*p)]) & kSeparator); ++p) {
+      all &= c;
+      any |= c;
     }
-    if (!(number_like && digit) && count != 2 && bad == 19) bad = count;  // a number has a digit, no letter
+    if (!((all & kNumberByte) && (any & kDigit)) && count != 2 && bad == 19) bad = count;  // a digit, no letter
     f[count++] = std::string_view(start, static_cast<size_t>(p - start));
   }
   if (count == 0) return;

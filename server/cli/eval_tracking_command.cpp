@@ -83,7 +83,7 @@ int run_eval_tracking(const EvalTrackingArgs& args) {
       const uintmax_t n = fs::file_size(fs::path(dir) / (e.sequence + ".txt"), ec);
       if (!ec) text_bytes += static_cast<size_t>(n);
     }
-  prepare_heap(text_bytes / 2 + (64u << 10));
+  prepare_heap(text_bytes / 64 * sizeof(eval::TrackingBox) + (256u << 10));
   std::vector<eval::TrackingClass> classes;
   for (const std::string& c : args.classes) classes.push_back(class_of(c));
   // The results first: by the devkit's rules alone, labels are read only where they have a track to score.
