@@ -429,6 +429,10 @@ void DetectorConfig::validate() const {
   require(aug_gt_sampling >= 0 && aug_gt_sampling <= 50, "aug_gt_sampling", "must be in [0, 50]");
   require(aug_bank_objects >= 0 && aug_bank_objects <= 50, "aug_bank_objects", "must be in [0, 50]");
   require(aug_negative_objects >= 0 && aug_negative_objects <= 50, "aug_negative_objects", "must be in [0, 50]");
+  require(aug_far_share >= 0 && aug_far_share <= 1, "aug_far_share", "must be in [0, 1]");
+  require(aug_far_max_range > 0 && aug_far_max_range <= 200, "aug_far_max_range", "must be in (0, 200] metres");
+  require(aug_far_density_exponent >= 2 && aug_far_density_exponent <= 6, "aug_far_density_exponent",
+          "must be in [2, 6] (2: the rays' spreading alone)");
   require(score_threshold >= 0 && score_threshold < 1, "score_threshold", "must be in [0, 1)");
   require(nms_iou > 0 && nms_iou <= 1, "nms_iou", "must be in (0, 1]");
   require(nms_pre >= 1 && nms_post >= 1, "nms_pre/nms_post", "must be positive");
@@ -621,6 +625,12 @@ DetectorConfig parse_config(const std::string& content, const std::string& sourc
       c.aug_bank_objects = integer();
     else if (key == "aug_negative_objects")
       c.aug_negative_objects = integer();
+    else if (key == "aug_far_share")
+      c.aug_far_share = num();
+    else if (key == "aug_far_max_range")
+      c.aug_far_max_range = num();
+    else if (key == "aug_far_density_exponent")
+      c.aug_far_density_exponent = num();
     else if (key == "score_threshold")
       c.score_threshold = num();
     else if (key == "nms_iou")
@@ -764,6 +774,9 @@ std::string format_config(const DetectorConfig& c) {
   line("aug_gt_min_points", num(c.aug_gt_min_points));
   line("aug_bank_objects", num(c.aug_bank_objects));
   line("aug_negative_objects", num(c.aug_negative_objects));
+  line("aug_far_share", num(c.aug_far_share));
+  line("aug_far_max_range", num(c.aug_far_max_range));
+  line("aug_far_density_exponent", num(c.aug_far_density_exponent));
   line("score_threshold", num(c.score_threshold));
   line("nms_iou", num(c.nms_iou));
   line("nms_pre", num(c.nms_pre));

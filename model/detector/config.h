@@ -91,6 +91,12 @@ struct DetectorConfig {
   // real background a model read as an object, placed as the bank's objects are but with no label, so the anchors
   // over it train as background. 0 = off.
   int aug_negative_objects = 0;
+  // Far placement (sim/object_bank.h FarPlacement): this share of the ground-truth and bank objects pasted is moved
+  // along its ray to a range drawn up to aug_far_max_range, thinned to the sensor's rays there and to the density
+  // real scans have at that range (points falling as range^-aug_far_density_exponent). 0 = off.
+  double aug_far_share = 0;
+  double aug_far_max_range = 50;
+  double aug_far_density_exponent = 3.6;
   // roi_head: the second stage (Voxel R-CNN), on the sparse middle layers' levels.
   bool roi_head = false;
   std::vector<int> roi_levels = {1, 2, 3};        // 1-based sparse levels pooled

@@ -98,12 +98,69 @@ std::vector<Box3D> boxes_of(const std::vector<GroundTruth>& gt) {
   return out;
 }
 
+sim::FarPlacement far_placement(const DetectorConfig& c) {
+  sim::FarPlacement far;
+  far.share = c.aug_far_share;
+  far.max_range = c.aug_far_max_range;
+  far.density_exponent = c.aug_far_density_exponent;
+  return far;
+}
+
+// Objects moved farther joined to the scene along the rays, the nearest first: a point is hidden where its ray meets
+// a nearer scene return (a ray cell of 0.2 x 0.4 degrees) or a nearer moved object's box, as a far car is behind
+// what stands before it. An object left with fewer than min_points points loses its label. (What a moved object
+// hides behind itself is left: background beyond 30-50 m.)
+void add_occluded(Sample& s, std::vector<std::pair<size_t, sim::PlacedObject>>& moved, int min_points) {
+  constexpr double kMargin = 0.2;  // metres: returns this close along a ray are the same surface's
+  sim::RayCellRanges scene;
+  for (Eigen::Index i = 0; i < s.points.rows(); ++i) scene.add(s.points(i, 0), s.points(i, 1), s.points(i, 2));
+  std::sort(moved.begin(), moved.end(), [](const auto& a, const auto& b) {
+    return std::hypot(a.second.box.x, a.second.box.y) < std::hypot(b.second.box.x, b.second.box.y);
+  });
+  std::vector<size_t> unlabelled;
+  std::vector<const Box3D*> in_front;  // the moved objects kept so far, all nearer than the next
+  Eigen::Index extra = 0;
+  for (auto& [gt_index, o] : moved) {
+    std::vector<Eigen::Index> visible;
+    for (Eigen::Index i = 0; i < o.points.rows(); ++i) {
+      const double x = o.points(i, 0), y = o.points(i, 1), z = o.points(i, 2);
+      const double r = std::sqrt(x * x + y * y + z * z);
+      // A nearer moved object blocks its whole silhouette: returns lost to its paint still stop the ray.
+      const bool behind_moved = std::any_of(in_front.begin(), in_front.end(), [&](const Box3D* b) {
+        return sim::ray_enters_box(*b, x, y, z) < r - kMargin;
+      });
+      if (!behind_moved && scene.nearest(x, y, z) >= r - kMargin) visible.push_back(i);
+    }
+    if (static_cast<int>(visible.size()) < min_points) {
+      unlabelled.push_back(gt_index);
+      o.points.resize(0, 4);
+      continue;
+    }
+    PointCloud kept(static_cast<Eigen::Index>(visible.size()), 4);
+    for (size_t k = 0; k < visible.size(); ++k) kept.row(static_cast<Eigen::Index>(k)) = o.points.row(visible[k]);
+    o.points = std::move(kept);
+    in_front.push_back(&o.box);
+    extra += o.points.rows();
+  }
+  PointCloud merged(s.points.rows() + extra, 4);
+  merged.topRows(s.points.rows()) = s.points;
+  Eigen::Index at = s.points.rows();
+  for (const auto& m : moved) {
+    merged.middleRows(at, m.second.points.rows()) = m.second.points;
+    at += m.second.points.rows();
+  }
+  s.points = std::move(merged);
+  std::sort(unlabelled.rbegin(), unlabelled.rend());  // erased from the back: the others' indices hold
+  for (const size_t g : unlabelled) s.gt.erase(s.gt.begin() + static_cast<std::ptrdiff_t>(g));
+}
+
 // Pasting `count` bank objects of the config's classes.
 sim::PasteOptions paste_options(const DetectorConfig& c, int count) {
   sim::PasteOptions paste;
   paste.count = count;
   paste.types.clear();
   for (const AnchorClass& k : c.classes) paste.types.push_back(k.name);
+  paste.far = far_placement(c);
   return paste;
 }
 
@@ -113,21 +170,33 @@ void augment(Sample& s, const DetectorConfig& c, const GtDatabase* db, sim::Rng&
              const sim::ObjectBank* negatives) {
   // Ground-truth sampling: paste objects from other frames where they were, if they collide with nothing.
   if (db != nullptr && !db->entries.empty() && c.aug_gt_sampling > 0) {
+    const sim::FarPlacement far = far_placement(c);
     std::vector<const GtDatabase::Entry*> pasted;
-    for (int attempt = 0; attempt < c.aug_gt_sampling * 3 && static_cast<int>(pasted.size()) < c.aug_gt_sampling;
+    std::vector<std::pair<size_t, sim::PlacedObject>> moved;  // (its index in s.gt, the entry moved farther)
+    for (int attempt = 0;
+         attempt < c.aug_gt_sampling * 3 && static_cast<int>(pasted.size() + moved.size()) < c.aug_gt_sampling;
          ++attempt) {
       // (One class: no draw, so a car model's augmentation stream is what it was.)
       const size_t k = db->by_class.size() > 1 ? static_cast<size_t>(rng.next() % db->by_class.size()) : 0;
       const std::vector<size_t>& of_class = db->by_class[k];
       const auto& e = db->entries[of_class[static_cast<size_t>(rng.next() % of_class.size())]];
+      const double range = std::hypot(e.box.x, e.box.y), far_range = sim::draw_far_range(range, far, rng);
+      if (far_range > range) {
+        sim::PlacedObject o = sim::move_to_range({"", e.box, e.points, 0}, far_range, far.density_exponent, rng);
+        if (o.points.rows() < c.aug_gt_min_points || collides(o.box, s.gt, s.gt.size())) continue;
+        s.gt.push_back({o.box, e.class_index});
+        moved.emplace_back(s.gt.size() - 1, std::move(o));
+        continue;
+      }
       if (collides(e.box, s.gt, s.gt.size())) continue;
       s.gt.push_back({e.box, e.class_index});
       pasted.push_back(&e);
     }
-    if (!pasted.empty()) {
+    if (!pasted.empty() || !moved.empty()) {
       std::vector<Box3D> boxes;
       Eigen::Index extra = 0;
       for (const auto* e : pasted) boxes.push_back(e->box), extra += e->points.rows();
+      for (const auto& m : moved) boxes.push_back(m.second.box);
       PointCloud kept = remove_inside(s.points, boxes);
       PointCloud merged(kept.rows() + extra, 4);
       merged.topRows(kept.rows()) = kept;
@@ -137,6 +206,7 @@ void augment(Sample& s, const DetectorConfig& c, const GtDatabase* db, sim::Rng&
         at += e->points.rows();
       }
       s.points = std::move(merged);
+      if (!moved.empty()) add_occluded(s, moved, c.aug_gt_min_points);
     }
   }
 

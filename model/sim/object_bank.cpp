@@ -32,7 +32,17 @@ double range_of(const PointCloud& p, Eigen::Index i) {
   return std::sqrt(double(p(i, 0)) * p(i, 0) + double(p(i, 1)) * p(i, 1) + double(p(i, 2)) * p(i, 2));
 }
 
-// Distance along the ray from the sensor (the origin) towards `target` at which it enters the box; +inf if never.
+PointCloud rows_where(const PointCloud& p, const std::vector<char>& keep) {
+  const auto n = static_cast<Eigen::Index>(std::count(keep.begin(), keep.end(), 1));
+  PointCloud out(n, 4);
+  Eigen::Index k = 0;
+  for (Eigen::Index i = 0; i < p.rows(); ++i)
+    if (keep[static_cast<size_t>(i)]) out.row(k++) = p.row(i);
+  return out;
+}
+
+}  // namespace
+
 double ray_enters_box(const Box3D& b, double tx, double ty, double tz) {
   const double c = std::cos(b.heading), s = std::sin(b.heading);
   // Origin and direction in the box's frame.
@@ -52,17 +62,6 @@ double ray_enters_box(const Box3D& b, double tx, double ty, double tz) {
   }
   return t0 * std::sqrt(tx * tx + ty * ty + tz * tz);
 }
-
-PointCloud rows_where(const PointCloud& p, const std::vector<char>& keep) {
-  const auto n = static_cast<Eigen::Index>(std::count(keep.begin(), keep.end(), 1));
-  PointCloud out(n, 4);
-  Eigen::Index k = 0;
-  for (Eigen::Index i = 0; i < p.rows(); ++i)
-    if (keep[static_cast<size_t>(i)]) out.row(k++) = p.row(i);
-  return out;
-}
-
-}  // namespace
 
 void RayCellRanges::add(double x, double y, double z) {
   const float r = static_cast<float>(std::sqrt(x * x + y * y + z * z));
@@ -138,6 +137,51 @@ PlacedObject rotate_about_sensor(const BankObject& object, double angle, double 
   return p;
 }
 
+PlacedObject move_to_range(const PlacedObject& object, double range, double density_exponent, Rng& rng) {
+  const double from = std::hypot(object.box.x, object.box.y);
+  if (!(range >= from - 1e-9) || !(from > 0))
+    throw invalid_input("move_to_range: an object at " + std::to_string(from) + " m cannot be moved to " +
+                        std::to_string(range) + " m (only farther: points cannot be made up)");
+  const double ux = object.box.x / from, uy = object.box.y / from, shift = range - from;
+  PlacedObject out;
+  out.type = object.type;
+  out.box = object.box;
+  out.box.x += shift * ux;
+  out.box.y += shift * uy;
+  // Each moved point in its sensor cell; the nearest return of a cell is the one the ray sees.
+  constexpr double kAzimuth = 0.18 * M_PI / 180, kElevation = 0.35 * M_PI / 180;
+  const PointCloud& p = object.points;
+  std::unordered_map<uint64_t, std::pair<double, Eigen::Index>> nearest;
+  nearest.reserve(static_cast<size_t>(p.rows()));
+  for (Eigen::Index i = 0; i < p.rows(); ++i) {
+    const double x = p(i, 0) + shift * ux, y = p(i, 1) + shift * uy, z = p(i, 2);
+    const double ground_range = std::hypot(x, y);
+    const RayCell cell{static_cast<int>(std::floor(std::atan2(y, x) / kAzimuth)),
+                       static_cast<int>(std::floor(std::atan2(z, ground_range) / kElevation))};
+    const double r = std::hypot(ground_range, z);
+    auto [it, added] = nearest.emplace(key_of(cell), std::make_pair(r, i));
+    if (!added && r < it->second.first) it->second = {r, i};
+  }
+  std::vector<Eigen::Index> kept;
+  for (const auto& [key, hit] : nearest) kept.push_back(hit.second);
+  std::sort(kept.begin(), kept.end());  // the object's own order, whatever the map's
+  // Returns lost with range beyond the rays' spreading: drawn in point order, so a seed gives one result.
+  const double keep = std::pow(from / range, std::max(0.0, density_exponent - 2));
+  std::vector<char> take(static_cast<size_t>(p.rows()), 0);
+  for (const Eigen::Index i : kept) take[static_cast<size_t>(i)] = keep >= 1 || rng.chance(keep) ? 1 : 0;
+  out.points = rows_where(p, take);
+  for (Eigen::Index i = 0; i < out.points.rows(); ++i) {
+    out.points(i, 0) = static_cast<float>(out.points(i, 0) + shift * ux);
+    out.points(i, 1) = static_cast<float>(out.points(i, 1) + shift * uy);
+  }
+  return out;
+}
+
+double draw_far_range(double range, const FarPlacement& far, Rng& rng) {
+  if (far.share <= 0 || range >= far.max_range || !rng.chance(far.share)) return range;
+  return rng.uniform(range, far.max_range);
+}
+
 PointCloud paste_along_rays(const PointCloud& scene, const PlacedObject& object, MergeStats* stats_out) {
   constexpr double kMargin = 0.2;  // metres: returns this close along a ray are the same surface's
   MergeStats stats;
@@ -198,6 +242,26 @@ int above_ground_points_in(const PointCloud& scene, const GroundEstimate& ground
   return count;
 }
 
+namespace {
+
+// Whether a new object would leave one placed before it (farther on the same rays) with fewer than min_points_kept
+// points: its label would mark what the scan no longer shows.
+bool hides_placed(const Box3D& box, const std::vector<PlacedObject>& placed, const PointCloud& merged,
+                  const PasteOptions& options) {
+  const double range = std::hypot(box.x, box.y), reach = 0.5 * std::hypot(box.dx, box.dy);
+  for (const PlacedObject& p : placed) {
+    const double r = std::hypot(p.box.x, p.box.y), half = 0.5 * std::hypot(p.box.dx, p.box.dy);
+    const double apart = std::abs(wrap_angle(std::atan2(p.box.y, p.box.x) - std::atan2(box.y, box.x)));
+    if (r + half < range - reach ||
+        apart > std::asin(std::min(1.0, reach / range)) + std::asin(std::min(1.0, half / r)))
+      continue;  // nearer, or on other rays
+    if (count_points_in_box(p.box, merged) < options.min_points_kept) return true;
+  }
+  return false;
+}
+
+}  // namespace
+
 std::vector<PlacedObject> paste_from_bank(PointCloud& scene, std::vector<Box3D>& occupied, const ObjectBank& bank,
                                           const GroundEstimate& ground, const PasteOptions& options, Rng& rng) {
   // The candidates by class, in the order of options.types: a class is drawn first, then one object of it, so a
@@ -216,12 +280,14 @@ std::vector<PlacedObject> paste_from_bank(PointCloud& scene, std::vector<Box3D>&
     const auto& candidates = by_type[by_type.size() > 1 ? static_cast<size_t>(rng.next() % by_type.size()) : 0];
     const BankObject& source = *candidates[static_cast<size_t>(rng.next() % candidates.size())];
     const double azimuth = rng.uniform(-options.max_azimuth, options.max_azimuth);
-    // Where the turn puts the box: ground seen there, and within reach of its recorded height.
-    const double x = source.range() * std::cos(azimuth), y = source.range() * std::sin(azimuth);
+    const double range = draw_far_range(source.range(), options.far, rng);
+    // Where the turn (and the move) puts the box: ground seen there, and within reach of its recorded height.
+    const double x = range * std::cos(azimuth), y = range * std::sin(azimuth);
     if (!ground.observed(x, y)) continue;  // no ground seen there: a wall, an occlusion
     const double dz = ground.height(x, y) - (source.box.z - source.box.dz / 2);
     if (std::abs(dz) > 0.6) continue;
     PlacedObject candidate = rotate_about_sensor(source, azimuth - source.azimuth(), dz);
+    if (range > source.range()) candidate = move_to_range(candidate, range, options.far.density_exponent, rng);
     Rect2D footprint = bev_rect(candidate.box);
     footprint.length += 0.6, footprint.width += 0.6;
     const bool collides = std::any_of(occupied.begin(), occupied.end(), [&](const Box3D& b) {
@@ -230,7 +296,7 @@ std::vector<PlacedObject> paste_from_bank(PointCloud& scene, std::vector<Box3D>&
     if (collides || above_ground_points_in(scene, ground, candidate.box, 0.2) > 3) continue;
     MergeStats stats;
     PointCloud merged = paste_along_rays(scene, candidate, &stats);
-    if (stats.object_kept < options.min_points_kept) continue;
+    if (stats.object_kept < options.min_points_kept || hides_placed(candidate.box, placed, merged, options)) continue;
     scene = std::move(merged);
     candidate.hidden = static_cast<double>(stats.object_hidden) / (stats.object_kept + stats.object_hidden);
     occupied.push_back(candidate.box);

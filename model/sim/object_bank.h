@@ -68,10 +68,33 @@ struct PlacedObject {
 // The object turned about the sensor's z axis by `angle` and lifted by `dz`.
 PlacedObject rotate_about_sensor(const BankObject& object, double angle, double dz = 0);
 
+// An object moved along its ray to a farther range, as the sensor would see it there (far-car augmentation). The box
+// and its points move radially, so the same faces face the sensor and the height stays; then each sensor ray keeps
+// one return, the nearest, in cells of KITTI's HDL-64E (0.18 degrees of azimuth, its step at 10 Hz, by 0.35 of
+// elevation, about its upper block's beam spacing), and each return is kept with probability
+// (from / to)^(density_exponent - 2): beyond the rays' spreading (range^-2), real scans lose returns with range
+// (dark paint, grazing beams, partial occlusion), so that a car's count falls as range^-density_exponent. 3.6 is
+// calibrated on ../shared/kitti's unoccluded cars: their 18 at 10-20 m moved to 35 and 45 m then have the median
+// counts of the real ones at 30-40 and 40-50 m (tests/unit/sim_to_real_test.cpp checks it; 2 leaves 4.5 times
+// too many at 45 m).
+// A move to a nearer range is refused (invalid_input): points cannot be made up.
+struct FarPlacement {
+  double share = 0;               // of the objects pasted, those moved farther (0: off, no draw)
+  double max_range = 50;          // metres: the new ground range is drawn in [its range, max_range]
+  double density_exponent = 3.6;  // points fall as range^-exponent
+};
+PlacedObject move_to_range(const PlacedObject& object, double range, double density_exponent, Rng& rng);
+// Where `far` says so (a draw of `share`), a new ground range in [range, far.max_range]; else `range` (no draw
+// when the share is 0 or the object is already that far).
+double draw_far_range(double range, const FarPlacement& far, Rng& rng);
+
 // How a merge went: the object's points kept and hidden, and the scene's points it removed.
 struct MergeStats {
   int object_kept = 0, object_hidden = 0, scene_removed = 0;
 };
+
+// Distance along the ray from the sensor (the origin) towards (x, y, z) at which it enters the box; +inf if never.
+double ray_enters_box(const Box3D& box, double x, double y, double z);
 
 // Merges an object into a scan along the sensor's rays. Object points with a scene return nearer on their ray
 // (a ray cell of 0.2 x 0.4 degrees) are hidden; scene points inside the object's box, or whose ray meets the box
@@ -87,6 +110,7 @@ struct PasteOptions {
   std::vector<std::string> types = {"Car"};
   double max_azimuth = 0.70;  // radians: KITTI's left camera sees about +-40 degrees
   int min_points_kept = 5;    // an object left with fewer visible points is taken out again
+  FarPlacement far;           // objects moved farther along their ray, thinned to that range
 };
 std::vector<PlacedObject> paste_from_bank(PointCloud& scene, std::vector<Box3D>& occupied, const ObjectBank& bank,
                                           const GroundEstimate& ground, const PasteOptions& options, Rng& rng);

@@ -5,6 +5,7 @@
 #include <cmath>
 #include <filesystem>
 #include <map>
+#include <set>
 
 #include "common/error.h"
 #include "detector/results.h"
@@ -244,6 +245,204 @@ TEST(ObjectBank, PasteAlongRaysHidesTheFarSideAndRemovesWhatIsBehind) {
   EXPECT_EQ(merged(0, 1), 5.0f);
   EXPECT_EQ(merged(1, 0), 5.0f);
   EXPECT_EQ(scene.rows(), 3);  // the scene itself is left as it was
+}
+
+// A face of points 1 cm apart, 2 m wide and 1.5 m high, at `range` straight ahead, in a box 0.4 m deep.
+sim::PlacedObject dense_face(double range) {
+  sim::PlacedObject o;
+  o.type = "Car";
+  o.box = Box3D{range + 0.2, 0, kGroundZ + 0.75, 0.4, 2.0, 1.5, 0.0};
+  std::vector<float> v;
+  for (double y = -0.995; y < 1.0; y += 0.01)
+    for (double z = kGroundZ + 0.005; z < kGroundZ + 1.5; z += 0.01)
+      v.insert(v.end(), {float(range + 0.01), float(y), float(z), 0.4f});
+  o.points = Eigen::Map<const PointCloud>(v.data(), static_cast<Eigen::Index>(v.size() / 4), 4);
+  return o;
+}
+
+TEST(FarPlacement, AMovedObjectKeepsOneReturnARayAndItsFaces) {
+  const sim::PlacedObject face = dense_face(10);
+  sim::Rng rng(1);
+  // The rays' spreading alone (exponent 2): one return in each sensor cell the face covers at 40 m, 0.18 x 0.35
+  // degrees: 2.86 / 0.18 = 15.9 columns by 2.15 / 0.35 = 6.1 rows.
+  const sim::PlacedObject far = sim::move_to_range(face, 40.2, 2.0, rng);
+  EXPECT_NEAR(std::hypot(far.box.x, far.box.y), 40.2, 1e-9);
+  EXPECT_EQ(far.box.y, 0.0);
+  EXPECT_EQ(far.box.heading, face.box.heading);
+  EXPECT_EQ(far.box.z, face.box.z);
+  EXPECT_GE(far.points.rows(), 15 * 6);
+  EXPECT_LE(far.points.rows(), 17 * 8);
+  EXPECT_EQ(count_points_in_box(far.box, far.points), far.points.rows());
+  std::set<std::pair<int, int>> cells;
+  for (Eigen::Index i = 0; i < far.points.rows(); ++i) {
+    const double x = far.points(i, 0), y = far.points(i, 1), z = far.points(i, 2);
+    cells.insert({int(std::floor(std::atan2(y, x) / (0.18 * M_PI / 180))),
+                  int(std::floor(std::atan2(z, std::hypot(x, y)) / (0.35 * M_PI / 180)))});
+  }
+  EXPECT_EQ(cells.size(), static_cast<size_t>(far.points.rows()));  // one return a ray
+  // With the real scans' losses (3.6): (40.2 / 10.2)^-1.6 = 0.11 of those returns, drawn.
+  const sim::PlacedObject thinner = sim::move_to_range(face, 40.2, 3.6, rng);
+  EXPECT_GT(thinner.points.rows(), 0.11 * far.points.rows() / 2);
+  EXPECT_LT(thinner.points.rows(), 0.11 * far.points.rows() * 2);
+  // Seeded: the same draw gives the same points; nearer is refused.
+  sim::Rng a(9), b(9);
+  EXPECT_EQ(sim::move_to_range(face, 30, 3.3, a).points, sim::move_to_range(face, 30, 3.3, b).points);
+  EXPECT_THROW(sim::move_to_range(face, 5, 3.3, rng), Error);
+  // Not moved: every point has a ray of its own at 1 cm apart only where the cells are that fine, so a move to
+  // the same range thins too, to the sensor's lattice.
+  EXPECT_LT(sim::move_to_range(face, 10.2, 2.0, rng).points.rows(), face.points.rows() / 10);
+}
+
+TEST(FarPlacement, NoShareMeansNoDrawAndAShareOfOneMovesEveryObject) {
+  sim::Rng a(3), b(3);
+  EXPECT_EQ(sim::draw_far_range(12, {}, a), 12);
+  EXPECT_EQ(a.next(), b.next());  // nothing drawn
+  sim::FarPlacement all;
+  all.share = 1;
+  all.max_range = 45;
+  for (int i = 0; i < 50; ++i) {
+    const double r = sim::draw_far_range(12, all, a);
+    EXPECT_GE(r, 12);
+    EXPECT_LE(r, 45);
+  }
+  EXPECT_EQ(sim::draw_far_range(47, all, a), 47);  // already that far
+}
+
+// Real cars of ../shared/kitti: the unoccluded, untruncated ones, by range.
+struct RealCars {
+  sim::ObjectBank near;                 // 10-20 m
+  std::vector<int> at_30_40, at_40_50;  // their point counts
+};
+RealCars real_unoccluded_cars() {
+  const KittiIndex index = KittiIndex::open(testing::kitti_dir());
+  RealCars cars;
+  for (const std::string& id : index.split_frames("")) {
+    const KittiFrame f = index.load(id);
+    std::vector<KittiObject> clear;
+    for (const KittiObject& o : f.labels)
+      if (o.type == "Car" && o.occluded == 0 && o.truncated < 0.1) clear.push_back(o);
+    sim::ObjectBank bank;
+    sim::add_to_bank(bank, f.points, clear, *f.calib, id, {"Car"}, 1);
+    for (sim::BankObject& o : bank.objects) {
+      const double r = o.range();
+      if (r >= 10 && r < 20) cars.near.objects.push_back(std::move(o));
+      if (r >= 30 && r < 40) cars.at_30_40.push_back(static_cast<int>(o.points.rows()));
+      if (r >= 40 && r < 50) cars.at_40_50.push_back(static_cast<int>(o.points.rows()));
+    }
+  }
+  return cars;
+}
+
+double median(std::vector<double> v) {
+  std::sort(v.begin(), v.end());
+  return v.empty() ? 0 : v[v.size() / 2];
+}
+
+TEST(FarPlacement, NearRealCarsMovedFarHaveTheDensityOfRealFarCars) {
+  VOXELD_REQUIRE_KITTI();
+  const RealCars cars = real_unoccluded_cars();
+  ASSERT_GE(cars.near.objects.size(), 10u);
+  ASSERT_GE(cars.at_30_40.size(), 10u);
+  ASSERT_GE(cars.at_40_50.size(), 10u);
+  const double real_35 = median({cars.at_30_40.begin(), cars.at_30_40.end()});
+  const double real_45 = median({cars.at_40_50.begin(), cars.at_40_50.end()});
+  sim::Rng rng(11);
+  const double exponent = sim::FarPlacement{}.density_exponent;
+  std::vector<double> moved_35, moved_45, spread_45;
+  for (const sim::BankObject& o : cars.near.objects) {
+    const sim::PlacedObject p = sim::rotate_about_sensor(o, 0);
+    moved_35.push_back(double(sim::move_to_range(p, 35, exponent, rng).points.rows()));
+    moved_45.push_back(double(sim::move_to_range(p, 45, exponent, rng).points.rows()));
+    spread_45.push_back(double(sim::move_to_range(p, 45, 2.0, rng).points.rows()));
+  }
+  // Within a factor 1.25 of the real far cars' medians; the rays' spreading alone leaves more than twice as many.
+  const double at_35 = median(moved_35), at_45 = median(moved_45), spread = median(spread_45);
+  std::printf("median points of %zu unoccluded real cars at 10-20 m moved to 35 m: %.0f (real at 30-40 m: %.0f of "
+              "%zu), to 45 m: %.0f (real at 40-50 m: %.0f of %zu; the rays' spreading alone: %.0f)\n",
+              cars.near.objects.size(), at_35, real_35, cars.at_30_40.size(), at_45, real_45, cars.at_40_50.size(),
+              spread);
+  EXPECT_GT(at_35, real_35 / 1.25) << at_35 << " moved against " << real_35 << " real at 30-40 m";
+  EXPECT_LT(at_35, real_35 * 1.25) << at_35 << " moved against " << real_35 << " real at 30-40 m";
+  EXPECT_GT(at_45, real_45 / 1.25) << at_45 << " moved against " << real_45 << " real at 40-50 m";
+  EXPECT_LT(at_45, real_45 * 1.25) << at_45 << " moved against " << real_45 << " real at 40-50 m";
+  EXPECT_GT(spread, 2 * real_45) << spread << " by the rays' spreading alone against " << real_45;
+}
+
+TEST(FarPlacement, BankObjectsPastedFarStandThereThinnedAndBehindWhatIsBefore) {
+  VOXELD_REQUIRE_KITTI();
+  const KittiIndex index = KittiIndex::open(testing::kitti_dir());
+  sim::ObjectBank bank;
+  for (const char* id : {"000003", "000008", "000045"}) {
+    const KittiFrame f = index.load(id);
+    sim::add_to_bank(bank, f.points, f.labels, *f.calib, id, {"Car"}, 20);
+  }
+  double nearest_source = 1e9;
+  for (const sim::BankObject& o : bank.objects) nearest_source = std::min(nearest_source, o.range());
+  sim::PasteOptions options;
+  options.count = 4;
+  options.far.share = 1;
+  options.far.max_range = 50;
+  int placed_far = 0;
+  for (uint64_t seed = 0; seed < 6; ++seed) {
+    PointCloud scene = flat_road_with_wall();
+    const sim::GroundEstimate ground = sim::GroundEstimate::fit(scene);
+    std::vector<Box3D> occupied;
+    sim::Rng rng(seed);
+    for (const sim::PlacedObject& p : sim::paste_from_bank(scene, occupied, bank, ground, options, rng)) {
+      const double r = std::hypot(p.box.x, p.box.y);
+      EXPECT_GE(r, nearest_source - 1e-6);
+      EXPECT_LE(r, 50 + 1e-6);
+      EXPECT_NEAR(bottom_of(p.box), ground.height(p.box.x, p.box.y), 0.02);
+      EXPECT_GE(count_points_in_box(p.box, scene), options.min_points_kept);
+      placed_far += r > 30;
+    }
+  }
+  EXPECT_GE(placed_far, 3);
+}
+
+TEST(FarPlacement, GroundTruthSamplingMovesEntriesFarAndLabelsOnlyWhatStaysVisible) {
+  DetectorConfig c = load_config("cpu_default");
+  c.aug_gt_sampling = 6;
+  c.aug_far_share = 1;
+  c.aug_far_max_range = 50;
+  c.aug_object_rotation = 0, c.aug_object_translation = 0, c.aug_global_rotation = 0;
+  c.aug_global_scale = {1, 1};
+  c.aug_flip = false;
+  // A database of one dense car 12 m ahead; a scene with a wall across the road at 25 m, 4 m wide, hiding whatever
+  // is moved behind it.
+  GtDatabase db;
+  const sim::PlacedObject car = dense_face(12);
+  db.entries.push_back({car.box, 0, car.points});
+  db.by_class = {{0}};
+  std::vector<float> v;
+  for (double y = -2; y <= 2; y += 0.05)
+    for (double z = kGroundZ; z < 1.0; z += 0.05) v.insert(v.end(), {25.0f, float(y), float(z), 0.5f});
+  Sample s;
+  s.points = Eigen::Map<const PointCloud>(v.data(), static_cast<Eigen::Index>(v.size() / 4), 4);
+  int labelled = 0;
+  for (uint64_t seed = 0; seed < 10; ++seed) {
+    Sample a = s;
+    sim::Rng rng(seed);
+    augment(a, c, &db, rng);
+    for (const GroundTruth& g : a.gt) {
+      ++labelled;
+      const double r = std::hypot(g.box.x, g.box.y);
+      EXPECT_GE(r, 12.2);
+      EXPECT_LT(r, 25) << "moved behind the wall, it is hidden and unlabelled";
+      EXPECT_GE(count_points_in_box(g.box, a.points), c.aug_gt_min_points);
+      // Every point of it is on a ray that misses the labelled objects nearer on the same line (over whose tops
+      // the sensor, 1.73 m above the road, sees a farther one's upper rows).
+      for (const GroundTruth& nearer : a.gt) {
+        if (std::hypot(nearer.box.x, nearer.box.y) >= r) continue;
+        for (Eigen::Index i = 0; i < a.points.rows(); ++i) {
+          const float x = a.points(i, 0), y = a.points(i, 1), z = a.points(i, 2);
+          if (!point_in_box(g.box, x, y, z)) continue;
+          EXPECT_GE(sim::ray_enters_box(nearer.box, x, y, z), std::sqrt(x * x + y * y + z * z) - 0.2);
+        }
+      }
+    }
+  }
+  EXPECT_GE(labelled, 3);
 }
 
 TEST(IgnoredRegions, MakeAnchorsNeitherPositiveNorNegative) {
