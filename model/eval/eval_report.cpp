@@ -68,7 +68,24 @@ std::string format_per_frame_iou(const PerFrameIou& iou) {
       "per-frame 3D IoU of the best Car detection for each moderate car: mean %.3f over %zu frames (%d cars); "
       "%zu frames with no overlap\n",
       iou.mean_over_frames, iou.frames.size(), iou.num_cars, iou.frames_without_overlap.size());
-  return line;
+  return line + format_car_box_precision(iou.by_range);
+}
+
+std::string format_car_box_precision(const std::vector<CarRangeBand>& bands) {
+  std::string out =
+      "box precision of moderate cars by range (best detection; errors: detection minus label, + too "
+      "long / too far along the ray):\n";
+  for (const CarRangeBand& b : bands) {
+    if (b.cars == 0) continue;
+    char line[256];
+    std::snprintf(line, sizeof(line),
+                  "  %4.0f-%-4.0f m  %3d cars  3D IoU >= 0.7: %3d (%5.1f%%)  BEV IoU >= 0.7: %3d (%5.1f%%)  length "
+                  "%+.2f m (|%.2f|)  along ray %+.2f m\n",
+                  b.from, b.to, b.cars, b.reach_3d, b.cars ? 100.0 * b.reach_3d / b.cars : 0.0, b.reach_bev,
+                  b.cars ? 100.0 * b.reach_bev / b.cars : 0.0, b.length_error, b.abs_length_error, b.along_ray_error);
+    out += line;
+  }
+  return out;
 }
 
 }  // namespace voxeld::eval

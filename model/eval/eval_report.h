@@ -11,5 +11,7 @@ namespace voxeld::eval {
 // and ground-truth counts, headed with the overlap set's name.
 std::string format_table(const EvalResult& result);
 std::string format_per_frame_iou(const PerFrameIou& iou);
+// One line a range band: moderate cars, the share reaching 3D and BEV IoU 0.7, the length and along-ray errors.
+std::string format_car_box_precision(const std::vector<CarRangeBand>& bands);
 
 }  // namespace voxeld::eval

@@ -602,7 +602,48 @@ PerFrameIou per_frame_car_iou(const std::vector<EvalFrame>& frames) {
     out.frames.push_back(std::move(fi));
   }
   out.mean_over_frames = out.frames.empty() ? 0.0 : sum / static_cast<double>(out.frames.size());
+  out.by_range = car_box_precision_by_range(frames);
   return out;
+}
+
+std::vector<CarRangeBand> car_box_precision_by_range(const std::vector<EvalFrame>& frames,
+                                                     const std::vector<double>& edges) {
+  std::vector<CarRangeBand> bands;
+  for (size_t i = 0; i + 1 < edges.size(); ++i) bands.push_back({edges[i], edges[i + 1]});
+  constexpr int kModerate = 1;
+  constexpr double kReach = 0.7;
+  for (const EvalFrame& f : frames) {
+    const ClassView view = clean_data(f, "Car", kModerate);
+    for (size_t g = 0; g < f.gt.size(); ++g) {
+      if (view.ignored_gt[g] != 0) continue;
+      const CameraBox& gt = f.gt[g].box;
+      const double range = std::hypot(gt.x, gt.z);
+      const auto band = std::find_if(bands.begin(), bands.end(),
+                                     [&](const CarRangeBand& b) { return range >= b.from && range < b.to; });
+      if (band == bands.end()) continue;
+      double best_3d = 0, best_bev = 0;
+      const CameraBox* best = nullptr;
+      for (const KittiObject& d : f.det) {
+        if (!same_class(d.type, "Car")) continue;
+        best_bev = std::max(best_bev, ground_overlap(d.box, gt));
+        const double o = box3d_overlap(d.box, gt);
+        if (o > best_3d) best_3d = o, best = &d.box;
+      }
+      ++band->cars;
+      band->reach_3d += best_3d >= kReach;
+      band->reach_bev += best_bev >= kReach;
+      if (best == nullptr) continue;
+      ++band->overlapped;
+      band->length_error += best->l - gt.l;
+      band->abs_length_error += std::abs(best->l - gt.l);
+      band->along_ray_error += ((best->x - gt.x) * gt.x + (best->z - gt.z) * gt.z) / range;
+    }
+  }
+  for (CarRangeBand& b : bands)
+    if (b.overlapped > 0) {
+      b.length_error /= b.overlapped, b.abs_length_error /= b.overlapped, b.along_ray_error /= b.overlapped;
+    }
+  return bands;
 }
 
 namespace {

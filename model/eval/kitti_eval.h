@@ -107,6 +107,16 @@ std::vector<EvalResult> evaluate(const std::vector<EvalFrame>& frames, const std
 // against 100.
 Curve ap_ceiling(int n_gt);
 
+// Box precision of moderate cars by range, where a far car's box goes wrong: for each moderate ground-truth car, the
+// Car detection of highest 3D IoU with it and the one of highest BEV IoU. A band (the label's ground-plane distance
+// from the camera, metres) counts its cars, those whose best 3D / BEV IoU reaches 0.7, and over the cars some
+// detection overlaps in 3D, the best one's length error (detection minus label: + too long) and its centre's error
+// along the ray from the sensor (+ too far), as means.
+struct CarRangeBand {
+  double from = 0, to = 0;
+  int cars = 0, reach_3d = 0, reach_bev = 0, overlapped = 0;
+  double length_error = 0, abs_length_error = 0, along_ray_error = 0;  // means over `overlapped`, metres
+};
 // The seed's per-frame IoU view: for each frame, the best 3D IoU any Car detection reaches with each moderate
 // ground-truth car, and their mean.
 struct FrameIou {
@@ -120,9 +130,13 @@ struct PerFrameIou {
   double mean_over_frames = 0;
   std::vector<std::string> frames_without_overlap;  // every car's best IoU is 0
   int num_cars = 0;
+  std::vector<CarRangeBand> by_range;  // car_box_precision_by_range's bands: 0-30, 30-50, 50-80 m
 };
 
 PerFrameIou per_frame_car_iou(const std::vector<EvalFrame>& frames);
+
+std::vector<CarRangeBand> car_box_precision_by_range(const std::vector<EvalFrame>& frames,
+                                                     const std::vector<double>& edges = {0, 30, 50, 80});
 
 // Loads ground truth and results by frame id. `frame_ids` empty = every ground-truth frame. Throws for a result
 // file whose frame has no ground truth, and for result lines without a score; a ground-truth frame without a

@@ -64,10 +64,21 @@ json eval_json(const std::vector<eval::EvalResult>& results, const eval::PerFram
   json frames = json::array();
   for (const eval::FrameIou& f : iou.frames)
     frames.push_back({{"id", f.id}, {"mean", f.mean}, {"best_iou", f.best_iou}});
+  json by_range = json::array();
+  for (const eval::CarRangeBand& b : iou.by_range)
+    by_range.push_back({{"range", {b.from, b.to}},
+                        {"cars", b.cars},
+                        {"reach_3d_0.7", b.reach_3d},
+                        {"reach_bev_0.7", b.reach_bev},
+                        {"overlapped", b.overlapped},
+                        {"length_error", b.length_error},
+                        {"abs_length_error", b.abs_length_error},
+                        {"along_ray_error", b.along_ray_error}});
   out["per_frame_iou"] = {{"mean", iou.mean_over_frames},
                           {"num_cars", iou.num_cars},
                           {"frames_without_overlap", iou.frames_without_overlap},
-                          {"frames", frames}};
+                          {"frames", frames},
+                          {"by_range", by_range}};
   return out;
 }
 

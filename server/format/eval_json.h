@@ -5,7 +5,10 @@
 //                                   METRIC: {DIFFICULTY: {"AP11", "AP40", "precision": [41],
 //                                                         with a bootstrap "AP11_interval", "AP40_interval"}}}},
 //    "bootstrap" (with one): {"samples", "level", "seed", "method"},
-//    "per_frame_iou": {"mean", "num_cars", "frames_without_overlap", "frames": [{"id", "mean", "best_iou"}]}}
+//    "per_frame_iou": {"mean", "num_cars", "frames_without_overlap", "frames": [{"id", "mean", "best_iou"}],
+//                      "by_range": [{"range": [from, to], "cars", "reach_3d_0.7", "reach_bev_0.7", "overlapped",
+//                                    "length_error", "abs_length_error", "along_ray_error"}]}
+//    (by_range: eval::car_box_precision_by_range, moderate cars by range band)
 // METRIC is bbox, bev, 3d or aos; DIFFICULTY easy, moderate or hard; AP values in percent.
 #pragma once
 

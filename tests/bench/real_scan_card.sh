@@ -2,7 +2,8 @@
 # The figures a real-scan model's card gives (issue 26): Car AP40 on real-val (tests/bench/real_val.sh), on drive
 # 0005 (../shared/kitti_drive0005: held out, or same-drive once trained on) and on SynthKITTI val (seed 2026's
 # 300-frame val split of 1500 frames, written into OUT once), real-val and drive 0005 scored as one set (98 moderate
-# cars, the steadier real figure), and the false cars a frame on both real sets.
+# cars, the steadier real figure, with its bootstrap interval and its cars' box precision by range), and the false
+# cars a frame on both real sets.
 #   [THREADS=2] tests/bench/real_scan_card.sh MODEL OUT_DIR [voxeld detect flags, e.g. --test-time-flip]
 # A false car is a detection scoring >= 0.5 whose centre lies more than 2 m (bird's eye view) from every labelled
 # object of any type and whose 2D box centre lies in no DontCare region: `voxeld mine-negatives --score 0.5
@@ -37,7 +38,7 @@ detect_and_score synthkitti_val "$SYNTH" "$SYNTH/ImageSets/val.txt" "$@"
 # Real-val and drive 0005 as one set (34 + 64 moderate cars): the trees' frame ids collide, so a --det each.
 "$VOXELD" eval --gt "$OUT/realval/tree/training/label_2" --gt "$D5/training/label_2" --det "$OUT/realval/results" \
   --det "$OUT/drive0005" --frames "$OUT/realval/tree/ImageSets/realval.txt" --frames "$D5/ImageSets/all.txt" \
-  --classes Car --json "$OUT/real_pooled.json" > "$OUT/real_pooled.txt"
+  --classes Car --bootstrap 1000 --json "$OUT/real_pooled.json" > "$OUT/real_pooled.txt"
 
 # false_cars ROOT:SPLIT NAME: the count of mined negatives at score 0.5 (the detect flags do not apply here).
 false_cars() {
@@ -64,5 +65,13 @@ for name, path in sets:
     if any(ceiling[d]["AP40"] < 100 for d in ceiling):
         limit = "  (ceiling " + " / ".join(f"{ceiling[d]['AP40']:.2f}" for d in ("easy", "moderate", "hard")) + ")"
     print(f"{name:16s} 3D AP40 E/M/H {ap('3d'):23s} BEV AP40 {ap('bev'):23s} frames {r['frames']}{limit}")
+pooled = json.load(open(f"{out}/real_pooled.json"))
+low, high = pooled["strict"]["Car"]["3d"]["moderate"]["AP40_interval"]
+print(f"real, pooled     3D AP40 moderate, 90% bootstrap interval over frames (1000 resamples): [{low:.2f}, {high:.2f}]")
+for b in pooled["per_frame_iou"]["by_range"]:
+    if b["cars"]:
+        print(f"real, pooled     moderate cars {b['range'][0]:.0f}-{b['range'][1]:.0f} m: {b['cars']}, 3D IoU >= 0.7 "
+              f"{b['reach_3d_0.7']}, BEV >= 0.7 {b['reach_bev_0.7']}, length error {b['length_error']:+.2f} m "
+              f"(|{b['abs_length_error']:.2f}|), along the ray {b['along_ray_error']:+.2f} m")
 print(f"false cars a frame (score >= 0.5, the model alone: not with the detect flags): real-val {fp_rv / n_rv:.2f} ({fp_rv}), drive 0005 {fp_d5 / n_d5:.2f} ({fp_d5})")
 PY

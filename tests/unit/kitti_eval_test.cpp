@@ -107,6 +107,45 @@ TEST(KittiEval, PerfectDetectionsGiveTheRecallThresholdCeiling) {
   EXPECT_TRUE(iou.frames_without_overlap.empty());
 }
 
+// A moderate car (40 px tall, unoccluded, untruncated) with its length along the camera's x axis.
+KittiObject moderate_car(double x, double z, double l) {
+  KittiObject o;
+  o.type = "Car";
+  o.bbox = {100, 100, 180, 140};
+  o.box = {1.5, 1.6, l, x, 1.6, z, 0.0};
+  return o;
+}
+
+TEST(KittiEval, BoxPrecisionByRangeCountsEachBandsCarsAndErrors) {
+  // A car at 20 m found exactly; one at 40 m found 0.5 m too long and 0.3 m too far along the ray (footprints
+  // 4.0 x 1.6 and 4.5 x 1.6 overlapping 4.0 x 1.3: IoU 5.2 / 8.4 = 0.62 in BEV and in 3D); one at 45 m unfound.
+  EvalFrame f;
+  f.id = "000001";
+  f.gt = {moderate_car(0, 20, 4.0), moderate_car(0, 40, 4.0), moderate_car(10, 44, 4.0)};
+  KittiObject near = f.gt[0], far = moderate_car(0, 40.3, 4.5);
+  near.score = 0.9, far.score = 0.8;
+  f.det = {near, far};
+  const std::vector<CarRangeBand> bands = car_box_precision_by_range({f});
+  ASSERT_EQ(bands.size(), 3u);
+  EXPECT_EQ(bands[0].cars, 1);
+  EXPECT_EQ(bands[0].reach_3d, 1);
+  EXPECT_EQ(bands[0].reach_bev, 1);
+  EXPECT_NEAR(bands[0].length_error, 0.0, 1e-12);
+  EXPECT_EQ(bands[1].cars, 2);
+  EXPECT_EQ(bands[1].reach_3d, 0);
+  EXPECT_EQ(bands[1].reach_bev, 0);
+  EXPECT_EQ(bands[1].overlapped, 1);  // the unfound car has no error to average
+  EXPECT_NEAR(bands[1].length_error, 0.5, 1e-9);
+  EXPECT_NEAR(bands[1].abs_length_error, 0.5, 1e-9);
+  EXPECT_NEAR(bands[1].along_ray_error, 0.3, 1e-9);
+  EXPECT_EQ(bands[2].cars, 0);
+  // The same figures reach the per-frame IoU view; a better far box (0.1 m too short) reaches 0.7.
+  EXPECT_EQ(per_frame_car_iou({f}).by_range[1].cars, 2);
+  f.det[1] = moderate_car(0, 40, 3.9);
+  EXPECT_EQ(car_box_precision_by_range({f})[1].reach_3d, 1);
+  EXPECT_NEAR(car_box_precision_by_range({f})[1].length_error, -0.1, 1e-9);
+}
+
 // Real-val's counts (13 / 34 / 44 cars): a perfect detector scores 30 / 82.5 / 100 AP40 there, so its easy AP reads
 // against 30, not 100; from 41 objects on the sampling reaches every recall point.
 TEST(KittiEval, ApCeilingFollowsTheDevkitsRecallSampling) {
