@@ -82,6 +82,10 @@ target_include_directories(voxeld_http PUBLIC ${CMAKE_CURRENT_SOURCE_DIR})
 target_compile_definitions(voxeld_http PRIVATE VOXELD_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
 target_link_libraries(voxeld_http PUBLIC voxeld_format voxeld_net PkgConfig::HTTPLIB
                       PRIVATE voxeld_warnings SQLite::SQLite3 yaml-cpp voxeld_viewer_assets)
+if(VOXELD_SANITIZE)
+  # GCC 12's -Wmaybe-uninitialized misfires inside libstdc++'s <regex> once ASan instruments it: a warning there.
+  set_source_files_properties(http/openapi_json.cpp PROPERTIES COMPILE_OPTIONS -Wno-error=maybe-uninitialized)
+endif()
 
 # voxeld-core: every subcommand. voxeld (front.cpp): what users run; it scores `voxeld eval` itself, linked
 # without LibTorch, PCL or OpenCV (0.8 s of process start), and execs voxeld-core for everything else.
