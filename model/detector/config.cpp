@@ -367,6 +367,11 @@ void DetectorConfig::validate() const {
     require(roi_confidence_iou[0] >= 0 && roi_confidence_iou[0] < roi_confidence_iou[1] && roi_confidence_iou[1] <= 1,
             "roi_confidence_iou", "must be 0 <= low < high <= 1");
     require(roi_hard_bg_iou >= 0 && roi_hard_bg_iou < roi_fg_iou, "roi_hard_bg_iou", "must be in [0, roi_fg_iou)");
+    require(roi_stages >= 1 && roi_stages <= 3, "roi_stages", "must be in [1, 3]");
+    require(roi_stage_fg_iou.size() + 1 >= static_cast<size_t>(roi_stages), "roi_stage_fg_iou",
+            "must list one threshold for each stage after the first");
+    for (double t : roi_stage_fg_iou)
+      require(t > roi_hard_bg_iou && t < 1, "roi_stage_fg_iou", "must be in (roi_hard_bg_iou, 1)");
     require(weight_roi_confidence >= 0 && weight_roi_regression >= 0 && weight_roi_corner >= 0, "roi_loss_weights",
             "must be non-negative");
     for (const Proposals* p : {&proposals_train, &proposals_test}) {
@@ -433,6 +438,7 @@ void DetectorConfig::validate() const {
   require(aug_far_max_range > 0 && aug_far_max_range <= 200, "aug_far_max_range", "must be in (0, 200] metres");
   require(aug_far_density_exponent >= 2 && aug_far_density_exponent <= 6, "aug_far_density_exponent",
           "must be in [2, 6] (2: the rays' spreading alone)");
+  require(roi_stages == 1 || roi_head, "roi_stages", "a cascade of RoI heads needs roi_head = true");
   require(score_threshold >= 0 && score_threshold < 1, "score_threshold", "must be in [0, 1)");
   require(nms_iou > 0 && nms_iou <= 1, "nms_iou", "must be in (0, 1]");
   require(nms_pre >= 1 && nms_post >= 1, "nms_pre/nms_post", "must be positive");
@@ -543,6 +549,10 @@ DetectorConfig parse_config(const std::string& content, const std::string& sourc
       c.roi_confidence_iou = {v[0], v[1]};
     } else if (key == "roi_hard_bg_iou")
       c.roi_hard_bg_iou = num();
+    else if (key == "roi_stages")
+      c.roi_stages = integer();
+    else if (key == "roi_stage_fg_iou")
+      c.roi_stage_fg_iou = nums();
     else if (key == "roi_loss_weights") {
       const auto v = nums();  // confidence, regression[, corner]: written before the corner loss, two numbers
       if (v.size() != 2 && v.size() != 3) throw parse_error(source, line_no, key, "expected 2 or 3 numbers");
@@ -750,6 +760,8 @@ std::string format_config(const DetectorConfig& c) {
   line("roi_fg_iou", num(c.roi_fg_iou));
   line("roi_confidence_iou", join(as_doubles(c.roi_confidence_iou)));
   line("roi_hard_bg_iou", num(c.roi_hard_bg_iou));
+  line("roi_stages", num(c.roi_stages));
+  line("roi_stage_fg_iou", join(c.roi_stage_fg_iou));
   line("roi_loss_weights", join({c.weight_roi_confidence, c.weight_roi_regression, c.weight_roi_corner}));
   auto proposals = [&](const DetectorConfig::Proposals& p) {
     return join({p.nms_iou, static_cast<double>(p.pre), static_cast<double>(p.post)});

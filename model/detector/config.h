@@ -112,6 +112,11 @@ struct DetectorConfig {
   double roi_fg_iou = 0.55;                                 // regressed (foreground) at 3D IoU >= this
   std::array<double, 2> roi_confidence_iou = {0.25, 0.75};  // confidence target 0 at or below, 1 at or above
   double roi_hard_bg_iou = 0.1;
+  // A cascade (Cascade R-CNN, CasA): roi_stages RoI heads, each pooling the same backbone levels at the boxes the
+  // one before refined, trained with its own regression foreground threshold (stage 1: roi_fg_iou, stage k + 1:
+  // roi_stage_fg_iou[k - 1]); detections take the last stage's boxes and the mean of the stages' confidences.
+  int roi_stages = 1;
+  std::vector<double> roi_stage_fg_iou = {0.65, 0.75};
   double weight_roi_confidence = 1.0, weight_roi_regression = 1.0, weight_roi_corner = 0.0;  // corner: Voxel R-CNN's
   // Proposals for the second stage: the dense head's boxes, the `pre` best, rotated NMS, the `post` best kept.
   struct Proposals {

@@ -105,4 +105,30 @@ std::vector<RoiTarget> sample_roi_targets(const std::vector<Box3D>& proposals, c
   return out;
 }
 
+std::vector<RoiTarget> roi_targets_of(const std::vector<Box3D>& rois, const std::vector<Box3D>& gt,
+                                      const RoiSampling& p, const std::vector<Box3D>& ignored) {
+  const Eigen::MatrixXd iou = gt.empty() || rois.empty() ? Eigen::MatrixXd() : iou_3d_matrix(rois, gt);
+  const Eigen::MatrixXd ignored_iou =
+      ignored.empty() || rois.empty() ? Eigen::MatrixXd() : iou_3d_matrix(rois, ignored);
+  std::vector<RoiTarget> out;
+  for (size_t i = 0; i < rois.size(); ++i) {
+    RoiTarget t;
+    t.roi = rois[i];
+    if (!gt.empty()) {
+      Eigen::Index best = 0;
+      t.iou = iou.row(static_cast<Eigen::Index>(i)).maxCoeff(&best);
+      t.gt = static_cast<int>(best);
+    }
+    t.confidence = iou_guided_confidence(t.iou, p.cls_bg_iou, p.cls_fg_iou);
+    t.regress = t.iou >= p.reg_fg_iou;
+    if (t.regress) {
+      t.residual = encode_roi_residual(t.roi, gt[static_cast<size_t>(t.gt)]);
+    } else if (!ignored.empty() && ignored_iou.row(static_cast<Eigen::Index>(i)).maxCoeff() >= p.hard_bg_iou) {
+      continue;  // on an uncertain object: neither a target nor background
+    }
+    out.push_back(t);
+  }
+  return out;
+}
+
 }  // namespace voxeld

@@ -47,4 +47,10 @@ std::vector<RoiTarget> sample_roi_targets(const std::vector<Box3D>& proposals, c
                                           const RoiSampling& sampling, sim::Rng& rng,
                                           const std::vector<Box3D>& ignored = {});
 
+// The targets of given RoIs, none drawn (a cascade's later stage trains on every box the stage before refined):
+// each with its best ground-truth box, IoU-guided confidence and, at IoU >= reg_fg_iou, its residual; a RoI short
+// of that overlapping an ignored box (3D IoU >= hard_bg_iou) is left out, as sample_roi_targets never draws one.
+std::vector<RoiTarget> roi_targets_of(const std::vector<Box3D>& rois, const std::vector<Box3D>& gt,
+                                      const RoiSampling& sampling, const std::vector<Box3D>& ignored = {});
+
 }  // namespace voxeld

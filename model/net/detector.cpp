@@ -57,12 +57,28 @@ VoxelNetImpl::VoxelNetImpl(const DetectorConfig& c, int a) : config(c) {
     o.fc = c.roi_fc;
     o.dropout = c.roi_dropout;
     roi_head = register_module("roi_head", RoiHead(roi_levels_of(c), o));
+    if (c.roi_stages > 1) {
+      roi_cascade = torch::nn::ModuleList();
+      for (int k = 1; k < c.roi_stages; ++k) roi_cascade->push_back(RoiHead(roi_levels_of(c), o));
+      register_module("roi_cascade", roi_cascade);
+    }
   }
+}
+
+size_t VoxelNetImpl::roi_stage_count() const {
+  return !roi_head ? 0 : 1 + (roi_cascade ? roi_cascade->size() : 0);
+}
+
+RoiHeadImpl& VoxelNetImpl::roi_stage(size_t stage) {
+  if (stage >= roi_stage_count())
+    throw invalid_input("second stage: RoI stage " + std::to_string(stage + 1) + " of " +
+                        std::to_string(roi_stage_count()));
+  return stage == 0 ? *roi_head : *roi_cascade[stage - 1]->as<RoiHeadImpl>();
 }
 
 void VoxelNetImpl::set_fused_training(bool on) {
   if (vfe) vfe->fused_training = on;
-  if (roi_head) roi_head->fused_training = on;
+  for (size_t k = 0; k < roi_stage_count(); ++k) roi_stage(k).fused_training = on;
   if (backbone_3d_sparse) {
     for (const auto& level : backbone_3d_sparse->levels)
       for (const auto& block : *level) block->as<SparseConvBlock>()->fused_training = on;
@@ -71,9 +87,9 @@ void VoxelNetImpl::set_fused_training(bool on) {
 }
 
 RoiHeadOutput VoxelNetImpl::second_stage(const FirstStageOutput& first, const torch::Tensor& rois,
-                                         const torch::Tensor& roi_batch) {
+                                         const torch::Tensor& roi_batch, size_t stage) {
   if (!roi_head) throw invalid_input("second stage: the config has no roi_head");
-  return roi_head->forward(first.levels, rois, roi_batch);
+  return roi_stage(stage).forward(first.levels, rois, roi_batch);
 }
 
 FirstStageOutput VoxelNetImpl::forward(const VoxelBatch& batch, std::array<double, 4>* ms) {
@@ -285,8 +301,8 @@ double network_gflops(const DetectorConfig& c, int voxels) {
   const double head_cells = plane / (static_cast<double>(c.feature_stride()) * c.feature_stride());
   const int anchors = static_cast<int>(c.classes.size() * c.anchor_rotations.size());
   flops += 2.0 * head_cells * concat * anchors * (1 + 7 + (c.direction_classifier ? 2 : 0));
-  if (c.roi_head) {
-    // The RoI head on proposals_test.post RoIs, every grid point with all its neighbours (an upper bound).
+  for (int stage = 0; c.roi_head && stage < c.roi_stages; ++stage) {
+    // Each RoI head on proposals_test.post RoIs, every grid point with all its neighbours (an upper bound).
     const double points = static_cast<double>(c.proposals_test.post) * c.roi_grid * c.roi_grid * c.roi_grid;
     for (const net::RoiLevel& l : net::roi_levels_of(c))
       flops += 2.0 * points * c.roi_max_neighbours * ((3 + l.channels) * c.roi_mlp + c.roi_mlp * c.roi_mlp);
@@ -493,10 +509,16 @@ std::vector<std::vector<Detection>> Detector::detect_views(const std::vector<con
     for (size_t i = 0; i < clouds.size(); ++i)
       for (const Detection& d : proposals[i]) rois[i].push_back(d.box);
     const net::RoiBatch roi_batch = net::roi_batch_of(rois);
+    const net::RoiStageRunner run = [&](const torch::Tensor& boxes, const torch::Tensor& batch, size_t stage) {
+      return reference ? impl_->network->second_stage(out, boxes, batch, stage)
+                       : impl_->plan->second_stage(out, boxes, batch, stage);
+    };
     net::RoiHeadOutput refinement;
-    if (roi_batch.rois.size(0) > 0)
-      refinement = reference ? impl_->network->second_stage(out, roi_batch.rois, roi_batch.batch)
-                             : impl_->plan->second_stage(out, roi_batch.rois, roi_batch.batch);
+    if (roi_batch.rois.size(0) > 0) {
+      refinement = run(roi_batch.rois, roi_batch.batch, 0);
+      if (impl_->network->roi_stage_count() > 1)
+        refinement = net::run_cascade(impl_->network->roi_stage_count(), proposals, refinement, run);
+    }
     roi_ms = net::ms_since(t);
     t = std::chrono::steady_clock::now();
     int64_t row = 0;
@@ -523,6 +545,32 @@ net::RoiBatch net::roi_batch_of(const std::vector<std::vector<Box3D>>& rois_per_
   const auto r = static_cast<int64_t>(frames.size());
   return {torch::from_blob(boxes.data(), {r, 7}, torch::kFloat32).clone(),
           torch::from_blob(frames.data(), {r}, torch::kInt64).clone()};
+}
+
+net::RoiHeadOutput net::run_cascade(size_t stages, std::vector<std::vector<Detection>>& proposals, RoiHeadOutput out,
+                                    const RoiStageRunner& run) {
+  torch::Tensor probability_sum = torch::sigmoid(out.confidence).to(torch::kCPU, torch::kFloat64);  // (R,)
+  for (size_t k = 1; k < stages; ++k) {
+    // Each RoI's box refined as refine_detections decodes it: the next stage's RoI.
+    const auto residual = out.residual.to(torch::kCPU, torch::kFloat32).contiguous();  // (R, 7)
+    const float* r = residual.data_ptr<float>();
+    std::vector<std::vector<Box3D>> boxes(proposals.size());
+    int64_t row = 0;
+    for (size_t f = 0; f < proposals.size(); ++f)
+      for (Detection& p : proposals[f]) {
+        std::array<float, 7> delta;
+        std::copy(r + row * 7, r + row * 7 + 7, delta.begin());
+        p.box = decode_roi_residual(p.box, delta);
+        boxes[f].push_back(p.box);
+        ++row;
+      }
+    const RoiBatch batch = roi_batch_of(boxes);
+    out = run(batch.rois.to(out.residual.device()), batch.batch.to(out.residual.device()), k);
+    probability_sum = probability_sum + torch::sigmoid(out.confidence).to(torch::kCPU, torch::kFloat64);
+  }
+  const auto mean = (probability_sum / static_cast<double>(stages)).clamp(1e-7, 1 - 1e-7);
+  out.confidence = (torch::log(mean) - torch::log1p(-mean)).to(out.confidence.scalar_type());  // logit of the mean
+  return out;
 }
 
 std::vector<Detection> net::refine_detections(const DetectorConfig& c, const std::vector<Detection>& proposals,

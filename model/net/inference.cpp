@@ -134,24 +134,28 @@ InferencePlan::InferencePlan(VoxelNetImpl& network) : network_(&network), finger
     folded.weight = folded.weight.permute({1, 2, 3, 0}).reshape({-1, folded.weight.size(0)}).contiguous();
     rpn_deblocks_.push_back({folded, up});
   }
-  if (network.roi_head) {
-    const auto& head = *network.roi_head;
-    for (const auto& mlp : *head.mlps) {
-      const auto& seq = *mlp->as<torch::nn::Sequential>();
-      const auto* l1 = seq[0]->as<torch::nn::Linear>();
-      const auto* l2 = seq[2]->as<torch::nn::Linear>();
-      const int64_t in = l1->weight.size(1);
-      roi_mlps_.push_back({l1->weight.narrow(1, 3, in - 3).t().contiguous(), l1->bias.contiguous(),
-                           l1->weight.narrow(1, 0, 3).contiguous(), l2->weight.contiguous(), l2->bias.contiguous()});
-    }
-    const auto& shared = *head.shared;
-    for (size_t i = 0; i + 1 < shared.size(); i += 4) {
-      const auto* linear = shared[i]->as<torch::nn::Linear>();
-      roi_shared_.push_back(fold_linear(linear->weight, shared[i + 1]->as<torch::nn::BatchNorm1d>()));
-    }
-    roi_confidence_ = {head.confidence->weight.contiguous(), head.confidence->bias.contiguous()};
-    roi_residual_ = {head.residual->weight.contiguous(), head.residual->bias.contiguous()};
+  for (size_t k = 0; k < network.roi_stage_count(); ++k) roi_stages_.push_back(fold_roi_head(network.roi_stage(k)));
+}
+
+InferencePlan::RoiStage InferencePlan::fold_roi_head(const RoiHeadImpl& head) {
+  RoiStage stage;
+  stage.head = &head;
+  for (const auto& mlp : *head.mlps) {
+    const auto& seq = *mlp->as<torch::nn::Sequential>();
+    const auto* l1 = seq[0]->as<torch::nn::Linear>();
+    const auto* l2 = seq[2]->as<torch::nn::Linear>();
+    const int64_t in = l1->weight.size(1);
+    stage.mlps.push_back({l1->weight.narrow(1, 3, in - 3).t().contiguous(), l1->bias.contiguous(),
+                          l1->weight.narrow(1, 0, 3).contiguous(), l2->weight.contiguous(), l2->bias.contiguous()});
   }
+  const auto& shared = *head.shared;
+  for (size_t i = 0; i + 1 < shared.size(); i += 4) {
+    const auto* linear = shared[i]->as<torch::nn::Linear>();
+    stage.shared.push_back(fold_linear(linear->weight, shared[i + 1]->as<torch::nn::BatchNorm1d>()));
+  }
+  stage.confidence = {head.confidence->weight.contiguous(), head.confidence->bias.contiguous()};
+  stage.residual = {head.residual->weight.contiguous(), head.residual->bias.contiguous()};
+  return stage;
 }
 
 bool InferencePlan::matches(VoxelNetImpl& network) const {
@@ -219,27 +223,31 @@ FirstStageOutput InferencePlan::forward(const VoxelBatch& batch, std::array<doub
 }
 
 RoiHeadOutput InferencePlan::second_stage(const FirstStageOutput& first, const torch::Tensor& rois,
-                                          const torch::Tensor& roi_batch) const {
+                                          const torch::Tensor& roi_batch, size_t stage_index) const {
   torch::NoGradGuard no_grad;
-  const RoiHeadImpl& head = *network_->roi_head;
-  if (first.levels.size() != roi_mlps_.size())
+  if (stage_index >= roi_stages_.size())
+    throw invalid_input("second stage: RoI stage " + std::to_string(stage_index + 1) + " of " +
+                        std::to_string(roi_stages_.size()));
+  const RoiStage& stage = roi_stages_[stage_index];
+  const RoiHeadImpl& head = *stage.head;
+  if (first.levels.size() != stage.mlps.size())
     throw invalid_input("RoI head: " + std::to_string(first.levels.size()) + " levels given, built for " +
-                        std::to_string(roi_mlps_.size()));
+                        std::to_string(stage.mlps.size()));
   const int64_t r = rois.size(0),
                 per_roi = static_cast<int64_t>(head.options.grid) * head.options.grid * head.options.grid;
   const int64_t width = head.options.mlp;
-  auto pooled = torch::empty({r, per_roi, width * static_cast<int64_t>(roi_mlps_.size())});  // (R, G^3, L * mlp)
-  for (size_t l = 0; l < roi_mlps_.size(); ++l) {
-    const PointMlp& mlp = roi_mlps_[l];
+  auto pooled = torch::empty({r, per_roi, width * static_cast<int64_t>(stage.mlps.size())});  // (R, G^3, L * mlp)
+  for (size_t l = 0; l < stage.mlps.size(); ++l) {
+    const PointMlp& mlp = stage.mlps[l];
     const SparseVolume& level = first.levels[l];
     RoiPointMlp point_mlp{torch::addmm(mlp.bias1, level.features, mlp.feature_weight_t), mlp.rel_weight, mlp.weight2,
                           mlp.bias2};
     roi_pool_fused(level, rois, roi_batch, head.pool_params(l), point_mlp, pooled, static_cast<int64_t>(l) * width);
   }
   torch::Tensor h = pooled.reshape({r, -1});  // (R, G^3 * L * mlp), as RoiHeadImpl::forward concatenates
-  for (const Affine& layer : roi_shared_) h = torch::addmm(layer.bias, h, layer.weight.t()).relu_();
-  return {torch::addmm(roi_confidence_.bias, h, roi_confidence_.weight.t()).squeeze(1),
-          torch::addmm(roi_residual_.bias, h, roi_residual_.weight.t())};
+  for (const Affine& layer : stage.shared) h = torch::addmm(layer.bias, h, layer.weight.t()).relu_();
+  return {torch::addmm(stage.confidence.bias, h, stage.confidence.weight.t()).squeeze(1),
+          torch::addmm(stage.residual.bias, h, stage.residual.weight.t())};
 }
 
 }  // namespace voxeld::net

@@ -24,8 +24,8 @@ class InferencePlan {
 
   // As VoxelNetImpl::forward and second_stage, under torch::NoGradGuard.
   FirstStageOutput forward(const VoxelBatch& batch, std::array<double, 4>* stage_ms = nullptr) const;
-  RoiHeadOutput second_stage(const FirstStageOutput& first, const torch::Tensor& rois,
-                             const torch::Tensor& roi_batch) const;
+  RoiHeadOutput second_stage(const FirstStageOutput& first, const torch::Tensor& rois, const torch::Tensor& roi_batch,
+                             size_t stage = 0) const;
 
   // A layer with its BatchNorm folded in: y = x W^T + b (a linear), or the convolution's weight and bias.
   struct Affine {
@@ -51,14 +51,19 @@ class InferencePlan {
   };
   std::vector<std::vector<Conv>> rpn_blocks_;
   std::vector<Conv> rpn_deblocks_;
-  // roi_head: each level's point MLP (voxel feature columns of layer 1 transposed, bias, relative-position columns,
-  // layer 2), the shared layers folded, and the two outputs.
+  // roi_head (and each later stage of a cascade): each level's point MLP (voxel feature columns of layer 1
+  // transposed, bias, relative-position columns, layer 2), the shared layers folded, and the two outputs.
   struct PointMlp {
     torch::Tensor feature_weight_t, bias1, rel_weight, weight2, bias2;
   };
-  std::vector<PointMlp> roi_mlps_;
-  std::vector<Affine> roi_shared_;
-  Affine roi_confidence_, roi_residual_;
+  struct RoiStage {
+    const RoiHeadImpl* head = nullptr;
+    std::vector<PointMlp> mlps;
+    std::vector<Affine> shared;
+    Affine confidence, residual;
+  };
+  static RoiStage fold_roi_head(const RoiHeadImpl& head);
+  std::vector<RoiStage> roi_stages_;
 };
 
 }  // namespace voxeld::net

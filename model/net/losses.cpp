@@ -124,40 +124,81 @@ std::vector<std::vector<RoiTarget>> net::sample_rois(const DetectorConfig& c, co
   return rois;
 }
 
+std::vector<std::vector<RoiTarget>> net::next_stage_targets(const DetectorConfig& c, size_t stage,
+                                                            const std::vector<std::vector<RoiTarget>>& rois,
+                                                            const RoiHeadOutput& out,
+                                                            const std::vector<FrameBoxes>& gt_boxes) {
+  if (stage + 1 >= static_cast<size_t>(c.roi_stages) || stage >= c.roi_stage_fg_iou.size())
+    throw invalid_input("next_stage_targets: stage " + std::to_string(stage + 1) + " is the cascade's last");
+  RoiSampling sampling;
+  sampling.reg_fg_iou = c.roi_stage_fg_iou[stage];
+  sampling.cls_bg_iou = c.roi_confidence_iou[0];
+  sampling.cls_fg_iou = c.roi_confidence_iou[1];
+  sampling.hard_bg_iou = c.roi_hard_bg_iou;
+  const auto residual = out.residual.detach().to(torch::kCPU, torch::kFloat32).contiguous();  // (R, 7)
+  const float* r = residual.data_ptr<float>();
+  std::vector<std::vector<RoiTarget>> next(rois.size());
+  int64_t row = 0;
+  for (size_t f = 0; f < rois.size(); ++f) {
+    std::vector<Box3D> refined;
+    for (const RoiTarget& t : rois[f]) {
+      std::array<float, 7> delta;
+      std::copy(r + row * 7, r + row * 7 + 7, delta.begin());
+      refined.push_back(decode_roi_residual(t.roi, delta));
+      ++row;
+    }
+    next[f] = roi_targets_of(refined, gt_boxes[f].objects, sampling, gt_boxes[f].ignored);
+  }
+  if (row != residual.size(0)) throw invalid_input("next_stage_targets: one residual row a RoI");
+  return next;
+}
+
 net::RoiLosses net::second_stage_losses(VoxelNetImpl& network, const FirstStageOutput& first,
                                         const std::vector<std::vector<RoiTarget>>& rois_per_frame,
-                                        const CountSum& sum) {
+                                        const std::vector<FrameBoxes>& gt_boxes, const CountSum& sum) {
   const DetectorConfig& c = network.config;
-  std::vector<RoiTarget> targets;
-  std::vector<std::vector<Box3D>> rois(rois_per_frame.size());
-  for (size_t f = 0; f < rois_per_frame.size(); ++f) {
-    for (const RoiTarget& t : rois_per_frame[f]) {
-      rois[f].push_back(t.roi);
-      targets.push_back(t);
+  RoiLosses total;
+  std::vector<std::vector<RoiTarget>> stage_rois = rois_per_frame;
+  const size_t stages = network.roi_stage_count();
+  for (size_t k = 0; k < stages; ++k) {
+    std::vector<RoiTarget> targets;
+    std::vector<std::vector<Box3D>> rois(stage_rois.size());
+    for (size_t f = 0; f < stage_rois.size(); ++f) {
+      for (const RoiTarget& t : stage_rois[f]) {
+        rois[f].push_back(t.roi);
+        targets.push_back(t);
+      }
     }
+    RoiLossCounts counts;
+    counts.rois = static_cast<double>(targets.size());
+    for (const RoiTarget& t : targets) counts.foreground += t.regress ? 1 : 0;
+    if (sum) {  // on every rank, at every stage, RoIs or none
+      const std::vector<double> all = sum({counts.rois, counts.foreground});
+      counts.rois = all[0], counts.foreground = all[1];
+    }
+    if (targets.empty()) {
+      stage_rois.assign(stage_rois.size(), {});  // nothing to refine: the later stages have no RoIs either
+      continue;
+    }
+    const RoiBatch batch = roi_batch_of(rois);
+    RECORD_FUNCTION("voxeld::roi_head", c10::ArrayRef<c10::IValue>{});
+    const RoiHeadOutput out = network.second_stage(first, batch.rois, batch.batch, k);
+    const RoiLosses l =
+        roi_losses(out, targets, c.weight_roi_confidence, c.weight_roi_regression, c.weight_roi_corner, &counts);
+    total.total = total.total.defined() ? total.total + l.total : l.total;
+    total.confidence += l.confidence, total.regression += l.regression;
+    if (k == 0) total.foreground = l.foreground;
+    if (k + 1 < stages) stage_rois = next_stage_targets(c, k, stage_rois, out, gt_boxes);
   }
-  RoiLossCounts counts;
-  counts.rois = static_cast<double>(targets.size());
-  for (const RoiTarget& t : targets) counts.foreground += t.regress ? 1 : 0;
-  if (sum) {  // on every rank, RoIs or none
-    const std::vector<double> all = sum({counts.rois, counts.foreground});
-    counts.rois = all[0], counts.foreground = all[1];
-  }
-  if (targets.empty()) {
-    RoiLosses none;
-    none.total = torch::zeros({});
-    return none;
-  }
-  const RoiBatch batch = roi_batch_of(rois);
-  RECORD_FUNCTION("voxeld::roi_head", c10::ArrayRef<c10::IValue>{});
-  const RoiHeadOutput out = network.second_stage(first, batch.rois, batch.batch);
-  return roi_losses(out, targets, c.weight_roi_confidence, c.weight_roi_regression, c.weight_roi_corner, &counts);
+  if (!total.total.defined()) total.total = torch::zeros({});
+  return total;
 }
 
 net::RoiLosses net::second_stage_losses(VoxelNetImpl& network, const AnchorSet& anchors, const FirstStageOutput& first,
                                         const std::vector<FrameBoxes>& gt_boxes, std::vector<sim::Rng>& frame_rngs,
                                         const CountSum& sum) {
-  return second_stage_losses(network, first, sample_rois(network.config, anchors, first, gt_boxes, frame_rngs), sum);
+  return second_stage_losses(network, first, sample_rois(network.config, anchors, first, gt_boxes, frame_rngs),
+                             gt_boxes, sum);
 }
 
 net::Losses net::detector_losses(VoxelNetImpl& network, const AnchorSet& anchors, const FirstStageOutput& out,

@@ -180,8 +180,12 @@ struct VoxelNetImpl : torch::nn::Module {
     std::function<HeadOutput(const Backbone2dOutput&)> dense_head;
   };
   FirstStageOutput forward_with(const VoxelBatch& batch, std::array<double, 4>* stage_ms, const Stages& stages);
-  // The RoI head on the kept levels: rois (R, 7), roi_batch (R,) int64.
-  RoiHeadOutput second_stage(const FirstStageOutput& first, const torch::Tensor& rois, const torch::Tensor& roi_batch);
+  // The RoI head of stage `stage` (0: roi_head; k > 0: roi_cascade[k - 1]) on the kept levels: rois (R, 7),
+  // roi_batch (R,) int64.
+  RoiHeadOutput second_stage(const FirstStageOutput& first, const torch::Tensor& rois, const torch::Tensor& roi_batch,
+                             size_t stage = 0);
+  size_t roi_stage_count() const;  // 0 without a RoI head, else config.roi_stages
+  RoiHeadImpl& roi_stage(size_t stage);
   // Training through the fused kernels (train_kernels.h) where they apply, while autograd records; off, every
   // stage is its autograd modules (the reference).
   void set_fused_training(bool on);
@@ -192,6 +196,8 @@ struct VoxelNetImpl : torch::nn::Module {
   Backbone2d backbone_2d{nullptr};
   DenseHead dense_head{nullptr};
   RoiHead roi_head{nullptr};  // roi_head = true
+  // The cascade's later stages (roi_stages > 1), each a RoiHead like roi_head.
+  torch::nn::ModuleList roi_cascade{nullptr};
 };
 TORCH_MODULE(VoxelNet);
 
@@ -248,8 +254,9 @@ std::vector<Detection> refine_detections(const DetectorConfig& c, const std::vec
 struct FrameBoxes {
   std::vector<Box3D> objects, ignored;
 };
-// The second stage's training loss on a batch: RoIs sampled from each frame's proposals and ground truth.
-// frame_rngs: one random stream a frame (its RoI sampling).
+// The second stage's training loss on a batch: RoIs sampled from each frame's proposals and ground truth; in a
+// cascade each later stage trains on every box the stage before refined (roi_targets_of at its own threshold), and
+// the stages' losses add up. frame_rngs: one random stream a frame (its RoI sampling).
 RoiLosses second_stage_losses(VoxelNetImpl& network, const AnchorSet& anchors, const FirstStageOutput& first,
                               const std::vector<FrameBoxes>& gt_boxes, std::vector<sim::Rng>& frame_rngs,
                               const CountSum& sum = {});
@@ -259,7 +266,21 @@ std::vector<std::vector<RoiTarget>> sample_rois(const DetectorConfig& c, const A
                                                 const FirstStageOutput& first, const std::vector<FrameBoxes>& gt_boxes,
                                                 std::vector<sim::Rng>& frame_rngs);
 RoiLosses second_stage_losses(VoxelNetImpl& network, const FirstStageOutput& first,
-                              const std::vector<std::vector<RoiTarget>>& rois, const CountSum& sum = {});
+                              const std::vector<std::vector<RoiTarget>>& rois, const std::vector<FrameBoxes>& gt_boxes,
+                              const CountSum& sum = {});
+// A cascade's next RoIs: each stage-`stage` RoI's box refined by its residuals (out.residual, (R, 7), in the order
+// of `rois` frame by frame), with its targets against the frame's ground truth at stage `stage + 1`'s threshold.
+std::vector<std::vector<RoiTarget>> next_stage_targets(const DetectorConfig& c, size_t stage,
+                                                       const std::vector<std::vector<RoiTarget>>& rois,
+                                                       const RoiHeadOutput& out,
+                                                       const std::vector<FrameBoxes>& gt_boxes);
+// The refined detections of a cascade: the later stages run on the boxes each one before refined (`run` is the
+// reference modules' second_stage or the inference plan's); returns the last stage's output with each proposal's
+// box set to the box that stage refined, its confidence the logit of the stages' mean confidence, so that
+// refine_detections reads it as one head's.
+using RoiStageRunner = std::function<RoiHeadOutput(const torch::Tensor& rois, const torch::Tensor& batch, size_t)>;
+RoiHeadOutput run_cascade(size_t stages, std::vector<std::vector<Detection>>& proposals, RoiHeadOutput first,
+                          const RoiStageRunner& run);
 // Both stages' loss of a batch: compute_losses, plus second_stage_losses where the config has a RoI head.
 Losses detector_losses(VoxelNetImpl& network, const AnchorSet& anchors, const FirstStageOutput& out,
                        const TargetBatch& targets, const std::vector<FrameBoxes>& gt_boxes,

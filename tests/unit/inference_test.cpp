@@ -12,6 +12,7 @@
 #include "detector/sample.h"
 #include "kitti/dataset.h"
 #include "net/detector.h"
+#include "net/stages.h"
 #include "sim/synth_kitti.h"
 #include "support/test_support.h"
 
@@ -122,6 +123,46 @@ TEST(Inference, FusedPlanDetectsWhatTheModulesDoOnRealFrames) {
   }
   EXPECT_GT(compared, 100u);  // the models find cars on these frames: the comparison is not of empty lists
   EXPECT_LE(edge * 100, static_cast<int>(compared)) << edge << " refined boxes of " << compared << " moved past 1e-4";
+}
+
+// A cascade of three RoI heads (issue 46), each stage with the served two-stage model's RoI head: the inference
+// plan runs every stage as the modules do, and the cascade's boxes are its own (three refinements, not one).
+TEST(Inference, TheCascadesStagesRunInThePlanAsInTheModules) {
+  set_compute_threads(2);
+  std::vector<Frame> frames = real_mix_frames();
+  if (frames.empty()) GTEST_SKIP() << "no ../shared/kitti or ../shared/kitti_extra: the real frames are absent";
+  frames.resize(std::min<size_t>(frames.size(), 6));
+  auto trained = Detector::load(zoo_dir() + "/cpu_default_roi.ckpt");
+  DetectorConfig c = trained->config();
+  c.roi_stages = 3;
+  Detector cascade(c, 1);
+  {
+    torch::NoGradGuard no_grad;
+    auto from_parameters = trained->impl().network->named_parameters(true);
+    auto from_buffers = trained->impl().network->named_buffers(true);
+    const auto source = [](std::string name) {  // roi_cascade.K.X <- roi_head.X
+      return name.rfind("roi_cascade.", 0) == 0 ? "roi_head" + name.substr(name.find('.', 12)) : name;
+    };
+    for (auto& p : cascade.impl().network->named_parameters(true)) p.value().copy_(from_parameters[source(p.key())]);
+    for (auto& b : cascade.impl().network->named_buffers(true)) b.value().copy_(from_buffers[source(b.key())]);
+  }
+  DetectOptions reference;
+  reference.reference = true;
+  size_t compared = 0, differ = 0;
+  int edge = 0;
+  for (const Frame& f : frames) {
+    const PointCloud points = crop_points(f.frame.points, f.frame.calib, f.frame.image_size, c);
+    const auto want = cascade.detect(points, nullptr, reference);
+    edge += expect_same_detections(want, cascade.detect(points), "cascade on " + f.name);
+    compared += want.size();
+    const auto single = trained->detect(points);
+    differ += single.size() != want.size() ||
+              !std::equal(single.begin(), single.end(), want.begin(),
+                          [](const Detection& a, const Detection& b) { return a.box.x == b.box.x; });
+  }
+  EXPECT_GT(compared, 20u);
+  EXPECT_LE(edge * 100, static_cast<int>(compared) * 2) << edge << " of " << compared << " boxes moved past 1e-4";
+  EXPECT_GE(differ, frames.size() / 2) << "the cascade's detections are not the single head's";
 }
 
 // Validation during training detects with weights that change between calls: the plan follows them.

@@ -272,23 +272,29 @@ DetectorConfig overfit_config(const std::string& name) {
   return c;
 }
 
-// The config trained on frame 000008 alone (six cars): a KITTI root in dir holding only that frame, linked from the
-// shared copy; returns the trained checkpoint.
-std::string train_on_frame_8(const DetectorConfig& c, const testing::TempDir& dir) {
+// The config trained on the given frames alone: a KITTI root in dir holding only them, linked from the shared copy;
+// returns the trained checkpoint.
+std::string train_on_frames(const DetectorConfig& c, const testing::TempDir& dir, const std::vector<std::string>& ids) {
   for (const char* sub : {"velodyne", "label_2", "calib", "image_2"}) {
     std::filesystem::create_directories(dir.file(std::string("kitti/training/") + sub));
   }
   const std::string src = testing::kitti_dir() + "/training/";
-  for (const auto& [sub, ext] : std::vector<std::pair<std::string, std::string>>{
-           {"velodyne", ".bin"}, {"label_2", ".txt"}, {"calib", ".txt"}, {"image_2", ".png"}}) {
-    std::filesystem::create_symlink(src + sub + "/000008" + ext, dir.file("kitti/training/" + sub + "/000008" + ext));
-  }
+  for (const std::string& id : ids)
+    for (const auto& [sub, ext] : std::vector<std::pair<std::string, std::string>>{
+             {"velodyne", ".bin"}, {"label_2", ".txt"}, {"calib", ".txt"}, {"image_2", ".png"}}) {
+      std::filesystem::create_symlink(src + sub + "/" + id + ext, dir.file("kitti/training/" + sub + "/" + id + ext));
+    }
   TrainOptions o;
   o.config = c;
   o.train = {{dir.file("kitti"), "all", 0}};
   o.out_dir = dir.file("run");
   o.checkpoint_minutes = 1000;
   return train_detector(o).checkpoint;
+}
+
+// Frame 000008 alone (six cars).
+std::string train_on_frame_8(const DetectorConfig& c, const testing::TempDir& dir) {
+  return train_on_frames(c, dir, {"000008"});
 }
 
 // Overfitting one real frame: a few hundred steps without augmentation recover its cars.
@@ -364,6 +370,46 @@ TEST(Learning, TwoStageOverfitsOneRealFrame) {
   const auto again = Detector::load(dir.file("again.ckpt"))->detect(points);
   ASSERT_EQ(again.size(), refined.size());
   for (size_t i = 0; i < again.size(); ++i) EXPECT_FLOAT_EQ(again[i].score, refined[i].score);
+}
+
+// A cascade of three RoI heads (issue 46) overfits two real frames: every car of both (50 points or more, in range)
+// found at 3D IoU 0.7 by the last stage's boxes, scored by the stages' mean confidence; saved and loaded, the
+// cascade answers the same.
+TEST(Learning, CascadeOverfitsTwoRealFrames) {
+  VOXELD_REQUIRE_KITTI();
+  set_compute_threads(2);
+  DetectorConfig c = overfit_config("cpu_default_roi");
+  c.roi_stages = 3;
+  c.batch_size = 2;
+  c.epochs = 200;
+  testing::TempDir dir;
+  const std::string checkpoint = train_on_frames(c, dir, {"000008", "000045"});
+  auto detector = Detector::load(checkpoint);
+  ASSERT_EQ(detector->config().roi_stages, 3);
+  const KittiIndex index = KittiIndex::open(dir.file("kitti"));
+  int cars = 0, recovered = 0;
+  double iou_sum = 0;
+  for (const char* id : {"000008", "000045"}) {
+    const KittiFrame frame = index.load(id);
+    const PointCloud points = crop_points(frame.points, frame.calib, frame.image_size, c);
+    const auto dets = detector->detect(points);
+    for (const GroundTruth& g : ground_truth_of(frame.labels, *frame.calib, c)) {
+      if (g.class_index != 0 || count_points_in_box(g.box, frame.points) < 50) continue;
+      if (g.box.x > c.point_range[3] || std::abs(g.box.y) > c.point_range[4]) continue;
+      ++cars;
+      double best = 0;
+      for (const Detection& d : dets) best = std::max(best, iou_3d(d.box, g.box));
+      recovered += best > 0.7;
+      iou_sum += best;
+    }
+    detector->save(dir.file("again.ckpt"), {});
+    const auto again = Detector::load(dir.file("again.ckpt"))->detect(points);
+    ASSERT_EQ(again.size(), dets.size());
+    for (size_t i = 0; i < again.size(); ++i) EXPECT_FLOAT_EQ(again[i].score, dets[i].score);
+  }
+  ASSERT_GE(cars, 6);
+  std::printf("cascade overfit: %d of %d cars at 3D IoU 0.7, mean best IoU %.3f\n", recovered, cars, iou_sum / cars);
+  EXPECT_EQ(recovered, cars);
 }
 
 }  // namespace

@@ -56,6 +56,33 @@ TEST(RoiTargets, ConfidenceIsTheIouRampBetweenTheThresholds) {
   EXPECT_DOUBLE_EQ(iou_guided_confidence(0.9, 0.25, 0.75), 1.0);
 }
 
+// A cascade's later stage: every given RoI gets its target, none drawn, at that stage's own threshold; a RoI on an
+// ignored box is left out unless it is foreground.
+TEST(RoiTargets, ACascadeStageTargetsEveryRoiAtItsOwnThreshold) {
+  const std::vector<Box3D> gt = {box(10, 0, 0.1)}, ignored = {box(30, 4, 0)};
+  Box3D close = gt[0], off = gt[0];
+  close.x += 0.15;  // 3D IoU 0.93
+  off.x += 0.9;     // 3D IoU in (0.55, 0.65): foreground at 0.55, not at 0.65
+  const std::vector<Box3D> rois = {close, off, box(40, -5, 0), ignored[0]};
+  RoiSampling p;
+  p.reg_fg_iou = 0.65;
+  const auto targets = roi_targets_of(rois, gt, p, ignored);
+  ASSERT_EQ(targets.size(), 3u);  // the RoI on the ignored box is left out
+  EXPECT_TRUE(targets[0].regress);
+  EXPECT_NEAR(targets[0].iou, iou_3d(close, gt[0]), 1e-12);
+  EXPECT_NEAR(decode_roi_residual(close, targets[0].residual).x, gt[0].x, 1e-4);
+  EXPECT_GT(targets[1].iou, 0.55);
+  EXPECT_LT(targets[1].iou, 0.65);
+  EXPECT_FALSE(targets[1].regress);
+  EXPECT_DOUBLE_EQ(targets[1].confidence, iou_guided_confidence(targets[1].iou, 0.25, 0.75));
+  EXPECT_EQ(targets[2].iou, 0.0);
+  EXPECT_EQ(targets[2].confidence, 0.0);
+  p.reg_fg_iou = 0.55;
+  EXPECT_TRUE(roi_targets_of(rois, gt, p, ignored)[1].regress);
+  EXPECT_TRUE(roi_targets_of({}, gt, p).empty());
+  EXPECT_EQ(roi_targets_of(rois, {}, p).size(), 4u);  // no ground truth: all background
+}
+
 TEST(RoiTargets, TheSampleHasItsForegroundAndHardBackgroundShares) {
   const std::vector<Box3D> gt = {box(10, 0, 0.1), box(25, 5, 1.2)};
   sim::Rng rng(7);

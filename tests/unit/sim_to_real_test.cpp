@@ -357,10 +357,10 @@ TEST(FarPlacement, NearRealCarsMovedFarHaveTheDensityOfRealFarCars) {
   }
   // Within a factor 1.25 of the real far cars' medians; the rays' spreading alone leaves more than twice as many.
   const double at_35 = median(moved_35), at_45 = median(moved_45), spread = median(spread_45);
-  std::printf("median points of %zu unoccluded real cars at 10-20 m moved to 35 m: %.0f (real at 30-40 m: %.0f of "
-              "%zu), to 45 m: %.0f (real at 40-50 m: %.0f of %zu; the rays' spreading alone: %.0f)\n",
-              cars.near.objects.size(), at_35, real_35, cars.at_30_40.size(), at_45, real_45, cars.at_40_50.size(),
-              spread);
+  std::printf(
+      "median points of %zu unoccluded real cars at 10-20 m moved to 35 m: %.0f (real at 30-40 m: %.0f of "
+      "%zu), to 45 m: %.0f (real at 40-50 m: %.0f of %zu; the rays' spreading alone: %.0f)\n",
+      cars.near.objects.size(), at_35, real_35, cars.at_30_40.size(), at_45, real_45, cars.at_40_50.size(), spread);
   EXPECT_GT(at_35, real_35 / 1.25) << at_35 << " moved against " << real_35 << " real at 30-40 m";
   EXPECT_LT(at_35, real_35 * 1.25) << at_35 << " moved against " << real_35 << " real at 30-40 m";
   EXPECT_GT(at_45, real_45 / 1.25) << at_45 << " moved against " << real_45 << " real at 40-50 m";

@@ -199,7 +199,7 @@ StepGradients step_gradients(Detector& detector, const RealBatch& batch, bool fu
   Losses l = compute_losses(impl.config, out.head, make_target_batch(targets).to(torch::kCPU, type));
   if (!first_stage_only && impl.config.roi_head) {
     if (rois.empty()) rois = sample_rois(impl.config, impl.anchors, out, class_boxes(batch.gt), rngs);
-    l.total = l.total + second_stage_losses(*net, out, rois).total;
+    l.total = l.total + second_stage_losses(*net, out, rois, class_boxes(batch.gt)).total;
   }
   l.total.backward();
   StepGradients s;
@@ -310,6 +310,27 @@ TEST(TrainKernels, DenseMiddleGradientsOnRealFramesEqualTheReference) {
   const RealBatch batch = real_batch(c);
   expect_same_gradients(detector, batch, false, "cpu_default_roi with the Conv3D middle, both stages");
   expect_same_gradients(detector, batch, true, "cpu_default_roi with the Conv3D middle, first stage alone");
+}
+
+// A cascade of three RoI heads (issue 46): every stage's gradients, in float64 as the served model's, through the
+// fused path equal the reference's; the later stages train on the boxes the stage before refined, so their RoIs
+// follow from the first stage's.
+TEST(TrainKernels, CascadeGradientsOnRealFramesEqualTheReference) {
+  VOXELD_REQUIRE_KITTI();
+  set_compute_threads(2);
+  DetectorConfig c = load_config("cpu_default_roi");
+  c.roi_stages = 3;
+  torch::manual_seed(7);
+  Detector detector(c, 7);
+  ASSERT_EQ(detector.impl().network->roi_stage_count(), 3u);
+  detector.impl().network->to(torch::kFloat64);
+  const RealBatch batch = real_batch(c);
+  std::vector<std::vector<RoiTarget>> rois;
+  const StepGradients reference = step_gradients(detector, batch, false, false, rois);
+  size_t cascade = 0;
+  for (const auto& g : reference.gradients) cascade += g.first.rfind("roi_cascade.", 0) == 0;
+  EXPECT_GE(cascade, 2u * 10);  // both later stages' point MLPs, shared layers and outputs have gradients
+  expect_same_gradients(detector, batch, false, "cpu_default_roi with 3 RoI stages, float64");
 }
 
 // The first 11 steps of the 50-step run, reference and fused path from the same start (support/train_checks.h);
