@@ -148,7 +148,9 @@ std::unique_ptr<Detector> Detector::load_verified(const std::string& path, const
   if (!sibling.empty()) {
     // The first model from the file beside this one (checked by first_member_file).
     detector = load_verified(sibling, first, nullptr);
-    if (detector->ensemble_size() != 1 || format_config(detector->config()) != tensor_string(config_text))
+    // Compared as configs, not as text: a config written before a key existed reads with that key's default.
+    if (detector->ensemble_size() != 1 ||
+        format_config(detector->config()) != format_config(parse_config(tensor_string(config_text), path)))
       throw invalid_input(path + ": its first model " + sibling + " is not the model it names");
   } else {
     detector = read_model("", config_text);
