@@ -180,10 +180,20 @@ void augment(Sample& s, const DetectorConfig& c, const GtDatabase* db, sim::Rng&
       const size_t k = db->by_class.size() > 1 ? static_cast<size_t>(rng.next() % db->by_class.size()) : 0;
       const std::vector<size_t>& of_class = db->by_class[k];
       const auto& e = db->entries[of_class[static_cast<size_t>(rng.next() % of_class.size())]];
-      const double range = std::hypot(e.box.x, e.box.y), far_range = sim::draw_far_range(range, far, rng);
+      // Moved farther only where the scene's ground is known: stood on it there (as the bank's objects are, within
+      // 0.6 m of where it stood) and clear of the scene's above-ground points, not cut into a wall or a tree.
+      const double range = std::hypot(e.box.x, e.box.y);
+      const double far_range = s.ground ? sim::draw_far_range(range, far, rng) : range;
       if (far_range > range) {
         sim::PlacedObject o = sim::move_to_range({"", e.box, e.points, 0}, far_range, far.density_exponent, rng);
-        if (o.points.rows() < c.aug_gt_min_points || collides(o.box, s.gt, s.gt.size())) continue;
+        if (!s.ground->observed(o.box.x, o.box.y)) continue;
+        const double dz = s.ground->height(o.box.x, o.box.y) - (o.box.z - o.box.dz / 2);
+        if (std::abs(dz) > 0.6) continue;
+        o.box.z += dz;
+        o.points.col(2).array() += static_cast<float>(dz);
+        if (o.points.rows() < c.aug_gt_min_points || collides(o.box, s.gt, s.gt.size()) ||
+            sim::above_ground_points_in(s.points, *s.ground, o.box, 0.2) > 3)
+          continue;
         s.gt.push_back({o.box, e.class_index});
         moved.emplace_back(s.gt.size() - 1, std::move(o));
         continue;

@@ -415,11 +415,22 @@ TEST(FarPlacement, GroundTruthSamplingMovesEntriesFarAndLabelsOnlyWhatStaysVisib
   db.entries.push_back({car.box, 0, car.points});
   db.by_class = {{0}};
   std::vector<float> v;
+  for (double x = 2; x < 60; x += 0.25)
+    for (double y = -8; y <= 8; y += 0.25) v.insert(v.end(), {float(x), float(y), float(kGroundZ), 0.3f});
   for (double y = -2; y <= 2; y += 0.05)
-    for (double z = kGroundZ; z < 1.0; z += 0.05) v.insert(v.end(), {25.0f, float(y), float(z), 0.5f});
+    for (double z = kGroundZ + 0.3; z < 1.0; z += 0.05) v.insert(v.end(), {25.0f, float(y), float(z), 0.5f});
   Sample s;
   s.points = Eigen::Map<const PointCloud>(v.data(), static_cast<Eigen::Index>(v.size() / 4), 4);
-  int labelled = 0;
+  // Without the scene's ground nothing is moved: the entry is pasted where it was.
+  {
+    Sample a = s;
+    sim::Rng rng(1);
+    augment(a, c, &db, rng);
+    ASSERT_EQ(a.gt.size(), 1u);
+    EXPECT_EQ(a.gt[0].box.x, car.box.x);
+  }
+  s.ground = sim::GroundEstimate::fit(s.points);
+  int labelled = 0, moved = 0;
   for (uint64_t seed = 0; seed < 10; ++seed) {
     Sample a = s;
     sim::Rng rng(seed);
@@ -429,6 +440,8 @@ TEST(FarPlacement, GroundTruthSamplingMovesEntriesFarAndLabelsOnlyWhatStaysVisib
       const double r = std::hypot(g.box.x, g.box.y);
       EXPECT_GE(r, 12.2);
       EXPECT_LT(r, 25) << "moved behind the wall, it is hidden and unlabelled";
+      EXPECT_NEAR(bottom_of(g.box), kGroundZ, 0.05);  // stood on the ground
+      moved += r > 12.5;
       EXPECT_GE(count_points_in_box(g.box, a.points), c.aug_gt_min_points);
       // Every point of it is on a ray that misses the labelled objects nearer on the same line (over whose tops
       // the sensor, 1.73 m above the road, sees a farther one's upper rows).
@@ -443,6 +456,7 @@ TEST(FarPlacement, GroundTruthSamplingMovesEntriesFarAndLabelsOnlyWhatStaysVisib
     }
   }
   EXPECT_GE(labelled, 3);
+  EXPECT_GE(moved, 2);
 }
 
 TEST(IgnoredRegions, MakeAnchorsNeitherPositiveNorNegative) {
