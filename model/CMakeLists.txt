@@ -5,6 +5,7 @@ add_library(voxeld_model STATIC
   common/text.cpp
   detector/config.cpp
   detector/results.cpp
+  detector/roi_point_features.cpp
   detector/roi_targets.cpp
   detector/sample.cpp
   detector/surround.cpp

@@ -439,6 +439,7 @@ void DetectorConfig::validate() const {
   require(aug_far_density_exponent >= 2 && aug_far_density_exponent <= 6, "aug_far_density_exponent",
           "must be in [2, 6] (2: the rays' spreading alone)");
   require(roi_stages == 1 || roi_head, "roi_stages", "a cascade of RoI heads needs roi_head = true");
+  require(!roi_point_features || roi_head, "roi_point_features", "needs roi_head = true");
   require(score_threshold >= 0 && score_threshold < 1, "score_threshold", "must be in [0, 1)");
   require(nms_iou > 0 && nms_iou <= 1, "nms_iou", "must be in (0, 1]");
   require(nms_pre >= 1 && nms_post >= 1, "nms_pre/nms_post", "must be positive");
@@ -551,6 +552,8 @@ DetectorConfig parse_config(const std::string& content, const std::string& sourc
       c.roi_hard_bg_iou = num();
     else if (key == "roi_stages")
       c.roi_stages = integer();
+    else if (key == "roi_point_features")
+      c.roi_point_features = parse_bool(value, source, line_no, key);
     else if (key == "roi_stage_fg_iou")
       c.roi_stage_fg_iou = nums();
     else if (key == "roi_loss_weights") {
@@ -761,6 +764,7 @@ std::string format_config(const DetectorConfig& c) {
   line("roi_confidence_iou", join(as_doubles(c.roi_confidence_iou)));
   line("roi_hard_bg_iou", num(c.roi_hard_bg_iou));
   line("roi_stages", num(c.roi_stages));
+  line("roi_point_features", c.roi_point_features ? "true" : "false");
   line("roi_stage_fg_iou", join(c.roi_stage_fg_iou));
   line("roi_loss_weights", join({c.weight_roi_confidence, c.weight_roi_regression, c.weight_roi_corner}));
   auto proposals = [&](const DetectorConfig::Proposals& p) {

@@ -117,6 +117,9 @@ struct DetectorConfig {
   // roi_stage_fg_iou[k - 1]); detections take the last stage's boxes and the mean of the stages' confidences.
   int roi_stages = 1;
   std::vector<double> roi_stage_fg_iou = {0.65, 0.75};
+  // Point-level geometry (detector/roi_point_features.h): each RoI grid cell's point count and mean offset from its
+  // centre, beside the pooled voxel features at the RoI head's shared layers.
+  bool roi_point_features = false;
   double weight_roi_confidence = 1.0, weight_roi_regression = 1.0, weight_roi_corner = 0.0;  // corner: Voxel R-CNN's
   // Proposals for the second stage: the dense head's boxes, the `pre` best, rotated NMS, the `post` best kept.
   struct Proposals {

@@ -56,6 +56,7 @@ VoxelNetImpl::VoxelNetImpl(const DetectorConfig& c, int a) : config(c) {
     o.mlp = c.roi_mlp;
     o.fc = c.roi_fc;
     o.dropout = c.roi_dropout;
+    o.point_features = c.roi_point_features;
     roi_head = register_module("roi_head", RoiHead(roi_levels_of(c), o));
     if (c.roi_stages > 1) {
       roi_cascade = torch::nn::ModuleList();
@@ -89,7 +90,10 @@ void VoxelNetImpl::set_fused_training(bool on) {
 RoiHeadOutput VoxelNetImpl::second_stage(const FirstStageOutput& first, const torch::Tensor& rois,
                                          const torch::Tensor& roi_batch, size_t stage) {
   if (!roi_head) throw invalid_input("second stage: the config has no roi_head");
-  return roi_stage(stage).forward(first.levels, rois, roi_batch);
+  const torch::Tensor points = config.roi_point_features
+                                   ? roi_point_feature_tensor(first.points, rois, roi_batch, config.roi_grid)
+                                   : torch::Tensor();
+  return roi_stage(stage).forward(first.levels, rois, roi_batch, points);
 }
 
 FirstStageOutput VoxelNetImpl::forward(const VoxelBatch& batch, std::array<double, 4>* ms) {
@@ -101,6 +105,19 @@ FirstStageOutput VoxelNetImpl::forward(const VoxelBatch& batch, std::array<doubl
        },
        [&](const BevMap& bev) { return backbone_2d(bev); }, [&](const Backbone2dOutput& f) { return dense_head(f); }});
 }
+
+namespace {
+
+// The real points of a voxel batch as (P, 4) float32 CPU rows [frame, x, y, z].
+torch::Tensor voxel_points(const VoxelBatch& batch) {
+  torch::NoGradGuard no_grad;
+  const auto mask = batch.mask.squeeze(2).to(torch::kCPU) > 0;                                    // (V, T)
+  const auto xyz = batch.features.narrow(2, 0, 3).to(torch::kCPU, torch::kFloat32);               // (V, T, 3)
+  const auto frame = batch.coords.select(1, 0).to(torch::kFloat32).unsqueeze(1).expand_as(mask);  // (V, T)
+  return torch::cat({frame.unsqueeze(2), xyz}, 2).index({mask});                                  // (P, 4)
+}
+
+}  // namespace
 
 FirstStageOutput VoxelNetImpl::forward_with(const VoxelBatch& batch, std::array<double, 4>* ms, const Stages& stages) {
   auto t = std::chrono::steady_clock::now();
@@ -126,6 +143,7 @@ FirstStageOutput VoxelNetImpl::forward_with(const VoxelBatch& batch, std::array<
     if (config.roi_head) {
       for (int l : config.roi_levels) result.levels.push_back(volume.levels.at(static_cast<size_t>(l - 1)));
     }
+    if (config.roi_point_features) result.points = voxel_points(batch);
     if (ms) (*ms)[1] = ms_since(t);
   }
   t = std::chrono::steady_clock::now();

@@ -245,6 +245,8 @@ RoiHeadOutput InferencePlan::second_stage(const FirstStageOutput& first, const t
     roi_pool_fused(level, rois, roi_batch, head.pool_params(l), point_mlp, pooled, static_cast<int64_t>(l) * width);
   }
   torch::Tensor h = pooled.reshape({r, -1});  // (R, G^3 * L * mlp), as RoiHeadImpl::forward concatenates
+  if (head.options.point_features)
+    h = torch::cat({h, roi_point_feature_tensor(first.points, rois, roi_batch, head.options.grid)}, 1);
   for (const Affine& layer : stage.shared) h = torch::addmm(layer.bias, h, layer.weight.t()).relu_();
   return {torch::addmm(stage.confidence.bias, h, stage.confidence.weight.t()).squeeze(1),
           torch::addmm(stage.residual.bias, h, stage.residual.weight.t())};

@@ -5,6 +5,7 @@
 #include <ATen/record_function.h>
 
 #include "common/error.h"
+#include "detector/roi_point_features.h"
 #include "net/train_kernels.h"
 
 namespace voxeld::net {
@@ -19,7 +20,8 @@ RoiHeadImpl::RoiHeadImpl(const std::vector<RoiLevel>& levels, const RoiHeadOptio
   }
   register_module("mlps", mlps);
   const int64_t points = static_cast<int64_t>(o.grid) * o.grid * o.grid;
-  int64_t in = points * o.mlp * static_cast<int64_t>(levels.size());
+  int64_t in =
+      points * o.mlp * static_cast<int64_t>(levels.size()) + (o.point_features ? points * kRoiPointFeatures : 0);
   shared = torch::nn::Sequential();
   for (int width : o.fc) {
     shared->push_back(torch::nn::Linear(torch::nn::LinearOptions(in, width).bias(false)));
@@ -34,7 +36,10 @@ RoiHeadImpl::RoiHeadImpl(const std::vector<RoiLevel>& levels, const RoiHeadOptio
 }
 
 RoiHeadOutput RoiHeadImpl::forward(const std::vector<SparseVolume>& levels, const torch::Tensor& rois,
-                                   const torch::Tensor& roi_batch) {
+                                   const torch::Tensor& roi_batch, const torch::Tensor& point_features) {
+  if (options.point_features != point_features.defined())
+    throw invalid_input(std::string("RoI head: built ") + (options.point_features ? "with" : "without") +
+                        " point features, given " + (point_features.defined() ? "some" : "none"));
   if (levels.size() != level_info.size())
     throw invalid_input("RoI head: " + std::to_string(levels.size()) + " levels given, built for " +
                         std::to_string(level_info.size()));
@@ -60,7 +65,8 @@ RoiHeadOutput RoiHeadImpl::forward(const std::vector<SparseVolume>& levels, cons
     pooled.push_back(roi_pool(
         levels[l], q, p, [&](const torch::Tensor& x) { return mlp->forward(x); }, r));  // (R, G^3, mlp)
   }
-  const auto features = torch::cat(pooled, 2).reshape({r, -1});  // (R, G^3 * mlp * levels)
+  auto features = torch::cat(pooled, 2).reshape({r, -1});  // (R, G^3 * mlp * levels)
+  if (point_features.defined()) features = torch::cat({features, point_features.to(features.options())}, 1);
   RECORD_FUNCTION("voxeld::roi_shared", c10::ArrayRef<c10::IValue>{});
   const auto h = shared->forward(features);
   return {confidence(h).squeeze(1), residual(h)};
@@ -75,6 +81,23 @@ RoiPoolParams RoiHeadImpl::pool_params(size_t l) const {
   p.voxel_size = level_info[l].voxel_size;
   p.origin = level_info[l].origin;
   return p;
+}
+
+torch::Tensor roi_point_feature_tensor(const torch::Tensor& points, const torch::Tensor& rois,
+                                       const torch::Tensor& roi_batch, int grid) {
+  const auto p = points.to(torch::kCPU, torch::kFloat32).contiguous();  // (P, 4)
+  const auto b = rois.to(torch::kCPU, torch::kFloat64).contiguous();    // (R, 7)
+  const auto f = roi_batch.to(torch::kCPU, torch::kInt64).contiguous();
+  const int64_t r = b.size(0);
+  std::vector<Box3D> boxes(static_cast<size_t>(r));
+  const double* v = b.data_ptr<double>();
+  for (int64_t i = 0; i < r; ++i)
+    boxes[static_cast<size_t>(i)] = {v[i * 7],     v[i * 7 + 1], v[i * 7 + 2], v[i * 7 + 3],
+                                     v[i * 7 + 4], v[i * 7 + 5], v[i * 7 + 6]};
+  const std::vector<int64_t> frames(f.data_ptr<int64_t>(), f.data_ptr<int64_t>() + r);
+  std::vector<float> features = roi_point_features(p.data_ptr<float>(), p.size(0), boxes, frames, grid);
+  const int64_t width = static_cast<int64_t>(grid) * grid * grid * kRoiPointFeatures;
+  return torch::from_blob(features.data(), {r, width}, torch::kFloat32).clone();
 }
 
 torch::Tensor roi_tensor(const std::vector<RoiTarget>& targets) {

@@ -27,6 +27,7 @@ struct RoiHeadOptions {
   int mlp = 32;  // the shared per-neighbour MLP's width at each level
   std::vector<int> fc = {256, 256};
   double dropout = 0.3;
+  bool point_features = false;  // roi_point_features: G^3 x 4 more inputs to the shared layers
 };
 
 struct RoiHeadOutput {
@@ -37,9 +38,9 @@ struct RoiHeadOutput {
 struct RoiHeadImpl : torch::nn::Module {
   RoiHeadImpl(const std::vector<RoiLevel>& levels, const RoiHeadOptions& options);
   // levels: the backbone's sparse volumes, as many as given to the constructor; rois (R, 7) [x, y, z, dx, dy, dz,
-  // heading]; roi_batch (R,) int64.
+  // heading]; roi_batch (R,) int64; point_features (R, G^3 x 4), roi_point_feature_tensor's, with point_features.
   RoiHeadOutput forward(const std::vector<SparseVolume>& levels, const torch::Tensor& rois,
-                        const torch::Tensor& roi_batch);
+                        const torch::Tensor& roi_batch, const torch::Tensor& point_features = {});
   RoiPoolParams pool_params(size_t level) const;  // the pooling settings of one level
   std::vector<RoiLevel> level_info;
   RoiHeadOptions options;
@@ -64,6 +65,11 @@ struct RoiLossCounts {
 };
 RoiLosses roi_losses(const RoiHeadOutput& out, const std::vector<RoiTarget>& targets, double weight_confidence = 1,
                      double weight_regression = 1, double weight_corner = 0, const RoiLossCounts* counts = nullptr);
+
+// detector/roi_point_features.h's features of the RoIs as a (R, G^3 x 4) float32 CPU tensor: points (P, 4)
+// [frame, x, y, z] (FirstStageOutput::points), rois (R, 7), roi_batch (R,) int64.
+torch::Tensor roi_point_feature_tensor(const torch::Tensor& points, const torch::Tensor& rois,
+                                       const torch::Tensor& roi_batch, int grid);
 
 // RoIs as a (R, 7) float tensor.
 torch::Tensor roi_tensor(const std::vector<RoiTarget>& targets);

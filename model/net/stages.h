@@ -164,6 +164,7 @@ TORCH_MODULE(DenseHead);
 struct FirstStageOutput {
   HeadOutput head;
   std::vector<SparseVolume> levels;  // the 3D levels the RoI head pools from (roi_head = true), else empty
+  torch::Tensor points;              // (P, 4) float32 CPU [frame, x, y, z] of the voxels' points, roi_point_features
 };
 
 // The whole network: the first stage, and the RoI head where the config has one (run by second_stage).

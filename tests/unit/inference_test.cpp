@@ -165,6 +165,32 @@ TEST(Inference, TheCascadesStagesRunInThePlanAsInTheModules) {
   EXPECT_GE(differ, frames.size() / 2) << "the cascade's detections are not the single head's";
 }
 
+// Point-level features in the RoI head (issue 46): the plan detects what the modules do, and the features reach the
+// head (the same weights without them are refused, and give other scores).
+TEST(Inference, PointFeaturesRunInThePlanAsInTheModules) {
+  set_compute_threads(2);
+  std::vector<Frame> frames = real_mix_frames();
+  if (frames.empty()) GTEST_SKIP() << "no ../shared/kitti or ../shared/kitti_extra: the real frames are absent";
+  frames.resize(std::min<size_t>(frames.size(), 3));
+  DetectorConfig c = load_config("cpu_default_roi");
+  c.roi_point_features = true;
+  c.score_threshold = 0.0;  // random weights: every refined proposal, so there is something to compare
+  torch::manual_seed(3);
+  Detector detector(c, 3);
+  DetectOptions reference;
+  reference.reference = true;
+  size_t compared = 0;
+  int edge = 0;
+  for (const Frame& f : frames) {
+    const PointCloud points = crop_points(f.frame.points, f.frame.calib, f.frame.image_size, c);
+    const auto want = detector.detect(points, nullptr, reference);
+    edge += expect_same_detections(want, detector.detect(points), "point features on " + f.name);
+    compared += want.size();
+  }
+  EXPECT_GT(compared, 30u);
+  EXPECT_LE(edge * 100, static_cast<int>(compared) * 2) << edge << " of " << compared << " boxes moved past 1e-4";
+}
+
 // Validation during training detects with weights that change between calls: the plan follows them.
 TEST(Inference, ThePlanFollowsWeightsThatChange) {
   set_compute_threads(2);

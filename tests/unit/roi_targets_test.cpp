@@ -9,6 +9,7 @@
 #include <set>
 
 #include "common/error.h"
+#include "detector/roi_point_features.h"
 #include "geometry/iou.h"
 #include "support/box_support.h"
 #include "support/test_support.h"
@@ -58,6 +59,47 @@ TEST(RoiTargets, ConfidenceIsTheIouRampBetweenTheThresholds) {
 
 // A cascade's later stage: every given RoI gets its target, none drawn, at that stage's own threshold; a RoI on an
 // ignored box is left out unless it is foreground.
+// Point-level geometry of a RoI (issue 46): each grid cell's log(1 + count) and its points' mean offset from the
+// cell's centre in cell sizes, in the RoI's own frame; other frames' points and points outside count for nothing.
+TEST(RoiPointFeatures, EachCellHoldsItsPointsCountAndMeanOffset) {
+  const int grid = 2;                                // cells 2 x 0.8 x 0.78 m of a 4 x 1.6 x 1.56 box
+  Box3D roi = box(10, 0, M_PI / 2, 4.0, 1.6, 1.56);  // turned: its x axis is the LiDAR frame's y
+  // (frame, x, y, z): two points in the cell at the RoI's (+x, +y, +z) corner, one in its (-x, -y, -z) one, one in
+  // another frame there, one outside the box.
+  const std::vector<float> points = {
+      0, 9.7f,  1.5f,  -0.3f,  // local (1.5, 0.3, 0.5): cell (1, 1, 1), centre (1.0, 0.4, 0.39)
+      0, 9.7f,  0.5f,  -0.3f,  // local (0.5, 0.3, 0.5): cell (1, 1, 1)
+      0, 10.2f, -1.0f, -1.3f,  // local (-1.0, -0.2, -0.5): cell (0, 0, 0), centre (-1.0, -0.4, -0.39)
+      1, 9.7f,  1.5f,  -0.3f,  // another frame
+      0, 12.0f, 0.0f,  -0.8f,  // local (0, -2, 0): outside
+  };
+  const std::vector<float> f = roi_point_features(points.data(), 5, {roi}, {0}, grid);
+  ASSERT_EQ(f.size(), static_cast<size_t>(8 * kRoiPointFeatures));
+  const auto cell = [&](int ix, int iy, int iz) { return &f[static_cast<size_t>(((ix * grid + iy) * grid + iz) * 4)]; };
+  const float* far_corner = cell(1, 1, 1);
+  EXPECT_NEAR(far_corner[0], std::log1p(2.0), 1e-6);
+  EXPECT_NEAR(far_corner[1], ((1.5 - 1.0) + (0.5 - 1.0)) / 2 / 2.0, 1e-5);  // mean offset 0 along x
+  EXPECT_NEAR(far_corner[2], (0.3 - 0.4) / 0.8, 1e-5);
+  EXPECT_NEAR(far_corner[3], (0.5 - 0.39) / 0.78, 1e-5);
+  const float* near_corner = cell(0, 0, 0);
+  EXPECT_NEAR(near_corner[0], std::log1p(1.0), 1e-6);
+  EXPECT_NEAR(near_corner[1], 0.0, 1e-5);
+  EXPECT_NEAR(near_corner[2], (-0.2 + 0.4) / 0.8, 1e-5);
+  EXPECT_NEAR(near_corner[3], (-0.5 + 0.39) / 0.78, 1e-5);
+  float others = 0;
+  for (int ix = 0; ix < 2; ++ix)
+    for (int iy = 0; iy < 2; ++iy)
+      for (int iz = 0; iz < 2; ++iz)
+        if ((ix + iy + iz) % 3 != 0)
+          for (int k = 0; k < 4; ++k) others += std::abs(cell(ix, iy, iz)[k]);
+  EXPECT_EQ(others, 0.0f);  // the empty cells are zeros
+  // The same RoI in frame 1 sees only that frame's point; no RoIs, no features; a bad grid is refused.
+  EXPECT_NEAR(roi_point_features(points.data(), 5, {roi}, {1}, grid)[static_cast<size_t>(7 * 4)], std::log1p(1.0),
+              1e-6);
+  EXPECT_TRUE(roi_point_features(points.data(), 5, {}, {}, grid).empty());
+  EXPECT_THROW(roi_point_features(points.data(), 5, {roi}, {0}, 0), Error);
+}
+
 TEST(RoiTargets, ACascadeStageTargetsEveryRoiAtItsOwnThreshold) {
   const std::vector<Box3D> gt = {box(10, 0, 0.1)}, ignored = {box(30, 4, 0)};
   Box3D close = gt[0], off = gt[0];

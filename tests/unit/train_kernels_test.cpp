@@ -312,14 +312,15 @@ TEST(TrainKernels, DenseMiddleGradientsOnRealFramesEqualTheReference) {
   expect_same_gradients(detector, batch, true, "cpu_default_roi with the Conv3D middle, first stage alone");
 }
 
-// A cascade of three RoI heads (issue 46): every stage's gradients, in float64 as the served model's, through the
-// fused path equal the reference's; the later stages train on the boxes the stage before refined, so their RoIs
-// follow from the first stage's.
-TEST(TrainKernels, CascadeGradientsOnRealFramesEqualTheReference) {
+// A cascade of three RoI heads with point-level features (issue 46): every stage's gradients, in float64 as the
+// served model's, through the fused path equal the reference's; the later stages train on the boxes the stage
+// before refined, so their RoIs follow from the first stage's.
+TEST(TrainKernels, CascadeAndPointFeatureGradientsOnRealFramesEqualTheReference) {
   VOXELD_REQUIRE_KITTI();
   set_compute_threads(2);
   DetectorConfig c = load_config("cpu_default_roi");
   c.roi_stages = 3;
+  c.roi_point_features = true;
   torch::manual_seed(7);
   Detector detector(c, 7);
   ASSERT_EQ(detector.impl().network->roi_stage_count(), 3u);
@@ -330,7 +331,7 @@ TEST(TrainKernels, CascadeGradientsOnRealFramesEqualTheReference) {
   size_t cascade = 0;
   for (const auto& g : reference.gradients) cascade += g.first.rfind("roi_cascade.", 0) == 0;
   EXPECT_GE(cascade, 2u * 10);  // both later stages' point MLPs, shared layers and outputs have gradients
-  expect_same_gradients(detector, batch, false, "cpu_default_roi with 3 RoI stages, float64");
+  expect_same_gradients(detector, batch, false, "cpu_default_roi with 3 RoI stages and point features, float64");
 }
 
 // The first 11 steps of the 50-step run, reference and fused path from the same start (support/train_checks.h);
