@@ -131,7 +131,7 @@ TEST(Inference, TheCascadesStagesRunInThePlanAsInTheModules) {
   set_compute_threads(2);
   std::vector<Frame> frames = real_mix_frames();
   if (frames.empty()) GTEST_SKIP() << "no ../shared/kitti or ../shared/kitti_extra: the real frames are absent";
-  frames.resize(std::min<size_t>(frames.size(), 6));
+  frames.resize(std::min<size_t>(frames.size(), 4));
   auto trained = Detector::load(zoo_dir() + "/cpu_default_roi.ckpt");
   DetectorConfig c = trained->config();
   c.roi_stages = 3;

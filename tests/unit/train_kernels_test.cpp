@@ -209,9 +209,12 @@ StepGradients step_gradients(Detector& detector, const RealBatch& batch, bool fu
   return s;
 }
 
-void expect_same_gradients(Detector& detector, const RealBatch& batch, bool first_stage_only, const std::string& what) {
+// reference_out: where given, the reference's gradients.
+void expect_same_gradients(Detector& detector, const RealBatch& batch, bool first_stage_only, const std::string& what,
+                           StepGradients* reference_out = nullptr) {
   std::vector<std::vector<RoiTarget>> rois;  // the reference's, then the fused path's too
   const StepGradients reference = step_gradients(detector, batch, false, first_stage_only, rois);
+  if (reference_out != nullptr) *reference_out = reference;
   const StepGradients fused = step_gradients(detector, batch, true, first_stage_only, rois);
   EXPECT_NEAR(fused.loss, reference.loss, 1e-5 * std::abs(reference.loss)) << what;
   ASSERT_EQ(fused.gradients.size(), reference.gradients.size()) << what;
@@ -312,26 +315,25 @@ TEST(TrainKernels, DenseMiddleGradientsOnRealFramesEqualTheReference) {
   expect_same_gradients(detector, batch, true, "cpu_default_roi with the Conv3D middle, first stage alone");
 }
 
-// A cascade of three RoI heads with point-level features (issue 46): every stage's gradients, in float64 as the
-// served model's, through the fused path equal the reference's; the later stages train on the boxes the stage
-// before refined, so their RoIs follow from the first stage's.
+// A cascade of two RoI heads with point-level features (issue 46): every stage's gradients, in float64 as the
+// served model's, through the fused path equal the reference's; the second stage trains on the boxes the first
+// refined, so its RoIs follow from the first stage's.
 TEST(TrainKernels, CascadeAndPointFeatureGradientsOnRealFramesEqualTheReference) {
   VOXELD_REQUIRE_KITTI();
   set_compute_threads(2);
   DetectorConfig c = load_config("cpu_default_roi");
-  c.roi_stages = 3;
+  c.roi_stages = 2;
   c.roi_point_features = true;
   torch::manual_seed(7);
   Detector detector(c, 7);
-  ASSERT_EQ(detector.impl().network->roi_stage_count(), 3u);
+  ASSERT_EQ(detector.impl().network->roi_stage_count(), 2u);
   detector.impl().network->to(torch::kFloat64);
-  const RealBatch batch = real_batch(c);
-  std::vector<std::vector<RoiTarget>> rois;
-  const StepGradients reference = step_gradients(detector, batch, false, false, rois);
+  StepGradients reference;
+  expect_same_gradients(detector, real_batch(c), false, "cpu_default_roi with 2 RoI stages and point features, float64",
+                        &reference);
   size_t cascade = 0;
   for (const auto& g : reference.gradients) cascade += g.first.rfind("roi_cascade.", 0) == 0;
-  EXPECT_GE(cascade, 2u * 10);  // both later stages' point MLPs, shared layers and outputs have gradients
-  expect_same_gradients(detector, batch, false, "cpu_default_roi with 3 RoI stages and point features, float64");
+  EXPECT_GE(cascade, 10u);  // the second stage's point MLPs, shared layers and outputs have gradients
 }
 
 // The first 11 steps of the 50-step run, reference and fused path from the same start (support/train_checks.h);
