@@ -55,6 +55,27 @@ Box3D decode_roi_residual(const Box3D& roi, const std::array<float, 7>& r) {
   return b;
 }
 
+namespace {
+
+// A RoI's target: its best ground-truth box (row `row` of iou, RoIs x ground truth), the confidence ramp, and the
+// residual where it is foreground.
+RoiTarget target_of(const Box3D& roi, const std::vector<Box3D>& gt, const Eigen::MatrixXd& iou, Eigen::Index row,
+                    const RoiSampling& p) {
+  RoiTarget t;
+  t.roi = roi;
+  if (!gt.empty()) {
+    Eigen::Index best = 0;
+    t.iou = iou.row(row).maxCoeff(&best);
+    t.gt = static_cast<int>(best);
+  }
+  t.confidence = iou_guided_confidence(t.iou, p.cls_bg_iou, p.cls_fg_iou);
+  t.regress = t.iou >= p.reg_fg_iou;
+  if (t.regress) t.residual = encode_roi_residual(t.roi, gt[static_cast<size_t>(t.gt)]);
+  return t;
+}
+
+}  // namespace
+
 std::vector<RoiTarget> sample_roi_targets(const std::vector<Box3D>& proposals, const std::vector<Box3D>& gt,
                                           const RoiSampling& p, sim::Rng& rng, const std::vector<Box3D>& ignored) {
   if (!(p.fg_fraction >= 0 && p.fg_fraction <= 1 && p.cls_bg_iou < p.cls_fg_iou && p.rois_per_frame > 0))
@@ -66,17 +87,8 @@ std::vector<RoiTarget> sample_roi_targets(const std::vector<Box3D>& proposals, c
   std::vector<RoiTarget> all(candidates.size());
   std::vector<size_t> fg, hard_bg, easy_bg;
   for (size_t i = 0; i < candidates.size(); ++i) {
-    RoiTarget& t = all[i];
-    t.roi = candidates[i];
-    if (!gt.empty()) {
-      Eigen::Index best = 0;
-      t.iou = iou.row(static_cast<Eigen::Index>(i)).maxCoeff(&best);
-      t.gt = static_cast<int>(best);
-    }
-    t.confidence = iou_guided_confidence(t.iou, p.cls_bg_iou, p.cls_fg_iou);
-    if (t.iou >= p.reg_fg_iou) {
-      t.regress = true;
-      t.residual = encode_roi_residual(t.roi, gt[static_cast<size_t>(t.gt)]);
+    const RoiTarget& t = all[i] = target_of(candidates[i], gt, iou, static_cast<Eigen::Index>(i), p);
+    if (t.regress) {
       fg.push_back(i);
     } else if (ignored.empty() || ignored_iou.row(static_cast<Eigen::Index>(i)).maxCoeff() < p.hard_bg_iou) {
       (t.iou >= p.hard_bg_iou ? hard_bg : easy_bg).push_back(i);
@@ -112,20 +124,9 @@ std::vector<RoiTarget> roi_targets_of(const std::vector<Box3D>& rois, const std:
       ignored.empty() || rois.empty() ? Eigen::MatrixXd() : iou_3d_matrix(rois, ignored);
   std::vector<RoiTarget> out;
   for (size_t i = 0; i < rois.size(); ++i) {
-    RoiTarget t;
-    t.roi = rois[i];
-    if (!gt.empty()) {
-      Eigen::Index best = 0;
-      t.iou = iou.row(static_cast<Eigen::Index>(i)).maxCoeff(&best);
-      t.gt = static_cast<int>(best);
-    }
-    t.confidence = iou_guided_confidence(t.iou, p.cls_bg_iou, p.cls_fg_iou);
-    t.regress = t.iou >= p.reg_fg_iou;
-    if (t.regress) {
-      t.residual = encode_roi_residual(t.roi, gt[static_cast<size_t>(t.gt)]);
-    } else if (!ignored.empty() && ignored_iou.row(static_cast<Eigen::Index>(i)).maxCoeff() >= p.hard_bg_iou) {
+    const RoiTarget t = target_of(rois[i], gt, iou, static_cast<Eigen::Index>(i), p);
+    if (!t.regress && !ignored.empty() && ignored_iou.row(static_cast<Eigen::Index>(i)).maxCoeff() >= p.hard_bg_iou)
       continue;  // on an uncertain object: neither a target nor background
-    }
     out.push_back(t);
   }
   return out;

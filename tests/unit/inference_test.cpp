@@ -125,6 +125,27 @@ TEST(Inference, FusedPlanDetectsWhatTheModulesDoOnRealFrames) {
   EXPECT_LE(edge * 100, static_cast<int>(compared)) << edge << " refined boxes of " << compared << " moved past 1e-4";
 }
 
+// The inference plan against the modules on real frames: the detections compared, at least `at_least` of them, at
+// most 2% of the boxes past 1e-4 (the RoI head's ball query ties); returns each frame's reference detections.
+std::vector<std::vector<Detection>> expect_plan_as_modules(Detector& detector, const std::vector<Frame>& frames,
+                                                           const std::string& what, size_t at_least) {
+  DetectOptions reference;
+  reference.reference = true;
+  std::vector<std::vector<Detection>> found;
+  size_t compared = 0;
+  int edge = 0;
+  for (const Frame& f : frames) {
+    const PointCloud points = crop_points(f.frame.points, f.frame.calib, f.frame.image_size, detector.config());
+    found.push_back(detector.detect(points, nullptr, reference));
+    edge += expect_same_detections(found.back(), detector.detect(points), what + " on " + f.name);
+    compared += found.back().size();
+  }
+  EXPECT_GE(compared, at_least) << what;
+  EXPECT_LE(edge * 100, static_cast<int>(compared) * 2)
+      << what << ": " << edge << " of " << compared << " boxes moved past 1e-4";
+  return found;
+}
+
 // A cascade of three RoI heads (issue 46), each stage with the served two-stage model's RoI head: the inference
 // plan runs every stage as the modules do, and the cascade's boxes are its own (three refinements, not one).
 TEST(Inference, TheCascadesStagesRunInThePlanAsInTheModules) {
@@ -146,27 +167,20 @@ TEST(Inference, TheCascadesStagesRunInThePlanAsInTheModules) {
     for (auto& p : cascade.impl().network->named_parameters(true)) p.value().copy_(from_parameters[source(p.key())]);
     for (auto& b : cascade.impl().network->named_buffers(true)) b.value().copy_(from_buffers[source(b.key())]);
   }
-  DetectOptions reference;
-  reference.reference = true;
-  size_t compared = 0, differ = 0;
-  int edge = 0;
-  for (const Frame& f : frames) {
-    const PointCloud points = crop_points(f.frame.points, f.frame.calib, f.frame.image_size, c);
-    const auto want = cascade.detect(points, nullptr, reference);
-    edge += expect_same_detections(want, cascade.detect(points), "cascade on " + f.name);
-    compared += want.size();
-    const auto single = trained->detect(points);
-    differ += single.size() != want.size() ||
-              !std::equal(single.begin(), single.end(), want.begin(),
+  const auto found = expect_plan_as_modules(cascade, frames, "cascade", 20);
+  size_t differ = 0;
+  for (size_t i = 0; i < frames.size(); ++i) {
+    const Frame& f = frames[i];
+    const auto single = trained->detect(crop_points(f.frame.points, f.frame.calib, f.frame.image_size, c));
+    differ += single.size() != found[i].size() ||
+              !std::equal(single.begin(), single.end(), found[i].begin(),
                           [](const Detection& a, const Detection& b) { return a.box.x == b.box.x; });
   }
-  EXPECT_GT(compared, 20u);
-  EXPECT_LE(edge * 100, static_cast<int>(compared) * 2) << edge << " of " << compared << " boxes moved past 1e-4";
   EXPECT_GE(differ, frames.size() / 2) << "the cascade's detections are not the single head's";
 }
 
-// Point-level features in the RoI head (issue 46): the plan detects what the modules do, and the features reach the
-// head (the same weights without them are refused, and give other scores).
+// Point-level features in the RoI head (issue 46): the plan, which takes the same feature tensor, detects what the
+// modules do.
 TEST(Inference, PointFeaturesRunInThePlanAsInTheModules) {
   set_compute_threads(2);
   std::vector<Frame> frames = real_mix_frames();
@@ -177,18 +191,7 @@ TEST(Inference, PointFeaturesRunInThePlanAsInTheModules) {
   c.score_threshold = 0.0;  // random weights: every refined proposal, so there is something to compare
   torch::manual_seed(3);
   Detector detector(c, 3);
-  DetectOptions reference;
-  reference.reference = true;
-  size_t compared = 0;
-  int edge = 0;
-  for (const Frame& f : frames) {
-    const PointCloud points = crop_points(f.frame.points, f.frame.calib, f.frame.image_size, c);
-    const auto want = detector.detect(points, nullptr, reference);
-    edge += expect_same_detections(want, detector.detect(points), "point features on " + f.name);
-    compared += want.size();
-  }
-  EXPECT_GT(compared, 30u);
-  EXPECT_LE(edge * 100, static_cast<int>(compared) * 2) << edge << " of " << compared << " boxes moved past 1e-4";
+  expect_plan_as_modules(detector, frames, "point features", 30);
 }
 
 // Validation during training detects with weights that change between calls: the plan follows them.

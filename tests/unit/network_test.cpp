@@ -10,6 +10,7 @@
 #include <cmath>
 #include <filesystem>
 #include <map>
+#include <numeric>
 
 #include "common/error.h"
 #include "common/text.h"
@@ -297,6 +298,26 @@ std::string train_on_frame_8(const DetectorConfig& c, const testing::TempDir& di
   return train_on_frames(c, dir, {"000008"});
 }
 
+// How well detections recover a frame's cars: each car of the config's class 0 with 50 points or more inside the
+// range, the best 3D IoU a detection reaches with it.
+struct CarRecovery {
+  std::vector<double> best;  // a car each
+  int recovered = 0;         // best > 0.7
+  double mean() const { return best.empty() ? 0 : std::accumulate(best.begin(), best.end(), 0.0) / best.size(); }
+};
+CarRecovery recovery_of(const std::vector<Detection>& dets, const KittiFrame& frame, const DetectorConfig& c) {
+  CarRecovery r;
+  for (const GroundTruth& g : ground_truth_of(frame.labels, *frame.calib, c)) {
+    if (g.class_index != 0 || count_points_in_box(g.box, frame.points) < 50) continue;
+    if (g.box.x > c.point_range[3] || std::abs(g.box.y) > c.point_range[4]) continue;
+    double best = 0;
+    for (const Detection& d : dets) best = std::max(best, iou_3d(d.box, g.box));
+    r.best.push_back(best);
+    r.recovered += best > 0.7;
+  }
+  return r;
+}
+
 // Overfitting one real frame: a few hundred steps without augmentation recover its cars.
 TEST(Learning, OverfitsOneRealFrame) {
   VOXELD_REQUIRE_KITTI();
@@ -306,19 +327,12 @@ TEST(Learning, OverfitsOneRealFrame) {
   testing::TempDir dir;
   auto detector = Detector::load(train_on_frame_8(c, dir));
   const KittiFrame frame = KittiIndex::open(dir.file("kitti")).load("000008");
-  const auto dets = detector->detect(crop_points(frame.points, frame.calib, frame.image_size, c));
-  int cars = 0, recovered = 0;
-  for (const GroundTruth& g : ground_truth_of(frame.labels, *frame.calib, c)) {
-    if (g.class_index != 0 || count_points_in_box(g.box, frame.points) < 50) continue;
-    if (g.box.x > c.point_range[3] || std::abs(g.box.y) > c.point_range[4]) continue;
-    ++cars;
-    double best = 0;
-    for (const Detection& d : dets) best = std::max(best, iou_3d(d.box, g.box));
-    recovered += best > 0.7;
-    RecordProperty("car_" + std::to_string(cars) + "_iou", std::to_string(best));
-  }
-  ASSERT_GE(cars, 4);
-  EXPECT_EQ(recovered, cars);
+  const CarRecovery r =
+      recovery_of(detector->detect(crop_points(frame.points, frame.calib, frame.image_size, c)), frame, c);
+  for (size_t i = 0; i < r.best.size(); ++i)
+    RecordProperty("car_" + std::to_string(i + 1) + "_iou", std::to_string(r.best[i]));
+  ASSERT_GE(r.best.size(), 4u);
+  EXPECT_EQ(r.recovered, static_cast<int>(r.best.size()));
 }
 
 // The two-stage CPU model overfits the same frame: the refined boxes recover every car at 3D IoU 0.7, the RoI head
@@ -343,24 +357,13 @@ TEST(Learning, TwoStageOverfitsOneRealFrame) {
   EXPECT_GT(two_times.roi_head, 0);
   EXPECT_EQ(one_times.roi_head, 0);
   ASSERT_FALSE(proposals.empty());
-  int cars = 0, recovered = 0;
-  double refined_iou = 0, first_iou = 0;
-  for (const GroundTruth& g : ground_truth_of(frame.labels, *frame.calib, c)) {
-    if (g.class_index != 0 || count_points_in_box(g.box, frame.points) < 50) continue;
-    if (g.box.x > c.point_range[3] || std::abs(g.box.y) > c.point_range[4]) continue;
-    ++cars;
-    double best = 0, best_first = 0;
-    for (const Detection& d : refined) best = std::max(best, iou_3d(d.box, g.box));
-    for (const Detection& d : proposals) best_first = std::max(best_first, iou_3d(d.box, g.box));
-    recovered += best > 0.7;
-    refined_iou += best, first_iou += best_first;
-  }
-  ASSERT_GE(cars, 4);
-  RecordProperty("mean_refined_iou", std::to_string(refined_iou / cars));
-  RecordProperty("mean_first_stage_iou", std::to_string(first_iou / cars));
-  std::printf("two-stage overfit: mean best 3D IoU %.3f refined, %.3f first stage alone, over %d cars\n",
-              refined_iou / cars, first_iou / cars, cars);
-  EXPECT_EQ(recovered, cars);
+  const CarRecovery two = recovery_of(refined, frame, c), one = recovery_of(proposals, frame, c);
+  ASSERT_GE(two.best.size(), 4u);
+  RecordProperty("mean_refined_iou", std::to_string(two.mean()));
+  RecordProperty("mean_first_stage_iou", std::to_string(one.mean()));
+  std::printf("two-stage overfit: mean best 3D IoU %.3f refined, %.3f first stage alone, over %zu cars\n", two.mean(),
+              one.mean(), two.best.size());
+  EXPECT_EQ(two.recovered, static_cast<int>(two.best.size()));
   // The refined boxes are the RoI head's: scored by its confidence, not by the dense head.
   bool differs = refined.size() != proposals.size();
   for (size_t i = 0; !differs && i < refined.size(); ++i) differs = refined[i].score != proposals[i].score;
@@ -387,29 +390,23 @@ TEST(Learning, CascadeOverfitsTwoRealFrames) {
   auto detector = Detector::load(checkpoint);
   ASSERT_EQ(detector->config().roi_stages, 2);
   const KittiIndex index = KittiIndex::open(dir.file("kitti"));
-  int cars = 0, recovered = 0;
-  double iou_sum = 0;
+  CarRecovery all;
   for (const char* id : {"000008", "000045"}) {
     const KittiFrame frame = index.load(id);
     const PointCloud points = crop_points(frame.points, frame.calib, frame.image_size, c);
     const auto dets = detector->detect(points);
-    for (const GroundTruth& g : ground_truth_of(frame.labels, *frame.calib, c)) {
-      if (g.class_index != 0 || count_points_in_box(g.box, frame.points) < 50) continue;
-      if (g.box.x > c.point_range[3] || std::abs(g.box.y) > c.point_range[4]) continue;
-      ++cars;
-      double best = 0;
-      for (const Detection& d : dets) best = std::max(best, iou_3d(d.box, g.box));
-      recovered += best > 0.7;
-      iou_sum += best;
-    }
+    const CarRecovery r = recovery_of(dets, frame, c);
+    all.best.insert(all.best.end(), r.best.begin(), r.best.end());
+    all.recovered += r.recovered;
     detector->save(dir.file("again.ckpt"), {});
     const auto again = Detector::load(dir.file("again.ckpt"))->detect(points);
     ASSERT_EQ(again.size(), dets.size());
     for (size_t i = 0; i < again.size(); ++i) EXPECT_FLOAT_EQ(again[i].score, dets[i].score);
   }
-  ASSERT_GE(cars, 6);
-  std::printf("cascade overfit: %d of %d cars at 3D IoU 0.7, mean best IoU %.3f\n", recovered, cars, iou_sum / cars);
-  EXPECT_EQ(recovered, cars);
+  ASSERT_GE(all.best.size(), 6u);
+  std::printf("cascade overfit: %d of %zu cars at 3D IoU 0.7, mean best IoU %.3f\n", all.recovered, all.best.size(),
+              all.mean());
+  EXPECT_EQ(all.recovered, static_cast<int>(all.best.size()));
 }
 
 }  // namespace

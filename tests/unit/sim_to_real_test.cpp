@@ -152,14 +152,20 @@ TEST(ObjectBank, ExtractionRoundTripsALabelledCarsPoints) {
   }
 }
 
-TEST(ObjectBank, PastedObjectsStandOnTheGroundHideWhatIsBehindAndNeverCollide) {
-  VOXELD_REQUIRE_KITTI();
+// The cars (20 points or more) of kitti frames 000003, 000008 and 000045 as a bank.
+sim::ObjectBank cars_of_three_frames() {
   const KittiIndex index = KittiIndex::open(testing::kitti_dir());
   sim::ObjectBank bank;
   for (const char* id : {"000003", "000008", "000045"}) {
     const KittiFrame f = index.load(id);
     sim::add_to_bank(bank, f.points, f.labels, *f.calib, id, {"Car"}, 20);
   }
+  return bank;
+}
+
+TEST(ObjectBank, PastedObjectsStandOnTheGroundHideWhatIsBehindAndNeverCollide) {
+  VOXELD_REQUIRE_KITTI();
+  const sim::ObjectBank bank = cars_of_three_frames();
   PointCloud scene = flat_road_with_wall();
   const sim::GroundEstimate ground = sim::GroundEstimate::fit(scene);
   std::vector<Box3D> occupied = {Box3D{12, 2, kGroundZ + 0.75, 4.0, 1.7, 1.5, 0.0}};
@@ -370,12 +376,7 @@ TEST(FarPlacement, NearRealCarsMovedFarHaveTheDensityOfRealFarCars) {
 
 TEST(FarPlacement, BankObjectsPastedFarStandThereThinnedAndBehindWhatIsBefore) {
   VOXELD_REQUIRE_KITTI();
-  const KittiIndex index = KittiIndex::open(testing::kitti_dir());
-  sim::ObjectBank bank;
-  for (const char* id : {"000003", "000008", "000045"}) {
-    const KittiFrame f = index.load(id);
-    sim::add_to_bank(bank, f.points, f.labels, *f.calib, id, {"Car"}, 20);
-  }
+  const sim::ObjectBank bank = cars_of_three_frames();
   double nearest_source = 1e9;
   for (const sim::BankObject& o : bank.objects) nearest_source = std::min(nearest_source, o.range());
   sim::PasteOptions options;
