@@ -136,9 +136,7 @@ void add_occluded(Sample& s, std::vector<std::pair<size_t, sim::PlacedObject>>& 
       o.points.resize(0, 4);
       continue;
     }
-    PointCloud kept(static_cast<Eigen::Index>(visible.size()), 4);
-    for (size_t k = 0; k < visible.size(); ++k) kept.row(static_cast<Eigen::Index>(k)) = o.points.row(visible[k]);
-    o.points = std::move(kept);
+    o.points = PointCloud(o.points(visible, Eigen::all));
     in_front.push_back(&o.box);
     extra += o.points.rows();
   }
