@@ -411,7 +411,9 @@ struct RoiPoolFunction : torch::autograd::Function<RoiPoolFunction> {
 #pragma omp parallel
       {
         PoolGrads<scalar_t>& mine = parts[static_cast<size_t>(omp_get_thread_num())];
-#pragma omp for schedule(dynamic, 1)
+        // Tasks dealt round-robin, not taken as threads free up: each thread then sums the same tasks in the same
+        // order every step, so a run's gradients (and its training) repeat exactly at a given thread count.
+#pragma omp for schedule(static, 1)
         for (int64_t first = 0; first < g; first += kPointsPerTask) {
           pool_backward(c, first, std::min(g, first + kPointsPerTask), m, rp, qp, ap, tp, wp, argp, gp,
                         mine.voxel_part.data(), mine.rel_weight_t.block.data(), mine.weight2.block.data(),

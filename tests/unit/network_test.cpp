@@ -375,6 +375,29 @@ TEST(Learning, TwoStageOverfitsOneRealFrame) {
   for (size_t i = 0; i < again.size(); ++i) EXPECT_FLOAT_EQ(again[i].score, refined[i].score);
 }
 
+// Training is a function of its seed at a given thread count: two runs of the same config (augmented, two stages,
+// point features, batch 2) write the same losses, to the last digit, and the same weights' detections.
+TEST(Learning, TrainingRepeatsExactlyWithItsSeed) {
+  VOXELD_REQUIRE_KITTI();
+  set_compute_threads(2);
+  DetectorConfig c = load_config("cpu_default_roi");
+  c.roi_stages = 2;
+  c.roi_point_features = true;
+  c.batch_size = 2;
+  c.epochs = 10;
+  testing::TempDir first, second;
+  const auto a = Detector::load(train_on_frames(c, first, {"000008", "000045"}));
+  const auto b = Detector::load(train_on_frames(c, second, {"000008", "000045"}));
+  const std::string losses = text::read_file(first.file("run/losses.csv"));
+  EXPECT_GE(std::count(losses.begin(), losses.end(), '\n'), 3);  // the header and two reports at least
+  EXPECT_EQ(losses, text::read_file(second.file("run/losses.csv")));
+  const KittiFrame frame = KittiIndex::open(first.file("kitti")).load("000008");
+  const PointCloud points = crop_points(frame.points, frame.calib, frame.image_size, c);
+  const auto da = a->detect(points), db = b->detect(points);
+  ASSERT_EQ(da.size(), db.size());
+  for (size_t i = 0; i < da.size(); ++i) EXPECT_EQ(da[i].score, db[i].score);
+}
+
 // A cascade of two RoI heads (issue 46) overfits two real frames: every car of both (50 points or more, in range)
 // found at 3D IoU 0.7 by the last stage's boxes, scored by the stages' mean confidence; saved and loaded, the
 // cascade answers the same. (Three stages, 200 epochs: 9 of 9 cars, mean best IoU 0.954.)
