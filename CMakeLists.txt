@@ -62,6 +62,8 @@ pkg_check_modules(PCL_REGISTRATION REQUIRED IMPORTED_TARGET pcl_registration pcl
 pkg_check_modules(HTTPLIB REQUIRED IMPORTED_TARGET GLOBAL cpp-httplib)
 find_package(CLI11 REQUIRED)
 find_package(SQLite3 REQUIRED)
+# libpq: the job store shared by server replicas (--jobs-db postgresql://...), PostgreSQL's own C client.
+find_package(PostgreSQL REQUIRED)
 find_package(ZLIB REQUIRED)
 find_package(yaml-cpp REQUIRED)
 # LibTorch (Debian's libtorch-dev is the CPU build; a CUDA LibTorch works the same through Torch_DIR).

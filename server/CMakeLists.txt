@@ -71,6 +71,7 @@ add_library(voxeld_http STATIC
   jobs/job_manager.cpp
   jobs/job_spec.cpp
   jobs/job_store.cpp
+  jobs/sql_database.cpp
   service/memory_budget.cpp
   service/metrics.cpp
   service/model_service.cpp
@@ -81,7 +82,7 @@ add_library(voxeld_http STATIC
 target_include_directories(voxeld_http PUBLIC ${CMAKE_CURRENT_SOURCE_DIR})
 target_compile_definitions(voxeld_http PRIVATE VOXELD_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
 target_link_libraries(voxeld_http PUBLIC voxeld_format voxeld_net PkgConfig::HTTPLIB
-                      PRIVATE voxeld_warnings SQLite::SQLite3 yaml-cpp voxeld_viewer_assets)
+                      PRIVATE voxeld_warnings SQLite::SQLite3 PostgreSQL::PostgreSQL yaml-cpp voxeld_viewer_assets)
 if(VOXELD_SANITIZE)
   # GCC 12's -Wmaybe-uninitialized misfires inside libstdc++'s <regex> once ASan instruments it: a warning there.
   set_source_files_properties(http/openapi_json.cpp PROPERTIES COMPILE_OPTIONS -Wno-error=maybe-uninitialized)

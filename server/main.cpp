@@ -279,6 +279,18 @@ int main(int argc, char** argv) {
       ->check(CLI::Range(1, 100000));
   serve_cmd->add_option("--job-threads", serve.job_threads, "Compute threads of each job (lower CPU priority)")
       ->capture_default_str();
+  serve_cmd
+      ->add_option("--jobs-db", serve.jobs_db,
+                   "The job store: sqlite:PATH, or postgresql://USER@HOST/DB shared by every replica (with a shared "
+                   "--state-dir)")
+      ->default_str("sqlite:STATE_DIR/jobs.sqlite");
+  serve_cmd->add_option("--replica-id", serve.replica_id, "This server's name in a shared job store")
+      ->default_str("HOSTNAME:PID");
+  serve_cmd
+      ->add_option("--job-lease-seconds", serve.job_lease_s,
+                   "A running job's lease in the store: a replica silent this long loses its jobs to the others")
+      ->capture_default_str()
+      ->check(CLI::Range(1.0, 3600.0));
 
   try {
     app.parse(argc, argv);

@@ -30,13 +30,14 @@ add_executable(voxeld_unit_tests
   unit/tracking_eval_test.cpp
   unit/tracker_test.cpp
   ${PROJECT_SOURCE_DIR}/server/jobs/job_store.cpp
+  ${PROJECT_SOURCE_DIR}/server/jobs/sql_database.cpp
   ${PROJECT_SOURCE_DIR}/server/http/chunk_framing.cpp
 )
 target_include_directories(voxeld_unit_tests PRIVATE ${CMAKE_CURRENT_SOURCE_DIR} ${PROJECT_SOURCE_DIR}/server)
 target_compile_definitions(voxeld_unit_tests PRIVATE VOXELD_SHARED_DIR="${VOXELD_SHARED_DIR}"
                                                      VOXELD_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
 target_link_libraries(voxeld_unit_tests PRIVATE voxeld_model voxeld_warnings GTest::gtest_main nlohmann_json::nlohmann_json
-                      SQLite::SQLite3 ZLIB::ZLIB)
+                      SQLite::SQLite3 PostgreSQL::PostgreSQL ZLIB::ZLIB)
 gtest_discover_tests(voxeld_unit_tests PROPERTIES LABELS unit DISCOVERY_TIMEOUT 60)
 
 # The networks (LibTorch): kept out of the sanitizer build, whose unit tests stay torch-free.

@@ -156,6 +156,10 @@ void Server::Impl::job_routes() {
                     throw ApiError(ErrorType::NotFound, "job has no artifact '" + name + "'");
                   res.set_content(read_binary(file), content_type_of(file));
                 }));
+  http.Get("/v1/cluster",
+           wrap("/v1/cluster", false, Access::Read, [this](const httplib::Request&, httplib::Response& res) {
+             send_json(res, 200, job_manager().cluster());
+           }));
   // Server-sent events: the job as JSON whenever it changes (event "job"), then event "end" once it stops.
   http.Get(
       R"(/v1/jobs/(\d+)/events)",

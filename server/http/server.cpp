@@ -107,6 +107,10 @@ Server::Impl::Impl(const ServeOptions& o)
   j.max_queued = o.max_queued_jobs;
   j.job_threads = o.job_threads;
   j.device = o.device;
+  j.jobs_db = o.jobs_db;
+  j.replica_id = o.replica_id;
+  j.address = o.host + ":" + std::to_string(o.port);
+  j.lease_s = o.job_lease_s;
   // A full state disk must not keep detection down: the server starts without jobs and says so. (A damaged job
   // database is still an error at start: the records it holds must not be silently set aside.)
   try {
@@ -182,6 +186,9 @@ void Server::Impl::handle(const std::string& route, bool needs_model, Access acc
     }
   } catch (const ApiError& e) {
     send_error(res, e.type(), e.what(), e.retry_after_s());
+  } catch (const jobs::DatabaseUnavailable& e) {
+    // The shared job store is down or restarting: detection goes on, job routes answer 503 until it is back.
+    send_error(res, ErrorType::Unavailable, e.what(), 5);
   } catch (const Error& e) {
     send_error(res, error_type_of(e), e.what());
   } catch (const fs::filesystem_error& e) {

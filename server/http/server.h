@@ -40,6 +40,9 @@ struct ServeOptions {
   int max_jobs = 1;          // jobs running at once
   int max_queued_jobs = 32;  // jobs waiting at most (429 with Retry-After above)
   int job_threads = 1;       // compute threads of a job (at lower CPU priority), beside the detection threads
+  std::string jobs_db;       // the job store: sqlite:PATH or postgresql://...; empty: STATE_DIR/jobs.sqlite
+  std::string replica_id;    // this server in a shared store; empty: HOSTNAME:PID
+  double job_lease_s = 30;   // a running job's lease in the store (renewed every third of it)
 };
 
 class Server {

@@ -105,21 +105,31 @@ JobManagerOptions absolute_paths(JobManagerOptions o) {
   std::error_code ec;
   const fs::path state = fs::absolute(o.state_dir, ec);
   if (!ec) o.state_dir = state.lexically_normal().string();
+  if (o.replica_id.empty()) {
+    char host[256] = {};
+    gethostname(host, sizeof(host) - 1);
+    o.replica_id = std::string(host) + ":" + std::to_string(getpid());
+  }
   return o;
+}
+
+// The store's URL: the embedded SQLite file of the state directory unless --jobs-db names another.
+std::string store_url(const JobManagerOptions& o) {
+  std::error_code ec;
+  fs::create_directories(fs::path(o.state_dir) / "jobs", ec);
+  if (ec) throw write_error(o.state_dir + ": cannot create the state directory", ec.value());
+  if (!o.jobs_db.empty()) return o.jobs_db;
+  const fs::path db = fs::path(o.state_dir) / "jobs.sqlite";
+  warn_of_lost_records(db, fs::path(o.state_dir) / "jobs");
+  return db.string();
 }
 }  // namespace
 
 JobManager::JobManager(const JobManagerOptions& given)
-    : options_(absolute_paths(given)), store_([&] {
-        std::error_code ec;
-        fs::create_directories(fs::path(options_.state_dir) / "jobs", ec);
-        if (ec) throw write_error(options_.state_dir + ": cannot create the state directory", ec.value());
-        const fs::path db = fs::path(options_.state_dir) / "jobs.sqlite";
-        warn_of_lost_records(db, fs::path(options_.state_dir) / "jobs");
-        return db.string();
-      }()) {
-  // Whatever was running when the last server stopped (or was killed) can only be resumed now.
-  for (JobRecord r : store_.list(JobState::Running)) {
+    : options_(absolute_paths(given)), store_(store_url(options_)), started_at_(unix_now()) {
+  // One server: whatever was running when the last one stopped (or was killed) can only be resumed now. A shared
+  // store's running jobs belong to replicas that may be alive: a lapsed lease says when one is not.
+  for (JobRecord r : store_.shared() ? std::vector<JobRecord>{} : store_.list(JobState::Running)) {
     r.state = JobState::Interrupted;
     r.error = "the server stopped while the job ran (pid " + std::to_string(r.pid) + "); resume it to continue";
     store_.update(r);  // the pid stays: resume() checks that this process has stopped
@@ -199,6 +209,12 @@ JobRecord JobManager::cancel(long id) {
   if (is_terminal(r->state))
     throw ApiError(ErrorType::Conflict, "job " + std::to_string(id) + " is already " + state_name(r->state));
   auto it = running_.find(id);
+  if (it == running_.end() && r->state == JobState::Running) {
+    // Running on another replica: it stops the job at its next renewal (a few seconds) and records the end.
+    store_.request_cancel(id);
+    r->cancel_requested = true;
+    return *r;
+  }
   if (it == running_.end()) {
     // Queued or interrupted: nothing runs, so it ends now.
     r->state = JobState::Cancelled;
@@ -208,10 +224,7 @@ JobRecord JobManager::cancel(long id) {
     return *r;
   }
   it->second.cancel_requested = true;
-  if (it->second.term_sent_at == 0) {
-    kill(-it->second.pid, SIGTERM);  // the step checkpoints and exits; loop() records it as cancelled
-    it->second.term_sent_at = unix_now();
-  }
+  stop_step(it->second);  // the step checkpoints and exits; loop() records it as cancelled
   return *r;
 }
 
@@ -223,8 +236,9 @@ JobRecord JobManager::resume(long id) {
     throw ApiError(ErrorType::Conflict, "job " + std::to_string(id) + " is " + state_name(r->state) +
                                             "; only interrupted, failed or cancelled jobs resume");
   }
-  // A step of the previous server may still be writing its last checkpoint.
-  if (r->pid > 0 && kill(static_cast<pid_t>(r->pid), 0) == 0) {
+  // A step of the previous server may still be writing its last checkpoint (one machine: a shared store's steps
+  // ran elsewhere, and their leases say when they stopped).
+  if (!store_.shared() && r->pid > 0 && kill(static_cast<pid_t>(r->pid), 0) == 0) {
     std::ifstream cmdline("/proc/" + std::to_string(r->pid) + "/cmdline");
     std::string args((std::istreambuf_iterator<char>(cmdline)), std::istreambuf_iterator<char>());
     if (args.find(job_dir(id)) != std::string::npos)
@@ -247,8 +261,8 @@ void JobManager::require_queue_room() const {
 }
 
 void JobManager::check_queue_room() const {
-  const size_t queued = store_.list(JobState::Queued).size();
-  if (queued >= static_cast<size_t>(options_.max_queued)) {
+  const long queued = store_.count(JobState::Queued);  // of every replica sharing the store
+  if (queued >= options_.max_queued) {
     // A job takes minutes: the client is told to come back in one (the queue moves no faster than that).
     throw ApiError(ErrorType::TooManyRequests,
                    std::to_string(queued) + " jobs are queued, the most this server takes (--max-queued-jobs " +
@@ -260,16 +274,78 @@ void JobManager::check_queue_room() const {
 void JobManager::finish(long id, JobState state, const std::string& error) {
   std::optional<JobRecord> r = store_.get(id);
   if (!r) return;
+  const bool mine = r->state == JobState::Running && r->replica == options_.replica_id;
   r->state = state;
   r->error = error;
   r->finished_at = unix_now();
   r->pid = 0;  // its process has ended
+  r->lease_until = 0;
+  r->step_index = r->step_count = 0;
+  r->step_name.clear();
   try {
-    store_.update(*r);
+    if (!store_.update(*r, mine ? options_.replica_id : ""))
+      std::fprintf(stderr, "voxeld: job %ld: another replica holds it now; this one's outcome is dropped\n", id);
   } catch (const Error& e) {
     // A full disk: the outcome is kept here and written once the database takes writes again (loop()).
     std::fprintf(stderr, "voxeld: job %ld ended but its record cannot be written yet: %s\n", id, e.what());
     unrecorded_[id] = *r;
+  }
+}
+
+void JobManager::requeue_stopped(long id, const std::string& why) {
+  std::optional<JobRecord> r = store_.get(id);
+  if (!r) return;
+  r->state = JobState::Queued;
+  r->resume = r->kind == "train" && fs::exists(train_checkpoint(job_dir(id)));
+  r->error = why;
+  r->pid = 0, r->lease_until = 0, r->step_index = r->step_count = 0;
+  r->step_name.clear();
+  r->replica.clear();
+  store_.update(*r, options_.replica_id);
+}
+
+void JobManager::stop_step(Running& run) {
+  if (run.pid > 0 && run.term_sent_at == 0) {
+    kill(-run.pid, SIGTERM);
+    run.term_sent_at = unix_now();
+  }
+}
+
+void JobManager::keep_leases() {
+  const double now = unix_now();
+  if (now < next_renewal_) return;
+  next_renewal_ = now + options_.lease_s / 3;
+  try {
+    store_.heartbeat({options_.replica_id, options_.address, started_at_, now, options_.max_running});
+    std::map<long, JobRecord> held;
+    for (JobRecord& r : store_.renew(options_.replica_id, now + options_.lease_s)) held[r.id] = std::move(r);
+    renewed_at_ = now;
+    for (auto& [id, run] : running_) {
+      const auto it = held.find(id);
+      if (it == held.end() && !run.lost) {
+        // Cancelled from another replica while queued again, or requeued after this one lost the store too long.
+        std::fprintf(stderr, "voxeld: job %ld is no longer this replica's; stopping its step here\n", id);
+        run.lost = true;
+        stop_step(run);
+      } else if (it != held.end() && it->second.cancel_requested && !run.cancel_requested) {
+        run.cancel_requested = true;  // asked on another replica
+        stop_step(run);
+      }
+    }
+    if (store_.shared()) {
+      for (long id : store_.requeue_lapsed(now, options_.max_lapses))
+        std::fprintf(stderr, "voxeld: job %ld: the replica running it stopped renewing its lease\n", id);
+    }
+  } catch (const std::exception&) {
+    // The shared store is out of reach: once the leases lapse another replica may take these jobs, so their steps
+    // stop here first (each checkpoints), and whoever takes them resumes them.
+    if (store_.shared() && now - renewed_at_ > options_.lease_s) {
+      for (auto& [id, run] : running_) {
+        run.lost = true;
+        stop_step(run);
+      }
+    }
+    throw;
   }
 }
 
@@ -357,8 +433,11 @@ bool JobManager::launch_step(long id, Running& run) {
   std::optional<JobRecord> r = store_.get(id);
   if (r) {
     r->pid = pid;
+    r->step_index = static_cast<int>(run.step + 1), r->step_count = static_cast<int>(run.steps.size());
+    r->step_name = step.name;
     try {
-      store_.update(*r);  // for resume's check after a restart; the step runs either way
+      // For resume's check after a restart, and the step every replica shows; the step runs either way.
+      store_.update(*r, options_.replica_id);
     } catch (const Error& e) {
       std::fprintf(stderr, "voxeld: job %ld: cannot record the pid of its step: %s\n", id, e.what());
     }
@@ -400,6 +479,7 @@ void JobManager::record_step(long id, const json& entry, bool update_last) const
   }
 }
 
+// r: claimed, so running on this replica already.
 void JobManager::start_job(JobRecord r) {
   const std::string dir = job_dir(r.id);
   std::error_code ec;
@@ -421,16 +501,15 @@ void JobManager::start_job(JobRecord r) {
     run.steps = job_commands(request, dir, (fs::path(options_.state_dir) / "datasets").string(), resume,
                              options_.job_threads, options_.device);
   } catch (const Error& e) {
-    if (e.kind() == Error::Kind::StorageFull) throw;  // the loop tries again once there is room
+    if (e.kind() == Error::Kind::StorageFull) {
+      // Back to the queue as it was: the loop tries again once there is room.
+      r.state = JobState::Queued, r.runs -= 1, r.replica.clear(), r.lease_until = 0;
+      store_.update(r, options_.replica_id);
+      throw;
+    }
     finish(r.id, JobState::Failed, std::string("cannot set the job up: ") + e.what());  // a tree since removed, ...
     return;
   }
-  r.state = JobState::Running;
-  r.started_at = unix_now();
-  r.finished_at = 0;
-  r.runs += 1;
-  r.error.clear();
-  store_.update(r);
   if (launch_step(r.id, run)) running_[r.id] = run;
 }
 
@@ -438,8 +517,13 @@ void JobManager::reap(long id, Running& run, int status) {
   const bool ok = WIFEXITED(status) && WEXITSTATUS(status) == 0;
   const JobCommand& step = run.steps[run.step];
   record_step(id, {{"finished_at", unix_now()}, {"outcome", ok ? "succeeded" : describe_exit(status)}}, true);
-  if (run.cancel_requested) {
+  if (run.lost) {
+    // Another replica runs it now (or will): its record is that replica's to write.
+  } else if (run.cancel_requested) {
     finish(id, JobState::Cancelled, "cancelled during step '" + step.name + "'");
+  } else if (stopping_ && store_.shared()) {
+    requeue_stopped(id, "replica " + options_.replica_id + " stopped during step '" + step.name +
+                            "'; queued again to resume on any replica");
   } else if (stopping_) {
     finish(id, JobState::Interrupted, "the server stopped during step '" + step.name + "'; resume it to continue");
   } else if (ok && run.step + 1 < run.steps.size()) {
@@ -494,13 +578,12 @@ void JobManager::loop_once(double& retry_after) {
     }
     ++it;
   }
-  if (!stopping_ && static_cast<int>(running_.size()) < options_.max_running && unix_now() >= retry_after) {
-    // Only queried when a slot is free.
-    std::vector<JobRecord> queued = store_.list(JobState::Queued);
-    for (auto q = queued.rbegin(); q != queued.rend() && static_cast<int>(running_.size()) < options_.max_running;
-         ++q) {
-      start_job(*q);  // oldest first
-    }
+  keep_leases();
+  // Only asked when a slot is free: the oldest queued job of the store, claimed by this replica.
+  while (!stopping_ && static_cast<int>(running_.size()) < options_.max_running && unix_now() >= retry_after) {
+    std::optional<JobRecord> next = store_.claim(options_.replica_id, unix_now(), unix_now() + options_.lease_s);
+    if (!next) break;
+    start_job(*next);
   }
 }
 
@@ -509,15 +592,17 @@ void JobManager::shutdown() {
     std::lock_guard<std::mutex> lock(mutex_);
     if (stopping_ && !thread_.joinable()) return;
     stopping_ = true;
-    for (auto& [id, run] : running_) {
-      if (run.pid > 0 && run.term_sent_at == 0) {
-        kill(-run.pid, SIGTERM);
-        run.term_sent_at = unix_now();
-      }
-    }
+    for (auto& [id, run] : running_) stop_step(run);
   }
   wake_.notify_all();
-  if (thread_.joinable()) thread_.join();
+  if (thread_.joinable()) {
+    thread_.join();
+    try {
+      store_.leave(options_.replica_id);
+    } catch (const std::exception&) {
+      // Its row ages out of /v1/cluster instead.
+    }
+  }
 }
 
 std::map<std::string, long> JobManager::count_by_state() const {
@@ -525,6 +610,37 @@ std::map<std::string, long> JobManager::count_by_state() const {
   for (int s = 0; s <= static_cast<int>(JobState::Interrupted); ++s) counts[state_name(static_cast<JobState>(s))] = 0;
   for (const JobRecord& r : store_.list()) ++counts[state_name(r.state)];
   return counts;
+}
+
+json JobManager::cluster() const {
+  const double now = unix_now();
+  json running = json::object();
+  json leases = json::array();
+  for (const JobRecord& r : store_.list(JobState::Running)) {
+    leases.push_back({{"job", r.id},
+                      {"kind", r.kind},
+                      {"replica", r.replica},
+                      {"lease_until", r.lease_until},
+                      {"step_name", r.step_name.empty() ? json(nullptr) : json(r.step_name)}});
+    running[r.replica].push_back(r.id);
+  }
+  json replicas = json::array();
+  for (const ReplicaRecord& p : store_.replicas(now - 3 * options_.lease_s)) {
+    replicas.push_back({{"id", p.id},
+                        {"address", p.address},
+                        {"started_at", p.started_at},
+                        {"heartbeat_at", p.heartbeat_at},
+                        {"alive", p.heartbeat_at >= now - options_.lease_s},
+                        {"max_running", p.max_running},
+                        {"running", running.contains(p.id) ? running[p.id] : json::array()}});
+  }
+  return {{"store", store_.describe()},
+          {"shared", store_.shared()},
+          {"replica", options_.replica_id},
+          {"lease_seconds", options_.lease_s},
+          {"queued", store_.count(JobState::Queued)},
+          {"replicas", replicas},
+          {"leases", leases}};
 }
 
 json JobManager::view(const JobRecord& r, bool detailed) const {
@@ -537,6 +653,7 @@ json JobManager::view(const JobRecord& r, bool detailed) const {
             {"finished_at", r.finished_at > 0 ? json(r.finished_at) : json(nullptr)},
             {"error", r.error.empty() ? json(nullptr) : json(r.error)},
             {"runs", r.runs},
+            {"replica", r.replica.empty() ? json(nullptr) : json(r.replica)},
             {"request", json::parse(r.request)}};
   json progress = read_json_file(dir / "progress.json");
   if (progress.is_null()) progress = json::object();
@@ -547,6 +664,10 @@ json JobManager::view(const JobRecord& r, bool detailed) const {
       progress["step_index"] = it->second.step + 1;
       progress["step_count"] = it->second.steps.size();  // not "steps": a train step reports its own steps
       progress["step_name"] = it->second.steps[it->second.step].name;
+    } else if (r.state == JobState::Running && r.step_count > 0) {  // running on another replica
+      progress["step_index"] = r.step_index;
+      progress["step_count"] = r.step_count;
+      progress["step_name"] = r.step_name;
     }
   }
   if (r.state == JobState::Succeeded) progress["fraction"] = 1.0;

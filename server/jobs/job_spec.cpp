@@ -262,9 +262,15 @@ std::string job_model(const json& body, const SpecContext& context) {
 }
 
 json normalise_eval(const json& body, const SpecContext& context) {
-  allow_only(body, "eval job", {"kind", "model", "data", "classes", "first_stage_only", "test_time_flip", "bootstrap"});
+  allow_only(body, "eval job",
+             {"kind", "model", "data", "detections", "classes", "first_stage_only", "test_time_flip", "bootstrap"});
   json out = {{"kind", "eval"}};
-  out["model"] = job_model(body, context);
+  // With detections, results written elsewhere (KITTI result files, a directory a dataset) are scored as they are:
+  // no model runs.
+  const bool given = body.contains("detections");
+  if (given && (body.contains("model") || body.contains("first_stage_only") || body.contains("test_time_flip")))
+    bad("an eval job with 'detections' runs no model: 'model', 'first_stage_only' and 'test_time_flip' do not apply");
+  if (!given) out["model"] = job_model(body, context);
   // One dataset, or several scored as one set (real frames of several trees): detection on each, one evaluation.
   if (!body.contains("data")) bad("eval job needs 'data': a dataset or a list of datasets");
   // Read in place: a copy of a client's JSON recurses as deep as it nests (the body's depth is limited as it parses).
@@ -297,6 +303,21 @@ json normalise_eval(const json& body, const SpecContext& context) {
       }
     }
     out["data"].push_back(d);
+  }
+  if (given) {
+    const json& dets = body["detections"];
+    if (!dets.is_array() || dets.size() != entries.size())
+      bad("detections must be a list with a {\"root\": DIR} of KITTI result files for each dataset of 'data' (" +
+          std::to_string(entries.size()) + ")");
+    out["detections"] = json::array();
+    for (size_t i = 0; i < dets.size(); ++i) {
+      const std::string where = "detections[" + std::to_string(i) + "]";
+      if (!dets[i].is_object()) bad(where + " must be an object {\"root\": DIR}");
+      allow_only(dets[i], where, {"root"});
+      if (out["data"][i].contains("synthkitti"))
+        bad("data[" + std::to_string(i) + "]: a SynthKITTI set is written by the job, so it has no detections yet");
+      out["detections"].push_back(context.data_roots->directory(text(dets[i], "root", where, ""), where + ".root"));
+    }
   }
   out["classes"] = json::array({"Car", "Pedestrian", "Cyclist"});
   if (body.contains("classes")) {
@@ -561,12 +582,19 @@ std::vector<JobCommand> job_commands(const json& request, const std::string& job
     eval.args.insert(eval.args.end(), {"--bootstrap", std::to_string(request["bootstrap"].get<long>())});
   std::vector<std::string> image_sets, result_dirs;
   for (const json& d : datasets) {
-    const std::string dataset_results = (fs::path(results) / std::to_string(result_dirs.size() + 1)).string();
-    result_dirs.push_back(dataset_results);
     const std::string root = dataset_root(d, datasets_dir, steps, simulated);
     const std::string image_set = (fs::path(root) / "ImageSets" / (d["split"].get<std::string>() + ".txt")).string();
     // A SynthKITTI set is written by an earlier step, so its ImageSets file need not exist yet.
     const bool has_image_set = d.contains("synthkitti") || fs::exists(image_set);
+    eval.args.insert(eval.args.end(), {"--gt", (fs::path(root) / "training" / "label_2").string()});
+    // --frames pairs with each --gt; "all" (as for detect): every ground-truth frame of a tree without the file.
+    image_sets.push_back(has_image_set ? image_set : "all");
+    if (request.contains("detections")) {  // scored as given
+      result_dirs.push_back(request["detections"][result_dirs.size()].get<std::string>());
+      continue;
+    }
+    const std::string dataset_results = (fs::path(results) / std::to_string(result_dirs.size() + 1)).string();
+    result_dirs.push_back(dataset_results);
     JobCommand detect{"detect",
                       {"detect", "--model", request["model"].get<std::string>(), "--data", root, "--frames",
                        has_image_set ? image_set : "all", "--out", dataset_results, "--threads",
@@ -575,9 +603,6 @@ std::vector<JobCommand> job_commands(const json& request, const std::string& job
     if (request.value("test_time_flip", false)) detect.args.push_back("--test-time-flip");
     if (device != "cpu") detect.args.insert(detect.args.end(), {"--device", device});
     steps.push_back(detect);
-    eval.args.insert(eval.args.end(), {"--gt", (fs::path(root) / "training" / "label_2").string()});
-    // --frames pairs with each --gt; "all" (as for detect): every ground-truth frame of a tree without the file.
-    image_sets.push_back(has_image_set ? image_set : "all");
   }
   for (const std::string& f : image_sets) eval.args.insert(eval.args.end(), {"--frames", f});
   for (const std::string& r : result_dirs) eval.args.insert(eval.args.end(), {"--det", r});

@@ -4,8 +4,9 @@
 // train: {"kind": "train", "config": NAME_OR_PATH, "set": {KEY: VALUE}, "data": [DATA...], "val": [DATA...],
 //         "epochs", "batch_size", "seed", "max_frames", "val_every", "checkpoint_minutes", "resume_from": {"job": ID}}
 // eval:  {"kind": "eval", "model": {"name" | "path" | "job" | "served"} (default: the default served model), "data":
-// DATA or [DATA...]
-//         (several KITTI trees with distinct frame ids, scored as one set), "classes": [...]}
+//         DATA or [DATA...] (several KITTI trees with distinct frame ids, scored as one set), "classes": [...]},
+//         or with "detections": [{"root": DIR}...] (KITTI result files, one directory a dataset) instead of a model:
+//         those scored, nothing detected
 // eval-tracking: {"kind": "eval-tracking", "model": (as eval), "data": {"root": DIR (SPLIT/velodyne/SSSS/), "split",
 //         "sequences": [SSSS...], "labels": DIR (default ROOT/SPLIT/label_02)}, "classes": [Car, Pedestrian],
 //         "protocol": devkit | trackeval | both, "tracker": {association, max_misses, min_hits, birth_score,
