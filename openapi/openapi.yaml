@@ -453,6 +453,21 @@ components:
           description: >
             resample the frames this many times with replacement (voxeld eval --bootstrap): every AP of the report
             gets its 90% interval (AP40_interval, AP11_interval) and the report a "bootstrap" entry
+        detections:
+          type: array
+          description: >
+            KITTI result files made elsewhere, a directory for each dataset of data (in the same order, inside the
+            data roots): they are scored as they are and no model runs (model, first_stage_only and test_time_flip
+            are then refused); SynthKITTI datasets have none
+          items:
+            type: object
+            required: [root]
+            properties:
+              root: {type: string}
+        plots:
+          type: boolean
+          default: true
+          description: "the precision-recall plots (PNG) among the artifacts; most of a small set's scoring time"
     JobProgress:
       type: object
       description: >
@@ -621,6 +636,12 @@ components:
         finished_at: {type: number, nullable: true}
         error: {type: string, nullable: true, description: "why it failed, was cancelled or was interrupted"}
         runs: {type: integer, description: "times started (a resume adds one)"}
+        replica:
+          type: string
+          nullable: true
+          description: >
+            the server (--replica-id) running the job, or that ran it last; null before it first starts and while it
+            waits queued again
         request: {type: object, additionalProperties: true, description: "the request as the server normalised it"}
         progress: {$ref: '#/components/schemas/JobProgress'}
         steps:
@@ -668,6 +689,40 @@ components:
           anyOf:
             - {$ref: '#/components/schemas/EvalReport'}
             - {$ref: '#/components/schemas/TrackingReport'}
+    Cluster:
+      type: object
+      required: [store, shared, replica, lease_seconds, queued, replicas, leases]
+      properties:
+        store: {type: string, description: "sqlite:PATH or postgresql://USER@HOST:PORT/DB (no password)", example: "postgresql://voxeld@db:5432/voxeld"}
+        shared: {type: boolean, description: "true on PostgreSQL: replicas share the store and take each other's jobs"}
+        replica: {type: string, description: "the replica that answered"}
+        lease_seconds: {type: number}
+        queued: {type: integer, description: "jobs waiting, of the whole cluster"}
+        replicas:
+          type: array
+          description: replicas that renewed their leases in the last three lease periods
+          items:
+            type: object
+            required: [id, address, started_at, heartbeat_at, alive, max_running, running]
+            properties:
+              id: {type: string}
+              address: {type: string, description: "where it listens (--host:--port)"}
+              started_at: {type: number}
+              heartbeat_at: {type: number}
+              alive: {type: boolean, description: "renewed within the last lease period"}
+              max_running: {type: integer, description: "its --max-jobs"}
+              running: {type: array, items: {type: integer}, description: "ids of the jobs it runs"}
+        leases:
+          type: array
+          items:
+            type: object
+            required: [job, kind, replica, lease_until, step_name]
+            properties:
+              job: {type: integer}
+              kind: {type: string}
+              replica: {type: string}
+              lease_until: {type: number, description: "Unix seconds; past it, another replica takes the job"}
+              step_name: {type: string, nullable: true}
     JobList:
       type: object
       required: [jobs]
@@ -1178,9 +1233,11 @@ paths:
       tags: [jobs]
       summary: Start a train, eval or eval-tracking job
       description: >
-        The job is recorded (SQLite in the state directory) and queued; at most --max-jobs run at once, each as child
-        processes (simulate, train / detect, eval / track, eval-tracking) at a lower CPU priority with --job-threads
-        threads.
+        The job is recorded (SQLite in the state directory, or the PostgreSQL store of --jobs-db that every replica
+        shares) and queued; at most --max-jobs run at once on each replica, each as child processes (simulate,
+        train / detect, eval / track, eval-tracking) at a lower CPU priority with --job-threads threads. A replica
+        claims the oldest queued job under a lease it renews; on a shared store a job whose replica stops goes back
+        to the queue and resumes on any replica.
       security: [{bearer: []}]
       requestBody:
         required: true
@@ -1221,6 +1278,20 @@ paths:
             application/json:
               schema: {$ref: '#/components/schemas/JobList'}
         '400': {$ref: '#/components/responses/Error'}
+        '401': {$ref: '#/components/responses/Error'}
+  /v1/cluster:
+    get:
+      tags: [jobs]
+      summary: The job store, the replicas alive and the jobs running under their leases
+      description: >
+        Every replica answers the same from the shared store. While a PostgreSQL store cannot be reached the job
+        routes, this one among them, answer 503 (type unavailable) with Retry-After; detection is not affected.
+      responses:
+        '200':
+          description: The cluster as the store sees it
+          content:
+            application/json:
+              schema: {$ref: '#/components/schemas/Cluster'}
         '401': {$ref: '#/components/responses/Error'}
   /v1/jobs/{id}:
     parameters: [{$ref: '#/components/parameters/JobId'}]

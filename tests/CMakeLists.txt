@@ -67,6 +67,9 @@ voxeld_integration_test(voxeld_cli_tests integration/cli_test.cpp)
 voxeld_integration_test(voxeld_server_tests integration/server_test.cpp)
 voxeld_integration_test(voxeld_streams_tests integration/streams_test.cpp)
 voxeld_integration_test(voxeld_jobs_tests integration/jobs_test.cpp)
+# Replicas sharing one job store: a real PostgreSQL server the test starts (libpq to make its database).
+voxeld_integration_test(voxeld_cluster_tests integration/cluster_test.cpp)
+target_link_libraries(voxeld_cluster_tests PRIVATE PostgreSQL::PostgreSQL)
 voxeld_integration_test(voxeld_client_tests integration/client_test.cpp)
 voxeld_integration_test(voxeld_models_tests integration/models_test.cpp)
 # Hostile clients (issue 29): nesting, chunked bodies, slow bodies, image bombs, queue caps; a PNG bomb made with zlib.

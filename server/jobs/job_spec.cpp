@@ -262,8 +262,9 @@ std::string job_model(const json& body, const SpecContext& context) {
 }
 
 json normalise_eval(const json& body, const SpecContext& context) {
-  allow_only(body, "eval job",
-             {"kind", "model", "data", "detections", "classes", "first_stage_only", "test_time_flip", "bootstrap"});
+  allow_only(
+      body, "eval job",
+      {"kind", "model", "data", "detections", "classes", "first_stage_only", "test_time_flip", "bootstrap", "plots"});
   json out = {{"kind", "eval"}};
   // With detections, results written elsewhere (KITTI result files, a directory a dataset) are scored as they are:
   // no model runs.
@@ -344,6 +345,12 @@ json normalise_eval(const json& body, const SpecContext& context) {
   if (body.contains("first_stage_only")) {
     if (!body["first_stage_only"].is_boolean()) bad("first_stage_only must be true or false");
     out["first_stage_only"] = body["first_stage_only"];
+  }
+  // The precision-recall plots (PNG) beside the report: most of a small set's scoring time.
+  out["plots"] = true;
+  if (body.contains("plots")) {
+    if (!body["plots"].is_boolean()) bad("plots must be true or false");
+    out["plots"] = body["plots"];
   }
   // Every AP with its interval over this many resamplings of the frames (0: none).
   out["bootstrap"] = integer(body, "bootstrap", "eval job", 0, 0, 10000);
@@ -575,9 +582,9 @@ std::vector<JobCommand> job_commands(const json& request, const std::string& job
   const std::string results = (fs::path(job_dir) / "results").string();
   std::string classes;
   for (const json& c : request["classes"]) classes += (classes.empty() ? "" : ",") + c.get<std::string>();
-  JobCommand eval{"eval",
-                  {"eval", "--classes", classes, "--json", (fs::path(job_dir) / "report.json").string(), "--plots",
-                   (fs::path(job_dir) / "plots").string()}};
+  JobCommand eval{"eval", {"eval", "--classes", classes, "--json", (fs::path(job_dir) / "report.json").string()}};
+  if (request.value("plots", true))
+    eval.args.insert(eval.args.end(), {"--plots", (fs::path(job_dir) / "plots").string()});
   if (request.value("bootstrap", 0L) > 0)
     eval.args.insert(eval.args.end(), {"--bootstrap", std::to_string(request["bootstrap"].get<long>())});
   std::vector<std::string> image_sets, result_dirs;

@@ -241,6 +241,7 @@ try {
   expect(await post("kind=train", K, "text/plain"), 415, "job with text/plain");
   expect(await post(JSON.stringify({ kind: "train", data: [{ root: data }], epochs: 0 })), 422, "zero epochs");
   expect(await call(u, "GET", "/v1/jobs"), 200, "job list");
+  expect(await call(u, "GET", "/v1/cluster"), 200, "the cluster (one replica on SQLite)");
   expect(await call(u, "GET", "/v1/jobs?state=bogus"), 400, "job list with a bad state");
   expect(await call(u, "GET", "/v1/jobs/999999"), 404, "unknown job");
   const events = expect(await call(u, "GET", `/v1/jobs/${train.json.id}/events`), 200, "events");
@@ -382,7 +383,7 @@ try {
          "eval of the served model without one");
   for (const p of ["/metrics", "/openapi.yaml", "/openapi.json", "/docs", "/v1/models", "/v1/models/current",
                    "/v1/models/any",
-                   "/v1/jobs", "/v1/jobs/1", "/v1/jobs/1/log", "/v1/jobs/1/artifacts", "/v1/jobs/1/events",
+                   "/v1/jobs", "/v1/cluster", "/v1/jobs/1", "/v1/jobs/1/log", "/v1/jobs/1/artifacts", "/v1/jobs/1/events",
                    "/v1/jobs/1/artifacts/job.log", "/v1/streams", "/v1/streams/s"])
     expect(await call(b, "GET", p), 401, `${p} without a key (--auth-all)`);
   expect(await call(b, "POST", "/v1/detect", { body: cloud, type: "application/octet-stream" }), 401,

@@ -1,0 +1,265 @@
+// Server replicas sharing one job store, through the real servers on loopback: on PostgreSQL (a real server the
+// test starts itself: initdb and postgres in a temporary directory, as an unprivileged user) two replicas with one
+// shared state directory; on SQLite, the embedded default, the same tests with one replica (restarted where the
+// other would take over). A job submitted to one replica runs on a free one and is seen from both; kill -9 of the
+// replica running a train job, and the job resumes from its checkpoint and finishes; 200 jobs submitted
+// concurrently through both run exactly once each.
+#include <gtest/gtest.h>
+#include <signal.h>
+
+#include <atomic>
+#include <chrono>
+#include <filesystem>
+#include <fstream>
+#include <functional>
+#include <map>
+#include <nlohmann/json.hpp>
+#include <set>
+#include <thread>
+
+#include "support/postgres_server.h"
+#include "support/server_process.h"
+#include "support/test_support.h"
+
+namespace fs = std::filesystem;
+using nlohmann::json;
+
+namespace voxeld {
+namespace {
+
+const std::string kModel = std::string(VOXELD_SOURCE_DIR) + "/model/zoo/cpu_default.ckpt";
+const std::string kKey = "cluster-key";
+const httplib::Headers kAuth = {{"Authorization", "Bearer " + kKey}};
+
+json submit(httplib::Client& c, const json& request) {
+  auto r = c.Post("/v1/jobs", kAuth, request.dump(), "application/json");
+  if (!r || r->status != 201) throw std::runtime_error("submit failed: " + (r ? r->body : std::string("no answer")));
+  return json::parse(r->body);
+}
+
+json get_json(httplib::Client& c, const std::string& path) {
+  auto r = c.Get(path);
+  if (!r || r->status != 200) throw std::runtime_error("GET " + path + " failed" + (r ? ": " + r->body : ""));
+  return json::parse(r->body);
+}
+
+json get_job(httplib::Client& c, long id) {
+  return get_json(c, "/v1/jobs/" + std::to_string(id));
+}
+
+json wait_for(httplib::Client& c, long id, const std::function<bool(const json&)>& pred, double seconds) {
+  const auto end = std::chrono::steady_clock::now() + std::chrono::duration<double>(seconds);
+  json j;
+  while (std::chrono::steady_clock::now() < end) {
+    j = get_job(c, id);
+    if (pred(j)) return j;
+    std::this_thread::sleep_for(std::chrono::milliseconds(200));
+  }
+  ADD_FAILURE() << "timed out waiting on job " << id << ": " << j.dump();
+  return j;
+}
+
+bool finished(const json& j) {
+  return j["finished_at"].is_number();
+}
+
+class Cluster : public ::testing::TestWithParam<std::string> {
+ protected:
+  void SetUp() override {
+    if (!fs::exists(kModel)) GTEST_SKIP() << "no model at " << kModel;
+    if (postgres()) {
+      if (testing::postgres_bin_dir().empty())
+        GTEST_SKIP() << "PostgreSQL is not installed (initdb not found): scripts/install-deps.sh --with-test-tools";
+      pg_ = std::make_unique<testing::PostgresServer>();
+      url_ = pg_->create_database("voxeld");
+    } else {
+      url_ = "sqlite:" + dir_.file("state/jobs.sqlite");
+    }
+    // A small SynthKITTI tree in the data root, and its labels as detections (score 1): an eval job of given
+    // detections is one step of the torch-free front, milliseconds, so 200 of them test the scheduling alone.
+    fs::create_directories(dir_.file("data"));
+    const std::string simulate = std::string(VOXELD_BINARY) + " simulate --out " + dir_.file("data/tree") +
+                                 " --frames 3 --seed 7 --no-images > /dev/null 2>&1";
+    ASSERT_EQ(std::system(simulate.c_str()), 0);
+    fs::create_directories(dir_.file("data/dets"));
+    for (const auto& e : fs::directory_iterator(dir_.file("data/tree/training/label_2"))) {
+      std::ifstream in(e.path());
+      std::ofstream out(dir_.file("data/dets/" + e.path().filename().string()));
+      std::string line;
+      while (std::getline(in, line))
+        if (line.rfind("DontCare", 0) != 0) out << line << " 1.0\n";
+    }
+  }
+  bool postgres() const { return GetParam() == "postgresql"; }
+
+  std::unique_ptr<testing::ServerProcess> replica(const std::string& name, int max_jobs = 2) {
+    return std::make_unique<testing::ServerProcess>(std::vector<std::string>{
+        "--model", kModel, "--api-key", kKey, "--state-dir", dir_.file("state"), "--jobs-db", url_, "--replica-id",
+        name, "--job-lease-seconds", "3", "--max-jobs", std::to_string(max_jobs), "--max-queued-jobs", "1000",
+        "--data-root", dir_.file("data")});
+  }
+  // Both replicas on PostgreSQL, the one on SQLite.
+  std::vector<std::unique_ptr<testing::ServerProcess>> replicas(int max_jobs) {
+    std::vector<std::unique_ptr<testing::ServerProcess>> out;
+    out.push_back(replica("a", max_jobs));
+    if (postgres()) out.push_back(replica("b", max_jobs));
+    return out;
+  }
+  json eval_request() const {
+    return {{"kind", "eval"},
+            {"data", {{"root", dir_.file("data/tree")}, {"split", "trainval"}}},
+            {"detections", json::array({{{"root", dir_.file("data/dets")}}})},
+            {"classes", {"Car"}},
+            {"plots", false}};
+  }
+  std::string job_dir(long id) const { return dir_.file("state/jobs/" + std::to_string(id)); }
+
+  testing::TempDir dir_;
+  std::unique_ptr<testing::PostgresServer> pg_;
+  std::string url_;
+};
+
+json train_request(int frames, int epochs) {
+  return {{"kind", "train"},
+          {"data", json::array({{{"synthkitti", {{"frames", frames}, {"seed", 4}}}}})},
+          {"epochs", epochs},
+          {"seed", 1}};
+}
+
+// A job submitted to A runs on the replica that is free, and every replica shows it the same; a job running on one
+// replica is cancelled through the other; /v1/cluster lists the replicas and the lease.
+TEST_P(Cluster, AJobRunsOnAFreeReplicaAndIsSeenFromEvery) {
+  auto servers = replicas(1);
+  auto a = servers.front()->client();
+  // The train job occupies one replica (each runs one job at a time) ...
+  const long train = submit(a, train_request(8, 200))["id"];
+  const json running = wait_for(
+      a, train, [](const json& j) { return j["state"] == "running" && j["progress"]["step_name"] == "train"; }, 120);
+  const std::string busy = running["replica"];
+  // ... so the eval job, submitted to the same replica, runs on the free one (on SQLite: after the train job
+  // stops, the one replica being busy).
+  const long eval = submit(a, eval_request())["id"];
+  if (postgres()) {
+    const json done = wait_for(a, eval, finished, 60);
+    EXPECT_EQ(done["state"], "succeeded") << done.dump(2);
+    EXPECT_NE(done["replica"], busy);
+    EXPECT_GT(done["summary"]["mean_frame_iou"].get<double>(), 0.999) << done.dump(2);  // the labels themselves
+  }
+  for (auto& s : servers) {
+    auto c = s->client();
+    const json cluster = get_json(c, "/v1/cluster");
+    EXPECT_EQ(cluster["shared"], postgres());
+    EXPECT_EQ(cluster["replicas"].size(), servers.size()) << cluster.dump(2);
+    for (const json& r : cluster["replicas"]) EXPECT_TRUE(r["alive"].get<bool>()) << cluster.dump(2);
+    ASSERT_EQ(cluster["leases"].size(), 1u) << cluster.dump(2);
+    EXPECT_EQ(cluster["leases"][0]["job"], train);
+    EXPECT_EQ(cluster["leases"][0]["replica"], busy);
+    // The same records from every replica.
+    const json job = get_job(c, train);
+    EXPECT_EQ(job["state"], "running");
+    EXPECT_EQ(job["replica"], busy);
+    EXPECT_EQ(job["progress"]["step_name"], "train");
+    EXPECT_EQ(get_json(c, "/v1/jobs")["jobs"].size(), 2u);
+  }
+  // Cancelled through the last replica (on PostgreSQL, the one not running it): the owner stops it.
+  auto last = servers.back()->client();
+  auto r = last.Delete("/v1/jobs/" + std::to_string(train), kAuth);
+  ASSERT_EQ(r->status, 202) << r->body;
+  const json cancelled = wait_for(a, train, finished, 60);
+  EXPECT_EQ(cancelled["state"], "cancelled") << cancelled.dump(2);
+  const json done = wait_for(last, eval, finished, 60);
+  EXPECT_EQ(done["state"], "succeeded") << done.dump(2);
+}
+
+// kill -9 of the replica running a train job: on PostgreSQL the other takes the job once its lease lapses and
+// resumes it from its checkpoint; on SQLite the restarted server shows it interrupted and resume finishes it.
+TEST_P(Cluster, KillNineOfTheReplicaRunningATrainJobAndItResumesFromItsCheckpoint) {
+  auto servers = replicas(1);
+  auto a = servers.front()->client();
+  const long id = submit(a, train_request(16, 3))["id"];
+  const json first = wait_for(
+      a, id, [](const json& j) { return j["progress"].value("epochs_done", json::array()).size() >= 1; }, 180);
+  const std::string owner = first["replica"];
+  const size_t victim = owner == "a" ? 0 : 1;
+  EXPECT_TRUE(WIFSIGNALED(servers[victim]->signal_and_wait(SIGKILL)));
+  servers[victim].reset();
+  if (postgres()) {
+    auto other = servers[1 - victim]->client();
+    const json j = wait_for(other, id, finished, 300);
+    ASSERT_EQ(j["state"], "succeeded") << j.dump(2);
+    EXPECT_NE(j["replica"], owner);
+    EXPECT_EQ(j["runs"], 2);
+  } else {
+    servers[0] = replica("a");
+    auto c = servers[0]->client();
+    EXPECT_EQ(get_job(c, id)["state"], "interrupted");
+    auto r = c.Post("/v1/jobs/" + std::to_string(id) + "/resume", kAuth, "", "application/json");
+    ASSERT_EQ(r->status, 200) << r->body;
+    const json j = wait_for(c, id, finished, 300);
+    ASSERT_EQ(j["state"], "succeeded") << j.dump(2);
+    EXPECT_EQ(j["runs"], 2);
+  }
+  auto c = (servers[0] ? servers[0] : servers[1])->client();
+  const json j = get_job(c, id);
+  ASSERT_EQ(j["epochs"].size(), 3u);  // the epoch done before the kill kept, not trained again
+  for (int e = 0; e < 3; ++e) EXPECT_EQ(j["epochs"][e]["epoch"], e + 1);
+  const std::string log = c.Get("/v1/jobs/" + std::to_string(id) + "/log")->body;
+  EXPECT_NE(log.find("--resume"), std::string::npos);
+}
+
+// 200 jobs posted at once by eight clients through every replica: 200 records with distinct ids, each run exactly
+// once (one run, one step) and succeeded; on PostgreSQL both replicas ran some.
+TEST_P(Cluster, TwoHundredJobsSubmittedConcurrentlyEachRunExactlyOnce) {
+  auto servers = replicas(4);
+  constexpr int kClients = 8, kEach = 25;
+  std::vector<std::vector<long>> ids(kClients);
+  std::atomic<int> refused{0};
+  std::vector<std::thread> clients;
+  for (int t = 0; t < kClients; ++t) {
+    clients.emplace_back([&, t] {
+      auto c = servers[static_cast<size_t>(t) % servers.size()]->client();
+      for (int i = 0; i < kEach; ++i) {
+        auto r = c.Post("/v1/jobs", kAuth, eval_request().dump(), "application/json");
+        if (r && r->status == 201)
+          ids[static_cast<size_t>(t)].push_back(json::parse(r->body)["id"].get<long>());
+        else
+          ++refused;
+      }
+    });
+  }
+  for (auto& th : clients) th.join();
+  EXPECT_EQ(refused.load(), 0);
+  std::set<long> all;
+  for (const auto& v : ids) all.insert(v.begin(), v.end());
+  ASSERT_EQ(all.size(), static_cast<size_t>(kClients * kEach));
+  auto c = servers.back()->client();
+  const auto end = std::chrono::steady_clock::now() + std::chrono::seconds(240);
+  json jobs;
+  while (std::chrono::steady_clock::now() < end) {
+    jobs = get_json(c, "/v1/jobs")["jobs"];
+    size_t done = 0;
+    for (const json& j : jobs) done += finished(j) ? 1 : 0;
+    if (done == all.size()) break;
+    std::this_thread::sleep_for(std::chrono::milliseconds(250));
+  }
+  ASSERT_EQ(jobs.size(), all.size());
+  std::map<std::string, int> by_replica;
+  for (const json& j : jobs) {
+    EXPECT_TRUE(all.count(j["id"].get<long>())) << j["id"];
+    EXPECT_EQ(j["state"], "succeeded") << j.dump(2);
+    EXPECT_EQ(j["runs"], 1) << j.dump(2);
+    ASSERT_EQ(j["steps"].size(), 1u) << j.dump(2);  // one start of its one step
+    EXPECT_EQ(j["steps"][0]["outcome"], "succeeded");
+    ++by_replica[j["replica"].get<std::string>()];
+  }
+  std::printf("jobs run by replica:");
+  for (const auto& [name, n] : by_replica) std::printf(" %s %d", name.c_str(), n);
+  std::printf("\n");
+  EXPECT_EQ(by_replica.size(), servers.size());
+}
+
+INSTANTIATE_TEST_SUITE_P(JobStore, Cluster, ::testing::Values("sqlite", "postgresql"),
+                         [](const ::testing::TestParamInfo<std::string>& p) { return p.param; });
+
+}  // namespace
+}  // namespace voxeld
