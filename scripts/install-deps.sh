@@ -20,7 +20,7 @@ esac
 # client/voxeld-client, by Debian package.
 RUNTIME_PACKAGES=(
   libtorch1.13 libopenblas0-openmp libgomp1
-  libcpp-httplib0.11 libsqlite3-0 libyaml-cpp0.7
+  libcpp-httplib0.11 libsqlite3-0 libpq5 libyaml-cpp0.7
   libpcl-common1.13 libpcl-io1.13 libpcl-sample-consensus1.13 libpcl-registration1.13 libpcl-filters1.13
   libopencv-core406 libopencv-imgproc406 libopencv-imgcodecs406
   ca-certificates
@@ -41,8 +41,9 @@ PACKAGES=(
   libcli11-dev
   # geometry, point cloud file formats, images
   libeigen3-dev libpcl-dev libopencv-dev
-  # job records; the contract as JSON for the docs page
-  libsqlite3-dev sqlite3 libyaml-cpp-dev
+  # job records: SQLite embedded, or a PostgreSQL server shared by replicas (libpq, PostgreSQL's own client);
+  # the contract as JSON for the docs page
+  libsqlite3-dev sqlite3 libpq-dev libyaml-cpp-dev
   # the web viewer's 3D drawing (three.js and its OrbitControls, embedded into the binary at build time)
   libjs-three
   # tests and benchmarks
@@ -54,7 +55,8 @@ if [ "$RUNTIME_ONLY" = 1 ]; then PACKAGES=("${RUNTIME_PACKAGES[@]}"); fi
 if [ "$WITH_CONTAINER_TOOLS" = 1 ]; then PACKAGES=(podman buildah debootstrap crun uidmap git curl ccache); fi
 if [ "$WITH_TEST_TOOLS" = 1 ]; then
   # clang 14 with libFuzzer (libclang-rt-14-dev) and its OpenMP runtime: the fuzz targets (scripts/fuzz.sh)
-  PACKAGES+=(chromium clang-14 libclang-rt-14-dev libomp-14-dev)
+  # PostgreSQL's server (initdb, postgres): the cluster tests start one of their own
+  PACKAGES+=(chromium clang-14 libclang-rt-14-dev libomp-14-dev postgresql)
   if ! command -v node > /dev/null; then PACKAGES+=(nodejs npm); fi
 fi
 

@@ -282,9 +282,12 @@ int main(int argc, char** argv) {
   serve_cmd
       ->add_option("--jobs-db", serve.jobs_db,
                    "The job store: sqlite:PATH, or postgresql://USER@HOST/DB shared by every replica (with a shared "
-                   "--state-dir)")
+                   "--state-dir); or $VOXELD_JOBS_DB, which keeps a password off the command line")
+      ->envname("VOXELD_JOBS_DB")
       ->default_str("sqlite:STATE_DIR/jobs.sqlite");
-  serve_cmd->add_option("--replica-id", serve.replica_id, "This server's name in a shared job store")
+  serve_cmd
+      ->add_option("--replica-id", serve.replica_id, "This server's name in a shared job store (or $VOXELD_REPLICA_ID)")
+      ->envname("VOXELD_REPLICA_ID")
       ->default_str("HOSTNAME:PID");
   serve_cmd
       ->add_option("--job-lease-seconds", serve.job_lease_s,

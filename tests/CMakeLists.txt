@@ -128,6 +128,16 @@ if(VOXELD_BUILD_BENCH)
   target_compile_definitions(voxeld_long_checks PRIVATE VOXELD_SHARED_DIR="${VOXELD_SHARED_DIR}"
                                                         VOXELD_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
   target_link_libraries(voxeld_long_checks PRIVATE voxeld_net voxeld_warnings GTest::gtest_main ${TORCH_LIBRARIES})
+  # The job store on SQLite and on a PostgreSQL server it starts: submissions, claims, detect latency beside them.
+  add_executable(voxeld_jobs_bench bench/jobs_bench.cpp ${PROJECT_SOURCE_DIR}/server/jobs/job_store.cpp
+                                   ${PROJECT_SOURCE_DIR}/server/jobs/sql_database.cpp)
+  target_include_directories(voxeld_jobs_bench PRIVATE ${CMAKE_CURRENT_SOURCE_DIR} ${PROJECT_SOURCE_DIR}/server)
+  target_compile_definitions(voxeld_jobs_bench PRIVATE VOXELD_SOURCE_DIR="${PROJECT_SOURCE_DIR}"
+                                                       VOXELD_SHARED_DIR="${VOXELD_SHARED_DIR}"
+                                                       VOXELD_BINARY="$<TARGET_FILE:voxeld>")
+  target_link_libraries(voxeld_jobs_bench PRIVATE voxeld_model voxeld_warnings PkgConfig::HTTPLIB
+                        nlohmann_json::nlohmann_json SQLite::SQLite3 PostgreSQL::PostgreSQL)
+  add_dependencies(voxeld_jobs_bench voxeld)
   # Not in the `bench` target: it runs for half an hour (VOXELD_SOAK_MINUTES).
   add_executable(voxeld_soak_bench bench/soak_bench.cpp)
   target_include_directories(voxeld_soak_bench PRIVATE ${CMAKE_CURRENT_SOURCE_DIR})
@@ -138,9 +148,9 @@ if(VOXELD_BUILD_BENCH)
   add_dependencies(voxeld_soak_bench voxeld)
   add_custom_target(bench COMMAND voxeld_bench COMMAND voxeld_eval_bench COMMAND voxeld_sim_bench
                     COMMAND voxeld_detector_bench COMMAND voxeld_load_bench COMMAND voxeld_train_bench
-                    COMMAND voxeld_tracking_bench
+                    COMMAND voxeld_tracking_bench COMMAND voxeld_jobs_bench
                     DEPENDS voxeld_bench voxeld_eval_bench voxeld_sim_bench voxeld_detector_bench voxeld_load_bench
-                            voxeld_train_bench voxeld_tracking_bench
+                            voxeld_train_bench voxeld_tracking_bench voxeld_jobs_bench
                     USES_TERMINAL)
 endif()
 
@@ -151,11 +161,12 @@ add_test(NAME front.loads_no_network_or_image_libraries
                  front $<TARGET_FILE:voxeld>)
 set_tests_properties(front.loads_no_network_or_image_libraries PROPERTIES LABELS integration)
 
-# The contract (openapi/openapi.yaml valid; real responses of every route match it) and the docs page in a real
-# browser: Node.js tools from tests/contract/package.json, installed by scripts/install-deps.sh --with-test-tools.
+# The contract (openapi/openapi.yaml valid; real responses of every route match it), the docs page in a real
+# browser and docker/kubernetes.yaml against Kubernetes' schemas: Node.js tools from tests/contract/package.json,
+# installed by scripts/install-deps.sh --with-test-tools.
 # Without them these tests are reported as skipped, with the reason.
 set(VOXELD_CONTRACT_DIR ${PROJECT_SOURCE_DIR}/tests/contract)
-foreach(check validate responses docs_page viewer_page)
+foreach(check validate responses docs_page viewer_page kubernetes)
   add_test(NAME contract.${check}
            COMMAND bash ${VOXELD_CONTRACT_DIR}/run.sh ${check}.mjs
            WORKING_DIRECTORY ${VOXELD_CONTRACT_DIR})
