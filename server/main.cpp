@@ -1,8 +1,10 @@
 // voxeld-core: every subcommand, one per job, so offline and served paths run the same library code. Users run
 // `voxeld` (server/front.cpp), which hands it every subcommand but the image-free `eval`.
+#include <unistd.h>
 #include <CLI/CLI.hpp>
 #include <cstdio>
 #include <exception>
+
 #include <filesystem>
 
 #include "cli/commands.h"
@@ -334,6 +336,11 @@ int main(int argc, char** argv) {
       std::error_code ec;
       serve.binary = std::filesystem::read_symlink("/proc/self/exe", ec).string();
       if (ec) serve.binary = argv[0];
+      // Job steps through the front beside this binary: it scores eval and eval-tracking steps itself, without
+      // the second of loading LibTorch, PCL and OpenCV, and execs voxeld-core for the rest.
+      const auto front = std::filesystem::path(serve.binary).parent_path() / "voxeld";
+      if (std::filesystem::path(serve.binary).filename() == "voxeld-core" && access(front.c_str(), X_OK) == 0)
+        serve.binary = front.string();
       return voxeld::cli::run_serve(serve);
     }
     return 1;
