@@ -35,5 +35,7 @@ HEALTHCHECK --interval=30s --timeout=5s --start-period=60s \
     CMD ["voxeld-client", "--url", "http://127.0.0.1:8080", "health"]
 ENTRYPOINT ["voxeld"]
 # Mount KITTI data read-only and add --data-root for {"path": ...} requests and dataset roots of jobs.
+# A replica of a cluster: VOXELD_JOBS_DB=postgresql://... (or --jobs-db) and /var/lib/voxeld on a shared volume
+# (docs/cluster.md; docker/kubernetes.yaml deploys N of them).
 CMD ["serve", "--host", "0.0.0.0", "--port", "8080", "--state-dir", "/var/lib/voxeld", \
      "--model-dir", "/opt/voxeld/model/zoo"]

@@ -2,8 +2,8 @@
 // test starts itself: initdb and postgres in a temporary directory, as an unprivileged user) two replicas with one
 // shared state directory; on SQLite, the embedded default, the same tests with one replica (restarted where the
 // other would take over). A job submitted to one replica runs on a free one and is seen from both; kill -9 of the
-// replica running a train job, and the job resumes from its checkpoint and finishes; 200 jobs submitted
-// concurrently through both run exactly once each.
+// replica running a train job, and the job resumes from its checkpoint and finishes; SIGTERM of it, and the job goes
+// to the other at once; 200 jobs submitted concurrently through both run exactly once each.
 #include <gtest/gtest.h>
 #include <signal.h>
 
@@ -205,6 +205,28 @@ TEST_P(Cluster, KillNineOfTheReplicaRunningATrainJobAndItResumesFromItsCheckpoin
   for (int e = 0; e < 3; ++e) EXPECT_EQ(j["epochs"][e]["epoch"], e + 1);
   const std::string log = c.Get("/v1/jobs/" + std::to_string(id) + "/log")->body;
   EXPECT_NE(log.find("--resume"), std::string::npos);
+}
+
+// SIGTERM of the replica running a train job (a rolling update): its step checkpoints, the job goes straight back
+// to the queue, and the other replica resumes it without waiting for a lease to lapse. (On SQLite the one server
+// leaves it interrupted: Jobs.SigtermOfTheServerLeavesARunningJobResumable.)
+TEST_P(Cluster, SigtermOfAReplicaHandsItsRunningJobToAnother) {
+  if (!postgres()) GTEST_SKIP() << "one server on SQLite: tests/integration/jobs_test.cpp covers its SIGTERM";
+  auto servers = replicas(1);
+  auto a = servers.front()->client();
+  const long id = submit(a, train_request(16, 3))["id"];
+  const json first = wait_for(
+      a, id, [](const json& j) { return j["progress"].value("epochs_done", json::array()).size() >= 1; }, 180);
+  const size_t owner = first["replica"] == "a" ? 0 : 1;
+  const int status = servers[owner]->stop_and_wait();
+  EXPECT_TRUE(WIFEXITED(status) && WEXITSTATUS(status) == 0) << status;
+  auto other = servers[1 - owner]->client();
+  const json handed = get_job(other, id);
+  EXPECT_TRUE(handed["state"] == "queued" || handed["replica"] != first["replica"]) << handed.dump(2);
+  const json j = wait_for(other, id, finished, 300);
+  ASSERT_EQ(j["state"], "succeeded") << j.dump(2);
+  EXPECT_EQ(j["runs"], 2);
+  EXPECT_EQ(j["epochs"].size(), 3u);
 }
 
 // 200 jobs posted at once by eight clients through every replica: 200 records with distinct ids, each run exactly
