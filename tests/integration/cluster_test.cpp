@@ -17,6 +17,7 @@
 #include <set>
 #include <thread>
 
+#include "support/job_client.h"
 #include "support/postgres_server.h"
 #include "support/server_process.h"
 #include "support/test_support.h"
@@ -27,36 +28,21 @@ using nlohmann::json;
 namespace voxeld {
 namespace {
 
+using testing::get_job;
+using testing::wait_for;
+
 const std::string kModel = std::string(VOXELD_SOURCE_DIR) + "/model/zoo/cpu_default.ckpt";
 const std::string kKey = "cluster-key";
 const httplib::Headers kAuth = {{"Authorization", "Bearer " + kKey}};
 
 json submit(httplib::Client& c, const json& request) {
-  auto r = c.Post("/v1/jobs", kAuth, request.dump(), "application/json");
-  if (!r || r->status != 201) throw std::runtime_error("submit failed: " + (r ? r->body : std::string("no answer")));
-  return json::parse(r->body);
+  return testing::submit_job(c, kAuth, request);
 }
 
 json get_json(httplib::Client& c, const std::string& path) {
   auto r = c.Get(path);
   if (!r || r->status != 200) throw std::runtime_error("GET " + path + " failed" + (r ? ": " + r->body : ""));
   return json::parse(r->body);
-}
-
-json get_job(httplib::Client& c, long id) {
-  return get_json(c, "/v1/jobs/" + std::to_string(id));
-}
-
-json wait_for(httplib::Client& c, long id, const std::function<bool(const json&)>& pred, double seconds) {
-  const auto end = std::chrono::steady_clock::now() + std::chrono::duration<double>(seconds);
-  json j;
-  while (std::chrono::steady_clock::now() < end) {
-    j = get_job(c, id);
-    if (pred(j)) return j;
-    std::this_thread::sleep_for(std::chrono::milliseconds(200));
-  }
-  ADD_FAILURE() << "timed out waiting on job " << id << ": " << j.dump();
-  return j;
 }
 
 bool finished(const json& j) {

@@ -14,6 +14,7 @@
 #include <random>
 #include <thread>
 
+#include "support/job_client.h"
 #include "support/server_process.h"
 #include "support/test_support.h"
 
@@ -22,6 +23,9 @@ using nlohmann::json;
 
 namespace voxeld {
 namespace {
+
+using testing::get_job;
+using testing::wait_for;
 
 const std::string kModel = std::string(VOXELD_SOURCE_DIR) + "/model/zoo/cpu_default.ckpt";
 const std::string kKey = "jobs-key";
@@ -51,28 +55,7 @@ json two_worker_request(int frames, int epochs) {
 }
 
 json submit(httplib::Client& c, const json& request) {
-  auto r = c.Post("/v1/jobs", kAuth, request.dump(), "application/json");
-  if (!r || r->status != 201) throw std::runtime_error("submit failed: " + (r ? r->body : std::string("no answer")));
-  return json::parse(r->body);
-}
-
-json get_job(httplib::Client& c, long id) {
-  auto r = c.Get("/v1/jobs/" + std::to_string(id));
-  if (!r || r->status != 200) throw std::runtime_error("GET job failed");
-  return json::parse(r->body);
-}
-
-// Polls the job until pred holds or the time runs out; returns the last view.
-json wait_for(httplib::Client& c, long id, const std::function<bool(const json&)>& pred, double seconds) {
-  const auto end = std::chrono::steady_clock::now() + std::chrono::duration<double>(seconds);
-  json j;
-  while (std::chrono::steady_clock::now() < end) {
-    j = get_job(c, id);
-    if (pred(j)) return j;
-    std::this_thread::sleep_for(std::chrono::milliseconds(200));
-  }
-  ADD_FAILURE() << "timed out waiting on job " << id << ": " << j.dump();
-  return j;
+  return testing::submit_job(c, kAuth, request);
 }
 
 bool state_is(const json& j, const std::string& s) {
