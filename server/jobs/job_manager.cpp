@@ -332,6 +332,12 @@ void JobManager::keep_leases() {
         stop_step(run);
       }
     }
+    // Held here but run by no step of this process: a replica restarted under the same --replica-id (a container
+    // restarted in its pod) finds its previous life's jobs. They go back to the queue to resume.
+    for (const auto& [id, r] : held) {
+      if (!running_.count(id))
+        requeue_stopped(id, "replica " + options_.replica_id + " restarted while the job ran; queued again to resume");
+    }
     if (store_.shared()) {
       for (long id : store_.requeue_lapsed(now, options_.max_lapses))
         std::fprintf(stderr, "voxeld: job %ld: the replica running it stopped renewing its lease\n", id);
@@ -516,9 +522,10 @@ void JobManager::start_job(JobRecord r) {
 void JobManager::reap(long id, Running& run, int status) {
   const bool ok = WIFEXITED(status) && WEXITSTATUS(status) == 0;
   const JobCommand& step = run.steps[run.step];
-  record_step(id, {{"finished_at", unix_now()}, {"outcome", ok ? "succeeded" : describe_exit(status)}}, true);
+  // A job another replica runs now (or will): its record and its steps are that replica's to write.
+  if (!run.lost)
+    record_step(id, {{"finished_at", unix_now()}, {"outcome", ok ? "succeeded" : describe_exit(status)}}, true);
   if (run.lost) {
-    // Another replica runs it now (or will): its record is that replica's to write.
   } else if (run.cancel_requested) {
     finish(id, JobState::Cancelled, "cancelled during step '" + step.name + "'");
   } else if (stopping_ && store_.shared()) {

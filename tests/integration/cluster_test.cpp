@@ -78,11 +78,11 @@ class Cluster : public ::testing::TestWithParam<std::string> {
   }
   bool postgres() const { return GetParam() == "postgresql"; }
 
-  std::unique_ptr<testing::ServerProcess> replica(const std::string& name, int max_jobs = 2) {
+  std::unique_ptr<testing::ServerProcess> replica(const std::string& name, int max_jobs = 2, int lease_s = 3) {
     return std::make_unique<testing::ServerProcess>(std::vector<std::string>{
         "--model", kModel, "--api-key", kKey, "--state-dir", dir_.file("state"), "--jobs-db", url_, "--replica-id",
-        name, "--job-lease-seconds", "3", "--max-jobs", std::to_string(max_jobs), "--max-queued-jobs", "1000",
-        "--data-root", dir_.file("data")});
+        name, "--job-lease-seconds", std::to_string(lease_s), "--max-jobs", std::to_string(max_jobs),
+        "--max-queued-jobs", "1000", "--data-root", dir_.file("data")});
   }
   // Both replicas on PostgreSQL, the one on SQLite.
   std::vector<std::unique_ptr<testing::ServerProcess>> replicas(int max_jobs) {
@@ -213,6 +213,39 @@ TEST_P(Cluster, SigtermOfAReplicaHandsItsRunningJobToAnother) {
   ASSERT_EQ(j["state"], "succeeded") << j.dump(2);
   EXPECT_EQ(j["runs"], 2);
   EXPECT_EQ(j["epochs"].size(), 3u);
+}
+
+// The database goes away and comes back: job routes answer 503 with Retry-After meanwhile, detection goes on, and
+// the job routes answer again once it is back; a replica restarted under the same id gives its previous life's
+// running job back to the queue, and it finishes.
+TEST_P(Cluster, TheDatabaseGoingAwayStopsJobRoutesNotDetection) {
+  if (!postgres()) GTEST_SKIP() << "SQLite is a file of the server: nothing goes away without the server";
+  auto server = replica("a", 1, 60);  // a lease far longer than the test waits: only the restart can free the job
+  auto c = server->client();
+  const long id = submit(c, train_request(8, 200))["id"];
+  wait_for(
+      c, id, [](const json& j) { return j["state"] == "running" && j["progress"]["step_name"] == "train"; }, 120);
+  pg_->stop();
+  auto r = c.Get("/v1/jobs");
+  ASSERT_EQ(r->status, 503) << r->body;
+  EXPECT_EQ(json::parse(r->body)["error"]["type"], "unavailable");
+  EXPECT_EQ(r->get_header_value("Retry-After"), "5");
+  const std::string cloud = testing::read_text(dir_.file("data/tree/training/velodyne/000000.bin"));
+  r = c.Post("/v1/detect", cloud, "application/octet-stream");
+  EXPECT_EQ(r->status, 200) << r->body;
+  pg_->restart();
+  r = c.Get("/v1/jobs/" + std::to_string(id));
+  ASSERT_EQ(r->status, 200) << r->body;
+  // kill -9 and a new process under the same --replica-id, at once (before the lease lapses).
+  EXPECT_TRUE(WIFSIGNALED(server->signal_and_wait(SIGKILL)));
+  server = replica("a", 1, 60);
+  auto again = server->client();
+  const json queued = wait_for(
+      again, id, [](const json& j) { return j["runs"] == 2 && j["state"] == "running"; }, 30);
+  EXPECT_EQ(queued["replica"], "a");
+  auto stop = again.Delete("/v1/jobs/" + std::to_string(id), kAuth);
+  EXPECT_EQ(stop->status, 202) << stop->body;
+  EXPECT_EQ(wait_for(again, id, finished, 60)["state"], "cancelled");
 }
 
 // 200 jobs posted at once by eight clients through every replica: 200 records with distinct ids, each run exactly
