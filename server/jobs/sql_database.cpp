@@ -235,7 +235,13 @@ class PostgresDatabase final : public SqlDatabase {
  private:
   void connect() {
     if (conn_) PQfinish(conn_);
-    conn_ = PQconnectdb(url_.c_str());
+    // Defaults the URL may override (its settings come last): a server that does not answer is given up on in
+    // 10 s, and a connection that went dead (a failover, a cut link) is noticed by TCP keepalives within about 25 s,
+    // not after the kernel's two hours, while the store's lock is held.
+    const char* keys[] = {"connect_timeout",  "keepalives",       "keepalives_idle", "keepalives_interval",
+                          "keepalives_count", "application_name", "dbname",          nullptr};
+    const char* values[] = {"10", "1", "10", "5", "3", "voxeld", url_.c_str(), nullptr};
+    conn_ = PQconnectdbParams(keys, values, /*expand_dbname=*/1);
     if (PQstatus(conn_) != CONNECTION_OK) {
       std::string why = PQerrorMessage(conn_);
       while (!why.empty() && (why.back() == '\n' || why.back() == ' ')) why.pop_back();
