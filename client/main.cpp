@@ -188,6 +188,8 @@ int main(int argc, char** argv) {
   artifacts->add_option("--get", artifact, "Artifact name to download");
   artifacts->add_option("--out", artifact_out, "Where to write it (default: its base name)");
   list->add_flag("--json", json_out, "Print JSON");
+  CLI::App* cluster = jobs->add_subcommand("cluster", "The job store, the replicas alive and their jobs' leases");
+  cluster->add_flag("--json", json_out, "Print JSON");
 
   Table1Options t1;
   t1.real = {"../shared/kitti:val", "../shared/kitti_extra:all"};
@@ -397,6 +399,22 @@ int main(int argc, char** argv) {
         print_json(j);
       else
         print_jobs(j["jobs"]);
+    } else if (cluster->parsed()) {
+      const json c = api.get_json("/v1/cluster");
+      if (json_out) {
+        print_json(c);
+      } else {
+        std::printf("store %s (%s), %ld queued, leases of %g s; answered by %s\n", c.value("store", "").c_str(),
+                    c.value("shared", false) ? "shared" : "this server's own", c.value("queued", 0L),
+                    c.value("lease_seconds", 0.0), c.value("replica", "").c_str());
+        for (const json& r : c["replicas"]) {
+          std::string running;
+          for (const json& id : r["running"]) running += (running.empty() ? "" : ",") + std::to_string(id.get<long>());
+          std::printf("  %-24s %-21s %-5s up to %d job(s), running %s\n", r.value("id", "").c_str(),
+                      r.value("address", "").c_str(), r.value("alive", false) ? "alive" : "late",
+                      r.value("max_running", 0), running.empty() ? "none" : running.c_str());
+        }
+      }
     } else if (show->parsed()) {
       print_json(api.get_json(job_path));
     } else if (cancel->parsed()) {

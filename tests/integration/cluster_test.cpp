@@ -147,6 +147,17 @@ TEST_P(Cluster, AJobRunsOnAFreeReplicaAndIsSeenFromEvery) {
     EXPECT_EQ(job["progress"]["step_name"], "train");
     EXPECT_EQ(get_json(c, "/v1/jobs")["jobs"].size(), 2u);
   }
+  // voxeld-client's view of it, from the last replica.
+  const testing::RunResult client = testing::run_command(
+      VOXELD_CLIENT, "--url http://127.0.0.1:" + std::to_string(servers.back()->port()) + " jobs cluster");
+  EXPECT_EQ(client.exit_code, 0) << client.output;
+  const std::string& table = client.output;
+  EXPECT_NE(table.find(postgres() ? "(shared)" : "(this server's own)"), std::string::npos) << table;
+  for (const char* name : {"a", "b"}) {
+    if (std::string(name) == "b" && !postgres()) continue;
+    EXPECT_NE(table.find("\n  " + std::string(name) + " "), std::string::npos) << table;
+  }
+  EXPECT_NE(table.find("running " + std::to_string(train)), std::string::npos) << table;
   // Cancelled through the last replica (on PostgreSQL, the one not running it): the owner stops it.
   auto last = servers.back()->client();
   auto r = last.Delete("/v1/jobs/" + std::to_string(train), kAuth);
