@@ -335,7 +335,7 @@ void JobManager::keep_leases() {
     // Held here but run by no step of this process: a replica restarted under the same --replica-id (a container
     // restarted in its pod) finds its previous life's jobs. They go back to the queue to resume.
     for (const auto& [id, r] : held) {
-      if (!running_.count(id))
+      if (!running_.count(id) && !unrecorded_.count(id))  // (an ended job whose outcome a full disk holds back)
         requeue_stopped(id, "replica " + options_.replica_id + " restarted while the job ran; queued again to resume");
     }
     if (store_.shared()) {
