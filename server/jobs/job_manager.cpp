@@ -271,6 +271,14 @@ void JobManager::check_queue_room() const {
   }
 }
 
+namespace {
+// What a record says of a run in progress (its process, lease and step), cleared once the run has ended.
+void clear_run(JobRecord& r) {
+  r.pid = 0, r.lease_until = 0, r.step_index = r.step_count = 0;
+  r.step_name.clear();
+}
+}  // namespace
+
 void JobManager::finish(long id, JobState state, const std::string& error) {
   std::optional<JobRecord> r = store_.get(id);
   if (!r) return;
@@ -278,10 +286,7 @@ void JobManager::finish(long id, JobState state, const std::string& error) {
   r->state = state;
   r->error = error;
   r->finished_at = unix_now();
-  r->pid = 0;  // its process has ended
-  r->lease_until = 0;
-  r->step_index = r->step_count = 0;
-  r->step_name.clear();
+  clear_run(*r);  // its process has ended
   try {
     if (!store_.update(*r, mine ? options_.replica_id : ""))
       std::fprintf(stderr, "voxeld: job %ld: another replica holds it now; this one's outcome is dropped\n", id);
@@ -298,8 +303,7 @@ void JobManager::requeue_stopped(long id, const std::string& why) {
   r->state = JobState::Queued;
   r->resume = r->kind == "train" && fs::exists(train_checkpoint(job_dir(id)));
   r->error = why;
-  r->pid = 0, r->lease_until = 0, r->step_index = r->step_count = 0;
-  r->step_name.clear();
+  clear_run(*r);
   r->replica.clear();
   store_.update(*r, options_.replica_id);
 }
@@ -509,7 +513,8 @@ void JobManager::start_job(JobRecord r) {
   } catch (const Error& e) {
     if (e.kind() == Error::Kind::StorageFull) {
       // Back to the queue as it was: the loop tries again once there is room.
-      r.state = JobState::Queued, r.runs -= 1, r.replica.clear(), r.lease_until = 0;
+      r.state = JobState::Queued, r.runs -= 1, r.replica.clear();
+      clear_run(r);
       store_.update(r, options_.replica_id);
       throw;
     }
