@@ -99,9 +99,9 @@ int main(int argc, char** argv) {
   struct {
     std::string config = "cpu_default_roi";
     std::vector<std::string> data, val, set, bank, negatives;
-    std::string init_name, init_path;
+    std::string init_name, init_path, teacher_name, teacher_path;
     int epochs = 0, batch_size = 0, max_frames = 0;
-    long seed = 0, init_job = 0;
+    long seed = 0, init_job = 0, teacher_job = 0;
     bool wait = false;
   } tr;
   CLI::App* train = jobs->add_subcommand("train", "Start a train job");
@@ -126,6 +126,12 @@ int main(int argc, char** argv) {
   auto* ij = train->add_option("--init-job", tr.init_job, "Fine-tune from a succeeded train job's checkpoint");
   in->excludes(ip)->excludes(ij);
   ip->excludes(ij);
+  auto* tn = train->add_option("--teacher-name", tr.teacher_name,
+                               "Distil a checkpoint in the model directory (with --set distill_alpha=A)");
+  auto* tp = train->add_option("--teacher-path", tr.teacher_path, "Distil a checkpoint under a data root");
+  auto* tj = train->add_option("--teacher-job", tr.teacher_job, "Distil a succeeded train job's checkpoint");
+  tn->excludes(tp)->excludes(tj);
+  tp->excludes(tj);
   train->add_flag("--wait", tr.wait, "Follow the job with a progress bar until it ends");
   struct {
     std::string model_name, model_path, model_served, classes;
@@ -327,6 +333,9 @@ int main(int argc, char** argv) {
       if (!tr.init_name.empty()) body["init"] = {{"name", tr.init_name}};
       if (!tr.init_path.empty()) body["init"] = {{"path", fs::absolute(tr.init_path).string()}};
       if (tr.init_job > 0) body["init"] = {{"job", tr.init_job}};
+      if (!tr.teacher_name.empty()) body["teacher"] = {{"name", tr.teacher_name}};
+      if (!tr.teacher_path.empty()) body["teacher"] = {{"path", fs::absolute(tr.teacher_path).string()}};
+      if (tr.teacher_job > 0) body["teacher"] = {{"job", tr.teacher_job}};
       if (tr.epochs > 0) body["epochs"] = tr.epochs;
       if (tr.batch_size > 0) body["batch_size"] = tr.batch_size;
       if (tr.max_frames > 0) body["max_frames"] = tr.max_frames;

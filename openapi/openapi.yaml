@@ -414,6 +414,16 @@ components:
             name: {type: string}
             path: {type: string}
             job: {type: integer}
+        teacher:
+          type: object
+          description: >-
+            distillation: a checkpoint (one model or an ensemble; exactly one of name, path, job) whose scores blend
+            into the score targets, set.distill_alpha its share; required when distill_alpha > 0 and refused (422)
+            without it
+          properties:
+            name: {type: string}
+            path: {type: string}
+            job: {type: integer}
     EvalJobRequest:
       type: object
       required: [kind, data]

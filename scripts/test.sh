@@ -6,6 +6,9 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 
 VOXELD_TEST_TOOLS=1 bash scripts/build.sh
+# Two tests at once on the cores: OpenMP's idle threads sleep soon instead of spinning on the other's cores (as the
+# voxeld front sets it for its own processes; see server/front.cpp).
+export GOMP_SPINCOUNT=${GOMP_SPINCOUNT:-3000}
 
 echo "== clang-format check"
 files=$(git ls-files '*.cpp' '*.h' 2>/dev/null || find model server client tests -name '*.cpp' -o -name '*.h')

@@ -8,6 +8,7 @@
 #include <CLI/CLI.hpp>
 #include <cerrno>
 #include <cstdio>
+#include <cstdlib>
 #include <cstring>
 #include <filesystem>
 #include <string>
@@ -56,6 +57,11 @@ int main(int argc, char** argv) {
   std::error_code ec;
   const std::filesystem::path self = std::filesystem::read_symlink("/proc/self/exe", ec);
   const std::string core = ((ec ? std::filesystem::path(argv[0]) : self).parent_path() / "voxeld-core").string();
+  // OpenMP's idle threads spin for 300,000 rounds by default before they sleep: beside another busy process
+  // (a training job beside the server, two tests at once) the spinning takes the cores the other needs, and each
+  // runs several times slower (a short training run beside another: 14.5 s against 2.7 s at 3,000 rounds; a
+  // process alone runs as fast at 3,000). It must be set before libgomp loads, so here; a user's own is kept.
+  setenv("GOMP_SPINCOUNT", "3000", 0);
   execv(core.c_str(), argv);
   std::fprintf(stderr, "voxeld: error: cannot start %s (%s); it is installed beside voxeld\n", core.c_str(),
                std::strerror(errno));

@@ -100,6 +100,9 @@ int main(int argc, char** argv) {
                         "by aug_negative_objects (repeatable)");
   train_cmd->add_option("--init", train.init,
                         "Start from this checkpoint's weights (fine-tuning; a new optimiser and schedule)");
+  train_cmd->add_option("--teacher", train.teacher,
+                        "Distil this checkpoint (one model or an ensemble): its scores blend into the targets, "
+                        "--set distill_alpha=A its share");
   train_cmd->add_option("--world-size", train.world_size,
                         "Data-parallel ranks in all (or $WORLD_SIZE); each trains --batch-size frames a step");
   train_cmd->add_option("--rank", train.rank, "This process's rank in [0, world size) (or $RANK)");

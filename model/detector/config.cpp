@@ -435,6 +435,7 @@ void DetectorConfig::validate() const {
   require(aug_bank_objects >= 0 && aug_bank_objects <= 50, "aug_bank_objects", "must be in [0, 50]");
   require(aug_negative_objects >= 0 && aug_negative_objects <= 50, "aug_negative_objects", "must be in [0, 50]");
   require(aug_far_share >= 0 && aug_far_share <= 1, "aug_far_share", "must be in [0, 1]");
+  require(distill_alpha >= 0 && distill_alpha < 1, "distill_alpha", "must be in [0, 1)");
   require(aug_far_max_range > 0 && aug_far_max_range <= 200, "aug_far_max_range", "must be in (0, 200] metres");
   require(aug_far_density_exponent >= 2 && aug_far_density_exponent <= 6, "aug_far_density_exponent",
           "must be in [2, 6] (2: the rays' spreading alone)");
@@ -552,6 +553,8 @@ DetectorConfig parse_config(const std::string& content, const std::string& sourc
       c.roi_hard_bg_iou = num();
     else if (key == "roi_stages")
       c.roi_stages = integer();
+    else if (key == "distill_alpha")
+      c.distill_alpha = num();
     else if (key == "roi_point_features")
       c.roi_point_features = parse_bool(value, source, line_no, key);
     else if (key == "roi_stage_fg_iou")
@@ -764,6 +767,7 @@ std::string format_config(const DetectorConfig& c) {
   line("roi_confidence_iou", join(as_doubles(c.roi_confidence_iou)));
   line("roi_hard_bg_iou", num(c.roi_hard_bg_iou));
   line("roi_stages", num(c.roi_stages));
+  line("distill_alpha", num(c.distill_alpha));
   line("roi_point_features", c.roi_point_features ? "true" : "false");
   line("roi_stage_fg_iou", join(c.roi_stage_fg_iou));
   line("roi_loss_weights", join({c.weight_roi_confidence, c.weight_roi_regression, c.weight_roi_corner}));

@@ -65,6 +65,10 @@ struct DetectorConfig {
   bool direction_classifier = false;
   double weight_positive = 1.5, weight_negative = 1.0, weight_regression = 1.0, weight_direction = 0.2;
   double focal_alpha = 0.25, focal_gamma = 2.0;
+  // Distillation (train --teacher CKPT): the teacher's share of the score targets, the dense head's and the RoI
+  // head's confidence: target = (1 - distill_alpha) x the label's + distill_alpha x the teacher models' mean
+  // probability on the same augmented batch. 0: no teacher.
+  double distill_alpha = 0.0;
   // Training.
   OptimizerKind optimizer = OptimizerKind::Sgd;
   double lr = 0.01;

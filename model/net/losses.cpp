@@ -2,6 +2,7 @@
 #include <ATen/record_function.h>
 
 #include "common/error.h"
+#include "net/inference.h"
 #include "net/stages.h"
 
 namespace voxeld {
@@ -31,7 +32,37 @@ TargetBatch make_target_batch(const std::vector<AnchorTargets>& targets) {
   return t;
 }
 
-Losses compute_losses(const DetectorConfig& c, const HeadOutput& out, const TargetBatch& t, const CountSum& sum) {
+void Teacher::observe(const VoxelBatch& batch) {
+  torch::NoGradGuard no_grad;
+  if (plans.empty()) {
+    for (VoxelNetImpl* model : models)
+      plans.push_back(InferencePlan::supports(*model) ? std::make_shared<const InferencePlan>(*model) : nullptr);
+  }
+  first.clear();
+  scores = torch::Tensor();
+  for (size_t m = 0; m < models.size(); ++m) {
+    first.push_back(plans[m] ? plans[m]->forward(batch) : models[m]->forward(batch));
+    const auto p = torch::sigmoid(first.back().head.cls);  // (B, N)
+    scores = scores.defined() ? scores + p : p;
+  }
+  scores = scores / static_cast<double>(models.size());
+}
+
+torch::Tensor Teacher::roi_confidence(const torch::Tensor& rois, const torch::Tensor& roi_batch) {
+  torch::NoGradGuard no_grad;
+  torch::Tensor mean;
+  for (size_t m = 0; m < models.size(); ++m) {
+    if (models[m]->roi_stage_count() == 0) return {};  // a one-stage teacher: the RoI targets keep their labels'
+    const RoiHeadOutput out = plans[m] ? plans[m]->second_stage(first[m], rois, roi_batch, 0)
+                                       : models[m]->second_stage(first[m], rois, roi_batch, 0);
+    const auto p = torch::sigmoid(out.confidence);  // (R,)
+    mean = mean.defined() ? mean + p : p;
+  }
+  return mean / static_cast<double>(models.size());
+}
+
+Losses compute_losses(const DetectorConfig& c, const HeadOutput& out, const TargetBatch& t, const CountSum& sum,
+                      const Teacher* teacher) {
   Losses l;
   const auto pos = t.labels.eq(1), neg = t.labels.eq(0);
   const auto num_pos = pos.sum().item<int64_t>();
@@ -46,29 +77,36 @@ Losses compute_losses(const DetectorConfig& c, const HeadOutput& out, const Targ
   }
   const double pos_divisor = std::max(1.0, all_pos), neg_divisor = std::max(1.0, all_neg);
   const auto logits_pos = out.cls.masked_select(pos), logits_neg = out.cls.masked_select(neg);
+  // The targets: 1 and 0, or blended with the teacher's probabilities.
+  auto target_pos = torch::ones_like(logits_pos), target_neg = torch::zeros_like(logits_neg);
+  if (teacher != nullptr) {
+    if (!teacher->scores.sizes().equals(out.cls.sizes()))
+      throw invalid_input("distillation: the teacher's anchors are not the student's");
+    const auto teacher_scores = teacher->scores.to(out.cls.scalar_type());
+    target_pos = (1 - teacher->alpha) + teacher->alpha * teacher_scores.masked_select(pos);
+    target_neg = teacher->alpha * teacher_scores.masked_select(neg);
+  }
   torch::Tensor pos_cls, neg_cls;
   if (c.loss == LossKind::Paper) {
     // Means over positives and over negatives, weighted 1.5 and 1.0 (the seed's loss).
-    pos_cls = num_pos > 0 ? torch::binary_cross_entropy_with_logits(logits_pos, torch::ones_like(logits_pos), {}, {},
-                                                                    torch::Reduction::Sum) /
-                                pos_divisor
-                          : out.cls.sum() * 0;
-    neg_cls = num_neg > 0 ? torch::binary_cross_entropy_with_logits(logits_neg, torch::zeros_like(logits_neg), {}, {},
-                                                                    torch::Reduction::Sum) /
-                                neg_divisor
-                          : out.cls.sum() * 0;
+    pos_cls = num_pos > 0
+                  ? torch::binary_cross_entropy_with_logits(logits_pos, target_pos, {}, {}, torch::Reduction::Sum) /
+                        pos_divisor
+                  : out.cls.sum() * 0;
+    neg_cls = num_neg > 0
+                  ? torch::binary_cross_entropy_with_logits(logits_neg, target_neg, {}, {}, torch::Reduction::Sum) /
+                        neg_divisor
+                  : out.cls.sum() * 0;
   } else {
-    // Sigmoid focal loss, summed and normalised by the number of positives (RetinaNet, SECOND).
-    auto focal = [&](const torch::Tensor& logits, double target) {
+    // Sigmoid focal loss, summed and normalised by the number of positives (RetinaNet, SECOND); at soft targets
+    // its weight |target - p|^gamma (quality focal loss), (1 - pt)^gamma at 0 and 1.
+    auto focal = [&](const torch::Tensor& logits, const torch::Tensor& target, double alpha) {
       const auto p = torch::sigmoid(logits);
-      const auto pt = target > 0 ? p : 1 - p;
-      const double alpha = target > 0 ? c.focal_alpha : 1 - c.focal_alpha;
-      const auto ce = torch::binary_cross_entropy_with_logits(logits, torch::full_like(logits, target), {}, {},
-                                                              torch::Reduction::None);
-      return (alpha * torch::pow(1 - pt, c.focal_gamma) * ce).sum() / pos_divisor;
+      const auto ce = torch::binary_cross_entropy_with_logits(logits, target, {}, {}, torch::Reduction::None);
+      return (alpha * torch::pow((target - p).abs(), c.focal_gamma) * ce).sum() / pos_divisor;
     };
-    pos_cls = focal(logits_pos, 1.0);
-    neg_cls = focal(logits_neg, 0.0);
+    pos_cls = focal(logits_pos, target_pos, c.focal_alpha);
+    neg_cls = focal(logits_neg, target_neg, 1 - c.focal_alpha);
   }
   torch::Tensor reg = out.reg.sum() * 0, dir = out.reg.sum() * 0;
   if (num_pos > 0) {
@@ -153,9 +191,24 @@ std::vector<std::vector<RoiTarget>> net::next_stage_targets(const DetectorConfig
   return next;
 }
 
+namespace {
+
+// Each RoI's confidence target blended with the teacher's confidence on it (in the RoIs' order).
+void blend_confidence(std::vector<RoiTarget>& targets, const torch::Tensor& teacher_confidence, double alpha) {
+  const auto p = teacher_confidence.to(torch::kCPU, torch::kFloat32).contiguous();  // (R,)
+  if (p.size(0) != static_cast<int64_t>(targets.size()))
+    throw invalid_input("distillation: one teacher confidence a RoI");
+  const float* v = p.data_ptr<float>();
+  for (size_t i = 0; i < targets.size(); ++i)
+    targets[i].confidence = (1 - alpha) * targets[i].confidence + alpha * v[i];
+}
+
+}  // namespace
+
 net::RoiLosses net::second_stage_losses(VoxelNetImpl& network, const FirstStageOutput& first,
                                         const std::vector<std::vector<RoiTarget>>& rois_per_frame,
-                                        const std::vector<FrameBoxes>& gt_boxes, const CountSum& sum) {
+                                        const std::vector<FrameBoxes>& gt_boxes, const CountSum& sum,
+                                        Teacher* teacher) {
   const DetectorConfig& c = network.config;
   RoiLosses total;
   std::vector<std::vector<RoiTarget>> stage_rois = rois_per_frame;
@@ -183,6 +236,10 @@ net::RoiLosses net::second_stage_losses(VoxelNetImpl& network, const FirstStageO
     const RoiBatch batch = roi_batch_of(rois);
     RECORD_FUNCTION("voxeld::roi_head", c10::ArrayRef<c10::IValue>{});
     const RoiHeadOutput out = network.second_stage(first, batch.rois, batch.batch, k);
+    if (teacher != nullptr) {
+      const torch::Tensor taught = teacher->roi_confidence(batch.rois, batch.batch);
+      if (taught.defined()) blend_confidence(targets, taught, teacher->alpha);
+    }
     const RoiLosses l =
         roi_losses(out, targets, c.weight_roi_confidence, c.weight_roi_regression, c.weight_roi_corner, &counts);
     total.total = total.total.defined() ? total.total + l.total : l.total;
@@ -196,17 +253,17 @@ net::RoiLosses net::second_stage_losses(VoxelNetImpl& network, const FirstStageO
 
 net::RoiLosses net::second_stage_losses(VoxelNetImpl& network, const AnchorSet& anchors, const FirstStageOutput& first,
                                         const std::vector<FrameBoxes>& gt_boxes, std::vector<sim::Rng>& frame_rngs,
-                                        const CountSum& sum) {
+                                        const CountSum& sum, Teacher* teacher) {
   return second_stage_losses(network, first, sample_rois(network.config, anchors, first, gt_boxes, frame_rngs),
-                             gt_boxes, sum);
+                             gt_boxes, sum, teacher);
 }
 
 net::Losses net::detector_losses(VoxelNetImpl& network, const AnchorSet& anchors, const FirstStageOutput& out,
                                  const TargetBatch& targets, const std::vector<FrameBoxes>& gt_boxes,
-                                 std::vector<sim::Rng>& frame_rngs, const CountSum& sum) {
-  Losses l = compute_losses(network.config, out.head, targets, sum);
+                                 std::vector<sim::Rng>& frame_rngs, const CountSum& sum, Teacher* teacher) {
+  Losses l = compute_losses(network.config, out.head, targets, sum, teacher);
   if (network.config.roi_head) {
-    const RoiLosses roi = second_stage_losses(network, anchors, out, gt_boxes, frame_rngs, sum);
+    const RoiLosses roi = second_stage_losses(network, anchors, out, gt_boxes, frame_rngs, sum, teacher);
     l.total = l.total + roi.total;
     l.roi_confidence = roi.confidence, l.roi_regression = roi.regression;
   }

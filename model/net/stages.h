@@ -225,10 +225,32 @@ struct Losses {
 // own counts. Every rank calls it at the same points of a step, whatever its batch holds.
 using CountSum = std::function<std::vector<double>(const std::vector<double>&)>;
 
+// A distilled run's teacher (train --teacher, config.distill_alpha): its models (a checkpoint's, an ensemble's
+// members) read the student's own augmented batch in eval mode, without gradient; the losses blend each score
+// target with their mean probability: the dense head's anchors' and the RoI head's confidences on the student's
+// RoIs (Hinton et al.'s soft targets). Boxes keep their labels' targets.
+struct Teacher {
+  std::vector<VoxelNetImpl*> models;
+  double alpha = 0;  // the teacher's share of a target
+  // Each model's inference plan (folded BatchNorm, fused RoI pooling: 10x the reference RoI head), built at the
+  // first batch where the plan supports the model (float32 on the CPU); else its modules run.
+  std::vector<std::shared_ptr<const InferencePlan>> plans;
+  // Set by observe():
+  std::vector<FirstStageOutput> first;  // each model's first stage on the batch
+  torch::Tensor scores;                 // (B, N) the dense heads' mean probability, the student's anchor order
+  void observe(const VoxelBatch& batch);
+  // (R,) the models' first RoI heads' mean confidence (a probability) on rois (R, 7), roi_batch (R,).
+  torch::Tensor roi_confidence(const torch::Tensor& rois, const torch::Tensor& roi_batch);
+};
+
 // The seed's loss (1.5 x mean BCE over positives + 1.0 x mean BCE over negatives + mean SmoothL1 over positives),
 // or focal loss; plus the direction classifier's cross entropy where enabled. The means divide by the batch's
 // counts of positive and negative anchors (by the global batch's, summed by `sum`, in data-parallel training).
-Losses compute_losses(const DetectorConfig& c, const HeadOutput& out, const TargetBatch& t, const CountSum& sum = {});
+// With a teacher (observed on this batch), each anchor's target is (1 - alpha) x its label + alpha x the teacher's
+// probability, and the focal loss's weight |target - p|^gamma (Generalized Focal Loss's quality focal loss, which
+// is the focal loss at targets 0 and 1).
+Losses compute_losses(const DetectorConfig& c, const HeadOutput& out, const TargetBatch& t, const CountSum& sum = {},
+                      const Teacher* teacher = nullptr);
 
 // Scores, the nms_pre best above the threshold, decoded, direction-resolved, rotated NMS.
 std::vector<Detection> decode_detections(const DetectorConfig& c, const AnchorSet& anchors, const HeadOutput& out,
@@ -260,7 +282,7 @@ struct FrameBoxes {
 // the stages' losses add up. frame_rngs: one random stream a frame (its RoI sampling).
 RoiLosses second_stage_losses(VoxelNetImpl& network, const AnchorSet& anchors, const FirstStageOutput& first,
                               const std::vector<FrameBoxes>& gt_boxes, std::vector<sim::Rng>& frame_rngs,
-                              const CountSum& sum = {});
+                              const CountSum& sum = {}, Teacher* teacher = nullptr);
 // Its two parts: each frame's RoIs sampled from its proposals and ground truth, and the loss on given RoIs (which
 // lets a check train two paths on the same RoIs, where the last bits of a proposal's score decide the sample).
 std::vector<std::vector<RoiTarget>> sample_rois(const DetectorConfig& c, const AnchorSet& anchors,
@@ -268,7 +290,7 @@ std::vector<std::vector<RoiTarget>> sample_rois(const DetectorConfig& c, const A
                                                 std::vector<sim::Rng>& frame_rngs);
 RoiLosses second_stage_losses(VoxelNetImpl& network, const FirstStageOutput& first,
                               const std::vector<std::vector<RoiTarget>>& rois, const std::vector<FrameBoxes>& gt_boxes,
-                              const CountSum& sum = {});
+                              const CountSum& sum = {}, Teacher* teacher = nullptr);
 // A cascade's next RoIs: each stage-`stage` RoI's box refined by its residuals (out.residual, (R, 7), in the order
 // of `rois` frame by frame), with its targets against the frame's ground truth at stage `stage + 1`'s threshold.
 std::vector<std::vector<RoiTarget>> next_stage_targets(const DetectorConfig& c, size_t stage,
@@ -285,7 +307,7 @@ RoiHeadOutput run_cascade(size_t stages, std::vector<std::vector<Detection>>& pr
 // Both stages' loss of a batch: compute_losses, plus second_stage_losses where the config has a RoI head.
 Losses detector_losses(VoxelNetImpl& network, const AnchorSet& anchors, const FirstStageOutput& out,
                        const TargetBatch& targets, const std::vector<FrameBoxes>& gt_boxes,
-                       std::vector<sim::Rng>& frame_rngs, const CountSum& sum = {});
+                       std::vector<sim::Rng>& frame_rngs, const CountSum& sum = {}, Teacher* teacher = nullptr);
 // Each frame's ground truth split into the config's classes and ignored boxes.
 std::vector<FrameBoxes> class_boxes(const std::vector<std::vector<GroundTruth>>& gt);
 

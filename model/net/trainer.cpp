@@ -102,6 +102,7 @@ class Trainer {
   void build_model();
   void init_from(const std::string& checkpoint);
   void place_model();
+  void load_teacher();
   void load_data();
   void plan_steps();
   void make_optimizer();
@@ -131,6 +132,8 @@ class Trainer {
   bool lead_ = true;  // rank 0: checkpoints, losses, validation, progress
   std::string latest_, latest_optim_, csv_path_;
   std::unique_ptr<Detector> detector_;
+  std::unique_ptr<Detector> teacher_detector_;  // with --teacher
+  std::unique_ptr<net::Teacher> teacher_;
   CheckpointMeta meta_;
   bool resuming_ = false;
   torch::Device device_ = torch::kCPU;
@@ -412,12 +415,13 @@ void Trainer::train_step(const PreparedBatch& batch, int epoch, Clock::time_poin
   optimizer_->zero_grad();
   phase(phases_.batch);
   const net::FirstStageOutput out = network->forward(voxels);
+  if (teacher_) teacher_->observe(voxels);
   phase(phases_.forward);
   std::vector<sim::Rng> roi_rngs;
   for (uint64_t key : batch.keys)
     roi_rngs.push_back(sim::Rng::stream(o_.seed, 2000003ULL + static_cast<uint64_t>(batch.step) * 131 + key));
-  const net::Losses losses =
-      net::detector_losses(*network, impl.anchors, out, targets, net::class_boxes(batch.gt), roi_rngs, count_sum_);
+  const net::Losses losses = net::detector_losses(*network, impl.anchors, out, targets, net::class_boxes(batch.gt),
+                                                  roi_rngs, count_sum_, teacher_.get());
   phase(phases_.losses);
   losses.total.backward();
   phase(phases_.backward);
@@ -604,6 +608,7 @@ void Trainer::set_up() {
   connect_ranks();
   build_model();
   place_model();
+  load_teacher();
   load_data();
   plan_steps();
   make_optimizer();
@@ -619,6 +624,36 @@ void Trainer::set_up() {
   network->set_fused_training(!o_.reference);  // the fused kernels, or the autograd modules alone (reference)
   parameters_ = network->parameters();
   if (parallel_) count_sum_ = [this](const std::vector<double>& v) { return parallel_->sum(v); };
+}
+
+// The teacher's models (the checkpoint's and its ensemble partners) beside the student: same device and type, eval
+// mode, on the student's voxel grid and anchors.
+void Trainer::load_teacher() {
+  if (o_.teacher.empty() != (c_.distill_alpha == 0)) {
+    throw invalid_input(o_.teacher.empty() ? "train: distill_alpha > 0 needs --teacher CKPT"
+                                           : "train: --teacher needs distill_alpha > 0 (--set distill_alpha=0.5)");
+  }
+  if (o_.teacher.empty()) return;
+  teacher_detector_ = Detector::load(o_.teacher);
+  teacher_ = std::make_unique<net::Teacher>();
+  teacher_->alpha = c_.distill_alpha;
+  std::vector<Detector*> models = {teacher_detector_.get()};
+  for (const auto& partner : teacher_detector_->impl().partners) models.push_back(partner.get());
+  for (Detector* model : models) {
+    Detector::Impl& t = model->impl();
+    if (t.config.point_range != c_.point_range || t.config.voxel_size != c_.voxel_size ||
+        t.anchors.boxes.size() != detector_->impl().anchors.boxes.size()) {
+      throw invalid_input(o_.teacher + ": the teacher's voxel grid or anchors ('" + t.config.name +
+                          "') are not the config's ('" + c_.name + "')");
+    }
+    model->set_device(device_.str());
+    t.network->to(type_);
+    t.network->eval();
+    teacher_->models.push_back(t.network.get());
+  }
+  if (lead_)
+    std::fprintf(stderr, "distilling from %s: %zu model(s), alpha %g\n", o_.teacher.c_str(), models.size(),
+                 c_.distill_alpha);
 }
 
 // Steps until the last, a cancel or early stopping; each epoch finished as the next one's first batch arrives.

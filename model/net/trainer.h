@@ -74,6 +74,9 @@ struct TrainOptions {
   std::vector<TrainData> bank;       // labelled real frames whose objects aug_bank_objects pastes
   std::vector<TrainData> negatives;  // trees of voxeld mine-negatives, whose labels aug_negative_objects pastes
   std::string init;                  // a checkpoint whose weights start the run (same network shape); empty: random
+  // Distillation: a checkpoint (one model or an ensemble) whose scores blend into the targets, config.distill_alpha
+  // its share (net/stages.h Teacher); the same voxel grid and anchors as the config. Empty: none.
+  std::string teacher;
   std::string out_dir;
   int val_every = 1;     // validate every K epochs (and after the last)
   EarlyStop early_stop;  // needs val

@@ -63,6 +63,7 @@ struct TrainArgs {
   std::vector<std::string> bank;       // ROOT[:SPLIT] of labelled real frames (default split train)
   std::vector<std::string> negatives;  // ROOT[:SPLIT] of mine-negatives trees (default split train)
   std::string init;                    // checkpoint whose weights start the run
+  std::string teacher;                 // checkpoint (one model or an ensemble) to distil, with distill_alpha
   // Data-parallel training (net/data_parallel.h): -1 / empty where not given (then torchrun's WORLD_SIZE, RANK,
   // MASTER_ADDR, MASTER_PORT, else one process).
   int world_size = -1;

@@ -96,6 +96,7 @@ int run_train(const TrainArgs& args, const std::string& command_line) {
   for (const auto& d : args.bank) o.bank.push_back(parse_root(d, "train", 0));
   for (const auto& d : args.negatives) o.negatives.push_back(parse_root(d, "train", 0));
   o.init = args.init;
+  o.teacher = args.teacher;
   o.out_dir = args.out_dir;
   o.val_every = args.val_every;
   o.early_stop = {args.early_stop, args.early_stop_delta};

@@ -142,7 +142,7 @@ std::string verified_checkpoint(const json& m, const SpecContext& context, const
 json normalise_train(const json& body, const SpecContext& context) {
   allow_only(body, "train job",
              {"kind", "config", "set", "data", "val", "epochs", "batch_size", "seed", "max_frames", "val_every",
-              "checkpoint_minutes", "resume_from", "bank", "negatives", "init", "workers", "early_stop"});
+              "checkpoint_minutes", "resume_from", "bank", "negatives", "init", "teacher", "workers", "early_stop"});
   json out = {{"kind", "train"}};
   std::string config_name = text(body, "config", "train job", "cpu_default_roi");
   const std::string config_asked = config_name;  // as the request named it, for messages (never a resolved path)
@@ -166,6 +166,7 @@ json normalise_train(const json& body, const SpecContext& context) {
     }
   }
   int bank_objects = 0, negative_objects = 0;
+  double distill_alpha = 0;
   try {
     DetectorConfig config = with_overrides(load_config(config_name), overrides, "config " + config_name);
     if (body.contains("epochs")) config.epochs = static_cast<int>(integer(body, "epochs", "train job", 1, 1, 1000));
@@ -174,6 +175,7 @@ json normalise_train(const json& body, const SpecContext& context) {
     config.validate();
     bank_objects = config.aug_bank_objects;
     negative_objects = config.aug_negative_objects;
+    distill_alpha = config.distill_alpha;
   } catch (const Error& e) {
     invalid(e.what());
   }
@@ -199,6 +201,13 @@ json normalise_train(const json& body, const SpecContext& context) {
             " with its set) needs 'negatives': trees of voxeld mine-negatives, or set aug_negative_objects to 0");
   // Fine-tuning: the weights of a checkpoint by name, path or job.
   if (body.contains("init")) out["init"] = verified_checkpoint(body["init"], context, "init");
+  // Distillation: the teacher's checkpoint (one model or an ensemble) by name, path or job.
+  if (body.contains("teacher")) out["teacher"] = verified_checkpoint(body["teacher"], context, "teacher");
+  if (distill_alpha > 0 && !out.contains("teacher"))
+    invalid("distill_alpha > 0 (config " + config_asked +
+            " with its set) needs 'teacher': a checkpoint {\"name\"}, {\"path\"} or {\"job\"}");
+  if (distill_alpha == 0 && out.contains("teacher"))
+    invalid("'teacher' needs distill_alpha > 0 in 'set' (the teacher's share of the score targets)");
   out["config"] = config_name;
   out["set"] = set;
   if (!body.contains("data") || !body["data"].is_array() || body["data"].empty())
@@ -505,6 +514,8 @@ std::vector<JobCommand> job_commands(const json& request, const std::string& job
       for (const json& d : request.value(field, json::array()))
         train.args.insert(train.args.end(), {flag, d["root"].get<std::string>() + ":" + d["split"].get<std::string>()});
     if (request.contains("init")) train.args.insert(train.args.end(), {"--init", request["init"].get<std::string>()});
+    if (request.contains("teacher"))
+      train.args.insert(train.args.end(), {"--teacher", request["teacher"].get<std::string>()});
     train.args.insert(train.args.end(), {"--out", (fs::path(job_dir) / "train").string()});
     for (const auto& [key, flag] :
          {std::pair<const char*, const char*>{"epochs", "--epochs"}, {"batch_size", "--batch-size"}}) {

@@ -496,6 +496,10 @@ TEST_F(Jobs, BadRequestsAreJsonErrorsNamingTheProblem) {
   check(post({{"kind", "train"}, {"data", synth}, {"bank", synth}}), 400, "bank[0] must be a real KITTI tree");
   check(post({{"kind", "train"}, {"data", synth}, {"bank", {{{"root", "/etc"}}}}}), 403, "outside");
   check(post({{"kind", "train"}, {"data", synth}, {"init", {{"name", "nothing.ckpt"}}}}), 404, "nothing.ckpt");
+  // Distillation needs its teacher, and a teacher its share.
+  check(post({{"kind", "train"}, {"data", synth}, {"set", {{"distill_alpha", 0.5}}}}), 422, "needs 'teacher'");
+  check(post({{"kind", "train"}, {"data", synth}, {"teacher", {{"name", "nothing.ckpt"}}}}), 404, "nothing.ckpt");
+  check(post({{"kind", "train"}, {"data", synth}, {"set", {{"distill_alpha", 1.5}}}}), 422, "distill_alpha");
   // An empty ImageSets file would run the job on nothing.
   fs::create_directories(state_.file("tree/training/velodyne"));
   fs::create_directories(state_.file("tree/ImageSets"));
@@ -723,8 +727,9 @@ TEST_F(Jobs, AnEvalJobScoresTreesWhoseFrameIdsCollide) {
   EXPECT_GT(mx["report"]["strict"]["Car"]["num_gt"]["moderate"].get<int>(), 11);
 }
 
-// A fine-tuning job with bank pasting is stored normalised and runs `voxeld train --bank ... --init ...`.
-TEST_F(Jobs, AFineTuningJobWithABankOfRealObjectsRunsTrainWithThem) {
+// A fine-tuning job with bank pasting and a teacher to distil is stored normalised and runs `voxeld train --bank
+// ... --init ... --teacher ...`.
+TEST_F(Jobs, AFineTuningJobWithABankOfRealObjectsAndATeacherRunsTrainWithThem) {
   VOXELD_REQUIRE_KITTI();
   const std::string kitti = fs::canonical(testing::kitti_dir()).string();
   auto server =
@@ -734,8 +739,9 @@ TEST_F(Jobs, AFineTuningJobWithABankOfRealObjectsRunsTrainWithThem) {
                      {"data", {{{"root", kitti}, {"split", "val"}}}},
                      {"bank", {{{"root", kitti}}}},
                      {"init", {{"path", fs::canonical(kModel).string()}}},
+                     {"teacher", {{"path", fs::canonical(kModel).string()}}},
                      {"config", "cpu_default"},
-                     {"set", {{"aug_bank_objects", 3}}},
+                     {"set", {{"aug_bank_objects", 3}, {"distill_alpha", 0.5}}},
                      {"epochs", 1},
                      {"max_frames", 2}};
   auto r = c.Post("/v1/jobs", kAuth, body.dump(), "application/json");
@@ -753,6 +759,10 @@ TEST_F(Jobs, AFineTuningJobWithABankOfRealObjectsRunsTrainWithThem) {
   EXPECT_NE(log->body.find("--bank " + kitti + ":train"), std::string::npos) << log->body;
   EXPECT_NE(log->body.find("initialised from"), std::string::npos) << log->body;
   EXPECT_NE(log->body.find("object bank: "), std::string::npos) << log->body;
+  EXPECT_EQ(done["request"]["teacher"], fs::canonical(kModel).string());
+  EXPECT_NE(log->body.find("distilling from " + fs::canonical(kModel).string() + ": 1 model(s), alpha 0.5"),
+            std::string::npos)
+      << log->body;
 }
 
 }  // namespace

@@ -76,6 +76,50 @@ TEST(Loss, FocalLossAndDirection) {
   EXPECT_NEAR(l.direction, -std::log(1 / (1 + std::exp(2.0))), 1e-6);  // softmax([2, 0])[1]
 }
 
+// Distillation: the teacher's probabilities blend into the anchors' targets, (1 - a) x label + a x teacher.
+TEST(Loss, TeacherScoresBlendIntoThePaperLossTargets) {
+  DetectorConfig c = load_config("kitti_voxelnet");  // paper loss
+  net::HeadOutput out;
+  out.cls = torch::tensor({{2.0f, -1.0f, 0.5f, 3.0f}});
+  out.reg = torch::zeros({1, 4, 7});
+  net::TargetBatch t;
+  t.labels = torch::tensor({{1, 0, 1, -1}}, torch::kInt64);
+  t.regression = torch::zeros({1, 4, 7});
+  t.direction = torch::full({1, 4}, -1, torch::kInt64);
+  net::Teacher teacher;
+  teacher.alpha = 0.4;
+  teacher.scores = torch::tensor({{0.9f, 0.3f, 0.2f, 0.7f}});
+  const net::Losses l = net::compute_losses(c, out, t, {}, &teacher);
+  const double pos = (bce(2.0, 0.6 + 0.4 * 0.9) + bce(0.5, 0.6 + 0.4 * 0.2)) / 2, neg = bce(-1.0, 0.4 * 0.3);
+  EXPECT_NEAR(l.positive_cls, pos, 1e-6);
+  EXPECT_NEAR(l.negative_cls, neg, 1e-6);
+  // The same loss without the teacher differs: the test can see the blend.
+  EXPECT_GT(std::abs(net::compute_losses(c, out, t).negative_cls - neg), 0.1);
+  teacher.scores = torch::zeros({1, 3});
+  EXPECT_THROW(net::compute_losses(c, out, t, {}, &teacher), Error);  // another anchor count
+}
+
+// With the focal loss, a soft target's weight is |target - p|^gamma (quality focal loss).
+TEST(Loss, TeacherScoresGiveTheQualityFocalLoss) {
+  DetectorConfig c = load_config("cpu_default");  // focal, alpha 0.25, gamma 2
+  net::HeadOutput out;
+  out.cls = torch::tensor({{1.0f, -2.0f}});
+  out.reg = torch::zeros({1, 2, 7});
+  out.dir = torch::zeros({1, 2, 2});
+  net::TargetBatch t;
+  t.labels = torch::tensor({{1, 0}}, torch::kInt64);
+  t.regression = torch::zeros({1, 2, 7});
+  t.direction = torch::tensor({{1, -1}}, torch::kInt64);
+  net::Teacher teacher;
+  teacher.alpha = 0.5;
+  teacher.scores = torch::tensor({{0.6f, 0.4f}});
+  const net::Losses l = net::compute_losses(c, out, t, {}, &teacher);
+  const double p1 = 1 / (1 + std::exp(-1.0)), p2 = 1 / (1 + std::exp(2.0));
+  const double y1 = 0.5 + 0.5 * 0.6, y2 = 0.5 * 0.4;
+  EXPECT_NEAR(l.positive_cls, 0.25 * std::pow(std::abs(y1 - p1), 2) * bce(1.0, y1), 1e-6);
+  EXPECT_NEAR(l.negative_cls, 0.75 * std::pow(std::abs(y2 - p2), 2) * bce(-2.0, y2), 1e-6);
+}
+
 TEST(FoldedConv3d, EqualsLibTorchConv3d) {
   torch::manual_seed(1);
   for (int stride : {1, 2}) {
@@ -273,9 +317,10 @@ DetectorConfig overfit_config(const std::string& name) {
   return c;
 }
 
-// The config trained on the given frames alone: a KITTI root in dir holding only them, linked from the shared copy;
-// returns the trained checkpoint.
-std::string train_on_frames(const DetectorConfig& c, const testing::TempDir& dir, const std::vector<std::string>& ids) {
+// Training on the given frames alone: a KITTI root in dir/kitti holding only them, linked from the shared copy
+// (the `unlabelled` ones with empty label files), and the run's options (out: dir/run).
+TrainOptions options_on_frames(const DetectorConfig& c, const testing::TempDir& dir,
+                               const std::vector<std::string>& ids, const std::vector<std::string>& unlabelled = {}) {
   for (const char* sub : {"velodyne", "label_2", "calib", "image_2"}) {
     std::filesystem::create_directories(dir.file(std::string("kitti/training/") + sub));
   }
@@ -283,14 +328,23 @@ std::string train_on_frames(const DetectorConfig& c, const testing::TempDir& dir
   for (const std::string& id : ids)
     for (const auto& [sub, ext] : std::vector<std::pair<std::string, std::string>>{
              {"velodyne", ".bin"}, {"label_2", ".txt"}, {"calib", ".txt"}, {"image_2", ".png"}}) {
-      std::filesystem::create_symlink(src + sub + "/" + id + ext, dir.file("kitti/training/" + sub + "/" + id + ext));
+      const std::string to = dir.file("kitti/training/" + sub + "/" + id + ext);
+      if (sub == "label_2" && std::find(unlabelled.begin(), unlabelled.end(), id) != unlabelled.end())
+        text::write_file_atomic(to, "");
+      else
+        std::filesystem::create_symlink(src + sub + "/" + id + ext, to);
     }
   TrainOptions o;
   o.config = c;
   o.train = {{dir.file("kitti"), "all", 0}};
   o.out_dir = dir.file("run");
   o.checkpoint_minutes = 1000;
-  return train_detector(o).checkpoint;
+  return o;
+}
+
+// The config trained on the given frames alone; returns the trained checkpoint.
+std::string train_on_frames(const DetectorConfig& c, const testing::TempDir& dir, const std::vector<std::string>& ids) {
+  return train_detector(options_on_frames(c, dir, ids)).checkpoint;
 }
 
 // Frame 000008 alone (six cars).
@@ -430,6 +484,108 @@ TEST(Learning, CascadeOverfitsTwoRealFrames) {
   std::printf("cascade overfit: %d of %zu cars at 3D IoU 0.7, mean best IoU %.3f\n", all.recovered, all.best.size(),
               all.mean());
   EXPECT_EQ(all.recovered, static_cast<int>(all.best.size()));
+}
+
+// The teacher reads the student's batch through its inference plan: its scores are its modules' (the dense head's
+// probabilities, its RoI head's confidence on the student's RoIs), and the RoI head's confidence loss takes
+// (1 - alpha) x the IoU-guided target + alpha x that confidence. Untrained weights of two seeds on a real frame.
+TEST(Distillation, TheTeacherScoresAsItsModulesAndBlendsIntoTheRoiTargets) {
+  VOXELD_REQUIRE_KITTI();
+  set_compute_threads(2);
+  const DetectorConfig c = load_config("cpu_default_roi");
+  Detector teacher_model(c, 3), student_model(c, 5);
+  auto& t = teacher_model.impl();
+  auto& s = student_model.impl();
+  t.network->eval();
+  s.network->eval();  // no dropout: the loss below is a function of the weights
+  const KittiFrame frame = KittiIndex::open(testing::kitti_dir()).load("000008");
+  const PointCloud points = crop_points(frame.points, frame.calib, frame.image_size, c);
+  const net::VoxelBatch batch = net::make_voxel_batch({t.voxelizer.voxelize(points, false, 0)}, c);
+  net::Teacher teacher;
+  teacher.models = {t.network.get()};
+  teacher.alpha = 0.4;
+  teacher.observe(batch);
+  ASSERT_EQ(teacher.plans.size(), 1u);
+  EXPECT_NE(teacher.plans[0], nullptr);  // float32 on the CPU: the plan runs
+  torch::NoGradGuard no_grad;
+  const net::FirstStageOutput reference = t.network->forward(batch);
+  EXPECT_LT((torch::sigmoid(reference.head.cls) - teacher.scores).abs().max().item<double>(), 1e-4);
+
+  // RoIs: the frame's cars, each also shifted by 0.5 m and 1.5 m, so the targets span the confidence ramp.
+  std::vector<GroundTruth> gt = ground_truth_of(frame.labels, *frame.calib, c);
+  std::vector<Box3D> cars, rois;
+  for (const GroundTruth& g : gt) {
+    if (g.class_index != 0) continue;
+    cars.push_back(g.box);
+    for (double dx : {0.0, 0.5, 1.5}) {
+      Box3D r = g.box;
+      r.x += dx;
+      rois.push_back(r);
+    }
+  }
+  ASSERT_GE(cars.size(), 3u);
+  const net::RoiBatch roi = net::roi_batch_of({rois});
+  const auto taught = teacher.roi_confidence(roi.rois, roi.batch);
+  const auto modules = torch::sigmoid(t.network->second_stage(reference, roi.rois, roi.batch, 0).confidence);
+  EXPECT_LT((taught - modules).abs().max().item<double>(), 1e-4);
+
+  RoiSampling sampling;
+  const std::vector<RoiTarget> targets = roi_targets_of(rois, cars, sampling);
+  const net::FirstStageOutput student_first = s.network->forward(batch);
+  net::FrameBoxes frame_boxes;
+  frame_boxes.objects = cars;
+  const net::RoiLosses with =
+      net::second_stage_losses(*s.network, student_first, {targets}, {frame_boxes}, {}, &teacher);
+  const net::RoiLosses without = net::second_stage_losses(*s.network, student_first, {targets}, {frame_boxes});
+  const auto logits = s.network->second_stage(student_first, roi.rois, roi.batch, 0).confidence;
+  double expected = 0, plain = 0;
+  for (size_t i = 0; i < targets.size(); ++i) {
+    const double logit = logits[static_cast<int64_t>(i)].item<double>();
+    const double p = taught[static_cast<int64_t>(i)].item<double>();
+    expected += bce(logit, 0.6 * targets[i].confidence + 0.4 * p);
+    plain += bce(logit, targets[i].confidence);
+  }
+  EXPECT_NEAR(with.confidence, expected / targets.size(), 1e-5);
+  EXPECT_NEAR(without.confidence, plain / targets.size(), 1e-5);
+  EXPECT_GT(std::abs(with.confidence - without.confidence), 1e-3);  // the blend is visible
+  EXPECT_NEAR(with.regression, without.regression, 1e-6);           // boxes keep their labels' targets
+}
+
+// A teacher must read the student's grid: another voxel size is refused before any data loads, and so are a teacher
+// without distill_alpha and distill_alpha without a teacher.
+TEST(Distillation, ATeacherOfAnotherGridOrWithoutItsShareIsRefused) {
+  testing::TempDir dir;
+  DetectorConfig other = load_config("cpu_default");
+  other.voxel_size = {0.4, 0.4, 0.4};
+  Detector(other, 1).save(dir.file("other.ckpt"), {});
+  Detector(load_config("cpu_default"), 1).save(dir.file("same.ckpt"), {});
+  TrainOptions o;
+  o.config = load_config("cpu_default");
+  o.train = {{dir.file("absent"), "all", 0}};
+  o.out_dir = dir.file("run");
+  o.config.distill_alpha = 0.5;
+  o.teacher = dir.file("other.ckpt");
+  try {
+    train_detector(o);
+    FAIL() << "a teacher of another grid was taken";
+  } catch (const Error& e) {
+    EXPECT_NE(std::string(e.what()).find("voxel grid or anchors"), std::string::npos) << e.what();
+  }
+  o.teacher.clear();
+  try {
+    train_detector(o);
+    FAIL() << "distill_alpha without a teacher was taken";
+  } catch (const Error& e) {
+    EXPECT_NE(std::string(e.what()).find("needs --teacher"), std::string::npos) << e.what();
+  }
+  o.config.distill_alpha = 0;
+  o.teacher = dir.file("same.ckpt");
+  try {
+    train_detector(o);
+    FAIL() << "a teacher without distill_alpha was taken";
+  } catch (const Error& e) {
+    EXPECT_NE(std::string(e.what()).find("needs distill_alpha"), std::string::npos) << e.what();
+  }
 }
 
 }  // namespace
