@@ -100,13 +100,17 @@ Losses compute_losses(const DetectorConfig& c, const HeadOutput& out, const Targ
   } else {
     // Sigmoid focal loss, summed and normalised by the number of positives (RetinaNet, SECOND); at soft targets
     // its weight |target - p|^gamma (quality focal loss), (1 - pt)^gamma at 0 and 1.
-    auto focal = [&](const torch::Tensor& logits, const torch::Tensor& target, double alpha) {
+    // Without a teacher the weight is computed as 1 - pt, as before the teacher came: the same floats to the last
+    // bit, so a run without one trains exactly as it did.
+    auto focal = [&](const torch::Tensor& logits, const torch::Tensor& target, bool positive) {
       const auto p = torch::sigmoid(logits);
+      const auto weight = teacher != nullptr ? (target - p).abs() : 1 - (positive ? p : 1 - p);
+      const double alpha = positive ? c.focal_alpha : 1 - c.focal_alpha;
       const auto ce = torch::binary_cross_entropy_with_logits(logits, target, {}, {}, torch::Reduction::None);
-      return (alpha * torch::pow((target - p).abs(), c.focal_gamma) * ce).sum() / pos_divisor;
+      return (alpha * torch::pow(weight, c.focal_gamma) * ce).sum() / pos_divisor;
     };
-    pos_cls = focal(logits_pos, target_pos, c.focal_alpha);
-    neg_cls = focal(logits_neg, target_neg, 1 - c.focal_alpha);
+    pos_cls = focal(logits_pos, target_pos, true);
+    neg_cls = focal(logits_neg, target_neg, false);
   }
   torch::Tensor reg = out.reg.sum() * 0, dir = out.reg.sum() * 0;
   if (num_pos > 0) {
