@@ -486,6 +486,47 @@ TEST(Learning, CascadeOverfitsTwoRealFrames) {
   EXPECT_EQ(all.recovered, static_cast<int>(all.best.size()));
 }
 
+// Distillation carries what the teacher knows: a student trained on frame 8 with its labels emptied, every anchor a
+// negative, finds the frame's cars through the teacher's soft targets alone. Read from the dense head (first stage
+// only: its scores are what the teacher's probabilities taught; its boxes are untrained without positives, so found
+// is a box scoring >= 0.5 within 2 m of a car's centre). Without the teacher the same run finds none.
+TEST(Learning, DistilledStudentFindsCarsThroughItsTeacherAlone) {
+  VOXELD_REQUIRE_KITTI();
+  set_compute_threads(2);
+  DetectorConfig c = overfit_config("cpu_default_roi");
+  c.epochs = 60;
+  testing::TempDir teacher_dir;
+  const std::string teacher = train_on_frame_8(c, teacher_dir);
+  const KittiFrame frame = KittiIndex::open(teacher_dir.file("kitti")).load("000008");
+  const PointCloud points = crop_points(frame.points, frame.calib, frame.image_size, c);
+  DetectOptions first_stage;
+  first_stage.first_stage_only = true;
+  auto found = [&](const std::string& checkpoint) {
+    const std::vector<Detection> dets = Detector::load(checkpoint)->detect(points, nullptr, first_stage);
+    int n = 0;
+    for (const GroundTruth& g : ground_truth_of(frame.labels, *frame.calib, c)) {
+      if (g.class_index != 0 || count_points_in_box(g.box, frame.points) < 50) continue;
+      bool hit = false;
+      for (const Detection& d : dets) hit |= d.score >= 0.5 && std::hypot(d.box.x - g.box.x, d.box.y - g.box.y) < 2;
+      n += hit;
+    }
+    return n;
+  };
+  const int by_teacher = found(teacher);
+  ASSERT_GE(by_teacher, 4) << "the teacher itself has not learnt the frame";
+  DetectorConfig student = c;
+  student.distill_alpha = 0.9;
+  testing::TempDir distilled_dir, plain_dir;
+  TrainOptions o = options_on_frames(student, distilled_dir, {"000008"}, {"000008"});
+  o.teacher = teacher;
+  const int distilled = found(train_detector(o).checkpoint);
+  const int plain = found(train_detector(options_on_frames(c, plain_dir, {"000008"}, {"000008"})).checkpoint);
+  std::printf("distillation: the teacher finds %d cars, the student without labels %d with it, %d without\n",
+              by_teacher, distilled, plain);
+  EXPECT_GE(distilled, by_teacher - 1);
+  EXPECT_EQ(plain, 0);
+}
+
 // The teacher reads the student's batch through its inference plan: its scores are its modules' (the dense head's
 // probabilities, its RoI head's confidence on the student's RoIs), and the RoI head's confidence loss takes
 // (1 - alpha) x the IoU-guided target + alpha x that confidence. Untrained weights of two seeds on a real frame.
