@@ -557,8 +557,10 @@ components:
       type: object
       description: >
         As `voxeld eval --json`: for the strict (official) and lenient IoU sets, each class's IoU thresholds,
-        ground-truth counts and, per metric (bbox, bev, 3d, aos) and difficulty (easy, moderate, hard), AP11, AP40
-        and the 41-point precision curve; `ceiling`, per difficulty, the AP11 and AP40 a perfect detector scores on
+        ground-truth counts and, per metric (bbox, bev, 3d, aos) and difficulty (easy, moderate, hard), AP11, AP40,
+        the 41-point precision curve and (bbox, bev, 3d) recall_at_1_false_a_frame (percent: the highest recall of
+        the devkit's sampled thresholds with at most one false positive a scored frame); `ceiling`, per difficulty,
+        the AP11 and AP40 a perfect detector scores on
         those counts (the devkit's recall sampling caps AP at (n - 1) / 40 for n <= 40 objects: 30 for 13); plus the
         per-frame IoU of cars. In a Job (eval jobs, GET /v1/jobs/{id}
         only) it is null until the eval step has written it.

@@ -47,6 +47,15 @@ std::string format_table(const EvalResult& r) {
         out += line;
       }
     }
+    if (c.evaluated[static_cast<size_t>(Metric::ThreeD)]) {
+      const auto& k = c.curves[static_cast<size_t>(Metric::ThreeD)];
+      std::snprintf(line, sizeof(line),
+                    "%-11s %-6s %5.2f | recall at 1 false a frame: E %.1f%%  M %.1f%%  H %.1f%% (of %d / %d / %d)\n",
+                    c.thresholds.name.c_str(), "3d", c.thresholds.overlap[2], k[0].recall_at_one_false_a_frame,
+                    k[1].recall_at_one_false_a_frame, k[2].recall_at_one_false_a_frame, c.num_gt[0], c.num_gt[1],
+                    c.num_gt[2]);
+      out += line;
+    }
     // Where the devkit's sampling caps AP whatever the detector (40 objects or fewer): what a perfect one scores.
     const Curve e = ap_ceiling(c.num_gt[0]), m = ap_ceiling(c.num_gt[1]), h = ap_ceiling(c.num_gt[2]);
     if (std::min({e.ap40, m.ap40, h.ap40}) < 100) {

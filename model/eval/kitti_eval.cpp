@@ -371,6 +371,11 @@ ClassCurves eval_class(const std::vector<FrameCache>& caches, const std::vector<
       if (s.similarity != -1) similarity[t] += s.similarity;
     }
   }
+  for (size_t t = 0; t < nt; ++t) {
+    if (fp[t] <= static_cast<double>(frames.size()) && tp[t] + fn[t] > 0)
+      out.precision.recall_at_one_false_a_frame =
+          std::max(out.precision.recall_at_one_false_a_frame, 100.0 * tp[t] / (tp[t] + fn[t]));
+  }
   auto& precision = out.precision.precision;
   auto& aos = out.aos.precision;
   for (size_t t = 0; t < nt; ++t) {

@@ -53,6 +53,10 @@ struct Curve {
   std::array<double, kRecallPoints> precision{};  // fraction, at recall 0, 0.025, ..., 1
   double ap11 = 0;                                // percent
   double ap40 = 0;                                // percent
+  // Recall (percent) at one false positive a frame: the highest recall of the devkit's sampled thresholds (one per
+  // recall point) at which the false positives are at most the frames scored. How many real objects a detector
+  // finds at a false alarm a frame, which AP on a few objects hides.
+  double recall_at_one_false_a_frame = 0;
 };
 
 // A bootstrap interval of an AP: the frames resampled with replacement, the AP of each sample, its percentiles.

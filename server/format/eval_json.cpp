@@ -47,6 +47,7 @@ json eval_json(const std::vector<eval::EvalResult>& results, const eval::PerFram
         for (int d = 0; d < 3; ++d) {
           const eval::Curve& curve = c.curves[mi][static_cast<size_t>(d)];
           json figures = {{"AP11", curve.ap11}, {"AP40", curve.ap40}, {"precision", curve.precision}};
+          if (m != Metric::Aos) figures["recall_at_1_false_a_frame"] = curve.recall_at_one_false_a_frame;
           if (r.bootstrap_samples > 0) {
             const eval::ApInterval& a40 = c.ap40_interval[mi][static_cast<size_t>(d)];
             const eval::ApInterval& a11 = c.ap11_interval[mi][static_cast<size_t>(d)];

@@ -1,6 +1,7 @@
 // The evaluation against what the official KITTI devkit scored for ../shared/kitti_eval_vectors: every set,
 // class, metric and difficulty; AP11 and AP40 within 0.01 and each curve point within 1e-4.
 #include "eval/kitti_eval.h"
+#include "eval/eval_report.h"
 
 #include <gtest/gtest.h>
 
@@ -144,6 +145,32 @@ TEST(KittiEval, BoxPrecisionByRangeCountsEachBandsCarsAndErrors) {
   f.det[1] = moderate_car(0, 40, 3.9);
   EXPECT_EQ(car_box_precision_by_range({f})[1].reach_3d, 1);
   EXPECT_NEAR(car_box_precision_by_range({f})[1].length_error, -0.1, 1e-9);
+}
+
+// Recall at one false positive a frame: two frames of two moderate cars each; the detections, by score, are car,
+// false, false, car, false, car, so the false positives reach 2 (one a frame) after the second car and 3 after the
+// third: 2 of 4 cars, 50%. Without the third false one (scored below the last car) all three cars count: 75%.
+TEST(KittiEval, RecallAtOneFalseAFrameCountsTheCarsFoundBeforeTheFramesFalseAlarms) {
+  EvalFrame a, b;
+  a.id = "000001", b.id = "000002";
+  a.gt = {moderate_car(0, 20, 4.0), moderate_car(6, 25, 4.0)};
+  b.gt = {moderate_car(0, 15, 4.0), moderate_car(-6, 30, 4.0)};
+  auto det = [](KittiObject o, double score) {
+    o.score = score;
+    return o;
+  };
+  a.det = {det(a.gt[0], 0.9), det(moderate_car(-8, 12, 4.0), 0.8), det(a.gt[1], 0.6)};
+  b.det = {det(moderate_car(8, 12, 4.0), 0.7), det(b.gt[0], 0.4), det(moderate_car(8, 40, 4.0), 0.5)};
+  const EvalResult r = evaluate({a, b}, OverlapSet::strict({"Car"}));
+  const Curve& moderate_3d = r.classes[0].curves[static_cast<size_t>(Metric::ThreeD)][1];
+  EXPECT_EQ(r.classes[0].num_gt[1], 4);
+  EXPECT_NEAR(moderate_3d.recall_at_one_false_a_frame, 50.0, 1e-9);
+  b.det[2].score = 0.3;  // the third false car now scores below the last true one
+  const EvalResult r2 = evaluate({a, b}, OverlapSet::strict({"Car"}));
+  EXPECT_NEAR(r2.classes[0].curves[static_cast<size_t>(Metric::ThreeD)][1].recall_at_one_false_a_frame, 75.0, 1e-9);
+  EXPECT_NE(format_table(r).find("recall at 1 false a frame: E 0.0%  M 50.0%  H 50.0% (of 0 / 4 / 4)"),
+            std::string::npos)
+      << format_table(r);
 }
 
 // Real-val's counts (13 / 34 / 44 cars): a perfect detector scores 30 / 82.5 / 100 AP40 there, so its easy AP reads
