@@ -50,8 +50,8 @@ std::string format_table(const EvalResult& r) {
     if (c.evaluated[static_cast<size_t>(Metric::ThreeD)]) {
       const auto& k = c.curves[static_cast<size_t>(Metric::ThreeD)];
       std::snprintf(line, sizeof(line),
-                    "%-11s %-6s %5.2f | recall at 1 false a frame: E %.1f%%  M %.1f%%  H %.1f%% (of %d / %d / %d)\n",
-                    c.thresholds.name.c_str(), "3d", c.thresholds.overlap[2], k[0].recall_at_one_false_a_frame,
+                    "%-11s %-6s %5.2f | 3D at 1 false a frame: E %.1f%%  M %.1f%%  H %.1f%% (of %d / %d / %d)\n",
+                    c.thresholds.name.c_str(), "recall", c.thresholds.overlap[2], k[0].recall_at_one_false_a_frame,
                     k[1].recall_at_one_false_a_frame, k[2].recall_at_one_false_a_frame, c.num_gt[0], c.num_gt[1],
                     c.num_gt[2]);
       out += line;

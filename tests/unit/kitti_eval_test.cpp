@@ -168,7 +168,7 @@ TEST(KittiEval, RecallAtOneFalseAFrameCountsTheCarsFoundBeforeTheFramesFalseAlar
   b.det[2].score = 0.3;  // the third false car now scores below the last true one
   const EvalResult r2 = evaluate({a, b}, OverlapSet::strict({"Car"}));
   EXPECT_NEAR(r2.classes[0].curves[static_cast<size_t>(Metric::ThreeD)][1].recall_at_one_false_a_frame, 75.0, 1e-9);
-  EXPECT_NE(format_table(r).find("recall at 1 false a frame: E 0.0%  M 50.0%  H 50.0% (of 0 / 4 / 4)"),
+  EXPECT_NE(format_table(r).find("recall  0.70 | 3D at 1 false a frame: E 0.0%  M 50.0%  H 50.0% (of 0 / 4 / 4)"),
             std::string::npos)
       << format_table(r);
 }
