@@ -5,6 +5,7 @@
 
 #include <algorithm>
 #include <chrono>
+#include <cstdlib>
 #include <filesystem>
 #include <fstream>
 #include <string>
@@ -172,7 +173,14 @@ void BM_RealMix(benchmark::State& state, const std::string& model, int threads, 
   std::vector<voxeld::PointCloud> clouds;
   const std::pair<std::string, std::string> sets[] = {{kKitti, "val"},
                                                       {std::string(VOXELD_SHARED_DIR) + "/kitti_extra", "all"}};
-  auto detector = voxeld::Detector::load(std::string(VOXELD_SOURCE_DIR) + "/model/zoo/" + model + ".ckpt");
+  // An empty name: the checkpoint $VOXELD_BENCH_MODEL names (a candidate timed in the same run as the zoo's).
+  const char* candidate = std::getenv("VOXELD_BENCH_MODEL");
+  if (model.empty() && candidate == nullptr) {
+    state.SkipWithError("set VOXELD_BENCH_MODEL to a checkpoint to time it on the real mix");
+    return;
+  }
+  auto detector = voxeld::Detector::load(
+      model.empty() ? std::string(candidate) : std::string(VOXELD_SOURCE_DIR) + "/model/zoo/" + model + ".ckpt");
   for (const auto& [root, set] : sets) {
     if (!std::filesystem::exists(root + "/ImageSets/" + set + ".txt")) {
       state.SkipWithError(("no " + root + ": the real mix needs ../shared/kitti and ../shared/kitti_extra").c_str());
@@ -262,6 +270,11 @@ BENCHMARK_CAPTURE(BM_RealMix, cpu_real_roi_pair_2threads, std::string("cpu_real_
     ->Iterations(1);
 // The same model through the autograd modules (the path training runs), for the ratio.
 BENCHMARK_CAPTURE(BM_RealMix, cpu_real_roi_2threads_reference, std::string("cpu_real_roi"), 2, true)
+    ->Unit(benchmark::kMillisecond)
+    ->UseRealTime()
+    ->Iterations(1);
+// A candidate checkpoint ($VOXELD_BENCH_MODEL), timed in the same run as the zoo's models; skipped without it.
+BENCHMARK_CAPTURE(BM_RealMix, candidate_2threads, std::string(), 2, false)
     ->Unit(benchmark::kMillisecond)
     ->UseRealTime()
     ->Iterations(1);
