@@ -330,12 +330,14 @@ int main(int argc, char** argv) {
       for (const auto& d : tr.val) body["val"].push_back(dataset(d, "val"));
       for (const auto& d : tr.bank) body["bank"].push_back(dataset(d, "train"));
       for (const auto& d : tr.negatives) body["negatives"].push_back(dataset(d, "train"));
-      if (!tr.init_name.empty()) body["init"] = {{"name", tr.init_name}};
-      if (!tr.init_path.empty()) body["init"] = {{"path", fs::absolute(tr.init_path).string()}};
-      if (tr.init_job > 0) body["init"] = {{"job", tr.init_job}};
-      if (!tr.teacher_name.empty()) body["teacher"] = {{"name", tr.teacher_name}};
-      if (!tr.teacher_path.empty()) body["teacher"] = {{"path", fs::absolute(tr.teacher_path).string()}};
-      if (tr.teacher_job > 0) body["teacher"] = {{"job", tr.teacher_job}};
+      // A checkpoint by name (model directory), path or job: at most one is given (the options exclude each other).
+      auto checkpoint = [&](const char* field, const std::string& name, const std::string& path, long job) {
+        if (!name.empty()) body[field] = {{"name", name}};
+        if (!path.empty()) body[field] = {{"path", fs::absolute(path).string()}};
+        if (job > 0) body[field] = {{"job", job}};
+      };
+      checkpoint("init", tr.init_name, tr.init_path, tr.init_job);
+      checkpoint("teacher", tr.teacher_name, tr.teacher_path, tr.teacher_job);
       if (tr.epochs > 0) body["epochs"] = tr.epochs;
       if (tr.batch_size > 0) body["batch_size"] = tr.batch_size;
       if (tr.max_frames > 0) body["max_frames"] = tr.max_frames;

@@ -83,8 +83,8 @@ Losses compute_losses(const DetectorConfig& c, const HeadOutput& out, const Targ
     if (!teacher->scores.sizes().equals(out.cls.sizes()))
       throw invalid_input("distillation: the teacher's anchors are not the student's");
     const auto teacher_scores = teacher->scores.to(out.cls.scalar_type());
-    target_pos = (1 - teacher->alpha) + teacher->alpha * teacher_scores.masked_select(pos);
-    target_neg = teacher->alpha * teacher_scores.masked_select(neg);
+    target_pos = (1 - c.distill_alpha) + c.distill_alpha * teacher_scores.masked_select(pos);
+    target_neg = c.distill_alpha * teacher_scores.masked_select(neg);
   }
   torch::Tensor pos_cls, neg_cls;
   if (c.loss == LossKind::Paper) {
@@ -242,7 +242,7 @@ net::RoiLosses net::second_stage_losses(VoxelNetImpl& network, const FirstStageO
     const RoiHeadOutput out = network.second_stage(first, batch.rois, batch.batch, k);
     if (teacher != nullptr) {
       const torch::Tensor taught = teacher->roi_confidence(batch.rois, batch.batch);
-      if (taught.defined()) blend_confidence(targets, taught, teacher->alpha);
+      if (taught.defined()) blend_confidence(targets, taught, c.distill_alpha);
     }
     const RoiLosses l =
         roi_losses(out, targets, c.weight_roi_confidence, c.weight_roi_regression, c.weight_roi_corner, &counts);

@@ -228,10 +228,10 @@ using CountSum = std::function<std::vector<double>(const std::vector<double>&)>;
 // A distilled run's teacher (train --teacher, config.distill_alpha): its models (a checkpoint's, an ensemble's
 // members) read the student's own augmented batch in eval mode, without gradient; the losses blend each score
 // target with their mean probability: the dense head's anchors' and the RoI head's confidences on the student's
-// RoIs (Hinton et al.'s soft targets). Boxes keep their labels' targets.
+// RoIs (Hinton et al.'s soft targets), the student's config.distill_alpha their share. Boxes keep their labels'
+// targets.
 struct Teacher {
   std::vector<VoxelNetImpl*> models;
-  double alpha = 0;  // the teacher's share of a target
   // Each model's inference plan (folded BatchNorm, fused RoI pooling: 10x the reference RoI head), built at the
   // first batch where the plan supports the model (float32 on the CPU); else its modules run.
   std::vector<std::shared_ptr<const InferencePlan>> plans;
@@ -246,9 +246,9 @@ struct Teacher {
 // The seed's loss (1.5 x mean BCE over positives + 1.0 x mean BCE over negatives + mean SmoothL1 over positives),
 // or focal loss; plus the direction classifier's cross entropy where enabled. The means divide by the batch's
 // counts of positive and negative anchors (by the global batch's, summed by `sum`, in data-parallel training).
-// With a teacher (observed on this batch), each anchor's target is (1 - alpha) x its label + alpha x the teacher's
-// probability, and the focal loss's weight |target - p|^gamma (Generalized Focal Loss's quality focal loss, which
-// is the focal loss at targets 0 and 1).
+// With a teacher (observed on this batch), each anchor's target is (1 - a) x its label + a x the teacher's
+// probability (a = c.distill_alpha), and the focal loss's weight |target - p|^gamma (Generalized Focal Loss's quality
+// focal loss, which is the focal loss at targets 0 and 1).
 Losses compute_losses(const DetectorConfig& c, const HeadOutput& out, const TargetBatch& t, const CountSum& sum = {},
                       const Teacher* teacher = nullptr);
 

@@ -636,7 +636,6 @@ void Trainer::load_teacher() {
   if (o_.teacher.empty()) return;
   teacher_detector_ = Detector::load(o_.teacher);
   teacher_ = std::make_unique<net::Teacher>();
-  teacher_->alpha = c_.distill_alpha;
   std::vector<Detector*> models = {teacher_detector_.get()};
   for (const auto& partner : teacher_detector_->impl().partners) models.push_back(partner.get());
   for (Detector* model : models) {

@@ -86,8 +86,8 @@ TEST(Loss, TeacherScoresBlendIntoThePaperLossTargets) {
   t.labels = torch::tensor({{1, 0, 1, -1}}, torch::kInt64);
   t.regression = torch::zeros({1, 4, 7});
   t.direction = torch::full({1, 4}, -1, torch::kInt64);
+  c.distill_alpha = 0.4;
   net::Teacher teacher;
-  teacher.alpha = 0.4;
   teacher.scores = torch::tensor({{0.9f, 0.3f, 0.2f, 0.7f}});
   const net::Losses l = net::compute_losses(c, out, t, {}, &teacher);
   const double pos = (bce(2.0, 0.6 + 0.4 * 0.9) + bce(0.5, 0.6 + 0.4 * 0.2)) / 2, neg = bce(-1.0, 0.4 * 0.3);
@@ -110,8 +110,8 @@ TEST(Loss, TeacherScoresGiveTheQualityFocalLoss) {
   t.labels = torch::tensor({{1, 0}}, torch::kInt64);
   t.regression = torch::zeros({1, 2, 7});
   t.direction = torch::tensor({{1, -1}}, torch::kInt64);
+  c.distill_alpha = 0.5;
   net::Teacher teacher;
-  teacher.alpha = 0.5;
   teacher.scores = torch::tensor({{0.6f, 0.4f}});
   const net::Losses l = net::compute_losses(c, out, t, {}, &teacher);
   const double p1 = 1 / (1 + std::exp(-1.0)), p2 = 1 / (1 + std::exp(2.0));
@@ -534,7 +534,9 @@ TEST(Distillation, TheTeacherScoresAsItsModulesAndBlendsIntoTheRoiTargets) {
   VOXELD_REQUIRE_KITTI();
   set_compute_threads(2);
   const DetectorConfig c = load_config("cpu_default_roi");
-  Detector teacher_model(c, 3), student_model(c, 5);
+  DetectorConfig student_config = c;
+  student_config.distill_alpha = 0.4;
+  Detector teacher_model(c, 3), student_model(student_config, 5);
   auto& t = teacher_model.impl();
   auto& s = student_model.impl();
   t.network->eval();
@@ -544,7 +546,6 @@ TEST(Distillation, TheTeacherScoresAsItsModulesAndBlendsIntoTheRoiTargets) {
   const net::VoxelBatch batch = net::make_voxel_batch({t.voxelizer.voxelize(points, false, 0)}, c);
   net::Teacher teacher;
   teacher.models = {t.network.get()};
-  teacher.alpha = 0.4;
   teacher.observe(batch);
   ASSERT_EQ(teacher.plans.size(), 1u);
   EXPECT_NE(teacher.plans[0], nullptr);  // float32 on the CPU: the plan runs
@@ -604,29 +605,19 @@ TEST(Distillation, ATeacherOfAnotherGridOrWithoutItsShareIsRefused) {
   o.config = load_config("cpu_default");
   o.train = {{dir.file("absent"), "all", 0}};
   o.out_dir = dir.file("run");
-  o.config.distill_alpha = 0.5;
-  o.teacher = dir.file("other.ckpt");
-  try {
-    train_detector(o);
-    FAIL() << "a teacher of another grid was taken";
-  } catch (const Error& e) {
-    EXPECT_NE(std::string(e.what()).find("voxel grid or anchors"), std::string::npos) << e.what();
-  }
-  o.teacher.clear();
-  try {
-    train_detector(o);
-    FAIL() << "distill_alpha without a teacher was taken";
-  } catch (const Error& e) {
-    EXPECT_NE(std::string(e.what()).find("needs --teacher"), std::string::npos) << e.what();
-  }
-  o.config.distill_alpha = 0;
-  o.teacher = dir.file("same.ckpt");
-  try {
-    train_detector(o);
-    FAIL() << "a teacher without distill_alpha was taken";
-  } catch (const Error& e) {
-    EXPECT_NE(std::string(e.what()).find("needs distill_alpha"), std::string::npos) << e.what();
-  }
+  auto refused = [&](const std::string& teacher, double alpha, const std::string& needle) {
+    o.teacher = teacher;
+    o.config.distill_alpha = alpha;
+    try {
+      train_detector(o);
+      ADD_FAILURE() << "taken: teacher '" << teacher << "', distill_alpha " << alpha;
+    } catch (const Error& e) {
+      EXPECT_NE(std::string(e.what()).find(needle), std::string::npos) << e.what();
+    }
+  };
+  refused(dir.file("other.ckpt"), 0.5, "voxel grid or anchors");
+  refused("", 0.5, "needs --teacher");
+  refused(dir.file("same.ckpt"), 0, "needs distill_alpha");
 }
 
 }  // namespace
